@@ -1,0 +1,29 @@
+# oitrack: two commands on a fresh clone: `make run` and `make test`.
+PY ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: install run test bench clean
+
+$(VPY):
+	$(PY) -m venv $(VENV)
+
+$(STAMP): $(VPY) pyproject.toml
+	$(VPY) -m pip install --quiet --upgrade pip
+	$(VPY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+run: install
+	$(VENV)/bin/oitrack serve
+
+test: install
+	$(VPY) -m pytest -q
+
+bench: install
+	$(VPY) -m bench.run
+
+clean:
+	rm -rf $(VENV) build *.egg-info

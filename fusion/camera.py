@@ -121,7 +121,7 @@ def rays_C(cam: Camera, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Back-projected rays in ``C``: ``(origin_C (3,), unit directions (n, 3))``."""
     xy = normalized(cam, uv)
     d_Ci = np.c_[xy, np.ones(len(xy))]
-    d_C = d_Ci @ cam.R_Ci_C  # R_Ci_C^T applied to each row
+    d_C = np.linalg.solve(cam.R_Ci_C, d_Ci.T).T  # R_Ci_C^-1 (rig rotations are rounded)
     d_C /= np.linalg.norm(d_C, axis=1, keepdims=True)
     return cam.center_C_m, d_C
 

@@ -47,8 +47,9 @@ class Camera:
 
     @property
     def center_C_m(self) -> np.ndarray:
-        """Optical centre of this camera in ``C``: ``-R_Ci_C^T t_Ci_C``."""
-        return -self.R_Ci_C.T @ self.t_Ci_C_m
+        """Optical centre of this camera in ``C``: ``-R_Ci_C^-1 t_Ci_C`` (the inverse, not the
+        transpose: rig files round rotations to a few digits, so ``R^T`` is off by ~1e-6)."""
+        return -np.linalg.solve(self.R_Ci_C, self.t_Ci_C_m)
 
 
 @dataclass(frozen=True)

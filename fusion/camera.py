@@ -11,8 +11,8 @@ centre of the top-left pixel is (0, 0))::
     u    = fx xd + s yd + cx,   v = fy yd + cy          # K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]
 
 The thesis writes the pinhole model with x along the optical axis and a single
-focal length (2.10); this is the same projection in OpenCV axes with fx != fy,
-skew and lens distortion, which the thesis left out. ``J_uv_XC`` is the
+focal length (2.10); this is the same projection in OpenCV axes with fx != fy
+and lens distortion (OpenCV has no skew; the rig reader rejects one), which the thesis left out. ``J_uv_XC`` is the
 analytic Jacobian ``d(u, v) / d X_C`` (chain rule through the distortion),
 tested against finite differences and ``cv2.projectPoints``.
 
@@ -42,7 +42,7 @@ def project_Ci(cam: Camera, X_Ci: np.ndarray) -> np.ndarray:
     y = X[:, 1] / X[:, 2]
     xd, yd = _distort(cam.dist, x, y)
     K = cam.K
-    return np.stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=1)
+    return np.stack([K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=1)
 
 
 def _distort(dist: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -78,12 +78,12 @@ def project_with_jacobian(cam: Camera, X_C: np.ndarray) -> tuple[np.ndarray, np.
     dyd_dx = 2.0 * x * y * drad_dr2 + 2.0 * p1 * x + 2.0 * p2 * y
     dyd_dy = rad + 2.0 * y * y * drad_dr2 + 6.0 * p1 * y + 2.0 * p2 * x
     K = cam.K
-    fx, s, fy = K[0, 0], K[0, 1], K[1, 1]
-    uv = np.stack([fx * xd + s * yd + K[0, 2], fy * yd + K[1, 2]], axis=1)
+    fx, fy = K[0, 0], K[1, 1]
+    uv = np.stack([fx * xd + K[0, 2], fy * yd + K[1, 2]], axis=1)
     # d(u, v) / d(x, y)
     A = np.empty((n, 2, 2))
-    A[:, 0, 0] = fx * dxd_dx + s * dyd_dx
-    A[:, 0, 1] = fx * dxd_dy + s * dyd_dy
+    A[:, 0, 0] = fx * dxd_dx
+    A[:, 0, 1] = fx * dxd_dy
     A[:, 1, 0] = fy * dyd_dx
     A[:, 1, 1] = fy * dyd_dy
     # d(x, y) / d X_Ci = 1/z [[1, 0, -x], [0, 1, -y]]
@@ -113,7 +113,7 @@ def normalized(cam: Camera, uv: np.ndarray) -> np.ndarray:
     import cv2  # outside hot loops only
 
     pts = cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, cam.dist,
-                              criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12))
+                              criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 500, 1e-15))
     return pts.reshape(-1, 2)
 
 

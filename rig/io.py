@@ -107,6 +107,8 @@ def parse_camera(d: Any, path: str) -> Camera:
         raise RigError(f"{path}.K", "focal lengths K[0][0] and K[1][1] must be positive")
     if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0.0:
         raise RigError(f"{path}.K", "must be upper triangular with last row [0, 0, 1]")
+    if K[0, 1] != 0.0:
+        raise RigError(f"{path}.K", "has skew K[0][1] != 0, which the OpenCV camera model does not have")
     dist = _array(_get(d, "dist", path), (5,), f"{path}.dist")
     R = _rotation(_get(d, "R_Ci_C", path), f"{path}.R_Ci_C")
     t = _array(_get(d, "t_Ci_C_m", path), (3,), f"{path}.t_Ci_C_m")

@@ -13,7 +13,7 @@ def cam(request, thesis_rig):
     U, _, Vt = np.linalg.svd(c.R_Ci_C)  # exactly orthonormal, so that cv2.Rodrigues is lossless
     c = replace(c, R_Ci_C=U @ Vt)
     if request.param == "dist":
-        c = replace(c, dist=np.array([-0.21, 0.09, 0.0013, -0.0008, -0.02]), K=c.K + np.array([[0, 0.7, 0], [0, 0, 0], [0, 0, 0]]))
+        c = replace(c, dist=np.array([-0.21, 0.09, 0.0013, -0.0008, -0.02]))
     return c
 
 

@@ -142,7 +142,7 @@ class RecordingWriter:
         sidecar_path(self.path)
         self._rig_doc = rig_doc
         self._source = source
-        self._extra = dict(extra or {})
+        self.extra = dict(extra or {})  # added to the sidecar (the owner may update it)
         self._start = utc_now_iso()
         self._sha = hashlib.sha256()
         self.byte_count = 0
@@ -156,12 +156,12 @@ class RecordingWriter:
         self._sha.update(data)
         self.byte_count += len(data)
 
-    def note_lost(self, n: int) -> None:
+    def note_lost(self, n: int) -> None:  # lost_bytes may also be set directly by the owner
         """Count ``n`` bytes that never reached the file (the recording becomes incomplete)."""
         self.lost_bytes += int(n)
 
     def sidecar(self, *, complete: bool) -> dict[str, Any]:
-        extra = dict(self._extra)
+        extra = dict(self.extra)
         extra["lost_bytes"] = self.lost_bytes
         return _sidecar_doc(source=self._source, rig_doc=self._rig_doc, start_time_utc=self._start,
                             byte_count=self.byte_count, sha256=self._sha.hexdigest(),

@@ -38,6 +38,9 @@ API (all methods are thread-safe)::
     src.status()                               # dict, see SerialSource.status
     src.stop()
     # or: with SerialSource(url) as src: ...
+
+``src.queue`` may be replaced by another bounded ``queue.Queue`` (e.g. one that stamps
+host arrival time) *before* :meth:`start`; the reader only calls ``put_nowait`` on it.
 """
 from __future__ import annotations
 

@@ -1,0 +1,268 @@
+"""A virtual Sensor Unit that speaks wire protocol v1 (``shared/protocol/README.md``).
+
+It samples an analytic scenario trajectory (:mod:`sim.trajectories`) with a
+simulated IMU (:mod:`sim.imu_model`) at ``rig.imu.rate_hz`` and simulated blob
+cameras (:mod:`sim.camera_model`) at the camera rate, both cameras triggered
+together, and frames everything as the firmware would:
+
+- one device clock: ``t_us = start_t_us + round(k * 1e6 / rate)`` (u32, wraps);
+  truth and chunk times are the same clock unwrapped, ``t_s = T_us / 1e6``;
+- hello (protocol 1) at the start and every ``hello_period_s``, status every
+  ``status_period_s``; per-type ``seq`` counters (the cameras share one), 255 -> 0;
+- frames in device-time order; at one instant: hello, status, IMU, camera 0, 1, ...
+  (as in the independent sample);
+- encoded with :func:`sensor.codec.encode`.
+
+Deterministic: a ``numpy`` ``SeedSequence(seed)`` is split into independent
+streams (scenario, initial bias, bias walk, IMU noise, cameras, drops), so the
+same seed gives the same bytes and switching one effect off leaves the others'
+random numbers unchanged. Generation runs in blocks of ``block_s`` (vectorised);
+:meth:`SensorUnitSim.chunks` yields one chunk per device instant, lazily, for
+ever if no duration is given (the console's live source);
+:meth:`SensorUnitSim.generate` joins them. ``generate(d)`` is a prefix of
+``generate(d2)`` for ``d < d2`` (same blocks, truncated).
+"""
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from rig.io import load_rig
+from rig.model import Rig
+from sensor.codec import encode
+from sensor.frames import Blob, CameraFrame, HelloFrame, ImuFrame, StatusFrame
+from sim.camera_model import CameraModel
+from sim.imu_model import ImuModel
+from sim.options import SimOptions
+from sim.trajectories import SCENARIOS, Schedule, make_scenario
+from sim.truth import Truth
+
+PROTOCOL_VERSION = 1
+FIRMWARE_VERSION = 0x5101  # "S" 1.1: the simulator
+_ORDER_HELLO, _ORDER_STATUS, _ORDER_IMU, _ORDER_CAM = 0, 1, 2, 3
+
+Chunk = tuple[float, bytes, "np.ndarray | None"]
+
+
+@dataclass
+class _Block:
+    """Frames of one generation block plus their truth."""
+
+    events: list  # (offset_us, order, frame | None (dropped), imu_index_in_block | -1)
+    imu: dict[str, np.ndarray]  # truth arrays of the IMU samples of this block
+    cam: dict[str, np.ndarray]
+    imu_off: np.ndarray  # offsets (us since the start) of the IMU samples
+    cam_off: np.ndarray  # of the exposures
+
+    def truncated(self, end_us: int) -> "_Block":
+        """The part before ``end_us`` (the block is always generated whole, so that a shorter
+        run is an exact prefix of a longer one)."""
+        ki, kc = self.imu_off < end_us, self.cam_off < end_us
+        ev = [e for e in self.events if e[0] < end_us]
+        return _Block(ev, {k: v[ki] for k, v in self.imu.items()}, {k: v[kc] for k, v in self.cam.items()},
+                      self.imu_off[ki], self.cam_off[kc])
+
+
+class SensorUnitSim:
+    """``SensorUnitSim(rig, scenario, seed, options)``.
+
+    - :meth:`chunks` ``(duration_s=None) -> iterator of (t_s, wire_bytes, truth_row | None)``:
+      a new run from the start each call; ``truth_row`` is the 17 values of
+      :data:`sim.truth.TRUTH_COLUMNS` at an IMU instant (``None`` otherwise).
+    - :meth:`generate` ``(duration_s) -> (bytes, Truth)``.
+    - :meth:`switch_scenario` ``(name)``: thread-safe; the running motion is brought to rest
+      and the new scenario starts smoothly from the next block on.
+    """
+
+    def __init__(self, rig: Rig | None = None, scenario: str = "freehand", seed: int = 0,
+                 options: SimOptions | None = None):
+        self.rig = rig if rig is not None else load_rig(None)
+        if scenario not in SCENARIOS:
+            raise ValueError(f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        self.scenario = scenario
+        self.seed = int(seed)
+        self.options = options if options is not None else SimOptions()
+        self.cam_rate_hz = float(self.options.cam_rate_hz or self.rig.camera_rate_hz)
+        self.imu_rate_hz = float(self.rig.imu.rate_hz)
+        self._lock = threading.Lock()
+        self._pending: list[str] = []
+        self._run: _Run | None = None
+
+    # -- public API ------------------------------------------------------------------------
+
+    @property
+    def scenario_name(self) -> str:
+        """The scenario running now (or about to start)."""
+        run = self._run
+        return run.schedule.name if run is not None else self.scenario
+
+    def switch_scenario(self, name: str) -> None:
+        if name not in SCENARIOS:
+            raise ValueError(f"unknown scenario {name!r}; valid: {', '.join(SCENARIOS)}")
+        with self._lock:
+            self._pending.append(name)
+
+    def meta(self) -> dict:
+        """What made these bytes (for the recording sidecar's ``extra``)."""
+        return {"simulator": {"scenario": self.scenario, "seed": self.seed, "options": self.options.to_dict(),
+                              "imu_rate_hz": self.imu_rate_hz, "camera_rate_hz": self.cam_rate_hz,
+                              "rig_name": self.rig.name}}
+
+    def chunks(self, duration_s: float | None = None) -> Iterator[Chunk]:
+        for block in self._blocks(duration_s):
+            yield from self._block_chunks(block)
+
+    def generate(self, duration_s: float) -> tuple[bytes, Truth]:
+        if not np.isfinite(duration_s) or duration_s <= 0:
+            raise ValueError(f"duration must be a positive number of seconds, got {duration_s}")
+        out: list[bytes] = []
+        blocks: list[_Block] = []
+        for block in self._blocks(duration_s):
+            out.extend(encode(f) for (_, _, f, _) in block.events if f is not None)
+            blocks.append(block)
+        return b"".join(out), self._truth(blocks)
+
+    # -- internals -------------------------------------------------------------------------
+
+    def _block_chunks(self, block: _Block) -> Iterator[Chunk]:
+        start = self.options.start_t_us
+        rows = np.column_stack([block.imu["t_s"], block.imu["p_C"], block.imu["q_BC"], block.imu["v_C"],
+                                block.imu["b_a"], block.imu["b_w"]]) if len(block.imu["t_s"]) else None
+        ev = block.events
+        i, n = 0, len(ev)
+        while i < n:
+            off = ev[i][0]
+            parts, row = [], None
+            while i < n and ev[i][0] == off:
+                _, _, f, k = ev[i]
+                if f is not None:
+                    parts.append(encode(f))
+                if k >= 0:
+                    row = rows[k]
+                i += 1
+            yield (start + off) / 1_000_000, b"".join(parts), row
+
+    def _truth(self, blocks: list[_Block]) -> Truth:
+        def cat(key, group):
+            arrs = [getattr(b, group)[key] for b in blocks]
+            return np.concatenate(arrs) if arrs else np.zeros(0)
+        tr = Truth(**{k: cat(k, "imu") for k in ("t_s", "p_C", "q_BC", "v_C", "b_a", "b_w", "a_C", "omega_B",
+                                                 "f_B", "gyro_counts", "accel_counts", "imu_sent")},
+                   **{k: cat(k, "cam") for k in ("cam_t_s", "cam_uv_px", "cam_visible", "cam_sent")})
+        tr.meta = {"scenario": self.scenario, "seed": self.seed, "options": self.options.to_dict(),
+                   "switches": list(self._run.schedule.switches) if self._run else []}
+        return tr
+
+    def _blocks(self, duration_s: float | None) -> Iterator[_Block]:
+        if duration_s is not None and (not np.isfinite(duration_s) or duration_s <= 0):
+            raise ValueError(f"duration must be a positive number of seconds, got {duration_s}")
+        run = _Run(self)
+        self._run = run
+        with self._lock:
+            self._pending.clear()
+        end_us = None if duration_s is None else int(round(duration_s * 1e6))
+        block_us = max(1, int(round(self.options.block_s * 1e6)))
+        b = 0
+        while end_us is None or b * block_us < end_us:
+            with self._lock:
+                pending, self._pending = self._pending, []
+            for name in pending:
+                run.switch(b * block_us / 1e6, name)
+            lo, hi = b * block_us, (b + 1) * block_us
+            block = run.block(lo, hi)
+            yield block if end_us is None or hi <= end_us else block.truncated(end_us)
+            b += 1
+
+
+def _grid(lo_us: int, hi_us: int, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``k`` and offsets ``round(k * 1e6 / rate)`` that fall in ``[lo, hi)``."""
+    period = 1e6 / rate_hz
+    k = np.arange(max(0, int(np.floor(lo_us / period)) - 1), int(np.ceil(hi_us / period)) + 2)
+    off = np.rint(k * period).astype(np.int64)
+    sel = (off >= lo_us) & (off < hi_us)
+    return k[sel], off[sel]
+
+
+class _Run:
+    """State of one run (random streams, bias, sequence counters, schedule)."""
+
+    def __init__(self, sim: SensorUnitSim):
+        self.sim = sim
+        self.rig = sim.rig
+        self.opt = sim.options
+        streams = [np.random.default_rng(s) for s in np.random.SeedSequence(sim.seed).spawn(6)]
+        self._scn_rng, bias0, walk, noise, cam, self._drop_rng = streams
+        self.imu = ImuModel(self.rig, self.opt, bias0, walk, noise)
+        self.cams = CameraModel(self.rig, self.opt, cam)
+        self.schedule = Schedule(make_scenario(sim.scenario, self.rig, self._scn_rng))
+        self.markers_B = self.rig.unit.markers_B_m
+        self.seq = {"imu": 0, "cam": 0, "status": 0, "hello": 0}
+
+    def switch(self, t_s: float, name: str) -> None:
+        self.schedule.switch(t_s, make_scenario(name, self.rig, self._scn_rng))
+
+    def _drops(self, n: int) -> np.ndarray:
+        p = self.opt.drop_prob
+        return self._drop_rng.random(n) < p if p > 0 else np.zeros(n, bool)
+
+    def block(self, lo: int, hi: int) -> _Block:
+        opt, rig = self.opt, self.rig
+        start = opt.start_t_us
+        events: list = []
+        # -- hello and status
+        for key, period_s, order in (("hello", opt.hello_period_s, _ORDER_HELLO),
+                                     ("status", opt.status_period_s, _ORDER_STATUS)):
+            _, offs = _grid(lo, hi, 1.0 / period_s)
+            for off in offs:
+                t_us = (start + int(off)) & 0xFFFFFFFF
+                s = self.seq[key] & 0xFF
+                self.seq[key] += 1
+                if key == "hello":
+                    f = HelloFrame(s, t_us, PROTOCOL_VERSION, len(rig.cameras), int(round(rig.imu.rate_hz)),
+                                   int(round(self.sim.cam_rate_hz)), FIRMWARE_VERSION)
+                else:
+                    f = StatusFrame(s, t_us, 0, 0)
+                events.append((int(off), order, f, -1))
+        # -- IMU
+        _, offs = _grid(lo, hi, self.sim.imu_rate_hz)
+        t_rel = offs / 1e6
+        kin = self.schedule(t_rel)
+        m = self.imu.measure(kin)
+        sent = ~self._drops(len(offs))
+        for k, off in enumerate(offs):
+            s = self.seq["imu"] & 0xFF
+            self.seq["imu"] += 1
+            f = None
+            if sent[k]:
+                g, a = m["gyro_q"][k], m["accel_q"][k]
+                f = ImuFrame(s, (start + int(off)) & 0xFFFFFFFF, (int(g[0]), int(g[1]), int(g[2])),
+                             (int(a[0]), int(a[1]), int(a[2])))
+            events.append((int(off), _ORDER_IMU, f, k))
+        imu_truth = dict(t_s=(start + offs) / 1_000_000, p_C=kin.p_C, q_BC=kin.q_BC, v_C=kin.v_C, a_C=kin.a_C,
+                         omega_B=kin.omega_B, b_a=m["b_a"], b_w=m["b_w"], f_B=m["f_B"],
+                         gyro_counts=m["gyro_counts"], accel_counts=m["accel_counts"], imu_sent=sent)
+        # -- cameras (one exposure for all cameras)
+        _, coffs = _grid(lo, hi, self.sim.cam_rate_hz)
+        ct_rel = coffs / 1e6 + opt.cam_time_offset_s
+        ckin = self.schedule(ct_rel)
+        nc = len(rig.cameras)
+        blobs, uv0, vis = self.cams.observe(ct_rel, ckin, self.markers_B)
+        csent = ~self._drops(len(coffs) * nc).reshape(len(coffs), nc)
+        for j, off in enumerate(coffs):
+            t_us = (start + int(off)) & 0xFFFFFFFF
+            for i in range(nc):
+                s = self.seq["cam"] & 0xFF
+                self.seq["cam"] += 1
+                f = CameraFrame(s, t_us, i, tuple(Blob(x, y, sz) for x, y, sz in blobs[j][i])) if csent[j, i] else None
+                events.append((int(off), _ORDER_CAM + i, f, -1))
+        cam_truth = dict(cam_t_s=(start + coffs) / 1_000_000, cam_uv_px=uv0, cam_visible=vis, cam_sent=csent)
+        events.sort(key=lambda e: (e[0], e[1]))
+        return _Block(events, imu_truth, cam_truth, offs, coffs)
+
+
+__all__ = ["SensorUnitSim", "PROTOCOL_VERSION", "FIRMWARE_VERSION"]

@@ -1,0 +1,300 @@
+"""Scenarios of the simulated Sensor Unit (analytic trajectories, :mod:`sim.kinematics`).
+
+Each scenario factory takes ``(rig, rng)`` and returns a :class:`~sim.kinematics.Trajectory`
+whose time starts at 0 when the scenario starts. ``SCENARIOS`` maps names to
+factories (the console lists and switches them; :class:`Schedule` makes a
+switch physically smooth: the running motion is brought to rest, the unit is
+moved to the new scenario's start pose, and the new motion is started from
+rest, all with continuous acceleration).
+
+Working volume: the unit about 0.93 m in front of the reference camera, facing
+the cameras (``q_BC`` near ``[0, 0.987, -0.047, 0.155]``, as in the independent
+sample ``shared/samples/freehand-20s``), shifted a little towards the second
+camera so that both see every marker in every scenario, including the tumble.
+
+The experiments are those of thesis 5.2:
+
+- ``static`` (5.2.1): at rest at the nominal pose.
+- ``slow_linear`` (5.2.2): 0 -> 10 cm along a line and back, 4 m/s^2 peak
+  acceleration, 0.3 m/s peak velocity, with ``sin^2`` acceleration ramps (the
+  thesis's rail profile has steps in acceleration; ours is continuous so that
+  the analytic IMU has no sample-phase artefacts), 1 s rests in between.
+- ``fast_oscillation`` (5.2.3): 0 -> 1 cm oscillation along the same line,
+  10 m/s^2 peak acceleration (a 7.1 Hz sinusoid, 0.22 m/s peak), after 1 s rest
+  and a 1 s amplitude ramp.
+- ``freehand``: a few cm and about +-15-20 deg of smooth multi-sine motion with
+  an 8-12 Hz tremor (drawn from the seed).
+- ``static_orientations`` (5.2.4): twelve orientations held ``HOLD_S`` each with
+  smooth moves between them (gravity visits all six body half-axes), cycling.
+- ``tumbling``: slow endless rotation about two body axes at incommensurate
+  rates, so that gravity in ``B`` sweeps the whole sphere (accelerometer
+  calibration, thesis 3.3 / 5.4.2); markers are points, always in both images.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from fusion import so3
+from rig.model import Rig
+from sim.kinematics import (
+    Kinematics,
+    Trajectory,
+    TrajectoryFn,
+    accel_bumps,
+    constant_factor,
+    constant_position,
+    move_duration,
+    multisine,
+    rest_to_rest,
+    smoothstep5,
+    smoothstep5_integral,
+    start_warp,
+    stop_warp,
+    time_warped,
+)
+
+NOMINAL_P_C_M = np.array([0.04, -0.005, 0.93])
+NOMINAL_Q_BC = so3.quat_normalize(np.array([0.0, 0.987, -0.047, 0.155]))
+RAIL_DIR_C = np.array([0.98, 0.0, 0.2]) / np.linalg.norm([0.98, 0.0, 0.2])
+
+HOLD_S = 3.0  # static_orientations: time held in each orientation
+MOVE_S = 1.5  # static_orientations: time of each move
+
+
+def _nominal(name: str, position, factors=(), description: str = "") -> Trajectory:
+    return Trajectory(name, position, NOMINAL_Q_BC, factors, description)
+
+
+def static(rig: Rig, rng: np.random.Generator) -> Trajectory:
+    return _nominal("static", constant_position(NOMINAL_P_C_M), description="at rest at the nominal pose")
+
+
+def slow_linear(rig: Rig, rng: np.random.Generator, *, length_m: float = 0.10, a_max_m_s2: float = 4.0,
+                v_max_m_s: float = 0.30, rest_s: float = 1.0) -> Trajectory:
+    T_a = 2.0 * v_max_m_s / a_max_m_s2  # a sin^2 bump of peak A has mean A/2
+    d_ramp = a_max_m_s2 * T_a ** 2 / 4.0
+    T_c = max(0.0, (length_m - 2.0 * d_ramp) / v_max_m_s)
+    move = 2 * T_a + T_c
+    period = 2 * (rest_s + move)
+    starts, durs, peaks = [], [], []
+    for t0, sgn in ((rest_s, 1.0), (2 * rest_s + move, -1.0)):
+        starts += [t0, t0 + T_a + T_c]
+        durs += [T_a, T_a]
+        peaks += [sgn * a_max_m_s2, -sgn * a_max_m_s2]
+    starts, durs, peaks = map(np.asarray, (starts, durs, peaks))
+    p0 = NOMINAL_P_C_M - 0.5 * length_m * RAIL_DIR_C
+
+    def position(t):
+        s, ds, dds = accel_bumps(np.mod(t, period), starts, durs, peaks)
+        return p0 + s[:, None] * RAIL_DIR_C, ds[:, None] * RAIL_DIR_C, dds[:, None] * RAIL_DIR_C
+
+    return _nominal("slow_linear", position,
+                    description=f"0 -> {length_m * 100:g} cm and back along a line, {a_max_m_s2:g} m/s^2, "
+                                f"{v_max_m_s:g} m/s (thesis 5.2.2)")
+
+
+def fast_oscillation(rig: Rig, rng: np.random.Generator, *, peak_to_peak_m: float = 0.01,
+                     a_max_m_s2: float = 10.0, rest_s: float = 1.0, ramp_s: float = 1.0) -> Trajectory:
+    A = 0.5 * peak_to_peak_m
+    w = float(np.sqrt(a_max_m_s2 / A))
+    p0 = NOMINAL_P_C_M - A * RAIL_DIR_C
+
+    def position(t):
+        e, de, dde = smoothstep5((t - rest_s) / ramp_s)
+        de, dde = de / ramp_s, dde / ramp_s ** 2
+        c, s = np.cos(w * t), np.sin(w * t)
+        x = A * e * (1.0 - c)
+        dx = A * (de * (1.0 - c) + e * w * s)
+        ddx = A * (dde * (1.0 - c) + 2.0 * de * w * s + e * w * w * c)
+        return p0 + x[:, None] * RAIL_DIR_C, dx[:, None] * RAIL_DIR_C, ddx[:, None] * RAIL_DIR_C
+
+    return _nominal("fast_oscillation", position,
+                    description=f"{peak_to_peak_m * 100:g} cm oscillation at {w / (2 * np.pi):.1f} Hz, "
+                                f"{a_max_m_s2:g} m/s^2 peak (thesis 5.2.3)")
+
+
+def freehand(rig: Rig, rng: np.random.Generator) -> Trajectory:
+    bands = [(0.08, 0.25), (0.25, 0.6), (0.6, 1.2)]
+    f_p = np.array([rng.uniform(*b) for b in bands] + [rng.uniform(8.0, 12.0)])
+    amp_p = np.array([0.025, 0.012, 0.005, 0.00015])[:, None] * rng.uniform(0.7, 1.0, (4, 3))
+    ph_p = rng.uniform(0, 2 * np.pi, (4, 3))
+    bands_q = [(0.05, 0.2), (0.2, 0.5), (0.5, 1.0)]
+    f_q = np.array([rng.uniform(*b) for b in bands_q] + [rng.uniform(8.0, 12.0)])
+    amp_q = np.array([0.12, 0.06, 0.02, 0.0015])[:, None] * rng.uniform(0.7, 1.0, (4, 3))
+    ph_q = rng.uniform(0, 2 * np.pi, (4, 3))
+
+    def position(t):
+        x, dx, ddx = multisine(t, amp_p, f_p, ph_p)
+        return NOMINAL_P_C_M + x, dx, ddx
+
+    def attitude(t):
+        phi, dphi, _ = multisine(t, amp_q, f_q, ph_q)
+        return phi, dphi
+
+    return _nominal("freehand", position, [attitude],
+                    description="free-hand motion: a few cm, +-15-20 deg, 8-12 Hz tremor")
+
+
+def orientation_set() -> np.ndarray:
+    """Rotation vectors (body side, about the nominal attitude) of ``static_orientations``.
+
+    At the nominal attitude gravity is along about ``-y_B``; rolls about ``z_B`` (towards
+    the cameras) bring it to ``+-x_B`` and ``+y_B``, tilts about ``x_B`` towards ``+-z_B``.
+    """
+    d = np.deg2rad
+    return np.array([
+        [0, 0, 0], [d(80), 0, 0], [-d(80), 0, 0], [0, 0, d(90)], [0, 0, -d(90)], [0, 0, d(175)],
+        [0, d(60), 0], [0, -d(60), 0], [d(45), d(35), d(60)], [-d(45), d(35), -d(120)],
+        [d(40), -d(40), d(135)], [-d(50), -d(30), -d(45)],
+    ], dtype=float)
+
+
+def static_orientations(rig: Rig, rng: np.random.Generator, *, hold_s: float = HOLD_S,
+                        move_s: float = MOVE_S, max_rate_rad_s: float = 0.8) -> Trajectory:
+    """Hold each of :func:`orientation_set` for ``hold_s``, then move to the next in at least
+    ``move_s`` (longer for large moves, so that the rate stays under ``max_rate_rad_s``: a
+    quintic step peaks at 15/8 of its mean rate and ``|J_r| <= 1``)."""
+    phis = orientation_set()
+    n = len(phis)
+    nxt = np.roll(phis, -1, axis=0)
+    moves = np.maximum(move_s, 1.875 * np.linalg.norm(nxt - phis, axis=1) / max_rate_rad_s)
+    seg_start = np.concatenate([[0.0], np.cumsum(hold_s + moves)])  # segment k: hold, then move
+    period = float(seg_start[-1])
+
+    def attitude(t):
+        tc = np.mod(t, period)
+        k = np.clip(np.searchsorted(seg_start, tc, side="right") - 1, 0, n - 1)
+        T = moves[k]
+        s, ds, _ = smoothstep5((tc - seg_start[k] - hold_s) / T)
+        a, b = phis[k], nxt[k]
+        return a + s[:, None] * (b - a), (ds / T)[:, None] * (b - a)
+
+    return _nominal("static_orientations", constant_position(NOMINAL_P_C_M), [attitude],
+                    description=f"{n} static orientations held {hold_s:g} s each (thesis 5.2.4)")
+
+
+def tumbling(rig: Rig, rng: np.random.Generator, *, rate1_rad_s: float = 0.45, rate2_rad_s: float = 0.45 / 1.618,
+             ramp_s: float = 2.0, rest_s: float = 1.0) -> Trajectory:
+    # Roll about z_B (towards the cameras) and tilt about x_B: gravity (about -y_B at the nominal
+    # attitude) sweeps great circles whose plane turns with the second angle: the whole sphere.
+    def angle(rate):
+        def f(t):
+            x = (t - rest_s) / ramp_s
+            th = rate * ramp_s * smoothstep5_integral(x)
+            s, _, _ = smoothstep5(x)
+            return th, rate * s
+        return f
+
+    a1, a2 = angle(rate1_rad_s), angle(rate2_rad_s)
+    ez, ex = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
+
+    def roll(t):
+        th, dth = a1(t)
+        return th[:, None] * ez, dth[:, None] * ez
+
+    def tilt(t):
+        th, dth = a2(t)
+        return th[:, None] * ex, dth[:, None] * ex
+
+    return _nominal("tumbling", constant_position(NOMINAL_P_C_M), [roll, tilt],
+                    description="slow endless rotation covering all orientations (accelerometer calibration)")
+
+
+ScenarioFactory = Callable[[Rig, np.random.Generator], Trajectory]
+
+SCENARIOS: dict[str, ScenarioFactory] = {
+    "static": static,
+    "slow_linear": slow_linear,
+    "fast_oscillation": fast_oscillation,
+    "freehand": freehand,
+    "static_orientations": static_orientations,
+    "tumbling": tumbling,
+}
+
+
+def make_scenario(name: str, rig: Rig, rng: np.random.Generator) -> Trajectory:
+    """The trajectory of scenario ``name``; ``ValueError`` listing the valid names otherwise."""
+    try:
+        factory = SCENARIOS[name]
+    except KeyError:
+        raise ValueError(f"unknown scenario {name!r}; valid: {', '.join(SCENARIOS)}") from None
+    return factory(rig, rng)
+
+
+class Schedule:
+    """Piecewise trajectory over elapsed simulation time ``t`` (s since the first sample).
+
+    Starts with one scenario at ``t = 0``; :meth:`switch` appends a smooth transition
+    (stop the running motion in ``stop_s``, move rest-to-rest to the new scenario's start
+    pose, start the new motion from rest in ``start_s``). Acceleration and angular rate
+    stay continuous through a switch, so the IMU stays consistent with the cameras.
+    """
+
+    def __init__(self, traj: Trajectory):
+        self._starts = [0.0]
+        self._fns: list[TrajectoryFn] = [traj]
+        self.current = traj
+        self.switches: list[tuple[float, str]] = []
+
+    @property
+    def name(self) -> str:
+        return self.current.name
+
+    def __call__(self, t) -> Kinematics:
+        return _dispatch(self._starts, self._fns, t)
+
+    def switch(self, t_s: float, new: Trajectory, *, stop_s: float = 0.6, start_s: float = 0.6) -> float:
+        """Switch to ``new`` from elapsed time ``t_s`` on; returns when the new motion starts."""
+        starts, fns = list(self._starts), list(self._fns)
+        cut = int(np.searchsorted(np.asarray(starts), t_s, side="right"))
+        frozen = _Frozen(starts[:cut], fns[:cut])  # the motion up to now (never changes again)
+        stop = time_warped(frozen, stop_warp(t_s, t_s, stop_s))
+        t1 = t_s + stop_s
+        a = frozen(t_s + 0.5 * stop_s)
+        b = new(0.0)
+        T = move_duration(a.p_C[0], a.q_BC[0], b.p_C[0], b.q_BC[0])
+        move = rest_to_rest(a.p_C[0], a.q_BC[0], b.p_C[0], b.q_BC[0], t1, T)
+        t2 = t1 + T
+        go = time_warped(new, start_warp(t2, start_s))
+        self._starts = starts[:cut] + [t_s, t1, t2]
+        self._fns = fns[:cut] + [stop, move, go]
+        self.current = new
+        self.switches.append((t_s, new.name))
+        return t2
+
+
+class _Frozen:
+    """A snapshot of a schedule's segments (a plain function of elapsed time)."""
+
+    def __init__(self, starts, fns):
+        self._starts = list(starts)
+        self._fns = list(fns)
+
+    def __call__(self, t) -> Kinematics:
+        return _dispatch(self._starts, self._fns, t)
+
+
+def _dispatch(starts, fns, t) -> Kinematics:
+    """Evaluate piecewise segments (segment i from ``starts[i]`` on) at times ``t``, order kept."""
+    t = np.atleast_1d(np.asarray(t, dtype=float))
+    if len(t) == 0:
+        return Kinematics.empty()
+    idx = np.maximum(np.searchsorted(np.asarray(starts), t, side="right") - 1, 0)
+    if np.all(idx == idx[0]):
+        return fns[int(idx[0])](t)
+    parts, order = [], []
+    for i in np.unique(idx):
+        sel = np.nonzero(idx == i)[0]
+        parts.append(fns[int(i)](t[sel]))
+        order.append(sel)
+    k = Kinematics.concat(parts)
+    inv = np.empty(len(t), dtype=int)
+    inv[np.concatenate(order)] = np.arange(len(t))
+    return k.take(inv)
+
+
+__all__ = ["SCENARIOS", "make_scenario", "Schedule", "NOMINAL_P_C_M", "NOMINAL_Q_BC", "RAIL_DIR_C",
+           "orientation_set", "static", "slow_linear", "fast_oscillation", "freehand", "static_orientations",
+           "tumbling", "constant_factor"]

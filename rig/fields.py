@@ -149,6 +149,8 @@ def _step(node: Any, step: str | int, path: str) -> Any:
         if step >= len(node):
             raise RigError(path, f"no such field (index {step} out of range, the list has {len(node)})")
         return node[step]
+    if isinstance(node, list):
+        raise RigError(path, f"no such field (a list comes before {step!r}: index it, like cameras[0].K)")
     if not isinstance(node, dict) or step not in node:
         raise RigError(path, "no such field")
     return node[step]

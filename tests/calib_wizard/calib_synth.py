@@ -1,0 +1,98 @@
+"""Synthetic data from first principles for the calibration tests (known truth, seeded).
+
+IMU: the sensor model of thesis 2.2.5 inverted through the rig's raw-count
+conversion (``rig.imu.physical_to_raw``), white noise at the rig's densities
+(per-sample sigma = density * sqrt(rate)), quantised to whole counts.
+Cameras: ``fusion.camera.project`` with 0.3 px Gaussian noise, then rounded to
+whole pixels (blob centres of a Wiimote-like sensor).
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from fusion import camera as fcam
+from fusion import so3
+from rig.imu import physical_to_raw, quantise_counts
+from rig.model import Imu
+
+G_C = np.array([0.0, 9.81, 0.0])
+
+
+def random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
+    return Rotation.random(n, random_state=rng.integers(2**31)).as_matrix()
+
+
+def imu_counts(imu: Imu, omega_B: np.ndarray, a_B: np.ndarray, rng: np.random.Generator,
+               white_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Quantised raw counts ``(gyro, accel)`` of true rate / specific force ``(N, 3)`` plus white noise."""
+    wr, ar = physical_to_raw(imu, omega_B, a_B)
+    sg = imu.noise.gyro_white_rad_s_rtHz * np.sqrt(imu.rate_hz) * white_scale / imu.gyro_lsb_rad_s
+    sa = imu.noise.accel_white_m_s2_rtHz * np.sqrt(imu.rate_hz) * white_scale / imu.accel_lsb_m_s2
+    wr = wr + rng.normal(0.0, sg, wr.shape)
+    ar = ar + rng.normal(0.0, sa, ar.shape)
+    return quantise_counts(wr), quantise_counts(ar)
+
+
+def static_orientations(imu: Imu, R_BC: np.ndarray, seconds: float, rng: np.random.Generator,
+                        g_C: np.ndarray = G_C, move_s: float = 1.0):
+    """Raw IMU samples (gyro rad/s, accel m/s^2 -- lsb * counts) for static holds at ``R_BC[i]``,
+    joined by ``move_s`` of smooth rotation (slerp with a bump in rate), and the hold index ranges."""
+    fs = imu.rate_hz
+    n_hold, n_move = int(seconds * fs), int(move_s * fs)
+    om, acc, holds = [], [], []
+    k = 0
+    for i, R in enumerate(R_BC):
+        f = -R.T @ g_C
+        om.append(np.zeros((n_hold, 3)))
+        acc.append(np.tile(f, (n_hold, 1)))
+        holds.append((k, k + n_hold))
+        k += n_hold
+        if i + 1 < len(R_BC) and n_move > 0:
+            rel = so3.log(R.T @ R_BC[i + 1])  # body-frame rotation vector to the next hold
+            s = np.arange(n_move) / n_move
+            prog = s - np.sin(2 * np.pi * s) / (2 * np.pi)  # smooth 0 -> 1
+            rate = (1 - np.cos(2 * np.pi * s)) / (n_move / fs)
+            Rs = [R @ so3.exp(rel * p) for p in prog]
+            om.append(rate[:, None] * rel[None])
+            acc.append(np.array([-Ri.T @ g_C for Ri in Rs]))
+            k += n_move
+    omega, a = np.vstack(om), np.vstack(acc)
+    gc, ac = imu_counts(imu, omega, a, rng)
+    return gc * imu.gyro_lsb_rad_s, ac * imu.accel_lsb_m_s2, holds
+
+
+def imu_with(imu: Imu, **kw) -> Imu:
+    return replace(imu, **kw)
+
+
+def orthonormal(R: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt
+
+
+def blobs(cam, X_C: np.ndarray, rng: np.random.Generator, sigma_px: float = 0.3) -> np.ndarray:
+    """Projected points with Gaussian pixel noise, rounded to whole pixels."""
+    uv = fcam.project(cam, X_C)
+    return np.rint(uv + rng.normal(0.0, sigma_px, uv.shape))
+
+
+def target_pose_facing(rng: np.random.Generator, centre_C: np.ndarray, max_tilt_deg: float,
+                       target_centre_T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(R_TC, t)`` with the target centre at ``centre_C``, its z axis pointing away from the
+    camera (front facing the camera, OpenCV chessboard convention) tilted up to ``max_tilt_deg``
+    and rolled at random."""
+    view = centre_C / np.linalg.norm(centre_C)
+    # base: target z along the viewing ray, random roll about it
+    z = view
+    x = np.cross([0.0, 1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R0 = np.c_[x, y, z] @ so3.exp(np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)]))
+    tilt = np.radians(max_tilt_deg) * np.sqrt(rng.uniform(0.0, 1.0))
+    axis_ang = rng.uniform(0, 2 * np.pi)
+    R = so3.exp(tilt * np.array([np.cos(axis_ang), np.sin(axis_ang), 0.0]) @ R0.T) @ R0
+    t = centre_C - R @ target_centre_T
+    return R, t

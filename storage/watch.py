@@ -18,6 +18,9 @@ if TYPE_CHECKING:
 
 
 class RigWatcher:
+    """Polls one rig's generation. One watcher per thread (it keeps the last generation seen);
+    the store underneath is thread-safe."""
+
     def __init__(self, store: "CalibrationStore", rig: "RigRef"):
         self.store = store
         self.rig_id = store.get_rig(rig).id

@@ -123,6 +123,16 @@ PositionFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]  
 FactorFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]  # t -> (phi, phidot)
 
 
+def _unit(q) -> np.ndarray:
+    """Normalised, sign kept (``so3.quat_normalize`` picks ``w >= 0``, which would make a
+    quaternion track jump sign)."""
+    q = np.asarray(q, dtype=float)
+    n = float(np.linalg.norm(q))
+    if not np.isfinite(n) or n < 1e-12:
+        raise ValueError("quaternion has zero or non-finite norm")
+    return q / n
+
+
 def _t(t) -> np.ndarray:
     return np.atleast_1d(np.asarray(t, dtype=float))
 
@@ -138,7 +148,7 @@ class Trajectory:
         self.name = name
         self.description = description
         self._position = position
-        self._q_ref = so3.quat_normalize(q_ref_BC)
+        self._q_ref = _unit(q_ref_BC)
         self._factors = tuple(factors)
 
     def __call__(self, t) -> Kinematics:
@@ -248,6 +258,14 @@ def time_warped(traj: TrajectoryFn, tau_fn: Callable[[np.ndarray], tuple[np.ndar
     return f
 
 
+def sign_flipped(traj: TrajectoryFn) -> TrajectoryFn:
+    """The same motion with ``-q`` (the same rotation), to keep a quaternion track continuous."""
+    def f(t):
+        k = traj(t)
+        return Kinematics(k.p_C, k.v_C, k.a_C, -k.q_BC, k.omega_B)
+    return f
+
+
 def stop_warp(t0: float, tau0: float, T: float):
     """Warp that runs at rate 1 at ``t0`` and smoothly stops: ``tau' = 1 - S((t - t0)/T)``.
     The warped time ends at ``tau0 + T/2``."""
@@ -275,8 +293,8 @@ def rest_to_rest(p_a, q_a, p_b, q_b, t0: float, T: float) -> TrajectoryFn:
     ``p = p_a + S (p_b - p_a)``, ``q = q_a Exp(S delta)``, ``delta = Log(q_a^-1 q_b)`` constant."""
     p_a = np.asarray(p_a, dtype=float)
     dp = np.asarray(p_b, dtype=float) - p_a
-    q_a = so3.quat_normalize(q_a)
-    delta = so3.quat_log(so3.quat_mul(so3.quat_conj(q_a), so3.quat_normalize(q_b)))
+    q_a = _unit(q_a)
+    delta = so3.quat_log(so3.quat_mul(so3.quat_conj(q_a), _unit(q_b)))
 
     def f(t):
         t = _t(t)
@@ -299,5 +317,5 @@ def move_duration(p_a, q_a, p_b, q_b, v_max_m_s: float = 0.15, w_max_rad_s: floa
 
 __all__ = ["Kinematics", "Trajectory", "TrajectoryFn", "chain_attitude", "quat_mul_batch", "quat_exp_batch",
            "right_jacobian_apply", "rotate_batch", "rotate_inv_batch", "smoothstep5", "smoothstep5_integral",
-           "multisine", "accel_bumps", "constant_position", "constant_factor", "time_warped", "stop_warp",
+           "multisine", "accel_bumps", "constant_position", "constant_factor", "time_warped", "sign_flipped", "stop_warp",
            "start_warp", "rest_to_rest", "move_duration"]

@@ -162,9 +162,7 @@ class SensorUnitSim:
         if duration_s is not None and (not np.isfinite(duration_s) or duration_s <= 0):
             raise ValueError(f"duration must be a positive number of seconds, got {duration_s}")
         run = _Run(self)
-        self._run = run
-        with self._lock:
-            self._pending.clear()
+        self._run = run  # switches asked for before the run apply at its first block
         end_us = None if duration_s is None else int(round(duration_s * 1e6))
         block_us = max(1, int(round(self.options.block_s * 1e6)))
         b = 0

@@ -48,6 +48,7 @@ from sim.kinematics import (
     move_duration,
     multisine,
     rest_to_rest,
+    sign_flipped,
     smoothstep5,
     smoothstep5_integral,
     start_warp,
@@ -258,6 +259,8 @@ class Schedule:
         move = rest_to_rest(a.p_C[0], a.q_BC[0], b.p_C[0], b.q_BC[0], t1, T)
         t2 = t1 + T
         go = time_warped(new, start_warp(t2, start_s))
+        if float(np.dot(move(np.array([t2])).q_BC[0], b.q_BC[0])) < 0:  # same rotation, keep the sign
+            go = sign_flipped(go)
         self._starts = starts[:cut] + [t_s, t1, t2]
         self._fns = fns[:cut] + [stop, move, go]
         self.current = new

@@ -1,0 +1,84 @@
+"""App factory of the console service: ``create_app(settings) -> FastAPI``.
+
+Nothing is built at import time. :func:`create_app` builds the
+:class:`server.runtime.Runtime` (loads the rig, so a bad rig fails before the
+server listens); the FastAPI lifespan starts it (acquisition, fusion, the 3D
+view) when the server starts and stops it, joining every thread and closing
+every port, when the server shuts down.
+
+Errors: request validation is FastAPI's 422 (``detail`` is a list of
+``{loc, msg, type}``); a control request that cannot be done now is a 404 / 409
+/ 503 with ``{"detail": "one sentence"}`` (a 422 from the runtime, like an
+unknown filter name, has FastAPI's list form).
+"""
+from __future__ import annotations
+
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from server.components import Components
+from server.runtime import ControlError, Runtime
+from server.settings import Settings
+
+API_DESCRIPTION = """
+Optical-inertial tracking console (direct right-invariant EKF, Claasen 2012).
+
+Units are SI (m, rad, s); `t_s` is device time (the Sensor Unit's unwrapped clock);
+quaternions are Hamilton, scalar first (`wxyz`); `q_BC` maps body vectors to the
+reference camera frame C. Live data: `WS /ws/pose` (every estimate, 250 Hz, or
+`?rate_hz=`) and `WS /ws/frames` (decoded frames).
+"""
+
+
+def create_app(settings: Settings | None = None, *, components: Components | None = None) -> FastAPI:
+    """The console app for ``settings`` (default: from ``OITRACK_*`` env vars)."""
+    settings = settings if settings is not None else Settings()
+    runtime = Runtime(settings, components)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        import asyncio
+
+        loop = asyncio.get_running_loop()
+        runtime.pose_channel.attach(loop)
+        runtime.frame_channel.attach(loop)
+        view = None
+        runtime.start()
+        try:
+            if settings.viser_port is not None:
+                from server.view3d import View3D
+
+                view = View3D(runtime, host=settings.host, port=settings.viser_port,
+                              rate_hz=settings.view_rate_hz)
+                view.start()
+                runtime.view3d_port = view.port
+            yield
+        finally:
+            if view is not None:
+                view.stop()
+            runtime.stop()
+            runtime.pose_channel.detach()
+            runtime.frame_channel.detach()
+
+    app = FastAPI(title="oitrack console", version="1", description=API_DESCRIPTION, lifespan=lifespan)
+    app.state.settings = settings
+    app.state.runtime = runtime
+
+    @app.exception_handler(ControlError)
+    async def _control_error(request: Request, exc: ControlError) -> JSONResponse:
+        if exc.status_code == 422:
+            detail = [{"loc": list(exc.loc) or ["body"], "msg": exc.message, "type": "value_error"}]
+            return JSONResponse({"detail": detail}, status_code=422)
+        return JSONResponse({"detail": exc.message}, status_code=exc.status_code)
+
+    from server.routes import calibrations, control, pages, pose, recordings, status, ws
+    from server.routes.pages import WEB_DIR
+
+    for r in (pose.router, status.router, control.router, recordings.router, calibrations.router, ws.router,
+              pages.router):
+        app.include_router(r)
+    app.mount("/web", StaticFiles(directory=WEB_DIR), name="web")
+    return app

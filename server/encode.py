@@ -1,0 +1,120 @@
+"""JSON forms of estimates and frames, shared by REST, websockets and the 3D view.
+
+Units are SI as inside (m, rad, s); the page converts to mm and degrees at its
+edge. Non-finite numbers (an NIS before the first correction) become ``null``
+(JSON has no NaN; ``JSON.parse`` would reject it).
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from fusion.types import Estimate
+from sensor.frames import CameraFrame, HelloFrame, ImuFrame, StatusFrame
+
+
+@dataclass(frozen=True)
+class Published:
+    """An estimate as published: the filter's output plus when (host time) it left the filter."""
+
+    est: Estimate
+    filter: str
+    t_read_host_s: float  # host time the last byte of the IMU frame that produced it was read
+    t_pub_host_s: float  # host time of publication (handed to the publisher)
+    seq: int  # publication counter (per runtime; resets never)
+    nis_dof: int = 0  # degrees of freedom of the last correction's NIS (2 x blobs used; 0 = none yet)
+
+    @property
+    def lag_s(self) -> float:
+        return self.t_pub_host_s - self.t_read_host_s
+
+
+def _f(x: float) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _arr(a: np.ndarray) -> list:
+    a = np.asarray(a, dtype=float)
+    if np.isfinite(a).all():
+        return a.tolist()
+    return _nan_to_none(a.tolist())
+
+
+def _nan_to_none(x):
+    if isinstance(x, list):
+        return [_nan_to_none(v) for v in x]
+    return x if math.isfinite(x) else None
+
+
+_NIS_BOUND: dict[int, float] = {}
+
+
+def nis_bound(dof: int) -> float | None:
+    """95 % chi-square quantile for ``dof`` (cached; scipy only on a new dof)."""
+    if dof <= 0:
+        return None
+    b = _NIS_BOUND.get(dof)
+    if b is None:
+        from scipy.stats import chi2
+
+        b = _NIS_BOUND[dof] = float(chi2.ppf(0.95, dof))
+    return b
+
+
+def estimate_dict(pub: Published) -> dict[str, Any]:
+    e = pub.est
+    return {
+        "type": "pose",
+        "seq": pub.seq,
+        "t_s": _f(e.t_s),
+        "p_C": _arr(e.p_C),
+        "q_BC": _arr(e.q_BC),
+        "v_C": _arr(e.v_C),
+        "a_b_B_m_s2": _arr(e.a_b_B_m_s2),
+        "w_b_B_rad_s": _arr(e.w_b_B_rad_s),
+        "P_pose": _arr(e.P_pose),
+        "sigma_p_m": _arr(e.sigma_p_m),
+        "sigma_theta_rad": _arr(e.sigma_theta_rad),
+        "status": e.status.value if hasattr(e.status, "value") else str(e.status),
+        "nis": _f(e.nis),
+        "nis_dof": pub.nis_dof,
+        "nis_bound": nis_bound(pub.nis_dof),
+        "markers_used": [int(n) for n in e.markers_used],
+        "filter": pub.filter,
+        "lag_ms": _f(pub.lag_s * 1e3),
+    }
+
+
+def estimate_json(pub: Published) -> str:
+    return json.dumps(estimate_dict(pub), separators=(",", ":"), allow_nan=False)
+
+
+def frame_dict(frame: Any) -> dict[str, Any]:
+    if isinstance(frame, ImuFrame):
+        return {"type": "imu", "seq": frame.seq, "t_us": frame.t_us, "t_s": _f(frame.t_s),
+                "gyro": list(frame.gyro), "accel": list(frame.accel)}
+    if isinstance(frame, CameraFrame):
+        return {"type": "camera", "seq": frame.seq, "t_us": frame.t_us, "t_s": _f(frame.t_s),
+                "camera": frame.camera, "blobs": [[b.x, b.y, b.size] for b in frame.blobs]}
+    if isinstance(frame, StatusFrame):
+        return {"type": "status", "seq": frame.seq, "t_us": frame.t_us, "t_s": _f(frame.t_s),
+                "flags": frame.flags, "dropped": frame.dropped}
+    if isinstance(frame, HelloFrame):
+        return {"type": "hello", "seq": frame.seq, "t_us": frame.t_us, "t_s": _f(frame.t_s),
+                "protocol": frame.protocol, "n_cameras": frame.n_cameras, "imu_rate_hz": frame.imu_rate_hz,
+                "camera_rate_hz": frame.camera_rate_hz, "firmware": frame.firmware}
+    raise TypeError(f"not a frame: {type(frame).__name__}")
+
+
+def frame_json(frame: Any) -> str:
+    return json.dumps(frame_dict(frame), separators=(",", ":"), allow_nan=False)
+
+
+def frame_t(frame: Any) -> float:
+    t = float(getattr(frame, "t_s", float("nan")))
+    return t if math.isfinite(t) else 0.0

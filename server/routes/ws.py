@@ -1,0 +1,152 @@
+"""Websockets: ``/ws/pose`` (every estimate with its covariance) and ``/ws/frames`` (decoded frames).
+
+``/ws/pose?rate_hz=R`` or a message ``{"rate_hz": R}`` (``null`` or 0 = every
+estimate, 250 Hz on the reference rig) lowers the rate on the device-time
+schedule. Messages are JSON objects with a ``type``: ``pose`` (fields as
+``GET /api/pose`` without ``age_ms``), ``ack`` (a rate change), ``error`` (a bad
+message; the connection stays open). A bad query parameter refuses the
+handshake with HTTP 422 and a JSON ``detail``.
+
+``/ws/frames?types=imu,camera`` streams frames (``type`` imu, camera, status,
+hello) for tools, optionally only some types.
+
+Each client has its own bounded queue (``ws_queue_len``); a client that reads
+too slowly loses its own oldest messages, counted in ``/api/status``.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+
+from fastapi import APIRouter, WebSocket
+from fastapi.responses import JSONResponse
+from starlette.websockets import WebSocketDisconnect
+
+from server.deps import RuntimeDep
+from sensor.decoder import TYPE_NAMES
+from server.hub import Channel, Subscriber
+
+router = APIRouter(tags=["websockets"])
+
+MAX_RATE_HZ = 1000.0
+FRAME_TYPES = tuple(TYPE_NAMES.values())  # imu, camera, status, hello
+_TYPE_CODES = {name: code for code, name in TYPE_NAMES.items()}
+
+
+def parse_rate(value) -> float | None:
+    """``rate_hz``: a number in (0, 1000], or null/0 for every estimate; ValueError with a message."""
+    if value is None or value == "" or value == 0:
+        return None
+    if isinstance(value, bool):
+        raise ValueError("rate_hz must be a number, not a boolean")
+    try:
+        r = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"rate_hz must be a number, got {value!r}") from None
+    if not math.isfinite(r) or r < 0 or r > MAX_RATE_HZ:
+        raise ValueError(f"rate_hz must be in (0, {MAX_RATE_HZ:g}] (or 0 for every estimate), got {value!r}")
+    return r or None
+
+
+async def _deny(ws: WebSocket, status: int, message: str) -> None:
+    try:
+        await ws.send_denial_response(JSONResponse({"detail": message}, status_code=status))
+    except RuntimeError:  # server without the denial-response extension
+        await ws.close(code=1008, reason=message[:120])
+
+
+async def _pump(ws: WebSocket, sub: Subscriber) -> None:
+    while True:
+        for msg in await sub.next_messages():
+            await ws.send_text(msg)
+            sub.sent += 1
+
+
+def _peer(ws: WebSocket) -> str:
+    c = ws.client
+    return f"{c.host}:{c.port}" if c else ""
+
+
+async def _serve(ws: WebSocket, channel: Channel, sub: Subscriber, on_text=None) -> None:
+    sender = asyncio.create_task(_pump(ws, sub))
+    try:
+        while True:
+            receive = asyncio.create_task(ws.receive())
+            done, _ = await asyncio.wait({receive, sender}, return_when=asyncio.FIRST_COMPLETED)
+            if sender in done:  # the socket failed under the sender
+                receive.cancel()
+                break
+            msg = receive.result()
+            if msg["type"] == "websocket.disconnect":
+                break
+            text = msg.get("text")
+            if text is None and msg.get("bytes") is not None:
+                text = msg["bytes"].decode("utf-8", "replace")
+            if on_text is not None and text is not None:
+                reply = on_text(text)
+                if reply is not None:
+                    sub.put(json.dumps(reply))
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        channel.unsubscribe(sub)
+        sender.cancel()
+        try:
+            await sender
+        except (asyncio.CancelledError, Exception):  # noqa: BLE001 - the socket is gone
+            pass
+
+
+@router.websocket("/ws/pose")
+async def ws_pose(ws: WebSocket, runtime: RuntimeDep):
+    """Every estimate as JSON (see module doc)."""
+    try:
+        rate = parse_rate(ws.query_params.get("rate_hz"))
+    except ValueError as e:
+        await _deny(ws, 422, str(e))
+        return
+    await ws.accept()
+    channel = runtime.pose_channel
+    sub = channel.subscribe(rate, _peer(ws))
+
+    def on_text(text: str):
+        try:
+            doc = json.loads(text)
+        except ValueError:
+            return {"type": "error", "detail": "messages must be JSON objects like {\"rate_hz\": 30}"}
+        if not isinstance(doc, dict) or set(doc) - {"rate_hz"} or "rate_hz" not in doc:
+            return {"type": "error", "detail": "the only message is {\"rate_hz\": R} (R in (0, 1000], or null)"}
+        try:
+            r = parse_rate(doc["rate_hz"])
+        except ValueError as e:
+            return {"type": "error", "detail": str(e)}
+        sub.set_rate(r)
+        return {"type": "ack", "rate_hz": r}
+
+    await _serve(ws, channel, sub, on_text)
+
+
+@router.websocket("/ws/frames")
+async def ws_frames(ws: WebSocket, runtime: RuntimeDep):
+    """Decoded frames as JSON, optionally only ``?types=imu,camera``."""
+    raw = ws.query_params.get("types")
+    want = None
+    if raw:
+        types = {t.strip() for t in raw.split(",") if t.strip()}
+        bad = types - set(FRAME_TYPES)
+        if bad or not types:
+            await _deny(ws, 422, f"types must be a comma-separated subset of {', '.join(FRAME_TYPES)}; "
+                                 f"got {raw!r}")
+            return
+        wanted = {_TYPE_CODES[t] for t in types}
+        want = lambda f: getattr(f, "type", None) in wanted  # noqa: E731
+    try:
+        rate = parse_rate(ws.query_params.get("rate_hz"))
+    except ValueError as e:
+        await _deny(ws, 422, str(e))
+        return
+    await ws.accept()
+    channel = runtime.frame_channel
+    sub = channel.subscribe(rate, _peer(ws), want=want)
+    await _serve(ws, channel, sub)

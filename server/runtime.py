@@ -1,0 +1,654 @@
+"""The console runtime: acquisition, fusion, history and publishing, with clean start/stop.
+
+Threads (all joined by :meth:`Runtime.stop`):
+
+- acquisition: the :class:`sensor.serial_source.SerialSource` reader (its own
+  thread; reconnects with back-off; counters in its ``status()``), reading a
+  real device, the built-in simulator's pseudo-terminal, or a replay's pty;
+- the simulator / replay writer (when used);
+- fusion (``oitrack-fusion``): frames -> :func:`pipeline.inputs.to_input` ->
+  ``Tracker.on_imu`` / ``on_camera`` -> estimates -> latest, history, publisher;
+- calibration watcher (``oitrack-calib-watch``, with a database): polls the
+  store's generation of the rig and hands a newly activated calibration to the
+  fusion thread, which rebuilds the tracker at a safe point (between frames).
+
+Publishing never slows the filter: the fusion thread hands each estimate to
+:class:`server.hub.Channel` (an append and a wake-up; nothing when nobody
+listens) and each websocket client has its own bounded queue on the event loop.
+
+Processing lag (``lag_ms`` in status and in every pose message), defined as
+``t_pub_host - t_read_host`` of one estimate: host time (``CLOCK_MONOTONIC``)
+when the estimate was handed to the publisher minus host time when the serial
+reader decoded the IMU frame that produced it (the moment its last byte came
+out of ``read()``; stamped by :class:`server.components.StampingQueue`). It
+covers queueing between the threads, the conversion and the filter step; it
+excludes the transport before the host (serial line, pty) and the websocket
+send after it (``bench/latency.py`` measures end to end).
+
+Control operations (device, filter, scenario, recording, replay) are
+serialised by one lock and raise :class:`ControlError` with an HTTP status.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+import threading
+import time
+import traceback
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fusion.types import CameraObservation, CorrectionReport, ImuSample
+from rig.io import default_rig, load_rig, parse_rig, rig_to_dict
+from rig.model import Rig
+from server.components import Components, SourceLike, StampingQueue, default_components
+from server.encode import Published, estimate_json, frame_json, frame_t, nis_bound
+from server.history import PoseHistory
+from server.hub import Channel
+from server.replay import Replay
+from server.settings import Settings
+
+RECORDING_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
+TIME_BACKWARDS_S = 1.0  # device time this far behind the last input = a new stream (reboot, loop)
+
+
+class ControlError(Exception):
+    """A control request that cannot be done now (``status_code`` 404/409/422/503).
+
+    ``loc`` names the offending input for a 422 (as in FastAPI's validation errors).
+    """
+
+    def __init__(self, status_code: int, message: str, loc: tuple[str, ...] = ()):
+        super().__init__(message)
+        self.status_code = status_code
+        self.message = message
+        self.loc = loc
+
+
+@dataclass
+class CameraView:
+    """The last observation of one camera (for the 3D view) and what its correction did."""
+
+    t_s: float
+    uv_px: np.ndarray
+    report: CorrectionReport | None
+
+
+@dataclass
+class Snapshot:
+    """What the 3D view draws, read in one go (no filter state is shared)."""
+
+    rig: Rig
+    latest: Published | None
+    cameras: dict[int, CameraView]
+    filter: str
+    track_status: str
+    mode: str | None
+    scenario: str | None
+    nis_bound: float | None
+    lag_ms: float | None
+    rates_hz: dict[str, float] = field(default_factory=dict)
+
+
+class Runtime:
+    """Owns the acquisition, the fusion thread, the pose history and the publishers."""
+
+    def __init__(self, settings: Settings, components: Components | None = None):
+        self.settings = settings
+        self.c = components if components is not None else default_components()
+        if settings.filter not in self.c.filters:
+            raise ValueError(f"unknown filter {settings.filter!r}; choose one of {', '.join(self.c.filters)}")
+        self._store = None
+        self._rig_generation: int | None = None
+        self._rig_name: str | None = settings.rig_name
+        self.rig, self.rig_origin = self._initial_rig()
+        for dof in range(1, 2 * 16 + 1):  # warm the chi-square cache off the fusion thread
+            nis_bound(dof)
+        cap = int(math.ceil(settings.history_s * max(self.rig.imu.rate_hz, 1.0))) + 1
+        self.history = PoseHistory(cap)
+        self.pose_channel = Channel("pose", estimate_json, lambda p: p.est.t_s, settings.ws_queue_len)
+        self.frame_channel = Channel("frames", frame_json, frame_t, settings.ws_queue_len)
+
+        self._ctl = threading.RLock()  # control operations
+        self._tracker_lock = threading.Lock()  # one fusion step vs. switch / reset / rig swap
+        self._filter_name = settings.filter
+        self._tracker = self.c.make_tracker(self.rig, self._filter_name)
+        self._pending_rig: tuple[Rig, str, int | None] | None = None
+
+        self._mode: str | None = None  # "simulator" | "device" | "replay" | None (stopped)
+        self._source: SourceLike | None = None
+        self._src_gen = 0
+        self._sim = None
+        self._scenario = settings.scenario
+        self._replayer: Replay | None = None
+        self._replay_id: str | None = None
+        self._recording: dict[str, Any] | None = None
+        self._last_recording: dict[str, Any] | None = None
+
+        self._latest: Published | None = None
+        self._cameras: dict[int, CameraView] = {}
+        self._last_report: CorrectionReport | None = None
+        self._last_input_t: float | None = None
+        self._pub_seq = 0
+        self._lags = deque(maxlen=2000)
+        self.counters = {"imu_inputs": 0, "camera_inputs": 0, "estimates": 0, "corrections": 0,
+                         "tracker_errors": 0, "tracker_resets": 0, "stale_frames": 0, "rig_reloads": 0,
+                         "stream_restarts": 0}
+        self.last_error: str | None = None
+        self.view3d_port: int | None = None  # set by the app when the 3D view runs
+
+        self._stop = threading.Event()
+        self._fusion_thread: threading.Thread | None = None
+        self._watch_thread: threading.Thread | None = None
+        self._started_host_s: float | None = None
+        self.running = False
+
+    # ------------------------------------------------------------------------------ rig
+
+    def _initial_rig(self) -> tuple[Rig, str]:
+        """``--rig`` file, else the store's active calibration of the rig, else the built-in rig.
+
+        A new, empty database gets the built-in thesis rig as its first rig (so that the
+        wizards have a rig to store calibrations against)."""
+        s = self.settings
+        if s.db is not None:
+            if self.c.open_store is None:
+                raise RuntimeError("storage is not available: cannot read calibrations from --db")
+            self._store = self.c.open_store(s.db)
+        if s.rig is not None:
+            return load_rig(s.rig), f"file:{s.rig}"
+        if self._store is None:
+            return default_rig(), "builtin"
+        name = self._rig_name
+        if name is None:
+            rigs = self._store.list_rigs()
+            if rigs:
+                name = rigs[0].name
+            else:
+                rig = default_rig()
+                self._store.add_rig(rig.name, rig_to_dict(rig), author="oitrack serve")
+                name = rig.name
+        self._rig_name = name
+        watcher = self._store.watch(name)  # raises NotFoundError (a StoreError) for an unknown rig
+        rig = watcher.current()
+        self._rig_generation = watcher.generation
+        return rig, f"db:{name}@{watcher.generation}"
+
+    def _watch_calibration(self) -> None:
+        """Poll the store's generation of our rig (one primary-key lookup); hand a newly activated
+        calibration to the fusion thread, which swaps the tracker's rig between two frames."""
+        watcher = self._store.watch(self._rig_name)
+        watcher.generation = self._rig_generation
+        while not self._stop.wait(self.settings.storage_poll_s):
+            try:
+                rig = watcher.poll()
+            except Exception as e:  # noqa: BLE001 - keep tracking on the old rig, say why
+                self.last_error = f"calibration reload failed: {type(e).__name__}: {e}"
+                continue
+            if rig is not None:
+                self._pending_rig = (rig, f"db:{self._rig_name}@{watcher.generation}", watcher.generation)
+
+    def _apply_pending_rig(self) -> None:
+        pending, self._pending_rig = self._pending_rig, None
+        if pending is None:
+            return
+        rig, origin, gen = pending
+        with self._tracker_lock:
+            tracker = self.c.make_tracker(rig, self._filter_name)
+            self._tracker = tracker
+            self.rig, self.rig_origin = rig, origin
+            self._rig_generation = gen
+            self._cameras.clear()
+            self.counters["rig_reloads"] += 1
+
+    # ------------------------------------------------------------------------------ lifecycle
+
+    def start(self) -> None:
+        """Start the fusion thread, the live source (simulator or device) and the watcher."""
+        with self._ctl:
+            if self.running:
+                return
+            self._stop.clear()
+            self._started_host_s = time.monotonic()
+            self._fusion_thread = threading.Thread(target=self._fusion_loop, name="oitrack-fusion", daemon=True)
+            self._fusion_thread.start()
+            if self._store is not None and self.settings.rig is None:
+                self._watch_thread = threading.Thread(target=self._watch_calibration, name="oitrack-calib-watch",
+                                                      daemon=True)
+                self._watch_thread.start()
+            self.running = True
+            try:
+                self._start_live()
+            except Exception:
+                self.stop()
+                raise
+
+    def stop(self) -> None:
+        """Stop everything; joins every thread and closes every port (idempotent)."""
+        with self._ctl:
+            self._stop_source()
+            self._stop.set()
+            for t in (self._fusion_thread, self._watch_thread):
+                if t is not None:
+                    t.join(5.0)
+            self._fusion_thread = self._watch_thread = None
+            if self._store is not None:
+                close = getattr(self._store, "close", None)
+                if close is not None:
+                    close()
+            self.running = False
+
+    # ------------------------------------------------------------------------------ sources
+
+    @property
+    def mode(self) -> str | None:
+        return self._mode
+
+    @property
+    def live_mode(self) -> str:
+        return "simulator" if self.settings.simulated else "device"
+
+    def _attach_source(self, url: str, mode: str) -> None:
+        src = self.c.make_source(url, self.settings.baudrate)
+        # frames are stamped with the host time they were read (processing lag, see module doc)
+        src.queue = StampingQueue(maxsize=self.settings.source_queue_len)
+        with self._tracker_lock:  # a new stream: fresh filter, no stale frames
+            self._src_gen += 1
+            self._tracker.reset()
+            self._last_input_t = None
+            self._cameras.clear()
+            self._latest = None
+            self.history.clear()
+            self._source = src
+            self._mode = mode
+        src.start()
+
+    def _start_live(self) -> None:
+        if self.settings.simulated:
+            sim = self.c.make_simulator(self.rig, self._scenario, self.settings.sim_seed)
+            try:
+                sim.start()
+                self._sim = sim
+                self._attach_source(sim.port, "simulator")
+            except Exception:
+                sim.stop()
+                self._sim = None
+                raise
+        else:
+            self._attach_source(self.settings.device, "device")
+
+    def _stop_source(self) -> None:
+        src, sim, rep = self._source, self._sim, self._replayer
+        if self._recording is not None and src is not None:
+            self._finish_recording(src)
+        with self._tracker_lock:
+            self._src_gen += 1
+            self._source = None
+            self._mode = None
+        if src is not None:
+            src.stop()
+        if sim is not None:
+            sim.stop()
+        if rep is not None:
+            rep.stop()
+        self._sim = None
+        self._replayer = None
+        self._replay_id = None
+
+    def start_device(self) -> None:
+        """Start the live source (simulator or device); 409 when one is already running."""
+        with self._ctl:
+            self._need_running()
+            if self._mode is not None:
+                raise ControlError(409, f"the {self._mode} is already running (stop it first, or restart)")
+            self._start_live()
+
+    def stop_device(self) -> None:
+        with self._ctl:
+            self._need_running()
+            if self._mode is None:
+                raise ControlError(409, "no device is running")
+            self._stop_source()
+
+    def restart_device(self) -> None:
+        with self._ctl:
+            self._need_running()
+            self._stop_source()
+            self._start_live()
+
+    def _need_running(self) -> None:
+        if not self.running:
+            raise ControlError(503, "the runtime is not running")
+
+    # ------------------------------------------------------------------------------ filter
+
+    @property
+    def filter_name(self) -> str:
+        return self._filter_name
+
+    def set_filter(self, name: str) -> None:
+        """Switch to filter ``name`` (a new tracker on the current rig; takes effect at the next frame)."""
+        if name not in self.c.filters:
+            raise ControlError(422, f"unknown filter {name!r}; choose one of {', '.join(self.c.filters)}",
+                               ("body", "name"))
+        with self._ctl:
+            tracker = self.c.make_tracker(self.rig, name)
+            with self._tracker_lock:
+                self._tracker = tracker
+                self._filter_name = name
+                self._last_report = None
+                self.counters["tracker_resets"] += 1
+
+    def reset_filter(self) -> None:
+        with self._ctl, self._tracker_lock:
+            self._tracker.reset()
+            self._last_report = None
+            self.counters["tracker_resets"] += 1
+
+    # ------------------------------------------------------------------------------ simulator
+
+    @property
+    def scenario(self) -> str | None:
+        return self._scenario if self.settings.simulated else None
+
+    def set_scenario(self, name: str) -> None:
+        if not self.settings.simulated:
+            raise ControlError(409, f"scenarios exist only for the built-in simulator; this console reads a real "
+                                    f"device ({self.settings.device})")
+        if name not in self.c.scenarios:
+            raise ControlError(422, f"unknown scenario {name!r}; choose one of {', '.join(self.c.scenarios)}",
+                               ("body", "name"))
+        with self._ctl:
+            self._scenario = name
+            if self._sim is not None:
+                self._sim.switch_scenario(name)
+
+    # ------------------------------------------------------------------------------ recordings
+
+    @property
+    def recordings_dir(self) -> Path:
+        return self.settings.recordings_dir
+
+    def _recording_path(self, rec_id: str) -> Path:
+        if not RECORDING_ID.match(rec_id) or rec_id.lower().endswith(".json"):
+            raise ControlError(422, f"bad recording id {rec_id!r}: use letters, digits, '_', '-', '.' "
+                                    "(at most 100, starting with a letter or digit)")
+        return self.recordings_dir / f"{rec_id}.bin"
+
+    def start_recording(self, name: str | None = None) -> dict[str, Any]:
+        with self._ctl:
+            self._need_running()
+            if self._recording is not None:
+                raise ControlError(409, f"already recording ({self._recording['id']}); stop it first")
+            src = self._source
+            if src is None or self._mode is None:
+                raise ControlError(409, "nothing to record: no device is running")
+            if self._mode == "replay":
+                raise ControlError(409, "a replay is running: recordings are taken from the live device")
+            rec_id = name or time.strftime("rec-%Y%m%d-%H%M%S")
+            path = self._recording_path(rec_id)
+            if path.exists():
+                raise ControlError(409, f"a recording named {rec_id!r} exists already")
+            try:
+                self.recordings_dir.mkdir(parents=True, exist_ok=True)
+                extra = {"mode": self._mode, "filter": self._filter_name, "rig_origin": self.rig_origin}
+                if self._mode == "simulator":
+                    extra["scenario"] = self._scenario
+                    extra["seed"] = self.settings.sim_seed
+                src.start_recording(path, rig_to_dict(self.rig), extra=extra)
+            except OSError as e:
+                raise ControlError(503, f"cannot create the recording {path}: {e.strerror or e}") from None
+            self._recording = {"id": rec_id, "path": str(path), "started_host_s": time.monotonic(),
+                               "started_t_s": self._last_input_t}
+            return dict(self._recording)
+
+    def stop_recording(self) -> dict[str, Any]:
+        with self._ctl:
+            if self._recording is None or self._source is None:
+                raise ControlError(409, "not recording")
+            return self._finish_recording(self._source)
+
+    def _finish_recording(self, src: SourceLike) -> dict[str, Any]:
+        rec, self._recording = self._recording, None
+        sidecar = src.stop_recording() or {}
+        out = {**rec, "sidecar": sidecar}
+        self._last_recording = out
+        self._index_recording(Path(rec["path"]), sidecar)
+        return out
+
+    def _index_recording(self, path: Path, sidecar: dict) -> None:
+        """Add a finished recording to the store's index (when there is a store that keeps one)."""
+        if self._store is None:
+            return
+        try:
+            if sidecar:
+                self._store.add_recording(path, sidecar, author="oitrack serve")
+        except Exception as e:  # noqa: BLE001 - the file is safe on disk; the index is a convenience
+            self.last_error = f"recording not indexed: {type(e).__name__}: {e}"
+
+    def list_recordings(self) -> list[dict[str, Any]]:
+        d = self.recordings_dir
+        if not d.is_dir():
+            return []
+        out = []
+        for p in sorted(d.glob("*.bin"), key=lambda p: p.stat().st_mtime, reverse=True):
+            if not RECORDING_ID.match(p.stem):
+                continue
+            out.append(self._recording_info(p))
+        return out
+
+    def _recording_info(self, p: Path) -> dict[str, Any]:
+        sc: dict[str, Any] = {}
+        sp = p.with_suffix(".json")
+        if sp.is_file():
+            try:
+                doc = json.loads(sp.read_text(encoding="utf-8"))
+                sc = doc if isinstance(doc, dict) else {}
+            except (OSError, ValueError):
+                sc = {}
+        rig = sc.get("rig") if isinstance(sc.get("rig"), dict) else {}
+        active = self._recording is not None and self._recording["path"] == str(p)
+        return {"id": p.stem, "file": p.name, "size_bytes": p.stat().st_size, "active": active,
+                "complete": bool(sc.get("complete", False)) and not active,
+                "source": sc.get("source"), "start_time_utc": sc.get("start_time_utc"),
+                "rig_name": rig.get("name"), "sha256": sc.get("sha256") if not active else None,
+                "scenario": sc.get("scenario"), "has_sidecar": bool(sc)}
+
+    def recording(self, rec_id: str) -> tuple[Path, dict[str, Any]]:
+        p = self._recording_path(rec_id)
+        if not p.is_file():
+            raise ControlError(404, f"no recording {rec_id!r}")
+        return p, self._recording_info(p)
+
+    # ------------------------------------------------------------------------------ replay
+
+    def start_replay(self, rec_id: str, speed: float = 1.0, loop: bool = False) -> dict[str, Any]:
+        with self._ctl:
+            self._need_running()
+            path, info = self.recording(rec_id)
+            if info["active"]:
+                raise ControlError(409, f"{rec_id!r} is being recorded; stop the recording first")
+            if self._recording is not None:
+                raise ControlError(409, "a recording is running; stop it before replaying")
+            data = path.read_bytes()
+            if not data:
+                raise ControlError(422, f"recording {rec_id!r} is empty")
+            rep = Replay(data, rec_id=rec_id, speed=speed, loop=loop)
+            self._stop_source()
+            try:
+                rep.start()
+                self._replayer = rep
+                self._replay_id = rec_id
+                self._attach_source(rep.port, "replay")
+            except Exception:
+                rep.stop()
+                self._replayer = None
+                raise
+            return rep.info()
+
+    def stop_replay(self) -> None:
+        """Stop the replay and go back to the live source."""
+        with self._ctl:
+            if self._mode != "replay":
+                raise ControlError(409, "no replay is running")
+            self._stop_source()
+            self._start_live()
+
+    # ------------------------------------------------------------------------------ fusion thread
+
+    def _fusion_loop(self) -> None:
+        stop = self._stop
+        while not stop.is_set():
+            if self._pending_rig is not None:
+                self._apply_pending_rig()
+            src, gen = self._source, self._src_gen
+            if src is None:
+                stop.wait(0.02)
+                continue
+            items = src.get_frames(timeout=0.05)
+            if items:
+                self._process_batch(items, gen)
+
+    def _process_batch(self, items: list, gen: int) -> None:
+        frames_pub = self.frame_channel
+        to_input = self.c.to_input
+        for item in items:
+            t_read, frame = item if isinstance(item, tuple) else (time.monotonic(), item)
+            if frames_pub.n_subscribers:
+                frames_pub.publish(frame)
+            try:
+                inp = to_input(frame, self.rig)
+            except Exception as e:  # noqa: BLE001 - a frame the rig cannot convert (camera index)
+                self.last_error = f"input conversion: {type(e).__name__}: {e}"
+                continue
+            if inp is None:
+                continue
+            with self._tracker_lock:
+                if gen != self._src_gen:  # the source changed under us: these frames are stale
+                    self.counters["stale_frames"] += 1
+                    return
+                last = self._last_input_t
+                if last is not None and inp.t_s < last - TIME_BACKWARDS_S:
+                    self._tracker.reset()  # device reboot / looping replay: a new stream
+                    self._cameras.clear()
+                    self.counters["stream_restarts"] += 1
+                    last = None
+                self._last_input_t = inp.t_s if last is None else max(inp.t_s, last)
+                try:
+                    if isinstance(inp, ImuSample):
+                        self.counters["imu_inputs"] += 1
+                        est = self._tracker.on_imu(inp)
+                        if est is not None:
+                            self._publish(est, t_read)
+                    elif isinstance(inp, CameraObservation):
+                        self.counters["camera_inputs"] += 1
+                        rep = self._tracker.on_camera(inp)
+                        if rep is not None:
+                            self.counters["corrections"] += 1
+                            self._last_report = rep
+                        self._cameras[inp.camera] = CameraView(inp.t_s, inp.uv_px, rep)
+                        est = getattr(rep, "estimate", None)  # an optical tracker may estimate per frame
+                except Exception as e:  # noqa: BLE001 - a filter bug must not kill acquisition
+                    self.counters["tracker_errors"] += 1
+                    self.last_error = f"tracker: {type(e).__name__}: {e}"
+                    if self.counters["tracker_errors"] <= 3:
+                        traceback.print_exc()
+                    self._tracker.reset()
+
+    def _publish(self, est, t_read: float) -> None:
+        rep = self._last_report
+        self._pub_seq += 1
+        pub = Published(est=est, filter=self._filter_name, t_read_host_s=t_read, t_pub_host_s=time.monotonic(),
+                        seq=self._pub_seq, nis_dof=int(rep.dof) if rep is not None else 0)
+        self._latest = pub
+        self.history.append(est)
+        self.counters["estimates"] += 1
+        self.pose_channel.publish(pub)
+        self._lags.append(pub.lag_s)
+
+    # ------------------------------------------------------------------------------ reading
+
+    @property
+    def latest(self) -> Published | None:
+        return self._latest
+
+    @property
+    def last_report(self) -> CorrectionReport | None:
+        """What the last camera correction did (NIS, blobs used/rejected)."""
+        return self._last_report
+
+    def lag_stats_ms(self) -> dict[str, float | None]:
+        lags = np.array(self._lags, dtype=float) * 1e3
+        if not len(lags):
+            return {"last": None, "p50": None, "p99": None, "max": None, "n": 0}
+        return {"last": float(lags[-1]), "p50": float(np.percentile(lags, 50)),
+                "p99": float(np.percentile(lags, 99)), "max": float(lags.max()), "n": int(len(lags))}
+
+    def estimate_rate_hz(self, window_s: float = 2.0) -> float:
+        h = self.history.last(window_s)
+        t = h["t_s"]
+        if len(t) < 2 or t[-1] <= t[0]:
+            return 0.0
+        return float((len(t) - 1) / (t[-1] - t[0]))
+
+    def tracker_health(self) -> dict[str, Any]:
+        with self._tracker_lock:
+            try:
+                h = self._tracker.health()
+            except Exception as e:  # noqa: BLE001
+                h = {"error": f"{type(e).__name__}: {e}"}
+            status = getattr(self._tracker, "status", None)
+        return {"health": h, "status": getattr(status, "value", str(status) if status is not None else None)}
+
+    def source_status(self) -> dict[str, Any] | None:
+        src = self._source
+        return src.status() if src is not None else None
+
+    def recording_state(self) -> dict[str, Any]:
+        rec = self._recording
+        if rec is None:
+            return {"active": False, "id": None, "path": None, "bytes": 0, "last": self._last_recording}
+        st = self.source_status() or {}
+        r = st.get("recording") or {}
+        return {"active": True, "id": rec["id"], "path": rec["path"], "bytes": int(r.get("bytes_offered", 0)),
+                "lost_bytes": int(r.get("lost_bytes", 0)), "error": r.get("error"), "last": self._last_recording}
+
+    def replay_state(self) -> dict[str, Any] | None:
+        rep = self._replayer
+        if rep is None:
+            return None
+        return rep.info()
+
+    def snapshot(self) -> Snapshot:
+        latest = self._latest
+        rep = self._last_report
+        st = self.source_status() or {}
+        lag = latest.lag_s * 1e3 if latest is not None else None
+        return Snapshot(rig=self.rig, latest=latest, cameras=dict(self._cameras), filter=self._filter_name,
+                        track_status=latest.est.status.value if latest is not None else "no estimate",
+                        mode=self._mode, scenario=self.scenario,
+                        nis_bound=nis_bound(int(rep.dof)) if rep is not None else None, lag_ms=lag,
+                        rates_hz=dict(st.get("rates_hz") or {}))
+
+    @property
+    def rig_name(self) -> str | None:
+        """The rig whose calibrations are used from the store (``None`` without a store)."""
+        return self._rig_name if self._store is not None else None
+
+    def calibration_versions(self) -> tuple[list[dict[str, Any]], int | None]:
+        """Stored calibration versions of our rig (newest first) and the rig's generation."""
+        store, name = self._store, self._rig_name
+        if store is None or name is None:
+            return [], None
+        items = [v.to_dict() for v in store.history(name)]
+        items.sort(key=lambda d: d["id"], reverse=True)
+        return items, int(store.generation(name))
+
+    @property
+    def uptime_s(self) -> float:
+        return time.monotonic() - self._started_host_s if self._started_host_s else 0.0

@@ -1,0 +1,265 @@
+"""Pydantic schemas of the HTTP API, one per use (``XPublic`` out, ``XRequest`` in).
+
+Units are SI (m, rad, s) as inside the tracker; names carry frames and units.
+Covariance ``P_pose`` is the 6x6 block ``[dp_C (m), dtheta_C (rad)]`` of
+:mod:`fusion.types` (attitude as a left, C-frame perturbation).
+Request bodies forbid unknown fields, so a typo is a 422, not a silent no-op.
+"""
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from fusion.types import TrackStatus
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Quat = Annotated[list[float], Field(min_length=4, max_length=4, description="Hamilton, scalar first (wxyz)")]
+Mat6 = Annotated[list[Annotated[list[float], Field(min_length=6, max_length=6)]], Field(min_length=6, max_length=6)]
+TrackStatusName = Literal[tuple(s.value for s in TrackStatus)]  # type: ignore[valid-type]
+RecordingId = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$",
+                                   description="letters, digits, '_', '-', '.'; at most 100 characters",
+                                   examples=["rec-20250101-120000"])]
+
+
+class ErrorPublic(BaseModel):
+    detail: str = Field(description="what went wrong, in one sentence")
+
+
+# ---------------------------------------------------------------------------------- pose
+
+
+class PosePublic(BaseModel):
+    """The latest estimate of the tracked Sensor Unit."""
+
+    seq: int = Field(description="publication counter of this console run")
+    t_s: float = Field(description="device time of the estimate, s (unwrapped device clock)")
+    p_C: Vec3 = Field(description="position of the body origin in C, m")
+    q_BC: Quat = Field(description="attitude: maps body vectors to C (v_C = R(q_BC) v_B), wxyz")
+    v_C: Vec3 = Field(description="velocity in C, m/s")
+    a_b_B_m_s2: Vec3 = Field(description="accelerometer bias estimate, body axes, m/s^2")
+    w_b_B_rad_s: Vec3 = Field(description="gyroscope bias estimate, body axes, rad/s")
+    P_pose: Mat6 = Field(description="6x6 covariance of [dp_C (m), dtheta_C (rad)]")
+    sigma_p_m: Vec3 = Field(description="1-sigma position, m (sqrt of the diagonal)")
+    sigma_theta_rad: Vec3 = Field(description="1-sigma attitude, rad")
+    status: TrackStatusName = Field(description="tracking status")
+    nis: float | None = Field(description="NIS of the last camera correction (null before one)")
+    nis_dof: int = Field(description="degrees of freedom of that NIS (2 x blobs used)")
+    nis_bound: float | None = Field(description="95 % chi-square bound for nis_dof")
+    markers_used: list[int] = Field(description="markers used per camera at the last correction")
+    filter: str = Field(description="filter that produced the estimate")
+    lag_ms: float | None = Field(description="processing lag: publication minus read of the IMU frame, ms")
+    age_ms: float = Field(description="host time since publication, ms")
+
+
+class PoseHistoryPublic(BaseModel):
+    """Estimates with ``t_s > since``, oldest first, as columns."""
+
+    since: float
+    count: int
+    more: bool = Field(description="true when the limit cut the answer; ask again with since = last t_s")
+    t_first_s: float | None = Field(description="oldest device time held in memory")
+    t_last_s: float | None = Field(description="newest device time held in memory")
+    t_s: list[float]
+    p_C: list[Vec3]
+    q_BC: list[Quat]
+    v_C: list[Vec3]
+    a_b_B_m_s2: list[Vec3]
+    w_b_B_rad_s: list[Vec3]
+    sigma_p_m: list[Vec3]
+    sigma_theta_rad: list[Vec3]
+    status: list[TrackStatusName]
+    nis: list[float | None]
+    P_pose: list[Mat6] | None = Field(None, description="covariances (only with cov=true)")
+
+
+# ---------------------------------------------------------------------------------- status
+
+
+class DevicePublic(BaseModel):
+    mode: Literal["simulator", "device", "replay"] | None = Field(description="what feeds the pipeline")
+    url: str | None = Field(description="serial URL read (the simulator's or replay's pty path)")
+    running: bool
+    connected: bool
+    last_error: str | None
+    reconnects: int
+    bytes: int
+    frames: dict[str, int] = Field(description="decoded frames by type")
+    dropped: dict[str, int] = Field(description="dropped frames by reason (cobs, crc, unknown_type, bad_length, "
+                                                "incomplete)")
+    dropped_total: int
+    dropped_slow_consumer: int = Field(description="frames lost because fusion fell behind")
+    seq_gaps: dict[str, int] = Field(description="packets missing by sequence number, by type")
+    queued: int
+    queue_max: int
+
+
+class RatesPublic(BaseModel):
+    imu_hz: float = Field(description="IMU frames per second of device time")
+    camera_hz: float = Field(description="camera frames per second of device time (all cameras)")
+    camera_hz_by_index: dict[str, float]
+    estimate_hz: float = Field(description="estimates per second of device time")
+
+
+class FilterPublic(BaseModel):
+    name: str
+    available: list[str]
+    status: str | None
+    nis: float | None
+    nis_dof: int
+    nis_bound: float | None
+    markers_used: list[int]
+    health: dict[str, Any] = Field(description="the tracker's own health numbers")
+
+
+class LagPublic(BaseModel):
+    """Processing lag over the last estimates, ms (publication minus read of the frame)."""
+
+    last: float | None
+    p50: float | None
+    p99: float | None
+    max: float | None
+    n: int
+
+
+class ClientPublic(BaseModel):
+    id: int
+    peer: str
+    rate_hz: float | None
+    sent: int
+    dropped: int = Field(description="messages this client lost (its queue was full)")
+    queued: int
+    connected_s: float
+
+
+class ClientsPublic(BaseModel):
+    pose: list[ClientPublic]
+    frames: list[ClientPublic]
+    pose_dropped_total: int
+    frames_dropped_total: int
+
+
+class RecordingStatePublic(BaseModel):
+    active: bool
+    id: str | None
+    path: str | None
+    bytes: int
+    lost_bytes: int = 0
+    error: str | None = None
+    last: dict[str, Any] | None = Field(None, description="the last finished recording")
+
+
+class ReplayPublic(BaseModel):
+    id: str | None
+    name: str
+    port: str
+    speed: float
+    loop: bool
+    duration_s: float
+    bytes_total: int
+    bytes_written: int
+    loops: int
+    progress: float
+    finished: bool
+    error: str | None
+
+
+class SimulatorPublic(BaseModel):
+    active: bool = Field(description="the built-in simulator is the live source of this console")
+    scenario: str | None
+    scenarios: list[str]
+
+
+class RigPublic(BaseModel):
+    name: str
+    origin: str = Field(description="file:PATH, db:RIG@GENERATION or builtin")
+    cameras: int
+    markers: int
+
+
+class StatusPublic(BaseModel):
+    device: DevicePublic
+    rates: RatesPublic
+    filter: FilterPublic
+    lag_ms: LagPublic
+    clients: ClientsPublic
+    recording: RecordingStatePublic
+    replay: ReplayPublic | None
+    simulator: SimulatorPublic
+    rig: RigPublic
+    counters: dict[str, int]
+    view3d_port: int | None = Field(description="port of the viser 3D view (null: disabled)")
+    uptime_s: float
+    last_error: str | None
+
+
+# ---------------------------------------------------------------------------------- control
+
+
+class _Request(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class FilterRequest(_Request):
+    name: str = Field(description="one of the available filters", examples=["riekf"])
+
+
+class ScenarioRequest(_Request):
+    name: str = Field(description="a simulator scenario", examples=["freehand"])
+
+
+class DeviceRequest(_Request):
+    action: Literal["start", "stop", "restart"]
+
+
+class RecordingStartRequest(_Request):
+    name: RecordingId | None = Field(None, description="id of the new recording (default: rec-DATE-TIME)")
+
+
+class ReplayRequest(_Request):
+    id: RecordingId
+    speed: float = Field(1.0, gt=0, le=50, description="1 = real time")
+    loop: bool = False
+
+
+class ControlPublic(BaseModel):
+    ok: bool = True
+    message: str
+    filter: str
+    mode: str | None
+    scenario: str | None
+
+
+class RecordingPublic(BaseModel):
+    id: str
+    file: str
+    size_bytes: int
+    active: bool
+    complete: bool
+    source: str | None
+    start_time_utc: str | None
+    rig_name: str | None
+    sha256: str | None
+    scenario: str | None
+    has_sidecar: bool
+
+
+class RecordingStartedPublic(BaseModel):
+    id: str
+    path: str
+
+
+class RecordingStoppedPublic(BaseModel):
+    id: str
+    path: str
+    sidecar: dict[str, Any]
+
+
+# ---------------------------------------------------------------------------------- calibrations
+
+
+class CalibrationListPublic(BaseModel):
+    database: str | None = Field(description="the store in use (null: none configured)")
+    rig: str | None = Field(description="rig whose calibrations are listed")
+    active_generation: int | None
+    items: list[dict[str, Any]] = Field(description="calibration versions, newest first")

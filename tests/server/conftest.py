@@ -1,0 +1,132 @@
+"""Fixtures for the console service tests: the real app under uvicorn on a free localhost port,
+the built-in simulator on a pty, recordings and the SQLite store in ``tmp_path``."""
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+
+def wait_for(pred, timeout: float = 15.0, interval: float = 0.02, what: str = "condition"):
+    """Poll ``pred()`` until it returns a truthy value (returned); fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    last_exc = None
+    while time.monotonic() < deadline:
+        try:
+            v = pred()
+            if v:
+                return v
+        except Exception as e:  # noqa: BLE001 - retried until the deadline
+            last_exc = e
+        time.sleep(interval)
+    raise AssertionError(f"timed out waiting for {what}" + (f" (last error: {last_exc!r})" if last_exc else ""))
+
+
+def components():
+    from server.components import default_components
+
+    try:
+        import fusion.tracker  # noqa: F401
+        return default_components()
+    except ImportError:  # TEMPORARY until fusion/tracker.py lands
+        import dataclasses
+
+        import sys
+        import types
+
+        from tests.server.standins import StandinTracker
+
+        mod = types.ModuleType("fusion.tracker")
+        mod.Tracker = StandinTracker
+        sys.modules["fusion.tracker"] = mod
+        try:
+            c = default_components()
+        finally:
+            del sys.modules["fusion.tracker"]
+        return dataclasses.replace(c)
+
+
+class LiveServer:
+    """``create_app(settings)`` served by uvicorn in a thread, on a socket bound to port 0."""
+
+    def __init__(self, settings, comps=None):
+        import uvicorn
+
+        from server.app import create_app
+
+        self.app = create_app(settings, components=comps if comps is not None else components())
+        self.runtime = self.app.state.runtime
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        config = uvicorn.Config(self.app, log_level="warning", lifespan="on", timeout_graceful_shutdown=3)
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]},
+                                       name="test-uvicorn", daemon=True)
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.ws_url = f"ws://127.0.0.1:{self.port}"
+        self.http = httpx.Client(base_url=self.url, timeout=10.0)
+
+    def start(self) -> "LiveServer":
+        self.thread.start()
+        wait_for(lambda: self.server.started or not self.thread.is_alive(), 20, what="uvicorn start")
+        if not self.server.started:
+            raise RuntimeError("uvicorn did not start")
+        return self
+
+    def stop(self) -> None:
+        self.http.close()
+        self.server.should_exit = True
+        self.thread.join(20)
+        self.sock.close()
+        assert not self.thread.is_alive(), "uvicorn thread did not stop"
+
+    def get(self, path, **kw):
+        return self.http.get(path, **kw)
+
+    def post(self, path, **kw):
+        return self.http.post(path, **kw)
+
+    def wait_pose(self, timeout: float = 20.0) -> dict:
+        def ok():
+            r = self.get("/api/pose")
+            return r.json() if r.status_code == 200 else None
+        return wait_for(ok, timeout, 0.05, "a first estimate")
+
+
+def make_settings(tmp_path: Path, **kw):
+    from server.settings import Settings
+
+    base = dict(http_port=0, viser_port=None, recordings_dir=tmp_path / "recordings", sim_seed=3)
+    base.update(kw)
+    return Settings(**base)
+
+
+@pytest.fixture
+def live_server(tmp_path):
+    """A factory: ``live_server(**settings)`` -> started :class:`LiveServer` (stopped at teardown)."""
+    servers: list[LiveServer] = []
+
+    def make(**kw) -> LiveServer:
+        s = LiveServer(make_settings(tmp_path, **kw)).start()
+        servers.append(s)
+        return s
+
+    yield make
+    for s in servers:
+        if s.thread.is_alive():
+            s.stop()
+
+
+@pytest.fixture(scope="module")
+def shared_server(tmp_path_factory):
+    """One server for read-mostly tests of a module (tests restore what they change)."""
+    tmp = tmp_path_factory.mktemp("srv")
+    s = LiveServer(make_settings(tmp)).start()
+    yield s
+    s.stop()

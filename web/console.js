@@ -1,0 +1,244 @@
+// The console page: live numbers from WS /ws/pose, status from GET /api/status, controls by POST.
+// SI units arrive from the API; this is the edge where they become mm and degrees.
+import { StripChart } from "./plots.js";
+
+const $ = (id) => document.getElementById(id);
+const WS_RATE_HZ = 50; // the page does not need 250 Hz
+const NUM_EVERY_MS = 100; // numbers refresh (readable, not flickering)
+
+const charts = {
+  pos: new StripChart($("plot-pos"), { unit: "mm", minSpan: 0.5, series: [
+    { label: "x", color: "#d62728" }, { label: "y", color: "#2ca02c" }, { label: "z", color: "#1f77b4" }] }),
+  ba: new StripChart($("plot-ba"), { unit: "mm/s²", minSpan: 1, series: [
+    { label: "x", color: "#d62728" }, { label: "y", color: "#2ca02c" }, { label: "z", color: "#1f77b4" }] }),
+  bw: new StripChart($("plot-bw"), { unit: "mrad/s", minSpan: 0.1, series: [
+    { label: "x", color: "#d62728" }, { label: "y", color: "#2ca02c" }, { label: "z", color: "#1f77b4" }] }),
+  nis: new StripChart($("plot-nis"), { unit: "", minSpan: 1, series: [{ label: "NIS", color: "#333" }],
+    bound: { label: "95 % bound", color: "#e69500" } }),
+};
+
+let posRef = null; // position plot is relative to a reference (first sample of the stream)
+let lastNum = 0;
+let wsCount = 0, wsCountT0 = performance.now(), wsRate = 0;
+let lastPose = null;
+
+function fmt(v, d = 2) { return Number.isFinite(v) ? v.toFixed(d) : "-"; }
+function setText(id, text) { const el = $(id); if (el && el.textContent !== text) el.textContent = text; }
+function message(text, isError = false) {
+  const el = $("msg");
+  el.textContent = text;
+  el.className = isError ? "err" : "";
+}
+
+// roll-pitch-yaw (x-y-z, R = Rz(yaw) Ry(pitch) Rx(roll)) of a wxyz quaternion, degrees
+function rpyDeg([w, x, y, z]) {
+  const r = Math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y));
+  const p = Math.asin(Math.max(-1, Math.min(1, 2 * (w * y - z * x))));
+  const yw = Math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z));
+  return [r, p, yw].map((a) => (a * 180) / Math.PI);
+}
+
+function onPose(m) {
+  wsCount++;
+  lastPose = m;
+  const p = m.p_C.map((v) => v * 1e3);
+  if (!posRef || Math.hypot(p[0] - posRef[0], p[1] - posRef[1], p[2] - posRef[2]) > 100) {
+    posRef = p;
+    charts.pos.clear();
+  }
+  charts.pos.push(m.t_s, p.map((v, i) => v - posRef[i]));
+  charts.ba.push(m.t_s, m.a_b_B_m_s2.map((v) => v * 1e3));
+  charts.bw.push(m.t_s, m.w_b_B_rad_s.map((v) => v * 1e3));
+  charts.nis.push(m.t_s, [m.nis], m.nis_bound);
+  const now = performance.now();
+  if (now - lastNum >= NUM_EVERY_MS) {
+    lastNum = now;
+    showNumbers(m);
+  }
+}
+
+function showNumbers(m) {
+  const p = m.p_C.map((v) => v * 1e3), sp = m.sigma_p_m.map((v) => v * 1e3);
+  const a = rpyDeg(m.q_BC), sa = m.sigma_theta_rad.map((v) => (v * 180) / Math.PI);
+  const v = m.v_C.map((x) => x * 1e3);
+  ["px", "py", "pz"].forEach((id, i) => setText(id, fmt(p[i], 2)));
+  ["spx", "spy", "spz"].forEach((id, i) => setText(id, fmt(sp[i], 3)));
+  ["ax", "ay", "az"].forEach((id, i) => setText(id, fmt(a[i], 2)));
+  ["sax", "say", "saz"].forEach((id, i) => setText(id, fmt(sa[i], 3)));
+  ["vx", "vy", "vz"].forEach((id, i) => setText(id, fmt(v[i], 1)));
+  setText("pose-t", `t = ${m.t_s.toFixed(3)} s`);
+  const st = $("f-status");
+  st.textContent = m.status;
+  st.className = `status-${m.status}`;
+  setText("f-nis", m.nis === null ? "- (no correction yet)"
+    : `${fmt(m.nis, 2)} / ${fmt(m.nis_bound, 1)} (dof ${m.nis_dof})`);
+  setText("f-markers", m.markers_used.length ? m.markers_used.join(" / ") + " per camera" : "-");
+  const badge = $("track");
+  badge.textContent = `${m.filter}: ${m.status}`;
+  badge.className = "badge " + ({ tracking: "ok", coasting: "warn", initialising: "warn", lost: "bad" }[m.status] || "off");
+}
+
+function drawLoop() {
+  Object.values(charts).forEach((c) => c.draw());
+  const now = performance.now();
+  if (now - wsCountT0 >= 1000) {
+    wsRate = (wsCount * 1000) / (now - wsCountT0);
+    wsCount = 0;
+    wsCountT0 = now;
+    setText("f-ws", `${wsRate.toFixed(0)} /s (asked ${WS_RATE_HZ} Hz)`);
+  }
+  requestAnimationFrame(drawLoop);
+}
+
+// ---- websocket with reconnect --------------------------------------------------------------
+let wsBackoff = 250;
+function connectPose() {
+  const proto = location.protocol === "https:" ? "wss" : "ws";
+  const ws = new WebSocket(`${proto}://${location.host}/ws/pose?rate_hz=${WS_RATE_HZ}`);
+  ws.onopen = () => { wsBackoff = 250; };
+  ws.onmessage = (ev) => {
+    const m = JSON.parse(ev.data);
+    if (m.type === "pose") onPose(m);
+    else if (m.type === "error") message(`websocket: ${m.detail}`, true);
+  };
+  ws.onclose = () => {
+    setTimeout(connectPose, wsBackoff);
+    wsBackoff = Math.min(wsBackoff * 2, 4000);
+  };
+}
+
+// ---- status polling --------------------------------------------------------------------------
+let selectsFilled = false;
+function fillSelect(sel, options, value) {
+  sel.innerHTML = "";
+  for (const o of options) {
+    const opt = document.createElement("option");
+    opt.value = o;
+    opt.textContent = o;
+    sel.appendChild(opt);
+  }
+  sel.value = value ?? "";
+}
+
+function kvList(obj) {
+  const e = Object.entries(obj || {});
+  return e.length ? e.map(([k, v]) => `${k} ${v}`).join(", ") : "-";
+}
+
+async function pollStatus() {
+  try {
+    const r = await fetch("/api/status");
+    if (!r.ok) throw new Error(`status ${r.status}`);
+    const s = await r.json();
+    const d = s.device;
+    const conn = $("conn");
+    conn.textContent = d.mode ? `${d.mode}${d.connected ? " connected" : " not connected"}` : "device stopped";
+    conn.className = "badge " + (d.mode && d.connected ? "ok" : d.mode ? "warn" : "off");
+    setText("d-mode", d.mode ? d.mode + (s.simulator.active ? ` (scenario ${s.simulator.scenario})` : "") : "stopped");
+    setText("d-url", d.url || "-");
+    setText("d-frames", kvList(d.frames));
+    setText("d-dropped", `${d.dropped_total} (${kvList(d.dropped)}); slow consumer ${d.dropped_slow_consumer}`);
+    setText("d-gaps", kvList(d.seq_gaps));
+    setText("d-reconnects", String(d.reconnects) + (d.last_error ? ` (last: ${d.last_error})` : ""));
+    const c = s.clients;
+    setText("d-clients", `${c.pose.length} pose, ${c.frames.length} frames; lost messages ${c.pose_dropped_total}`);
+    setText("f-name", s.filter.name);
+    const lag = s.lag_ms;
+    setText("f-lag", lag.n ? `${fmt(lag.p50, 2)} ms median, ${fmt(lag.p99, 2)} ms p99` : "-");
+    setText("f-rates", `${fmt(s.rates.imu_hz, 1)} / ${fmt(s.rates.camera_hz, 1)} / ${fmt(s.rates.estimate_hz, 1)} Hz`);
+    if (!selectsFilled) {
+      fillSelect($("sel-filter"), s.filter.available, s.filter.name);
+      if (s.simulator.scenarios.length) fillSelect($("sel-scenario"), s.simulator.scenarios, s.simulator.scenario);
+      else $("lbl-scenario").hidden = true;
+      if (s.view3d_port) $("link-3d").href = `${location.protocol}//${location.hostname}:${s.view3d_port}/`;
+      else $("link-3d").hidden = true;
+      selectsFilled = true;
+    }
+    if (document.activeElement !== $("sel-filter")) $("sel-filter").value = s.filter.name;
+    const rec = s.recording;
+    setText("rec-state", rec.active ? `recording ${rec.id}: ${(rec.bytes / 1024).toFixed(1)} kB`
+      : s.replay ? `replaying ${s.replay.id} at ${s.replay.speed}x: ${(100 * s.replay.progress).toFixed(0)} %`
+        + (s.replay.finished ? " (finished)" : "") : "not recording");
+    $("btn-replay-stop").hidden = !s.replay;
+    if (!lastPose) {
+      const badge = $("track");
+      badge.textContent = `${s.filter.name}: no estimate`;
+    }
+  } catch (e) {
+    const conn = $("conn");
+    conn.textContent = "console unreachable";
+    conn.className = "badge bad";
+  }
+}
+
+async function refreshRecordings() {
+  try {
+    const r = await fetch("/api/recordings");
+    const items = await r.json();
+    const tb = $("rec-list");
+    tb.innerHTML = "";
+    for (const it of items.slice(0, 12)) {
+      const tr = document.createElement("tr");
+      const cells = [it.id, `${(it.size_bytes / 1024).toFixed(1)} kB`, (it.start_time_utc || "").replace("T", " ").slice(0, 19),
+        it.source || "-"];
+      for (const text of cells) {
+        const td = document.createElement("td");
+        td.textContent = text;
+        tr.appendChild(td);
+      }
+      const td = document.createElement("td");
+      if (!it.active) {
+        const a = document.createElement("a");
+        a.href = `/api/recordings/${encodeURIComponent(it.id)}/download`;
+        a.textContent = "download";
+        const b = document.createElement("button");
+        b.textContent = "replay";
+        b.onclick = () => post("/api/control/replay", { id: it.id, speed: 1.0 }, `replaying ${it.id}`);
+        td.append(a, " ", b);
+      } else td.textContent = "recording ...";
+      tr.appendChild(td);
+      tb.appendChild(tr);
+    }
+  } catch (e) { /* next poll */ }
+}
+
+async function post(url, body, okText) {
+  try {
+    const r = await fetch(url, { method: "POST", headers: { "content-type": "application/json" },
+      body: body === undefined ? undefined : JSON.stringify(body) });
+    const j = await r.json().catch(() => ({}));
+    if (!r.ok) {
+      const d = j.detail;
+      const text = Array.isArray(d) ? d.map((e) => e.msg).join("; ") : d || r.statusText;
+      message(`${r.status}: ${text}`, true);
+      return null;
+    }
+    message(okText || j.message || "ok");
+    pollStatus();
+    refreshRecordings();
+    return j;
+  } catch (e) {
+    message(`request failed: ${e}`, true);
+    return null;
+  }
+}
+
+$("sel-filter").onchange = (ev) => { lastPose = null; post("/api/control/filter", { name: ev.target.value }); };
+$("btn-reset").onclick = () => post("/api/control/filter/reset");
+$("sel-scenario").onchange = (ev) => post("/api/control/scenario", { name: ev.target.value });
+document.querySelectorAll("[data-device]").forEach((b) => {
+  b.onclick = () => post("/api/control/device", { action: b.dataset.device });
+});
+$("btn-rec-start").onclick = () => {
+  const name = $("rec-name").value.trim();
+  post("/api/recordings/start", name ? { name } : {}, "recording started");
+};
+$("btn-rec-stop").onclick = () => post("/api/recordings/stop", undefined, "recording stopped");
+$("btn-replay-stop").onclick = () => post("/api/control/replay/stop");
+
+connectPose();
+pollStatus();
+refreshRecordings();
+setInterval(pollStatus, 1000);
+setInterval(refreshRecordings, 5000);
+requestAnimationFrame(drawLoop);

@@ -96,3 +96,38 @@ def target_pose_facing(rng: np.random.Generator, centre_C: np.ndarray, max_tilt_
     R = so3.exp(tilt * np.array([np.cos(axis_ang), np.sin(axis_ang), 0.0]) @ R0.T) @ R0
     t = centre_C - R @ target_centre_T
     return R, t
+
+
+def still_frames(uv: np.ndarray, n_frames: int, rng: np.random.Generator, sigma_px: float = 0.3) -> np.ndarray:
+    """``(n_frames, n, 2)`` blob frames of a still target: noise, then rounding, in every frame."""
+    return np.rint(uv[None] + rng.normal(0.0, sigma_px, (n_frames,) + uv.shape))
+
+
+def camera_views(cam, target, n: int, rng: np.random.Generator, *, depth=(0.5, 1.2), max_tilt_deg=50.0,
+                 sigma_px: float = 0.3, margin_px: float = 20.0, shuffle: bool = True, n_frames: int = 1):
+    """``n`` views of ``target`` by camera ``cam`` (its own frame = C for a reference camera):
+    centres spread over the image, random depth, tilt and roll, front facing. Returns
+    ``(blobs list (shuffled order), true order list, poses [(R_TCi, t)])``. With ``n_frames > 1``
+    each view is the mean of that many still frames (what :func:`average_still_views` gives)."""
+    from fusion import camera as fc
+
+    obj = np.asarray(target.markers_T_m, dtype=float)
+    c_T = obj.mean(axis=0)
+    out, truth, poses = [], [], []
+    Kinv = np.linalg.inv(cam.K)
+    while len(out) < n:
+        u = rng.uniform(0, cam.width)
+        v = rng.uniform(0, cam.height)
+        z = rng.uniform(*depth)
+        centre = z * (Kinv @ np.array([u, v, 1.0]))
+        R, t = target_pose_facing(rng, centre, max_tilt_deg, c_T)
+        X_Ci = obj @ R.T + t
+        uv = fc.project_Ci(cam, X_Ci)
+        if not np.all(fc.in_image(cam, uv, margin_px)):
+            continue
+        b = still_frames(uv, n_frames, rng, sigma_px).mean(axis=0)
+        perm = rng.permutation(len(b)) if shuffle else np.arange(len(b))
+        out.append(b[perm])
+        truth.append(perm)
+        poses.append((R, t))
+    return out, truth, poses

@@ -381,7 +381,15 @@ class SerialSource:
                             self._recorder.mark_reconnect()
                     self.connected = True
             try:
-                data = self._port.read(self._read_size)
+                # pyserial's read(n) waits for n bytes or the timeout: read one byte (returns as soon
+                # as it arrives), then what is waiting, so a frame is decoded when its last byte lands
+                # (a plain read(4096) held each frame up to read_timeout_s: ~10 ms mean latency)
+                port = self._port
+                data = port.read(1)
+                if data:
+                    waiting = port.in_waiting
+                    if waiting:
+                        data += port.read(min(waiting, self._read_size))
             except Exception as e:  # noqa: BLE001 - unplugged, EOF ('socket disconnected'), EIO on a pty
                 self._disconnected(e)
                 stop.wait(backoff)

@@ -204,6 +204,9 @@ def initialise(rig: Rig, exposures: Sequence, imu: Sequence[ImuSample] | None = 
         elif tries:
             pose = OpticalPose(False, f"stereo: {pose.reason}; monocular: {tries[0].reason}", t_last,
                                residual_px=tries[0].residual_px, n_markers=pose.n_markers)
+        else:
+            pose = OpticalPose(False, f"stereo: {pose.reason}; monocular: no camera sees >= 4 blobs", t_last,
+                               residual_px=pose.residual_px, n_markers=pose.n_markers)
     if not pose.ok:
         blobs = {o.camera: len(o.uv_px) for o in last}
         return InitResult(False, pose.reason, t_last, pose.residual_px, pose.n_markers, pose=pose,

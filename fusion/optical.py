@@ -120,7 +120,8 @@ def candidate_labellings(points: np.ndarray, model: np.ndarray, *, dist_tol_m: f
 
 def label_points(points: np.ndarray, model: np.ndarray, *, dist_tol_m: float = 0.01, max_missing: int = 1,
                  rms_max_m: float = 0.004, method: str = "umeyama",
-                 ambiguity_margin_m: float = 0.0005) -> Labelling:
+                 ambiguity_margin_m: float = 0.0005, symmetry_margin_m: float = 0.0025,
+                 prior_R: np.ndarray | None = None, prior_max_angle_rad: float = 0.35) -> Labelling:
     """Label unlabelled 3D points ``(k, 3)`` (in ``C``) by the marker ``model (n, 3)``.
 
     Among the distance-consistent labellings (:func:`candidate_labellings`),
@@ -128,7 +129,17 @@ def label_points(points: np.ndarray, model: np.ndarray, *, dist_tol_m: float = 0
     by the number of markers, then by RMS; the best is returned. It is
     rejected (``ok=False``, reason says why) when no labelling fits, or when
     another labelling with as many markers fits within ``ambiguity_margin_m``
-    of it (a near-symmetric model: guessing would flip the tool).
+    of it, or when the model itself nearly fits the other labelling of the
+    same points (self-fit RMS below ``symmetry_margin_m``: then the measured
+    RMS tells them apart only by the luck of the noise; guessing would flip
+    the tool). With a
+    ``prior_R`` (the model-to-C rotation expected, e.g. from the previous
+    frame) such a tie is resolved when exactly one of the tied labellings is
+    within ``prior_max_angle_rad`` of it and the others beyond twice that.
+    On the thesis tool the tie happens when marker 2 (index 1) is hidden:
+    markers 1, 3, 4 form a nearly isosceles triangle (154.5 and 153.0 mm; the
+    swapped labelling fits the model to 1.0 mm RMS, about the triangulation
+    noise at 1 m). The next closest self-fit of the thesis model is 5.6 mm.
     """
     P = np.asarray(points, dtype=float).reshape(-1, 3)
     M = np.asarray(model, dtype=float).reshape(-1, 3)
@@ -157,13 +168,41 @@ def label_points(points: np.ndarray, model: np.ndarray, *, dist_tol_m: float = 0
                          rms_m=best[1], n_candidates=len(scored), **fail)
     fits.sort(key=lambda s: (-s[0], s[1]))
     nb, rms, p, j, R, t = fits[0]
-    others = [s[1] for s in scored[:] if s[0] == nb and not (np.array_equal(s[2], p) and np.array_equal(s[3], j))]
-    second = min(others) if others else float("nan")
-    if others and second - rms < ambiguity_margin_m:
+    others = [s for s in scored if s[0] == nb and not (np.array_equal(s[2], p) and np.array_equal(s[3], j))]
+    second = min(s[1] for s in others) if others else float("nan")
+    ties = [s for s in others if s[1] - rms < ambiguity_margin_m
+            or _self_fit_rms(M, p, j, s[2], s[3], method) < symmetry_margin_m]
+    if ties:
+        ties = [fits[0]] + ties
+        if prior_R is not None:
+            ang = [float(np.linalg.norm(so3.log(s[4] @ np.asarray(prior_R).T))) for s in ties]
+            k = int(np.argmin(ang))
+            if ang[k] <= prior_max_angle_rad and all(a > 2.0 * prior_max_angle_rad for i, a in enumerate(ang) if i != k):
+                _, rms_k, p, j, R, t = ties[k]
+                return Labelling(True, "", p, j, R, t, rms_k, min(s[1] for i, s in enumerate(ties) if i != k),
+                                 len(scored))
         return Labelling(False, f"ambiguous labelling: two labellings fit ({rms * 1e3:.2f} and "
                          f"{second * 1e3:.2f} mm)", rms_m=rms, second_rms_m=second,
                          n_candidates=len(scored), **fail)
     return Labelling(True, "", p, j, R, t, rms, second, len(scored))
+
+
+def _self_fit_rms(M: np.ndarray, p1: np.ndarray, j1: np.ndarray, p2: np.ndarray, j2: np.ndarray,
+                  method: str) -> float:
+    """RMS of the model fitted to itself under two labellings of the points they share
+    (inf when they share fewer than 3 points or label them alike)."""
+    m1 = dict(zip(p1.tolist(), j1.tolist()))
+    m2 = dict(zip(p2.tolist(), j2.tolist()))
+    common = [q for q in m1 if q in m2]
+    if len(common) < 3 or all(m1[q] == m2[q] for q in common):
+        return float("inf")  # not a relabelling of the same points
+    A = M[[m1[q] for q in common]]
+    B = M[[m2[q] for q in common]]
+    try:
+        R, t = ao.solve(method, A, B)
+    except ValueError:
+        return float("inf")
+    return ao.rms_residual(R, t, A, B)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -279,12 +318,17 @@ class OpticalTracker:
 
     ``sigma_px`` is the blob noise used for the covariance (0.3 px noise plus
     rounding to whole pixels is about 0.42 px; 0.5 px by default).
+    With ``use_prior`` the last good pose (at most ``prior_max_age_s`` old)
+    only breaks labelling ties of a near-symmetric marker subset
+    (:func:`label_points`); every pose is otherwise computed from its own
+    exposure alone. :meth:`reset` forgets it.
     """
 
     def __init__(self, rig: Rig, unit_index: int = 0, *, method: str = "umeyama", refine: bool = True,
                  refine_steps: int = 3, sigma_px: float = 0.5, epipolar_gate_px: float = 4.0,
                  reproj_gate_px: float = 6.0, dist_tol_m: float = 0.01, model_rms_max_m: float = 0.004,
-                 max_residual_px: float = 3.0, max_missing: int = 1, max_hypotheses: int = 32):
+                 max_residual_px: float = 3.0, max_missing: int = 1, max_hypotheses: int = 32,
+                 use_prior: bool = True, prior_max_age_s: float = 0.1):
         if method not in ao.METHODS:
             raise ValueError(f"unknown absolute-orientation method {method!r}; choose one of {sorted(ao.METHODS)}")
         if len(rig.cameras) < 2:
@@ -303,6 +347,8 @@ class OpticalTracker:
         self.max_residual_px = max_residual_px
         self.max_missing = min(max_missing, self.unit.n_markers - 3)
         self.max_hypotheses = max_hypotheses
+        self.use_prior = use_prior
+        self.prior_max_age_s = prior_max_age_s
         self._last: OpticalPose | None = None
 
     # -- one exposure ----------------------------------------------------------------------
@@ -328,30 +374,43 @@ class OpticalTracker:
         hyps = stereo.pair_hypotheses(cams[a], cams[b], uvs[a], uvs[b], gate_px=self.epipolar_gate_px,
                                       max_hypotheses=self.max_hypotheses)
         best: tuple | None = None
-        last_reason = "no stereo pairs within the epipolar gate"
+        reasons: list[str] = []  # failure of each hypothesis, best (lowest epipolar cost) first
         M = self.unit.markers_M_m
+        prior = self._prior(t_s)
+        prior_R_MC = None if prior is None else prior.R_BC @ self.unit.R_MB
         for h in hyps:
             if len(h) < 3:
-                last_reason = f"only {len(h)} stereo pairs within the epipolar gate ({self.epipolar_gate_px} px)"
+                reasons.append(f"only {len(h)} stereo pairs within the epipolar gate ({self.epipolar_gate_px} px)")
                 continue
             tri = stereo.triangulate([cams[a], cams[b]], [uvs[a][h.idx_a], uvs[b][h.idx_b]], refine_steps=2)
             good = tri.in_front & (tri.rms_px <= self.epipolar_gate_px)
             if np.count_nonzero(good) < 3:
-                last_reason = "fewer than 3 triangulated points in front of both cameras"
+                reasons.append("fewer than 3 triangulated points in front of both cameras")
                 continue
             gi = np.nonzero(good)[0]
             lab = label_points(tri.X_C[gi], M, dist_tol_m=self.dist_tol_m, max_missing=self.max_missing,
-                               rms_max_m=self.model_rms_max_m, method=self.method)
+                               rms_max_m=self.model_rms_max_m, method=self.method, prior_R=prior_R_MC)
             if not lab.ok:
-                last_reason = lab.reason
+                reasons.append(lab.reason)
                 continue
-            key = (-lab.n_markers, lab.rms_m)
+            # score in pixels (the 3D RMS weights the poorly known depth like the lateral axes: a
+            # spurious blob near a marker on its epipolar line can fit the model better in 3D)
+            p0, R0 = marker_to_body(self.unit, lab.R, lab.t)
+            ia = h.idx_a[gi[lab.point_idx]]
+            ib = h.idx_b[gi[lab.point_idx]]
+            fit = refine_pose([cams[a], cams[b]], [uvs[a][ia], uvs[b][ib]], [lab.marker_idx, lab.marker_idx],
+                              self.markers_B, p0, R0, steps=2)
+            key = (-lab.n_markers, fit.rms_px)
             if best is None or key < best[0]:
-                best = (key, lab, h, gi)
+                best = (key, lab, fit)
         if best is None:
-            return OpticalPose(False, last_reason, t_s, extra={"blobs": counts, "hypotheses": len(hyps)})
-        _, lab, h, gi = best
-        p_C, R_BC = marker_to_body(self.unit, lab.R, lab.t)
+            reason = reasons[0] if reasons else "no stereo pairs within the epipolar gate"
+            return OpticalPose(False, reason, t_s, extra={"blobs": counts, "hypotheses": len(hyps)})
+        _, lab, fit0 = best
+        if self.refine:
+            p_C, R_BC = fit0.p_C, fit0.R_BC
+        else:
+            p_C, R_BC = marker_to_body(self.unit, lab.R, lab.t)
         # re-associate every camera's blobs with the projected markers
         labels, uv_l, mk_l = self._associate_all(uvs, p_C, R_BC)
         if self.refine:
@@ -382,6 +441,17 @@ class OpticalTracker:
         res = OpticalPose(True, "", t_s, p_C, q, P, **common)
         self._last = res
         return res
+
+    def _prior(self, t_s: float) -> OpticalPose | None:
+        """The last good pose if recent enough to resolve a labelling tie (``use_prior``)."""
+        last = self._last
+        if not self.use_prior or last is None or not np.isfinite(t_s):
+            return None
+        return last if 0.0 < t_s - last.t_s <= self.prior_max_age_s else None
+
+    def reset(self) -> None:
+        """Forget the previous pose (no prior for the next exposure)."""
+        self._last = None
 
     def _associate_all(self, uvs, p_C, R_BC):
         labels, uv_l, mk_l = [], [], []

@@ -1,0 +1,119 @@
+"""Direct right-invariant EKF (thesis 4.3.4.3, continuous-discrete form 4.3.6.1).
+
+Invariant w.r.t. the right action (thesis 4.28) ``q -> q * q0``, ``a_b -> q0^-1 a_b q0``,
+``w_b -> q0^-1 w_b q0`` (inputs and ``m_B`` rotated the same way): every error is in ``C``.
+
+Error (``x = x_hat (+) xi``, tangent order ``[dp, dv, dtheta, dba, dbw]``)::
+
+    p   = p_hat + xi_p
+    v   = v_hat + xi_v
+    R   = Exp(xi_th) R_hat                  (left perturbation, xi_th in C)
+    a_b = a_b_hat + R_hat^T xi_a            (bias errors expressed in C)
+    w_b = w_b_hat + R_hat^T xi_w
+
+The thesis writes the bias errors with the *true* attitude, ``e_a = q (a_b_hat - a_b) q^-1``;
+with the estimate's attitude the error is equal to first order and its dynamics are exactly
+linear (``d/dt (R_hat db) = [w_C]x R_hat db`` for a constant ``db``). The thesis also takes
+``e_p = p_hat - p`` (estimate minus truth) with ``e_q = q_hat q^-1`` whose vector part is
+``-xi_th / 2``: hence its factors 2 and 0.5 and its signs in 4.43-4.48; after that change of
+variables its A (4.43) and C (4.45-4.46) are the ones below.
+
+Error dynamics (linearised, noise-free part), ``f_C = R_hat (a_m - a_b_hat)``,
+``w_C = R_hat (w_m - w_b_hat)`` (thesis 4.43-4.44)::
+
+    d xi_p  = xi_v
+    d xi_v  = -[f_C]x xi_th - xi_a               - R nu_a
+    d xi_th =                       - xi_w       - R nu_w
+    d xi_a  = [w_C]x xi_a                        + R nu_ab
+    d xi_w  = [w_C]x xi_w                        + R nu_wb
+
+i.e. ``A = [[0, I, 0, 0, 0], [0, 0, -[f_C]x, -I, 0], [0, 0, 0, 0, -I], [0, 0, 0, [w_C]x, 0],
+[0, 0, 0, 0, [w_C]x]]``, and the noise enters through rotations, so with isotropic densities
+``G Qc G^T = diag(0, xi_a^2 I, xi_w^2 I, xi_ab^2 I, xi_wb^2 I)`` (thesis 4.3.4.3). The
+multiplicative terms ``-[R nu_w]x xi_a`` (thesis 4.40, 4.42) are second order and dropped.
+
+Measurement: marker ``i`` at ``m_C = p + R m_B = m_C_hat + xi_p - [R_hat m_B]x xi_th`` to first
+order, so ``H_i = J_i [I, 0, -[R_hat m_B,i]x, 0, 0]`` with ``J_i = d uv / d m_C`` of the
+camera (OpenCV model with distortion, :func:`fusion.camera.project_with_jacobian`); this
+replaces the thesis's pinhole ``C_i`` (4.45-4.46) whose ``x`` is the optical axis.
+
+Update ``dx = K (y - y_hat)``: ``p += dx_p``, ``v += dx_v``, ``q <- Exp(dx_th) * q``,
+``a_b += R_hat^T dx_a``, ``w_b += R_hat^T dx_w`` with the prior ``R_hat`` (thesis 4.3.6.1:
+``q^-1 * K e * q``). Reset (second order, applied when ``covariance_reset``): the posterior
+error around the moved estimate is ``xi_th+ = J_l(dx_th) (xi_th - dx_th)`` and, because the
+bias errors are expressed with ``R_hat`` that the update rotated,
+``xi_a+ = Exp(dx_th) (xi_a - dx_a)``, same for ``xi_w``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from fusion import so3
+from fusion.filter_base import InertialFilter, _exp_jl, _mtv, _qexp, _qmul, _rot, neg_skew_batch, skew_rows
+from fusion.types import IDX_BA, IDX_BW, IDX_P, IDX_TH, IDX_V, N_ERR, NavState
+
+_I3 = np.eye(3)
+
+
+class RIEKF(InertialFilter):
+    """Direct right-invariant EKF on pixel measurements (the product's filter)."""
+
+    name = "riekf"
+
+    def _fill_A_constant(self, A: np.ndarray) -> None:
+        A[IDX_P, IDX_V] = _I3
+        A[IDX_V, IDX_BA] = -_I3
+        A[IDX_TH, IDX_BW] = -_I3
+
+    def _fill_A(self, A, R0, R1, om0, om1, ah0, ah1, f0, f1) -> None:
+        fx, fy, fz = 0.5 * (f0[0] + f1[0]), 0.5 * (f0[1] + f1[1]), 0.5 * (f0[2] + f1[2])
+        w0 = (R0[0] * om0[0] + R0[1] * om0[1] + R0[2] * om0[2], R0[3] * om0[0] + R0[4] * om0[1] + R0[5] * om0[2],
+              R0[6] * om0[0] + R0[7] * om0[1] + R0[8] * om0[2])
+        w1 = (R1[0] * om1[0] + R1[1] * om1[1] + R1[2] * om1[2], R1[3] * om1[0] + R1[4] * om1[1] + R1[5] * om1[2],
+              R1[6] * om1[0] + R1[7] * om1[1] + R1[8] * om1[2])
+        W = skew_rows(0.5 * (w0[0] + w1[0]), 0.5 * (w0[1] + w1[1]), 0.5 * (w0[2] + w1[2]))
+        A[3:6, 6:9] = skew_rows(-fx, -fy, -fz)
+        A[9:12, 9:12] = W
+        A[12:15, 12:15] = W
+
+    def _H_pixels(self, J, r_C, mS, R):
+        return np.concatenate((J, J @ neg_skew_batch(r_C)), axis=2)  # [J, -J [R m_B]x]
+
+    def _retract(self, dx: np.ndarray) -> None:
+        d = dx.tolist()
+        R = _rot(self._q)  # prior attitude, as in boxplus
+        p, v, ba, bw = self._p, self._v, self._ba, self._bw
+        self._p = [p[0] + d[0], p[1] + d[1], p[2] + d[2]]
+        self._v = [v[0] + d[3], v[1] + d[4], v[2] + d[5]]
+        self._q = _qmul(_qexp(d[6], d[7], d[8]), self._q)
+        a = _mtv(R, d[9], d[10], d[11])
+        w = _mtv(R, d[12], d[13], d[14])
+        self._ba = [ba[0] + a[0], ba[1] + a[1], ba[2] + a[2]]
+        self._bw = [bw[0] + w[0], bw[1] + w[1], bw[2] + w[2]]
+
+    def boxplus(self, x: NavState, xi: np.ndarray) -> NavState:
+        xi = np.asarray(xi, dtype=float)
+        R = so3.quat_to_rot(x.q_BC)
+        q = so3.quat_normalize(so3.quat_mul(so3.quat_exp(xi[IDX_TH]), x.q_BC))
+        return NavState(x.p_C + xi[IDX_P], x.v_C + xi[IDX_V], q, x.a_b_B_m_s2 + R.T @ xi[IDX_BA],
+                        x.w_b_B_rad_s + R.T @ xi[IDX_BW])
+
+    def boxminus(self, x_true: NavState, x_hat: NavState) -> np.ndarray:
+        R = so3.quat_to_rot(x_hat.q_BC)
+        th = so3.quat_log(so3.quat_mul(x_true.q_BC, so3.quat_conj(x_hat.q_BC)))
+        return np.concatenate((x_true.p_C - x_hat.p_C, x_true.v_C - x_hat.v_C, th,
+                               R @ (x_true.a_b_B_m_s2 - x_hat.a_b_B_m_s2), R @ (x_true.w_b_B_rad_s - x_hat.w_b_B_rad_s)))
+
+    def _T_common(self, R: np.ndarray) -> np.ndarray:
+        T = np.eye(N_ERR)
+        T[IDX_BA, IDX_BA] = R.T
+        T[IDX_BW, IDX_BW] = R.T
+        return T
+
+    def _reset_jacobian(self, dx: np.ndarray) -> np.ndarray:
+        E, Jl = _exp_jl(*dx[IDX_TH].tolist())
+        J = np.eye(N_ERR)
+        J[IDX_TH, IDX_TH] = Jl
+        J[IDX_BA, IDX_BA] = E
+        J[IDX_BW, IDX_BW] = E
+        return J

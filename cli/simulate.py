@@ -8,7 +8,8 @@ HELP = "simulate a Sensor Unit (wire protocol v1) and write a recording with its
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True, metavar="NAME",
-                   help="static, slow_linear, fast_oscillation, freehand, static_orientations, tumbling, ...")
+                   help="static, slow_linear, fast_oscillation, freehand, static_orientations, tumbling "
+                        "or calibration_target")
     p.add_argument("--duration", required=True, type=float, metavar="S", help="seconds of device time")
     p.add_argument("--out", required=True, metavar="REC.bin", help="recording to write (sidecar REC.json beside it)")
     p.add_argument("--truth", metavar="TRUTH.csv", help="also write the truth CSV (one row per IMU sample)")
@@ -67,7 +68,12 @@ def run(args: argparse.Namespace) -> int:
                        .replace("drop_prob", "--drop").replace("cam_time_offset_s", "--cam-time-offset")) from None
     sim = SensorUnitSim(rig, args.scenario, args.seed, options)
     data, truth = sim.generate(args.duration)
-    write_recording(args.out, data, rig_doc=rig_to_dict(rig), source="simulator", extra=sim.meta())
+    extra = sim.meta()
+    if len(truth.target_t_s):  # calibration_target: the held poses of the target (T in C)
+        extra["simulator"]["target_holds"] = [
+            {"t0_s": float(t[0]), "t1_s": float(t[1]), "p_C_m": p.tolist(), "q_TC_wxyz": q.tolist()}
+            for t, p, q in zip(truth.target_t_s, truth.target_p_C, truth.target_q_TC)]
+    write_recording(args.out, data, rig_doc=rig_to_dict(rig), source="simulator", extra=extra)
     if args.truth:
         truth.to_csv(args.truth)
     n_imu = int(truth.imu_sent.sum())

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from fusion.camera import project_Ci, to_camera
+from fusion.so3 import quat_to_rot_batch
 from rig.model import Rig
 from sim.kinematics import Kinematics
 from sim.options import SimOptions
@@ -34,7 +35,6 @@ class CameraModel:
     def project_markers(self, kin: Kinematics, markers_B_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Noise-free ``(uv (M, n_cam, n_mk, 2), depth (M, n_cam, n_mk))`` (``uv`` nan behind a camera)."""
         M, nm = len(kin), len(markers_B_m)
-        from fusion.so3 import quat_to_rot_batch
         R = quat_to_rot_batch(kin.q_BC)
         m_C = kin.p_C[:, None, :] + np.einsum("nij,mj->nmi", R, markers_B_m)  # (M, nm, 3)
         uv = np.full((M, len(self.rig.cameras), nm, 2), np.nan)

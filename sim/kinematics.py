@@ -315,7 +315,59 @@ def move_duration(p_a, q_a, p_b, q_b, v_max_m_s: float = 0.15, w_max_rad_s: floa
     return max(t_min_s, 1.875 * d / v_max_m_s, 1.875 * ang / w_max_rad_s)
 
 
-__all__ = ["Kinematics", "Trajectory", "TrajectoryFn", "chain_attitude", "quat_mul_batch", "quat_exp_batch",
+class PoseSequence:
+    """Hold each pose ``(p_k, q_k)`` for ``hold_s``, then move rest-to-rest to the next
+    (:func:`rest_to_rest`, duration :func:`move_duration`), cycling for ever.
+
+    ``holds`` lists ``(tau_start, tau_end, p_C, q)`` of one cycle; ``period`` its length.
+    Quaternion signs are aligned along the sequence (and flipped per cycle when the
+    cycle closes on ``-q_0``), so the track is continuous.
+    """
+
+    def __init__(self, name: str, poses_p: np.ndarray, poses_q: np.ndarray, hold_s: float,
+                 v_max_m_s: float = 0.3, w_max_rad_s: float = 1.0, description: str = ""):
+        self.name = name
+        self.description = description
+        P = np.asarray(poses_p, dtype=float)
+        Q = np.array([_unit(q) for q in poses_q])
+        for k in range(1, len(Q)):
+            if np.dot(Q[k - 1], Q[k]) < 0:
+                Q[k] = -Q[k]
+        self._P, self._Q = P, Q
+        n = len(P)
+        nxt = [(k + 1) % n for k in range(n)]
+        self._move_T = np.array([move_duration(P[k], Q[k], P[j], Q[j], v_max_m_s, w_max_rad_s)
+                                 for k, j in enumerate(nxt)])
+        self._moves = [rest_to_rest(P[k], Q[k], P[j], Q[j], 0.0, self._move_T[k]) for k, j in enumerate(nxt)]
+        self._hold = float(hold_s)
+        self._start = np.concatenate([[0.0], np.cumsum(self._hold + self._move_T)])
+        self.period = float(self._start[-1])
+        q_end = self._moves[-1](np.array([self._move_T[-1]])).q_BC[0]
+        self._cycle_flip = bool(np.dot(q_end, Q[0]) < 0)
+        self.holds = [(float(self._start[k]), float(self._start[k] + self._hold), P[k].copy(), Q[k].copy())
+                      for k in range(n)]
+
+    def __call__(self, t) -> Kinematics:
+        t = _t(t)
+        cyc = np.floor(t / self.period)
+        tc = t - cyc * self.period
+        k = np.clip(np.searchsorted(self._start, tc, side="right") - 1, 0, len(self._P) - 1)
+        n = len(t)
+        p, v, a = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+        q, w = np.zeros((n, 4)), np.zeros((n, 3))
+        tm = tc - self._start[k] - self._hold  # time into the move (< 0: holding)
+        hold = tm < 0
+        p[hold], q[hold] = self._P[k[hold]], self._Q[k[hold]]
+        for j in np.unique(k[~hold]):
+            sel = np.nonzero(~hold & (k == j))[0]
+            m = self._moves[j](tm[sel])
+            p[sel], v[sel], a[sel], q[sel], w[sel] = m.p_C, m.v_C, m.a_C, m.q_BC, m.omega_B
+        if self._cycle_flip:
+            q *= np.where(np.mod(cyc, 2) == 1, -1.0, 1.0)[:, None]
+        return Kinematics(p, v, a, q, w)
+
+
+__all__ = ["Kinematics", "PoseSequence", "Trajectory", "TrajectoryFn", "chain_attitude", "quat_mul_batch", "quat_exp_batch",
            "right_jacobian_apply", "rotate_batch", "rotate_inv_batch", "smoothstep5", "smoothstep5_integral",
            "multisine", "accel_bumps", "constant_position", "constant_factor", "time_warped", "sign_flipped", "stop_warp",
            "start_warp", "rest_to_rest", "move_duration"]

@@ -36,6 +36,8 @@ class PtyStreamer:
         if speed <= 0:
             raise ValueError(f"speed must be positive, got {speed}")
         self._sim = sim_or_chunks if hasattr(sim_or_chunks, "chunks") else None
+        if self._sim is None and not isinstance(sim_or_chunks, Iterable):
+            raise TypeError("PtyStreamer needs a SensorUnitSim or an iterable of (t_s, bytes, ...) chunks")
         self._source = sim_or_chunks
         self._duration_s = duration_s
         self.realtime = bool(realtime)
@@ -106,7 +108,7 @@ class PtyStreamer:
     def _chunks(self) -> Iterator:
         if self._sim is not None:
             return iter(self._sim.chunks(self._duration_s))
-        return iter(self._source if isinstance(self._source, Iterable) else ())
+        return iter(self._source)
 
     def _run(self) -> None:
         backlog = bytearray()

@@ -108,10 +108,18 @@ class SensorUnitSim:
             self._pending.append(name)
 
     def meta(self) -> dict:
-        """What made these bytes (for the recording sidecar's ``extra``)."""
-        return {"simulator": {"scenario": self.scenario, "seed": self.seed, "options": self.options.to_dict(),
-                              "imu_rate_hz": self.imu_rate_hz, "camera_rate_hz": self.cam_rate_hz,
-                              "rig_name": self.rig.name}}
+        """What made these bytes (for the recording sidecar's ``extra``): scenario, seed, options,
+        the scenario switches of the last run and, for the target scenario, the target."""
+        d = {"scenario": self.scenario, "seed": self.seed, "options": self.options.to_dict(),
+             "imu_rate_hz": self.imu_rate_hz, "camera_rate_hz": self.cam_rate_hz, "rig_name": self.rig.name}
+        run = self._run
+        if run is not None:
+            d["switches"] = [{"t_s": self.options.start_t_us / 1_000_000 + t, "scenario": n}
+                             for t, n in run.schedule.switches]
+            targets = [r[0].target for r in run.schedule.runs if getattr(r[0], "target", None) is not None]
+            if targets:
+                d["target"] = {"name": targets[0].name, "markers_T_m": targets[0].markers_T_m.tolist()}
+        return {"simulator": d}
 
     def chunks(self, duration_s: float | None = None) -> Iterator[Chunk]:
         for block in self._blocks(duration_s):
@@ -151,9 +159,16 @@ class SensorUnitSim:
         def cat(key, group):
             arrs = [getattr(b, group)[key] for b in blocks]
             return np.concatenate(arrs) if arrs else np.zeros(0)
+        nm = max([b.cam["cam_uv_px"].shape[2] for b in blocks], default=0)
+        for b in blocks:
+            b.cam["cam_uv_px"] = _pad(b.cam["cam_uv_px"], nm, np.nan)
+            b.cam["cam_visible"] = _pad(b.cam["cam_visible"], nm, False)
         tr = Truth(**{k: cat(k, "imu") for k in ("t_s", "p_C", "q_BC", "v_C", "b_a", "b_w", "a_C", "omega_B",
                                                  "f_B", "gyro_counts", "accel_counts", "imu_sent")},
                    **{k: cat(k, "cam") for k in ("cam_t_s", "cam_uv_px", "cam_visible", "cam_sent")})
+        if self._run is not None and len(tr):
+            t_end = tr.t_s[-1] - self.options.start_t_us / 1_000_000
+            tr.target_t_s, tr.target_p_C, tr.target_q_TC = self._run.target_holds(t_end)
         tr.meta = {"scenario": self.scenario, "seed": self.seed, "options": self.options.to_dict(),
                    "switches": list(self._run.schedule.switches) if self._run else []}
         return tr
@@ -186,6 +201,15 @@ def _grid(lo_us: int, hi_us: int, rate_hz: float) -> tuple[np.ndarray, np.ndarra
     return k[sel], off[sel]
 
 
+def _pad(a: np.ndarray, n: int, fill) -> np.ndarray:
+    """Pad axis 2 (markers) of a truth array to ``n`` entries."""
+    if a.shape[2] >= n:
+        return a
+    shape = list(a.shape)
+    shape[2] = n - a.shape[2]
+    return np.concatenate([a, np.full(shape, fill, dtype=a.dtype)], axis=2)
+
+
 class _Run:
     """State of one run (random streams, bias, sequence counters, schedule)."""
 
@@ -203,6 +227,32 @@ class _Run:
 
     def switch(self, t_s: float, name: str) -> None:
         self.schedule.switch(t_s, make_scenario(name, self.rig, self._scn_rng))
+
+    def target_holds(self, t_end_s: float, min_s: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Held poses of target scenarios up to elapsed ``t_end_s``: ``([t0, t1] device time,
+        p_C, q_TC)``; windows are clipped to when the scenario ran (conservative: inside the
+        true still period)."""
+        T, P, Q = [], [], []
+        t0_dev = self.opt.start_t_us / 1_000_000
+        for traj, begin, end, offset in self.schedule.runs:
+            holds = getattr(traj, "holds", None)
+            if not holds or getattr(traj, "markers_B_m", None) is None:
+                continue
+            period = traj.period
+            stop = min(end, t_end_s)
+            c = 0
+            while offset + c * period < stop:
+                for h0, h1, p, q in holds:
+                    a = max(begin, offset + c * period + h0)
+                    b = min(stop, offset + c * period + h1)
+                    if b - a >= min_s:
+                        T.append((t0_dev + a, t0_dev + b))
+                        P.append(p)
+                        Q.append(q)
+                c += 1
+        if not T:
+            return np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, 4))
+        return np.array(T), np.array(P), np.array(Q)
 
     def _drops(self, n: int) -> np.ndarray:
         p = self.opt.drop_prob
@@ -249,7 +299,23 @@ class _Run:
         ct_rel = coffs / 1e6 + opt.cam_time_offset_s
         ckin = self.schedule(ct_rel)
         nc = len(rig.cameras)
-        blobs, uv0, vis = self.cams.observe(ct_rel, ckin, self.markers_B)
+        blobs, uv0, vis = [], [], []
+        owners = self.schedule.owners(ct_rel)
+        j = 0
+        while j < len(owners):  # contiguous exposures of one object (the unit, or the target)
+            e = j
+            while e < len(owners) and owners[e] is owners[j]:
+                e += 1
+            markers = getattr(owners[j], "markers_B_m", None)
+            b, u, v = self.cams.observe(ct_rel[j:e], ckin.take(slice(j, e)),
+                                        self.markers_B if markers is None else markers)
+            blobs += b
+            uv0.append(u)
+            vis.append(v)
+            j = e
+        nm = max([u.shape[2] for u in uv0], default=len(self.markers_B))
+        uv0 = np.concatenate([_pad(u, nm, np.nan) for u in uv0]) if uv0 else np.zeros((0, nc, nm, 2))
+        vis = np.concatenate([_pad(v, nm, False) for v in vis]) if vis else np.zeros((0, nc, nm), bool)
         csent = ~self._drops(len(coffs) * nc).reshape(len(coffs), nc)
         for j, off in enumerate(coffs):
             t_us = (start + int(off)) & 0xFFFFFFFF

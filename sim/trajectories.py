@@ -29,6 +29,12 @@ The experiments are those of thesis 5.2:
 - ``tumbling``: slow endless rotation about two body axes at incommensurate
   rates, so that gravity in ``B`` sweeps the whole sphere (accelerometer
   calibration, thesis 3.3 / 5.4.2); markers are points, always in both images.
+- ``calibration_target``: not the Sensor Unit but the planar LED target
+  (``rig.io.load_target``) in many well-spread tilted poses, each held
+  ``TARGET_HOLD_S``, for camera intrinsics and stereo calibration (thesis
+  5.4.1). Its trajectory carries ``markers_B_m`` (the LEDs in ``T``) and
+  ``holds`` (the held poses); the simulator blobs those LEDs instead of the
+  unit's markers.
 """
 from __future__ import annotations
 
@@ -40,6 +46,7 @@ from fusion import so3
 from rig.model import Rig
 from sim.kinematics import (
     Kinematics,
+    PoseSequence,
     Trajectory,
     TrajectoryFn,
     accel_bumps,
@@ -203,6 +210,86 @@ def tumbling(rig: Rig, rng: np.random.Generator, *, rate1_rad_s: float = 0.45, r
                     description="slow endless rotation covering all orientations (accelerometer calibration)")
 
 
+TARGET_HOLD_S = 1.0  # calibration_target: time each pose is held
+TARGET_N_POSES = 24
+
+
+def target_poses(rig: Rig, markers_T_m: np.ndarray, rng: np.random.Generator, n: int = TARGET_N_POSES,
+                 depth_m: tuple[float, float] = (0.6, 1.3), max_tilt_deg: float = 40.0,
+                 max_turn_deg: float = 60.0, margin_px: float = 15.0) -> tuple[np.ndarray, np.ndarray]:
+    """Well-spread, tilted poses ``(p_C (n, 3), q_TC (n, 4))`` of a planar target facing the cameras.
+
+    Pose ``k`` is aimed at a random point of camera ``k mod 2``'s image (uniform over the
+    central 80 %) at a random depth, tilted 10 deg to ``max_tilt_deg`` out of plane and turned
+    up to ``max_turn_deg`` in plane. Two thirds of the poses must show every LED inside both images (for
+    stereo calibration); the others inside the image they were aimed at (image corners
+    for intrinsics and distortion). Rejection sampling from ``rng``.
+    """
+    from fusion.camera import project, rays_C, to_camera
+
+    c_T = markers_T_m.mean(axis=0)
+    max_turn = np.deg2rad(max_turn_deg)
+    R0 = np.diag([1.0, -1.0, -1.0])  # target normal z_T towards the cameras, x_T along x_C
+    P, Q = [], []
+    for k in range(n):
+        aim = k % 2
+        need_both = k % 3 != 2
+        for _ in range(2000):
+            cam = rig.cameras[aim]
+            uv = np.array([[rng.uniform(0.1, 0.9) * cam.width, rng.uniform(0.1, 0.9) * cam.height]])
+            o, d = rays_C(cam, uv)
+            z = rng.uniform(*depth_m)
+            # point on the ray at depth z in that camera: X_Ci.z = z
+            d_ci = cam.R_Ci_C @ d[0]
+            centre = o + d[0] * (z / d_ci[2])
+            tilt = rng.normal(size=2)
+            tilt *= np.deg2rad(rng.uniform(10.0, max_tilt_deg)) / np.linalg.norm(tilt)
+            R = so3.exp(np.r_[tilt, 0.0]) @ R0 @ so3.exp(np.r_[0.0, 0.0, rng.uniform(-max_turn, max_turn)])
+            p = centre - R @ c_T
+            m_C = p + markers_T_m @ R.T
+            ok = []
+            for c in rig.cameras:
+                X = to_camera(c, m_C)
+                uvm = project(c, m_C)
+                ok.append(bool(np.all(X[:, 2] > 0.2) and np.all(
+                    (uvm >= margin_px) & (uvm <= [c.width - 1 - margin_px, c.height - 1 - margin_px]))))
+            if (all(ok) if need_both else ok[aim]):
+                P.append(p)
+                Q.append(so3.rot_to_quat(R))
+                break
+        else:
+            raise ValueError("could not place the calibration target in view; check the rig's cameras")
+    return np.array(P), np.array(Q)
+
+
+def calibration_target(rig: Rig, rng: np.random.Generator, *, target=None, n_poses: int = TARGET_N_POSES,
+                       hold_s: float = TARGET_HOLD_S) -> PoseSequence:
+    """The planar LED target (``rig.io.load_target()`` by default) held still in many poses.
+
+    The tracked "body" of this scenario is the target frame ``T``: truth ``p_C``/``q_BC`` are
+    the target's pose (``q_TC``), the blobs are its LEDs, and the IMU (irrelevant here)
+    measures the target's own motion, as if it were fixed to it.
+    """
+    if target is None:
+        from rig.io import load_target
+        target = load_target()
+    P, Q = target_poses(rig, target.markers_T_m, rng, n_poses)
+    order = [0]  # visit the poses nearest-first, so that the moves stay short
+    left = list(range(1, len(P)))
+    while left:
+        k = order[-1]
+        j = min(left, key=lambda i: move_duration(P[k], Q[k], P[i], Q[i], 0.4, 1.2))
+        order.append(j)
+        left.remove(j)
+    P, Q = P[order], Q[order]
+    seq = PoseSequence("calibration_target", P, Q, hold_s, v_max_m_s=0.4, w_max_rad_s=1.2,
+                       description=f"planar {len(target.markers_T_m)}-LED target in {n_poses} poses held "
+                                   f"{hold_s:g} s (camera and stereo calibration)")
+    seq.markers_B_m = np.asarray(target.markers_T_m, dtype=float)
+    seq.target = target
+    return seq
+
+
 ScenarioFactory = Callable[[Rig, np.random.Generator], Trajectory]
 
 SCENARIOS: dict[str, ScenarioFactory] = {
@@ -212,6 +299,7 @@ SCENARIOS: dict[str, ScenarioFactory] = {
     "freehand": freehand,
     "static_orientations": static_orientations,
     "tumbling": tumbling,
+    "calibration_target": calibration_target,
 }
 
 
@@ -236,8 +324,12 @@ class Schedule:
     def __init__(self, traj: Trajectory):
         self._starts = [0.0]
         self._fns: list[TrajectoryFn] = [traj]
+        self._owners = [traj]  # the scenario whose object moves in each segment
         self.current = traj
         self.switches: list[tuple[float, str]] = []
+        # (scenario, t_begin, t_end, offset): from t_begin to t_end the scenario runs on its own
+        # clock, elapsed time t = tau + offset
+        self.runs: list[list] = [[traj, 0.0, np.inf, 0.0]]
 
     @property
     def name(self) -> str:
@@ -245,6 +337,11 @@ class Schedule:
 
     def __call__(self, t) -> Kinematics:
         return _dispatch(self._starts, self._fns, t)
+
+    def owners(self, t) -> list:
+        """The scenario whose object is moving at each time ``t`` (for its markers)."""
+        idx = np.maximum(np.searchsorted(np.asarray(self._starts), np.atleast_1d(t), side="right") - 1, 0)
+        return [self._owners[int(i)] for i in idx]
 
     def switch(self, t_s: float, new: Trajectory, *, stop_s: float = 0.6, start_s: float = 0.6) -> float:
         """Switch to ``new`` from elapsed time ``t_s`` on; returns when the new motion starts."""
@@ -261,8 +358,12 @@ class Schedule:
         go = time_warped(new, start_warp(t2, start_s))
         if float(np.dot(move(np.array([t2])).q_BC[0], b.q_BC[0])) < 0:  # same rotation, keep the sign
             go = sign_flipped(go)
+        old_owner = self._owners[max(cut - 1, 0)]
         self._starts = starts[:cut] + [t_s, t1, t2]
         self._fns = fns[:cut] + [stop, move, go]
+        self._owners = self._owners[:cut] + [old_owner, new, new]
+        self.runs[-1][2] = min(self.runs[-1][2], t_s)
+        self.runs.append([new, t2, np.inf, t2 + 0.5 * start_s])  # start_warp: tau = t - t2 - start_s/2
         self.current = new
         self.switches.append((t_s, new.name))
         return t2
@@ -300,4 +401,4 @@ def _dispatch(starts, fns, t) -> Kinematics:
 
 __all__ = ["SCENARIOS", "make_scenario", "Schedule", "NOMINAL_P_C_M", "NOMINAL_Q_BC", "RAIL_DIR_C",
            "orientation_set", "static", "slow_linear", "fast_oscillation", "freehand", "static_orientations",
-           "tumbling", "constant_factor"]
+           "tumbling", "calibration_target", "target_poses", "constant_factor"]

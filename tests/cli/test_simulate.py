@@ -95,3 +95,14 @@ def test_bad_rig_gives_the_rig_error(tmp_path):
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
     r = oitrack("--scenario", "static", "--duration", "1", "--out", str(tmp_path / "no" / "x.bin"))
     assert r.returncode == 2 and "does not exist" in r.stderr
+
+
+def test_target_scenario_puts_the_held_poses_in_the_sidecar(tmp_path):
+    out = tmp_path / "t.bin"
+    r = oitrack("--scenario", "calibration_target", "--duration", "8", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    _, sidecar = read_recording(out)
+    holds = sidecar["simulator"]["target_holds"]
+    assert len(holds) >= 3 and all(h["t1_s"] - h["t0_s"] > 0.9 for h in holds[:-1])
+    assert np.isclose(np.linalg.norm(holds[0]["q_TC_wxyz"]), 1.0)
+    assert len(sidecar["simulator"]["target"]["markers_T_m"]) == 4

@@ -74,7 +74,10 @@ def test_scenario_derivatives_are_exact(name, thesis_rig):
     assert np.allclose(np.linalg.norm(k.q_BC, axis=1), 1.0)
 
 
-@pytest.mark.parametrize("name", list(SCENARIOS))
+UNIT_SCENARIOS = [n for n in SCENARIOS if n != "calibration_target"]  # the target: test_sim_target.py
+
+
+@pytest.mark.parametrize("name", UNIT_SCENARIOS)
 def test_every_marker_in_both_images(name, thesis_rig):
     """Markers are points: visible = in front of and inside the image of every camera."""
     traj = make_scenario(name, thesis_rig, np.random.default_rng(6))

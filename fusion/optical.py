@@ -289,7 +289,7 @@ class OpticalPose:
     p_C: np.ndarray | None = None
     q_BC: np.ndarray | None = None  # wxyz
     P_pose: np.ndarray | None = None  # (6, 6) [dp_C, dtheta_C]
-    residual_px: float = float("nan")  # reprojection RMS of the labelled blobs
+    residual_px: float = float("nan")  # RMS over labelled blobs of |uv - projection| (2D norm, px)
     n_markers: int = 0  # distinct markers labelled in at least one camera
     n_blobs: int = 0  # labelled blobs used in the pose
     labels: tuple = ()  # per camera index: (blob_idx (k,), marker_idx (k,))

@@ -170,9 +170,11 @@ def pair_hypotheses(cam_a: Camera, cam_b: Camera, uv_a: np.ndarray, uv_b: np.nda
                     max_hypotheses: int = 64) -> list[PairMatch]:
     """All maximum-cardinality matchings within the gate, best (lowest summed distance) first.
 
-    The first one equals :func:`match_pair` whenever the optimum is unique.
-    Used when blobs share an epipolar line, where only a 3D model can decide.
-    At most ``max_hypotheses`` are returned (the search stops there).
+    The first is usually :func:`match_pair`'s answer (which may leave out a
+    costly pair that a maximum matching keeps). Used when blobs share an
+    epipolar line, where only a 3D model can decide. The depth-first search
+    stops after ``4 max_hypotheses`` matchings or 20000 nodes (never reached
+    with a few markers and blobs), and at most ``max_hypotheses`` are returned.
     """
     uv_a = np.asarray(uv_a, dtype=float).reshape(-1, 2)
     uv_b = np.asarray(uv_b, dtype=float).reshape(-1, 2)

@@ -307,3 +307,28 @@ def test_tracker_on_the_independent_sample(shared_dir, thesis_rig):
                   for r, pt, qt in zip(poses, truth[i, 1:4], truth[i, 4:8])])
     nees = np.mean([e @ np.linalg.solve(r.P_pose, e) for e, r in zip(E, poses)])
     assert 2.5 < nees < 7.0
+
+
+def test_tracker_with_three_cameras(thesis_rig):
+    """A third camera (above, looking down) joins the refinement through re-association."""
+    c0, c1 = thesis_rig.cameras
+    R2 = so3.exp(np.array([0.3, 0.0, 0.0]))
+    c2 = replace(c1, name="top", R_Ci_C=R2, t_Ci_C_m=-R2 @ np.array([0.15, -0.3, 0.0]))
+    rig3 = replace(thesis_rig, cameras=(c0, c1, c2))
+    rng = np.random.default_rng(17)
+    tr2 = optical.OpticalTracker(thesis_rig, use_prior=False)
+    tr3 = optical.OpticalTracker(rig3, use_prior=False)
+    P2 = P3 = None
+    for _ in range(5):
+        p, R = random_pose(rng, rig3)
+        obs = exposure(rig3, p, R, rng)
+        r3 = tr3.process(obs)
+        assert r3.ok and r3.n_blobs == 12
+        e_p, e_a = _err(r3, p, R)
+        assert e_p < 3e-3 and np.degrees(e_a) < 1.5
+        # camera 0 blind: the pair (1, 2) carries the stereo step
+        r = tr3.process([CameraObservation(o.t_s, o.camera, o.uv_px[:0] if o.camera == 0 else o.uv_px) for o in obs])
+        assert r.ok and r.extra["pair"] == (1, 2) and r.n_blobs == 8
+        P3 = r3.P_pose
+        P2 = tr2.process(obs[:2]).P_pose
+    assert np.trace(P3) < np.trace(P2)  # a third view can only add information

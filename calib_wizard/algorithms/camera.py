@@ -231,7 +231,7 @@ def average_still_views(
     blobs_per_frame: Sequence[np.ndarray],
     *,
     n_markers: int = 4,
-    still_px: float = 1.5,
+    still_px: float = 2.5,
     min_still_s: float = 0.5,
     max_gap_s: float = 0.1,
 ) -> list[StillView]:

@@ -131,3 +131,58 @@ def camera_views(cam, target, n: int, rng: np.random.Generator, *, depth=(0.5, 1
         truth.append(perm)
         poses.append((R, t))
     return out, truth, poses
+
+
+def _right_jacobian(phi: np.ndarray) -> np.ndarray:
+    a = np.linalg.norm(phi)
+    K = so3.skew(phi)
+    if a < 1e-8:
+        return np.eye(3) - 0.5 * K
+    return np.eye(3) - (1 - np.cos(a)) / a**2 * K + (a - np.sin(a)) / a**3 * (K @ K)
+
+
+def freehand(rng: np.random.Generator, seconds: float, *, rot_amp=0.6, pos_amp=0.05, t0_s: float = 1000.0,
+             imu_rate=250.0, cam_rate=50.0, cam_offset_s=0.0013, R0=None, p0=None, g_C=G_C):
+    """Analytic free-hand motion of the body: ``p(t) = p0 + sum A sin``, ``R_BC = R0 Exp(phi(t))`` with
+    ``phi = sum B sin`` (0.4-1.6 Hz). Returns the exact ``omega_B = J_r(phi) phi'`` and
+    ``f_B = R^T (p'' - g)`` at IMU times, and the body pose at camera times."""
+    R0 = so3.exp(np.array([0.0, np.pi, 0.0])) if R0 is None else R0  # facing the camera
+    p0 = np.array([-0.1, 0.0, 0.9]) if p0 is None else p0
+    nf = 3
+    fr = rng.uniform(0.4, 1.6, (nf, 3))
+    ph = rng.uniform(0, 2 * np.pi, (nf, 3))
+    B = rot_amp / nf * rng.uniform(0.6, 1.0, (nf, 3))
+    fp = rng.uniform(0.3, 1.2, (nf, 3))
+    pp = rng.uniform(0, 2 * np.pi, (nf, 3))
+    A = pos_amp / nf * rng.uniform(0.5, 1.0, (nf, 3))
+
+    def phi(t, der=0):
+        w = 2 * np.pi * fr
+        arg = w[None] * t[:, None, None] + ph[None]
+        if der == 0:
+            return np.sum(B * np.sin(arg), axis=1)
+        return np.sum(B * w * np.cos(arg), axis=1)
+
+    def pos(t, der=0):
+        w = 2 * np.pi * fp
+        arg = w[None] * t[:, None, None] + pp[None]
+        if der == 0:
+            return p0 + np.sum(A * np.sin(arg), axis=1)
+        return np.sum(-A * w * w * np.sin(arg), axis=1)
+
+    ti = np.arange(0.0, seconds, 1.0 / imu_rate)
+    tc = np.arange(0.2, seconds - 0.2, 1.0 / cam_rate) + cam_offset_s
+    P, dP = phi(ti), phi(ti, 1)
+    R_i = np.array([R0 @ so3.exp(x) for x in P])
+    omega = np.array([_right_jacobian(x) @ dx for x, dx in zip(P, dP)])
+    f = np.einsum("nji,nj->ni", R_i, pos(ti, 2) - g_C)
+    R_c = np.array([R0 @ so3.exp(x) for x in phi(tc)])
+    return ti + t0_s, omega, f, tc + t0_s, pos(tc), R_c
+
+
+def optical_marker_poses(p_C, R_BC, R_MB, d_B, rng, sigma_pos_m=3e-4, sigma_rot_rad=3e-4):
+    """The optical tracker's marker-frame pose ``(r_C, q_MC)`` with noise."""
+    r = p_C + np.einsum("nij,j->ni", R_BC, d_B) + rng.normal(0, sigma_pos_m, p_C.shape)
+    R_MC = np.einsum("nij,jk->nik", R_BC, R_MB)
+    q = np.array([so3.rot_to_quat(R @ so3.exp(rng.normal(0, sigma_rot_rad, 3))) for R in R_MC])
+    return r, q

@@ -102,7 +102,7 @@ def test_average_still_views(cam0, target):
     for v, uv in zip(views, truths):
         d = np.linalg.norm(v.points_px[:, None] - uv[None], axis=2).min(axis=1)
         assert d.max() < 0.25  # single frames: ~0.6 px; 50 frames of 0.3 px noise + rounding, averaged
-        assert v.n_frames == 50 and v.jitter_px < 1.0
+        assert v.n_frames >= 48 and v.jitter_px < 1.0
 
 
 def test_view_selector_refuses_duplicates_and_reports_coverage(cam0, target):

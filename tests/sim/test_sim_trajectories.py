@@ -18,6 +18,9 @@ def _fd_errors(traj, t):
     e_v = np.abs((kp.p_C - km.p_C) / (2 * H) - k.v_C).max()
     e_a = np.abs((kp.v_C - km.v_C) / (2 * H) - k.a_C).max()
     e_w = np.abs(omega_from_quats(km.q_BC, kp.q_BC, 2 * H) - k.omega_B).max()
+    h2 = 2e-4  # a = d2p/dt2 directly (second difference; truncation h^2/12 p^(4) < 1e-4 m/s^2 here)
+    e_a2 = np.abs((traj(t + h2).p_C - 2 * k.p_C + traj(t - h2).p_C) / h2 ** 2 - k.a_C).max()
+    assert e_a2 < 1e-3, e_a2
     return e_v, e_a, e_w, k
 
 

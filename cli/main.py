@@ -83,4 +83,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # ``python -m cli.main``: run the imported module's main, so that its CliError is the one
+    # the subcommands raise (this file is loaded twice under -m: as __main__ and as cli.main)
+    from cli.main import main as _main
+
+    raise SystemExit(_main())

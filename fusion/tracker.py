@@ -1,0 +1,514 @@
+"""The tracker: a filter plus association, initialisation, health and recovery (pure, no I/O).
+
+The thesis assumed labelled blobs and a start within 20 mm of the truth; a
+tracker must do without either. Per input, in device-time order:
+
+IMU sample (:meth:`Tracker.on_imu`)
+    While tracking, one prediction (:meth:`fusion.filter_base.InertialFilter.propagate`)
+    and one :class:`fusion.types.Estimate` at the IMU rate. Before the first
+    initialisation nothing is estimated (``None``); the latest samples are
+    kept for the static/gravity check of the initialisation.
+
+Camera frame (:meth:`Tracker.on_camera`)
+    Direct filters (``riekf``, ``liekf``, ``mekf``): propagate to the frame's
+    own time stamp, predict every marker and its innovation covariance,
+    associate the unlabelled blobs by Mahalanobis gating and optimal
+    assignment (:func:`fusion.association.associate`), correct with the
+    associated subset (one marker in one camera is a valid update). Cameras
+    are corrected one after the other (sequential update: equal to a joint
+    one for independent pixel noise, and available as soon as a frame is).
+    Indirect RIEKF: the frames of one exposure are collected, stereo-matched
+    and triangulated (:mod:`fusion.stereo`), the 3D points associated with the
+    predicted markers by a 3-dof Mahalanobis gate and corrected as points.
+    Optical: each exposure gives a pose (:class:`fusion.optical.OpticalTracker`),
+    one estimate per exposure.
+
+Out-of-sequence frames
+    A camera frame older than the filter time (its bytes arrived after IMU
+    samples that were taken later, e.g. camera readout latency) is not thrown
+    away: the filter is rolled back to the last snapshot before the frame,
+    corrected at the frame's time, and the IMU samples since are re-applied
+    (bounded history, ``oosm_history_s``). Estimates already emitted are not
+    revised; the next one carries the correction.
+
+Status
+    ``initialising`` until an exposure yields a pose (:func:`fusion.init.initialise`:
+    stereo matching, triangulation, model correspondence, absolute orientation,
+    gravity check; monocular PnP fallback); ``tracking`` while corrections
+    arrive; ``coasting`` when no marker was used for ``coast_after_s`` (IMU
+    only, the covariance grows); ``lost`` when coasting lasts ``lost_after_s``,
+    the position uncertainty exceeds ``max_sigma_p_m``, the NIS over the last
+    corrections is implausible (divergence), or blobs are seen but none
+    associates for ``max_rejected_frames`` frames. A lost tracker tries to
+    re-initialise on every exposure, keeping its bias estimates.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.stats import chi2
+
+from fusion.association import assign, associate, chi2_gate
+from fusion.filter_base import InertialFilter
+from fusion.init import initialise
+from fusion.liekf import LIEKF
+from fusion.mekf import MEKF
+from fusion.optical import OpticalTracker
+from fusion.params import FilterParams
+from fusion.riekf import RIEKF
+from fusion.indirect import IndirectRIEKF
+from fusion.stereo import match_pair, triangulate
+from fusion.types import (
+    IDX_BA,
+    IDX_BW,
+    CameraObservation,
+    CorrectionReport,
+    Estimate,
+    ImuSample,
+    TrackStatus,
+)
+
+FILTER_CLASSES: dict[str, type[InertialFilter]] = {
+    "riekf": RIEKF,
+    "liekf": LIEKF,
+    "mekf": MEKF,
+    "riekf-indirect": IndirectRIEKF,
+}
+FILTERS: tuple[str, ...] = (*FILTER_CLASSES, "optical")
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    gate_prob: float = 0.999  # association gate (chi-square probability)
+    ambiguity_margin_d2: float = 9.21  # refuse ambiguous pairs (see fusion.association)
+    coast_after_s: float = 0.1  # no marker used for this long -> coasting
+    lost_after_s: float = 1.0  # coasting for this long -> lost
+    max_sigma_p_m: float = 0.05  # position 1-sigma (largest axis) above this -> lost
+    nis_window: int = 20  # corrections in the divergence test
+    nis_alpha: float = 1e-4  # false-alarm probability of the divergence test
+    max_rejected_frames: int = 10  # frames with >= 3 blobs but nothing associated -> lost
+    oosm_history_s: float = 0.3  # how far back an out-of-sequence frame may reach
+    exposure_tol_s: float = 0.002  # frames closer than this belong to one exposure
+    init_exposures: int = 3  # exposures handed to the initialisation (velocity by finite difference)
+    stereo_gate_px: float = 4.0  # epipolar gate of the indirect filter's stereo matching
+
+
+@dataclass
+class _Health:
+    n_imu: int = 0
+    n_frames: int = 0
+    n_corrections: int = 0
+    n_inits: int = 0
+    n_init_failures: int = 0
+    n_lost: int = 0
+    n_oosm: int = 0  # out-of-sequence frames applied by roll-back
+    n_too_late: int = 0  # out-of-sequence frames older than the history (dropped)
+    last_init_reason: str = ""
+    lost_reason: str = ""
+    last_nis: float = float("nan")
+    last_dof: int = 0
+    markers_used: dict = field(default_factory=dict)  # camera -> count at its last frame
+    rejected: dict = field(default_factory=dict)  # camera -> rejected blobs at its last frame
+    rejected_total: int = 0
+
+
+def _snapshot(f: InertialFilter):
+    """Everything that defines the filter's estimate (lists are replaced, never mutated, by the filter)."""
+    return (f._t, f._p, f._v, f._q, f._ba, f._bw, f._held, f._P.copy())
+
+
+def _restore(f: InertialFilter, s) -> None:
+    f._t, f._p, f._v, f._q, f._ba, f._bw, f._held, P = s
+    f._P = P.copy()
+
+
+class Tracker:
+    """One Sensor Unit: filter ``filter_name`` (one of :data:`FILTERS`) on the rig ``rig``."""
+
+    FILTERS = FILTERS
+
+    def __init__(self, rig, filter_name: str = "riekf", params: FilterParams | None = None,
+                 config: TrackerConfig | None = None, unit_index: int = 0):
+        if filter_name not in FILTERS:
+            raise ValueError(f"unknown filter {filter_name!r}; choose one of {', '.join(FILTERS)}")
+        self.rig = rig
+        self.filter_name = filter_name
+        self.params = params if params is not None else FilterParams.from_rig(rig)
+        self.config = config or TrackerConfig()
+        self.unit_index = unit_index
+        self._gate2 = chi2_gate(self.config.gate_prob, 2)
+        self._gate3 = chi2_gate(self.config.gate_prob, 3)
+        self._nis_limits: dict[int, float] = {}
+        self._n_cam = len(rig.cameras)
+        self._optical = OpticalTracker(rig, unit_index, sigma_px=self.params.sigma_px)
+        self.filter: InertialFilter | None = None
+        if filter_name != "optical":
+            self.filter = FILTER_CLASSES[filter_name](rig, self.params,
+                                                      markers_B_m=rig.sensor_units[unit_index].markers_B_m)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+
+    def reset(self) -> None:
+        """Forget everything: back to ``initialising``."""
+        self.status = TrackStatus.INITIALISING
+        self.health_ = _Health()
+        self._imu_recent: deque[ImuSample] = deque(maxlen=64)
+        self._exposures: deque[list[CameraObservation]] = deque(maxlen=self.config.init_exposures)
+        self._pending: list[CameraObservation] = []  # frames of the exposure being collected
+        self._history: deque = deque()  # (t_s, snapshot) after each IMU step, for roll-back
+        self._imu_since: deque[ImuSample] = deque()  # IMU samples applied, for re-propagation
+        self._last_used_t = -math.inf  # device time of the last correction that used a marker
+        self._rejected_run = 0
+        self._nis_window: deque[tuple[float, int]] = deque(maxlen=self.config.nis_window)
+        self._optical_prev = None
+        self._optical_new = False
+        self._optical.reset()
+        self._biases = None  # (a_b, w_b, P_ba, P_bw) kept across a loss of track
+        self.last_estimate: Estimate | None = None
+        self.initialized = False
+
+    def set_rig(self, rig) -> None:
+        """Take a new calibration (e.g. newly activated in storage); the track restarts."""
+        self.__init__(rig, self.filter_name, replace(self.params), self.config, self.unit_index)
+
+    def health(self) -> dict:
+        h = self.health_
+        f = self.filter
+        out = {
+            "filter": self.filter_name,
+            "status": self.status.value,
+            "nis": h.last_nis,
+            "nis_dof": h.last_dof,
+            "nis_mean_window": self._nis_mean(),
+            "markers_used": dict(h.markers_used),
+            "rejected_blobs": dict(h.rejected),
+            "rejected_blobs_total": h.rejected_total,
+            "imu_samples": h.n_imu,
+            "camera_frames": h.n_frames,
+            "corrections": h.n_corrections,
+            "initialisations": h.n_inits,
+            "init_failures": h.n_init_failures,
+            "last_init_failure": h.last_init_reason,
+            "losses": h.n_lost,
+            "lost_reason": h.lost_reason,
+            "out_of_sequence_applied": h.n_oosm,
+            "out_of_sequence_dropped": h.n_too_late,
+        }
+        if f is not None and self.initialized:
+            out.update(filter_gaps=f.n_gaps, filter_out_of_order=f.n_out_of_order, filter_bad_updates=f.n_bad_update)
+        return out
+
+    def _nis_mean(self) -> float:
+        if not self._nis_window:
+            return float("nan")
+        nis = sum(n for n, _ in self._nis_window)
+        dof = sum(d for _, d in self._nis_window)
+        return nis / dof if dof else float("nan")
+
+    # ------------------------------------------------------------------ inputs
+
+    def step(self, inp) -> Estimate | None:
+        """Feed one input; the estimate it produced (per IMU sample for inertial filters, per
+        exposure for the optical tracker), or ``None``."""
+        if isinstance(inp, ImuSample):
+            return self.on_imu(inp)
+        if isinstance(inp, CameraObservation):
+            self.on_camera(inp)
+            if self.filter is None and self._optical_new:
+                return self.last_estimate
+            return None
+        raise TypeError(f"not a tracker input: {type(inp).__name__}")
+
+    def on_imu(self, imu: ImuSample) -> Estimate | None:
+        self.health_.n_imu += 1
+        self._imu_recent.append(imu)
+        f = self.filter
+        if f is None or not self.initialized:
+            return None
+        if not f.propagate(imu):
+            if imu.t_s < f.t_s - f.params.time_tol_s:
+                return None  # out of order: ignored by the filter
+        self._remember(imu)
+        P_pose = f.pose_covariance()
+        self._update_status(imu.t_s, P_pose)
+        est = self._estimate(P_pose)
+        self.last_estimate = est
+        return est
+
+    def on_camera(self, obs: CameraObservation) -> CorrectionReport | None:
+        """Process one camera frame; the correction it made (direct filters), else ``None``."""
+        self.health_.n_frames += 1
+        self._optical_new = False
+        if self.filter is None:
+            return self._on_camera_optical(obs)
+        if not self.initialized or self.status == TrackStatus.LOST:
+            self._collect_for_init(obs)
+            return None
+        if self.filter.measurement == "points":
+            return self._on_camera_indirect(obs)
+        return self._correct_direct(obs)
+
+    # ------------------------------------------------------------------ direct filters
+
+    def _correct_direct(self, obs: CameraObservation) -> CorrectionReport | None:
+        f = self.filter
+        if obs.t_s < f.t_s - f.params.time_tol_s:
+            return self._out_of_sequence(obs)
+        rep = self._associate_and_correct(obs)
+        self._after_correction(obs, rep)
+        return rep
+
+    def _associate_and_correct(self, obs: CameraObservation) -> CorrectionReport:
+        f = self.filter
+        cam = obs.camera
+        uv = np.asarray(obs.uv_px, dtype=float).reshape(-1, 2)
+        if not 0 <= cam < len(self.rig.cameras):
+            return CorrectionReport(obs.t_s, cam, 0, len(uv), float("nan"), 0)
+        f.propagate_to(obs.t_s)
+        if len(uv) == 0:
+            return CorrectionReport(obs.t_s, cam, 0, 0, float("nan"), 0)
+        uv_pred, _, depth = f.predict_markers(cam)
+        S = f.innovation_cov(cam)
+        a = associate(uv, uv_pred, S, gate_d2=self._gate2, ambiguity_margin_d2=self.config.ambiguity_margin_d2,
+                      valid=depth > f.params.min_depth_m)
+        if len(a.blob_idx) == 0:
+            return CorrectionReport(obs.t_s, cam, 0, len(uv), float("nan"), 0)
+        rep = f.correct(obs.t_s, cam, uv[a.blob_idx], a.marker_idx)
+        return replace(rep, n_rejected=rep.n_rejected + len(a.rejected_blob_idx))
+
+    def _after_correction(self, obs: CameraObservation, rep: CorrectionReport | None) -> None:
+        h = self.health_
+        if rep is None:
+            return
+        h.markers_used[obs.camera] = rep.n_used
+        h.rejected[obs.camera] = rep.n_rejected
+        h.rejected_total += rep.n_rejected
+        if rep.n_used > 0:
+            h.n_corrections += 1
+            h.last_nis, h.last_dof = rep.nis, rep.dof
+            self._nis_window.append((rep.nis, rep.dof))
+            self._last_used_t = max(self._last_used_t, rep.t_s)
+            self._rejected_run = 0
+        elif len(obs.uv_px) >= 3:
+            self._rejected_run += 1
+        self._update_status(self.filter.t_s)
+        # a correction moved the estimate: the snapshot at the filter time must show it
+        if self._history and abs(self._history[-1][0] - self.filter.t_s) <= self.filter.params.time_tol_s:
+            self._history[-1] = (self.filter.t_s, _snapshot(self.filter))
+
+    def _out_of_sequence(self, obs: CameraObservation) -> CorrectionReport | None:
+        """Roll back to the last snapshot at or before the frame, correct, re-apply the IMU samples."""
+        f = self.filter
+        tol = f.params.time_tol_s
+        snap = None
+        for t, s in reversed(self._history):
+            if t <= obs.t_s + tol:
+                snap = (t, s)
+                break
+        if snap is None:
+            self.health_.n_too_late += 1
+            return None
+        self.health_.n_oosm += 1
+        current = _snapshot(f)
+        _restore(f, snap[1])
+        replay = [s for s in self._imu_since if s.t_s > snap[0] + tol]
+        rep = self._associate_and_correct(obs)
+        # drop history after the frame; re-propagate and re-snapshot
+        while self._history and self._history[-1][0] > snap[0] + tol:
+            self._history.pop()
+        self._history.append((f.t_s, _snapshot(f)))
+        for s in replay:
+            f.propagate(s)
+            self._history.append((f.t_s, _snapshot(f)))
+        if not math.isfinite(f.t_s) or f.t_s < current[0] - tol:  # pragma: no cover - defensive
+            _restore(f, current)
+        self._after_correction(obs, rep)
+        return rep
+
+    def _remember(self, imu: ImuSample) -> None:
+        f = self.filter
+        self._history.append((f.t_s, _snapshot(f)))
+        self._imu_since.append(imu)
+        horizon = f.t_s - self.config.oosm_history_s
+        while self._history and self._history[0][0] < horizon:
+            self._history.popleft()
+        while self._imu_since and self._imu_since[0].t_s < horizon:
+            self._imu_since.popleft()
+
+    # ------------------------------------------------------------------ indirect filter
+
+    def _on_camera_indirect(self, obs: CameraObservation) -> CorrectionReport | None:
+        exposure = self._gather(obs)
+        if exposure is None:
+            return None
+        return self._correct_indirect(exposure)
+
+    def _gather(self, obs: CameraObservation) -> list[CameraObservation] | None:
+        """Collect frames of one exposure; the complete exposure when it is complete (all cameras, or
+        a frame of a later exposure arrived), else ``None``."""
+        tol = self.config.exposure_tol_s
+        done = None
+        if self._pending and (abs(obs.t_s - self._pending[0].t_s) > tol
+                              or any(o.camera == obs.camera for o in self._pending)):
+            done, self._pending = self._pending, []
+        self._pending.append(obs)
+        if len(self._pending) >= len(self.rig.cameras):
+            if done is None:
+                done, self._pending = self._pending, []
+            else:  # both complete at once: hand back the older, keep the newer for the next call
+                pass
+        return done
+
+    def _correct_indirect(self, exposure: list[CameraObservation]) -> CorrectionReport | None:
+        f: IndirectRIEKF = self.filter  # type: ignore[assignment]
+        t = exposure[0].t_s
+        if t < f.t_s - f.params.time_tol_s:
+            self.health_.n_too_late += 1
+            return None
+        f.propagate_to(t)
+        by_cam = {o.camera: np.asarray(o.uv_px, float).reshape(-1, 2) for o in exposure}
+        n_blobs = sum(len(v) for v in by_cam.values())
+        cams = self.rig.cameras
+        rep = CorrectionReport(t, -1, 0, n_blobs, float("nan"), 0)
+        if 0 in by_cam and 1 in by_cam and len(by_cam[0]) and len(by_cam[1]):
+            pm = match_pair(cams[0], cams[1], by_cam[0], by_cam[1], gate_px=self.config.stereo_gate_px)
+            if len(pm.idx_a):
+                uv_views = [by_cam[0][pm.idx_a], by_cam[1][pm.idx_b]]
+                tri = triangulate([cams[0], cams[1]], uv_views, sigma_px=self.params.sigma_px)
+                X, C = tri.X_C, tri.cov_C
+                m_hat, H = f.predict_points()
+                P = f.P
+                d2 = np.full((len(X), len(m_hat)), np.inf)
+                for j in range(len(m_hat)):
+                    S = H[j] @ P @ H[j].T
+                    for i in range(len(X)):
+                        e = X[i] - m_hat[j]
+                        d2[i, j] = float(e @ np.linalg.solve(S + C[i], e))
+                a = assign(d2, self._gate3, ambiguity_margin_d2=self.config.ambiguity_margin_d2)
+                if len(a.blob_idx):
+                    r = f.correct_points(t, X[a.blob_idx], C[a.blob_idx], a.marker_idx)
+                    rep = replace(r, n_rejected=n_blobs - 2 * r.n_used)
+        for o in exposure:
+            self.health_.markers_used[o.camera] = rep.n_used
+        self._after_correction(exposure[-1], rep)
+        return rep
+
+    # ------------------------------------------------------------------ optical tracker
+
+    def _on_camera_optical(self, obs: CameraObservation) -> None:
+        exposure = self._gather(obs)
+        if exposure is None:
+            return None
+        pose = self._optical.process(exposure)
+        est = self._optical.to_estimate(pose, self._optical_prev)
+        if pose.ok:
+            self._optical_prev = pose
+            self.status = TrackStatus.TRACKING
+            self.initialized = True
+            self.health_.n_corrections += 1
+            self._last_used_t = pose.t_s
+        else:
+            self.status = TrackStatus.LOST if self.initialized else TrackStatus.INITIALISING
+            self.health_.lost_reason = pose.reason
+        for cam, lab in enumerate(pose.labels):
+            self.health_.markers_used[cam] = len(lab[1])
+        self.last_estimate = est
+        self._optical_new = True
+        return None
+
+    # ------------------------------------------------------------------ initialisation and status
+
+    def _collect_for_init(self, obs: CameraObservation) -> None:
+        exposure = self._gather(obs)
+        if exposure is None:
+            return
+        self._exposures.append(exposure)
+        res = initialise(self.rig, list(self._exposures), list(self._imu_recent)[-25:], tracker=self._optical,
+                         unit_index=self.unit_index)
+        if not res.ok:
+            self.health_.n_init_failures += 1
+            self.health_.last_init_reason = res.reason
+            return
+        f = self.filter
+        state, P0 = res.state, res.P0.copy()
+        if self._biases is not None:  # a re-initialisation keeps what was learnt of the biases
+            ba, bw, Pba, Pbw = self._biases
+            state.a_b_B_m_s2, state.w_b_B_rad_s = ba, bw
+            P0[IDX_BA, IDX_BA], P0[IDX_BW, IDX_BW] = Pba, Pbw
+        f.initialize(res.t_s, state, P0)
+        last = [s for s in self._imu_recent if s.t_s <= res.t_s + f.params.time_tol_s]
+        if last:  # hold the latest sample (propagating to its own time is a no-op)
+            f._held = (last[-1].t_s, last[-1].omega_B_rad_s.tolist(), last[-1].a_B_m_s2.tolist())
+        later = [s for s in self._imu_recent if s.t_s > res.t_s + f.params.time_tol_s]
+        for s in later:
+            f.propagate(s)
+        self._history.clear()
+        self._imu_since.clear()
+        self._history.append((f.t_s, _snapshot(f)))
+        self._exposures.clear()
+        self._nis_window.clear()
+        self._rejected_run = 0
+        self._last_used_t = res.t_s
+        self.initialized = True
+        self.status = TrackStatus.TRACKING
+        self.health_.n_inits += 1
+        self.health_.last_init_reason = ""
+
+    def _nis_limit(self, dof: int) -> float:
+        lim = self._nis_limits.get(dof)
+        if lim is None:
+            lim = self._nis_limits[dof] = float(chi2.ppf(1.0 - self.config.nis_alpha, dof))
+        return lim
+
+    def _update_status(self, t_s: float, P_pose: np.ndarray | None = None) -> None:
+        if self.filter is None or not self.initialized or self.status == TrackStatus.LOST:
+            return
+        cfg = self.config
+        reason = ""
+        since = t_s - self._last_used_t
+        if P_pose is None:
+            P_pose = self.filter.pose_covariance()
+        # sqrt of the trace bounds the largest axis from above and is 20x cheaper than eigvalsh
+        sigma_max = math.sqrt(max(float(P_pose[0, 0] + P_pose[1, 1] + P_pose[2, 2]), 0.0))
+        if since > cfg.lost_after_s:
+            reason = f"no marker used for {since:.2f} s"
+        elif sigma_max > cfg.max_sigma_p_m:
+            reason = f"position uncertainty {sigma_max * 1e3:.0f} mm"
+        elif self._rejected_run >= cfg.max_rejected_frames:
+            reason = f"blobs seen but none associated in {self._rejected_run} frames"
+        elif len(self._nis_window) == self._nis_window.maxlen:
+            dof = sum(d for _, d in self._nis_window)
+            nis = sum(n for n, _ in self._nis_window)
+            if nis > self._nis_limit(dof):
+                reason = f"divergence: NIS {nis:.0f} over {dof} dof"
+        if reason:
+            self._lose(reason)
+        elif since > cfg.coast_after_s:
+            self.status = TrackStatus.COASTING
+        else:
+            self.status = TrackStatus.TRACKING
+
+    def _lose(self, reason: str) -> None:
+        f = self.filter
+        self.status = TrackStatus.LOST
+        self.health_.n_lost += 1
+        self.health_.lost_reason = reason
+        P = f.covariance_common()
+        x = f.state
+        if "divergence" not in reason:
+            self._biases = (x.a_b_B_m_s2, x.w_b_B_rad_s, P[IDX_BA, IDX_BA], P[IDX_BW, IDX_BW])
+        else:
+            self._biases = None
+        self._exposures.clear()
+        self._pending = []
+
+    def _estimate(self, P_pose: np.ndarray) -> Estimate:
+        f = self.filter
+        h = self.health_
+        mu = h.markers_used
+        return Estimate(f.t_s, np.array(f._p), np.array(f._q), np.array(f._v), np.array(f._ba), np.array(f._bw),
+                        P_pose, self.status, h.last_nis, tuple(mu.get(c, 0) for c in range(self._n_cam)))

@@ -14,10 +14,14 @@ Pipeline (the wizard drives it):
    ``CALIB_USE_INTRINSIC_GUESS`` from ``K0`` (the rig's), distortion per flags;
    RMS reprojection error and the standard deviations of ``fx, fy, cx, cy``.
 
-Target frame ``T`` (``rig.model.Target``): markers at ``z = 0``; the LEDs face
-``-z_T``, i.e. the camera sees the front when ``z_T`` points away from it (the
-OpenCV chessboard convention: a target in the camera's axes is read left to
-right, top to bottom).
+Target frame ``T`` (``rig.model.Target``): markers at ``z = 0``. Which side the
+LEDs face is not in the target file, and conventions differ (OpenCV's
+chessboard: ``z_T`` points away from the camera, "-z"; our simulator: ``z_T``
+towards the cameras, "+z"). ``facing`` says which: ``"-z"``, ``"+z"`` or
+``"either"`` (default for a single view). A physical LED target is always
+seen from the side its LEDs face, so :func:`calibrate_intrinsics` labels all
+views with ``"either"``, takes the side most views agree on (at least
+``facing_quorum`` of them) and relabels every view with that side.
 
 Labelling rule (4 markers: a homography maps ANY labelling onto any 4 blobs,
 so the label must come from what a homography does not fix):
@@ -27,9 +31,10 @@ a. cyclic order: a convex target quadrilateral in front of a camera projects
    (perspective maps preserve convexity away from the vanishing line); a
    non-convex blob quadrilateral is refused (a blob is a reflection or
    noise). This leaves 8 of 24 labellings (4 rotations x 2 directions).
-b. orientation sign: seen from the front, the signed area of the image
-   quadrilateral (u, v) has the sign of the target's (x, y); seen from behind
-   it flips. With ``require_front`` (default) 4 cyclic shifts remain.
+b. orientation sign: when ``z_T`` points away from the camera the signed area
+   of the image quadrilateral (u, v) has the sign of the target's (x, y); when
+   it points towards the camera the sign flips. A known ``facing`` leaves the
+   4 cyclic shifts of one direction; ``"either"`` keeps all 8.
 c. plausible focal length: the homography of a labelling, with ``K0``'s
    principal point and aspect, fixes ``f`` by the two orthonormality
    constraints of Zhang's method; a labelling whose ``f`` comes out imaginary
@@ -40,7 +45,7 @@ c. plausible focal length: the homography of a labelling, with ``K0``'s
    0.4-2.5 or have no real solution).
 d. rigid pose: for each remaining labelling the planar PnP (IPPE, both of
    its solutions) with ``K0`` must put every marker in front of the camera
-   (and the front side towards it); the labelling with the smallest
+   (on the ``facing`` side); the labelling with the smallest
    reprojection RMS wins if that RMS is below ``max_rms_px`` and the runner-up
    is at least ``ambiguity_ratio`` times worse. For the asymmetric built-in
    target the wrong cyclic shifts miss by tens of pixels.
@@ -74,6 +79,7 @@ class LabelledView:
     rms_px: float  # rigid-pose reprojection RMS with K0
     runner_up_rms_px: float  # best wrong labelling (inf when none was valid)
     tilt_deg: float  # angle between the target normal and the line of sight
+    facing: str = "-z"  # side of the target seen: "-z" (z_T away from the camera) or "+z"
 
     @property
     def R(self) -> np.ndarray:
@@ -103,7 +109,7 @@ def _convex_order(xy: np.ndarray) -> np.ndarray | None:
     return order
 
 
-def _candidates(uv: np.ndarray, txy: np.ndarray, require_front: bool) -> list[np.ndarray]:
+def _candidates(uv: np.ndarray, txy: np.ndarray, facing: str) -> list[np.ndarray]:
     """Labellings ``perm`` (``perm[j]`` = blob of marker ``j``) allowed by rules a and b."""
     n = len(txy)
     t_order = _convex_order(txy) if n == 4 else None
@@ -115,7 +121,7 @@ def _candidates(uv: np.ndarray, txy: np.ndarray, require_front: bool) -> list[np
     if i_order is None:
         raise CalibrationError("the blobs do not form a convex quadrilateral (a reflection or a spurious blob?)")
     out = []
-    for direction in ([1] if require_front else [1, -1]):
+    for direction in {"-z": [1], "+z": [-1], "either": [1, -1]}[facing]:
         io = i_order if direction == 1 else i_order[::-1]
         for s in range(4):
             perm = np.empty(4, dtype=int)
@@ -151,7 +157,7 @@ def label_view(
     K0: np.ndarray,
     dist0: np.ndarray | None = None,
     *,
-    require_front: bool = True,
+    facing: str = "either",
     max_rms_px: float = 4.0,
     ambiguity_ratio: float = 3.0,
     f_range: tuple[float, float] = (0.4, 2.5),
@@ -160,6 +166,8 @@ def label_view(
     import cv2
 
     uv = as_array(blobs_px, (2,), "blobs_px")
+    if facing not in ("-z", "+z", "either"):
+        raise CalibrationError(f"facing must be '-z', '+z' or 'either', got {facing!r}")
     obj = np.asarray(target.markers_T_m, dtype=float)
     n = len(obj)
     if len(uv) != n:
@@ -168,8 +176,8 @@ def label_view(
     dist0 = np.zeros(5) if dist0 is None else np.asarray(dist0, dtype=float)
     uv_und = cv2.undistortPoints(uv.reshape(-1, 1, 2), K0, dist0, P=K0).reshape(-1, 2)
     txy = obj[:, :2]
-    scored: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
-    for perm in _candidates(uv, txy, require_front):
+    scored: list[tuple] = []
+    for perm in _candidates(uv, txy, facing):
         if n == 4:
             f = _focal_from_homography(txy, uv_und[perm], K0)
             if f is not None and not (f_range[0] * K0[0, 0] <= f <= f_range[1] * K0[0, 0]):
@@ -184,19 +192,20 @@ def label_view(
             X = obj @ R.T + t
             if np.any(X[:, 2] <= 0):
                 continue
-            if require_front and float(R[:, 2] @ X.mean(axis=0)) <= 0:
+            away = float(R[:, 2] @ X.mean(axis=0)) > 0
+            if (facing == "-z" and not away) or (facing == "+z" and away):
                 continue
             proj, _ = cv2.projectPoints(obj, rv, tv, K0, dist0)
             rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
             if best is None or rms < best[0]:
-                best = (rms, perm, rv.reshape(3), t)
+                best = (rms, perm, rv.reshape(3), t, "-z" if away else "+z")
         if best is not None:
             scored.append(best)
     if not scored:
         raise CalibrationError("no labelling of the blobs gives a physically valid pose (check K0, the target, "
-                               "or whether the target is seen from behind)")
+                               f"or the side it faces: facing={facing!r})")
     scored.sort(key=lambda s: s[0])
-    rms, perm, rv, tv = scored[0]
+    rms, perm, rv, tv, side = scored[0]
     runner = scored[1][0] if len(scored) > 1 else float("inf")
     if rms > max_rms_px:
         raise CalibrationError(f"the best labelling reprojects with {rms:.1f} px RMS > {max_rms_px:g} px "
@@ -208,7 +217,7 @@ def label_view(
     centre = R @ obj.mean(axis=0) + tv
     cos_tilt = abs(float(R[:, 2] @ centre)) / float(np.linalg.norm(centre))
     return LabelledView(points_px=uv[perm], rvec=rv, tvec_m=tv, rms_px=rms, runner_up_rms_px=runner,
-                        tilt_deg=float(np.degrees(np.arccos(min(1.0, cos_tilt)))))
+                        tilt_deg=float(np.degrees(np.arccos(min(1.0, cos_tilt)))), facing=side)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -437,21 +446,37 @@ def default_K0(image_size: tuple[int, int]) -> np.ndarray:
     return np.array([[float(w), 0.0, (w - 1) / 2.0], [0.0, float(w), (h - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
-def label_views(views: Sequence, target: Target, K0: np.ndarray, dist0: np.ndarray | None,
-                labelled: bool) -> tuple[list[tuple[int, np.ndarray, LabelledView | None]], list[tuple[int, str]]]:
-    """Label every view; returns ``([(index, points in target order, labelled view)], [(index, reason)])``."""
-    ok, rejected = [], []
-    for j, v in enumerate(views):
-        pts = _points_of(v)
-        if labelled:
-            ok.append((j, pts, None))
-            continue
-        try:
-            lv = label_view(pts, target, K0, dist0)
-            ok.append((j, lv.points_px, lv))
-        except CalibrationError as e:
-            rejected.append((j, e.reason))
-    return ok, rejected
+def label_views(views: Sequence, target: Target, K0: np.ndarray, dist0: np.ndarray | None, labelled: bool,
+                facing: str = "either", facing_quorum: float = 0.8,
+                ) -> tuple[list[tuple[int, np.ndarray, LabelledView | None]], list[tuple[int, str]]]:
+    """Label every view; returns ``([(index, points in target order, labelled view)], [(index, reason)])``.
+
+    With ``facing="either"`` the side most views are seen from (a quorum of
+    ``facing_quorum``) is taken for all of them and every view is relabelled
+    with it; without a quorum all views are refused.
+    """
+    def run(side):
+        ok, rejected = [], []
+        for j, v in enumerate(views):
+            pts = _points_of(v)
+            if labelled:
+                ok.append((j, pts, None))
+                continue
+            try:
+                lv = label_view(pts, target, K0, dist0, facing=side)
+                ok.append((j, lv.points_px, lv))
+            except CalibrationError as e:
+                rejected.append((j, e.reason))
+        return ok, rejected
+
+    ok, rejected = run(facing)
+    if labelled or facing != "either" or not ok:
+        return ok, rejected
+    sides = [lv.facing for _, _, lv in ok]
+    top = max(set(sides), key=sides.count)
+    if sides.count(top) < facing_quorum * len(sides):
+        return [], [(j, "views disagree on which side of the target faces the camera") for j in range(len(views))]
+    return run(top)
 
 
 def calibrate_intrinsics(
@@ -467,6 +492,7 @@ def calibrate_intrinsics(
     min_views: int = 15,
     min_tilted_views: int = 3,
     tilted_deg: float = 15.0,
+    facing: str = "either",
 ) -> IntrinsicsCalibration:
     """Intrinsics of one camera from views (``(n, 2)`` blob arrays or :class:`StillView`).
 
@@ -474,14 +500,15 @@ def calibrate_intrinsics(
     rig's; a generic guess when None) unless ``labelled``. Refuses fewer than
     ``min_views`` usable views and views that are all nearly frontal (the focal
     length is then unobservable, Zhang 2000): at least ``min_tilted_views``
-    must be tilted by ``tilted_deg`` or more.
+    must be tilted by ``tilted_deg`` or more. ``facing``: the side of the target
+    the LEDs are on (module docstring); ``"either"`` finds it by a vote.
     """
     import cv2
 
     size = (int(image_size[0]), int(image_size[1]))
     K0 = default_K0(size) if K0 is None else np.asarray(K0, dtype=float).copy()
     d0 = np.zeros(5) if (dist0 is None or flags.no_distortion) else np.asarray(dist0, dtype=float).copy()
-    ok, rejected = label_views(views, target, K0, d0, labelled)
+    ok, rejected = label_views(views, target, K0, d0, labelled, facing)
     if len(ok) < min_views:
         why = "; ".join(f"view {j}: {r}" for j, r in rejected[:3])
         raise CalibrationError(f"too few usable views: {len(ok)} of {len(views)}, need at least {min_views}"
@@ -505,7 +532,9 @@ def calibrate_intrinsics(
     if rejected and not labelled:
         # second pass: views refused with K0 (e.g. unknown distortion) labelled with the first estimate
         first = [j for j, _ in rejected]
-        more, still = label_views([views[j] for j in first], target, K, np.asarray(dist).reshape(-1)[:5], False)
+        side = ok[0][2].facing if ok[0][2] is not None else facing
+        more, still = label_views([views[j] for j in first], target, K, np.asarray(dist).reshape(-1)[:5], False,
+                                  side)
         rejected = [(first[j], r) for j, r in still]
         if more:
             ok = ok + [(first[j], p, lv) for j, p, lv in more]

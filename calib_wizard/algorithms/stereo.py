@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 
 from calib_wizard.algorithms._common import CalibrationError, listify
-from calib_wizard.algorithms.camera import label_view, _points_of
+from calib_wizard.algorithms.camera import label_views
 from fusion import so3
 from rig.model import Camera, Target
 
@@ -85,32 +85,27 @@ def calibrate_stereo(
     camera_index: int = 1,
     labelled: bool = False,
     min_views: int = 10,
+    facing: str = "either",
 ) -> StereoCalibration:
     """``R_Ci_C, t_Ci_C_m`` of camera ``camera_index`` from view pairs (same instant, both cameras).
 
     ``views_ref[k]`` and ``views_i[k]`` are the blobs (``(n, 2)`` or
     :class:`camera.StillView`) of the reference camera and of camera i for
     the same target pose. Refuses fewer than ``min_views`` pairs that both
-    cameras could label.
+    cameras could label (``facing`` as in :func:`camera.label_views`).
     """
     import cv2
 
     if len(views_ref) != len(views_i):
         raise CalibrationError(f"{len(views_ref)} reference views but {len(views_i)} views of camera {camera_index}")
     obj = np.asarray(target.markers_T_m, dtype=float)
-    pairs, rejected = [], []
-    for k, (a, b) in enumerate(zip(views_ref, views_i)):
-        pa, pb = _points_of(a), _points_of(b)
-        if labelled:
-            pairs.append((pa, pb, None, None))
-            continue
-        try:
-            la = label_view(pa, target, cam_ref.K, cam_ref.dist)
-            lb = label_view(pb, target, cam_i.K, cam_i.dist)
-        except CalibrationError as e:
-            rejected.append((k, e.reason))
-            continue
-        pairs.append((la.points_px, lb.points_px, la, lb))
+    ok_a, rej_a = label_views(views_ref, target, cam_ref.K, cam_ref.dist, labelled, facing)
+    ok_b, rej_b = label_views(views_i, target, cam_i.K, cam_i.dist, labelled, facing)
+    by_b = {j: p for j, p, _ in ok_b}
+    pairs = [(p, by_b[j]) for j, p, _ in ok_a if j in by_b]
+    reasons = {j: f"camera 0: {r}" for j, r in rej_a}
+    reasons.update({j: f"camera {camera_index}: {r}" for j, r in rej_b if j not in reasons})
+    rejected = sorted(reasons.items())
     if len(pairs) < min_views:
         why = "; ".join(f"view {j}: {r}" for j, r in rejected[:3])
         raise CalibrationError(f"too few view pairs seen by both cameras: {len(pairs)} of {len(views_ref)}, need "
@@ -128,7 +123,7 @@ def calibrate_stereo(
     R = U @ Vt
     # per-view relative poses (independent PnP with fixed intrinsics) for the scatter
     rots, trans = [], []
-    for p1, p2, *_ in pairs:
+    for p1, p2 in pairs:
         ok1, r1, t1 = cv2.solvePnP(obj, p1, cam_ref.K, cam_ref.dist, flags=cv2.SOLVEPNP_IPPE)
         ok2, r2, t2 = cv2.solvePnP(obj, p2, cam_i.K, cam_i.dist, flags=cv2.SOLVEPNP_IPPE)
         if not (ok1 and ok2):

@@ -44,10 +44,18 @@ def test_labelling_recovers_the_true_order(cam0, target):
     rng = np.random.default_rng(0)
     views, perms, _ = camera_views(cam0, target, 300, rng, max_tilt_deg=60.0)
     K0 = _K0(cam0)
+    n_either = 0
     for v, p in zip(views, perms):
-        lv = cc.label_view(v, target, K0)
+        lv = cc.label_view(v, target, K0, facing="-z")
         assert np.array_equal(lv.points_px, v[np.argsort(p)])
-        assert lv.runner_up_rms_px > 3 * lv.rms_px
+        assert lv.runner_up_rms_px > 3 * lv.rms_px and lv.facing == "-z"
+        try:  # not knowing the side: never wrong, rarely ambiguous (the mirror labelling seen from behind)
+            le = cc.label_view(v, target, K0, facing="either")
+            assert np.array_equal(le.points_px, lv.points_px) and le.facing == "-z"
+            n_either += 1
+        except CalibrationError as e:
+            assert "ambiguous" in e.reason
+    assert n_either > 0.9 * len(views)
 
 
 def test_labelling_rules(cam0, target):
@@ -55,18 +63,23 @@ def test_labelling_rules(cam0, target):
     obj = target.markers_T_m
     R, t = target_pose_facing(rng, np.array([0.02, -0.03, 0.8]), 30.0, obj.mean(axis=0))
     uv = fc.project_Ci(cam0, obj @ R.T + t)
-    # seen from behind (flip about the target's x axis): refused by default, labelled when allowed
+    # the other side (flip about the target's x axis: z_T towards the camera, as our simulator
+    # poses it): refused when the side is known to be -z, labelled as +z otherwise
     Rb = R @ np.diag([1.0, -1.0, -1.0])
     ub = fc.project_Ci(cam0, obj @ Rb.T + t)
     with pytest.raises(CalibrationError, match="physically valid pose"):
-        cc.label_view(ub, target, cam0.K)
-    lb = cc.label_view(ub[::-1], target, cam0.K, require_front=False)
-    assert np.allclose(lb.points_px, ub, atol=1e-9)
+        cc.label_view(ub, target, cam0.K, facing="-z")
+    for side in ("+z", "either"):
+        lb = cc.label_view(ub[::-1], target, cam0.K, facing=side)
+        assert np.allclose(lb.points_px, ub, atol=1e-9) and lb.facing == "+z"
+    assert cc.label_view(uv, target, cam0.K, facing="-z").facing == "-z"
     # a spurious blob inside the quadrilateral
     bad = uv.copy()
     bad[2] = uv.mean(axis=0)
     with pytest.raises(CalibrationError, match="convex"):
         cc.label_view(bad, target, cam0.K)
+    with pytest.raises(CalibrationError, match="facing"):
+        cc.label_view(uv, target, cam0.K, facing="front")
     with pytest.raises(CalibrationError, match="3 blobs"):
         cc.label_view(uv[:3], target, cam0.K)
     # the rule really uses the shape: a symmetric target (a rectangle) is ambiguous

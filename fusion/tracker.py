@@ -41,6 +41,26 @@ Status
     corrections is implausible (divergence), or blobs are seen but none
     associates for ``max_rejected_frames`` frames. A lost tracker tries to
     re-initialise on every exposure, keeping its bias estimates.
+
+Pixel noise (better than the thesis's guess)
+    The thesis tuned the pixel noise by hand (``xi_y = 1.5 px/sqrt(Hz)``, i.e.
+    10.6 px at 50 Hz, 5.1.5.3) because the Wiimote sensor has no datasheet. A
+    tuning 25 times too large makes the filter lean on the IMU and costs
+    accuracy (2.0 mm instead of 0.4 mm on the shared sample) while its
+    covariance is far too pessimistic. With ``adaptive_pixel_noise`` the
+    tracker starts from the rig's tuning and estimates the pixel variance, not
+    from the innovations (covariance matching, ``E[y y^T] =
+    H P H^T + R`` would feed the filter's own, mis-tuned ``P`` back into the
+    estimate) but from the redundancy of each frame: the blobs of one camera
+    (k >= 4 markers) are fitted by a least-squares pose correction linearised
+    at the prediction, and the residual sum of squares over its ``2k - 6``
+    degrees of freedom estimates the pixel variance whatever the filter's
+    covariance; summed over a running window (about 5 s), once tracking has
+    settled. The filter's ``sigma_px`` follows,
+    bounded below by the quantisation noise of the blob coordinates (``q^2/12``
+    with ``q`` detected from the data: whole pixels or 1/16 px) plus a floor, and
+    above by the rig's tuning. Innovations outside the association gate never
+    enter the estimate.
 """
 from __future__ import annotations
 
@@ -78,6 +98,7 @@ FILTER_CLASSES: dict[str, type[InertialFilter]] = {
     "riekf-indirect": IndirectRIEKF,
 }
 FILTERS: tuple[str, ...] = (*FILTER_CLASSES, "optical")
+_POSE_COLS = [0, 1, 2, 6, 7, 8]  # dp, dtheta in the error state
 
 
 @dataclass(frozen=True)
@@ -89,11 +110,19 @@ class TrackerConfig:
     max_sigma_p_m: float = 0.05  # position 1-sigma (largest axis) above this -> lost
     nis_window: int = 20  # corrections in the divergence test
     nis_alpha: float = 1e-4  # false-alarm probability of the divergence test
+    nis_divergence_ratio: float = 5.0  # ... and the NIS must exceed this many times its dof (a
+    # mis-tuned noise gives a ratio of 1-3; a diverged filter one of tens to thousands)
     max_rejected_frames: int = 10  # frames with >= 3 blobs but nothing associated -> lost
     oosm_history_s: float = 0.3  # how far back an out-of-sequence frame may reach
     exposure_tol_s: float = 0.002  # frames closer than this belong to one exposure
     init_exposures: int = 3  # exposures handed to the initialisation (velocity by finite difference)
     stereo_gate_px: float = 4.0  # epipolar gate of the indirect filter's stereo matching
+    # Pixel noise estimated from the redundancy of each frame (see the module docstring)
+    adaptive_pixel_noise: bool = True
+    noise_settle_s: float = 1.0  # tracking time before frames enter the estimate
+    noise_window: int = 2000  # residual degrees of freedom in the running estimate (~5 s at 2 x 4 markers)
+    noise_update_every: int = 25  # frames between updates of the filter's sigma_px
+    noise_floor_px: float = 0.05  # sensor noise floor added to the quantisation noise
 
 
 @dataclass
@@ -168,6 +197,12 @@ class Tracker:
         self._optical_new = False
         self._optical.reset()
         self._biases = None  # (a_b, w_b, P_ba, P_bw) kept across a loss of track
+        self._noise_sum = 0.0  # running sum of y_i^2 - (H P H^T)_ii (px^2)
+        self._noise_n = 0
+        self._noise_frames = 0
+        self._coords_seen = 0
+        self._coords_integer = 0
+        self._tracking_since = math.inf
         self.last_estimate: Estimate | None = None
         self.initialized = False
 
@@ -198,6 +233,8 @@ class Tracker:
             "out_of_sequence_applied": h.n_oosm,
             "out_of_sequence_dropped": h.n_too_late,
         }
+        if f is not None:
+            out["sigma_px"] = f.params.sigma_px
         if f is not None and self.initialized:
             out.update(filter_gaps=f.n_gaps, filter_out_of_order=f.n_out_of_order, filter_bad_updates=f.n_bad_update)
         return out
@@ -271,14 +308,45 @@ class Tracker:
         f.propagate_to(obs.t_s)
         if len(uv) == 0:
             return CorrectionReport(obs.t_s, cam, 0, 0, float("nan"), 0)
-        uv_pred, _, depth = f.predict_markers(cam)
+        uv_pred, H, depth = f.predict_markers(cam)
         S = f.innovation_cov(cam)
         a = associate(uv, uv_pred, S, gate_d2=self._gate2, ambiguity_margin_d2=self.config.ambiguity_margin_d2,
                       valid=depth > f.params.min_depth_m)
         if len(a.blob_idx) == 0:
             return CorrectionReport(obs.t_s, cam, 0, len(uv), float("nan"), 0)
+        if self.config.adaptive_pixel_noise:
+            self._observe_noise(obs.t_s, uv, uv_pred, H, a)
         rep = f.correct(obs.t_s, cam, uv[a.blob_idx], a.marker_idx)
         return replace(rep, n_rejected=rep.n_rejected + len(a.rejected_blob_idx))
+
+    def _observe_noise(self, t_s: float, uv, uv_pred, H, a) -> None:
+        """Accumulate the redundancy estimate of the pixel variance (see module docstring)."""
+        cfg = self.config
+        if self._coords_seen < 20000:  # quantisation of the blob coordinates: whole pixels or finer
+            self._coords_seen += uv.size
+            self._coords_integer += int(np.count_nonzero(uv == np.round(uv)))
+        k = len(a.blob_idx)
+        if k < 4 or self.status != TrackStatus.TRACKING or t_s - self._tracking_since < cfg.noise_settle_s:
+            return
+        # least-squares pose fit of this frame alone, linearised at the prediction: the residual
+        # has 2k - 6 degrees of freedom whatever the filter's covariance (no feedback of R on R_hat)
+        Hp = H[a.marker_idx][:, :, _POSE_COLS].reshape(2 * k, 6)
+        y = (uv[a.blob_idx] - uv_pred[a.marker_idx]).reshape(-1)
+        d, *_ = np.linalg.lstsq(Hp, y, rcond=None)
+        r = y - Hp @ d
+        self._noise_sum += float(r @ r)
+        self._noise_n += 2 * k - 6
+        self._noise_frames += 1
+        if self._noise_frames % cfg.noise_update_every == 0 and self._noise_n >= 100:
+            est = self._noise_sum / self._noise_n
+            q = 1.0 if self._coords_integer >= 0.99 * self._coords_seen else 1.0 / 16.0
+            floor2 = q * q / 12.0 + cfg.noise_floor_px ** 2
+            ceil2 = self.params.sigma_px ** 2
+            self.filter.params = self.filter.params.with_(sigma_px=math.sqrt(min(max(est, floor2), ceil2)))
+            if self._noise_n > cfg.noise_window:  # forget slowly: a running window
+                scale = cfg.noise_window / self._noise_n
+                self._noise_sum *= scale
+                self._noise_n = int(self._noise_n * scale)
 
     def _after_correction(self, obs: CameraObservation, rep: CorrectionReport | None) -> None:
         h = self.health_
@@ -455,13 +523,15 @@ class Tracker:
         self._last_used_t = res.t_s
         self.initialized = True
         self.status = TrackStatus.TRACKING
+        self._tracking_since = res.t_s
         self.health_.n_inits += 1
         self.health_.last_init_reason = ""
 
     def _nis_limit(self, dof: int) -> float:
         lim = self._nis_limits.get(dof)
         if lim is None:
-            lim = self._nis_limits[dof] = float(chi2.ppf(1.0 - self.config.nis_alpha, dof))
+            lim = self._nis_limits[dof] = max(float(chi2.ppf(1.0 - self.config.nis_alpha, dof)),
+                                               self.config.nis_divergence_ratio * dof)
         return lim
 
     def _update_status(self, t_s: float, P_pose: np.ndarray | None = None) -> None:
@@ -490,6 +560,8 @@ class Tracker:
         elif since > cfg.coast_after_s:
             self.status = TrackStatus.COASTING
         else:
+            if self.status != TrackStatus.TRACKING:
+                self._tracking_since = t_s
             self.status = TrackStatus.TRACKING
 
     def _lose(self, reason: str) -> None:

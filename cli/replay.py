@@ -1,0 +1,91 @@
+"""``oitrack replay REC.bin --filter NAME --out POSES.csv``: run a filter over a recording."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "run a filter over a recording and write one CSV row per estimate"
+
+FILTER_NAMES = ("riekf", "liekf", "mekf", "riekf-indirect", "optical")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("recording", metavar="REC.bin", help="recording (wire protocol v1 bytes)")
+    p.add_argument("--rig", default=None,
+                   help="rig file (default: the rig in the recording's sidecar, else the built-in thesis rig)")
+    p.add_argument("--filter", default="riekf", choices=FILTER_NAMES, help="filter (default: riekf)")
+    p.add_argument("--out", required=True, metavar="POSES.csv", help="output CSV ('-' for standard output)")
+    p.add_argument("--sigma-px", type=float, default=None,
+                   help="pixel noise (1 sigma, px) instead of the automatic estimate")
+    p.add_argument("--rig-tuning", action="store_true",
+                   help="use the rig's filter.pixel_noise_px_rtHz tuning as it is (thesis 4.59), no estimation")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+
+
+def _rig_for(args, sidecar):
+    from rig.io import RigError, default_rig, load_rig, parse_rig
+
+    if args.rig:
+        return load_rig(args.rig), args.rig
+    if sidecar and isinstance(sidecar.get("rig"), dict):
+        try:
+            return parse_rig(sidecar["rig"]), "recording sidecar"
+        except RigError as e:
+            raise RigError(f"sidecar rig {e.field}", f"{e.message} (pass --rig FILE to override)") from None
+    return default_rig(), "built-in thesis rig"
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    from cli.main import CliError
+    from fusion.params import FilterParams
+    from fusion.tracker import TrackerConfig
+    from pipeline.replay import estimates_to_csv, replay_bytes
+    from sensor.recording import read_recording
+
+    if args.sigma_px is not None and not (args.sigma_px > 0):
+        raise CliError(f"--sigma-px must be positive, got {args.sigma_px}")
+    data, sidecar = read_recording(args.recording)
+    rig, rig_src = _rig_for(args, sidecar)
+    overrides = {} if args.sigma_px is None else {"sigma_px": args.sigma_px}
+    params = FilterParams.from_rig(rig, **overrides)
+    config = TrackerConfig(adaptive_pixel_noise=args.sigma_px is None and not args.rig_tuning)
+    bar = None
+    if not args.quiet and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=1, unit="input", desc=f"replay {args.filter}", file=sys.stderr, leave=False)
+
+    def progress(k, n):
+        if bar is not None:
+            bar.total = n
+            bar.n = k
+            bar.refresh()
+
+    t0 = time.perf_counter()
+    res = replay_bytes(data, rig, args.filter, params, config, progress)
+    elapsed = time.perf_counter() - t0
+    if bar is not None:
+        bar.close()
+    if args.out == "-":
+        n = estimates_to_csv(res.estimates, sys.stdout)
+    else:
+        tmp = args.out + ".tmp"
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
+            n = estimates_to_csv(res.estimates, fh)
+        import os
+
+        os.replace(tmp, args.out)
+    if not args.quiet:
+        span = (res.estimates[-1].t_s - res.estimates[0].t_s) if res.estimates else 0.0
+        h = res.health
+        speed = f", {span / elapsed:.0f}x real time" if elapsed > 0 and span > 0 else ""
+        sys.stderr.write(
+            f"replay: {args.filter} on {rig_src}: {n} estimates over {span:.2f} s in {elapsed:.2f} s{speed}; "
+            f"status {h['status']}, {h['initialisations']} initialisation(s), {h['losses']} loss(es), "
+            f"dropped frames {sum(res.decoder_stats['dropped'].values())}"
+            + (f", pixel noise {h['sigma_px']:.2f} px" if 'sigma_px' in h else "") + "\n")
+    if not res.estimates:
+        raise CliError(f"no estimate: the tracker never initialised ({res.health.get('last_init_failure') or 'no camera frames'})")
+    return 0

@@ -75,7 +75,9 @@ Correction (thesis 4.11-4.12)
     ``P = (I - K H) P (I - K H)^T + K R K^T`` (the thesis's ``(I - K C) P``
     loses symmetry and positiveness); then, with ``covariance_reset``, the
     reset Jacobian of the retraction (the update moves the point the error
-    is defined at; second order in the correction, cheap). Marker
+    is defined at; second order in the correction; skipped when the attitude
+    correction is below ``reset_min_angle_rad``, where it is the identity to
+    that relative accuracy). Marker
     measurements only involve ``dp`` and ``dtheta``: ``H`` is kept as its
     ``(m, 6)`` non-zero columns ``[0:3, 6:9]`` and the products use them.
     The filters do no association: :meth:`correct` takes an associated
@@ -133,6 +135,22 @@ def _mv(R, a, b, c) -> tuple[float, float, float]:
 
 def skew_rows(x: float, y: float, z: float) -> tuple:
     return ((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0))
+
+
+def skew_flat_index(r0: int, c0: int, n: int = 15) -> list[int]:
+    """Flat indices into an ``(n, n)`` matrix of the off-diagonal entries of the 3x3 block at
+    ``(r0, c0)``, in the order of :func:`skew_values`."""
+    return [(r0 + i) * n + c0 + j for i, j in ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))]
+
+
+def skew_values(x: float, y: float, z: float) -> list[float]:
+    """The off-diagonal entries of ``[v]x`` in the order of :func:`skew_flat_index`."""
+    return [-z, y, z, -x, -y, x]
+
+
+def block_flat_index(r0: int, c0: int, n: int = 15) -> list[int]:
+    """Flat indices of the 3x3 block at ``(r0, c0)``, row-major."""
+    return [(r0 + i) * n + c0 + j for i in range(3) for j in range(3)]
 
 
 def _qexp(x: float, y: float, z: float) -> tuple[float, float, float, float]:
@@ -277,6 +295,11 @@ class InertialFilter(ABC):
 
     name = "base"
     measurement = "pixels"  # what correct() takes: "pixels" (direct) or "points" (indirect)
+    # Form of the marker Jacobian (for the fused float path of the corrections, which must equal
+    # the subclass's _H_pixels; tested): H_p = J (False) or J R (True); H_th rows = (R m_B) x j
+    # with j the rows of J (False) or m_B x j with j the rows of J R (True).
+    _H_BODY_P = False
+    _H_BODY_TH = False
 
     def __init__(self, rig, params: FilterParams | None = None, *, markers_B_m: np.ndarray | None = None):
         self.rig = rig
@@ -288,6 +311,7 @@ class InertialFilter(ABC):
             raise ValueError(f"markers_B_m must be (n, 3) finite, got shape {m.shape}")
         self.markers_B_m = m
         self._m_B_neg_skew = neg_skew_batch(m)  # -[m_B,i]x, constant
+        self._m_B_list = m.tolist()
         self._cam_fast = tuple(_CamFast(c) for c in self.cameras)
         self.gravity_C_m_s2 = np.array(rig.gravity_C_m_s2, dtype=float)
         self._g = self.gravity_C_m_s2.tolist()
@@ -631,6 +655,71 @@ class InertialFilter(ABC):
         r_C = m_B @ R.T
         return R, mS, r_C, r_C + self._p
 
+    def _pixel_model(self, cam: int, idx: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(uv_hat (k, 2), Hs (k, 2, 6), depth (k,))`` of markers ``idx`` in camera ``cam`` at the
+        current state, in one float loop (marker position, projection of :mod:`fusion.camera`,
+        ``d uv / d m_C``, and ``H`` in the form given by ``_H_BODY_P`` / ``_H_BODY_TH``). A few
+        markers per frame: several times faster than the vectorised numpy path
+        (:meth:`_H_pixels` with :func:`fusion.camera.project_with_jacobian`), which it equals."""
+        c = self._cam_fast[cam]
+        C = c.R
+        t0, t1, t2 = c.t
+        fx, fy, cx, cy = c.fx, c.fy, c.cx, c.cy
+        k1, k2, p1, p2, k3 = c.dist
+        R = _rot(self._q)
+        px, py, pz = self._p
+        body_p, body_th = self._H_BODY_P, self._H_BODY_TH
+        if body_p or body_th:  # M = R_Ci_C R (camera from body)
+            M = [C[3 * i] * R[j] + C[3 * i + 1] * R[3 + j] + C[3 * i + 2] * R[6 + j] for i in range(3) for j in range(3)]
+        uvs, Hs, zs = [], [], []
+        mBl = self._m_B_list
+        for i in idx:
+            a, b, d = mBl[i]
+            rx = R[0] * a + R[1] * b + R[2] * d
+            ry = R[3] * a + R[4] * b + R[5] * d
+            rz = R[6] * a + R[7] * b + R[8] * d
+            mx, my, mz = px + rx, py + ry, pz + rz
+            X0 = C[0] * mx + C[1] * my + C[2] * mz + t0
+            X1 = C[3] * mx + C[4] * my + C[5] * mz + t1
+            X2 = C[6] * mx + C[7] * my + C[8] * mz + t2
+            iz = 1.0 / X2 if X2 != 0.0 else float("inf")
+            x = X0 * iz
+            y = X1 * iz
+            xx, yy, xy = x * x, y * y, x * y
+            r2 = xx + yy
+            rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+            xd = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)
+            yd = y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy
+            off = 2.0 * xy * dr + 2.0 * p1 * x + 2.0 * p2 * y
+            # D = d(u, v) / d X_Ci = diag(fx, fy) d(xd, yd)/d(x, y) (1/z) [[1, 0, -x], [0, 1, -y]]
+            d00 = fx * (rad + 2.0 * xx * dr + 2.0 * p1 * y + 6.0 * p2 * x) * iz
+            d01 = fx * off * iz
+            d10 = fy * off * iz
+            d11 = fy * (rad + 2.0 * yy * dr + 6.0 * p1 * y + 2.0 * p2 * x) * iz
+            d02 = -(d00 * x + d01 * y)
+            d12 = -(d10 * x + d11 * y)
+            uvs.append((fx * xd + cx, fy * yd + cy))
+            zs.append(X2)
+            # J = D R_Ci_C (d uv / d m_C), JR = D M (d uv / d m_B rotated: J R)
+            J = (d00 * C[0] + d01 * C[3] + d02 * C[6], d00 * C[1] + d01 * C[4] + d02 * C[7],
+                 d00 * C[2] + d01 * C[5] + d02 * C[8],
+                 d10 * C[0] + d11 * C[3] + d12 * C[6], d10 * C[1] + d11 * C[4] + d12 * C[7],
+                 d10 * C[2] + d11 * C[5] + d12 * C[8])
+            if body_p or body_th:
+                JR = (d00 * M[0] + d01 * M[3] + d02 * M[6], d00 * M[1] + d01 * M[4] + d02 * M[7],
+                      d00 * M[2] + d01 * M[5] + d02 * M[8],
+                      d10 * M[0] + d11 * M[3] + d12 * M[6], d10 * M[1] + d11 * M[4] + d12 * M[7],
+                      d10 * M[2] + d11 * M[5] + d12 * M[8])
+            hp = JR if body_p else J
+            if body_th:
+                j, (lx, ly, lz) = JR, (a, b, d)
+            else:
+                j, (lx, ly, lz) = J, (rx, ry, rz)
+            Hs.append(((hp[0], hp[1], hp[2], ly * j[2] - lz * j[1], lz * j[0] - lx * j[2], lx * j[1] - ly * j[0]),
+                       (hp[3], hp[4], hp[5], ly * j[5] - lz * j[4], lz * j[3] - lx * j[5], lx * j[4] - ly * j[3])))
+        return np.array(uvs).reshape(-1, 2), np.array(Hs).reshape(-1, 2, 6), np.array(zs)
+
     def correct(self, t_s: float, camera: int, uv_px: np.ndarray, marker_idx: np.ndarray) -> CorrectionReport:
         """Update with the blobs ``uv_px (k, 2)`` of ``camera`` at ``t_s``, already associated with
         markers ``marker_idx (k,)``. Propagates to ``t_s`` first (held input) if needed; a frame
@@ -645,15 +734,14 @@ class InertialFilter(ABC):
             return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
         if k == 0:
             return CorrectionReport(float(t_s), cam, 0, 0, float("nan"), 0)
-        R, mS, r_C, m_C = self._markers(idx)
-        uv_hat, J, depth = project_fast(self._cam_fast[cam], m_C)
+        uv_hat, Hs, depth = self._pixel_model(cam, idx.tolist())
         ok = (depth > self.params.min_depth_m) & np.isfinite(uv).all(axis=1)
         if not ok.all():
-            uv, uv_hat, J, r_C, mS = uv[ok], uv_hat[ok], J[ok], r_C[ok], mS[ok]
+            uv, uv_hat, Hs = uv[ok], uv_hat[ok], Hs[ok]
         n = len(uv)
         if n == 0:
             return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
-        Hs = self._H_pixels(J, r_C, mS, R).reshape(2 * n, 6)
+        Hs = Hs.reshape(2 * n, 6)
         y = (uv - uv_hat).reshape(-1)
         nis = self._update(Hs, y, self.params.sigma_px ** 2)
         if nis is None:
@@ -678,13 +766,12 @@ class InertialFilter(ABC):
         for cam, uv, idx in obs:
             if len(idx) == 0:
                 continue
-            R, mS, r_C, m_C = self._markers(idx)
-            uv_hat, J, depth = project_fast(self._cam_fast[cam], m_C)
+            uv_hat, Hs, depth = self._pixel_model(cam, idx.tolist())
             ok = (depth > self.params.min_depth_m) & np.isfinite(uv).all(axis=1)
             if not ok.all():
-                uv, uv_hat, J, r_C, mS = uv[ok], uv_hat[ok], J[ok], r_C[ok], mS[ok]
+                uv, uv_hat, Hs = uv[ok], uv_hat[ok], Hs[ok]
             if len(uv):
-                Hs_all.append(self._H_pixels(J, r_C, mS, R).reshape(-1, 6))
+                Hs_all.append(Hs.reshape(-1, 6))
                 y_all.append((uv - uv_hat).reshape(-1))
         if not Hs_all:
             return CorrectionReport(float(t_s), label, 0, k, float("nan"), 0)
@@ -730,7 +817,8 @@ class InertialFilter(ABC):
         MHt -= Rm * K if scalar_R else K @ Rm
         Pn = M - MHt @ Kt
         self._retract(dx)
-        if self.params.covariance_reset:
+        pr = self.params
+        if pr.covariance_reset and float(dx[6:9] @ dx[6:9]) > pr.reset_min_angle_rad ** 2:
             Jr = self._reset_jacobian(dx)
             if Jr is not None:
                 Pn = Jr @ Pn @ Jr.T

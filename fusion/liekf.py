@@ -42,7 +42,7 @@ from __future__ import annotations
 import numpy as np
 
 from fusion import so3
-from fusion.filter_base import InertialFilter, _exp_jl, _mv, _qexp, _qmul, _rot, skew_rows
+from fusion.filter_base import InertialFilter, _exp_jl, _mv, _qexp, _qmul, _rot, skew_flat_index, skew_values
 from fusion.types import IDX_BA, IDX_BW, IDX_P, IDX_TH, IDX_V, N_ERR, NavState
 
 _I3 = np.eye(3)
@@ -52,18 +52,21 @@ class LIEKF(InertialFilter):
     """Direct left-invariant EKF on pixel measurements (thesis 4.3.4.4)."""
 
     name = "liekf"
+    _H_BODY_P = True
+    _H_BODY_TH = True
 
     def _fill_A_constant(self, A: np.ndarray) -> None:
         A[IDX_P, IDX_V] = _I3
         A[IDX_V, IDX_BA] = -_I3
         A[IDX_TH, IDX_BW] = -_I3
 
+    # varying entries of A: -[w]x at (p, p), (v, v), (theta, theta); -[a]x at (v, theta)
+    _A_IDX = np.array(skew_flat_index(0, 0) + skew_flat_index(3, 3) + skew_flat_index(6, 6) + skew_flat_index(3, 6))
+
     def _fill_A(self, A, R0, R1, om0, om1, ah0, ah1, f0, f1) -> None:
-        mW = skew_rows(-0.5 * (om0[0] + om1[0]), -0.5 * (om0[1] + om1[1]), -0.5 * (om0[2] + om1[2]))
-        A[0:3, 0:3] = mW
-        A[3:6, 3:6] = mW
-        A[6:9, 6:9] = mW
-        A[3:6, 6:9] = skew_rows(-0.5 * (ah0[0] + ah1[0]), -0.5 * (ah0[1] + ah1[1]), -0.5 * (ah0[2] + ah1[2]))
+        mW = skew_values(-0.5 * (om0[0] + om1[0]), -0.5 * (om0[1] + om1[1]), -0.5 * (om0[2] + om1[2]))
+        A.flat[self._A_IDX] = mW + mW + mW + skew_values(-0.5 * (ah0[0] + ah1[0]), -0.5 * (ah0[1] + ah1[1]),
+                                                         -0.5 * (ah0[2] + ah1[2]))
 
     def _H_pixels(self, J, r_C, mS, R):
         JR = J @ R

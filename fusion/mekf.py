@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from fusion import so3
-from fusion.filter_base import InertialFilter, _exp_jl, _qexp, _qmul, skew_rows
+from fusion.filter_base import InertialFilter, _exp_jl, _qexp, _qmul, block_flat_index, skew_flat_index, skew_values
 from fusion.types import IDX_BA, IDX_BW, IDX_P, IDX_TH, IDX_V, N_ERR, NavState
 
 _I3 = np.eye(3)
@@ -41,25 +41,27 @@ class MEKF(InertialFilter):
     """Direct multiplicative EKF on pixel measurements (thesis 4.3.3)."""
 
     name = "mekf"
+    _H_BODY_P = False
+    _H_BODY_TH = True
 
     def _fill_A_constant(self, A: np.ndarray) -> None:
         A[IDX_P, IDX_V] = _I3
         A[IDX_TH, IDX_BW] = -_I3
 
+    # varying entries of A: -R [a]x at (v, theta), -R at (v, a), -[w]x at (theta, theta)
+    _A_IDX = np.array(block_flat_index(3, 6) + block_flat_index(3, 9) + skew_flat_index(6, 6))
+
     def _fill_A(self, A, R0, R1, om0, om1, ah0, ah1, f0, f1) -> None:
-        # -R [a]x averaged over the step (floats): (R [a]x)_i. = (R_i1 az - R_i2 ay, R_i2 ax - R_i0 az,
+        # -R [a]x averaged over the step: row i of R [a]x is (R_i1 az - R_i2 ay, R_i2 ax - R_i0 az,
         # R_i0 ay - R_i1 ax)
-        rows = []
-        rb = []
+        vals = []
         for i in (0, 3, 6):
-            s0 = R0[i + 1] * ah0[2] - R0[i + 2] * ah0[1] + R1[i + 1] * ah1[2] - R1[i + 2] * ah1[1]
-            s1 = R0[i + 2] * ah0[0] - R0[i] * ah0[2] + R1[i + 2] * ah1[0] - R1[i] * ah1[2]
-            s2 = R0[i] * ah0[1] - R0[i + 1] * ah0[0] + R1[i] * ah1[1] - R1[i + 1] * ah1[0]
-            rows.append((-0.5 * s0, -0.5 * s1, -0.5 * s2))
-            rb.append((-0.5 * (R0[i] + R1[i]), -0.5 * (R0[i + 1] + R1[i + 1]), -0.5 * (R0[i + 2] + R1[i + 2])))
-        A[3:6, 6:9] = rows
-        A[3:6, 9:12] = rb
-        A[6:9, 6:9] = skew_rows(-0.5 * (om0[0] + om1[0]), -0.5 * (om0[1] + om1[1]), -0.5 * (om0[2] + om1[2]))
+            vals += [-0.5 * (R0[i + 1] * ah0[2] - R0[i + 2] * ah0[1] + R1[i + 1] * ah1[2] - R1[i + 2] * ah1[1]),
+                     -0.5 * (R0[i + 2] * ah0[0] - R0[i] * ah0[2] + R1[i + 2] * ah1[0] - R1[i] * ah1[2]),
+                     -0.5 * (R0[i] * ah0[1] - R0[i + 1] * ah0[0] + R1[i] * ah1[1] - R1[i + 1] * ah1[0])]
+        vals += [-0.5 * (R0[i] + R1[i]) for i in range(9)]
+        vals += skew_values(-0.5 * (om0[0] + om1[0]), -0.5 * (om0[1] + om1[1]), -0.5 * (om0[2] + om1[2]))
+        A.flat[self._A_IDX] = vals
 
     def _H_pixels(self, J, r_C, mS, R):
         return np.concatenate((J, (J @ R) @ mS), axis=2)  # [J, -J R [m_B]x]

@@ -55,8 +55,12 @@ class FilterParams:
     # covariance growth over a gap that is not integrated (hand-held motion, 1 sigma)
     gap_sigma_v_m_s: float = 0.3
     gap_sigma_w_rad_s: float = 1.0
-    # apply the covariance reset Jacobian after each update (second order)
+    # apply the covariance reset Jacobian after an update (second order) whose attitude correction
+    # exceeds reset_min_angle_rad: below, the Jacobian differs from I by less than that (relative),
+    # far below the accuracy of P itself, and the 15x15 products are saved (typical tracking
+    # corrections are ~2e-4 rad; initial transients are larger)
     covariance_reset: bool = True
+    reset_min_angle_rad: float = 1e-3
     # markers closer to a camera than this (along its optical axis) are not used
     min_depth_m: float = 0.05
 
@@ -65,7 +69,7 @@ class FilterParams:
             v = getattr(self, f.name)
             if isinstance(v, float) and not math.isfinite(v):
                 raise ValueError(f"FilterParams.{f.name} must be finite, got {v}")
-        for name in ("xi_a", "xi_w", "xi_ab", "xi_wb", "sigma_p0_m", "sigma_v0_m_s", "sigma_theta0_rad",
+        for name in ("xi_a", "xi_w", "xi_ab", "xi_wb", "reset_min_angle_rad", "sigma_p0_m", "sigma_v0_m_s", "sigma_theta0_rad",
                      "sigma_ba0_m_s2", "sigma_bw0_rad_s", "gap_sigma_v_m_s", "gap_sigma_w_rad_s"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"FilterParams.{name} must not be negative, got {getattr(self, name)}")

@@ -49,7 +49,8 @@ from __future__ import annotations
 import numpy as np
 
 from fusion import so3
-from fusion.filter_base import InertialFilter, _exp_jl, _mtv, _qexp, _qmul, _rot, neg_skew_batch, skew_rows
+from fusion.filter_base import (InertialFilter, _exp_jl, _mtv, _qexp, _qmul, _rot, neg_skew_batch, skew_flat_index,
+                                skew_values)
 from fusion.types import IDX_BA, IDX_BW, IDX_P, IDX_TH, IDX_V, N_ERR, NavState
 
 _I3 = np.eye(3)
@@ -65,16 +66,19 @@ class RIEKF(InertialFilter):
         A[IDX_V, IDX_BA] = -_I3
         A[IDX_TH, IDX_BW] = -_I3
 
+    # varying entries of A: -[f_C]x at (v, theta), [w_C]x at (a, a) and (w, w)
+    _A_IDX = np.array(skew_flat_index(3, 6) + skew_flat_index(9, 9) + skew_flat_index(12, 12))
+
     def _fill_A(self, A, R0, R1, om0, om1, ah0, ah1, f0, f1) -> None:
         fx, fy, fz = 0.5 * (f0[0] + f1[0]), 0.5 * (f0[1] + f1[1]), 0.5 * (f0[2] + f1[2])
-        w0 = (R0[0] * om0[0] + R0[1] * om0[1] + R0[2] * om0[2], R0[3] * om0[0] + R0[4] * om0[1] + R0[5] * om0[2],
-              R0[6] * om0[0] + R0[7] * om0[1] + R0[8] * om0[2])
-        w1 = (R1[0] * om1[0] + R1[1] * om1[1] + R1[2] * om1[2], R1[3] * om1[0] + R1[4] * om1[1] + R1[5] * om1[2],
-              R1[6] * om1[0] + R1[7] * om1[1] + R1[8] * om1[2])
-        W = skew_rows(0.5 * (w0[0] + w1[0]), 0.5 * (w0[1] + w1[1]), 0.5 * (w0[2] + w1[2]))
-        A[3:6, 6:9] = skew_rows(-fx, -fy, -fz)
-        A[9:12, 9:12] = W
-        A[12:15, 12:15] = W
+        # w_C = R w_B at both ends, averaged
+        a, b, c = om0
+        d, e, g = om1
+        wx = 0.5 * (R0[0] * a + R0[1] * b + R0[2] * c + R1[0] * d + R1[1] * e + R1[2] * g)
+        wy = 0.5 * (R0[3] * a + R0[4] * b + R0[5] * c + R1[3] * d + R1[4] * e + R1[5] * g)
+        wz = 0.5 * (R0[6] * a + R0[7] * b + R0[8] * c + R1[6] * d + R1[7] * e + R1[8] * g)
+        W = skew_values(wx, wy, wz)
+        A.flat[self._A_IDX] = skew_values(-fx, -fy, -fz) + W + W
 
     def _H_pixels(self, J, r_C, mS, R):
         return np.concatenate((J, J @ neg_skew_batch(r_C)), axis=2)  # [J, -J [R m_B]x]

@@ -26,3 +26,81 @@ def read_truth(path: Path) -> dict[str, np.ndarray]:
     arr = np.loadtxt(path, delimiter=",", skiprows=1)
     return {"t_s": arr[:, 0], "p_C": arr[:, 1:4], "q_BC": arr[:, 4:8], "v_C": arr[:, 8:11],
             "a_b": arr[:, 11:14], "w_b": arr[:, 14:17]}
+
+
+SAMPLE = "samples/freehand-20s.bin"
+TRUTH = "samples/freehand-20s.truth.csv"
+
+
+def associate_nearest(uv_blobs: np.ndarray, uv_pred: np.ndarray, gate_px: float = 25.0):
+    """Blobs -> markers by the nearest predicted marker (optimal assignment, gated); test-only,
+    the product's association is :mod:`fusion.association`."""
+    from scipy.optimize import linear_sum_assignment
+
+    C = np.linalg.norm(uv_blobs[:, None, :] - uv_pred[None], axis=2)
+    r, c = linear_sum_assignment(C)
+    ok = C[r, c] < gate_px
+    return r[ok], c[ok]
+
+
+def run_on_sample(filt, inputs, truth, *, t_skip_s: float = 5.0, bias_init: str = "zero",
+                  point_measurements=None) -> dict:
+    """Initialise ``filt`` from the truth at the first sample (biases zero unless
+    ``bias_init="truth"``), replay, score after ``t_skip_s``.
+
+    ``point_measurements(filt, exposure) -> (m_C, cov, marker_idx)`` switches to 3D points
+    (indirect filter): the two cameras of one exposure are grouped first."""
+    from bench.metrics import attitude_errors_C
+    from fusion.types import NavState
+
+    zero = np.zeros(3)
+    x0 = NavState(truth["p_C"][0], truth["v_C"][0], truth["q_BC"][0],
+                  truth["a_b"][0] if bias_init == "truth" else zero, truth["w_b"][0] if bias_init == "truth" else zero)
+    filt.initialize(truth["t_s"][0], x0)
+    t, p, q, Pp, nis, dof = [], [], [], [], [], []
+    pending: list = []
+
+    def flush():
+        if point_measurements is not None and pending:
+            m_C, cov, idx = point_measurements(filt, pending)
+            if len(idx):
+                rep = filt.correct_points(pending[0].t_s, m_C, cov, idx)
+                if rep.n_used:
+                    nis.append(rep.nis)
+                    dof.append(rep.dof)
+        pending.clear()
+
+    for ev in inputs:
+        if isinstance(ev, ImuSample):
+            flush()
+            filt.propagate(ev)
+            s = filt.state
+            t.append(ev.t_s)
+            p.append(s.p_C)
+            q.append(s.q_BC)
+            Pp.append(filt.pose_covariance())
+        elif len(ev.uv_px):
+            if point_measurements is not None:
+                pending.append(ev)
+                continue
+            filt.propagate_to(ev.t_s)
+            uv_pred, _, _ = filt.predict_markers(ev.camera)
+            r, c = associate_nearest(ev.uv_px, uv_pred)
+            rep = filt.correct(ev.t_s, ev.camera, ev.uv_px[r], c)
+            if rep.n_used:
+                nis.append(rep.nis)
+                dof.append(rep.dof)
+    flush()
+    t = np.array(t)
+    assert np.allclose(t, truth["t_s"]), "estimates must line up with the truth samples"
+    m = t >= t[0] + t_skip_s
+    e_p = np.array(p) - truth["p_C"]
+    e_th = attitude_errors_C(truth["q_BC"], np.array(q))
+    e6 = np.c_[e_p, e_th][m]
+    P6 = np.array(Pp)[m]
+    nees = np.einsum("ni,ni->n", e6, np.linalg.solve(P6, e6[:, :, None])[:, :, 0])
+    s = filt.state
+    return {"pos_rmse_mm": 1e3 * float(np.sqrt(np.mean(np.sum(e_p[m] ** 2, axis=1)))),
+            "att_rmse_deg": float(np.degrees(np.sqrt(np.mean(np.sum(e_th[m] ** 2, axis=1))))),
+            "nis_per_dof": float(np.sum(nis) / np.sum(dof)), "nees_pose": float(np.mean(nees)),
+            "b_a_err": s.a_b_B_m_s2 - truth["a_b"][-1], "b_w_err": s.w_b_B_rad_s - truth["w_b"][-1]}

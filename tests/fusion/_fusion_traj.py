@@ -155,3 +155,13 @@ def run(filt, data: SimData, *, record=None):
         else:
             _, t, c, uv, idx = ev
             filt.correct(t, c, uv, idx)
+
+
+def offset_state(x: NavState, dp=(0.02, -0.01, 0.005), dth_deg=(3.0, -1.0, 2.0)) -> NavState:
+    """``x`` moved by ``dp`` (m) and turned by ``dth_deg`` (left, in C), biases zeroed."""
+    y = x.copy()
+    y.p_C = y.p_C + np.array(dp)
+    y.q_BC = so3.quat_mul(so3.quat_exp(np.radians(dth_deg)), y.q_BC)
+    y.a_b_B_m_s2 = np.zeros(3)
+    y.w_b_B_rad_s = np.zeros(3)
+    return y

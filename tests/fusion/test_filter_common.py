@@ -364,3 +364,19 @@ def test_run_helper_and_counters(thesis_rig):
     run(f, data)
     assert f.n_predict == len(data.t_imu) - 1 and f.n_correct == 2 * 6
     assert f.n_gaps == f.n_late == f.n_out_of_order == f.n_bad_update == 0
+
+
+@pytest.mark.parametrize("F", (RIEKF, LIEKF, MEKF))
+def test_fused_pixel_model_equals_numpy_path(F, rig_dist):
+    """The float loop used by the corrections equals camera.project_with_jacobian + _H_pixels."""
+    f = F(rig_dist, FilterParams.from_rig(rig_dist, sigma_px=0.5))
+    f.initialize(0.0, _state())
+    idx = [3, 0, 2]
+    for cam in (0, 1):
+        uv, Hs, depth = f._pixel_model(cam, idx)
+        R, mS, r_C, m_C = f._markers(np.array(idx))
+        uv_ref, J, depth_ref = project_with_jacobian(rig_dist.cameras[cam], m_C)
+        Hs_ref = f._H_pixels(J, r_C, mS, R)
+        np.testing.assert_allclose(uv, uv_ref, rtol=1e-12)
+        np.testing.assert_allclose(depth, depth_ref, rtol=1e-12)
+        np.testing.assert_allclose(Hs, Hs_ref, rtol=1e-9, atol=1e-9 * np.abs(Hs_ref).max())

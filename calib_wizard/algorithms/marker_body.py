@@ -42,6 +42,12 @@ only relative rotations within a window matter) and ``I2`` the double integral
 of ``R_g f_B`` over IMU samples (exact for piecewise-linear samples). Linear in
 ``d`` (and in ``g_C``, estimated by default so that a gravity error is not
 absorbed by ``d``). No smoothing filter, no mismatch of filter responses.
+The optical orientation is the noisiest input (~0.4 deg per frame for the
+thesis markers at 0.9 m: depth noise over a 15 cm marker spread), so near
+each window we write ``R_BC(t) = R_WC R_g(t)`` and take ``R_WC`` as the
+rotation nearest to the mean of ``R_MC,j R_MB^T R_g,j^T`` over ``smooth_s``
+(the gyro carries the orientation between frames); what is used is then
+``D[R_BC] d = R_WC D[R_g] d`` and ``R_WC D[I2]``.
 
 (c) BATCH NONLINEAR LEAST SQUARES for the whole transform (better than the
 thesis, which reports that the state-augmented filter of Mirzaei and
@@ -256,13 +262,24 @@ def rotation_from_static_poses(
 class _Windows:
     """Per window k (camera frames a < c < b): everything the residuals need."""
 
-    R_MC_c: np.ndarray  # (K, 3, 3) optical marker orientation at the centre frame
-    D_r: np.ndarray  # (K, 3) divided difference of the marker origin
-    D_R: np.ndarray  # (K, 3, 3) divided difference of R_MC
+    D_r: np.ndarray  # (K, 3) divided difference of the marker origin (C)
+    D_Rg: np.ndarray  # (K, 3, 3) divided difference of the gyro attitude R_g (B -> W)
+    D_I: np.ndarray  # (K, 3) divided difference of the double integral of R_g f_B (W)
     hsum: np.ndarray  # (K,) (h1 + h2) / 2
-    D_I_Bc: np.ndarray  # (K, 3) R_g(t_c)^T D[I2]: the IMU side, in body axes at t_c
     dR_M: np.ndarray  # (K, 3, 3) optical relative rotation centre -> b (in M)
     dR_B: np.ndarray  # (K, 3, 3) gyro relative rotation centre -> b (in B)
+    kron_sum: np.ndarray  # (K, 9, 9) sum over the smoothing span of kron(R_MC,j, R_g,j)
+
+    def R_WC(self, R_MB: np.ndarray) -> np.ndarray:
+        """``(K, 3, 3)``: ``W -> C`` per window, the rotation nearest to the mean of
+        ``R_MC,j R_MB^T R_g,j^T`` over the smoothing span (``vec(A X B^T) = kron(A, B) vec(X)``,
+        row-major). Replaces the noisy optical orientation (~0.4 deg per frame) by an average over
+        tens of frames carried by the gyro."""
+        M = (self.kron_sum @ R_MB.T.reshape(9)).reshape(-1, 3, 3)
+        U, _, Vt = np.linalg.svd(M)
+        D = np.ones((len(M), 3))
+        D[:, 2] = np.sign(np.linalg.det(U @ Vt))
+        return (U * D[:, None, :]) @ Vt
 
 
 def _integrate_imu(t: np.ndarray, w: np.ndarray, f: np.ndarray):
@@ -281,7 +298,7 @@ def _integrate_imu(t: np.ndarray, w: np.ndarray, f: np.ndarray):
     return Rg, I1, I2
 
 
-def _windows(t_cam, r_C, q_MC, t_imu, w_B, f_B, h_s: float) -> _Windows:
+def _windows(t_cam, r_C, q_MC, t_imu, w_B, f_B, h_s: float, smooth_s: float) -> _Windows:
     from scipy.interpolate import CubicHermiteSpline
     from scipy.spatial.transform import Rotation, Slerp
 
@@ -291,33 +308,39 @@ def _windows(t_cam, r_C, q_MC, t_imu, w_B, f_B, h_s: float) -> _Windows:
         raise CalibrationError("camera and IMU times must be strictly increasing")
     t0 = t_imu[0]  # work relative to the first IMU sample (device times are large)
     ti, tc = t_imu - t0, t_cam - t0
+    keep = (tc >= ti[0]) & (tc <= ti[-1])  # camera frames the IMU covers
+    tc, r_C, q_MC = tc[keep], r_C[keep], q_MC[keep]
+    if len(tc) < 20:
+        raise CalibrationError(f"the IMU covers only {len(tc)} camera frames")
     Rg, I1, I2 = _integrate_imu(ti, w_B, f_B)
     spline = CubicHermiteSpline(ti, I2, I1, axis=0)
     slerp = Slerp(ti, Rotation.from_matrix(Rg))
     dtc = float(np.median(np.diff(tc)))
     m = max(1, int(round(h_s / dtc)))
     R_MC = so3.quat_to_rot_batch(q_MC / np.linalg.norm(q_MC, axis=1, keepdims=True))
+    I2c = spline(tc)
+    Rgc = slerp(tc).as_matrix()
     k = np.arange(m, len(tc) - m)
     a, b = k - m, k + m
-    inside = (tc[a] >= ti[0]) & (tc[b] <= ti[-1])
     h1, h2 = tc[k] - tc[a], tc[b] - tc[k]
     regular = (np.abs(h1 - m * dtc) < 0.5 * dtc) & (np.abs(h2 - m * dtc) < 0.5 * dtc)  # no dropped frames
-    k, a, b, h1, h2 = (x[inside & regular] for x in (k, a, b, h1, h2))
+    k, a, b, h1, h2 = (x[regular] for x in (k, a, b, h1, h2))
     if len(k) < 20:
-        raise CalibrationError(f"too few usable camera windows: {len(k)} (need the IMU to cover the optical data "
-                               "and frames without gaps)")
+        raise CalibrationError(f"too few usable camera windows: {len(k)} (frames without gaps are needed)")
 
     def D(x):
         return ((x[b] - x[k]).T / h2).T - ((x[k] - x[a]).T / h1).T
 
-    I2c = spline(tc)
-    Rgc = slerp(tc).as_matrix()
-    D_I = D(I2c)
+    kr = np.einsum("nij,nkl->nikjl", R_MC, Rgc).reshape(-1, 9, 9)  # kron(R_MC,j, R_g,j)
+    csum = np.concatenate([np.zeros((1, 9, 9)), np.cumsum(kr, axis=0)])
+    s = max(1, int(round(0.5 * smooth_s / dtc)))
+    lo = np.searchsorted(tc, tc[k] - s * dtc - 0.5 * dtc)
+    hi = np.searchsorted(tc, tc[k] + s * dtc + 0.5 * dtc)
     return _Windows(
-        R_MC_c=R_MC[k], D_r=D(r_C), D_R=D(R_MC), hsum=0.5 * (h1 + h2),
-        D_I_Bc=np.einsum("nji,nj->ni", Rgc[k], D_I),
+        D_r=D(r_C), D_Rg=D(Rgc), D_I=D(I2c), hsum=0.5 * (h1 + h2),
         dR_M=np.einsum("nji,njk->nik", R_MC[k], R_MC[b]),
         dR_B=np.einsum("nji,njk->nik", Rgc[k], Rgc[b]),
+        kron_sum=csum[hi] - csum[lo],
     )
 
 
@@ -341,12 +364,14 @@ def _inputs(t_cam_s, r_M_C_m, q_MC_wxyz, t_imu_s, gyro_B_rad_s, accel_B_m_s2):
 
 
 def _position_system(W: _Windows, R_MB: np.ndarray):
-    """Rows ``A [d; g] = y`` of the position relation (module docstring, (b))."""
+    """Rows ``A [d; g] = y`` of the position relation (module docstring, (b)), with
+    ``R_BC(t) = R_WC R_g(t)`` near each window: ``D[r] - R_WC (D[R_g] d + D[I2]) - g (h1 + h2)/2 = 0``."""
     K = len(W.hsum)
+    R_WC = W.R_WC(R_MB)
     A = np.zeros((K, 3, 6))
-    A[:, :, :3] = W.D_R @ R_MB.T
+    A[:, :, :3] = R_WC @ W.D_Rg
     A[:, :, 3:] = W.hsum[:, None, None] * np.eye(3)
-    y = W.D_r - np.einsum("nij,nj->ni", W.R_MC_c @ R_MB.T, W.D_I_Bc)
+    y = W.D_r - np.einsum("nij,nj->ni", R_WC, W.D_I)
     return A, y
 
 
@@ -366,8 +391,9 @@ def translation_from_motion(
     g_C_m_s2: np.ndarray | None = None,
     estimate_gravity: bool = True,
     h_s: float = 0.1,
+    smooth_s: float = 1.0,
     unit_index: int = 0,
-    max_std_m: float = 2e-3,
+    max_std_m: float = 3e-3,
 ) -> MarkerBodyTranslation:
     """Thesis 5.4.4.2: ``d_B`` given ``q_MB`` from a free-hand motion (optical marker-frame poses
     ``r_M_C_m``, ``q_MC`` at ``t_cam_s``; calibrated IMU at ``t_imu_s``), linear least squares.
@@ -379,7 +405,7 @@ def translation_from_motion(
     R_MB = so3.quat_to_rot(so3.quat_normalize(as_vector(q_MB_wxyz, 4, "q_MB_wxyz")))
     if not estimate_gravity and g_C_m_s2 is None:
         raise CalibrationError("give g_C_m_s2 or estimate_gravity=True")
-    W = _windows(t_cam, r, q, t_imu, w, f, h_s)
+    W = _windows(t_cam, r, q, t_imu, w, f, h_s, smooth_s)
     A, y = _position_system(W, R_MB)
     if not estimate_gravity:
         g = as_vector(g_C_m_s2, 3, "g_C_m_s2")
@@ -389,7 +415,7 @@ def translation_from_motion(
     sol, *_ = np.linalg.lstsq(A2, y2, rcond=None)
     res = y2 - A2 @ sol
     dof = len(y2) - len(sol)
-    m_overlap = max(1.0, 2.0 * h_s * float(np.median(np.diff(t_cam))) ** -1)  # windows overlap: inflate
+    m_overlap = max(1.0, h_s / float(np.median(np.diff(t_cam))))  # overlapping windows: inflate (heuristic)
     cov = np.linalg.pinv(A2.T @ A2) * float(res @ res) / dof * m_overlap
     std = np.sqrt(np.diag(cov)[:3])
     if not np.all(np.isfinite(std)) or std.max() > max_std_m:
@@ -423,15 +449,16 @@ def marker_body_batch(
     g_C_m_s2: np.ndarray | None = None,
     estimate_gravity: bool = True,
     h_s: float = 0.1,
+    smooth_s: float = 1.0,
     unit_index: int = 0,
-    max_std_deg: float = 0.3,
-    max_std_m: float = 2e-3,
+    max_std_deg: float = 1.0,
+    max_std_m: float = 3e-3,
 ) -> MarkerBodyTransform:
     """Whole marker-body transform from a free-hand motion by batch nonlinear least squares (module doc, (c))."""
     from scipy.optimize import least_squares
 
     t_cam, r, q, t_imu, w, f = _inputs(t_cam_s, r_M_C_m, q_MC_wxyz, t_imu_s, gyro_B_rad_s, accel_B_m_s2)
-    W = _windows(t_cam, r, q, t_imu, w, f, h_s)
+    W = _windows(t_cam, r, q, t_imu, w, f, h_s, smooth_s)
     aB = np.array([so3.log(R) for R in W.dR_B])
     ev = np.linalg.eigvalsh(aB.T @ aB / len(aB))
     if ev[1] < 1e-4 * max(ev[2], 1e-12) or ev[1] < (0.01) ** 2:
@@ -478,7 +505,7 @@ def marker_body_batch(
         s_pos = max(float(np.sqrt(np.mean(rp ** 2))), 1e-9)
     R, d, g = unpack(x0)
     J = sol.jac
-    m_overlap = max(1.0, 2.0 * h_s / float(np.median(np.diff(t_cam))))
+    m_overlap = max(1.0, h_s / float(np.median(np.diff(t_cam))))
     cov = np.linalg.pinv(J.T @ J) * float(np.mean(sol.fun ** 2)) * m_overlap
     std_rot = float(np.degrees(np.sqrt(np.trace(cov[:3, :3]))))
     std_d = np.sqrt(np.diag(cov)[3:6])

@@ -180,8 +180,9 @@ def freehand(rng: np.random.Generator, seconds: float, *, rot_amp=0.6, pos_amp=0
     return ti + t0_s, omega, f, tc + t0_s, pos(tc), R_c
 
 
-def optical_marker_poses(p_C, R_BC, R_MB, d_B, rng, sigma_pos_m=3e-4, sigma_rot_rad=3e-4):
-    """The optical tracker's marker-frame pose ``(r_C, q_MC)`` with noise."""
+def optical_marker_poses(p_C, R_BC, R_MB, d_B, rng, sigma_pos_m=5e-4, sigma_rot_rad=8e-3):
+    """The optical tracker's marker-frame pose ``(r_C, q_MC)`` with noise (defaults: what
+    ``fusion.optical.OpticalTracker`` achieves on the simulator at 0.93 m: ~0.4 mm, ~0.4 deg)."""
     r = p_C + np.einsum("nij,j->ni", R_BC, d_B) + rng.normal(0, sigma_pos_m, p_C.shape)
     R_MC = np.einsum("nij,jk->nik", R_BC, R_MB)
     q = np.array([so3.rot_to_quat(R @ so3.exp(rng.normal(0, sigma_rot_rad, 3))) for R in R_MC])

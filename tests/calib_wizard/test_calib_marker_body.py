@@ -5,7 +5,8 @@ filter's steady state is generated from its two defining conditions (optics fit
 the markers with the filter's ``q_MB``; the velocity is stationary), not from
 the estimator's formula. Free-hand motion: analytic multi-sine pose, exact
 angular rate and specific force, IMU noise at the rig's densities and counts
-quantisation, optical marker-frame poses with 0.3 mm / 0.3 mrad noise at 50 Hz.
+quantisation, optical marker-frame poses with 0.5 mm / 8 mrad noise at 50 Hz (what
+``fusion.optical.OpticalTracker`` achieves on the simulator).
 """
 from __future__ import annotations
 
@@ -136,7 +137,7 @@ def test_batch_whole_transform_and_comparison_with_thesis_methods(thesis_rig, mo
     rot = mb.rotation_from_bias_estimates(a_m, b_hat, [1.0, 0, 0, 0])
     tr = mb.translation_from_motion(*motion, rot.q_MB_wxyz)
     assert _deg(rot.q_MB_wxyz, su.q_MB_wxyz) < 0.3
-    assert np.linalg.norm(tr.d_B_m - su.d_B_m) < 1.5e-3
-    # the batch fit's rotation (from motion) is far better than the static bias route
-    assert _deg(bat.q_MB_wxyz, su.q_MB_wxyz) < 0.1
-    assert np.linalg.norm(tr.d_B_m - bat.d_B_m) < 1.5e-3
+    assert np.linalg.norm(tr.d_B_m - su.d_B_m) < 1e-3
+    # the two routes agree
+    assert _deg(bat.q_MB_wxyz, rot.q_MB_wxyz) < 0.3
+    assert np.linalg.norm(tr.d_B_m - bat.d_B_m) < 1e-3

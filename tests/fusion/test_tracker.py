@@ -1,0 +1,143 @@
+"""Tracker: initialisation from nothing, association under bad blobs, occlusion, recovery, late frames."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from bench.metrics import TruthSeries, attitude_errors_C, rmse
+from fusion.params import FilterParams
+from fusion.tracker import Tracker, TrackerConfig
+from fusion.types import CameraObservation, ImuSample, TrackStatus
+from pipeline.inputs import to_inputs
+from sensor.decoder import decode_bytes
+from sim.options import Occlusion, SimOptions
+from sim.sensor_unit import SensorUnitSim
+
+
+def _run(rig, scenario="freehand", duration=6.0, seed=3, options=None, filter_name="riekf", inputs=None, **tk):
+    if inputs is None:
+        data, truth = SensorUnitSim(rig, scenario, seed, options or SimOptions()).generate(duration)
+        frames, _ = decode_bytes(data)
+        inputs = to_inputs(frames, rig)
+    else:
+        truth = None
+    tr = Tracker(rig, filter_name, **tk)
+    ests = [tr.step(i) for i in inputs]
+    return tr, [e for e in ests if e is not None], truth, inputs
+
+
+def _errors(ests, truth):
+    T = TruthSeries(truth.t_s, truth.p_C, truth.q_BC).at(np.array([e.t_s for e in ests]))
+    ep = T.p_C - np.array([e.p_C for e in ests])
+    eth = attitude_errors_C(T.q_BC, np.array([e.q_BC for e in ests]))
+    return np.array([e.t_s for e in ests]), ep, eth
+
+
+def test_initialises_from_nothing_and_tracks(thesis_rig):
+    tr, ests, truth, _ = _run(thesis_rig)
+    assert tr.health()["initialisations"] == 1 and tr.status == TrackStatus.TRACKING
+    t, ep, eth = _errors(ests, truth)
+    first = t[0] - truth.t_s[0]
+    assert first < 0.1, f"first estimate only after {first:.3f} s"
+    m = t > t[0] + 2.0
+    assert rmse(ep[m]) < 1.0e-3
+    assert np.degrees(rmse(eth[m])) < 0.2
+    # pixel noise estimated from the data: 0.3 px + rounding -> 0.42 px, not the rig's 10.6 px
+    assert 0.33 < tr.health()["sigma_px"] < 0.52
+
+
+def test_spurious_blobs_and_missing_markers(thesis_rig):
+    opts = SimOptions(spurious_prob=0.5, occlusions=(Occlusion(2.0, 3.5, markers=(1,), cameras=(0,)),
+                                                    Occlusion(3.0, 4.0, markers=(2, 3), cameras=(1,))))
+    tr, ests, truth, _ = _run(thesis_rig, options=opts)
+    h = tr.health()
+    assert h["losses"] == 0 and h["rejected_blobs_total"] > 50  # spurious blobs were refused
+    t, ep, _ = _errors(ests, truth)
+    m = t > t[0] + 1.5
+    assert np.abs(ep[m]).max() < 3e-3
+    assert rmse(ep[m]) < 1.2e-3
+
+
+def test_full_occlusion_coasts_and_grows_uncertainty(thesis_rig):
+    t0 = 1.0  # device time of the first sample (sim default start)
+    opts = SimOptions(occlusions=(Occlusion(8.0, 8.3),))  # after the biases have converged
+    tr, ests, truth, _ = _run(thesis_rig, options=opts, duration=9.0)
+    t = np.array([e.t_s for e in ests])
+    status = np.array([e.status for e in ests], dtype=object)
+    sig = np.array([np.sqrt(np.trace(e.P_pose[:3, :3])) for e in ests])
+    during = (t > t0 + 8.15) & (t < t0 + 8.3)
+    before = (t > t0 + 7.5) & (t < t0 + 7.99)
+    assert during.sum() > 20 and before.sum() > 50
+    assert all(s is TrackStatus.COASTING for s in status[during])
+    assert sig[during].max() > 3 * sig[before].mean()
+    after = t > t0 + 8.5
+    assert status[after][-1] == TrackStatus.TRACKING and tr.health()["losses"] == 0
+    _, ep, _ = _errors(ests, truth)
+    assert np.linalg.norm(ep[(t > t0 + 8.0) & (t < t0 + 8.3)], axis=1).max() < 5e-3
+
+
+def test_recovers_from_forced_divergence(thesis_rig):
+    data, truth = SensorUnitSim(thesis_rig, "freehand", 5, SimOptions()).generate(6.0)
+    inputs = to_inputs(decode_bytes(data)[0], thesis_rig)
+    tr = Tracker(thesis_rig, "riekf")
+    ests = []
+    kicked = False
+    for inp in inputs:
+        if not kicked and isinstance(inp, ImuSample) and inp.t_s > 3.0:
+            f = tr.filter
+            f._p = [f._p[0] + 0.08, f._p[1] - 0.05, f._p[2]]  # a 9 cm jump the filter does not know of
+            kicked = True
+        e = tr.step(inp)
+        if e is not None:
+            ests.append(e)
+    h = tr.health()
+    assert h["losses"] >= 1 and h["initialisations"] >= 2
+    t, ep, _ = _errors(ests, truth)
+    assert tr.status == TrackStatus.TRACKING
+    assert rmse(ep[t > t[-1] - 1.0]) < 1.5e-3
+
+
+def test_late_camera_frames_are_applied_by_rollback(thesis_rig):
+    data, truth = SensorUnitSim(thesis_rig, "freehand", 7, SimOptions()).generate(4.0)
+    inputs = to_inputs(decode_bytes(data)[0], thesis_rig)
+    # delay every camera frame by 3 IMU samples (12 ms of readout latency)
+    late = []
+    pending = []
+    for inp in inputs:
+        if isinstance(inp, CameraObservation):
+            pending.append([inp, 3])
+            continue
+        late.append(inp)
+        for p in pending:
+            p[1] -= 1
+        late.extend(p[0] for p in pending if p[1] == 0)
+        pending = [p for p in pending if p[1] > 0]
+    params = FilterParams.from_rig(thesis_rig, sigma_px=0.42)
+    cfg = TrackerConfig(adaptive_pixel_noise=False)
+    tr_a, ests_a, _, _ = _run(thesis_rig, inputs=inputs, params=params, config=cfg)
+    tr_b, ests_b, _, _ = _run(thesis_rig, inputs=late, params=params, config=cfg)
+    assert tr_b.health()["out_of_sequence_applied"] > 100
+    ta = {round(e.t_s, 6): e for e in ests_a}
+    common = [(ta[round(e.t_s, 6)], e) for e in ests_b if round(e.t_s, 6) in ta and e.t_s > 2.0]
+    d = np.linalg.norm(np.array([a.p_C - b.p_C for a, b in common]), axis=1)
+    # estimates emitted once a late frame has been applied (2 of every 5 IMU samples here) are the
+    # in-order ones; the others lack only the newest correction (12 ms of IMU-only prediction)
+    assert np.mean(d < 1e-9) > 0.35
+    assert d.max() < 1.5e-3
+    _, ep, _ = _errors([e for e in ests_b if e.t_s > 2.0], truth)
+    assert rmse(ep) < 1e-3
+
+
+@pytest.mark.parametrize("name", ["liekf", "mekf", "riekf-indirect", "optical"])
+def test_every_filter_tracks(thesis_rig, name):
+    tr, ests, truth, _ = _run(thesis_rig, duration=4.0, filter_name=name,
+                              params=FilterParams.from_rig(thesis_rig, sigma_px=0.42))
+    t, ep, eth = _errors(ests, truth)
+    m = t > t[0] + 1.5
+    assert rmse(ep[m]) < (1.5e-3 if name == "optical" else 1e-3), name
+    assert np.degrees(rmse(eth[m])) < (1.0 if name == "optical" else 0.2), name
+
+
+def test_unknown_filter_is_refused(thesis_rig):
+    with pytest.raises(ValueError, match="unknown filter"):
+        Tracker(thesis_rig, "kalman")

@@ -133,6 +133,7 @@ class Runtime:
         self._latest: Published | None = None
         self._cameras: dict[int, CameraView] = {}
         self._last_report: CorrectionReport | None = None
+        self._last_camera_est = None  # the optical tracker's last estimate (published once)
         self._last_input_t: float | None = None
         self._pub_seq = 0
         self._lags = deque(maxlen=2000)
@@ -547,12 +548,17 @@ class Runtime:
                             self._publish(est, t_read)
                     elif isinstance(inp, CameraObservation):
                         self.counters["camera_inputs"] += 1
-                        rep = self._tracker.on_camera(inp)
+                        tr = self._tracker
+                        rep = tr.on_camera(inp)
                         if rep is not None:
                             self.counters["corrections"] += 1
                             self._last_report = rep
                         self._cameras[inp.camera] = CameraView(inp.t_s, inp.uv_px, rep)
-                        est = getattr(rep, "estimate", None)  # an optical tracker may estimate per frame
+                        if getattr(tr, "filter", True) is None:  # the optical tracker: one estimate per exposure
+                            est = tr.last_estimate
+                            if est is not None and est is not self._last_camera_est:
+                                self._last_camera_est = est
+                                self._publish(est, t_read)
                 except Exception as e:  # noqa: BLE001 - a filter bug must not kill acquisition
                     self.counters["tracker_errors"] += 1
                     self.last_error = f"tracker: {type(e).__name__}: {e}"

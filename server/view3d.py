@@ -19,6 +19,8 @@ chi-square bound, rates), refreshed at a few hertz.
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import threading
 import time
 
@@ -76,8 +78,11 @@ class View3D:
     def start(self) -> None:
         import viser
 
-        port = self.requested_port or _free_port(self.host)
-        self.server = viser.ViserServer(host=self.host, port=port, label="oitrack", verbose=False)
+        # viser prints a banner (and takes the next port when this one is busy; 0 = any free port);
+        # the console prints its own URLs with the port actually bound
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server = viser.ViserServer(host=self.host, port=self.requested_port, label="oitrack",
+                                            verbose=False)
         self.server.scene.set_up_direction("-y")
         self._build_gui()
         self._build_rig(self.runtime.rig)
@@ -90,7 +95,8 @@ class View3D:
             self._thread.join(5.0)
         self._thread = None
         if self.server is not None:
-            self.server.stop()
+            with contextlib.redirect_stdout(io.StringIO()):
+                self.server.stop()
         self.server = None
 
     # -- scene ----------------------------------------------------------------------------------
@@ -276,10 +282,3 @@ class View3D:
         self.gui_rates.content = (f"rates (device time): IMU {r.get('imu', 0):.1f} Hz, cameras "
                                   f"{r.get('camera', 0):.1f} Hz")
 
-
-def _free_port(host: str) -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]

@@ -2,7 +2,6 @@
 the built-in simulator on a pty, recordings and the SQLite store in ``tmp_path``."""
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from pathlib import Path
@@ -29,43 +28,21 @@ def wait_for(pred, timeout: float = 15.0, interval: float = 0.02, what: str = "c
 def components():
     from server.components import default_components
 
-    try:
-        import fusion.tracker  # noqa: F401
-        return default_components()
-    except ImportError:  # TEMPORARY until fusion/tracker.py lands
-        import dataclasses
-
-        import sys
-        import types
-
-        from tests.server.standins import StandinTracker
-
-        mod = types.ModuleType("fusion.tracker")
-        mod.Tracker = StandinTracker
-        sys.modules["fusion.tracker"] = mod
-        try:
-            c = default_components()
-        finally:
-            del sys.modules["fusion.tracker"]
-        return dataclasses.replace(c)
+    return default_components()
 
 
 class LiveServer:
     """``create_app(settings)`` served by uvicorn in a thread, on a socket bound to port 0."""
 
     def __init__(self, settings, comps=None):
-        import uvicorn
-
         from server.app import create_app
+        from server.launch import bind_socket, uvicorn_server
 
         self.app = create_app(settings, components=comps if comps is not None else components())
         self.runtime = self.app.state.runtime
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind(("127.0.0.1", 0))
+        self.sock = bind_socket("127.0.0.1", 0)
         self.port = self.sock.getsockname()[1]
-        config = uvicorn.Config(self.app, log_level="warning", lifespan="on", timeout_graceful_shutdown=3)
-        self.server = uvicorn.Server(config)
+        self.server = uvicorn_server(self.app)
         self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]},
                                        name="test-uvicorn", daemon=True)
         self.url = f"http://127.0.0.1:{self.port}"

@@ -1,0 +1,218 @@
+"""End-to-end latency of the console, and the cost of websocket clients on the filter.
+
+Setup (the real stack, two processes):
+
+- this process runs the virtual Sensor Unit (:class:`sim.sensor_unit.SensorUnitSim`,
+  scenario ``freehand``) through :class:`sim.pty_stream.PtyStreamer` at real-time
+  pace and stamps the host time (``time.monotonic``, CLOCK_MONOTONIC, shared by
+  all processes) right after each device instant's bytes were written to the
+  pty master;
+- ``oitrack serve --device <pty slave>`` runs as a subprocess and reads the pty
+  like a serial device (SerialSource -> decoder -> tracker -> publisher);
+- N websocket clients (``websockets`` asyncio client, this process) read
+  ``/ws/pose`` at the full rate.
+
+Measured per phase (N = 0, 1, 10, 50 clients, ``--seconds`` each):
+
+- latency: host time a pose message was received minus host time the last byte
+  of the IMU frame that produced it was written (matched by device ``t_s``),
+  p50 / p99 / max, over the messages of every client (and of the first client
+  alone: a fan-out serves clients in turn);
+- processing lag: ``lag_ms`` of the pose messages (publication minus read of the
+  frame in the console; see :mod:`server.runtime`), p50 / p99, which must not
+  grow with the number of clients; for N = 0 from ``GET /api/status``.
+- drops: messages lost per client (``/api/status``) and messages received.
+
+Targets: latency p99 < 5 ms; lag unchanged with 50 clients.
+
+Run: ``python -m bench.latency [--seconds 8] [--clients 1,10,50] [--json out.json]``.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+
+def _stamped(chunks, writes: dict[int, float]):
+    """Yield the simulator's chunks; stamp each when the streamer comes back for the next one,
+    i.e. right after it wrote this one (PtyStreamer writes a chunk at once when it is due)."""
+    for ch in chunks:
+        yield ch
+        writes[round(ch[0] * 1e6)] = time.monotonic()
+
+
+def _cpu_s(pid: int) -> float:
+    """CPU time (user + system) of a process so far, s (Linux /proc)."""
+    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _pct(a, q) -> float | None:
+    return float(np.percentile(a, q)) if len(a) else None
+
+
+async def _clients_phase(ws_url: str, n: int, seconds: float, writes: dict[int, float]) -> dict:
+    from websockets.asyncio.client import connect
+
+    lat_all: list[float] = []
+    lat_first: list[float] = []
+    lags: list[float] = []
+    counts = [0] * n
+    stop = asyncio.Event()
+
+    async def client(i: int, ready: asyncio.Event):
+        async with connect(f"{ws_url}/ws/pose", max_queue=None) as ws:
+            ready.set()
+            await start.wait()
+            while not stop.is_set():
+                try:
+                    text = await asyncio.wait_for(ws.recv(), 0.5)
+                except asyncio.TimeoutError:
+                    continue
+                now = time.monotonic()
+                if not measuring:
+                    continue
+                m = json.loads(text)
+                if m.get("type") != "pose":
+                    continue
+                counts[i] += 1
+                t_w = writes.get(round(m["t_s"] * 1e6))
+                if t_w is not None:
+                    d = (now - t_w) * 1e3
+                    lat_all.append(d)
+                    if i == 0:
+                        lat_first.append(d)
+                if i == 0 and m.get("lag_ms") is not None:
+                    lags.append(m["lag_ms"])
+
+    start = asyncio.Event()
+    readies = [asyncio.Event() for _ in range(n)]
+    tasks = [asyncio.create_task(client(i, readies[i])) for i in range(n)]
+    await asyncio.wait_for(asyncio.gather(*(r.wait() for r in readies)), 30)
+    measuring = False
+    start.set()
+    await asyncio.sleep(1.0)  # warm up: queues settle
+    measuring = True
+    await asyncio.sleep(seconds)
+    measuring = False
+    stop.set()
+    await asyncio.gather(*tasks, return_exceptions=True)
+    return {"clients": n, "received": int(sum(counts)), "per_client_min": int(min(counts)),
+            "latency_ms": {"p50": _pct(lat_all, 50), "p99": _pct(lat_all, 99), "max": max(lat_all, default=None),
+                           "n": len(lat_all)},
+            "latency_first_client_ms": {"p50": _pct(lat_first, 50), "p99": _pct(lat_first, 99),
+                                        "max": max(lat_first, default=None)},
+            "lag_ms": {"p50": _pct(lags, 50), "p99": _pct(lags, 99), "max": max(lags, default=None), "n": len(lags)}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=8.0, help="measurement per phase (default 8)")
+    ap.add_argument("--clients", default="1,10,50", help="client counts (default 1,10,50)")
+    ap.add_argument("--filter", default="riekf")
+    ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    args = ap.parse_args(argv)
+    ns = [int(x) for x in args.clients.split(",") if x.strip()]
+
+    import httpx
+
+    from rig.io import default_rig
+    from sim.pty_stream import PtyStreamer
+    from sim.sensor_unit import SensorUnitSim
+
+    writes: dict[int, float] = {}
+    sim = SensorUnitSim(default_rig(), "freehand", seed=1)
+    # generated up front: block generation in the writer thread would hold this process's GIL
+    # and delay the clients' receive stamps (a cost of the benchmark, not of the console)
+    duration = 20.0 + (1.0 + args.seconds) * len(ns) + 12.0
+    chunks = [(c[0], c[1]) for c in sim.chunks(duration)]
+    streamer = PtyStreamer(_stamped(chunks, writes), realtime=True).start()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    import tempfile
+
+    tmp = tempfile.mkdtemp(prefix="oitrack-bench-")
+    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "serve", "--device", streamer.port,
+                             "--http-port", "0", "--viser-port", "off", "--filter", args.filter,
+                             "--recordings-dir", tmp], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env)
+    results: dict = {"phases": []}
+    try:
+        port = None
+        t_end = time.monotonic() + 60
+        lines = []
+        while time.monotonic() < t_end and port is None:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            m = re.search(r"console\s+http://[^:]+:(\d+)/", line)
+            if m:
+                port = int(m.group(1))
+        if port is None:
+            raise SystemExit("console did not start:\n" + "".join(lines))
+        base = f"http://127.0.0.1:{port}"
+        http = httpx.Client(base_url=base, timeout=10)
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end and http.get("/api/pose").status_code != 200:
+            time.sleep(0.1)
+        # N = 0: lag from the console's own statistics (last 2000 estimates = 8 s)
+        c0, w0 = _cpu_s(proc.pid), time.monotonic()
+        time.sleep(min(args.seconds, 8.0) + 1.0)
+        st = http.get("/api/status").json()
+        results["phases"].append({"clients": 0, "lag_ms": st["lag_ms"],
+                                  "console_cpu": (_cpu_s(proc.pid) - c0) / (time.monotonic() - w0)})
+        for n in ns:
+            c0, w0 = _cpu_s(proc.pid), time.monotonic()
+            r = asyncio.run(_clients_phase(f"ws://127.0.0.1:{port}", n, args.seconds, writes))
+            r["console_cpu"] = (_cpu_s(proc.pid) - c0) / (time.monotonic() - w0)
+            st = http.get("/api/status").json()
+            r["dropped_by_console"] = st["clients"]["pose_dropped_total"]
+            r["console_lag_ms"] = st["lag_ms"]
+            results["phases"].append(r)
+        st = http.get("/api/status").json()
+        results["device"] = {k: st["device"][k] for k in ("frames", "dropped", "dropped_slow_consumer", "seq_gaps")}
+        results["filter"] = st["filter"]["name"]
+        results["host_cpus"] = os.cpu_count()
+        results["sim_dropped_bytes"] = streamer.dropped_bytes
+        http.close()
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        streamer.stop()
+
+    def f(x):
+        return "-" if x is None else f"{x:.2f}"
+
+    print(f"filter {results.get('filter')}, {results.get('host_cpus')} CPUs, {args.seconds:g} s per phase")
+    print(f"{'clients':>7} | {'latency p50':>11} {'p99':>7} {'max':>7} | {'1st client p99':>14} | "
+          f"{'lag p50':>7} {'p99':>6} | {'received':>8} {'dropped':>7} | {'console CPU':>11}")
+    for ph in results["phases"]:
+        lat = ph.get("latency_ms", {})
+        lat1 = ph.get("latency_first_client_ms", {})
+        lag = ph["lag_ms"]
+        print(f"{ph['clients']:>7} | {f(lat.get('p50')):>11} {f(lat.get('p99')):>7} {f(lat.get('max')):>7} | "
+              f"{f(lat1.get('p99')):>14} | {f(lag.get('p50')):>7} {f(lag.get('p99')):>6} | "
+              f"{ph.get('received', '-'):>8} {ph.get('dropped_by_console', '-'):>7} | "
+              f"{100 * ph['console_cpu']:>10.0f}%")
+    print("latency: pty write of the frame's last byte -> websocket message received (ms); "
+          "lag: console read -> publication (ms)")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(results, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

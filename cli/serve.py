@@ -1,0 +1,93 @@
+"""``oitrack serve``: the console (REST + websockets + web page + viser 3D view).
+
+With no ``--device`` it starts the built-in simulator on a pseudo-terminal at
+real-time pace and reads it through the same serial path as a device. Every
+option also reads ``OITRACK_<NAME>`` from the environment (``OITRACK_DEVICE``,
+``OITRACK_HTTP_PORT``, ...); a command-line option wins. Ctrl-C stops the
+server, the threads and the ports cleanly.
+"""
+from __future__ import annotations
+
+import argparse
+
+HELP = "run the tracking console (web page, REST/websocket API, 3D view)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--device", metavar="URL", help="pyserial URL or device path of the Sensor Unit "
+                   "(/dev/ttyACM0, socket://host:port, ...); default: the built-in simulator")
+    p.add_argument("--rig", metavar="FILE", help="rig file (oitrack.rig/1); default: the database's active "
+                   "calibration with --db, else the built-in thesis rig")
+    p.add_argument("--db", metavar="FILE", help="SQLite calibration store (created if missing)")
+    p.add_argument("--rig-name", metavar="NAME", help="rig in the database (default: its first rig)")
+    p.add_argument("--host", metavar="ADDR", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--http-port", metavar="PORT", type=int, help="HTTP port (default 8000; 0 = any free port)")
+    p.add_argument("--viser-port", metavar="PORT", help="3D view port (default 8080; 'off' disables the view)")
+    p.add_argument("--filter", metavar="NAME", help="filter at start (default riekf)")
+    p.add_argument("--scenario", metavar="NAME", help="simulator scenario at start (default freehand)")
+    p.add_argument("--seed", metavar="N", type=int, dest="sim_seed", help="simulator seed (default 1)")
+    p.add_argument("--recordings-dir", metavar="DIR", help="where recordings are written "
+                   "(default ~/.local/share/oitrack/recordings)")
+
+
+_FIELDS = ("device", "rig", "db", "rig_name", "host", "http_port", "viser_port", "filter", "scenario", "sim_seed",
+           "recordings_dir")
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from pydantic import ValidationError
+
+    from cli.main import CliError
+    from server.app import create_app
+    from server.launch import bind_socket, uvicorn_server
+    from server.settings import Settings, settings_error_message
+
+    given = {k: getattr(args, k) for k in _FIELDS if getattr(args, k, None) is not None}
+    try:
+        settings = Settings(**given)
+    except ValidationError as e:
+        raise CliError(settings_error_message(e)) from None
+    app = create_app(settings)
+
+    # bind ourselves: a busy port is one clear line, and port 0 tells us the real port
+    try:
+        sock = bind_socket(settings.host, settings.http_port)
+    except OSError as e:
+        raise CliError(f"cannot listen on {settings.host}:{settings.http_port}: {e.strerror}") from None
+    port = sock.getsockname()[1]
+    host = f"[{settings.host}]" if ":" in settings.host else settings.host
+    server = uvicorn_server(app)
+    runtime = app.state.runtime
+
+    async def announce() -> None:  # after the lifespan started everything
+        while not server.started:
+            await asyncio.sleep(0.05)
+        src = settings.device or f"built-in simulator (scenario {runtime.scenario}, pty {runtime.source_status()['url']})"
+        print(f"oitrack console on {src}, filter {runtime.filter_name}, rig {runtime.rig.name} ({runtime.rig_origin})")
+        print(f"  console   http://{host}:{port}/")
+        print(f"  API docs  http://{host}:{port}/docs")
+        if runtime.view3d_port:
+            print(f"  3D view   http://{host}:{runtime.view3d_port}/")
+        print("Ctrl-C to stop.", flush=True)
+
+    async def main() -> None:
+        task = asyncio.create_task(announce())
+        try:
+            await server.serve(sockets=[sock])
+        finally:
+            task.cancel()
+
+    try:
+        # uvicorn's loop (uvloop when installed), as uvicorn.run would pick
+        with asyncio.Runner(loop_factory=server.config.get_loop_factory()) as runner:
+            runner.run(main())
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sock.close()
+    if not server.started:
+        raise CliError("the console did not start (see the messages above)")
+    print("oitrack console stopped.")
+    return 0

@@ -1,0 +1,38 @@
+"""Serving the app: one place for the uvicorn and socket settings the console relies on
+(used by ``oitrack serve``, the tests and the benchmark).
+
+- ``TCP_NODELAY`` on the listening socket (inherited by accepted connections on
+  Linux): without it Nagle's algorithm holds a pose message back until the
+  previous one is acknowledged (delayed ACK, up to 40 ms): median latency 9 ms
+  instead of 0.5 ms.
+- No permessage-deflate: compressing the same 1 kB JSON once per client and
+  message was 70 % of the event loop's time with 50 clients (zlib), for
+  nothing on a local network.
+- uvicorn's own event loop choice (uvloop when installed).
+"""
+from __future__ import annotations
+
+import socket
+
+
+def bind_socket(host: str, port: int) -> socket.socket:
+    """A listening-ready TCP socket bound to ``(host, port)`` (port 0: any free port); OSError if busy."""
+    fam = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(fam, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.bind((host, port))
+    except OSError:
+        sock.close()
+        raise
+    return sock
+
+
+def uvicorn_server(app, *, log_level: str = "warning"):
+    """A ``uvicorn.Server`` for ``app`` with the console's settings (run it with ``sockets=[sock]``)."""
+    import uvicorn
+
+    config = uvicorn.Config(app, log_level=log_level, lifespan="on", ws_per_message_deflate=False,
+                            timeout_graceful_shutdown=3)
+    return uvicorn.Server(config)

@@ -14,12 +14,7 @@ from fusion.types import CameraObservation, ImuSample
 
 
 def read_inputs(path: Path, rig) -> list[ImuSample | CameraObservation]:
-    from pipeline.inputs import to_inputs
-    from sensor.decoder import decode_bytes
-
-    frames, stats = decode_bytes(Path(path).read_bytes())
-    assert stats.dropped_total == 0, stats.to_dict()
-    return to_inputs(frames, rig)
+    return inputs_of_bytes(Path(path).read_bytes(), rig)
 
 
 def read_truth(path: Path) -> dict[str, np.ndarray]:
@@ -43,10 +38,25 @@ def associate_nearest(uv_blobs: np.ndarray, uv_pred: np.ndarray, gate_px: float 
     return r[ok], c[ok]
 
 
-def run_on_sample(filt, inputs, truth, *, t_skip_s: float = 5.0, bias_init: str = "zero",
-                  point_measurements=None) -> dict:
+def truth_of_sim(truth) -> dict[str, np.ndarray]:
+    """:class:`sim.truth.Truth` -> the dict of :func:`read_truth`."""
+    return {"t_s": truth.t_s, "p_C": truth.p_C, "q_BC": truth.q_BC, "v_C": truth.v_C, "a_b": truth.b_a,
+            "w_b": truth.b_w}
+
+
+def inputs_of_bytes(data: bytes, rig) -> list:
+    from pipeline.inputs import to_inputs
+    from sensor.decoder import decode_bytes
+
+    frames, stats = decode_bytes(data)
+    assert stats.dropped_total == 0, stats.to_dict()
+    return to_inputs(frames, rig)
+
+
+def run_on_sample(filt, inputs, truth, *, t_skip_s: float = 5.0, bias_init: str = "zero", x0=None,
+                  point_measurements=None, gate_px: float = 25.0) -> dict:
     """Initialise ``filt`` from the truth at the first sample (biases zero unless
-    ``bias_init="truth"``), replay, score after ``t_skip_s``.
+    ``bias_init="truth"``; or from ``x0``), replay, score after ``t_skip_s``.
 
     ``point_measurements(filt, exposure) -> (m_C, cov, marker_idx)`` switches to 3D points
     (indirect filter): the two cameras of one exposure are grouped first."""
@@ -54,9 +64,10 @@ def run_on_sample(filt, inputs, truth, *, t_skip_s: float = 5.0, bias_init: str 
     from fusion.types import NavState
 
     zero = np.zeros(3)
-    x0 = NavState(truth["p_C"][0], truth["v_C"][0], truth["q_BC"][0],
-                  truth["a_b"][0] if bias_init == "truth" else zero, truth["w_b"][0] if bias_init == "truth" else zero)
-    filt.initialize(truth["t_s"][0], x0)
+    x_init = x0 if x0 is not None else NavState(
+        truth["p_C"][0], truth["v_C"][0], truth["q_BC"][0], truth["a_b"][0] if bias_init == "truth" else zero,
+        truth["w_b"][0] if bias_init == "truth" else zero)
+    filt.initialize(truth["t_s"][0], x_init)
     t, p, q, Pp, nis, dof = [], [], [], [], [], []
     pending: list = []
 
@@ -85,7 +96,7 @@ def run_on_sample(filt, inputs, truth, *, t_skip_s: float = 5.0, bias_init: str 
                 continue
             filt.propagate_to(ev.t_s)
             uv_pred, _, _ = filt.predict_markers(ev.camera)
-            r, c = associate_nearest(ev.uv_px, uv_pred)
+            r, c = associate_nearest(ev.uv_px, uv_pred, gate_px)
             rep = filt.correct(ev.t_s, ev.camera, ev.uv_px[r], c)
             if rep.n_used:
                 nis.append(rep.nis)
@@ -103,4 +114,5 @@ def run_on_sample(filt, inputs, truth, *, t_skip_s: float = 5.0, bias_init: str 
     return {"pos_rmse_mm": 1e3 * float(np.sqrt(np.mean(np.sum(e_p[m] ** 2, axis=1)))),
             "att_rmse_deg": float(np.degrees(np.sqrt(np.mean(np.sum(e_th[m] ** 2, axis=1))))),
             "nis_per_dof": float(np.sum(nis) / np.sum(dof)), "nees_pose": float(np.mean(nees)),
-            "b_a_err": s.a_b_B_m_s2 - truth["a_b"][-1], "b_w_err": s.w_b_B_rad_s - truth["w_b"][-1]}
+            "b_a_err": s.a_b_B_m_s2 - truth["a_b"][-1], "b_w_err": s.w_b_B_rad_s - truth["w_b"][-1],
+            "p_err_end_m": float(np.linalg.norm(e_p[-1])), "att_err_end_deg": float(np.degrees(np.linalg.norm(e_th[-1])))}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _fusion_sample import SAMPLE, TRUTH, read_inputs, read_truth, run_on_sample
+from _fusion_sample import SAMPLE, TRUTH, inputs_of_bytes, read_inputs, read_truth, run_on_sample, truth_of_sim
 from _fusion_traj import Trajectory, offset_state, run, simulate
 
 from fusion import so3
@@ -65,6 +65,38 @@ def test_converges_from_offset_on_noise_free_data(thesis_rig, scale):
     # biases from zero towards the simulated ones ([0.02, -0.015, 0.03], [0.004, -0.003, 0.002])
     assert np.linalg.norm(s.w_b_B_rad_s - x.w_b_B_rad_s) < 1e-4
     assert np.linalg.norm(s.a_b_B_m_s2 - x.a_b_B_m_s2) < 0.2 * np.linalg.norm(x.a_b_B_m_s2)
+
+
+def _project_sim(rig, seconds, **options):
+    from sim.options import SimOptions
+    from sim.sensor_unit import SensorUnitSim
+
+    opts = SimOptions(accel_bias0_m_s2=(0.02, -0.015, 0.03), gyro_bias0_rad_s=(0.004, -0.003, 0.002), **options)
+    data, truth = SensorUnitSim(rig, "freehand", seed=3, options=opts).generate(seconds)
+    return inputs_of_bytes(data, rig), truth_of_sim(truth)
+
+
+def test_converges_on_noise_free_project_simulator(thesis_rig):
+    """The project's simulator (sim.SensorUnitSim, wire bytes through the decoder) without IMU noise,
+    bias walk or pixel noise (blobs at the wire's 1/16 px): from 2 cm / 3 deg off and zero biases."""
+    inputs, truth = _project_sim(thesis_rig, 8.0, imu_noise=False, bias_walk=False, pixel_noise_px=0.0,
+                                 pixel_quantum_px=1 / 16)
+    x0 = NavState(truth["p_C"][0], truth["v_C"][0], truth["q_BC"][0], np.zeros(3), np.zeros(3))
+    f = RIEKF(thesis_rig, FilterParams.from_rig(thesis_rig, sigma_px=0.5))
+    # 2 cm at 0.93 m is ~30 px: a wide gate (markers are > 100 px apart)
+    r = run_on_sample(f, inputs, truth, x0=offset_state(x0), t_skip_s=4.0, gate_px=80.0)
+    assert r["p_err_end_m"] < 5e-5 and r["att_err_end_deg"] < 0.005
+    assert np.linalg.norm(r["b_w_err"]) < 2e-4
+    assert np.linalg.norm(r["b_a_err"]) < 0.3 * np.linalg.norm(truth["a_b"][-1])
+
+
+def test_project_simulator_noisy_like_the_sample(thesis_rig):
+    """Default simulator noise (IMU white noise and bias walk, 0.3 px + whole-pixel rounding)."""
+    inputs, truth = _project_sim(thesis_rig, 10.0)
+    r = run_on_sample(RIEKF(thesis_rig, FilterParams.from_rig(thesis_rig, sigma_px=0.5)), inputs, truth)
+    print("RIEKF on sim.SensorUnitSim, sigma_px=0.5:", r)
+    assert r["pos_rmse_mm"] < 0.8 and r["att_rmse_deg"] < 0.15
+    assert 0.5 < r["nis_per_dof"] < 0.9 and 2.0 < r["nees_pose"] < 10.0
 
 
 def test_nees_consistent_on_noisy_data(thesis_rig):

@@ -20,7 +20,9 @@ Time (thesis 4.3.6, multi-rate)
     the new one (trapezoidal rule, second order in ``dt``: a zero-order hold
     of the previous sample lags the input by half a sample, 2 ms at 250 Hz,
     which with 10 Hz tremor is a 13 % error on the acceleration amplitude
-    along the lag), with ``"zoh"`` the previous sample is held. Then the new
+    along the lag; on the independent sample the linear hold gives 0.079 deg
+    attitude RMSE against 0.120 deg, and a NEES of 5.8 against 9.8 for 6
+    degrees of freedom), with ``"zoh"`` the previous sample is held. Then the new
     sample is held. :meth:`propagate_to` advances with the held sample only
     (the next sample is not known yet): a camera frame between two IMU
     samples. Guards: a time stamp before the filter time (reordered frames)
@@ -93,6 +95,34 @@ Covariance conventions
     additive biases in ``B``); :meth:`pose_covariance` is its ``[dp, dtheta]``
     block, the one of :mod:`fusion.types`. Each filter gives the linear map
     ``xi_common = T xi_filter`` (block-diagonal rotations).
+
+Equivalence of the direct filters (found while testing; not in the thesis)
+    The three error definitions are related *exactly* by the linear maps
+    ``T(R_hat)`` (``Exp(R_hat xi) R_hat = R_hat Exp(xi)``; additive errors in
+    rotated axes), and the retractions map into each other by the same ``T``.
+    So from the same covariance in common coordinates their gains, corrections
+    and Joseph updates are identical, their predictions agree to the
+    discretisation error, and with the reset Jacobians (which are ``T``-related
+    too) RIEKF, LIEKF and MEKF are one filter in three coordinate systems:
+    their estimates agree to ~1e-6 standard deviations even from a 20 deg
+    initial error. Without the reset they differ at second order after large
+    transients, none consistently better. The thesis's filters differ because
+    it writes some errors with the *true* attitude (``e_a``, the LIEKF ``e_p``)
+    and integrates in continuous time. A really different filter would need a
+    non-additive error such as the SE_2(3) invariant error of Barrau and
+    Bonnabel (``p - Exp(xi_th) p_hat``), which is not the thesis's RIEKF.
+    The invariance properties (tests) hold all the same.
+
+Public API (the tracker swaps filters through it)
+    ``F(rig, params=None, *, markers_B_m=None)``; :meth:`initialize`,
+    :meth:`propagate`, :meth:`propagate_to`, :meth:`correct`,
+    :meth:`correct_frame` (joint update of several cameras at one time stamp),
+    :meth:`predict_markers`, :meth:`innovation_cov`, :attr:`state`,
+    :attr:`P`, :attr:`t_s`, :meth:`pose_covariance`,
+    :meth:`covariance_common`, :attr:`name`, :attr:`measurement`,
+    :attr:`params` (replaceable at run time), :meth:`snapshot` /
+    :meth:`restore`, :meth:`boxplus` / :meth:`boxminus` (the error
+    definition), :meth:`measure` (``y(x)``), and the counters ``n_*``.
 """
 from __future__ import annotations
 
@@ -287,10 +317,9 @@ def left_jacobian(phi: np.ndarray) -> np.ndarray:
 class InertialFilter(ABC):
     """Common interface and machinery; see the module docstring.
 
-    Public: :meth:`initialize`, :meth:`propagate`, :meth:`propagate_to`, :meth:`correct`,
-    :meth:`predict_markers`, :meth:`innovation_cov`, :attr:`state`, :attr:`P`, :attr:`t_s`,
-    :meth:`pose_covariance`, :meth:`covariance_common`, :attr:`name`, and the error
-    definition :meth:`boxplus` / :meth:`boxminus`.
+    Subclasses supply ``_fill_A_constant``/``_fill_A`` (A), ``_H_pixels`` and the
+    ``_H_BODY_*`` flags (H), ``boxplus``/``boxminus``/``_retract`` (error definition and
+    retraction), ``_T_common`` and ``_reset_jacobian``. Public API: module docstring.
     """
 
     name = "base"
@@ -303,7 +332,7 @@ class InertialFilter(ABC):
 
     def __init__(self, rig, params: FilterParams | None = None, *, markers_B_m: np.ndarray | None = None):
         self.rig = rig
-        self.params = params if params is not None else FilterParams.from_rig(rig)
+        self.params = params if params is not None else FilterParams.from_rig(rig)  # sets _qc
         self.cameras = tuple(rig.cameras)
         m = rig.unit.markers_B_m if markers_B_m is None else markers_B_m
         m = np.array(m, dtype=float)
@@ -315,7 +344,6 @@ class InertialFilter(ABC):
         self._cam_fast = tuple(_CamFast(c) for c in self.cameras)
         self.gravity_C_m_s2 = np.array(rig.gravity_C_m_s2, dtype=float)
         self._g = self.gravity_C_m_s2.tolist()
-        self._qc = self.params.qc_diag
         self._A = np.zeros((N_ERR, N_ERR))
         self._fill_A_constant(self._A)
         self._I = np.eye(N_ERR)
@@ -374,6 +402,30 @@ class InertialFilter(ABC):
         """``J`` with ``xi_after = J (xi_before - dx)`` to first order, or ``None`` for identity."""
 
     # ------------------------------------------------------------------ state access
+
+    @property
+    def params(self) -> FilterParams:
+        return self._params
+
+    @params.setter
+    def params(self, params: FilterParams) -> None:
+        """Parameters may be replaced at run time (e.g. a tracker re-estimating ``sigma_px``);
+        the next step or update uses them."""
+        if not isinstance(params, FilterParams):
+            raise TypeError(f"params must be FilterParams, got {type(params).__name__}")
+        self._params = params
+        self._qc = params.qc_diag
+
+    def snapshot(self):
+        """An opaque copy of everything that defines the estimate (time, state, held IMU sample,
+        ``P``), for :meth:`restore` (e.g. re-processing an out-of-sequence frame)."""
+        return (self._t, self._p, self._v, self._q, self._ba, self._bw, self._held, self._P.copy())
+
+    def restore(self, snap) -> None:
+        """Return to a :meth:`snapshot` (counters are kept)."""
+        self._t, self._p, self._v, self._q, self._ba, self._bw, self._held, P = snap
+        self._P = P.copy()
+        self.initialized = True
 
     @property
     def t_s(self) -> float:

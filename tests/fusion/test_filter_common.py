@@ -380,3 +380,25 @@ def test_fused_pixel_model_equals_numpy_path(F, rig_dist):
         np.testing.assert_allclose(uv, uv_ref, rtol=1e-12)
         np.testing.assert_allclose(depth, depth_ref, rtol=1e-12)
         np.testing.assert_allclose(Hs, Hs_ref, rtol=1e-9, atol=1e-9 * np.abs(Hs_ref).max())
+
+
+def test_snapshot_restore_and_params_swap(filt):
+    snap = filt.snapshot()
+    x, P, t = filt.state, filt.P, filt.t_s
+    filt.propagate(_imu(10.004))
+    filt.correct(10.004, 0, filt.measure(x, 0) + 2.0, np.arange(4))
+    assert filt.t_s != t
+    filt.restore(snap)
+    assert filt.t_s == t
+    np.testing.assert_array_equal(filt.state.p_C, x.p_C)
+    np.testing.assert_array_equal(filt.P, P)
+    # replacing the parameters takes effect at the next step (process noise included)
+    filt.params = filt.params.with_(xi_a=10 * filt.params.xi_a)
+    filt.propagate(_imu(10.004))
+    big = filt.P[3, 3]
+    filt.restore(snap)
+    filt.params = filt.params.with_(xi_a=filt.params.xi_a / 10)
+    filt.propagate(_imu(10.004))
+    assert big > filt.P[3, 3] + 50 * (filt.params.xi_a ** 2 * 0.004)
+    with pytest.raises(TypeError):
+        filt.params = {"sigma_px": 1.0}

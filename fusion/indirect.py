@@ -7,10 +7,14 @@ elsewhere, :mod:`fusion.optical`), with its covariance given per point by the ca
     h_i(x) = p + R m_B,i = h_i(x_hat) + xi_p - [R_hat m_B,i]x xi_th
     H_i    = [I, 0, -[R_hat m_B,i]x, 0, 0]
 
-The thesis's indirect approach (4.3.2) feeds the 3D points as if they were independent
-measurements; the triangulation error is anisotropic (depth much worse than lateral), so the
-caller's covariance (e.g. first-order propagation of the pixel noise through the
-triangulation) matters. ``correct_points`` is this filter's measurement; the inherited
+The thesis gives only the output model of the indirect approach (4.3.2). The
+triangulation error is anisotropic (depth ~3x worse than lateral on the thesis rig), so
+the caller's covariance matters: on the shared sample, with the full first-order
+covariance of :func:`fusion.stereo.triangulate` the indirect filter equals the direct one
+(0.40 mm / 0.079 deg; to first order the two use the same information when every marker
+is seen by both cameras), with an isotropic covariance of the same trace it loses 20 %
+(0.49 mm / 0.092 deg). A marker seen by one camera only is lost to the indirect filter.
+``correct_points`` is this filter's measurement; the inherited
 ``correct`` on pixels is the direct update (``measurement = "points"`` tells a tracker which
 one it is meant to use).
 """

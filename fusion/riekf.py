@@ -39,7 +39,8 @@ replaces the thesis's pinhole ``C_i`` (4.45-4.46) whose ``x`` is the optical axi
 
 Update ``dx = K (y - y_hat)``: ``p += dx_p``, ``v += dx_v``, ``q <- Exp(dx_th) * q``,
 ``a_b += R_hat^T dx_a``, ``w_b += R_hat^T dx_w`` with the prior ``R_hat`` (thesis 4.3.6.1:
-``q^-1 * K e * q``). Reset (second order, applied when ``covariance_reset``): the posterior
+``q^-1 * K e * q``; its quaternion update ``q + K_q e * q`` then renormalised is the first-order
+version of ``Exp(dx_th) q``, with ``K_q`` giving half angles). Reset (second order, applied when ``covariance_reset``): the posterior
 error around the moved estimate is ``xi_th+ = J_l(dx_th) (xi_th - dx_th)`` and, because the
 bias errors are expressed with ``R_hat`` that the update rotated,
 ``xi_a+ = Exp(dx_th) (xi_a - dx_a)``, same for ``xi_w``.

@@ -20,8 +20,20 @@ errors of a real Wiimote rig into the noise; it is far larger than the pixel
 noise of a calibrated (or simulated) rig (0.3 px + rounding to whole pixels
 = sqrt(0.3^2 + 1/12) = 0.42 px). :meth:`FilterParams.from_rig` follows the
 rig file (the tuning is the rig owner's decision); pass ``sigma_px=`` to
-override. See ``bench/filter_speed.py`` and the filter tests for what each
-choice gives on the shared sample.
+override. Measured with the direct RIEKF on the independent sample
+(``shared/samples/freehand-20s``, after the first 5 s; tests/fusion/test_riekf.py):
+
+    sigma_px   pos RMSE   att RMSE   NIS/dof   pose NEES (6 dof)
+    0.30 px    0.41 mm    0.084 deg  1.86      11.6   (over-confident)
+    0.42 px    0.40 mm    0.079 deg  0.98       7.1   (matched)
+    0.50 px    0.40 mm    0.079 deg  0.70       5.8   (recommended)
+    1.0 px     0.46 mm    0.094 deg  0.20       3.5
+    10.6 px    1.97 mm    0.167 deg  0.010      1.8   (rig tuning, thesis 5.1.5.3)
+
+Recommendation for a calibrated rig: ``sigma_px = 0.5`` (a rig file tuning of
+``pixel_noise_px_rtHz = 0.07`` at 50 Hz), slightly above the pixel noise to
+cover residual calibration error; the thesis value stays right for a rig with
+calibration errors of several pixels.
 """
 from __future__ import annotations
 

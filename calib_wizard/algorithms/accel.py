@@ -62,7 +62,7 @@ class AccelCalibration:
     n_samples: int
     n_orientations: int
     direction_min_eig: float
-    iterations: int
+    iterations: int  # Dorveaux iterations (max_iter + 1: finished by Gauss-Newton)
     g_m_s2: float
 
     def to_fields(self) -> dict:
@@ -97,7 +97,8 @@ def compare_calibrations(A1: np.ndarray, b1: np.ndarray, A2: np.ndarray, b2: np.
 
 
 def _dorveaux(y0: np.ndarray, g: float, max_iter: int, tol: float) -> tuple[np.ndarray, np.ndarray, int]:
-    """Thesis 3.11-3.15: iterated linear least squares, returns ``(A~, B~, iterations)``."""
+    """Thesis 3.11-3.15: iterated linear least squares, returns ``(A~, B~, iterations)``
+    (``iterations == max_iter + 1`` when not converged to ``tol``)."""
     A_t, B_t = np.eye(3), np.zeros(3)
     y = y0.copy()
     X = np.empty((len(y), 4))
@@ -111,8 +112,7 @@ def _dorveaux(y0: np.ndarray, g: float, max_iter: int, tol: float) -> tuple[np.n
         A_t, B_t = A_k @ A_t, A_k @ B_t + B_k  # 3.14, 3.15
         if np.abs(A_k - np.eye(3)).max() < tol and np.abs(B_k).max() < tol * g:
             return A_t, B_t, k
-    raise CalibrationError(f"the accelerometer iteration did not converge in {max_iter} iterations "
-                           "(samples are probably not static)")
+    return A_t, B_t, max_iter + 1
 
 
 _SYM = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]
@@ -136,8 +136,10 @@ def calibrate_accelerometer(
     min_orientations: int = 9,
     distinct_angle_deg: float = 10.0,
     min_direction_eig: float = 0.04,
-    max_iter: int = 500,
+    max_iter: int = 300,
     tol: float = 1e-12,
+    max_std_A: float = 5e-3,
+    max_std_bias_m_s2: float = 0.02,
 ) -> AccelCalibration:
     """Dorveaux et al. 2009 on static means or quasi-static samples ``(N, 3)`` of raw acceleration.
 
@@ -146,7 +148,8 @@ def calibrate_accelerometer(
     or per quasi-static sample. ``g_m_s2`` is the local gravity the calibrated
     norm is scaled to. Refuses fewer than ``min_orientations`` distinct
     directions (``distinct_angle_deg`` apart) or directions that do not fill
-    3-D space (smallest eigenvalue of their covariance < ``min_direction_eig``).
+    3-D space (smallest eigenvalue of their covariance < ``min_direction_eig``),
+    and results whose standard deviation exceeds ``max_std_A`` / ``max_std_bias_m_s2``.
     """
     y = as_array(a_raw_m_s2, (3,), "a_raw_m_s2")
     if not g_m_s2 > 0:
@@ -165,6 +168,25 @@ def calibrate_accelerometer(
             "lie in a plane or a narrow cone, so scale and bias along the missing direction are not separable")
     A_d, b_d, iters = _dorveaux(y, g_m_s2, max_iter, tol)
     S, b = canonical(A_d, b_d)
+    if iters > max_iter:
+        # The iteration converges linearly, slowly when the orientations determine the parameters
+        # weakly; its fixed point is the least-squares optimum of |S y + b| - g (module docstring),
+        # so finish there with Gauss-Newton (Levenberg-Marquardt) from where it got to.
+        from scipy.optimize import least_squares
+
+        def fun(x):
+            Sx = np.zeros((3, 3))
+            for c, (j, k) in enumerate(_SYM):
+                Sx[j, k] = Sx[k, j] = x[c]
+            return np.linalg.norm(y @ Sx.T + x[6:], axis=1) - g_m_s2
+
+        x0 = np.r_[[S[j, k] for j, k in _SYM], b]
+        sol = least_squares(fun, x0, method="lm", xtol=1e-15, ftol=1e-15, max_nfev=2000)
+        if not sol.success:
+            raise CalibrationError("the accelerometer fit did not converge (samples are probably not static)")
+        for c, (j, k) in enumerate(_SYM):
+            S[j, k] = S[k, j] = sol.x[c]
+        b = sol.x[6:].copy()
     r = np.linalg.norm(y @ S.T + b, axis=1) - g_m_s2
     dof = len(y) - 9
     rms = float(np.sqrt(np.mean(r * r)))
@@ -178,6 +200,10 @@ def calibrate_accelerometer(
     std_A = np.zeros((3, 3))
     for c, (j, k) in enumerate(_SYM):
         std_A[j, k] = std_A[k, j] = sd[c]
+    if std_A.max() > max_std_A or sd[6:].max() > max_std_bias_m_s2:
+        raise CalibrationError(
+            f"these orientations do not determine the accelerometer calibration (std of A {std_A.max():.1e}, of the "
+            f"bias {1e3 * sd[6:].max():.0f} mm/s^2): hold more, and more different, orientations")
     return AccelCalibration(
         A=S, bias_m_s2=b, A_dorveaux=A_d, bias_dorveaux_m_s2=b_d, residual_rms_m_s2=rms,
         std_A=std_A, std_bias_m_s2=sd[6:], n_samples=len(y), n_orientations=n_dist,

@@ -21,7 +21,9 @@ change when the unit turns about gravity; the per-axis variance has neither
 problem. A slow steady rotation hides in any variance test (the signal is a
 ramp, not noise), so every candidate interval is also tested for drift: the
 means of its quarters must agree with the interval mean within
-``drift_sigma`` standard errors. The norm (as in Lötters) is kept for the
+``drift_sigma`` standard errors (else it is shrunk from its worse end), and the
+gyro's moving mean must stay at the interval's median (the bias) within
+``rate_k`` standard errors (this cuts off the slow tails of smooth moves). The norm (as in Lötters) is kept for the
 *quasi-static* selection of the accelerometer calibration, where slow turning
 is allowed and only accelerations must be excluded.
 
@@ -124,6 +126,7 @@ def detect_static_intervals(
     min_duration_s: float = 2.0,
     threshold_factor: float = 1.8,
     drift_sigma: float = 6.0,
+    rate_k: float = 5.0,
     trim_s: float = 0.1,
     gyro_lsb_rad_s: float = 0.0,
     accel_lsb_m_s2: float = 0.0,
@@ -132,9 +135,12 @@ def detect_static_intervals(
 
     A sample is static when the centred moving variance (``window_s``) of both
     sensors stays below ``threshold_factor`` times its white-noise expectation;
-    runs shorter than ``min_duration_s`` (after trimming ``trim_s`` at both
-    ends) are dropped, and so are runs whose quarter means drift by more than
-    ``drift_sigma`` standard errors (a slow steady rotation or slide).
+    the parts of a run where the gyro's moving mean leaves the run's median
+    rate by more than ``rate_k`` standard errors are cut off (slow turning at
+    the ends of a smooth move); a run whose quarter means drift by more than
+    ``drift_sigma`` standard errors (a slow steady rotation or slide) is
+    shrunk from its worse end until they agree (by at most 30 %, else dropped); runs shorter than
+    ``min_duration_s`` (after trimming ``trim_s`` at both ends) are dropped.
     """
     g = as_array(gyro_rad_s, (3,), "gyro_rad_s")
     a = as_array(accel_m_s2, (3,), "accel_m_s2")
@@ -153,15 +159,38 @@ def detect_static_intervals(
     va = moving_variance(a, n_win).max(axis=1)
     still = (vg < threshold_factor * sg * sg) & (va < threshold_factor * sa * sa)
     n_trim = int(round(trim_s * rate_hz))
+    gm = uniform_filter1d(g, n_win, axis=0, mode="reflect")
+    rate_tol = rate_k * sg / np.sqrt(n_win)
     out: list[StaticInterval] = []
-    for s, e in _runs(still):
-        s, e = s + n_trim, e - n_trim
-        if e - s < n_min:
-            continue
-        if max(_drift_score(g[s:e], sg), _drift_score(a[s:e], sa)) > drift_sigma:
-            continue
-        out.append(_interval(g, a, s, e, t_s))
+    for s0, e0 in _runs(still):
+        # slow turning (the tail of a smooth move) has no variance: the moving mean of the gyro must
+        # stay at the run's median rate (the bias) within rate_k standard errors
+        ok = np.all(np.abs(gm[s0:e0] - np.median(g[s0:e0], axis=0)) < rate_tol, axis=1)
+        for s, e in _runs(ok):
+            s, e = s0 + s + n_trim, s0 + e - n_trim
+            s, e = _trim_drift(g, a, s, e, sg, sa, drift_sigma, max(n_min, int(0.7 * (e - s))))
+            if e - s >= n_min:
+                out.append(_interval(g, a, s, e, t_s))
     return out
+
+
+def _trim_drift(g, a, s, e, sg, sa, drift_sigma, n_min) -> tuple[int, int]:
+    """Shrink ``[s, e)`` from its worse end until its quarter means agree; empty when that needs
+    cutting below ``n_min`` samples (the caller allows at most 30 % of a run: trimming tails, not
+    carving a still-looking piece out of a slow steady turn)."""
+    while e - s >= n_min:
+        if max(_drift_score(g[s:e], sg), _drift_score(a[s:e], sa)) <= drift_sigma:
+            return s, e
+        q = (e - s) // 4
+        head = np.r_[g[s:s + q].mean(0) / sg, a[s:s + q].mean(0) / sa]
+        tail = np.r_[g[e - q:e].mean(0) / sg, a[e - q:e].mean(0) / sa]
+        mid = np.r_[g[s + q:e - q].mean(0) / sg, a[s + q:e - q].mean(0) / sa]
+        step = max(1, q // 4)
+        if np.abs(head - mid).max() > np.abs(tail - mid).max():
+            s += step
+        else:
+            e -= step
+    return s, s
 
 
 def check_static_step(

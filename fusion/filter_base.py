@@ -329,6 +329,8 @@ class InertialFilter(ABC):
     # with j the rows of J (False) or m_B x j with j the rows of J R (True).
     _H_BODY_P = False
     _H_BODY_TH = False
+    # whether dp / dtheta of this filter are the common ones rotated by R_hat (must match _T_common)
+    _POSE_ROTATED = (False, False)
 
     def __init__(self, rig, params: FilterParams | None = None, *, markers_B_m: np.ndarray | None = None):
         self.rig = rig
@@ -460,8 +462,17 @@ class InertialFilter(ABC):
 
     def pose_covariance(self) -> np.ndarray:
         """(6, 6) covariance of ``[dp_C, dtheta_C]`` (left C-frame attitude error), :mod:`fusion.types`."""
-        T = self._T_common(self.R_BC())[_POSE_IX]  # T is block diagonal
-        return T @ self._P[_POSE_IX] @ T.T
+        Pp = self._P[_POSE_IX]
+        rp, rt = self._POSE_ROTATED
+        if not (rp or rt):
+            return Pp
+        R = self.R_BC()
+        T = np.eye(6)  # the [p, theta] block of the block-diagonal T
+        if rp:
+            T[:3, :3] = R
+        if rt:
+            T[3:, 3:] = R
+        return T @ Pp @ T.T
 
     def initialize(self, t_s: float, state: NavState, P0: np.ndarray | None = None) -> None:
         """Start at device time ``t_s`` from ``state``; ``P0`` (15, 15) in the *common* convention
@@ -477,10 +488,9 @@ class InertialFilter(ABC):
         if P0.shape != (N_ERR, N_ERR) or not np.all(np.isfinite(P0)):
             raise ValueError(f"P0 must be a finite (15, 15) matrix, got shape {P0.shape}")
         P0 = 0.5 * (P0 + P0.T)
-        try:
-            np.linalg.cholesky(P0)
-        except np.linalg.LinAlgError:
-            raise ValueError("P0 must be symmetric positive definite") from None
+        ev = np.linalg.eigvalsh(P0)
+        if ev[0] < -1e-12 * max(ev[-1], 1e-300):
+            raise ValueError(f"P0 must be symmetric positive semi-definite (smallest eigenvalue {ev[0]:.3g})")
         Ti = np.linalg.inv(self._T_common(self.R_BC()))  # block rotations: exact inverse
         self._P = Ti @ P0 @ Ti.T
         self._t = t

@@ -54,6 +54,7 @@ class LIEKF(InertialFilter):
     name = "liekf"
     _H_BODY_P = True
     _H_BODY_TH = True
+    _POSE_ROTATED = (True, True)
 
     def _fill_A_constant(self, A: np.ndarray) -> None:
         A[IDX_P, IDX_V] = _I3

@@ -43,6 +43,7 @@ class MEKF(InertialFilter):
     name = "mekf"
     _H_BODY_P = False
     _H_BODY_TH = True
+    _POSE_ROTATED = (False, True)
 
     def _fill_A_constant(self, A: np.ndarray) -> None:
         A[IDX_P, IDX_V] = _I3

@@ -402,3 +402,16 @@ def test_snapshot_restore_and_params_swap(filt):
     assert big > filt.P[3, 3] + 50 * (filt.params.xi_a ** 2 * 0.004)
     with pytest.raises(TypeError):
         filt.params = {"sigma_px": 1.0}
+
+
+def test_initial_covariance_validation(thesis_rig):
+    f = RIEKF(thesis_rig)
+    x = _state()
+    P0 = np.diag(np.r_[np.full(9, 1e-4), np.zeros(6)])  # biases known exactly: semi-definite is fine
+    f.initialize(0.0, x, P0)
+    np.testing.assert_allclose(f.covariance_common(), P0, atol=1e-18)
+    P0[0, 0] = -1e-4
+    with pytest.raises(ValueError):
+        f.initialize(0.0, x, P0)
+    with pytest.raises(ValueError):
+        f.initialize(0.0, x, np.eye(6))

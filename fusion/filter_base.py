@@ -163,10 +163,6 @@ def _mv(R, a, b, c) -> tuple[float, float, float]:
     return (R[0] * a + R[1] * b + R[2] * c, R[3] * a + R[4] * b + R[5] * c, R[6] * a + R[7] * b + R[8] * c)
 
 
-def skew_rows(x: float, y: float, z: float) -> tuple:
-    return ((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0))
-
-
 def skew_flat_index(r0: int, c0: int, n: int = 15) -> list[int]:
     """Flat indices into an ``(n, n)`` matrix of the off-diagonal entries of the 3x3 block at
     ``(r0, c0)``, in the order of :func:`skew_values`."""
@@ -247,9 +243,7 @@ def neg_skew_batch(r: np.ndarray) -> np.ndarray:
 
 
 class _CamFast:
-    """Float copy of one camera for :meth:`InertialFilter._project` (a handful of points per frame:
-    scalar Python math is several times faster than the general vectorised
-    :func:`fusion.camera.project_with_jacobian`, which it must equal; tested)."""
+    """Float copy of one camera for :meth:`InertialFilter._pixel_model`."""
 
     __slots__ = ("R", "t", "fx", "fy", "cx", "cy", "dist")
 
@@ -261,54 +255,6 @@ class _CamFast:
         self.fx, self.fy = float(cam.K[0, 0]), float(cam.K[1, 1])
         self.cx, self.cy = float(cam.K[0, 2]), float(cam.K[1, 2])
         self.dist = np.asarray(cam.dist, dtype=float).tolist()
-
-
-def project_fast(c: _CamFast, m_C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(uv (k, 2), J (k, 2, 3) = d uv / d m_C, depth (k,))``, the model of :mod:`fusion.camera`."""
-    R = c.R
-    t0, t1, t2 = c.t
-    fx, fy, cx, cy = c.fx, c.fy, c.cx, c.cy
-    k1, k2, p1, p2, k3 = c.dist
-    uvs, Js, zs = [], [], []
-    for a, b, d in m_C.tolist():
-        X0 = R[0] * a + R[1] * b + R[2] * d + t0
-        X1 = R[3] * a + R[4] * b + R[5] * d + t1
-        X2 = R[6] * a + R[7] * b + R[8] * d + t2
-        iz = 1.0 / X2 if X2 != 0.0 else float("inf")
-        x = X0 * iz
-        y = X1 * iz
-        xx, yy, xy = x * x, y * y, x * y
-        r2 = xx + yy
-        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-        xd = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)
-        yd = y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy
-        off = 2.0 * xy * dr + 2.0 * p1 * x + 2.0 * p2 * y
-        # d(u, v) / d X_Ci = diag(fx, fy) d(xd, yd)/d(x, y) (1/z) [[1, 0, -x], [0, 1, -y]]
-        d00 = fx * (rad + 2.0 * xx * dr + 2.0 * p1 * y + 6.0 * p2 * x) * iz
-        d01 = fx * off * iz
-        d10 = fy * off * iz
-        d11 = fy * (rad + 2.0 * yy * dr + 6.0 * p1 * y + 2.0 * p2 * x) * iz
-        d02 = -(d00 * x + d01 * y)
-        d12 = -(d10 * x + d11 * y)
-        uvs.append((fx * xd + cx, fy * yd + cy))
-        Js.append(((d00 * R[0] + d01 * R[3] + d02 * R[6], d00 * R[1] + d01 * R[4] + d02 * R[7],
-                    d00 * R[2] + d01 * R[5] + d02 * R[8]),
-                   (d10 * R[0] + d11 * R[3] + d12 * R[6], d10 * R[1] + d11 * R[4] + d12 * R[7],
-                    d10 * R[2] + d11 * R[5] + d12 * R[8])))
-        zs.append(X2)
-    return np.array(uvs).reshape(-1, 2), np.array(Js).reshape(-1, 2, 3), np.array(zs)
-
-
-def left_jacobian(phi: np.ndarray) -> np.ndarray:
-    """SO(3) left Jacobian ``J_l(phi)``: ``Exp(phi + e) = Exp(J_l(phi) e) Exp(phi)`` to first order in e.
-    The right Jacobian is ``J_l(-phi)``."""
-    a2 = float(phi @ phi)
-    K = so3.skew(phi)
-    if a2 < 1e-10:
-        return np.eye(3) + 0.5 * K + (K @ K) / 6.0
-    a = math.sqrt(a2)
-    return np.eye(3) + ((1.0 - math.cos(a)) / a2) * K + ((a - math.sin(a)) / (a2 * a)) * (K @ K)
 
 
 # --------------------------------------------------------------------------- the filter
@@ -343,6 +289,7 @@ class InertialFilter(ABC):
         self.markers_B_m = m
         self._m_B_neg_skew = neg_skew_batch(m)  # -[m_B,i]x, constant
         self._m_B_list = m.tolist()
+        self._all_markers = list(range(len(m)))
         self._cam_fast = tuple(_CamFast(c) for c in self.cameras)
         self.gravity_C_m_s2 = np.array(rig.gravity_C_m_s2, dtype=float)
         self._g = self.gravity_C_m_s2.tolist()
@@ -383,7 +330,11 @@ class InertialFilter(ABC):
 
     @abstractmethod
     def _H_pixels(self, J: np.ndarray, r_C: np.ndarray, mS: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """``(k, 2, 6)`` non-zero columns ``[dp | dtheta]`` of ``d uv / d xi`` from the camera
+        """The readable (vectorised numpy) definition of this filter's marker Jacobian; the
+        corrections use the fused float path :meth:`_pixel_model`, which the tests check
+        against it and against finite differences.
+
+        ``(k, 2, 6)`` non-zero columns ``[dp | dtheta]`` of ``d uv / d xi`` from the camera
         Jacobian ``J (k, 2, 3) = d uv / d m_C``, ``r_C = R m_B (k, 3)``, ``mS = -[m_B]x (k, 3, 3)``,
         ``R (3, 3)``."""
 
@@ -902,9 +853,7 @@ class InertialFilter(ABC):
         state (``H`` in this filter's error coordinates)."""
         self._require_init()
         cam = self._check_camera(camera)
-        R, mS, r_C, m_C = self._markers()
-        uv, J, depth = project_fast(self._cam_fast[cam], m_C)
-        Hs = self._H_pixels(J, r_C, mS, R)
+        uv, Hs, depth = self._pixel_model(cam, self._all_markers)
         H = np.zeros((len(uv), 2, N_ERR))
         H[:, :, H_COLS] = Hs
         return uv, H, depth
@@ -913,9 +862,7 @@ class InertialFilter(ABC):
         """``S (n, 2, 2) = H_i P H_i^T + sigma_px^2 I`` of every marker in ``camera``."""
         self._require_init()
         cam = self._check_camera(camera)
-        R, mS, r_C, m_C = self._markers()
-        _, J, _ = project_fast(self._cam_fast[cam], m_C)
-        Hs = self._H_pixels(J, r_C, mS, R)
+        _, Hs, _ = self._pixel_model(cam, self._all_markers)
         S = Hs @ self._P[_POSE_IX] @ Hs.transpose(0, 2, 1)
         S[:, 0, 0] += self.params.sigma_px ** 2
         S[:, 1, 1] += self.params.sigma_px ** 2

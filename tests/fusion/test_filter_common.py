@@ -8,7 +8,8 @@
 - the error definition: ``boxminus`` inverts ``boxplus``, the in-place
   retraction equals ``boxplus``, the map to the common covariance convention
   equals the Jacobian of the common error;
-- the fast float projection equals :func:`fusion.camera.project_with_jacobian`;
+- the fused float measurement model equals :func:`fusion.camera.project_with_jacobian`
+  with the filter's vectorised ``_H_pixels``;
 - time handling: reordered samples, gaps, late frames, propagate_to.
 """
 from __future__ import annotations
@@ -22,7 +23,7 @@ from scipy.linalg import expm
 
 from fusion import so3
 from fusion.camera import project_with_jacobian
-from fusion.filter_base import H_COLS, _CamFast, project_fast
+from fusion.filter_base import H_COLS
 from fusion.indirect import IndirectRIEKF
 from fusion.liekf import LIEKF
 from fusion.mekf import MEKF
@@ -50,16 +51,6 @@ def _common_error(x_true: NavState, x_hat: NavState) -> np.ndarray:
     R_t, R_h = so3.quat_to_rot(x_true.q_BC), so3.quat_to_rot(x_hat.q_BC)
     return np.concatenate((x_true.p_C - x_hat.p_C, x_true.v_C - x_hat.v_C, so3.log(R_t @ R_h.T),
                            x_true.a_b_B_m_s2 - x_hat.a_b_B_m_s2, x_true.w_b_B_rad_s - x_hat.w_b_B_rad_s))
-
-
-def test_fast_projection_equals_camera_module(rig_dist):
-    rng = np.random.default_rng(0)
-    X = np.c_[rng.uniform(-0.25, 0.25, (50, 2)), rng.uniform(0.6, 1.4, 50)]
-    for cam in rig_dist.cameras:
-        a = project_with_jacobian(cam, X)
-        b = project_fast(_CamFast(cam), X)
-        for u, v in zip(a, b):
-            np.testing.assert_allclose(v, u, rtol=1e-12, atol=1e-9)
 
 
 @pytest.mark.parametrize("F", FILTERS)
@@ -371,8 +362,19 @@ def test_fused_pixel_model_equals_numpy_path(F, rig_dist):
     """The float loop used by the corrections equals camera.project_with_jacobian + _H_pixels."""
     f = F(rig_dist, FilterParams.from_rig(rig_dist, sigma_px=0.5))
     f.initialize(0.0, _state())
+    rng = np.random.default_rng(0)
     idx = [3, 0, 2]
     for cam in (0, 1):
+        # random poses too, so that the distortion terms are exercised off the image centre
+        for _ in range(3):
+            x = _state()
+            x.p_C = x.p_C + rng.uniform(-0.2, 0.2, 3)
+            f.initialize(0.0, x)
+            uv, Hs, depth = f._pixel_model(cam, idx)
+            R, mS, r_C, m_C = f._markers(np.array(idx))
+            uv_ref, J, depth_ref = project_with_jacobian(rig_dist.cameras[cam], m_C)
+            np.testing.assert_allclose(uv, uv_ref, rtol=1e-12)
+            np.testing.assert_allclose(Hs, f._H_pixels(J, r_C, mS, R), rtol=1e-9, atol=1e-6)
         uv, Hs, depth = f._pixel_model(cam, idx)
         R, mS, r_C, m_C = f._markers(np.array(idx))
         uv_ref, J, depth_ref = project_with_jacobian(rig_dist.cameras[cam], m_C)

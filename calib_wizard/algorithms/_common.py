@@ -97,3 +97,19 @@ def count_distinct_directions(U: np.ndarray, min_angle_deg: float) -> int:
         if all(float(u @ r) < cos_t for r in reps):
             reps.append(u)
     return len(reps)
+
+
+def clean(value: Any) -> Any:
+    """Plain JSON data for ``quality()``: numpy to Python, non-finite numbers to ``None``
+    (storage refuses NaN and infinity)."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float):
+        return value if np.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [clean(v) for v in value]
+    return value

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib_wizard.algorithms._common import (
+    clean,
     CalibrationError,
     as_array,
     count_distinct_directions,
@@ -69,7 +70,7 @@ class AccelCalibration:
         return {"imu.accel_A": listify(self.A), "imu.accel_bias_m_s2": listify(self.bias_m_s2)}
 
     def quality(self) -> dict:
-        return {
+        return clean({
             "residual_rms_m_s2": self.residual_rms_m_s2,
             "std_A_max": float(self.std_A.max()),
             "std_bias_m_s2_max": float(self.std_bias_m_s2.max()),
@@ -77,7 +78,7 @@ class AccelCalibration:
             "n_orientations": self.n_orientations,
             "direction_min_eig": self.direction_min_eig,
             "iterations": self.iterations,
-        }
+        })
 
     def apply(self, a_raw_m_s2: np.ndarray) -> np.ndarray:
         return np.asarray(a_raw_m_s2, dtype=float) @ self.A.T + self.bias_m_s2

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import nnls
 
-from calib_wizard.algorithms._common import CalibrationError, as_array
+from calib_wizard.algorithms._common import CalibrationError, clean, as_array
 from rig.model import ImuNoise
 
 
@@ -81,7 +81,7 @@ class NoiseCalibration:
         return f
 
     def quality(self) -> dict:
-        return {
+        return clean({
             "duration_s": self.duration_s,
             "bias_walk_determined": self.bias_walk_determined,
             "gyro_bias_walk_rel_std": self.gyro.bias_walk_rel_std,
@@ -89,7 +89,7 @@ class NoiseCalibration:
             "required_duration_s": max(filter(None, [self.gyro.required_duration_s,
                                                      self.accel.required_duration_s]), default=None),
             "notes": [n for n in (self.gyro.note, self.accel.note) if n],
-        }
+        })
 
 
 def _fit_axis(tau: np.ndarray, adev: np.ndarray, T: float) -> tuple[float, float, float]:

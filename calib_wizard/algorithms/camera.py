@@ -61,7 +61,7 @@ from typing import Sequence
 
 import numpy as np
 
-from calib_wizard.algorithms._common import CalibrationError, as_array, listify
+from calib_wizard.algorithms._common import CalibrationError, clean, as_array, listify
 from rig.model import Target
 
 
@@ -425,7 +425,7 @@ class IntrinsicsCalibration:
         return {f"cameras[{i}].K": listify(self.K), f"cameras[{i}].dist": listify(self.dist)}
 
     def quality(self) -> dict:
-        return {
+        return clean({
             "rms_px": self.rms_px,
             "std_fx_px": self.std_fx_px, "std_fy_px": self.std_fy_px,
             "std_cx_px": self.std_cx_px, "std_cy_px": self.std_cy_px,
@@ -433,7 +433,7 @@ class IntrinsicsCalibration:
             "max_view_rms_px": float(self.per_view_rms_px.max()),
             "n_views": self.n_views, "n_points": self.n_points, "n_rejected": len(self.rejected),
             "rejected": [f"view {j}: {r}" for j, r in self.rejected],
-        }
+        })
 
 
 def _points_of(v) -> np.ndarray:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib_wizard.algorithms._common import CalibrationError, as_array, listify
+from calib_wizard.algorithms._common import CalibrationError, clean, as_array, listify
 from fusion import so3
 
 
@@ -43,7 +43,7 @@ class GravityCalibration:
         return {"gravity_C_m_s2": listify(self.g_C_m_s2)}
 
     def quality(self) -> dict:
-        return {
+        return clean({
             "spread_deg": self.spread_deg,
             "std_direction_deg": self.std_direction_deg,
             "angle_from_initial_deg": self.angle_from_initial_deg,
@@ -51,7 +51,7 @@ class GravityCalibration:
             "n_used": self.n_used,
             "n_rejected": self.n_rejected,
             "orientation_spread_deg": self.orientation_spread_deg,
-        }
+        })
 
 
 def _angle_deg(u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib_wizard.algorithms._common import (
+    clean,
     CalibrationError,
     as_array,
     count_distinct_directions,
@@ -52,7 +53,7 @@ class GyroCalibration:
         }
 
     def quality(self) -> dict:
-        return {
+        return clean({
             "residual_rms_rad_s": self.residual_rms_rad_s,
             "std_bias_rad_s_max": float(self.std_bias_rad_s.max()),
             "std_G_max": float(self.std_G.max()),
@@ -60,7 +61,7 @@ class GyroCalibration:
             "n_intervals": self.n_intervals,
             "n_orientations": self.n_orientations,
             "notes": list(self.notes),
-        }
+        })
 
 
 def calibrate_gyro(

@@ -69,7 +69,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib_wizard.algorithms._common import CalibrationError, as_array, as_vector, kabsch, listify, unit_rows
+from calib_wizard.algorithms._common import (
+    CalibrationError,
+    as_array,
+    as_vector,
+    clean,
+    kabsch,
+    listify,
+    unit_rows,
+)
 from fusion import so3
 
 
@@ -95,8 +103,8 @@ class MarkerBodyRotation:
         return {} if self.g_C_m_s2 is None else {"gravity_C_m_s2": listify(self.g_C_m_s2)}
 
     def quality(self) -> dict:
-        return {"correction_deg": self.correction_deg, "residual_rms_m_s2": self.residual_rms_m_s2,
-                "std_deg": self.std_deg, "n_orientations": self.n_orientations, "method": self.method}
+        return clean({"correction_deg": self.correction_deg, "residual_rms_m_s2": self.residual_rms_m_s2,
+                "std_deg": self.std_deg, "n_orientations": self.n_orientations, "method": self.method})
 
 
 @dataclass(frozen=True)
@@ -112,8 +120,8 @@ class MarkerBodyTranslation:
         return {f"sensor_units[{self.unit_index}].d_B_m": listify(self.d_B_m)}
 
     def quality(self) -> dict:
-        return {"std_d_m_max": float(self.std_d_m.max()), "residual_rms_m_s": self.residual_rms_m_s,
-                "n_windows": self.n_windows, "g_norm_m_s2": float(np.linalg.norm(self.g_C_m_s2))}
+        return clean({"std_d_m_max": float(self.std_d_m.max()), "residual_rms_m_s": self.residual_rms_m_s,
+                "n_windows": self.n_windows, "g_norm_m_s2": float(np.linalg.norm(self.g_C_m_s2))})
 
 
 @dataclass(frozen=True)
@@ -131,12 +139,13 @@ class MarkerBodyTransform:
 
     def to_fields(self) -> dict:
         i = self.unit_index
-        return {f"sensor_units[{i}].q_MB_wxyz": listify(self.q_MB_wxyz), f"sensor_units[{i}].d_B_m": listify(self.d_B_m)}
+        return {f"sensor_units[{i}].q_MB_wxyz": listify(self.q_MB_wxyz),
+                f"sensor_units[{i}].d_B_m": listify(self.d_B_m)}
 
     def quality(self) -> dict:
-        return {"std_rot_deg": self.std_rot_deg, "std_d_m_max": float(self.std_d_m.max()),
+        return clean({"std_rot_deg": self.std_rot_deg, "std_d_m_max": float(self.std_d_m.max()),
                 "rot_residual_rms_rad": self.rot_residual_rms_rad, "pos_residual_rms_m_s": self.pos_residual_rms_m_s,
-                "n_windows": self.n_windows, "iterations": self.iterations}
+                "n_windows": self.n_windows, "iterations": self.iterations})
 
 
 # ----------------------------------------------------------------------------------------------

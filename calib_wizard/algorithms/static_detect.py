@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
-from calib_wizard.algorithms._common import CalibrationError, as_array
+from calib_wizard.algorithms._common import CalibrationError, clean, as_array
 from rig.model import ImuNoise
 
 
@@ -59,11 +59,11 @@ class StaticInterval:
         return self.end - self.start
 
     def quality(self) -> dict:
-        return {
+        return clean({
             "n_samples": self.n,
             "accel_sem_m_s2": float(np.linalg.norm(self.accel_sem_m_s2)),
             "gyro_sem_rad_s": float(np.linalg.norm(self.gyro_sem_rad_s)),
-        }
+        })
 
 
 def sample_sigmas(rate_hz: float, noise: ImuNoise, gyro_lsb_rad_s: float = 0.0,

@@ -24,7 +24,7 @@ from typing import Sequence
 
 import numpy as np
 
-from calib_wizard.algorithms._common import CalibrationError, listify
+from calib_wizard.algorithms._common import CalibrationError, clean, listify
 from calib_wizard.algorithms.camera import label_views
 from fusion import so3
 from rig.model import Camera, Target
@@ -51,9 +51,9 @@ class StereoCalibration:
         return {f"cameras[{i}].R_Ci_C": listify(self.R_Ci_C), f"cameras[{i}].t_Ci_C_m": listify(self.t_Ci_C_m)}
 
     def quality(self) -> dict:
-        return {"rms_px": self.rms_px, "epipolar_rms_px": self.epipolar_rms_px, "rot_std_deg": self.rot_std_deg,
+        return clean({"rms_px": self.rms_px, "epipolar_rms_px": self.epipolar_rms_px, "rot_std_deg": self.rot_std_deg,
                 "trans_std_m": self.trans_std_m, "baseline_m": self.baseline_m, "n_views": self.n_views,
-                "n_rejected": len(self.rejected), "rejected": [f"view {j}: {r}" for j, r in self.rejected]}
+                "n_rejected": len(self.rejected), "rejected": [f"view {j}: {r}" for j, r in self.rejected]})
 
 
 def epipolar_rms_px(R: np.ndarray, t: np.ndarray, cam1: Camera, cam2: Camera,

@@ -187,3 +187,19 @@ def optical_marker_poses(p_C, R_BC, R_MB, d_B, rng, sigma_pos_m=5e-4, sigma_rot_
     R_MC = np.einsum("nij,jk->nik", R_BC, R_MB)
     q = np.array([so3.rot_to_quat(R @ so3.exp(rng.normal(0, sigma_rot_rad, 3))) for R in R_MC])
     return r, q
+
+
+def check_result(res, kind: str) -> dict:
+    """``to_fields()`` names rig calibration fields of ``kind`` (``rig.fields.classify``), and both
+    it and ``quality()`` are JSON-ready (what storage and the wizard pages need)."""
+    import json
+
+    from rig.fields import classify
+
+    fields = res.to_fields()
+    assert fields, "a result determines at least one field"
+    for path in fields:
+        assert classify(path)[0] == kind, path
+    json.dumps(fields)
+    json.dumps(res.quality(), allow_nan=False)
+    return fields

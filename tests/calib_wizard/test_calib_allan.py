@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from calib_synth import check_result
 
 from calib_wizard.algorithms import CalibrationError
 from calib_wizard.algorithms.allan import allan_noise
@@ -34,7 +35,7 @@ def test_white_noise_from_a_short_recording_and_bias_walk_refused(thesis_rig):
     assert cal.accel.white == pytest.approx(noise.accel_white_m_s2_rtHz, rel=0.03)
     # 2 minutes cannot show a bias walk whose crossover is ~2 minutes: white noise only, and why
     assert not cal.bias_walk_determined
-    f = cal.to_fields()
+    f = check_result(cal, "noise")
     assert set(f) == {"imu.noise.accel_white_m_s2_rtHz", "imu.noise.gyro_white_rad_s_rtHz"}
     need = cal.quality()["required_duration_s"]
     assert 1500 < need < 6000  # 20 x sqrt(3) N / K ~ 45 min for the thesis IMU
@@ -58,7 +59,7 @@ def test_bias_walk_recovered_when_long_enough(thesis_rig):
     assert cal.accel.white == pytest.approx(noise.accel_white_m_s2_rtHz, rel=0.03)
     assert cal.gyro.bias_walk == pytest.approx(noise.gyro_bias_walk_rad_s2_rtHz, rel=0.35)
     assert cal.accel.bias_walk == pytest.approx(noise.accel_bias_walk_m_s3_rtHz, rel=0.35)
-    assert len(cal.to_fields()) == 4
+    assert len(check_result(cal, "noise")) == 4
     # with white noise only the fitted walk is not 'determined'
     g0, a0 = _recording(ImuNoise(noise.accel_white_m_s2_rtHz, 0.0, noise.gyro_white_rad_s_rtHz, 0.0), fs, 480.0, 2)
     assert not allan_noise(g0, a0, fs).bias_walk_determined

@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from calib_synth import camera_views, orthonormal, still_frames, target_pose_facing
+from calib_synth import camera_views, check_result, orthonormal, still_frames, target_pose_facing
 
 from calib_wizard.algorithms import CalibrationError
 from calib_wizard.algorithms import camera as cc
@@ -153,7 +153,7 @@ def test_intrinsics_without_distortion(cam0, target):
     assert np.all(res.dist == 0)
     assert 0.03 < res.rms_px < 0.2  # averaged views: ~0.07 px per coordinate
     assert res.n_views == 100 and not res.rejected
-    f = res.to_fields()
+    f = check_result(res, "camera")
     assert set(f) == {"cameras[0].K", "cameras[0].dist"} and len(f["cameras[0].dist"]) == 5
 
 
@@ -217,7 +217,7 @@ def test_stereo_extrinsics_convention_and_accuracy(stereo_rig, target):
     assert ang < 0.1  # deg
     assert np.linalg.norm(res.t_Ci_C_m - c1.t_Ci_C_m) < 1e-3  # m
     assert res.epipolar_rms_px < 0.3 and res.rms_px < 0.2
-    assert set(res.to_fields()) == {"cameras[1].R_Ci_C", "cameras[1].t_Ci_C_m"}
+    assert set(check_result(res, "stereo")) == {"cameras[1].R_Ci_C", "cameras[1].t_Ci_C_m"}
     # swapping the cameras gives the inverse transform (OpenCV's first -> second convention)
     inv = st.calibrate_stereo(v1, v0, target, c1, c0, camera_index=1)
     assert np.allclose(inv.R_Ci_C, res.R_Ci_C.T, atol=1e-3)
@@ -233,7 +233,8 @@ def test_stereo_with_estimated_intrinsics(stereo_rig, target):
     est = []
     for cam in (c0, c1):
         views, _, _ = camera_views(cam, target, 100, rng, depth=(0.4, 0.9), max_tilt_deg=60.0, n_frames=25)
-        r = cc.calibrate_intrinsics(views, target, (cam.width, cam.height), _K0(cam), cc.CameraFlags(no_distortion=True))
+        r = cc.calibrate_intrinsics(views, target, (cam.width, cam.height), _K0(cam),
+                                    cc.CameraFlags(no_distortion=True))
         est.append(replace(cam, K=r.K, dist=r.dist))
     v0, v1 = _stereo_views(c0, c1, target, 30, rng)
     res = st.calibrate_stereo(v0, v1, target, est[0], est[1])

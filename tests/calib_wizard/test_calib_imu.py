@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from calib_synth import G_C, imu_with, random_rotations, static_orientations
+from calib_synth import G_C, check_result, imu_with, random_rotations, static_orientations
 
 from calib_wizard.algorithms import CalibrationError
 from calib_wizard.algorithms import accel, gravity, gyro
@@ -107,7 +107,7 @@ def test_accelerometer_recovers_truth(imu, session):
     # calibrated norms are g; fields under the rig names
     f = cal.apply(np.array([s.accel_mean_m_s2 for s in iv]))
     assert np.allclose(np.linalg.norm(f, axis=1), 9.81, atol=0.04)
-    fl = cal.to_fields()
+    fl = check_result(cal, "accel")
     assert set(fl) == {"imu.accel_A", "imu.accel_bias_m_s2"} and np.shape(fl["imu.accel_A"]) == (3, 3)
 
 
@@ -161,7 +161,7 @@ def test_gyro_bias_and_g_sensitivity(imu, session):
     assert np.abs(cal.bias_rad_s - BG_TRUE).max() < 2e-4  # product target
     assert np.abs(cal.G_rad_s_per_m_s2 - G_TRUE @ Q).max() < 5 * cal.std_G.max()
     assert np.all(np.abs(cal.bias_rad_s - BG_TRUE) < 4 * cal.std_bias_rad_s)
-    assert set(cal.to_fields()) == {"imu.gyro_bias_rad_s", "imu.gyro_g_sensitivity_rad_s_per_m_s2"}
+    assert set(check_result(cal, "gyro")) == {"imu.gyro_bias_rad_s", "imu.gyro_g_sensitivity_rad_s_per_m_s2"}
     # ignoring G biases nothing much here but the fit says it did not estimate it
     b_only = gyro.calibrate_gyro(wm, f, estimate_g_sensitivity=False)
     assert not b_only.g_sensitivity_estimated and np.all(b_only.G_rad_s_per_m_s2 == 0)
@@ -194,7 +194,7 @@ def test_gravity_from_static_orientations():
     assert ang < 0.1
     assert abs(cal.angle_from_initial_deg - 2.5) < 0.1
     assert abs(cal.norm_m_s2 - 9.81) < 0.02
-    assert list(cal.to_fields()) == ["gravity_C_m_s2"]
+    assert list(check_result(cal, "gravity")) == ["gravity_C_m_s2"]
     with pytest.raises(CalibrationError, match="too few"):
         gravity.estimate_gravity(q[:1], f[:1])
     # a marker-body rotation error makes orientations disagree: refused when the spread is large

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from calib_synth import G_C, freehand, imu_counts, optical_marker_poses, random_rotations
+from calib_synth import G_C, check_result, freehand, imu_counts, optical_marker_poses, random_rotations
 
 from calib_wizard.algorithms import CalibrationError
 from calib_wizard.algorithms import marker_body as mb
@@ -43,7 +43,7 @@ def test_rotation_from_bias_estimates(thesis_rig):
     res = mb.rotation_from_bias_estimates(a_m, b_hat, [1.0, 0, 0, 0])
     assert _deg(res.q_MB_wxyz, su.q_MB_wxyz) < 0.3  # target
     assert abs(res.correction_deg - _deg(su.q_MB_wxyz, [1, 0, 0, 0])) < 0.3
-    assert list(res.to_fields()) == ["sensor_units[0].q_MB_wxyz"]
+    assert list(check_result(res, "marker_body")) == ["sensor_units[0].q_MB_wxyz"]
     # thesis 4.85 (linearised) agrees to second order in the 5.7 deg error
     lin = mb.rotation_from_bias_estimates(a_m, b_hat, [1.0, 0, 0, 0], linearized=True)
     assert _deg(lin.q_MB_wxyz, res.q_MB_wxyz) < 0.6
@@ -106,7 +106,7 @@ def test_translation_from_motion(thesis_rig, motion):
     assert np.linalg.norm(res.d_B_m - su.d_B_m) < 1e-3  # target
     assert np.all(np.abs(res.d_B_m - su.d_B_m) < 4 * res.std_d_m)
     assert np.linalg.norm(res.g_C_m_s2 - G_C) < 0.02  # gravity estimated along
-    assert list(res.to_fields()) == ["sensor_units[0].d_B_m"]
+    assert list(check_result(res, "marker_body")) == ["sensor_units[0].d_B_m"]
     # known gravity gives the same answer
     res_g = mb.translation_from_motion(*motion, su.q_MB_wxyz, g_C_m_s2=G_C, estimate_gravity=False)
     assert np.linalg.norm(res_g.d_B_m - su.d_B_m) < 1e-3
@@ -131,7 +131,7 @@ def test_batch_whole_transform_and_comparison_with_thesis_methods(thesis_rig, mo
     assert _deg(bat.q_MB_wxyz, su.q_MB_wxyz) < 0.3
     assert np.linalg.norm(bat.d_B_m - su.d_B_m) < 1e-3
     assert bat.std_rot_deg < 0.3 and bat.std_d_m.max() < 1e-3
-    assert set(bat.to_fields()) == {"sensor_units[0].q_MB_wxyz", "sensor_units[0].d_B_m"}
+    assert set(check_result(bat, "marker_body")) == {"sensor_units[0].q_MB_wxyz", "sensor_units[0].d_B_m"}
     # thesis route: (a) rotation from filter biases over 7 static orientations, then (b) translation
     a_m, b_hat, _ = _static_orientations(np.random.default_rng(6), 7, su.R_MB, np.eye(3))
     rot = mb.rotation_from_bias_estimates(a_m, b_hat, [1.0, 0, 0, 0])

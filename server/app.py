@@ -54,11 +54,14 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
                 view = View3D(runtime, host=settings.host, port=settings.viser_port,
                               rate_hz=settings.view_rate_hz)
                 view.start()
+                app.state.view3d = view
                 runtime.view3d_port = view.port
             yield
         finally:
             if view is not None:
                 view.stop()
+                app.state.view3d = None
+                runtime.view3d_port = None
             runtime.stop()
             runtime.pose_channel.detach()
             runtime.frame_channel.detach()
@@ -66,6 +69,7 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
     app = FastAPI(title="oitrack console", version="1", description=API_DESCRIPTION, lifespan=lifespan)
     app.state.settings = settings
     app.state.runtime = runtime
+    app.state.view3d = None
 
     @app.exception_handler(ControlError)
     async def _control_error(request: Request, exc: ControlError) -> JSONResponse:

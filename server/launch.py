@@ -8,11 +8,18 @@
 - No permessage-deflate: compressing the same 1 kB JSON once per client and
   message was 70 % of the event loop's time with 50 clients (zlib), for
   nothing on a local network.
+- A fixed send buffer (``SO_SNDBUF`` 64 kB, the kernel doubles it; inherited
+  too): the kernel's auto-tuning would otherwise queue megabytes (many seconds
+  of poses) for a client that does not read, before our per-client queue starts
+  dropping the oldest messages; 128 kB is half a second of the 250 Hz stream and
+  far more than a local network needs.
 - uvicorn's own event loop choice (uvloop when installed).
 """
 from __future__ import annotations
 
 import socket
+
+SEND_BUFFER_BYTES = 64 * 1024
 
 
 def bind_socket(host: str, port: int) -> socket.socket:
@@ -22,6 +29,7 @@ def bind_socket(host: str, port: int) -> socket.socket:
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
         sock.bind((host, port))
     except OSError:
         sock.close()

@@ -272,16 +272,24 @@ class Runtime:
     def _start_live(self) -> None:
         if self.settings.simulated:
             sim = self.c.make_simulator(self.rig, self._scenario, self.settings.sim_seed)
+            self._sim = sim
             try:
-                sim.start()
-                self._sim = sim
                 self._attach_source(sim.port, "simulator")
+                self._start_writer(sim)
             except Exception:
-                sim.stop()
-                self._sim = None
+                self._stop_source()
                 raise
         else:
             self._attach_source(self.settings.device, "device")
+
+    def _start_writer(self, writer, timeout_s: float = 3.0) -> None:
+        """Start a pty writer (simulator, replay) once the reader has the port open: pyserial flushes
+        the input buffer when it opens a port, which would eat the first frames."""
+        src = self._source
+        deadline = time.monotonic() + timeout_s
+        while src is not None and not src.status().get("connected") and time.monotonic() < deadline:
+            time.sleep(0.005)
+        writer.start()
 
     def _stop_source(self) -> None:
         src, sim, rep = self._source, self._sim, self._replayer
@@ -291,6 +299,7 @@ class Runtime:
             self._src_gen += 1
             self._source = None
             self._mode = None
+            self._latest = None  # no device, no current pose (the history stays)
         if src is not None:
             src.stop()
         if sim is not None:
@@ -375,10 +384,10 @@ class Runtime:
     def recordings_dir(self) -> Path:
         return self.settings.recordings_dir
 
-    def _recording_path(self, rec_id: str) -> Path:
+    def _recording_path(self, rec_id: str, loc: tuple[str, ...] = ("path", "rec_id")) -> Path:
         if not RECORDING_ID.match(rec_id) or rec_id.lower().endswith(".json"):
             raise ControlError(422, f"bad recording id {rec_id!r}: use letters, digits, '_', '-', '.' "
-                                    "(at most 100, starting with a letter or digit)")
+                                    "(at most 100, starting with a letter or digit; not ending in .json)", loc)
         return self.recordings_dir / f"{rec_id}.bin"
 
     def start_recording(self, name: str | None = None) -> dict[str, Any]:
@@ -392,7 +401,7 @@ class Runtime:
             if self._mode == "replay":
                 raise ControlError(409, "a replay is running: recordings are taken from the live device")
             rec_id = name or time.strftime("rec-%Y%m%d-%H%M%S")
-            path = self._recording_path(rec_id)
+            path = self._recording_path(rec_id, ("body", "name"))
             if path.exists():
                 raise ControlError(409, f"a recording named {rec_id!r} exists already")
             try:
@@ -481,14 +490,13 @@ class Runtime:
                 raise ControlError(422, f"recording {rec_id!r} is empty")
             rep = Replay(data, rec_id=rec_id, speed=speed, loop=loop)
             self._stop_source()
+            self._replayer = rep
+            self._replay_id = rec_id
             try:
-                rep.start()
-                self._replayer = rep
-                self._replay_id = rec_id
                 self._attach_source(rep.port, "replay")
+                self._start_writer(rep)
             except Exception:
-                rep.stop()
-                self._replayer = None
+                self._stop_source()
                 raise
             return rep.info()
 

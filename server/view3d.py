@@ -84,6 +84,9 @@ class View3D:
             self.server = viser.ViserServer(host=self.host, port=self.requested_port, label="oitrack",
                                             verbose=False)
         self.server.scene.set_up_direction("-y")
+        # start the viewer behind and above the cameras, looking at the working volume
+        self.server.initial_camera.position = (0.35, -0.45, -0.55)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.6)
         self._build_gui()
         self._build_rig(self.runtime.rig)
         self._thread = threading.Thread(target=self._run, name="oitrack-view3d", daemon=True)
@@ -151,7 +154,7 @@ class View3D:
         with gui.add_folder("Plots"):
             self.gui_pos = gui.add_uplot((x, x, x, x), ({"label": "t (s)"}, {"label": "x mm", "stroke": "red"},
                                          {"label": "y mm", "stroke": "green"}, {"label": "z mm", "stroke": "blue"}),
-                                         title="position (mm)", scales=xs, aspect=2.0)
+                                         title="position minus its mean (mm)", scales=xs, aspect=2.0)
             self.gui_ba = gui.add_uplot((x, x, x, x), ({"label": "t (s)"}, {"label": "x", "stroke": "red"},
                                         {"label": "y", "stroke": "green"}, {"label": "z", "stroke": "blue"}),
                                         title="accel bias (mm/s^2)", scales=xs, aspect=2.0)
@@ -270,6 +273,7 @@ class View3D:
         k = max(1, len(t) // PLOT_POINTS)
         t = t[::k] - t[-1]
         p = h["p_C"][::k] * 1e3
+        p = p - p.mean(axis=0)  # the motion, not the offset (z ~ 1 m would flatten x, y)
         ba = h["a_b_B_m_s2"][::k] * 1e3
         bw = h["w_b_B_rad_s"][::k] * 1e3
         nis = h["nis"][::k]

@@ -7,17 +7,17 @@ const WS_RATE_HZ = 50; // the page does not need 250 Hz
 const NUM_EVERY_MS = 100; // numbers refresh (readable, not flickering)
 
 const charts = {
-  pos: new StripChart($("plot-pos"), { unit: "mm", minSpan: 0.5, series: [
+  pos: new StripChart($("plot-pos"), { minSpan: 0.5, series: [
     { label: "x", color: "#d62728" }, { label: "y", color: "#2ca02c" }, { label: "z", color: "#1f77b4" }] }),
-  ba: new StripChart($("plot-ba"), { unit: "mm/s²", minSpan: 1, series: [
+  ba: new StripChart($("plot-ba"), { minSpan: 1, series: [
     { label: "x", color: "#d62728" }, { label: "y", color: "#2ca02c" }, { label: "z", color: "#1f77b4" }] }),
-  bw: new StripChart($("plot-bw"), { unit: "mrad/s", minSpan: 0.1, series: [
+  bw: new StripChart($("plot-bw"), { minSpan: 0.1, series: [
     { label: "x", color: "#d62728" }, { label: "y", color: "#2ca02c" }, { label: "z", color: "#1f77b4" }] }),
-  nis: new StripChart($("plot-nis"), { unit: "", minSpan: 1, series: [{ label: "NIS", color: "#333" }],
+  nis: new StripChart($("plot-nis"), { minSpan: 1, series: [{ label: "NIS", color: "#333" }],
     bound: { label: "95 % bound", color: "#e69500" } }),
 };
 
-let posRef = null; // position plot is relative to a reference (first sample of the stream)
+let posRef = null; // position plot: change since a reference (the first sample; again after a jump > 100 mm)
 let lastNum = 0;
 let wsCount = 0, wsCountT0 = performance.now(), wsRate = 0;
 let lastPose = null;

@@ -4,7 +4,7 @@
 export class StripChart {
   /**
    * @param {HTMLCanvasElement} canvas
-   * @param {{series: {label: string, color: string}[], windowS?: number, unit?: string,
+   * @param {{series: {label: string, color: string}[], windowS?: number,
    *          bound?: {label: string, color: string}, minSpan?: number}} opts
    */
   constructor(canvas, opts) {
@@ -12,7 +12,6 @@ export class StripChart {
     this.ctx = canvas.getContext("2d");
     this.series = opts.series;
     this.windowS = opts.windowS ?? 10;
-    this.unit = opts.unit ?? "";
     this.boundStyle = opts.bound ?? null;
     this.minSpan = opts.minSpan ?? 1e-6;
     this.t = [];
@@ -67,7 +66,7 @@ export class StripChart {
     const W = canvas.width, H = canvas.height;
     ctx.clearRect(0, 0, W, H);
     const n = this.t.length;
-    const padL = 52 * dpr, padR = 8 * dpr, padT = 6 * dpr, padB = 18 * dpr;
+    const padL = 52 * dpr, padR = 8 * dpr, padT = 20 * dpr, padB = 18 * dpr; // legend above the plot area
     const pw = W - padL - padR, ph = H - padT - padB;
     ctx.font = `${11 * dpr}px system-ui, sans-serif`;
     ctx.fillStyle = "#667";
@@ -105,7 +104,7 @@ export class StripChart {
       const y = Y(v);
       ctx.moveTo(padL, y);
       ctx.lineTo(W - padR, y);
-      ctx.fillText(fmt(v) + (k === 4 ? " " + this.unit : ""), 2 * dpr, y + 4 * dpr);
+      ctx.fillText(fmt(v), 2 * dpr, y + 4 * dpr);
     }
     ctx.stroke();
     ctx.fillText(`-${this.windowS} s`, padL, H - 4 * dpr);
@@ -129,17 +128,18 @@ export class StripChart {
     if (this.boundStyle) line(this.b, this.boundStyle.color, true);
     this.series.forEach((s, i) => line(this.y[i], s.color, false));
 
-    // legend
-    let lx = padL + 6 * dpr;
+    // legend, top right, above the plot area
     const items = [...this.series];
     if (this.boundStyle) items.push(this.boundStyle);
-    for (const s of items) {
+    const widths = items.map((s) => ctx.measureText(s.label).width + 20 * dpr);
+    let lx = W - padR - widths.reduce((a, b) => a + b, 0);
+    items.forEach((s, i) => {
       ctx.fillStyle = s.color;
-      ctx.fillRect(lx, padT + 3 * dpr, 10 * dpr, 3 * dpr);
+      ctx.fillRect(lx, 6 * dpr, 10 * dpr, 3 * dpr);
       ctx.fillStyle = "#334";
-      ctx.fillText(s.label, lx + 13 * dpr, padT + 9 * dpr);
-      lx += (18 + 7 * s.label.length) * dpr;
-    }
+      ctx.fillText(s.label, lx + 13 * dpr, 12 * dpr);
+      lx += widths[i];
+    });
   }
 }
 

@@ -144,16 +144,6 @@ class _Health:
     rejected_total: int = 0
 
 
-def _snapshot(f: InertialFilter):
-    """Everything that defines the filter's estimate (lists are replaced, never mutated, by the filter)."""
-    return (f._t, f._p, f._v, f._q, f._ba, f._bw, f._held, f._P.copy())
-
-
-def _restore(f: InertialFilter, s) -> None:
-    f._t, f._p, f._v, f._q, f._ba, f._bw, f._held, P = s
-    f._P = P.copy()
-
-
 class Tracker:
     """One Sensor Unit: filter ``filter_name`` (one of :data:`FILTERS`) on the rig ``rig``."""
 
@@ -366,7 +356,7 @@ class Tracker:
         self._update_status(self.filter.t_s)
         # a correction moved the estimate: the snapshot at the filter time must show it
         if self._history and abs(self._history[-1][0] - self.filter.t_s) <= self.filter.params.time_tol_s:
-            self._history[-1] = (self.filter.t_s, _snapshot(self.filter))
+            self._history[-1] = (self.filter.t_s, self.filter.snapshot())
 
     def _out_of_sequence(self, obs: CameraObservation) -> CorrectionReport | None:
         """Roll back to the last snapshot at or before the frame, correct, re-apply the IMU samples."""
@@ -381,25 +371,25 @@ class Tracker:
             self.health_.n_too_late += 1
             return None
         self.health_.n_oosm += 1
-        current = _snapshot(f)
-        _restore(f, snap[1])
+        current = f.snapshot()
+        f.restore(snap[1])
         replay = [s for s in self._imu_since if s.t_s > snap[0] + tol]
         rep = self._associate_and_correct(obs)
         # drop history after the frame; re-propagate and re-snapshot
         while self._history and self._history[-1][0] > snap[0] + tol:
             self._history.pop()
-        self._history.append((f.t_s, _snapshot(f)))
+        self._history.append((f.t_s, f.snapshot()))
         for s in replay:
             f.propagate(s)
-            self._history.append((f.t_s, _snapshot(f)))
+            self._history.append((f.t_s, f.snapshot()))
         if not math.isfinite(f.t_s) or f.t_s < current[0] - tol:  # pragma: no cover - defensive
-            _restore(f, current)
+            f.restore(current)
         self._after_correction(obs, rep)
         return rep
 
     def _remember(self, imu: ImuSample) -> None:
         f = self.filter
-        self._history.append((f.t_s, _snapshot(f)))
+        self._history.append((f.t_s, f.snapshot()))
         self._imu_since.append(imu)
         horizon = f.t_s - self.config.oosm_history_s
         while self._history and self._history[0][0] < horizon:
@@ -509,14 +499,14 @@ class Tracker:
             P0[IDX_BA, IDX_BA], P0[IDX_BW, IDX_BW] = Pba, Pbw
         f.initialize(res.t_s, state, P0)
         last = [s for s in self._imu_recent if s.t_s <= res.t_s + f.params.time_tol_s]
-        if last:  # hold the latest sample (propagating to its own time is a no-op)
-            f._held = (last[-1].t_s, last[-1].omega_B_rad_s.tolist(), last[-1].a_B_m_s2.tolist())
+        if last:  # hold the latest sample (propagating to the filter's own time only holds it)
+            f.propagate(last[-1])
         later = [s for s in self._imu_recent if s.t_s > res.t_s + f.params.time_tol_s]
         for s in later:
             f.propagate(s)
         self._history.clear()
         self._imu_since.clear()
-        self._history.append((f.t_s, _snapshot(f)))
+        self._history.append((f.t_s, f.snapshot()))
         self._exposures.clear()
         self._nis_window.clear()
         self._rejected_run = 0
@@ -580,7 +570,8 @@ class Tracker:
 
     def _estimate(self, P_pose: np.ndarray) -> Estimate:
         f = self.filter
+        x = f.state
         h = self.health_
         mu = h.markers_used
-        return Estimate(f.t_s, np.array(f._p), np.array(f._q), np.array(f._v), np.array(f._ba), np.array(f._bw),
+        return Estimate(f.t_s, x.p_C, x.q_BC, x.v_C, x.a_b_B_m_s2, x.w_b_B_rad_s,
                         P_pose, self.status, h.last_nis, tuple(mu.get(c, 0) for c in range(self._n_cam)))

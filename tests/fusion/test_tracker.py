@@ -85,7 +85,9 @@ def test_recovers_from_forced_divergence(thesis_rig):
     for inp in inputs:
         if not kicked and isinstance(inp, ImuSample) and inp.t_s > 3.0:
             f = tr.filter
-            f._p = [f._p[0] + 0.08, f._p[1] - 0.05, f._p[2]]  # a 9 cm jump the filter does not know of
+            x = f.state
+            x.p_C = x.p_C + np.array([0.08, -0.05, 0.0])  # a 9 cm jump the filter does not know of
+            f.initialize(f.t_s, x, f.covariance_common())
             kicked = True
         e = tr.step(inp)
         if e is not None:

@@ -455,9 +455,11 @@ def label_views(views: Sequence, target: Target, K0: np.ndarray, dist0: np.ndarr
     ``facing_quorum``) is taken for all of them and every view is relabelled
     with it; without a quorum all views are refused.
     """
-    def run(side):
+    def run(side, which=None):
         ok, rejected = [], []
         for j, v in enumerate(views):
+            if which is not None and j not in which:
+                continue
             pts = _points_of(v)
             if labelled:
                 ok.append((j, pts, None))
@@ -476,7 +478,11 @@ def label_views(views: Sequence, target: Target, K0: np.ndarray, dist0: np.ndarr
     top = max(set(sides), key=sides.count)
     if sides.count(top) < facing_quorum * len(sides):
         return [], [(j, "views disagree on which side of the target faces the camera") for j in range(len(views))]
-    return run(top)
+    # views labelled on the majority side keep their label (the restricted search would find the
+    # same); the others are labelled again on that side
+    keep = [x for x in ok if x[2].facing == top]
+    again_ok, again_rej = run(top, {j for j, _, lv in ok if lv.facing != top} | {j for j, _ in rejected})
+    return sorted(keep + again_ok, key=lambda x: x[0]), again_rej
 
 
 def calibrate_intrinsics(
@@ -520,15 +526,14 @@ def calibrate_intrinsics(
             raise CalibrationError(
                 f"views too similar: only {n_tilted} views tilted by {tilted_deg:g} deg or more (need "
                 f"{min_tilted_views}); frontal views cannot separate the focal length from the distance")
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
 
-    def run(ok_views):
-        obj_pts = [obj.reshape(-1, 1, 3) for _ in ok_views]
-        img_pts = [p.astype(np.float32).reshape(-1, 1, 2) for _, p, _ in ok_views]
-        return cv2.calibrateCameraExtended(obj_pts, img_pts, size, K0, d0.reshape(1, 5), flags=flags.cv(),
+    def pts(ok_views):
+        return ([obj.reshape(-1, 1, 3) for _ in ok_views],
+                [p.astype(np.float32).reshape(-1, 1, 2) for _, p, _ in ok_views])
+
+    _, K, dist, _, _ = cv2.calibrateCamera(*pts(ok), size, K0.copy(), d0.reshape(1, 5).copy(), flags=flags.cv(),
                                            criteria=crit)
-
-    rms, K, dist, rvecs, tvecs, std_in, _std_ex, per_view = run(ok)
     if rejected and not labelled:
         # second pass: views refused with K0 (e.g. unknown distortion) labelled with the first estimate
         first = [j for j, _ in rejected]
@@ -538,7 +543,10 @@ def calibrate_intrinsics(
         rejected = [(first[j], r) for j, r in still]
         if more:
             ok = ok + [(first[j], p, lv) for j, p, lv in more]
-            rms, K, dist, rvecs, tvecs, std_in, _std_ex, per_view = run(ok)
+    # final fit with the uncertainties (the extended call is the expensive one: once)
+    rms, K, dist, rvecs, tvecs, std_in, _std_ex, per_view = cv2.calibrateCameraExtended(
+        *pts(ok), size, np.asarray(K, dtype=float), np.asarray(dist, dtype=float).reshape(1, -1)[:, :5].copy(),
+        flags=flags.cv(), criteria=crit)
     std_in = np.asarray(std_in).reshape(-1)
     dist = np.asarray(dist).reshape(-1)[:5]
     if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:

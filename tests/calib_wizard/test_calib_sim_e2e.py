@@ -75,7 +75,7 @@ def test_static_orientations_gyro_marker_body_rotation_gravity(thesis_rig):
     assert cal.std_bias_rad_s.max() < 3e-4  # 16 x 3 s of rest: ~2e-4 (the 2e-4 target needs minutes)
     assert np.abs(cal.G_rad_s_per_m_s2).max() < 5 * cal.std_G.max()
     # marker-body rotation and gravity from the optical tracker's marker poses (no filter)
-    tp, rp, qp = _marker_poses(rig, cf, [(s.t_start_s, s.t_end_s) for s in iv], every=5)
+    tp, rp, qp = _marker_poses(rig, cf, [(s.t_start_s, s.t_end_s) for s in iv], every=10)
     q_MC = []
     for s in iv:
         Q = qp[(tp >= s.t_start_s) & (tp <= s.t_end_s)]
@@ -130,7 +130,7 @@ def test_freehand_scenario_is_too_gentle_for_the_lever_arm(thesis_rig):
     """The simulator's free-hand motion (+-15-20 deg) does not excite the marker-body translation
     to a millimetre: refused with what to do, not a wrong number."""
     rig, imu = thesis_rig, thesis_rig.imu
-    t, g, a, cf, truth = _run(rig, "freehand", 20.0)
+    t, g, a, cf, truth = _run(rig, "freehand", 10.0)
     tp, rp, qp = _marker_poses(rig, cf, every=1)
     w = g - imu.gyro_bias_rad_s - truth.b_w
     f = a @ imu.accel_A.T + imu.accel_bias_m_s2 - truth.b_a

@@ -119,9 +119,13 @@ class TrackerConfig:
     stereo_gate_px: float = 4.0  # epipolar gate of the indirect filter's stereo matching
     # Pixel noise estimated from the redundancy of each frame (see the module docstring)
     adaptive_pixel_noise: bool = True
-    noise_settle_s: float = 1.0  # tracking time before frames enter the estimate
+    noise_settle_s: float = 0.3  # tracking time before frames enter the estimate (the fit is linearised
+    # at the prediction: it needs a track within millimetres, not a converged filter)
+    noise_min_dof: int = 80  # residual degrees of freedom before the first update (sigma^2 to ~16 %)
+    noise_update_every_early: int = 5  # frames between updates until the window is full
     noise_window: int = 2000  # residual degrees of freedom in the running estimate (~5 s at 2 x 4 markers)
     noise_update_every: int = 25  # frames between updates of the filter's sigma_px
+    noise_subsample: int = 3  # one frame in this many enters the estimate (it needs no more)
     noise_floor_px: float = 0.05  # sensor noise floor added to the quantisation noise
 
 
@@ -183,6 +187,7 @@ class Tracker:
         self._last_used_t = -math.inf  # device time of the last correction that used a marker
         self._rejected_run = 0
         self._nis_window: deque[tuple[float, int]] = deque(maxlen=self.config.nis_window)
+        self._diverged = ""  # reason, set by _check_divergence
         self._optical_prev = None
         self._optical_new = False
         self._optical.reset()
@@ -190,6 +195,7 @@ class Tracker:
         self._noise_sum = 0.0  # running sum of y_i^2 - (H P H^T)_ii (px^2)
         self._noise_n = 0
         self._noise_frames = 0
+        self._noise_calls = 0
         self._coords_seen = 0
         self._coords_integer = 0
         self._tracking_since = math.inf
@@ -316,18 +322,25 @@ class Tracker:
             self._coords_seen += uv.size
             self._coords_integer += int(np.count_nonzero(uv == np.round(uv)))
         k = len(a.blob_idx)
-        if k < 4 or self.status != TrackStatus.TRACKING or t_s - self._tracking_since < cfg.noise_settle_s:
+        self._noise_calls += 1
+        steady = self._noise_n >= cfg.noise_window  # once the window is full, a fraction of frames suffices
+        if (k < 4 or self.status != TrackStatus.TRACKING or t_s - self._tracking_since < cfg.noise_settle_s
+                or (steady and self._noise_calls % cfg.noise_subsample)):
             return
         # least-squares pose fit of this frame alone, linearised at the prediction: the residual
         # has 2k - 6 degrees of freedom whatever the filter's covariance (no feedback of R on R_hat)
         Hp = H[a.marker_idx][:, :, _POSE_COLS].reshape(2 * k, 6)
         y = (uv[a.blob_idx] - uv_pred[a.marker_idx]).reshape(-1)
-        d, *_ = np.linalg.lstsq(Hp, y, rcond=None)
-        r = y - Hp @ d
-        self._noise_sum += float(r @ r)
+        b = Hp.T @ y
+        try:  # RSS = |y|^2 - b^T (H^T H)^-1 b, normal equations (6x6, well conditioned for k >= 4)
+            rss = float(y @ y - b @ np.linalg.solve(Hp.T @ Hp, b))
+        except np.linalg.LinAlgError:
+            return
+        self._noise_sum += max(rss, 0.0)
         self._noise_n += 2 * k - 6
         self._noise_frames += 1
-        if self._noise_frames % cfg.noise_update_every == 0 and self._noise_n >= 100:
+        every = max(1, cfg.noise_update_every // cfg.noise_subsample) if steady else cfg.noise_update_every_early
+        if self._noise_frames % every == 0 and self._noise_n >= cfg.noise_min_dof:
             est = self._noise_sum / self._noise_n
             q = 1.0 if self._coords_integer >= 0.99 * self._coords_seen else 1.0 / 16.0
             floor2 = q * q / 12.0 + cfg.noise_floor_px ** 2
@@ -349,6 +362,7 @@ class Tracker:
             h.n_corrections += 1
             h.last_nis, h.last_dof = rep.nis, rep.dof
             self._nis_window.append((rep.nis, rep.dof))
+            self._check_divergence()
             self._last_used_t = max(self._last_used_t, rep.t_s)
             self._rejected_run = 0
         elif len(obs.uv_px) >= 3:
@@ -509,6 +523,7 @@ class Tracker:
         self._history.append((f.t_s, f.snapshot()))
         self._exposures.clear()
         self._nis_window.clear()
+        self._diverged = ""
         self._rejected_run = 0
         self._last_used_t = res.t_s
         self.initialized = True
@@ -516,6 +531,15 @@ class Tracker:
         self._tracking_since = res.t_s
         self.health_.n_inits += 1
         self.health_.last_init_reason = ""
+
+    def _check_divergence(self) -> None:
+        """NIS over the last ``nis_window`` corrections against its bound (on each new correction)."""
+        w = self._nis_window
+        if len(w) == w.maxlen:
+            dof = sum(d for _, d in w)
+            nis = sum(n for n, _ in w)
+            if nis > self._nis_limit(dof):
+                self._diverged = f"divergence: NIS {nis:.0f} over {dof} dof"
 
     def _nis_limit(self, dof: int) -> float:
         lim = self._nis_limits.get(dof)
@@ -540,11 +564,8 @@ class Tracker:
             reason = f"position uncertainty {sigma_max * 1e3:.0f} mm"
         elif self._rejected_run >= cfg.max_rejected_frames:
             reason = f"blobs seen but none associated in {self._rejected_run} frames"
-        elif len(self._nis_window) == self._nis_window.maxlen:
-            dof = sum(d for _, d in self._nis_window)
-            nis = sum(n for n, _ in self._nis_window)
-            if nis > self._nis_limit(dof):
-                reason = f"divergence: NIS {nis:.0f} over {dof} dof"
+        elif self._diverged:
+            reason = self._diverged
         if reason:
             self._lose(reason)
         elif since > cfg.coast_after_s:

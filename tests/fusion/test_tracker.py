@@ -54,8 +54,8 @@ def test_spurious_blobs_and_missing_markers(thesis_rig):
     assert h["losses"] == 0 and h["rejected_blobs_total"] > 50  # spurious blobs were refused
     t, ep, _ = _errors(ests, truth)
     m = t > t[0] + 1.5
-    assert np.abs(ep[m]).max() < 3e-3
-    assert rmse(ep[m]) < 1.2e-3
+    assert np.linalg.norm(ep[m], axis=1).max() < 2.5e-3
+    assert rmse(ep[m]) < 0.8e-3
 
 
 def test_full_occlusion_coasts_and_grows_uncertainty(thesis_rig):
@@ -73,7 +73,14 @@ def test_full_occlusion_coasts_and_grows_uncertainty(thesis_rig):
     after = t > t0 + 8.5
     assert status[after][-1] == TrackStatus.TRACKING and tr.health()["losses"] == 0
     _, ep, _ = _errors(ests, truth)
-    assert np.linalg.norm(ep[(t > t0 + 8.0) & (t < t0 + 8.3)], axis=1).max() < 5e-3
+    hidden = (t > t0 + 8.0) & (t < t0 + 8.3)
+    # IMU white noise alone gives sigma_p = xi_a sqrt(t^3/3) = 2.6 mm per axis after 0.3 s, so a bound
+    # on the maximum would be luck; the RMS over the window is 1.3 mm per axis by the same physics
+    assert rmse(ep[hidden]) < 4e-3
+    # and the reported covariance covers the error (3 sigma on the pose NEES of each sample)
+    P = np.array([e.P_pose[:3, :3] for e in ests])[hidden]
+    d2 = np.einsum("ni,ni->n", ep[hidden], np.linalg.solve(P, ep[hidden][:, :, None])[:, :, 0])
+    assert np.mean(d2) < 3 * 3 and np.max(d2) < 25
 
 
 def test_recovers_from_forced_divergence(thesis_rig):

@@ -41,6 +41,9 @@ import time
 import numpy as np
 
 
+T_KEY = '"t_s":'
+
+
 def _stamped(chunks, writes: dict[int, float]):
     """Yield the simulator's chunks; stamp each when the streamer comes back for the next one,
     i.e. right after it wrote this one (PtyStreamer writes a chunk at once when it is due)."""
@@ -81,18 +84,26 @@ async def _clients_phase(ws_url: str, n: int, seconds: float, writes: dict[int, 
                 now = time.monotonic()
                 if not measuring:
                     continue
-                m = json.loads(text)
-                if m.get("type") != "pose":
-                    continue
+                if i == 0:  # the first client parses everything (and checks the message)
+                    m = json.loads(text)
+                    if m.get("type") != "pose":
+                        continue
+                    t_s = m["t_s"]
+                    if m.get("lag_ms") is not None:
+                        lags.append(m["lag_ms"])
+                else:  # the others only find t_s: 50 full JSON parses per estimate would make the
+                    # benchmark, not the console, the bottleneck on a small machine
+                    k = text.find(T_KEY)
+                    if k < 0:
+                        continue
+                    t_s = float(text[k + len(T_KEY):text.index(",", k)])
                 counts[i] += 1
-                t_w = writes.get(round(m["t_s"] * 1e6))
+                t_w = writes.get(round(t_s * 1e6))
                 if t_w is not None:
                     d = (now - t_w) * 1e3
                     lat_all.append(d)
                     if i == 0:
                         lat_first.append(d)
-                if i == 0 and m.get("lag_ms") is not None:
-                    lags.append(m["lag_ms"])
 
     start = asyncio.Event()
     readies = [asyncio.Event() for _ in range(n)]

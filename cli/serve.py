@@ -36,6 +36,7 @@ _FIELDS = ("device", "rig", "db", "rig_name", "host", "http_port", "viser_port",
 
 def run(args: argparse.Namespace) -> int:
     import asyncio
+    import sys
 
     from pydantic import ValidationError
 
@@ -59,6 +60,10 @@ def run(args: argparse.Namespace) -> int:
     port = sock.getsockname()[1]
     host = f"[{settings.host}]" if ":" in settings.host else settings.host
     server = uvicorn_server(app)
+    # The fusion thread must get the GIL soon after a frame arrives, also while the event loop
+    # serves many websocket clients or the simulator generates its next block: hand the GIL over
+    # every 1 ms instead of 5 ms (CPython's default), which bounds that wait.
+    sys.setswitchinterval(0.001)
     runtime = app.state.runtime
 
     async def announce() -> None:  # after the lifespan started everything

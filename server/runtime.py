@@ -199,8 +199,8 @@ class Runtime:
         if pending is None:
             return
         rig, origin, gen = pending
+        tracker = self.c.make_tracker(rig, self._filter_name)  # built outside the lock (the filter waits less)
         with self._tracker_lock:
-            tracker = self.c.make_tracker(rig, self._filter_name)
             self._tracker = tracker
             self.rig, self.rig_origin = rig, origin
             self._rig_generation = gen

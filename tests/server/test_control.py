@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import socket
+import threading
 
 import numpy as np
 import pytest
@@ -66,6 +67,8 @@ def test_device_stop_start_restart(live_server):
     assert srv.post("/api/control/device", json={"action": "stop"}).status_code == 200
     st = _status(srv)
     assert st["device"]["mode"] is None and not st["device"]["connected"]
+    names = [t.name for t in threading.enumerate()]
+    assert not any(n.startswith("oitrack-serial-reader") or n == "pty-streamer" for n in names), names
     r = srv.get("/api/pose")
     assert r.status_code == 503 and "no device" in r.json()["detail"]
     assert srv.post("/api/control/device", json={"action": "stop"}).status_code == 409

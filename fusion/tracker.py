@@ -71,7 +71,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.stats import chi2
 
-from fusion.association import assign, associate, chi2_gate
+from fusion.association import Association, assign, associate, chi2_gate
 from fusion.filter_base import InertialFilter
 from fusion.init import initialise
 from fusion.liekf import LIEKF
@@ -99,6 +99,8 @@ FILTER_CLASSES: dict[str, type[InertialFilter]] = {
 }
 FILTERS: tuple[str, ...] = (*FILTER_CLASSES, "optical")
 _POSE_COLS = [0, 1, 2, 6, 7, 8]  # dp, dtheta in the error state
+_EMPTY = np.zeros(0, dtype=np.intp)
+_EMPTY_F = np.zeros(0)
 
 
 @dataclass(frozen=True)
@@ -450,7 +452,7 @@ class Tracker:
             pm = match_pair(cams[0], cams[1], by_cam[0], by_cam[1], gate_px=self.config.stereo_gate_px)
             if len(pm.idx_a):
                 uv_views = [by_cam[0][pm.idx_a], by_cam[1][pm.idx_b]]
-                tri = triangulate([cams[0], cams[1]], uv_views, sigma_px=self.params.sigma_px)
+                tri = triangulate([cams[0], cams[1]], uv_views, sigma_px=f.params.sigma_px)
                 X, C = tri.X_C, tri.cov_C
                 m_hat, H = f.predict_points()
                 P = f.P
@@ -461,6 +463,13 @@ class Tracker:
                         e = X[i] - m_hat[j]
                         d2[i, j] = float(e @ np.linalg.solve(S + C[i], e))
                 a = assign(d2, self._gate3, ambiguity_margin_d2=self.config.ambiguity_margin_d2)
+                if len(a.blob_idx) and self.config.adaptive_pixel_noise:
+                    # the labelled blobs of each camera feed the same pixel-noise estimate as the direct
+                    # filters (their redundancy, before this exposure's correction)
+                    for c, idx in ((0, pm.idx_a), (1, pm.idx_b)):
+                        uv_pred, Hc, _ = f.predict_markers(c)
+                        lab = Association(idx[a.blob_idx], a.marker_idx, _EMPTY, _EMPTY_F)
+                        self._observe_noise(t, by_cam[c], uv_pred, Hc, lab)
                 if len(a.blob_idx):
                     r = f.correct_points(t, X[a.blob_idx], C[a.blob_idx], a.marker_idx)
                     rep = replace(r, n_rejected=n_blobs - 2 * r.n_used)

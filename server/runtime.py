@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from fusion.types import CameraObservation, CorrectionReport, ImuSample
-from rig.io import default_rig, load_rig, parse_rig, rig_to_dict
+from rig.io import default_rig, load_rig, rig_to_dict
 from rig.model import Rig
 from server.components import Components, SourceLike, StampingQueue, default_components
 from server.encode import Published, estimate_json, frame_json, frame_t, nis_bound
@@ -126,7 +126,6 @@ class Runtime:
         self._sim = None
         self._scenario = settings.scenario
         self._replayer: Replay | None = None
-        self._replay_id: str | None = None
         self._recording: dict[str, Any] | None = None
         self._last_recording: dict[str, Any] | None = None
 
@@ -250,10 +249,6 @@ class Runtime:
     def mode(self) -> str | None:
         return self._mode
 
-    @property
-    def live_mode(self) -> str:
-        return "simulator" if self.settings.simulated else "device"
-
     def _attach_source(self, url: str, mode: str) -> None:
         src = self.c.make_source(url, self.settings.baudrate)
         # frames are stamped with the host time they were read (processing lag, see module doc)
@@ -308,7 +303,6 @@ class Runtime:
             rep.stop()
         self._sim = None
         self._replayer = None
-        self._replay_id = None
 
     def start_device(self) -> None:
         """Start the live source (simulator or device); 409 when one is already running."""
@@ -491,7 +485,6 @@ class Runtime:
             rep = Replay(data, rec_id=rec_id, speed=speed, loop=loop)
             self._stop_source()
             self._replayer = rep
-            self._replay_id = rec_id
             try:
                 self._attach_source(rep.port, "replay")
                 self._start_writer(rep)

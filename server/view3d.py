@@ -138,7 +138,8 @@ class View3D:
 
         @self.gui_filter.on_update
         def _(_event) -> None:
-            self._control(lambda: rt.set_filter(self.gui_filter.value))
+            if self.gui_filter.value != rt.filter_name:  # not our own echo of a change made elsewhere
+                self._control(lambda: rt.set_filter(self.gui_filter.value))
 
         @self.gui_reset.on_click
         def _(_event) -> None:
@@ -147,7 +148,8 @@ class View3D:
         if self.gui_scenario is not None:
             @self.gui_scenario.on_update
             def _(_event) -> None:
-                self._control(lambda: rt.set_scenario(self.gui_scenario.value))
+                if self.gui_scenario.value != rt.scenario:
+                    self._control(lambda: rt.set_scenario(self.gui_scenario.value))
 
         x = np.zeros(2)
         xs = {"x": {"time": False}}
@@ -223,6 +225,7 @@ class View3D:
                 self._ellipsoid.visible = False
             self._draw_rays(snap)
         self._status_line(snap)
+        self._sync_controls(snap)
         self.updates += 1
         if self.updates % PLOT_EVERY == 1:
             self._plots(snap)
@@ -245,6 +248,13 @@ class View3D:
             seg = np.stack([np.broadcast_to(o, d.shape), o + d * length], axis=1).astype(np.float32)
             self._rays[i] = sc.add_line_segments(f"/C/rays/cam{i}", seg, (60, 160, 60) if i == 0 else (160, 60, 160),
                                                  thickness=0.001)
+
+    def _sync_controls(self, snap) -> None:
+        """Show changes made elsewhere (web page, REST) in the GUI controls."""
+        if self.gui_filter.value != snap.filter:
+            self.gui_filter.value = snap.filter
+        if self.gui_scenario is not None and snap.scenario and self.gui_scenario.value != snap.scenario:
+            self.gui_scenario.value = snap.scenario
 
     def _status_line(self, snap) -> None:
         pub = snap.latest

@@ -86,6 +86,13 @@ def test_view3d_draws_the_estimate(tmp_path):
         # GUI controls act on the runtime
         view.gui_filter.value = "mekf"
         wait_for(lambda: srv.get("/api/status").json()["filter"]["name"] == "mekf", 5, what="filter from the GUI")
+        resets = srv.get("/api/status").json()["counters"]["tracker_resets"]
+        # a change made elsewhere shows in the GUI, without the GUI making it again
+        assert srv.post("/api/control/filter", json={"name": "liekf"}).status_code == 200
+        wait_for(lambda: view.gui_filter.value == "liekf", 5, what="the GUI to follow")
+        n = view.updates
+        wait_for(lambda: view.updates > n + 5, 5, what="more view updates")
+        assert srv.get("/api/status").json()["counters"]["tracker_resets"] == resets + 1
     finally:
         srv.stop()
 

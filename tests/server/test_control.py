@@ -166,3 +166,27 @@ def test_slow_client_loses_its_own_messages_only(live_server):
             assert st["device"]["dropped_slow_consumer"] == 0
     finally:
         slow.close_socket()
+
+
+def test_replay_of_the_independent_sample_is_tracked(live_server, shared_dir, tmp_path):
+    # a recording made by another simulator (no sidecar) replayed through the live pipeline
+    rec_dir = tmp_path / "recordings"
+    rec_dir.mkdir()
+    (rec_dir / "freehand-20s.bin").write_bytes((shared_dir / "samples" / "freehand-20s.bin").read_bytes())
+    srv = live_server()
+    items = srv.get("/api/recordings").json()
+    assert [i["id"] for i in items] == ["freehand-20s"] and not items[0]["has_sidecar"]
+    assert srv.post("/api/control/replay", json={"id": "freehand-20s", "speed": 4.0}).status_code == 200
+    wait_for(lambda: _status(srv)["replay"]["finished"], 30, 0.1, "the replay to finish")
+    wait_for(lambda: _status(srv)["device"]["queued"] == 0, 10, what="fusion to catch up")
+    st = _status(srv)
+    assert st["device"]["dropped_total"] == 0 and st["device"]["dropped_slow_consumer"] == 0
+    h = srv.get("/api/pose/history", params={"since": 6.0, "limit": 20000}).json()  # after 5 s of settling
+    truth = np.loadtxt(shared_dir / "samples" / "freehand-20s.truth.csv", delimiter=",", skiprows=1)
+    t = np.array(h["t_s"])
+    assert len(t) > 250 * 10
+    k = np.searchsorted(truth[:, 0], t)
+    np.testing.assert_allclose(truth[k, 0], t, atol=1e-9)  # estimates at the IMU instants
+    err = np.linalg.norm(np.array(h["p_C"]) - truth[k, 1:4], axis=1)
+    print(f"replayed sample: position RMSE {np.sqrt(np.mean(err ** 2)) * 1e3:.2f} mm")
+    assert np.sqrt(np.mean(err ** 2)) < 0.003  # m; the sample's README: about 0.4 mm for an EKF

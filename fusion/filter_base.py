@@ -140,6 +140,46 @@ from fusion.types import N_ERR, CorrectionReport, ImuSample, NavState
 H_COLS = np.array([0, 1, 2, 6, 7, 8])
 _POSE_IX = np.ix_(H_COLS, H_COLS)
 
+# Storage of the estimate, shared by both backends (the layout of fusion._kernels): one float
+# array ``_buf`` with x = [p (0:3), v (3:6), q (6:10), a_b (10:13), w_b (13:16)], the held IMU
+# sample (flag 16, time 17, rate 18:21, force 21:24) and P row-major (24:249); the time is ``_t``.
+_B_P, _B_V, _B_Q, _B_BA, _B_BW, _B_X_END = 0, 3, 6, 10, 13, 16
+_B_HELD, _B_HT, _B_HW, _B_HA, _B_PM = 16, 17, 18, 21, 24
+_N_BUF = _B_PM + N_ERR * N_ERR
+_N_CFG = 26
+_ND = np.ndarray
+_F64 = np.dtype(np.float64)
+_I64 = np.dtype(np.int64)
+_S3 = (3,)
+_EMPTY_RM = np.zeros((0, 0))
+
+_kernels_module = None
+_kernels_failed = False
+
+
+def _load_kernels():
+    """The numba kernels (:mod:`fusion._kernels`), imported on first use; ``None`` (with one
+    warning) if numba cannot be imported, in which case the filters run the reference backend."""
+    global _kernels_module, _kernels_failed
+    if _kernels_module is None and not _kernels_failed:
+        try:
+            from fusion import _kernels as k
+        except ImportError as e:  # pragma: no cover - numba is a dependency
+            import warnings
+
+            _kernels_failed = True
+            warnings.warn(f"fusion: numba backend unavailable ({e}); using the reference backend",
+                          RuntimeWarning, stacklevel=3)
+            return None
+        assert (k.N_BUF, k.B_PM, k.B_HELD, k.N_CFG) == (_N_BUF, _B_PM, _B_HELD, _N_CFG)
+        _kernels_module = k
+    return _kernels_module
+
+
+def kernels_available() -> bool:
+    """Whether the numba backend can be used (imports numba; compiles nothing)."""
+    return _load_kernels() is not None
+
 
 # --------------------------------------------------------------------------- small float helpers
 
@@ -147,6 +187,17 @@ _POSE_IX = np.ix_(H_COLS, H_COLS)
 def _vec3(x, what: str) -> list[float]:
     v = x.tolist() if isinstance(x, np.ndarray) else [float(c) for c in x]
     if len(v) != 3 or not all(math.isfinite(c) for c in v):
+        raise ValueError(f"{what} must be 3 finite numbers, got {x!r}")
+    return v
+
+
+def _arr3(x, what: str) -> np.ndarray:
+    """``x`` as a contiguous float64 (3,) array (finiteness is checked by the kernels)."""
+    try:
+        v = np.ascontiguousarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be 3 finite numbers, got {x!r}") from None
+    if v.shape != _S3:
         raise ValueError(f"{what} must be 3 finite numbers, got {x!r}")
     return v
 
@@ -256,6 +307,10 @@ class _CamFast:
         self.cx, self.cy = float(cam.K[0, 2]), float(cam.K[1, 2])
         self.dist = np.asarray(cam.dist, dtype=float).tolist()
 
+    def row(self) -> list[float]:
+        """The camera as one row of the kernels' ``cams`` array (see :mod:`fusion._kernels`)."""
+        return self.R + self.t + [self.fx, self.fy, self.cx, self.cy] + self.dist
+
 
 # --------------------------------------------------------------------------- the filter
 
@@ -278,9 +333,11 @@ class InertialFilter(ABC):
     # whether dp / dtheta of this filter are the common ones rotated by R_hat (must match _T_common)
     _POSE_ROTATED = (False, False)
 
+    # which compiled filter of fusion._kernels this class is (-1: none, reference backend only)
+    _KIND = -1
+
     def __init__(self, rig, params: FilterParams | None = None, *, markers_B_m: np.ndarray | None = None):
         self.rig = rig
-        self.params = params if params is not None else FilterParams.from_rig(rig)  # sets _qc
         self.cameras = tuple(rig.cameras)
         m = rig.unit.markers_B_m if markers_B_m is None else markers_B_m
         m = np.array(m, dtype=float)
@@ -291,21 +348,38 @@ class InertialFilter(ABC):
         self._m_B_list = m.tolist()
         self._all_markers = list(range(len(m)))
         self._cam_fast = tuple(_CamFast(c) for c in self.cameras)
+        self._cams = np.array([c.row() for c in self._cam_fast], dtype=float).reshape(len(self.cameras), 21)
         self.gravity_C_m_s2 = np.array(rig.gravity_C_m_s2, dtype=float)
         self._g = self.gravity_C_m_s2.tolist()
         self._A = np.zeros((N_ERR, N_ERR))
         self._fill_A_constant(self._A)
         self._I = np.eye(N_ERR)
-        self._P = np.eye(N_ERR)
+        # the estimate (see _B_*): preallocated, written in place by both backends
+        self._buf = np.zeros(_N_BUF)
+        self._Pv = self._buf[_B_PM:].reshape(N_ERR, N_ERR)
+        self._Pv[...] = self._I
+        self._buf[_B_Q] = 1.0
         self._t = float("nan")
-        self._p = [0.0, 0.0, 0.0]
-        self._v = [0.0, 0.0, 0.0]
-        self._q = [1.0, 0.0, 0.0, 0.0]
-        self._ba = [0.0, 0.0, 0.0]
-        self._bw = [0.0, 0.0, 0.0]
-        self._held = None  # (t_s, w (3 floats), a (3 floats)) of the held IMU sample
+        # workspaces of the numba backend: prediction, and update rows (grown on demand)
+        self._ws_pred = np.zeros(1362)
+        self._wm_pred = np.zeros(100, dtype=bool)
+        self._rows_cap = 0
+        self._ensure_rows(max(2 * len(m) * len(self.cameras), 3 * len(m)))
+        self.params = params if params is not None else FilterParams.from_rig(rig)  # sets _qc, _cfg, _nb
         self.initialized = False
         self._reset_counters()
+
+    def _ensure_rows(self, m: int) -> None:
+        """Update workspace for ``m`` measurement rows (pixel coordinates or point components)."""
+        if m <= self._rows_cap:
+            return
+        cap = max(m, 2 * self._rows_cap)
+        self._rows_cap = cap
+        self._Hs_ws = np.zeros((cap, 6))
+        self._y_ws = np.zeros(cap)
+        self._uvh_ws = np.zeros((cap, 2))
+        self._depth_ws = np.zeros(cap)
+        self._ws_upd = np.zeros(15 * cap + cap * cap + 16 * cap + 15 * cap + 225 + 225 + 15 + 45)
 
     def _reset_counters(self) -> None:
         self.n_predict = 0  # (sub-)steps integrated
@@ -362,23 +436,106 @@ class InertialFilter(ABC):
 
     @params.setter
     def params(self, params: FilterParams) -> None:
-        """Parameters may be replaced at run time (e.g. a tracker re-estimating ``sigma_px``);
-        the next step or update uses them."""
+        """Parameters may be replaced at run time (e.g. a tracker re-estimating ``sigma_px``, or
+        switching the backend); the next step or update uses them."""
         if not isinstance(params, FilterParams):
             raise TypeError(f"params must be FilterParams, got {type(params).__name__}")
         self._params = params
         self._qc = params.qc_diag
+        pr = params
+        self._cfg = np.array([pr.time_tol_s, pr.max_gap_s, pr.max_step_s, 1.0 if pr.input_hold == "linear" else 0.0,
+                              pr.min_depth_m, pr.sigma_px ** 2, 1.0 if pr.covariance_reset else 0.0,
+                              pr.reset_min_angle_rad ** 2, *self._g, *self._qc.tolist()], dtype=float)
+        self._r_px = pr.sigma_px ** 2
+        self._nb = _load_kernels() if (pr.backend == "numba" and self._KIND >= 0) else None
+
+    @property
+    def backend(self) -> str:
+        """The backend in use: ``"numba"`` (compiled kernels) or ``"python"`` (the reference)."""
+        return "python" if self._nb is None else "numba"
 
     def snapshot(self):
         """An opaque copy of everything that defines the estimate (time, state, held IMU sample,
-        ``P``), for :meth:`restore` (e.g. re-processing an out-of-sequence frame)."""
-        return (self._t, self._p, self._v, self._q, self._ba, self._bw, self._held, self._P.copy())
+        ``P``), for :meth:`restore` (e.g. re-processing an out-of-sequence frame); its first
+        element is the filter time."""
+        return (self._t, self._buf.copy())
 
     def restore(self, snap) -> None:
         """Return to a :meth:`snapshot` (counters are kept)."""
-        self._t, self._p, self._v, self._q, self._ba, self._bw, self._held, P = snap
-        self._P = P.copy()
+        t, buf = snap
+        self._buf[:] = buf
+        self._t = t
         self.initialized = True
+
+    # the reference backend's view of the state: Python floats (faster than numpy for 3-vectors)
+
+    @property
+    def _p(self) -> list[float]:
+        return self._buf[_B_P:_B_V].tolist()
+
+    @_p.setter
+    def _p(self, v) -> None:
+        self._buf[_B_P:_B_V] = v
+
+    @property
+    def _v(self) -> list[float]:
+        return self._buf[_B_V:_B_Q].tolist()
+
+    @_v.setter
+    def _v(self, v) -> None:
+        self._buf[_B_V:_B_Q] = v
+
+    @property
+    def _q(self) -> list[float]:
+        return self._buf[_B_Q:_B_BA].tolist()
+
+    @_q.setter
+    def _q(self, v) -> None:
+        self._buf[_B_Q:_B_BA] = v
+
+    @property
+    def _ba(self) -> list[float]:
+        return self._buf[_B_BA:_B_BW].tolist()
+
+    @_ba.setter
+    def _ba(self, v) -> None:
+        self._buf[_B_BA:_B_BW] = v
+
+    @property
+    def _bw(self) -> list[float]:
+        return self._buf[_B_BW:_B_X_END].tolist()
+
+    @_bw.setter
+    def _bw(self, v) -> None:
+        self._buf[_B_BW:_B_X_END] = v
+
+    @property
+    def _held(self):
+        """``(t_s, w (3 floats), a (3 floats))`` of the held IMU sample, or None."""
+        b = self._buf
+        if b[_B_HELD] == 0.0:
+            return None
+        return float(b[_B_HT]), b[_B_HW:_B_HA].tolist(), b[_B_HA:_B_PM].tolist()
+
+    @_held.setter
+    def _held(self, h) -> None:
+        b = self._buf
+        if h is None:
+            b[_B_HELD] = 0.0
+            return
+        b[_B_HELD] = 1.0
+        b[_B_HT] = h[0]
+        b[_B_HW:_B_HA] = h[1]
+        b[_B_HA:_B_PM] = h[2]
+
+    @property
+    def _P(self) -> np.ndarray:
+        """``P`` in place (a view of the storage)."""
+        return self._Pv
+
+    @_P.setter
+    def _P(self, P) -> None:
+        self._Pv[...] = P
 
     @property
     def t_s(self) -> float:
@@ -387,13 +544,13 @@ class InertialFilter(ABC):
     @property
     def P(self) -> np.ndarray:
         """Error covariance (15, 15) in this filter's own error coordinates (a copy)."""
-        return self._P.copy()
+        return self._Pv.copy()
 
     @property
     def state(self) -> NavState:
         """The current estimate (a copy)."""
-        return NavState(np.array(self._p), np.array(self._v), np.array(self._q), np.array(self._ba),
-                        np.array(self._bw))
+        x = self._buf[:_B_X_END].copy()
+        return NavState(x[_B_P:_B_V], x[_B_V:_B_Q], x[_B_Q:_B_BA], x[_B_BA:_B_BW], x[_B_BW:_B_X_END])
 
     def _set_state(self, x: NavState) -> None:
         self._p = _vec3(np.asarray(x.p_C, dtype=float), "p_C")
@@ -413,6 +570,9 @@ class InertialFilter(ABC):
 
     def pose_covariance(self) -> np.ndarray:
         """(6, 6) covariance of ``[dp_C, dtheta_C]`` (left C-frame attitude error), :mod:`fusion.types`."""
+        nb = self._nb
+        if nb is not None:
+            return nb.pose_cov(self._KIND, self._buf)
         Pp = self._P[_POSE_IX]
         rp, rt = self._POSE_ROTATED
         if not (rp or rt):
@@ -459,6 +619,43 @@ class InertialFilter(ABC):
         """Advance to ``imu.t_s`` with the held input (interpolated towards ``imu`` with
         ``input_hold="linear"``), then hold ``imu``. Returns whether the state moved.
         A sample older than the filter time is ignored (``n_out_of_order``)."""
+        nb = self._nb
+        if nb is None:
+            return self._propagate_py(imu)
+        if not self.initialized:
+            self._require_init()
+        w = imu.omega_B_rad_s
+        if type(w) is not _ND or w.dtype is not _F64 or w.shape != _S3 or not w.flags.c_contiguous:
+            w = _arr3(w, "omega_B_rad_s")
+        a = imu.a_B_m_s2
+        if type(a) is not _ND or a.dtype is not _F64 or a.shape != _S3 or not a.flags.c_contiguous:
+            a = _arr3(a, "a_B_m_s2")
+        t0, t1 = self._t, float(imu.t_s)
+        r = nb.propagate(self._KIND, self._buf, self._A, self._cfg, self._ws_pred, self._wm_pred, w, a, t0, t1)
+        if r > 0:
+            self.n_predict += r
+            self._t = t1
+            return True
+        if r == 0:
+            return False
+        if r == -1:
+            self.n_out_of_order += 1
+            return False
+        if r == -3:  # the same errors as the reference
+            _vec3(w, "omega_B_rad_s")
+            _vec3(a, "a_B_m_s2")
+            raise ValueError(f"imu.t_s must be finite, got {imu.t_s}")
+        if r == -2:
+            self._coast_gap(t1 - t0)
+        else:  # nothing held yet: the new sample is the best guess for the interval
+            self.n_no_input += 1
+            self.n_predict += nb.integrate(self._KIND, self._buf, self._A, self._cfg, self._ws_pred, self._wm_pred,
+                                           w, a, w, a, t1 - t0)
+        self._t = t1
+        self._held = (t1, w, a)
+        return True
+
+    def _propagate_py(self, imu: ImuSample) -> bool:
         self._require_init()
         t1 = float(imu.t_s)
         wn = _vec3(np.asarray(imu.omega_B_rad_s, dtype=float), "omega_B_rad_s")
@@ -509,9 +706,12 @@ class InertialFilter(ABC):
             return False
         if dt > pr.max_gap_s:
             self._coast_gap(dt)
-        elif self._held is None:
+        elif self._buf[_B_HELD] == 0.0:
             self.n_no_input += 1
             self._coast_gap(dt)
+        elif self._nb is not None:
+            self.n_predict += self._nb.integrate_held(self._KIND, self._buf, self._A, self._cfg, self._ws_pred,
+                                                      self._wm_pred, dt)
         else:
             _, w0, a0 = self._held
             self._integrate(w0, a0, w0, a0, dt)
@@ -620,6 +820,8 @@ class InertialFilter(ABC):
     def discretise(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """``(Phi, Qd)`` of the current ``A`` (the last step's) over ``dt``, as used by the
         propagation (exposed for tests)."""
+        if self._nb is not None:
+            return self._nb.discretise(self._A, self._cfg, float(dt))
         return self._discretise(dt)
 
     def A_matrix(self) -> np.ndarray:
@@ -674,6 +876,9 @@ class InertialFilter(ABC):
         ``d uv / d m_C``, and ``H`` in the form given by ``_H_BODY_P`` / ``_H_BODY_TH``). A few
         markers per frame: several times faster than the vectorised numpy path
         (:meth:`_H_pixels` with :func:`fusion.camera.project_with_jacobian`), which it equals."""
+        if self._nb is not None:
+            return self._nb.pixel_model(self._KIND, self._buf, self._cams, int(cam), self.markers_B_m,
+                                        np.ascontiguousarray(idx, dtype=np.int64).reshape(-1))
         c = self._cam_fast[cam]
         C = c.R
         t0, t1, t2 = c.t
@@ -733,11 +938,46 @@ class InertialFilter(ABC):
                        (hp[3], hp[4], hp[5], ly * j[5] - lz * j[4], lz * j[3] - lx * j[5], lx * j[4] - ly * j[3])))
         return np.array(uvs).reshape(-1, 2), np.array(Hs).reshape(-1, 2, 6), np.array(zs)
 
+    def _idx_array(self, marker_idx, k: int) -> np.ndarray:
+        """:meth:`_check_idx` for the numba backend: a contiguous int64 array, checked by a kernel
+        (the reference check raises the error)."""
+        idx = np.ascontiguousarray(marker_idx, dtype=np.int64).reshape(-1)
+        if len(idx) != k or (k and self._nb.check_idx(idx, len(self.markers_B_m))):
+            return self._check_idx(marker_idx, k)  # raises
+        return idx
+
     def correct(self, t_s: float, camera: int, uv_px: np.ndarray, marker_idx: np.ndarray) -> CorrectionReport:
         """Update with the blobs ``uv_px (k, 2)`` of ``camera`` at ``t_s``, already associated with
         markers ``marker_idx (k,)``. Propagates to ``t_s`` first (held input) if needed; a frame
         before the filter time is refused (``n_late``). Markers behind the camera (depth below
         ``min_depth_m``) or non-finite blobs are not used and reported as rejected."""
+        nb = self._nb
+        if nb is None:
+            return self._correct_py(t_s, camera, uv_px, marker_idx)
+        self._require_init()
+        cam = self._check_camera(camera)
+        uv = np.ascontiguousarray(uv_px, dtype=np.float64).reshape(-1, 2)
+        k = len(uv)
+        idx = self._idx_array(marker_idx, k)
+        if not self._sync(t_s):
+            return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
+        if k == 0:
+            return CorrectionReport(float(t_s), cam, 0, 0, float("nan"), 0)
+        if 2 * k > self._rows_cap:
+            self._ensure_rows(2 * k)
+        n = nb.stack_pixels(self._KIND, self._buf, self._cfg, self._cams, cam, self.markers_B_m, idx, uv,
+                            self._Hs_ws, self._y_ws, self._uvh_ws, self._depth_ws, 0)
+        if n == 0:
+            return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
+        nis = nb.update(self._KIND, self._buf, self._cfg, self._Hs_ws, self._y_ws, 2 * n, self._r_px, _EMPTY_RM,
+                        False, self._ws_upd)
+        if nis != nis:
+            self.n_bad_update += 1
+            return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
+        self.n_correct += 1
+        return CorrectionReport(float(t_s), cam, n, k - n, nis, 2 * n)
+
+    def _correct_py(self, t_s, camera, uv_px, marker_idx) -> CorrectionReport:
         self._require_init()
         cam = self._check_camera(camera)
         uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
@@ -767,6 +1007,35 @@ class InertialFilter(ABC):
         successive :meth:`correct` calls for a linear model (independent pixel noise), cheaper by
         one factorisation and retraction per camera, and linearised once. The report has
         ``camera = -1`` when more than one camera contributed."""
+        nb = self._nb
+        if nb is None:
+            return self._correct_frame_py(t_s, observations)
+        self._require_init()
+        obs = [(self._check_camera(c), np.ascontiguousarray(uv, dtype=np.float64).reshape(-1, 2), idx)
+               for c, uv, idx in observations]
+        obs = [(c, uv, self._idx_array(idx, len(uv))) for c, uv, idx in obs]
+        k = sum(len(uv) for _, uv, _ in obs)
+        label = obs[0][0] if len(obs) == 1 else -1
+        if not self._sync(t_s):
+            return CorrectionReport(float(t_s), label, 0, k, float("nan"), 0)
+        if 2 * k > self._rows_cap:
+            self._ensure_rows(2 * k)
+        n = 0
+        kind, buf, cfg, cams, mB = self._KIND, self._buf, self._cfg, self._cams, self.markers_B_m
+        for cam, uv, idx in obs:
+            if len(idx):
+                n = nb.stack_pixels(kind, buf, cfg, cams, cam, mB, idx, uv, self._Hs_ws, self._y_ws, self._uvh_ws,
+                                    self._depth_ws, n)
+        if n == 0:
+            return CorrectionReport(float(t_s), label, 0, k, float("nan"), 0)
+        nis = nb.update(kind, buf, cfg, self._Hs_ws, self._y_ws, 2 * n, self._r_px, _EMPTY_RM, False, self._ws_upd)
+        if nis != nis:
+            self.n_bad_update += 1
+            return CorrectionReport(float(t_s), label, 0, k, float("nan"), 0)
+        self.n_correct += 1
+        return CorrectionReport(float(t_s), label, n, k - n, nis, 2 * n)
+
+    def _correct_frame_py(self, t_s, observations) -> CorrectionReport:
         self._require_init()
         obs = [(self._check_camera(c), np.asarray(uv, dtype=float).reshape(-1, 2), idx)
                for c, uv, idx in observations]
@@ -800,6 +1069,24 @@ class InertialFilter(ABC):
         """Kalman update with ``H`` given by its ``(m, 6)`` columns ``H_COLS``, innovation ``y (m,)``
         and noise ``Rm`` (scalar variance or (m, m)). Returns the NIS, or None if refused
         (``S`` not positive definite or a non-finite result: the state is left unchanged)."""
+        nb = self._nb
+        if nb is not None:
+            m = len(y)
+            if m > self._rows_cap:
+                self._ensure_rows(m)
+            self._Hs_ws[:m] = Hs
+            self._y_ws[:m] = y
+            if isinstance(Rm, np.ndarray):
+                nis = nb.update(self._KIND, self._buf, self._cfg, self._Hs_ws, self._y_ws, m, 0.0,
+                                np.ascontiguousarray(Rm, dtype=np.float64), True, self._ws_upd)
+            else:
+                nis = nb.update(self._KIND, self._buf, self._cfg, self._Hs_ws, self._y_ws, m, float(Rm), _EMPTY_RM,
+                                False, self._ws_upd)
+            if nis != nis:
+                self.n_bad_update += 1
+                return None
+            self.n_correct += 1
+            return nis
         P = self._P
         Pc = P[:, H_COLS]
         PHt = Pc @ Hs.T  # P H^T (15, m)
@@ -842,8 +1129,14 @@ class InertialFilter(ABC):
         return nis
 
     def _retract(self, dx: np.ndarray) -> None:
-        """Apply a correction to the estimate, ``x <- x (+) dx`` (subclasses do it in floats;
-        must equal :meth:`boxplus`, tested)."""
+        """Apply a correction to the estimate, ``x <- x (+) dx`` (subclasses do it in floats,
+        ``_retract_py``; must equal :meth:`boxplus`, tested)."""
+        if self._nb is not None:
+            self._nb.retract(self._KIND, self._buf, np.ascontiguousarray(dx, dtype=np.float64).reshape(N_ERR))
+        else:
+            self._retract_py(dx)
+
+    def _retract_py(self, dx: np.ndarray) -> None:
         self._set_state(self.boxplus(self.state, dx))
 
     # ------------------------------------------------------------------ predictions for gating
@@ -853,6 +1146,8 @@ class InertialFilter(ABC):
         state (``H`` in this filter's error coordinates)."""
         self._require_init()
         cam = self._check_camera(camera)
+        if self._nb is not None:
+            return self._nb.predict_markers(self._KIND, self._buf, self._cams, cam, self.markers_B_m)
         uv, Hs, depth = self._pixel_model(cam, self._all_markers)
         H = np.zeros((len(uv), 2, N_ERR))
         H[:, :, H_COLS] = Hs
@@ -862,6 +1157,8 @@ class InertialFilter(ABC):
         """``S (n, 2, 2) = H_i P H_i^T + sigma_px^2 I`` of every marker in ``camera``."""
         self._require_init()
         cam = self._check_camera(camera)
+        if self._nb is not None:
+            return self._nb.innovation_cov(self._KIND, self._buf, self._cfg, self._cams, cam, self.markers_B_m)
         _, Hs, _ = self._pixel_model(cam, self._all_markers)
         S = Hs @ self._P[_POSE_IX] @ Hs.transpose(0, 2, 1)
         S[:, 0, 0] += self.params.sigma_px ** 2

@@ -52,6 +52,7 @@ class LIEKF(InertialFilter):
     """Direct left-invariant EKF on pixel measurements (thesis 4.3.4.4)."""
 
     name = "liekf"
+    _KIND = 1  # fusion._kernels.LIEKF
     _H_BODY_P = True
     _H_BODY_TH = True
     _POSE_ROTATED = (True, True)
@@ -73,7 +74,7 @@ class LIEKF(InertialFilter):
         JR = J @ R
         return np.concatenate((JR, JR @ mS), axis=2)  # [J R, -J R [m_B]x]
 
-    def _retract(self, dx: np.ndarray) -> None:
+    def _retract_py(self, dx: np.ndarray) -> None:
         d = dx.tolist()
         R = _rot(self._q)  # prior attitude, as in boxplus
         p, v, ba, bw = self._p, self._v, self._ba, self._bw

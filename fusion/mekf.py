@@ -41,6 +41,7 @@ class MEKF(InertialFilter):
     """Direct multiplicative EKF on pixel measurements (thesis 4.3.3)."""
 
     name = "mekf"
+    _KIND = 2  # fusion._kernels.MEKF
     _H_BODY_P = False
     _H_BODY_TH = True
     _POSE_ROTATED = (False, True)
@@ -67,7 +68,7 @@ class MEKF(InertialFilter):
     def _H_pixels(self, J, r_C, mS, R):
         return np.concatenate((J, (J @ R) @ mS), axis=2)  # [J, -J R [m_B]x]
 
-    def _retract(self, dx: np.ndarray) -> None:
+    def _retract_py(self, dx: np.ndarray) -> None:
         d = dx.tolist()
         p, v, ba, bw = self._p, self._v, self._ba, self._bw
         self._p = [p[0] + d[0], p[1] + d[1], p[2] + d[2]]

@@ -61,6 +61,7 @@ class RIEKF(InertialFilter):
     """Direct right-invariant EKF on pixel measurements (the product's filter)."""
 
     name = "riekf"
+    _KIND = 0  # fusion._kernels.RIEKF
 
     def _fill_A_constant(self, A: np.ndarray) -> None:
         A[IDX_P, IDX_V] = _I3
@@ -84,7 +85,7 @@ class RIEKF(InertialFilter):
     def _H_pixels(self, J, r_C, mS, R):
         return np.concatenate((J, J @ neg_skew_batch(r_C)), axis=2)  # [J, -J [R m_B]x]
 
-    def _retract(self, dx: np.ndarray) -> None:
+    def _retract_py(self, dx: np.ndarray) -> None:
         d = dx.tolist()
         R = _rot(self._q)  # prior attitude, as in boxplus
         p, v, ba, bw = self._p, self._v, self._ba, self._bw

@@ -35,6 +35,9 @@ The experiments are those of thesis 5.2:
   5.4.1). Its trajectory carries ``markers_B_m`` (the LEDs in ``T``) and
   ``holds`` (the held poses); the simulator blobs those LEDs instead of the
   unit's markers.
+- ``calibration_motion``: brisk free-hand rotation about all three axes (about
+  +-35 deg, 3-4 rad/s peak) with a few cm of translation, after 1 s at rest: the
+  excitation the marker-body translation needs (thesis 5.4.4.2).
 """
 from __future__ import annotations
 
@@ -210,6 +213,52 @@ def tumbling(rig: Rig, rng: np.random.Generator, *, rate1_rad_s: float = 0.45, r
                     description="slow endless rotation covering all orientations (accelerometer calibration)")
 
 
+def calibration_motion(rig: Rig, rng: np.random.Generator, *, rest_s: float = 1.0,
+                       ramp_s: float = 2.0) -> Trajectory:
+    """Brisk free-hand rotation about all three body axes for the marker-body translation (thesis 5.4.4.2).
+
+    The lever arm ``d_B`` shows in the optical marker position only through
+    ``[w]x^2 d + [w']x d``: it needs angular rates of several rad/s about every
+    axis (``freehand``'s +-15-20 deg at < 1 rad/s leaves it undetermined). Three
+    sines per axis (0.3-0.6, 0.8-1.3, 1.8-2.6 Hz, drawn from the seed for each axis) of
+    0.26, 0.13 and 0.06 rad: up to about +-35 deg from the nominal attitude and
+    3-4 rad/s peak rate, with a few cm of hand motion (0.15-0.7 Hz), after
+    ``rest_s`` at rest and a smooth ``ramp_s`` amplitude ramp (an initialising
+    tracker sees a still unit first). Every marker stays inside both images.
+    """
+    # own frequencies per axis (shared ones would correlate the axes: rotation about some
+    # combination of them would be weak); component k of axis j is row 3 j + k
+    f_q = np.concatenate([[rng.uniform(0.3, 0.6), rng.uniform(0.8, 1.3), rng.uniform(1.8, 2.6)] for _ in range(3)])
+    amp_q = np.zeros((9, 3))
+    for j in range(3):
+        amp_q[3 * j:3 * j + 3, j] = np.array([0.26, 0.13, 0.06]) * rng.uniform(0.85, 1.0, 3)
+    ph_q = rng.uniform(0, 2 * np.pi, (9, 3))
+    f_p = np.array([rng.uniform(0.15, 0.3), rng.uniform(0.3, 0.7)])
+    amp_p = np.array([0.02, 0.008])[:, None] * rng.uniform(0.7, 1.0, (2, 3))
+    ph_p = rng.uniform(0, 2 * np.pi, (2, 3))
+
+    def envelope(t):
+        e, de, dde = smoothstep5((t - rest_s) / ramp_s)
+        return e, de / ramp_s, dde / ramp_s ** 2
+
+    def position(t):
+        e, de, dde = envelope(t)
+        x, dx, ddx = multisine(t, amp_p, f_p, ph_p)
+        x0, _, _ = multisine(np.zeros(1), amp_p, f_p, ph_p)  # start (and rest) at the nominal position
+        x = x - x0
+        return (NOMINAL_P_C_M + e[:, None] * x, de[:, None] * x + e[:, None] * dx,
+                dde[:, None] * x + 2 * de[:, None] * dx + e[:, None] * ddx)
+
+    def attitude(t):
+        e, de, _ = envelope(t)
+        phi, dphi, _ = multisine(t, amp_q, f_q, ph_q)
+        return e[:, None] * phi, de[:, None] * phi + e[:, None] * dphi
+
+    return _nominal("calibration_motion", position, [attitude],
+                    description="brisk free-hand rotation about all axes (+-35 deg, 3-4 rad/s) for the "
+                                "marker-body calibration")
+
+
 TARGET_HOLD_S = 1.0  # calibration_target: time each pose is held
 TARGET_N_POSES = 24
 
@@ -300,6 +349,7 @@ SCENARIOS: dict[str, ScenarioFactory] = {
     "static_orientations": static_orientations,
     "tumbling": tumbling,
     "calibration_target": calibration_target,
+    "calibration_motion": calibration_motion,
 }
 
 
@@ -401,4 +451,4 @@ def _dispatch(starts, fns, t) -> Kinematics:
 
 __all__ = ["SCENARIOS", "make_scenario", "Schedule", "NOMINAL_P_C_M", "NOMINAL_Q_BC", "RAIL_DIR_C",
            "orientation_set", "static", "slow_linear", "fast_oscillation", "freehand", "static_orientations",
-           "tumbling", "calibration_target", "target_poses", "constant_factor"]
+           "tumbling", "calibration_target", "calibration_motion", "target_poses", "constant_factor"]

@@ -1,0 +1,296 @@
+"""One calibration per kind from :class:`~calib_wizard.recording_io.SensorData`: arrays -> algorithm.
+
+The single code path of the CLI (``oitrack calibrate``), the benchmark
+(``bench/calibration.py``) and the wizard steps (:mod:`calib_wizard.steps`):
+each function takes the data, the STARTING rig (its current calibration is
+used only where the algorithm needs a prior or a calibrated input, see
+below) and options, and returns the algorithm's result (``to_fields()``,
+``quality()``) or raises :class:`CalibrationError` saying why.
+
+What each kind uses (the rig's current values):
+
+- ``camera``: still periods of camera ``index`` (averaged), labelled with the
+  rig's ``K``/``dist`` as the first guess; Zhang/OpenCV.
+- ``stereo``: still periods seen by camera 0 and camera ``index`` at the same
+  time; the rig's intrinsics (held fixed).
+- ``accel``: quasi-static samples of the RAW accelerometer averaged in 0.1 s
+  blocks; the norm test of the quasi-static selection runs on the rig's
+  calibration first, then again on the first fit (an uncalibrated bias of
+  0.7 m/s^2 would otherwise reject whole orientations); Dorveaux.
+- ``gyro``: static intervals (detected automatically) of the raw gyro with
+  the rig's accelerometer calibration for ``G @ a``.
+- ``marker_body``: optical marker-frame poses (tracker run with an identity
+  marker-body transform) and the IMU calibrated by the rig; batch least
+  squares on the whole recording, started from the static-pose rotation when
+  the recording has three or more static orientations (else the hand-eye
+  rotation). ``part="rotation"``: the static-pose rotation only.
+- ``noise``: the whole recording must be at rest; Allan deviation of the
+  calibrated IMU.
+- ``gravity``: static intervals, the body orientation from optics with the
+  rig's marker-body transform, the calibrated accelerometer means.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+
+from calib_wizard import recording_io as rio
+from calib_wizard.algorithms import CalibrationError
+from fusion import so3
+from rig.model import Rig, Target
+
+KIND_NAMES = ("camera", "stereo", "accel", "gyro", "marker_body", "noise", "gravity")
+DISTORTION_MODES = ("none", "radial", "full")
+
+
+def _say(progress, msg: str, frac: float = 0.0) -> None:
+    if progress is not None:
+        progress(msg, frac)
+
+
+def camera_flags(distortion: str):
+    from calib_wizard.algorithms.camera import CameraFlags
+
+    if distortion == "none":
+        return CameraFlags(no_distortion=True)
+    if distortion == "radial":
+        return CameraFlags(fix_tangential=True)
+    if distortion == "full":
+        return CameraFlags()
+    raise CalibrationError(f"distortion must be one of {', '.join(DISTORTION_MODES)}, got {distortion!r}")
+
+
+def _check_camera(rig: Rig, index: int, min_index: int = 0) -> None:
+    if not (min_index <= index < len(rig.cameras)):
+        raise CalibrationError(f"camera index {index} out of range: the rig has cameras "
+                               f"{min_index}..{len(rig.cameras) - 1}" if len(rig.cameras) > min_index
+                               else f"the rig has {len(rig.cameras)} camera(s)")
+
+
+def calibrate_camera(data: rio.SensorData, rig: Rig, target: Target, *, index: int = 0, distortion: str = "radial",
+                     min_views: int = 15, views: list | None = None, progress=None):
+    from calib_wizard.algorithms.camera import calibrate_intrinsics
+
+    _check_camera(rig, index)
+    cam = rig.cameras[index]
+    if views is None:
+        views = rio.still_views(data.observations, index, len(target.markers_T_m))
+    _say(progress, f"camera {index}: {len(views)} still views; calibrating", 0.5)
+    if not views:
+        raise CalibrationError(f"no still view of the {len(target.markers_T_m)}-LED target in camera {index}: hold "
+                               "the target still (0.5 s or more) in view")
+    return calibrate_intrinsics(views, target, (cam.width, cam.height), cam.K, camera_flags(distortion),
+                                dist0=cam.dist, camera_index=index, min_views=min_views)
+
+
+def calibrate_stereo(data: rio.SensorData, rig: Rig, target: Target, *, index: int = 1, min_views: int = 10,
+                     pairs: list | None = None, progress=None):
+    from calib_wizard.algorithms.stereo import calibrate_stereo as cs
+
+    _check_camera(rig, index, 1)
+    if pairs is None:
+        n = len(target.markers_T_m)
+        pairs = rio.stereo_pairs(rio.still_views(data.observations, 0, n), rio.still_views(data.observations, index, n))
+    _say(progress, f"stereo 0-{index}: {len(pairs)} view pairs; calibrating", 0.5)
+    if not pairs:
+        raise CalibrationError(f"no still view of the target seen by camera 0 and camera {index} at once")
+    return cs([p[0] for p in pairs], [p[1] for p in pairs], target, rig.cameras[0], rig.cameras[index],
+              camera_index=index, min_views=min_views)
+
+
+def accel_blocks(data: rio.SensorData, rig: Rig, mask_prior: tuple[np.ndarray, np.ndarray] | None = None,
+                 block_s: float = 0.1) -> np.ndarray:
+    """Block means of the quasi-static raw accelerometer samples; the norm test uses ``mask_prior``
+    ``(A, b)`` (default: the rig's calibration)."""
+    from calib_wizard.algorithms.static_detect import block_means, quasi_static_mask
+
+    imu = rig.imu
+    A, b = (imu.accel_A, imu.accel_bias_m_s2) if mask_prior is None else mask_prior
+    prior = data.accel_raw_m_s2 @ np.asarray(A).T + np.asarray(b)
+    mask = quasi_static_mask(prior, imu.rate_hz, imu.noise, accel_lsb_m_s2=imu.accel_lsb_m_s2)
+    return block_means(data.accel_raw_m_s2, mask, max(2, int(round(block_s * imu.rate_hz))))
+
+
+def calibrate_accel(data: rio.SensorData, rig: Rig, *, block_s: float = 0.1, g_m_s2: float | None = None,
+                    progress=None):
+    from calib_wizard.algorithms.accel import calibrate_accelerometer
+
+    if data.n_imu < rig.imu.rate_hz * 5:
+        raise CalibrationError(f"too little IMU data: {data.n_imu / rig.imu.rate_hz:.1f} s; turn the unit slowly "
+                               "through many orientations for a minute or more")
+    g = float(np.linalg.norm(rig.gravity_C_m_s2)) if g_m_s2 is None else float(g_m_s2)
+    y = accel_blocks(data, rig, None, block_s)
+    _say(progress, f"accelerometer: {len(y)} quasi-static blocks; first fit", 0.3)
+    try:
+        first = calibrate_accelerometer(y, g_m_s2=g)
+    except CalibrationError:
+        # the rig's calibration may be too far off for the norm test: select on variance only
+        first = calibrate_accelerometer(_variance_only_blocks(data, rig, block_s), g_m_s2=g)
+    y2 = accel_blocks(data, rig, (first.A, first.bias_m_s2), block_s)
+    _say(progress, f"accelerometer: {len(y2)} quasi-static blocks after the first fit; final fit", 0.7)
+    return calibrate_accelerometer(y2, g_m_s2=g)
+
+
+def _variance_only_blocks(data, rig, block_s):
+    from calib_wizard.algorithms.static_detect import block_means, quasi_static_mask
+
+    imu = rig.imu
+    mask = quasi_static_mask(data.accel_raw_m_s2, imu.rate_hz, imu.noise, accel_lsb_m_s2=imu.accel_lsb_m_s2,
+                             norm_tol_m_s2=1.5)
+    return block_means(data.accel_raw_m_s2, mask, max(2, int(round(block_s * imu.rate_hz))))
+
+
+def _need_intervals(intervals, what: str, n: int = 1) -> None:
+    if len(intervals) < n:
+        raise CalibrationError(f"{len(intervals)} static interval(s) found, need at least {n} for {what}: hold the "
+                               "unit still (2 s or more) in each orientation")
+
+
+def calibrate_gyro(data: rio.SensorData, rig: Rig, *, intervals: list | None = None,
+                   estimate_g_sensitivity: bool = True, progress=None):
+    from calib_wizard.algorithms.gyro import calibrate_gyro as cg
+
+    iv = rio.static_intervals(rig, data) if intervals is None else intervals
+    _need_intervals(iv, "the gyro bias")
+    _say(progress, f"gyro: {len(iv)} static intervals", 0.5)
+    imu = rig.imu
+    a = np.array([imu.accel_A @ s.accel_mean_m_s2 + imu.accel_bias_m_s2 for s in iv])
+    return cg(np.array([s.gyro_mean_rad_s for s in iv]), a, gyro_sem_rad_s=np.array([s.gyro_sem_rad_s for s in iv]),
+              estimate_g_sensitivity=estimate_g_sensitivity, G_assumed=imu.gyro_g_sensitivity_rad_s_per_m_s2)
+
+
+def static_rotation(rig: Rig, intervals: list, t_p: np.ndarray, q_p: np.ndarray, unit_index: int = 0):
+    """Marker-body rotation (and gravity) from the static intervals that have optical poses."""
+    from calib_wizard.algorithms.marker_body import rotation_from_static_poses
+
+    imu = rig.imu
+    q_MC, idx = rio.interval_orientations(t_p, q_p, intervals)
+    if len(idx) < 3:
+        raise CalibrationError(f"{len(idx)} static orientations with optical poses, need at least 3 (better 6+) "
+                               "turned about two or more axes, the markers in view of both cameras")
+    f = np.array([imu.accel_A @ intervals[i].accel_mean_m_s2 + imu.accel_bias_m_s2 for i in idx])
+    sem = float(np.median([np.linalg.norm(intervals[i].accel_sem_m_s2) for i in idx]))
+    return rotation_from_static_poses(q_MC, f, g_C_initial=rig.gravity_C_m_s2,
+                                      q_MB_initial_wxyz=None, f_sem_m_s2=sem, unit_index=unit_index)
+
+
+def calibrate_marker_body(data: rio.SensorData, rig: Rig, *, unit_index: int = 0, part: str = "full",
+                          poses: tuple | None = None, intervals: list | None = None, progress=None):
+    from calib_wizard.algorithms.marker_body import marker_body_batch
+
+    if not (0 <= unit_index < len(rig.sensor_units)):
+        raise CalibrationError(f"sensor unit {unit_index} out of range: the rig has {len(rig.sensor_units)}")
+    if part not in ("full", "rotation"):
+        raise CalibrationError(f"part must be 'full' or 'rotation', got {part!r}")
+    iv = rio.static_intervals(rig, data) if intervals is None else intervals
+    if poses is None:
+        _say(progress, "marker-body: optical poses of every exposure", 0.05)
+        poses = rio.marker_poses(rig, data.observations, unit_index=unit_index, progress=progress,
+                                 windows=[(s.t_start_s, s.t_end_s) for s in iv] if part == "rotation" else None)
+    t_p, r_p, q_p = poses
+    if len(t_p) < 20:
+        raise CalibrationError(f"only {len(t_p)} optical poses of the Sensor Unit: keep all markers in view of both "
+                               "cameras")
+    rot = None
+    if len(iv) >= 3:
+        try:
+            rot = static_rotation(rig, iv, t_p, q_p, unit_index)
+        except CalibrationError as e:
+            if part == "rotation":
+                raise
+            _say(progress, f"marker-body: no rotation from the static intervals ({e.reason})", 0.5)
+    if part == "rotation":
+        if rot is None:
+            _need_intervals(iv, "the marker-body rotation", 3)
+        return rot
+    w, f = rio.calibrated_imu(rig.imu, data.gyro_raw_rad_s, data.accel_raw_m_s2)
+    _say(progress, f"marker-body: batch least squares on {len(t_p)} poses", 0.8)
+    return marker_body_batch(t_p, r_p, q_p, data.t_imu_s, w, f,
+                             q_MB0_wxyz=None if rot is None else rot.q_MB_wxyz, unit_index=unit_index)
+
+
+def calibrate_noise(data: rio.SensorData, rig: Rig, *, progress=None, **kw):
+    from calib_wizard.algorithms.allan import allan_noise
+    from calib_wizard.algorithms.static_detect import check_static_step
+
+    imu = rig.imu
+    if data.n_imu < 2:
+        raise CalibrationError("no IMU data in the recording")
+    gaps = data.imu_gaps(imu.rate_hz)
+    if gaps > 0.001 * data.n_imu:
+        raise CalibrationError(f"{gaps} IMU samples missing ({100 * gaps / data.n_imu:.1f} %): the Allan deviation "
+                               "needs an unbroken recording")
+    _say(progress, "noise: checking that the recording is static", 0.1)
+    check_static_step(data.gyro_raw_rad_s, data.accel_raw_m_s2, imu.rate_hz, imu.noise, t_s=data.t_imu_s,
+                      min_duration_s=10.0, gyro_lsb_rad_s=imu.gyro_lsb_rad_s, accel_lsb_m_s2=imu.accel_lsb_m_s2)
+    w, a = rio.calibrated_imu(imu, data.gyro_raw_rad_s, data.accel_raw_m_s2)
+    _say(progress, f"noise: Allan deviation of {data.n_imu} samples", 0.5)
+    return allan_noise(w, a, imu.rate_hz, prior=imu.noise, **kw)
+
+
+def calibrate_gravity(data: rio.SensorData, rig: Rig, *, unit_index: int = 0, intervals: list | None = None,
+                      poses: tuple | None = None, progress=None):
+    from calib_wizard.algorithms.gravity import estimate_gravity
+
+    imu = rig.imu
+    iv = rio.static_intervals(rig, data) if intervals is None else intervals
+    _need_intervals(iv, "gravity", 2)
+    if poses is None:
+        _say(progress, f"gravity: optical poses in {len(iv)} static intervals", 0.3)
+        poses = rio.marker_poses(rig, data.observations, windows=[(s.t_start_s, s.t_end_s) for s in iv], every=5,
+                                 unit_index=unit_index)
+    t_p, _, q_p = poses
+    q_MC, idx = rio.interval_orientations(t_p, q_p, iv)
+    if len(idx) < 2:
+        raise CalibrationError(f"{len(idx)} static interval(s) with optical poses, need at least 2: keep the "
+                               "markers in view of both cameras while holding still")
+    q_MB = rig.sensor_units[unit_index].q_MB_wxyz
+    q_BC = np.array([so3.quat_mul(q, so3.quat_conj(q_MB)) for q in q_MC])
+    f = np.array([imu.accel_A @ iv[i].accel_mean_m_s2 + imu.accel_bias_m_s2 for i in idx])
+    return estimate_gravity(q_BC, f, g_C_initial=rig.gravity_C_m_s2)
+
+
+CALIBRATORS: dict[str, Callable[..., Any]] = {
+    "camera": calibrate_camera, "stereo": calibrate_stereo, "accel": calibrate_accel, "gyro": calibrate_gyro,
+    "marker_body": calibrate_marker_body, "noise": calibrate_noise, "gravity": calibrate_gravity,
+}
+NEEDS_TARGET = ("camera", "stereo")
+
+
+def run(kind: str, data: rio.SensorData, rig: Rig, *, target: Target | None = None, index: int | None = None,
+        progress=None, **options):
+    """The calibration of ``kind`` (one of :data:`KIND_NAMES`); ``index`` is the camera (camera,
+    stereo) or sensor unit (marker_body, gravity)."""
+    if kind not in CALIBRATORS:
+        raise CalibrationError(f"unknown calibration kind {kind!r}; known: {', '.join(CALIBRATORS)}")
+    fn = CALIBRATORS[kind]
+    if kind in NEEDS_TARGET:
+        if target is None:
+            from rig.io import load_target
+            target = load_target(None)
+        return fn(data, rig, target, index=(0 if kind == "camera" else 1) if index is None else index,
+                  progress=progress, **options)
+    if kind in ("marker_body", "gravity") and index is not None:
+        options["unit_index"] = index
+    return fn(data, rig, progress=progress, **options)
+
+
+def result_index(kind: str, result) -> int:
+    """The rig-field target index of a result (camera / unit index; 0 for single-target kinds)."""
+    from rig.fields import classify
+
+    return classify(next(iter(result.to_fields())))[1]
+
+
+def current_fields(rig: Rig, kind: str, index: int) -> dict:
+    """The rig's current values of the fields of ``kind`` / ``index``."""
+    from rig.fields import extract_fields
+    from rig.io import rig_to_dict
+
+    return extract_fields(rig_to_dict(rig), kind, index)
+
+
+__all__ = ["KIND_NAMES", "CALIBRATORS", "run", "calibrate_camera", "calibrate_stereo", "calibrate_accel",
+           "calibrate_gyro", "calibrate_marker_body", "calibrate_noise", "calibrate_gravity", "static_rotation",
+           "accel_blocks", "camera_flags", "result_index", "current_fields", "DISTORTION_MODES"]

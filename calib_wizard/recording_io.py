@@ -1,0 +1,355 @@
+"""Recordings and live streams -> the arrays the calibration algorithms need (I/O at the edge).
+
+The algorithms (:mod:`calib_wizard.algorithms`) are pure functions of arrays;
+this module makes those arrays, the same way for a recording file (the CLI,
+the benchmark) and for a live stream (the wizard steps feed a
+:class:`SensorBuffer`):
+
+- IMU: RAW physical values, ``gyro_lsb_rad_s * counts`` and
+  ``accel_lsb_m_s2 * counts`` (thesis 3.10: the accelerometer and gyro
+  calibrations are fitted to uncalibrated values). From wire frames this is
+  exact; from calibrated :class:`fusion.types.ImuSample` (the pipeline's
+  inputs, :mod:`pipeline.inputs`) the rig's calibration is un-applied
+  (:func:`uncalibrate`, exact inverse of :func:`rig.imu.counts_to_physical`).
+- Cameras: :class:`fusion.types.CameraObservation` per frame; still periods of
+  the target (:func:`still_views`), pairs of views seen by two cameras at once
+  (:func:`stereo_pairs`).
+- Optical poses of the MARKER frame (``r_C``, ``q_MC``) from the optical tracker
+  run with an identity marker-body transform (:func:`marker_poses`), for the
+  marker-body and gravity calibrations.
+
+API: :class:`SensorData`, :class:`SensorBuffer`, :class:`LoadedRecording`,
+:func:`load_recording`, :func:`sensor_data`, :func:`calibrated_imu`,
+:func:`uncalibrate`, :func:`camera_stream`, :func:`still_views`,
+:func:`stereo_pairs`, :func:`static_intervals`, :func:`marker_poses`,
+:func:`interval_orientations`, :func:`body_to_marker`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+from fusion import so3
+from fusion.types import CameraObservation, Estimate, ImuSample
+from rig.model import Imu, Rig
+
+Progress = Callable[[str, float], None]
+
+
+@dataclass
+class SensorData:
+    """IMU (raw, see module docstring) and camera data of one recording or stream, in time order."""
+
+    t_imu_s: np.ndarray  # (N,)
+    gyro_raw_rad_s: np.ndarray  # (N, 3) lsb * counts
+    accel_raw_m_s2: np.ndarray  # (N, 3) lsb * counts
+    observations: list[CameraObservation] = field(default_factory=list)
+    estimates: list[Estimate] = field(default_factory=list)
+
+    @property
+    def n_imu(self) -> int:
+        return int(len(self.t_imu_s))
+
+    @property
+    def duration_s(self) -> float:
+        r = self.t_range()
+        return 0.0 if r is None else r[1] - r[0]
+
+    def imu_gaps(self, rate_hz: float) -> int:
+        """Missing IMU samples (time steps longer than 1.5 sample periods)."""
+        if self.n_imu < 2:
+            return 0
+        dt = np.diff(self.t_imu_s) * rate_hz
+        return int(np.sum(np.maximum(np.rint(dt[dt > 1.5]) - 1, 0)))
+
+    def imu_slice(self, t0: float, t1: float) -> "SensorData":
+        k = (self.t_imu_s >= t0) & (self.t_imu_s <= t1)
+        return replace(self, t_imu_s=self.t_imu_s[k], gyro_raw_rad_s=self.gyro_raw_rad_s[k],
+                       accel_raw_m_s2=self.accel_raw_m_s2[k],
+                       observations=[o for o in self.observations if t0 <= o.t_s <= t1],
+                       estimates=[e for e in self.estimates if t0 <= e.t_s <= t1])
+
+    def shifted(self, dt_s: float) -> "SensorData":
+        """The same data with every time moved by ``dt_s``."""
+        return SensorData(self.t_imu_s + dt_s, self.gyro_raw_rad_s, self.accel_raw_m_s2,
+                          [replace(o, t_s=o.t_s + dt_s) for o in self.observations],
+                          [replace(e, t_s=e.t_s + dt_s) for e in self.estimates])
+
+    def t_range(self) -> tuple[float, float] | None:
+        ts = ([self.t_imu_s[0], self.t_imu_s[-1]] if self.n_imu else []) + \
+             ([self.observations[0].t_s, self.observations[-1].t_s] if self.observations else [])
+        return (float(min(ts)), float(max(ts))) if ts else None
+
+    @staticmethod
+    def concat(parts: Sequence["SensorData"], gap_s: float = 100.0) -> "SensorData":
+        """Several recordings one after the other, for the view-based calibrations (camera, stereo).
+        Each recording is moved in time to start ``gap_s`` after the previous one ended (recordings
+        of one device share its clock and would overlap; views of different recordings must not be
+        paired as one instant, and the gap ends every still period and static interval)."""
+        out: list[SensorData] = []
+        end = None
+        for p in parts:
+            r = p.t_range()
+            if r is None:
+                continue
+            dt = 0.0 if end is None else max(0.0, end + gap_s - r[0])
+            q = p.shifted(dt) if dt else p
+            out.append(q)
+            end = r[1] + dt
+        if not out:
+            return SensorData(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
+        return SensorData(np.concatenate([p.t_imu_s for p in out]),
+                          np.vstack([p.gyro_raw_rad_s for p in out]),
+                          np.vstack([p.accel_raw_m_s2 for p in out]),
+                          [o for p in out for o in p.observations], [e for p in out for e in p.estimates])
+
+
+def uncalibrate(imu: Imu, omega_B_rad_s: np.ndarray, a_B_m_s2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Raw ``(gyro, accel)`` (lsb * counts) from values calibrated by ``imu`` (inverse of
+    :func:`rig.imu.counts_to_physical`): ``a_raw = A^-1 (a - b_a)``, ``w_raw = w + b_w + G a``."""
+    a = np.asarray(a_B_m_s2, dtype=float)
+    w = np.asarray(omega_B_rad_s, dtype=float)
+    a_raw = (a - imu.accel_bias_m_s2) @ np.linalg.inv(imu.accel_A).T
+    w_raw = w + imu.gyro_bias_rad_s + a @ imu.gyro_g_sensitivity_rad_s_per_m_s2.T
+    return w_raw, a_raw
+
+
+def calibrated_imu(imu: Imu, gyro_raw_rad_s: np.ndarray, accel_raw_m_s2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(omega_B, a_B)`` from raw values through the rig calibration (thesis 3.10, 5.4.3)."""
+    a = np.asarray(accel_raw_m_s2, dtype=float) @ imu.accel_A.T + imu.accel_bias_m_s2
+    w = np.asarray(gyro_raw_rad_s, dtype=float) - imu.gyro_bias_rad_s - a @ imu.gyro_g_sensitivity_rad_s_per_m_s2.T
+    return w, a
+
+
+class SensorBuffer:
+    """Accumulates a live stream into :class:`SensorData` (what the wizard steps feed).
+
+    :meth:`add` takes wire frames (:class:`sensor.frames.ImuFrame` with counts,
+    :class:`sensor.frames.CameraFrame`), pipeline inputs (:class:`ImuSample`,
+    calibrated by ``rig``: un-applied; :class:`CameraObservation`) and tracker
+    :class:`Estimate`; status/hello frames and ``None`` are ignored. Give one
+    IMU form per stream, not both (each sample would count twice).
+    """
+
+    def __init__(self, rig: Rig):
+        self.rig = rig
+        self.clear()
+
+    def clear(self) -> None:
+        self._t: list[float] = []
+        self._g: list[np.ndarray] = []
+        self._a: list[np.ndarray] = []
+        self.observations: list[CameraObservation] = []
+        self.estimates: list[Estimate] = []
+        self._cache: SensorData | None = None
+
+    def add(self, item: Any) -> str | None:
+        """Add one item; returns what it was (``"imu"``, ``"camera"``, ``"estimate"``) or None."""
+        from sensor.frames import CameraFrame, ImuFrame
+
+        imu = self.rig.imu
+        if isinstance(item, ImuFrame):
+            self._t.append(float(item.t_s))
+            self._g.append(np.asarray(item.gyro, dtype=float) * imu.gyro_lsb_rad_s)
+            self._a.append(np.asarray(item.accel, dtype=float) * imu.accel_lsb_m_s2)
+            kind = "imu"
+        elif isinstance(item, ImuSample):
+            w, a = uncalibrate(imu, item.omega_B_rad_s, item.a_B_m_s2)
+            self._t.append(float(item.t_s))
+            self._g.append(w)
+            self._a.append(a)
+            kind = "imu"
+        elif isinstance(item, CameraFrame):
+            self.observations.append(CameraObservation(item.t_s, item.camera, item.xy()))
+            kind = "camera"
+        elif isinstance(item, CameraObservation):
+            self.observations.append(item)
+            kind = "camera"
+        elif isinstance(item, Estimate):
+            self.estimates.append(item)
+            kind = "estimate"
+        else:
+            return None
+        self._cache = None
+        return kind
+
+    @property
+    def n_imu(self) -> int:
+        return len(self._t)
+
+    def data(self) -> SensorData:
+        if self._cache is None:
+            n = len(self._t)
+            self._cache = SensorData(np.array(self._t, dtype=float).reshape(n),
+                                     np.array(self._g, dtype=float).reshape(n, 3),
+                                     np.array(self._a, dtype=float).reshape(n, 3),
+                                     list(self.observations), list(self.estimates))
+        return self._cache
+
+
+def sensor_data(frames: Iterable, rig: Rig) -> SensorData:
+    """Decoded wire frames -> :class:`SensorData` (raw IMU from counts, camera observations)."""
+    from sensor.frames import CameraFrame, ImuFrame
+
+    frames = list(frames)
+    imf = [f for f in frames if isinstance(f, ImuFrame)]
+    n = len(imf)
+    t = np.array([f.t_s for f in imf], dtype=float).reshape(n)
+    g = np.array([f.gyro for f in imf], dtype=float).reshape(n, 3) * rig.imu.gyro_lsb_rad_s
+    a = np.array([f.accel for f in imf], dtype=float).reshape(n, 3) * rig.imu.accel_lsb_m_s2
+    obs = [CameraObservation(f.t_s, f.camera, f.xy()) for f in frames if isinstance(f, CameraFrame)]
+    return SensorData(t, g, a, obs)
+
+
+@dataclass
+class LoadedRecording:
+    path: Path
+    data: SensorData
+    rig: Rig
+    rig_source: str  # "--rig FILE", "the recording's sidecar" or "the built-in thesis rig"
+    sidecar: dict | None
+    stats: Any  # sensor.decoder.DecoderStats
+
+
+def load_recording(path: str | Path, rig: Rig | None = None) -> LoadedRecording:
+    """Read and decode a recording; the rig is ``rig`` if given, else the sidecar's, else the
+    built-in thesis rig. Raises ValueError for a file that holds no frames."""
+    from rig.io import load_rig, parse_rig
+    from sensor.decoder import decode_bytes
+    from sensor.recording import read_recording
+
+    p = Path(path)
+    data, sidecar = read_recording(p)
+    if rig is not None:
+        source = "the given rig"
+    elif sidecar and isinstance(sidecar.get("rig"), dict):
+        rig, source = parse_rig(sidecar["rig"]), "the recording's sidecar"
+    else:
+        rig, source = load_rig(None), "the built-in thesis rig"
+    frames, stats = decode_bytes(data)
+    sd = sensor_data(frames, rig)
+    if sd.n_imu == 0 and not sd.observations:
+        raise ValueError(f"{p}: no IMU or camera frames in the recording ({len(data)} bytes)")
+    return LoadedRecording(p, sd, rig, source, sidecar, stats)
+
+
+# ----------------------------------------------------------------------------------------------
+# cameras
+
+
+def camera_stream(observations: Sequence[CameraObservation], camera: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """``(t_s, [blobs (n, 2)])`` of one camera's frames."""
+    obs = [o for o in observations if o.camera == camera]
+    return np.array([o.t_s for o in obs], dtype=float), [np.asarray(o.uv_px, dtype=float).reshape(-1, 2) for o in obs]
+
+
+def still_views(observations: Sequence[CameraObservation], camera: int, n_markers: int, **kw) -> list:
+    """Still periods of the target in one camera, averaged (:func:`camera.average_still_views`)."""
+    from calib_wizard.algorithms.camera import average_still_views
+
+    t, blobs = camera_stream(observations, camera)
+    return average_still_views(t, blobs, n_markers=n_markers, **kw)
+
+
+def stereo_pairs(views_ref: Sequence, views_i: Sequence, min_overlap_s: float = 0.3) -> list[tuple]:
+    """Pairs of still views (one per camera) that overlap in time by ``min_overlap_s``: the same pose."""
+    out = []
+    for v0 in views_ref:
+        for v1 in views_i:
+            if min(v0.t_end_s, v1.t_end_s) - max(v0.t_start_s, v1.t_start_s) > min_overlap_s:
+                out.append((v0, v1))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# IMU
+
+
+def static_intervals(rig: Rig, data: SensorData, **kw) -> list:
+    """Static intervals of the raw IMU (:func:`static_detect.detect_static_intervals`, rig noise)."""
+    from calib_wizard.algorithms.static_detect import detect_static_intervals
+
+    imu = rig.imu
+    if data.n_imu == 0:
+        return []
+    return detect_static_intervals(data.gyro_raw_rad_s, data.accel_raw_m_s2, imu.rate_hz, imu.noise,
+                                   t_s=data.t_imu_s, gyro_lsb_rad_s=imu.gyro_lsb_rad_s,
+                                   accel_lsb_m_s2=imu.accel_lsb_m_s2, **kw)
+
+
+# ----------------------------------------------------------------------------------------------
+# optical poses
+
+
+def marker_rig(rig: Rig, unit_index: int = 0) -> Rig:
+    """``rig`` with an identity marker-body transform for unit ``unit_index``: the optical tracker's
+    'body' pose is then the marker frame ``(r_C, q_MC)``."""
+    units = list(rig.sensor_units)
+    units[unit_index] = replace(units[unit_index], q_MB_wxyz=np.array([1.0, 0.0, 0.0, 0.0]), d_B_m=np.zeros(3))
+    return replace(rig, sensor_units=tuple(units))
+
+
+def marker_poses(rig: Rig, observations: Sequence[CameraObservation], *, windows: Sequence[tuple] | None = None,
+                 every: int = 1, unit_index: int = 0, progress: Progress | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Marker-frame poses ``(t_s (K,), r_C (K, 3), q_MC (K, 4))`` from the optical tracker, one per
+    exposure (every ``every``-th, only inside ``windows`` ``[(t0, t1)]`` when given); exposures without a
+    pose are left out. Independent of the rig's marker-body transform."""
+    from fusion.optical import OpticalTracker, group_exposures
+
+    tracker = OpticalTracker(marker_rig(rig, unit_index), unit_index, use_prior=False)
+    groups = group_exposures(list(observations))
+    if windows is not None:
+        w = np.asarray(windows, dtype=float).reshape(-1, 2)
+        groups = [gr for gr in groups if np.any((w[:, 0] <= gr[0].t_s) & (gr[0].t_s <= w[:, 1]))]
+    groups = groups[::max(1, int(every))]
+    t, r, q = [], [], []
+    n = len(groups)
+    for k, gr in enumerate(groups):
+        if progress is not None and k % 500 == 0 and n > 1000:
+            progress(f"optical poses {k}/{n}", k / n)
+        p = tracker.process(gr)
+        if p.ok:
+            t.append(p.t_s)
+            r.append(p.p_C)
+            q.append(p.q_BC)
+    m = len(t)
+    return np.array(t, dtype=float), np.array(r, dtype=float).reshape(m, 3), np.array(q, dtype=float).reshape(m, 4)
+
+
+def body_to_marker(rig: Rig, p_C: np.ndarray, q_BC: np.ndarray, unit_index: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Marker-frame pose from a body pose computed with the rig's marker-body transform
+    (``R_MC = R_BC R_MB``, ``r_C = p_C + R_BC d_B``; the inverse of :func:`fusion.optical.marker_to_body`)."""
+    u = rig.sensor_units[unit_index]
+    R = so3.quat_to_rot_batch(np.asarray(q_BC, dtype=float).reshape(-1, 4))
+    r = np.asarray(p_C, dtype=float).reshape(-1, 3) + R @ u.d_B_m
+    q = np.array([so3.quat_mul(qb, u.q_MB_wxyz) for qb in np.asarray(q_BC, dtype=float).reshape(-1, 4)])
+    return r, q.reshape(-1, 4)
+
+
+def mean_quaternion(q: np.ndarray) -> np.ndarray:
+    """Chordal mean of unit quaternions (sign-insensitive): the principal eigenvector of ``sum q q^T``."""
+    q = np.asarray(q, dtype=float).reshape(-1, 4)
+    m = np.linalg.eigh(q.T @ q)[1][:, -1]
+    return m if m[0] >= 0 else -m
+
+
+def interval_orientations(t_pose: np.ndarray, q_pose: np.ndarray, intervals: Sequence, min_poses: int = 3
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """Per static interval the mean optical orientation: ``(q (M, 4), index of the interval (M,))``,
+    intervals with fewer than ``min_poses`` poses left out."""
+    qs, idx = [], []
+    for i, s in enumerate(intervals):
+        k = (t_pose >= s.t_start_s) & (t_pose <= s.t_end_s)
+        if k.sum() >= min_poses:
+            qs.append(mean_quaternion(q_pose[k]))
+            idx.append(i)
+    return np.array(qs, dtype=float).reshape(-1, 4), np.array(idx, dtype=int)
+
+
+__all__ = ["SensorData", "SensorBuffer", "LoadedRecording", "load_recording", "sensor_data", "calibrated_imu",
+           "uncalibrate", "camera_stream", "still_views", "stereo_pairs", "static_intervals", "marker_rig",
+           "marker_poses", "body_to_marker", "mean_quaternion", "interval_orientations"]

@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     sim = SensorUnitSim(default_rig(), "freehand", seed=1)
     # generated up front: block generation in the writer thread would hold this process's GIL
     # and delay the clients' receive stamps (a cost of the benchmark, not of the console)
-    duration = 20.0 + (1.0 + args.seconds) * len(ns) + 12.0
+    duration = 30.0 + (1.5 + args.seconds) * len(ns) + 15.0
     chunks = [(c[0], c[1]) for c in sim.chunks(duration)]
     streamer = PtyStreamer(_stamped(chunks, writes), realtime=True).start()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -175,9 +175,10 @@ def main(argv: list[str] | None = None) -> int:
         t_end = time.monotonic() + 60
         while time.monotonic() < t_end and http.get("/api/pose").status_code != 200:
             time.sleep(0.1)
+        time.sleep(3.0)  # warm-up: filter initialisation, first corrections (and any JIT compilation)
         # N = 0: lag from the console's own statistics (last 2000 estimates = 8 s)
         c0, w0 = _cpu_s(proc.pid), time.monotonic()
-        time.sleep(min(args.seconds, 8.0) + 1.0)
+        time.sleep(8.5)
         st = http.get("/api/status").json()
         results["phases"].append({"clients": 0, "lag_ms": st["lag_ms"],
                                   "console_cpu": (_cpu_s(proc.pid) - c0) / (time.monotonic() - w0)})

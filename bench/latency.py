@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
                              "--http-port", "0", "--viser-port", "off", "--filter", args.filter,
                              "--recordings-dir", tmp], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=env)
-    results: dict = {"phases": []}
+    results: dict = {"phases": [], "loadavg_start": os.getloadavg()}
     try:
         port = None
         t_end = time.monotonic() + 60
@@ -194,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         results["device"] = {k: st["device"][k] for k in ("frames", "dropped", "dropped_slow_consumer", "seq_gaps")}
         results["filter"] = st["filter"]["name"]
         results["host_cpus"] = os.cpu_count()
+        results["loadavg_end"] = os.getloadavg()
         results["sim_dropped_bytes"] = streamer.dropped_bytes
         http.close()
     finally:
@@ -207,7 +208,9 @@ def main(argv: list[str] | None = None) -> int:
     def f(x):
         return "-" if x is None else f"{x:.2f}"
 
-    print(f"filter {results.get('filter')}, {results.get('host_cpus')} CPUs, {args.seconds:g} s per phase")
+    la0, la1 = results["loadavg_start"][0], results.get("loadavg_end", (float("nan"),))[0]
+    print(f"filter {results.get('filter')}, {results.get('host_cpus')} CPUs, {args.seconds:g} s per phase, "
+          f"load average {la0:.2f} -> {la1:.2f} (other processes compete for the CPUs)")
     print(f"{'clients':>7} | {'latency p50':>11} {'p99':>7} {'max':>7} | {'1st client p99':>14} | "
           f"{'lag p50':>7} {'p99':>6} | {'received':>8} {'dropped':>7} | {'console CPU':>11}")
     for ph in results["phases"]:

@@ -14,6 +14,7 @@ import numpy as np
 from fusion.types import Estimate, TrackStatus
 
 STATUS_CODES: tuple[str, ...] = tuple(s.value for s in TrackStatus)
+FIELDS: tuple[str, ...] = ("t_s", "p_C", "q_BC", "v_C", "a_b_B_m_s2", "w_b_B_rad_s", "P_pose", "status", "nis")
 _STATUS_INDEX = {s: i for i, s in enumerate(TrackStatus)}
 
 
@@ -76,9 +77,11 @@ class PoseHistory:
             idx = self._order()
             return float(self._t[idx[0]]), float(self._t[idx[-1]])
 
-    def since(self, t_s: float, limit: int | None = None) -> dict[str, np.ndarray]:
+    def since(self, t_s: float, limit: int | None = None,
+              fields: tuple[str, ...] = FIELDS) -> dict[str, np.ndarray]:
         """Estimates with ``t > t_s`` (oldest first), at most ``limit`` (the oldest ones, so a
-        polling client pages forward by passing the last ``t_s`` it got)."""
+        polling client pages forward by passing the last ``t_s`` it got); copies of ``fields``
+        only (the writer waits for the lock while readers copy)."""
         with self._lock:
             idx = self._order()
             t = self._t[idx]
@@ -86,21 +89,15 @@ class PoseHistory:
             idx = idx[k:]
             if limit is not None:
                 idx = idx[: max(int(limit), 0)]
-            return {
-                "t_s": self._t[idx].copy(),
-                "p_C": self._p[idx].copy(),
-                "q_BC": self._q[idx].copy(),
-                "v_C": self._v[idx].copy(),
-                "a_b_B_m_s2": self._ba[idx].copy(),
-                "w_b_B_rad_s": self._bw[idx].copy(),
-                "P_pose": self._P[idx].copy(),
-                "status": self._status[idx].copy(),
-                "nis": self._nis[idx].copy(),
-            }
+            cols = self._columns()
+            return {f: cols[f][idx] for f in fields}  # fancy indexing copies
 
-    def last(self, seconds: float) -> dict[str, np.ndarray]:
+    def last(self, seconds: float, fields: tuple[str, ...] = FIELDS) -> dict[str, np.ndarray]:
         """The estimates of the last ``seconds`` of device time (for plots and the trail)."""
-        sp = self.span()
-        if sp is None:
-            return self.since(np.inf)
-        return self.since(sp[1] - seconds)
+        with self._lock:
+            t_last = float(self._t[(self._head - 1) % self.capacity]) if self._size else np.inf
+        return self.since(t_last - seconds, fields=fields)
+
+    def _columns(self) -> dict[str, np.ndarray]:
+        return {"t_s": self._t, "p_C": self._p, "q_BC": self._q, "v_C": self._v, "a_b_B_m_s2": self._ba,
+                "w_b_B_rad_s": self._bw, "P_pose": self._P, "status": self._status, "nis": self._nis}

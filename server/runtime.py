@@ -597,8 +597,7 @@ class Runtime:
                 "p99": float(np.percentile(lags, 99)), "max": float(lags.max()), "n": int(len(lags))}
 
     def estimate_rate_hz(self, window_s: float = 2.0) -> float:
-        h = self.history.last(window_s)
-        t = h["t_s"]
+        t = self.history.last(window_s, fields=("t_s",))["t_s"]
         if len(t) < 2 or t[-1] <= t[0]:
             return 0.0
         return float((len(t) - 1) / (t[-1] - t[0]))

@@ -215,7 +215,7 @@ class View3D:
                 self._ellipsoid.wxyz = wxyz
                 self._ellipsoid.scale = tuple(float(max(a, 1e-5)) for a in axes)
                 self._ellipsoid.visible = True
-                h = self.runtime.history.last(TRAIL_S)
+                h = self.runtime.history.last(TRAIL_S, fields=("p_C",))
                 p = h["p_C"][:: max(1, len(h["p_C"]) // 150)]
                 if len(p) >= 2:
                     seg, col = fading_trail(p)
@@ -276,7 +276,7 @@ class View3D:
             self.gui_status.content = text
 
     def _plots(self, snap) -> None:
-        h = self.runtime.history.last(PLOT_S)
+        h = self.runtime.history.last(PLOT_S, fields=("t_s", "p_C", "a_b_B_m_s2", "w_b_B_rad_s", "nis"))
         t = h["t_s"]
         if len(t) < 2:
             return

@@ -51,7 +51,7 @@ TARGETS = {
     "gyro_b_rad_s": 2e-4, "mb_deg": 0.3, "mb_mm": 1.0,
 }
 
-FULL = dict(camera_seeds=(11, 12, 13, 14, 15, 16, 17, 18), camera_s=75.0, tumble_s=300.0, static_s=480.0,
+FULL = dict(camera_seeds=(11, 12, 13, 14, 15, 16, 17, 18), camera_s=75.0, tumble_s=600.0, static_s=900.0,
             motion_s=60.0, noise_s=3000.0)
 QUICK = dict(camera_seeds=(11, 12), camera_s=60.0, tumble_s=90.0, static_s=120.0, motion_s=30.0, noise_s=60.0)
 

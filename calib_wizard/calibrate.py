@@ -176,7 +176,8 @@ def static_rotation(rig: Rig, intervals: list, t_p: np.ndarray, q_p: np.ndarray,
 
 
 def calibrate_marker_body(data: rio.SensorData, rig: Rig, *, unit_index: int = 0, part: str = "full",
-                          poses: tuple | None = None, intervals: list | None = None, progress=None):
+                          poses: tuple | None = None, intervals: list | None = None,
+                          q_MB0_wxyz: np.ndarray | None = None, progress=None):
     from calib_wizard.algorithms.marker_body import marker_body_batch
 
     if not (0 <= unit_index < len(rig.sensor_units)):
@@ -193,6 +194,8 @@ def calibrate_marker_body(data: rio.SensorData, rig: Rig, *, unit_index: int = 0
         raise CalibrationError(f"only {len(t_p)} optical poses of the Sensor Unit: keep all markers in view of both "
                                "cameras")
     rot = None
+    if q_MB0_wxyz is not None and part == "full":  # the caller has a rotation (the wizard's static step)
+        iv = []
     if len(iv) >= 3:
         try:
             rot = static_rotation(rig, iv, t_p, q_p, unit_index)
@@ -206,13 +209,33 @@ def calibrate_marker_body(data: rio.SensorData, rig: Rig, *, unit_index: int = 0
         return rot
     w, f = rio.calibrated_imu(rig.imu, data.gyro_raw_rad_s, data.accel_raw_m_s2)
     _say(progress, f"marker-body: batch least squares on {len(t_p)} poses", 0.8)
-    return marker_body_batch(t_p, r_p, q_p, data.t_imu_s, w, f,
-                             q_MB0_wxyz=None if rot is None else rot.q_MB_wxyz, unit_index=unit_index)
+    q0 = q_MB0_wxyz if rot is None else rot.q_MB_wxyz
+    return marker_body_batch(t_p, r_p, q_p, data.t_imu_s, w, f, q_MB0_wxyz=q0, unit_index=unit_index)
+
+
+def check_rest(data: rio.SensorData, rig: Rig, chunk_s: float = 60.0) -> None:
+    """The whole recording at rest, else :class:`CalibrationError` naming when it moved:
+    :func:`static_detect.check_static_step` on consecutive ``chunk_s`` pieces. Not on the whole at
+    once: over tens of minutes the bias random walk itself moves the mean by many standard errors
+    of the whole mean, which the step test would take for slow turning (its quarter means are
+    meant for a step of seconds)."""
+    from calib_wizard.algorithms.static_detect import check_static_step
+
+    imu = rig.imu
+    n = data.n_imu
+    m = max(int(chunk_s * imu.rate_hz), 1)
+    edges = list(range(0, n, m))
+    if len(edges) > 1 and n - edges[-1] < m // 2:
+        edges.pop()  # a short tail joins the last piece
+    for k, s0 in enumerate(edges):
+        s1 = edges[k + 1] if k + 1 < len(edges) else n
+        check_static_step(data.gyro_raw_rad_s[s0:s1], data.accel_raw_m_s2[s0:s1], imu.rate_hz, imu.noise,
+                          t_s=data.t_imu_s[s0:s1], min_duration_s=min(10.0, 0.9 * (s1 - s0) / imu.rate_hz),
+                          gyro_lsb_rad_s=imu.gyro_lsb_rad_s, accel_lsb_m_s2=imu.accel_lsb_m_s2)
 
 
 def calibrate_noise(data: rio.SensorData, rig: Rig, *, progress=None, **kw):
     from calib_wizard.algorithms.allan import allan_noise
-    from calib_wizard.algorithms.static_detect import check_static_step
 
     imu = rig.imu
     if data.n_imu < 2:
@@ -222,8 +245,7 @@ def calibrate_noise(data: rio.SensorData, rig: Rig, *, progress=None, **kw):
         raise CalibrationError(f"{gaps} IMU samples missing ({100 * gaps / data.n_imu:.1f} %): the Allan deviation "
                                "needs an unbroken recording")
     _say(progress, "noise: checking that the recording is static", 0.1)
-    check_static_step(data.gyro_raw_rad_s, data.accel_raw_m_s2, imu.rate_hz, imu.noise, t_s=data.t_imu_s,
-                      min_duration_s=10.0, gyro_lsb_rad_s=imu.gyro_lsb_rad_s, accel_lsb_m_s2=imu.accel_lsb_m_s2)
+    check_rest(data, rig)
     w, a = rio.calibrated_imu(imu, data.gyro_raw_rad_s, data.accel_raw_m_s2)
     _say(progress, f"noise: Allan deviation of {data.n_imu} samples", 0.5)
     return allan_noise(w, a, imu.rate_hz, prior=imu.noise, **kw)
@@ -283,6 +305,18 @@ def result_index(kind: str, result) -> int:
     return classify(next(iter(result.to_fields())))[1]
 
 
+def review_document(kind: str, result, rig_doc: dict) -> dict:
+    """JSON-ready ``{kind, index, fields, quality, current, diff}``: the result beside the values of the
+    same fields in ``rig_doc`` (e.g. the store's active rig document), :func:`rig.fields.diff_fields`."""
+    from rig.fields import diff_fields, extract_fields, to_json_value
+
+    fields = to_json_value(result.to_fields(), "fields")
+    i = result_index(kind, result)
+    current = {k: v for k, v in extract_fields(rig_doc, kind, i).items() if k in fields}
+    return {"kind": kind, "index": i, "fields": fields, "quality": result.quality(), "current": current,
+            "diff": diff_fields(current, fields)}
+
+
 def current_fields(rig: Rig, kind: str, index: int) -> dict:
     """The rig's current values of the fields of ``kind`` / ``index``."""
     from rig.fields import extract_fields
@@ -293,4 +327,4 @@ def current_fields(rig: Rig, kind: str, index: int) -> dict:
 
 __all__ = ["KIND_NAMES", "CALIBRATORS", "run", "calibrate_camera", "calibrate_stereo", "calibrate_accel",
            "calibrate_gyro", "calibrate_marker_body", "calibrate_noise", "calibrate_gravity", "static_rotation",
-           "accel_blocks", "camera_flags", "result_index", "current_fields", "DISTORTION_MODES"]
+           "accel_blocks", "camera_flags", "result_index", "current_fields", "review_document", "DISTORTION_MODES"]

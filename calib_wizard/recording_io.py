@@ -180,6 +180,15 @@ class SensorBuffer:
     def n_imu(self) -> int:
         return len(self._t)
 
+    def keep_from(self, k: int) -> None:
+        """Forget the IMU samples before index ``k`` and everything else older than sample ``k``."""
+        k = max(0, min(int(k), len(self._t)))
+        t0 = self._t[k] if k < len(self._t) else float("inf")
+        del self._t[:k], self._g[:k], self._a[:k]
+        self.observations = [o for o in self.observations if o.t_s >= t0]
+        self.estimates = [e for e in self.estimates if e.t_s >= t0]
+        self._cache = None
+
     def data(self) -> SensorData:
         if self._cache is None:
             n = len(self._t)

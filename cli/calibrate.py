@@ -106,8 +106,7 @@ def run(args: argparse.Namespace) -> int:
     from calib_wizard import recording_io as rio
     from calib_wizard.algorithms import CalibrationError
     from cli.main import CliError
-    from rig.fields import diff_fields, to_json_value
-    from rig.io import load_rig, load_target, parse_rig
+    from rig.io import load_rig, load_target, parse_rig, rig_to_dict
     from sensor.recording import utc_now_iso
 
     kind = args.kind.replace("-", "_")
@@ -172,17 +171,11 @@ def run(args: argparse.Namespace) -> int:
     except CalibrationError as e:
         sys.stderr.write(f"oitrack: calibrate {args.kind}: refused: {e.reason}\n")
         return EXIT_REFUSED
-    fields = to_json_value(result.to_fields(), "fields")
-    i = cal.result_index(kind, result)
-    current = cal.current_fields(rig, kind, i)
-    current = {k: v for k, v in current.items() if k in fields}
     src = [str(Path(r)) for r in args.recordings]
-    doc = {
-        "schema": SCHEMA, "kind": kind, "index": i, "fields": fields, "quality": result.quality(),
-        "current": current, "diff": diff_fields(current, fields),
-        "source_recording": src[0] if len(src) == 1 else src, "rig_name": rig.name, "rig_source": rig_source,
-        "created_utc": utc_now_iso(),
-    }
+    doc = {"schema": SCHEMA, **cal.review_document(kind, result, rig_to_dict(rig)),
+           "source_recording": src[0] if len(src) == 1 else src, "rig_name": rig.name, "rig_source": rig_source,
+           "created_utc": utc_now_iso()}
+    fields, i = doc["fields"], doc["index"]
     if args.out:
         Path(args.out).write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n", encoding="utf-8")
         say(f"wrote {args.out}", 1.0)

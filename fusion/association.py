@@ -47,6 +47,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from scipy.optimize import linear_sum_assignment
 
 _INF = np.inf
@@ -162,6 +163,40 @@ def assign(d2: np.ndarray, gate_d2: float, *, ambiguity_margin_d2: float = 9.21)
     return Association(bi, mj, np.nonzero(~used)[0], d2[bi, mj])
 
 
+@njit(cache=True, nogil=True)
+def _d2_matching(y, yh, S, valid, gate_d2):  # pragma: no cover - compiled
+    """``d2 (m, n)`` (inf for invalid predictions) and whether the gated pairs form a matching
+    (every blob and every marker in at most one gate); the common case, decided in one pass."""
+    m, n = y.shape[0], yh.shape[0]
+    d2 = np.empty((m, n))
+    per_marker = np.zeros(n, np.int64)
+    matching = True
+    for j in range(n):
+        a, b, c = S[j, 0, 0], S[j, 0, 1], S[j, 1, 1]
+        det = a * c - b * b
+        if not (det > 0.0 and a > 0.0):
+            return d2, False, False
+        for i in range(m):
+            if not valid[j]:
+                d2[i, j] = np.inf
+                continue
+            dx = y[i, 0] - yh[j, 0]
+            dy = y[i, 1] - yh[j, 1]
+            d2[i, j] = (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det
+            if d2[i, j] <= gate_d2:
+                per_marker[j] += 1
+                if per_marker[j] > 1:
+                    matching = False
+    for i in range(m):
+        k = 0
+        for j in range(n):
+            if d2[i, j] <= gate_d2:
+                k += 1
+        if k > 1:
+            matching = False
+    return d2, matching, True
+
+
 def associate(uv_blobs: np.ndarray, uv_pred: np.ndarray, S: np.ndarray, *, gate_prob: float = 0.999,
               gate_d2: float | None = None, ambiguity_margin_d2: float = 9.21,
               valid: np.ndarray | None = None) -> Association:
@@ -176,9 +211,14 @@ def associate(uv_blobs: np.ndarray, uv_pred: np.ndarray, S: np.ndarray, *, gate_
     yh = np.asarray(uv_pred, dtype=float).reshape(-1, 2)
     if len(yh) == 0 or len(y) == 0:
         return assign(np.zeros((len(y), len(yh))), g, ambiguity_margin_d2=ambiguity_margin_d2)
-    d2 = mahalanobis_d2(y, yh, S)
-    if valid is not None:
-        d2[:, ~np.asarray(valid, dtype=bool)] = _INF
+    ok = np.ones(len(yh), dtype=np.bool_) if valid is None else np.asarray(valid, dtype=np.bool_).reshape(-1)
+    d2, matching, spd = _d2_matching(y, yh, np.ascontiguousarray(S, dtype=float).reshape(-1, 2, 2), ok, g)
+    if not spd:
+        raise ValueError("innovation covariances must be symmetric positive definite")
+    if matching:  # the fast path of assign(), without re-deriving the gated graph
+        gated = d2 <= g
+        bi, mj = np.nonzero(gated)
+        return Association(bi, mj, np.flatnonzero(~gated.any(axis=1)), d2[bi, mj])
     return assign(d2, g, ambiguity_margin_d2=ambiguity_margin_d2)
 
 

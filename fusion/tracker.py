@@ -69,6 +69,7 @@ from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from numba import njit
 from scipy.stats import chi2
 
 from fusion.association import Association, assign, associate, chi2_gate
@@ -116,6 +117,7 @@ class TrackerConfig:
     # mis-tuned noise gives a ratio of 1-3; a diverged filter one of tens to thousands)
     max_rejected_frames: int = 10  # frames with >= 3 blobs but nothing associated -> lost
     oosm_history_s: float = 0.3  # how far back an out-of-sequence frame may reach
+    snapshot_every: int = 5  # IMU samples between roll-back snapshots (re-application covers the rest)
     exposure_tol_s: float = 0.002  # frames closer than this belong to one exposure
     init_exposures: int = 3  # exposures handed to the initialisation (velocity by finite difference)
     stereo_gate_px: float = 4.0  # epipolar gate of the indirect filter's stereo matching
@@ -148,6 +150,18 @@ class _Health:
     markers_used: dict = field(default_factory=dict)  # camera -> count at its last frame
     rejected: dict = field(default_factory=dict)  # camera -> rejected blobs at its last frame
     rejected_total: int = 0
+
+
+@njit(cache=True, nogil=True)
+def _fit_rss(Hp, y):  # pragma: no cover - compiled
+    """Residual sum of squares of the least-squares fit ``y ~ Hp d`` by the normal equations
+    (``|y|^2 - b^T (H^T H)^-1 b``; 6 unknowns, well conditioned for k >= 4 markers); nan if singular."""
+    b = Hp.T @ y
+    N = Hp.T @ Hp
+    L = np.linalg.cholesky(N) if np.all(np.isfinite(N)) else np.full((6, 6), np.nan)
+    z = np.linalg.solve(L, b)
+    r = float(y @ y - z @ z)
+    return max(r, 0.0) if np.isfinite(r) else np.nan
 
 
 class Tracker:
@@ -184,12 +198,15 @@ class Tracker:
         self._imu_recent: deque[ImuSample] = deque(maxlen=64)
         self._exposures: deque[list[CameraObservation]] = deque(maxlen=self.config.init_exposures)
         self._pending: list[CameraObservation] = []  # frames of the exposure being collected
-        self._history: deque = deque()  # (t_s, snapshot) after each IMU step, for roll-back
-        self._imu_since: deque[ImuSample] = deque()  # IMU samples applied, for re-propagation
+        self._history: deque = deque()  # (seq, t_s, snapshot) every few IMU steps, for roll-back
+        self._log: deque = deque()  # (seq, t_s, input) of every input applied, for re-application
+        self._seq = 0  # inputs applied so far (orders the log against the snapshots)
+        self._imu_count = 0
         self._last_used_t = -math.inf  # device time of the last correction that used a marker
         self._rejected_run = 0
         self._nis_window: deque[tuple[float, int]] = deque(maxlen=self.config.nis_window)
         self._diverged = ""  # reason, set by _check_divergence
+        self._nis_sums = (0.0, 0)  # running sums over the window
         self._optical_prev = None
         self._optical_new = False
         self._optical.reset()
@@ -238,10 +255,7 @@ class Tracker:
         return out
 
     def _nis_mean(self) -> float:
-        if not self._nis_window:
-            return float("nan")
-        nis = sum(n for n, _ in self._nis_window)
-        dof = sum(d for _, d in self._nis_window)
+        nis, dof = self._nis_sums
         return nis / dof if dof else float("nan")
 
     # ------------------------------------------------------------------ inputs
@@ -294,6 +308,7 @@ class Tracker:
         if obs.t_s < f.t_s - f.params.time_tol_s:
             return self._out_of_sequence(obs)
         rep = self._associate_and_correct(obs)
+        self._remember(obs)
         self._after_correction(obs, rep)
         return rep
 
@@ -315,7 +330,8 @@ class Tracker:
         if self.config.adaptive_pixel_noise:
             self._observe_noise(obs.t_s, uv, uv_pred, H, a)
         rep = f.correct(obs.t_s, cam, uv[a.blob_idx], a.marker_idx)
-        return replace(rep, n_rejected=rep.n_rejected + len(a.rejected_blob_idx))
+        return CorrectionReport(rep.t_s, rep.camera, rep.n_used, rep.n_rejected + len(a.rejected_blob_idx),
+                                rep.nis, rep.dof)
 
     def _observe_noise(self, t_s: float, uv, uv_pred, H, a) -> None:
         """Accumulate the redundancy estimate of the pixel variance (see module docstring)."""
@@ -333,12 +349,10 @@ class Tracker:
         # has 2k - 6 degrees of freedom whatever the filter's covariance (no feedback of R on R_hat)
         Hp = H[a.marker_idx][:, :, _POSE_COLS].reshape(2 * k, 6)
         y = (uv[a.blob_idx] - uv_pred[a.marker_idx]).reshape(-1)
-        b = Hp.T @ y
-        try:  # RSS = |y|^2 - b^T (H^T H)^-1 b, normal equations (6x6, well conditioned for k >= 4)
-            rss = float(y @ y - b @ np.linalg.solve(Hp.T @ Hp, b))
-        except np.linalg.LinAlgError:
+        rss = _fit_rss(Hp, y)
+        if not rss >= 0.0:
             return
-        self._noise_sum += max(rss, 0.0)
+        self._noise_sum += rss
         self._noise_n += 2 * k - 6
         self._noise_frames += 1
         every = max(1, cfg.noise_update_every // cfg.noise_subsample) if steady else cfg.noise_update_every_early
@@ -363,55 +377,66 @@ class Tracker:
         if rep.n_used > 0:
             h.n_corrections += 1
             h.last_nis, h.last_dof = rep.nis, rep.dof
-            self._nis_window.append((rep.nis, rep.dof))
+            w = self._nis_window
+            nis, dof = self._nis_sums
+            if len(w) == w.maxlen:
+                n0, d0 = w[0]
+                nis, dof = nis - n0, dof - d0
+            w.append((rep.nis, rep.dof))
+            self._nis_sums = (nis + rep.nis, dof + rep.dof)
             self._check_divergence()
             self._last_used_t = max(self._last_used_t, rep.t_s)
             self._rejected_run = 0
         elif len(obs.uv_px) >= 3:
             self._rejected_run += 1
         self._update_status(self.filter.t_s)
-        # a correction moved the estimate: the snapshot at the filter time must show it
-        if self._history and abs(self._history[-1][0] - self.filter.t_s) <= self.filter.params.time_tol_s:
-            self._history[-1] = (self.filter.t_s, self.filter.snapshot())
 
     def _out_of_sequence(self, obs: CameraObservation) -> CorrectionReport | None:
-        """Roll back to the last snapshot at or before the frame, correct, re-apply the IMU samples."""
+        """Roll back to the last snapshot at or before the frame, then re-apply, in device-time order,
+        every input processed since that snapshot (IMU samples and camera frames) with the late frame
+        in its place; the corrections made since are therefore kept, not lost."""
         f = self.filter
         tol = f.params.time_tol_s
-        snap = None
-        for t, s in reversed(self._history):
-            if t <= obs.t_s + tol:
-                snap = (t, s)
-                break
-        if snap is None:
+        k = len(self._history) - 1
+        while k >= 0 and self._history[k][1] > obs.t_s + tol:
+            k -= 1
+        if k < 0:
             self.health_.n_too_late += 1
             return None
         self.health_.n_oosm += 1
-        current = f.snapshot()
-        f.restore(snap[1])
-        replay = [s for s in self._imu_since if s.t_s > snap[0] + tol]
-        rep = self._associate_and_correct(obs)
-        # drop history after the frame; re-propagate and re-snapshot
-        while self._history and self._history[-1][0] > snap[0] + tol:
+        seq0, t0, snap = self._history[k]
+        while len(self._history) > k + 1:  # the later snapshots lack the late frame
             self._history.pop()
-        self._history.append((f.t_s, f.snapshot()))
-        for s in replay:
-            f.propagate(s)
-            self._history.append((f.t_s, f.snapshot()))
-        if not math.isfinite(f.t_s) or f.t_s < current[0] - tol:  # pragma: no cover - defensive
-            f.restore(current)
+        f.restore(snap)
+        self._seq += 1
+        self._log.append((self._seq, obs.t_s, obs))
+        redo = sorted((e for e in self._log if e[0] > seq0), key=lambda e: (e[1], isinstance(e[2], CameraObservation)))
+        rep = None
+        for _, _, inp in redo:
+            if isinstance(inp, ImuSample):
+                f.propagate(inp)
+            elif inp is obs:
+                rep = self._associate_and_correct(inp)
+            else:
+                self._associate_and_correct(inp)
         self._after_correction(obs, rep)
         return rep
 
-    def _remember(self, imu: ImuSample) -> None:
+    def _remember(self, inp) -> None:
+        """Log an applied input; every ``snapshot_every`` IMU samples, keep a snapshot."""
         f = self.filter
-        self._history.append((f.t_s, f.snapshot()))
-        self._imu_since.append(imu)
-        horizon = f.t_s - self.config.oosm_history_s
-        while self._history and self._history[0][0] < horizon:
-            self._history.popleft()
-        while self._imu_since and self._imu_since[0].t_s < horizon:
-            self._imu_since.popleft()
+        self._seq += 1
+        self._log.append((self._seq, inp.t_s, inp))
+        if isinstance(inp, ImuSample):
+            self._imu_count += 1
+            if self._imu_count % self.config.snapshot_every == 0 or not self._history:
+                self._history.append((self._seq, f.t_s, f.snapshot()))
+                horizon = f.t_s - self.config.oosm_history_s
+                while len(self._history) > 1 and self._history[1][1] < horizon:
+                    self._history.popleft()
+                oldest = self._history[0][0]
+                while self._log and self._log[0][0] <= oldest:
+                    self._log.popleft()
 
     # ------------------------------------------------------------------ indirect filter
 
@@ -528,10 +553,11 @@ class Tracker:
         for s in later:
             f.propagate(s)
         self._history.clear()
-        self._imu_since.clear()
-        self._history.append((f.t_s, f.snapshot()))
+        self._log.clear()
+        self._history.append((self._seq, f.t_s, f.snapshot()))
         self._exposures.clear()
         self._nis_window.clear()
+        self._nis_sums = (0.0, 0)
         self._diverged = ""
         self._rejected_run = 0
         self._last_used_t = res.t_s
@@ -545,8 +571,7 @@ class Tracker:
         """NIS over the last ``nis_window`` corrections against its bound (on each new correction)."""
         w = self._nis_window
         if len(w) == w.maxlen:
-            dof = sum(d for _, d in w)
-            nis = sum(n for n, _ in w)
+            nis, dof = self._nis_sums
             if nis > self._nis_limit(dof):
                 self._diverged = f"divergence: NIS {nis:.0f} over {dof} dof"
 

@@ -885,3 +885,46 @@ def pose_cov(kind, buf):
                 s += W[i, k] * T[j, k]
             out[i, j] = s
     return out
+
+
+# --------------------------------------------------------------------------- warm-up
+
+
+def warm_up() -> None:
+    """Call every kernel of the product's path once on dummy data of the filters' argument types,
+    so that they are compiled (first time on a machine) or loaded from the cache now rather than
+    inside the first IMU sample or camera frame. The test-only kernels (``discretise``,
+    ``pixel_model``) compile on their first use."""
+    kind = RIEKF
+    buf = np.zeros(N_BUF)
+    buf[B_Q] = 1.0
+    P = buf[B_PM:].reshape((15, 15))
+    for i in range(15):
+        P[i, i] = 1e-4
+    A = np.zeros((15, 15))
+    cfg = np.zeros(N_CFG)
+    cfg[C_TOL], cfg[C_GAP], cfg[C_STEP], cfg[C_MIN_DEPTH], cfg[C_R] = 1e-7, 0.5, 0.005, 0.05, 0.25
+    ws, wm = np.zeros(N_WS_PRED), np.zeros(N_MASK, dtype=np.bool_)
+    w, a = np.zeros(3), np.array([0.0, -9.81, 0.0])
+    propagate(kind, buf, A, cfg, ws, wm, w, a, 0.0, 0.0)  # holds
+    propagate(kind, buf, A, cfg, ws, wm, w, a, 0.0, 0.004)
+    integrate(kind, buf, A, cfg, ws, wm, w, a, w, a, 0.004)
+    integrate_held(kind, buf, A, cfg, ws, wm, 0.004)
+    cams = np.zeros((1, N_CAM))
+    cams[0, 0] = cams[0, 4] = cams[0, 8] = 1.0
+    cams[0, 11] = 1.0
+    cams[0, 12] = cams[0, 13] = 500.0
+    mB = np.array([[0.01, 0.0, 0.0], [0.0, 0.01, 0.0]])
+    idx = np.arange(2)
+    predict_markers(kind, buf, cams, 0, mB)
+    innovation_cov(kind, buf, cfg, cams, 0, mB)
+    check_idx(idx, 2)
+    cap = 8
+    Hs, y, uvh, depth = np.zeros((cap, 6)), np.zeros(cap), np.zeros((cap, 2)), np.zeros(cap)
+    uv = np.zeros((2, 2))
+    n = stack_pixels(kind, buf, cfg, cams, 0, mB, idx, uv, Hs, y, uvh, depth, 0)
+    wsu = np.zeros(update_ws_size(cap))
+    update(kind, buf, cfg, Hs, y, 2 * n, 0.25, np.zeros((0, 0)), False, wsu)
+    update(kind, buf, cfg, Hs, y, 3, 0.0, np.eye(3) * 1e-6, True, wsu)
+    retract(kind, buf, np.zeros(15))
+    pose_cov(kind, buf)

@@ -172,13 +172,20 @@ def _load_kernels():
                           RuntimeWarning, stacklevel=3)
             return None
         assert (k.N_BUF, k.B_PM, k.B_HELD, k.N_CFG) == (_N_BUF, _B_PM, _B_HELD, _N_CFG)
+        k.warm_up()
         _kernels_module = k
     return _kernels_module
 
 
-def kernels_available() -> bool:
-    """Whether the numba backend can be used (imports numba; compiles nothing)."""
+def warm_up() -> bool:
+    """Make the numba backend ready now: import numba and load the compiled kernels from the cache
+    (compile them the first time on a machine: ~10-20 s; loading: ~0.3 s). Done once per process,
+    by the first filter constructed with ``backend="numba"`` at the latest; call it earlier to
+    keep that cost out of a timed section. Returns whether the backend is available."""
     return _load_kernels() is not None
+
+
+kernels_available = warm_up
 
 
 # --------------------------------------------------------------------------- small float helpers

@@ -279,6 +279,8 @@ def score_filter(cd: CaseData, name: str, estimates, health: dict, bound, opt_cr
     ok = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(q), axis=1)
     res: dict = {"filter": name, "n_estimates": len(t), "losses": health.get("losses", 0),
                  "sigma_px_final": health.get("sigma_px", float("nan")), "status_end": health.get("status")}
+    after = t >= t_win0
+    res["tracking_fraction"] = float(np.mean([s == "tracking" for s, a in zip(status, after) if a])) if after.any() else float("nan")
     b_pos, b_att = bound.window(t_win0)
     res["pcrb_pos_mm"], res["pcrb_att_deg"] = _mm(b_pos), _deg(b_att)
     tc = bound.cam_t_s
@@ -315,7 +317,7 @@ def score_filter(cd: CaseData, name: str, estimates, health: dict, bound, opt_cr
                 res["ratio_optical_crb_att"] = res["att_rmse_frames_deg"] / res["crb_optical_att_deg"]
         res["ba_err_end"] = float("nan")
         res["bw_err_end"] = float("nan")
-        t_sel, e_p_sel, e_th_sel = th[w], e_p[w], e_th[w]
+        e_p_sel, e_th_sel = e_p[w], e_th[w]
     else:
         e_p, e_th = _errors(truth, t[ok], p[ok], q[ok])
         tt, Pt = t[ok], P[ok]
@@ -334,7 +336,7 @@ def score_filter(cd: CaseData, name: str, estimates, health: dict, bound, opt_cr
         res["ba_err_end"] = float(np.linalg.norm(ba[-1] - tb.b_a[0])) if tb is not None and tb.b_a is not None else float("nan")
         res["bw_err_end"] = float(np.linalg.norm(bw[-1] - tb.b_w[0])) if tb is not None and tb.b_w is not None else float("nan")
         ser = Series(tt, p[ok], q[ok], e_p, e_th, Pt, _per_sample_nees(e_p, e_th, Pt))
-        t_sel, e_p_sel, e_th_sel = tt[w], e_p[w], e_th[w]
+        e_p_sel, e_th_sel = e_p[w], e_th[w]
     if cd.truth.b_a is not None:
         res["ba_true_end"] = float(np.linalg.norm(cd.truth.b_a[-1]))
         res["bw_true_end"] = float(np.linalg.norm(cd.truth.b_w[-1]))

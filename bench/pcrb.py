@@ -53,7 +53,7 @@ from fusion import camera as cam_model
 from fusion import so3
 from fusion.params import FilterParams
 from fusion.riekf import RIEKF
-from fusion.types import IDX_BA, IDX_BW, IDX_P, IDX_TH, IDX_V, N_ERR, ImuSample, NavState
+from fusion.types import IDX_BA, IDX_BW, IDX_V, N_ERR, ImuSample, NavState
 
 _POSE = np.array([0, 1, 2, 6, 7, 8])
 

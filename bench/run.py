@@ -77,7 +77,7 @@ def table_accuracy(results) -> str:
 
 def table_consistency(results) -> str:
     h = ["case", "filter", "NEES pos (3)", "NEES att (3)", "NEES pose (6)", "pose bounds (n_eff)",
-         "b_a err m/s^2 (true)", "b_w err mrad/s (true)", "sigma_px", "losses"]
+         "b_a err m/s^2 (true)", "b_w err mrad/s (true)", "sigma_px", "losses", "tracking"]
     rows = []
 
     def ne(x, key):
@@ -94,7 +94,7 @@ def table_consistency(results) -> str:
                          f"{_f(x['ba_err_end'], 4)} ({_f(x.get('ba_true_end'), 3)})",
                          f"{_f(x['bw_err_end'] * 1e3 if x['bw_err_end'] is not None else None, 3)} "
                          f"({_f(x.get('bw_true_end', float('nan')) * 1e3, 2)})",
-                         _f(x["sigma_px_final"], 3), str(x["losses"])])
+                         _f(x["sigma_px_final"], 3), str(x["losses"]), _f(x.get("tracking_fraction"), 3)])
     return _md(h, rows)
 
 

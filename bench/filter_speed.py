@@ -1,20 +1,28 @@
-"""Speed of the filters: microseconds per prediction and per correction, and replay speed.
+"""Speed of the filters: microseconds per operation, and filter-only replay speed, per backend.
 
-Run: ``.venv/bin/python -m bench.filter_speed [--seconds 10] [--repeat 3]``.
+Run: ``.venv/bin/python -m bench.filter_speed [--seconds 20] [--repeat 3] [--backend numba python]``.
 
 A synthetic hand-held trajectory on the default (thesis) rig is simulated once
-(250 Hz IMU, two cameras at 50 Hz seeing all 4 markers), then every filter
-replays it; each ``propagate`` and each ``correct`` call is timed with
-``perf_counter_ns``. Reported: median and 99th percentile per call, the cost
-of one camera frame (both cameras at one time stamp: two ``correct`` calls, or
-one joint ``correct_frame``), and the
-replay speed as a multiple of real time (all predictions and corrections of
-the recording divided by its duration). Not a test: timings depend on the
-machine and its load (take the best of ``--repeat`` replays).
+(250 Hz IMU, two cameras at 50 Hz seeing all 4 markers; 20 s = 5000 samples and
+2000 camera frames, like the shared sample), then every filter replays it with
+the calls the tracker makes, each timed with ``perf_counter_ns``:
+
+- per IMU sample: ``propagate``, then the reads ``pose_covariance`` + ``state`` +
+  ``snapshot`` ("reads");
+- per camera frame: ``predict_markers`` + ``innovation_cov`` ("gating"), then
+  either one ``correct`` per camera ("2x1"; "frame" is the two together) or one
+  joint ``correct_frame`` per exposure ("joint").
+
+Reported: median and 99th percentile per call (microseconds), and the replay
+speed as a multiple of real time: "x core" counts propagate + corrections only,
+"x calls" every call above (the filter's share of a tracker replay). Not a test:
+timings depend on the machine and its load (the best of ``--repeat`` replays is
+kept; the p99 shows the load).
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -30,31 +38,36 @@ def _simulate(rig, seconds: float):
 
 
 def time_filter(cls, rig, data, params, repeat: int, joint: bool) -> dict:
-    """Replay ``data``; ``joint``: one :meth:`correct_frame` per exposure instead of one
-    :meth:`correct` per camera."""
+    """Replay ``data`` ``repeat`` times; the timings of the fastest replay."""
     from fusion.types import ImuSample
 
+    pc = time.perf_counter_ns
     best = None
     for _ in range(repeat):
         f = cls(rig, params)
         f.initialize(data.t_imu[0], data.truth[0])
-        tp, tc, frame = [], [], []
+        tp, tr, tg, tc, frame = [], [], [], [], []
         pending: list = []
 
         def flush():
             if not pending:
                 return
+            for _, _, c, _, _ in pending:
+                t0 = pc()
+                f.predict_markers(c)
+                f.innovation_cov(c)
+                tg.append(pc() - t0)
             if joint:
-                t0 = time.perf_counter_ns()
+                t0 = pc()
                 f.correct_frame(pending[0][1], [(c, uv, idx) for _, _, c, uv, idx in pending])
-                dt = time.perf_counter_ns() - t0
+                dt = pc() - t0
                 tc.append(dt)
             else:
                 dt = 0
                 for _, t, c, uv, idx in pending:
-                    t0 = time.perf_counter_ns()
+                    t0 = pc()
                     f.correct(t, c, uv, idx)
-                    d = time.perf_counter_ns() - t0
+                    d = pc() - t0
                     tc.append(d)
                     dt += d
             frame.append(dt)
@@ -63,27 +76,34 @@ def time_filter(cls, rig, data, params, repeat: int, joint: bool) -> dict:
         for ev in data.events:
             if isinstance(ev, ImuSample):
                 flush()
-                t0 = time.perf_counter_ns()
+                t0 = pc()
                 f.propagate(ev)
-                tp.append(time.perf_counter_ns() - t0)
+                t1 = pc()
+                f.pose_covariance()
+                f.state
+                f.snapshot()
+                t2 = pc()
+                tp.append(t1 - t0)
+                tr.append(t2 - t1)
             else:
                 pending.append(ev)
         flush()
-        res = {"pred_med": np.median(tp) / 1e3, "pred_p99": np.percentile(tp, 99) / 1e3,
-               "corr_med": np.median(tc) / 1e3, "corr_p99": np.percentile(tc, 99) / 1e3,
-               "frame_med": np.median(frame) / 1e3, "frame_p99": np.percentile(frame, 99) / 1e3,
-               "filter_s": (sum(tp) + sum(tc)) / 1e9}
-        if best is None or res["filter_s"] < best["filter_s"]:
+        core = (sum(tp) + sum(tc)) / 1e9
+        res = {"n_correct": f.n_correct, "core_s": core, "calls_s": core + (sum(tr) + sum(tg)) / 1e9}
+        for key, v in (("pred", tp), ("reads", tr), ("gate", tg), ("corr", tc), ("frame", frame)):
+            res[key] = (np.median(v) / 1e3, np.percentile(v, 99) / 1e3)
+        if best is None or res["calls_s"] < best["calls_s"]:
             best = res
     return best
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--backend", nargs="+", default=["numba", "python"], choices=["numba", "python"])
     args = ap.parse_args(argv)
-    from fusion.indirect import IndirectRIEKF  # noqa: F401  (pixel path timed as RIEKF)
+    from fusion import filter_base
     from fusion.liekf import LIEKF
     from fusion.mekf import MEKF
     from fusion.params import FilterParams
@@ -92,18 +112,36 @@ def main(argv=None) -> int:
 
     rig = default_rig()
     data = _simulate(rig, args.seconds)
-    params = FilterParams.from_rig(rig, sigma_px=0.5)
-    print(f"{args.seconds:.0f} s synthetic recording, 250 Hz IMU, 2 cameras x 4 markers at 50 Hz; "
-          f"best of {args.repeat} replays; times in microseconds")
-    print(f"{'filter':15s} {'predict':>15s} {'correct (call)':>17s} {'camera frame':>17s} {'x real':>8s}")
-    print(f"{'':15s} {'median':>7s} {'p99':>7s} {'median':>8s} {'p99':>8s} {'median':>8s} {'p99':>8s} {'time':>8s}")
+    if "numba" in args.backend:
+        t0 = time.perf_counter()
+        ok = filter_base.warm_up()
+        import llvmlite
+        import numba
+
+        print(f"numba {numba.__version__}, llvmlite {llvmlite.__version__}: kernels ready in "
+              f"{time.perf_counter() - t0:.2f} s (import + cache load, or compile on a cold cache)"
+              + ("" if ok else " -- UNAVAILABLE, numba rows are the reference backend"))
+    print(f"numpy {np.__version__}; OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}; "
+          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    n_imu = int(sum(1 for ev in data.events if not isinstance(ev, tuple)))
+    n_cam = len(data.events) - n_imu
+    print(f"{args.seconds:.0f} s synthetic recording: {n_imu} IMU samples (250 Hz), {n_cam} camera frames "
+          f"(2 cameras x 4 markers, 50 Hz); best of {args.repeat} replays; median / p99 in microseconds")
+    cols = ("propagate", "reads", "gating/cam", "correct", "frame")
+    print(f"{'filter':7s} {'backend':7s} {'mode':5s} " + " ".join(f"{c:>13s}" for c in cols)
+          + f" {'x core':>8s} {'x calls':>8s}")
     for cls in (RIEKF, LIEKF, MEKF):
-        for joint in (False, True):
-            r = time_filter(cls, rig, data, params, args.repeat, joint)
-            label = f"{cls.name} {'joint' if joint else '2x1'}"
-            print(f"{label:15s} {r['pred_med']:7.1f} {r['pred_p99']:7.1f} {r['corr_med']:8.1f} {r['corr_p99']:8.1f} "
-                  f"{r['frame_med']:8.1f} {r['frame_p99']:8.1f} {args.seconds / r['filter_s']:8.1f}")
-    print("2x1: one correct() per camera; joint: one correct_frame() per exposure (both cameras).")
+        for backend in args.backend:
+            params = FilterParams.from_rig(rig, sigma_px=0.5, backend=backend)
+            for joint in (False, True):
+                r = time_filter(cls, rig, data, params, args.repeat, joint)
+                cells = [r["pred"], r["reads"], r["gate"], r["corr"], r["frame"]]
+                print(f"{cls.name:7s} {backend:7s} {'joint' if joint else '2x1':5s} "
+                      + " ".join(f"{m:6.1f} {p:6.1f}" for m, p in cells)
+                      + f" {args.seconds / r['core_s']:8.0f} {args.seconds / r['calls_s']:8.0f}")
+    print("reads: pose_covariance + state + snapshot per IMU sample; gating: predict_markers + innovation_cov;\n"
+          "2x1: one correct() per camera (frame = both); joint: one correct_frame() per exposure;\n"
+          "x core: real time / (propagate + corrections); x calls: real time / every call timed.")
     return 0
 
 

@@ -20,7 +20,8 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.components import Components
-from server.runtime import ControlError, Runtime
+from server.errors import ControlError
+from server.runtime import Runtime
 from server.settings import Settings
 
 API_DESCRIPTION = """

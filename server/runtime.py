@@ -30,9 +30,7 @@ serialised by one lock and raise :class:`ControlError` with an HTTP status.
 """
 from __future__ import annotations
 
-import json
 import math
-import re
 import threading
 import time
 import traceback
@@ -48,26 +46,14 @@ from rig.io import default_rig, load_rig, rig_to_dict
 from rig.model import Rig
 from server.components import Components, SourceLike, StampingQueue, default_components
 from server.encode import Published, estimate_json, frame_json, frame_t, nis_bound
+from server.errors import ControlError
 from server.history import PoseHistory
 from server.hub import Channel
+from server.recording_files import RecordingFiles
 from server.replay import Replay
 from server.settings import Settings
 
-RECORDING_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 TIME_BACKWARDS_S = 1.0  # device time this far behind the last input = a new stream (reboot, loop)
-
-
-class ControlError(Exception):
-    """A control request that cannot be done now (``status_code`` 404/409/422/503).
-
-    ``loc`` names the offending input for a 422 (as in FastAPI's validation errors).
-    """
-
-    def __init__(self, status_code: int, message: str, loc: tuple[str, ...] = ()):
-        super().__init__(message)
-        self.status_code = status_code
-        self.message = message
-        self.loc = loc
 
 
 @dataclass
@@ -127,6 +113,7 @@ class Runtime:
         self._scenario = settings.scenario
         self._replayer: Replay | None = None
         self._recording: dict[str, Any] | None = None
+        self.files = RecordingFiles(settings.recordings_dir)
         self._last_recording: dict[str, Any] | None = None
 
         self._latest: Published | None = None
@@ -374,16 +361,6 @@ class Runtime:
 
     # ------------------------------------------------------------------------------ recordings
 
-    @property
-    def recordings_dir(self) -> Path:
-        return self.settings.recordings_dir
-
-    def _recording_path(self, rec_id: str, loc: tuple[str, ...] = ("path", "rec_id")) -> Path:
-        if not RECORDING_ID.match(rec_id) or rec_id.lower().endswith(".json"):
-            raise ControlError(422, f"bad recording id {rec_id!r}: use letters, digits, '_', '-', '.' "
-                                    "(at most 100, starting with a letter or digit; not ending in .json)", loc)
-        return self.recordings_dir / f"{rec_id}.bin"
-
     def start_recording(self, name: str | None = None) -> dict[str, Any]:
         with self._ctl:
             self._need_running()
@@ -395,11 +372,11 @@ class Runtime:
             if self._mode == "replay":
                 raise ControlError(409, "a replay is running: recordings are taken from the live device")
             rec_id = name or time.strftime("rec-%Y%m%d-%H%M%S")
-            path = self._recording_path(rec_id, ("body", "name"))
+            path = self.files.path(rec_id, ("body", "name"))
             if path.exists():
                 raise ControlError(409, f"a recording named {rec_id!r} exists already")
             try:
-                self.recordings_dir.mkdir(parents=True, exist_ok=True)
+                self.files.folder.mkdir(parents=True, exist_ok=True)
                 extra = {"mode": self._mode, "filter": self._filter_name, "rig_origin": self.rig_origin}
                 if self._mode == "simulator":
                     extra["scenario"] = self._scenario
@@ -436,38 +413,15 @@ class Runtime:
             self.last_error = f"recording not indexed: {type(e).__name__}: {e}"
 
     def list_recordings(self) -> list[dict[str, Any]]:
-        d = self.recordings_dir
-        if not d.is_dir():
-            return []
-        out = []
-        for p in sorted(d.glob("*.bin"), key=lambda p: p.stat().st_mtime, reverse=True):
-            if not RECORDING_ID.match(p.stem):
-                continue
-            out.append(self._recording_info(p))
-        return out
-
-    def _recording_info(self, p: Path) -> dict[str, Any]:
-        sc: dict[str, Any] = {}
-        sp = p.with_suffix(".json")
-        if sp.is_file():
-            try:
-                doc = json.loads(sp.read_text(encoding="utf-8"))
-                sc = doc if isinstance(doc, dict) else {}
-            except (OSError, ValueError):
-                sc = {}
-        rig = sc.get("rig") if isinstance(sc.get("rig"), dict) else {}
-        active = self._recording is not None and self._recording["path"] == str(p)
-        return {"id": p.stem, "file": p.name, "size_bytes": p.stat().st_size, "active": active,
-                "complete": bool(sc.get("complete", False)) and not active,
-                "source": sc.get("source"), "start_time_utc": sc.get("start_time_utc"),
-                "rig_name": rig.get("name"), "sha256": sc.get("sha256") if not active else None,
-                "scenario": sc.get("scenario"), "has_sidecar": bool(sc)}
+        return self.files.list(self._active_recording_path())
 
     def recording(self, rec_id: str) -> tuple[Path, dict[str, Any]]:
-        p = self._recording_path(rec_id)
-        if not p.is_file():
-            raise ControlError(404, f"no recording {rec_id!r}")
-        return p, self._recording_info(p)
+        """``(path, info)`` of a recording; ControlError 422 (bad id) / 404 (none)."""
+        return self.files.get(rec_id, self._active_recording_path())
+
+    def _active_recording_path(self) -> str | None:
+        rec = self._recording
+        return rec["path"] if rec is not None else None
 
     # ------------------------------------------------------------------------------ replay
 

@@ -1,12 +1,14 @@
 """``/api/recordings``: start/stop a recording of the raw wire bytes, list and download them."""
 from __future__ import annotations
 
+import json
 from typing import Annotated
 
 from fastapi import APIRouter, Path
 from fastapi.responses import FileResponse
 
 from server.deps import RuntimeDep, errors
+from server.errors import ControlError
 from server.schemas import (
     RecordingId,
     RecordingPublic,
@@ -56,8 +58,6 @@ def get_recording(rec_id: IdPath, runtime: RuntimeDep) -> RecordingPublic:
 def download(rec_id: IdPath, runtime: RuntimeDep) -> FileResponse:
     path, info = runtime.recording(rec_id)
     if info["active"]:
-        from server.runtime import ControlError
-
         raise ControlError(409, f"{rec_id!r} is still being recorded; stop the recording first")
     return FileResponse(path, media_type="application/octet-stream", filename=path.name)
 
@@ -65,12 +65,8 @@ def download(rec_id: IdPath, runtime: RuntimeDep) -> FileResponse:
 @router.get("/{rec_id}/sidecar", summary="A recording's sidecar", responses=errors(404),
             description="The `oitrack.recording/1` JSON document beside the bytes (rig, source, sha256).")
 def sidecar(rec_id: IdPath, runtime: RuntimeDep) -> dict:
-    import json
-
     path, _ = runtime.recording(rec_id)
     sp = path.with_suffix(".json")
     if not sp.is_file():
-        from server.runtime import ControlError
-
         raise ControlError(404, f"recording {rec_id!r} has no sidecar")
     return json.loads(sp.read_text(encoding="utf-8"))

@@ -15,7 +15,7 @@ from calib_wizard.algorithms.accel import compare_calibrations
 from cli.main import main
 from fusion import so3
 from rig.fields import rotation_angle_rad
-from rig.io import load_rig, rig_to_dict, save_rig
+from rig.io import rig_to_dict, save_rig
 from sensor.recording import write_recording
 from sim.sensor_unit import SensorUnitSim
 

@@ -248,8 +248,7 @@ class Tracker:
             "out_of_sequence_applied": h.n_oosm,
             "out_of_sequence_dropped": h.n_too_late,
         }
-        if f is not None:
-            out["sigma_px"] = f.params.sigma_px
+        out["sigma_px"] = f.params.sigma_px if f is not None else self._optical.sigma_px
         if f is not None and self.initialized:
             out.update(filter_gaps=f.n_gaps, filter_out_of_order=f.n_out_of_order, filter_bad_updates=f.n_bad_update)
         return out
@@ -510,6 +509,19 @@ class Tracker:
         if exposure is None:
             return None
         pose = self._optical.process(exposure)
+        if pose.ok and self.config.adaptive_pixel_noise and pose.n_blobs >= 4:
+            # the same redundancy estimate as the filters: the pose fit's residual over 2n - 6 dof
+            self._noise_sum += pose.residual_px ** 2 * pose.n_blobs
+            self._noise_n += 2 * pose.n_blobs - 6
+            if self._noise_n >= self.config.noise_min_dof:
+                q = 1.0 if all(np.all(o.uv_px == np.round(o.uv_px)) for o in exposure) else 1.0 / 16.0
+                floor2 = q * q / 12.0 + self.config.noise_floor_px ** 2
+                est = min(max(self._noise_sum / self._noise_n, floor2), self.params.sigma_px ** 2)
+                self._optical.sigma_px = math.sqrt(est)
+                if self._noise_n > self.config.noise_window:
+                    scale = self.config.noise_window / self._noise_n
+                    self._noise_sum *= scale
+                    self._noise_n = int(self._noise_n * scale)
         est = self._optical.to_estimate(pose, self._optical_prev)
         if pose.ok:
             self._optical_prev = pose

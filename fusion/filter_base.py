@@ -46,8 +46,7 @@ Nominal state (no noise)
     linear over the step). The quaternion is renormalised after every step,
     exactly onto the unit sphere; the thesis's ``lambda (1 - |q|^2) q``
     term (4.3.6.1) only pulls the norm back over time and would have to be
-    stiff to do as well. Nominal math uses Python floats (faster than numpy
-    for 3-vectors).
+    stiff to do as well.
 
 Covariance (thesis 4.10, discretised)
     ``A`` is evaluated with the mean of the start and end quantities of the
@@ -113,6 +112,26 @@ Equivalence of the direct filters (found while testing; not in the thesis)
     Bonnabel (``p - Exp(xi_th) p_hat``), which is not the thesis's RIEKF.
     The invariance properties (tests) hold all the same.
 
+Backends (``FilterParams.backend``)
+    ``"numba"`` (default): the hot path -- the whole prediction step, the
+    pixel model, the update, the gating predictions, the pose covariance -- runs
+    in compiled kernels (:mod:`fusion._kernels`) on preallocated arrays (a step
+    allocates nothing); ``A``, ``Phi`` and ``Qd`` are products of block-sparse
+    matrices there. ``"python"``: the reference written here and in the
+    subclasses (Python floats, faster than numpy for 3-vectors, and numpy/LAPACK
+    for the matrices). Same math; they agree to rounding (~1e-15 relative over a
+    run, tested in ``tests/fusion/test_filter_backends.py``). The estimate is
+    stored once for both (``_buf``: state, held sample, ``P``), so the backend
+    can be switched by replacing ``params`` while running. numba is imported,
+    and its kernels loaded from the cache (compiled the first time on a
+    machine), by the first filter constructed with the numba backend, or
+    earlier by :func:`warm_up`; importing this module does neither. A
+    subclass without kernels (``_KIND = -1``) runs the reference.
+    Speed on the 2-core development machine (``bench/filter_speed.py``, RIEKF,
+    median): predict 4.7 us (reference 40 us), one camera's correction with 4
+    markers 8 us (66 us), a joint stereo correction 15 us (100 us), gating
+    predictions of one camera 4 us (43 us).
+
 Public API (the tracker swaps filters through it)
     ``F(rig, params=None, *, markers_B_m=None)``; :meth:`initialize`,
     :meth:`propagate`, :meth:`propagate_to`, :meth:`correct`,
@@ -149,7 +168,6 @@ _N_BUF = _B_PM + N_ERR * N_ERR
 _N_CFG = 26
 _ND = np.ndarray
 _F64 = np.dtype(np.float64)
-_I64 = np.dtype(np.int64)
 _S3 = (3,)
 _EMPTY_RM = np.zeros((0, 0))
 

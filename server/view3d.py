@@ -15,7 +15,7 @@ The view owns no filter state: its own thread reads :meth:`Runtime.snapshot` and
 the pose history at ``rate_hz`` (30 Hz) and pushes the changes in one viser
 ``atomic()`` batch. The GUI panel has a status line, the controls (filter,
 reset, scenario) and live uPlot charts (bias estimates, position, NIS with its
-chi-square bound, rates), refreshed at a few hertz.
+chi-square bound, frame and pose rates), refreshed at a few hertz.
 """
 from __future__ import annotations
 
@@ -23,6 +23,7 @@ import contextlib
 import io
 import threading
 import time
+from collections import deque
 
 import numpy as np
 
@@ -166,7 +167,11 @@ class View3D:
             self.gui_nis = gui.add_uplot((x, x, x), ({"label": "t (s)"}, {"label": "NIS", "stroke": "black"},
                                          {"label": "95 % bound", "stroke": "orange", "dash": (6, 4)}),
                                          title="NIS vs chi-square 95 %", scales=xs, aspect=2.0)
-            self.gui_rates = gui.add_markdown("rates: -")
+            self.gui_rates = gui.add_uplot((x, x, x, x), ({"label": "t (s)"}, {"label": "IMU", "stroke": "black"},
+                                           {"label": "cameras", "stroke": "purple"},
+                                           {"label": "poses", "stroke": "teal", "dash": (4, 3)}),
+                                           title="rates (Hz, device time)", scales=xs, aspect=2.0)
+        self._rates: deque = deque(maxlen=int(PLOT_S * self.rate_hz / PLOT_EVERY) + 1)
 
     def _control(self, fn) -> None:
         try:
@@ -293,6 +298,11 @@ class View3D:
         bound = np.full_like(t, snap.nis_bound if snap.nis_bound else np.nan)
         self.gui_nis.data = (t, np.where(np.isfinite(nis), nis, np.nan), bound)
         r = snap.rates_hz
-        self.gui_rates.content = (f"rates (device time): IMU {r.get('imu', 0):.1f} Hz, cameras "
-                                  f"{r.get('camera', 0):.1f} Hz")
+        self._rates.append((float(h["t_s"][-1]), r.get("imu", 0.0), r.get("camera", 0.0),
+                            self.runtime.estimate_rate_hz()))
+        if self._rates[0][0] > self._rates[-1][0]:  # a new stream
+            self._rates = deque([self._rates[-1]], maxlen=self._rates.maxlen)
+        if len(self._rates) >= 2:
+            a = np.array(self._rates)
+            self.gui_rates.data = (a[:, 0] - a[-1, 0], a[:, 1], a[:, 2], a[:, 3])
 

@@ -83,6 +83,14 @@ def test_view3d_draws_the_estimate(tmp_path):
         assert view._ellipsoid.visible and min(view._ellipsoid.scale) > 0
         assert "tracking" in view.gui_status.content
         assert set(view._rays) == {0, 1}
+        # live plots carry the history (uPlot data: x then the series)
+        wait_for(lambda: len(view.gui_rates.data[0]) >= 2, 10, what="the rates plot")
+        assert np.allclose(view.gui_rates.data[1][-1], 250.0)  # IMU frames per device second
+        t, nis, bound = view.gui_nis.data
+        from scipy.stats import chi2
+
+        # the bound drawn is the chi-square 95 % quantile of the NIS's degrees of freedom (2 per blob)
+        assert len(t) > 10 and min(abs(np.nanmax(bound) - chi2.ppf(0.95, d)) for d in range(2, 65, 2)) < 1e-9
         # GUI controls act on the runtime
         view.gui_filter.value = "mekf"
         wait_for(lambda: srv.get("/api/status").json()["filter"]["name"] == "mekf", 5, what="filter from the GUI")

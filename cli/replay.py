@@ -63,9 +63,14 @@ def run(args: argparse.Namespace) -> int:
             bar.n = k
             bar.refresh()
 
+    from fusion.tracker import warm_up
+
+    t_load = time.perf_counter()
+    warm_up()  # compiled kernels: loaded (or compiled, once per machine) before the clock starts
     t0 = time.perf_counter()
     res = replay_bytes(data, rig, args.filter, params, config, progress)
     elapsed = time.perf_counter() - t0
+    load_s = t0 - t_load
     if bar is not None:
         bar.close()
     if args.out == "-":
@@ -82,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
         h = res.health
         speed = f", {span / elapsed:.0f}x real time" if elapsed > 0 and span > 0 else ""
         sys.stderr.write(
-            f"replay: {args.filter} on {rig_src}: {n} estimates over {span:.2f} s in {elapsed:.2f} s{speed}; "
+            f"replay: {args.filter} on {rig_src}: {n} estimates over {span:.2f} s in {elapsed:.2f} s{speed} "
+            f"(+{load_s:.1f} s loading compiled kernels); "
             f"status {h['status']}, {h['initialisations']} initialisation(s), {h['losses']} loss(es), "
             f"dropped frames {sum(res.decoder_stats['dropped'].values())}"
             + (f", pixel noise {h['sigma_px']:.2f} px" if 'sigma_px' in h else "") + "\n")

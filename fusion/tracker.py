@@ -164,6 +164,16 @@ def _fit_rss(Hp, y):  # pragma: no cover - compiled
     return max(r, 0.0) if np.isfinite(r) else np.nan
 
 
+def warm_up() -> None:
+    """Load (or compile, once per machine) every compiled kernel a tracker uses, so that the first
+    frames are not slow and a timed section measures steady state."""
+    from fusion.filter_base import warm_up as warm_filters
+
+    warm_filters()
+    _fit_rss(np.eye(8, 6), np.ones(8))
+    associate(np.zeros((1, 2)), np.zeros((1, 2)), np.eye(2)[None], gate_d2=1.0)
+
+
 class Tracker:
     """One Sensor Unit: filter ``filter_name`` (one of :data:`FILTERS`) on the rig ``rig``."""
 

@@ -80,10 +80,12 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
         return JSONResponse({"detail": exc.message}, status_code=exc.status_code)
 
     from server.routes import calibrations, control, pages, pose, recordings, status, ws
+    from server.routes import wizards
     from server.routes.pages import WEB_DIR
 
     for r in (pose.router, status.router, control.router, recordings.router, calibrations.router, ws.router,
               pages.router):
         app.include_router(r)
+    app.include_router(wizards.router)  # the calibration wizards (their own lifespan: sessions)
     app.mount("/web", StaticFiles(directory=WEB_DIR), name="web")
     return app

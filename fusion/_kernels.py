@@ -556,31 +556,24 @@ def pixel_model(kind, buf, cams, cam, mB, idx):
 
 
 @njit(**_JIT)
-def predict_markers(kind, buf, cams, cam, mB):
-    """``(uv (n, 2), H (n, 2, 15), depth (n,))`` of every marker (InertialFilter.predict_markers)."""
+def predict_markers(kind, buf, cams, cam, mB, idx, Hs, uv, H, depth):
+    """``uv (n, 2)``, ``H (n, 2, 15)`` (zero on entry) and ``depth (n,)`` of every marker
+    (InertialFilter.predict_markers; the outputs are allocated by the caller: numba's boxing of a
+    returned array costs more than the allocation). ``idx = arange(n)``, ``Hs (>= 2 n, 6)`` scratch."""
     n = mB.shape[0]
-    idx = np.arange(n)
-    uvh = np.empty((n, 2))
-    Hs = np.empty((2 * n, 6))
-    depth = np.empty(n)
-    _pixel_rows(kind, buf, cams, cam, mB, idx, n, Hs, uvh, depth, 0)
-    H = np.zeros((n, 2, 15))
+    _pixel_rows(kind, buf, cams, cam, mB, idx, n, Hs, uv, depth, 0)
     for i in range(n):
         for r in range(2):
             for c in range(3):
                 H[i, r, c] = Hs[2 * i + r, c]
                 H[i, r, 6 + c] = Hs[2 * i + r, 3 + c]
-    return uvh, H, depth
 
 
 @njit(**_JIT)
-def innovation_cov(kind, buf, cfg, cams, cam, mB):
-    """``S (n, 2, 2) = H_i P H_i^T + sigma_px^2 I`` of every marker (InertialFilter.innovation_cov)."""
+def innovation_cov(kind, buf, cfg, cams, cam, mB, idx, Hs, uvh, depth, S):
+    """``S (n, 2, 2) = H_i P H_i^T + sigma_px^2 I`` of every marker (InertialFilter.innovation_cov)
+    into the caller's ``S``; ``Hs``, ``uvh``, ``depth`` scratch, ``idx = arange(n)``."""
     n = mB.shape[0]
-    idx = np.arange(n)
-    uvh = np.empty((n, 2))
-    Hs = np.empty((2 * n, 6))
-    depth = np.empty(n)
     _pixel_rows(kind, buf, cams, cam, mB, idx, n, Hs, uvh, depth, 0)
     P = _mat(buf, B_PM)
     cols = (_HC0, _HC1, _HC2, _HC3, _HC4, _HC5)
@@ -588,7 +581,6 @@ def innovation_cov(kind, buf, cfg, cams, cam, mB):
     for a in range(6):
         for b in range(6):
             Pp[a, b] = P[cols[a], cols[b]]
-    S = np.empty((n, 2, 2))
     for i in range(n):
         for r in range(2):
             hr = 2 * i + r
@@ -603,7 +595,6 @@ def innovation_cov(kind, buf, cfg, cams, cam, mB):
                 S[i, r, s] = acc
         S[i, 0, 0] += cfg[C_R]
         S[i, 1, 1] += cfg[C_R]
-    return S
 
 
 @njit(**_JIT)
@@ -854,37 +845,42 @@ def update(kind, buf, cfg, Hs, y, m, r_px, Rm, use_Rm, ws):
 
 
 @njit(**_JIT)
-def pose_cov(kind, buf):
-    """(6, 6) covariance of ``[dp_C, dtheta_C]`` (InertialFilter.pose_covariance)."""
+def pose_cov(kind, buf, out):
+    """(6, 6) covariance of ``[dp_C, dtheta_C]`` (InertialFilter.pose_covariance) into ``out``:
+    ``T P[pose] T^T`` with ``T = diag(R or I, R)`` for the rotated errors of the LIEKF / MEKF."""
     P = _mat(buf, B_PM)
     cols = (_HC0, _HC1, _HC2, _HC3, _HC4, _HC5)
-    Pp = np.empty((6, 6))
+    if kind == RIEKF:
+        for a in range(6):
+            for b in range(6):
+                out[a, b] = P[cols[a], cols[b]]
+        return
+    R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])
+    rot_p = kind == LIEKF
+    # W = T Pp (row blocks rotated), then out = W T^T (column blocks rotated)
+    W = np.empty((6, 6))
+    for a in range(6):
+        rb = a // 3
+        i = a - 3 * rb
+        for b in range(6):
+            if rb == 0 and not rot_p:
+                W[a, b] = P[cols[a], cols[b]]
+            else:
+                s = 0.0
+                for k in range(3):
+                    s += R[3 * i + k] * P[cols[3 * rb + k], cols[b]]
+                W[a, b] = s
     for a in range(6):
         for b in range(6):
-            Pp[a, b] = P[cols[a], cols[b]]
-    if kind == RIEKF:
-        return Pp
-    R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])
-    T = np.zeros((6, 6))
-    for i in range(3):
-        for j in range(3):
-            T[i, j] = R[3 * i + j] if kind == LIEKF else (1.0 if i == j else 0.0)
-            T[3 + i, 3 + j] = R[3 * i + j]
-    W = np.zeros((6, 6))
-    for i in range(6):
-        for j in range(6):
-            s = 0.0
-            for k in range(6):
-                s += T[i, k] * Pp[k, j]
-            W[i, j] = s
-    out = np.empty((6, 6))
-    for i in range(6):
-        for j in range(6):
-            s = 0.0
-            for k in range(6):
-                s += W[i, k] * T[j, k]
-            out[i, j] = s
-    return out
+            cb = b // 3
+            j = b - 3 * cb
+            if cb == 0 and not rot_p:
+                out[a, b] = W[a, b]
+            else:
+                s = 0.0
+                for k in range(3):
+                    s += W[a, 3 * cb + k] * R[3 * j + k]
+                out[a, b] = s
 
 
 # --------------------------------------------------------------------------- warm-up
@@ -916,15 +912,15 @@ def warm_up() -> None:
     cams[0, 12] = cams[0, 13] = 500.0
     mB = np.array([[0.01, 0.0, 0.0], [0.0, 0.01, 0.0]])
     idx = np.arange(2)
-    predict_markers(kind, buf, cams, 0, mB)
-    innovation_cov(kind, buf, cfg, cams, 0, mB)
-    check_idx(idx, 2)
     cap = 8
     Hs, y, uvh, depth = np.zeros((cap, 6)), np.zeros(cap), np.zeros((cap, 2)), np.zeros(cap)
+    predict_markers(kind, buf, cams, 0, mB, idx, Hs, np.empty((2, 2)), np.zeros((2, 2, 15)), np.empty(2))
+    innovation_cov(kind, buf, cfg, cams, 0, mB, idx, Hs, uvh, depth, np.empty((2, 2, 2)))
+    check_idx(idx, 2)
     uv = np.zeros((2, 2))
     n = stack_pixels(kind, buf, cfg, cams, 0, mB, idx, uv, Hs, y, uvh, depth, 0)
     wsu = np.zeros(update_ws_size(cap))
     update(kind, buf, cfg, Hs, y, 2 * n, 0.25, np.zeros((0, 0)), False, wsu)
     update(kind, buf, cfg, Hs, y, 3, 0.0, np.eye(3) * 1e-6, True, wsu)
     retract(kind, buf, np.zeros(15))
-    pose_cov(kind, buf)
+    pose_cov(kind, buf, np.empty((6, 6)))

@@ -372,6 +372,7 @@ class InertialFilter(ABC):
         self._m_B_neg_skew = neg_skew_batch(m)  # -[m_B,i]x, constant
         self._m_B_list = m.tolist()
         self._all_markers = list(range(len(m)))
+        self._idx_all = np.arange(len(m), dtype=np.int64)
         self._cam_fast = tuple(_CamFast(c) for c in self.cameras)
         self._cams = np.array([c.row() for c in self._cam_fast], dtype=float).reshape(len(self.cameras), 21)
         self.gravity_C_m_s2 = np.array(rig.gravity_C_m_s2, dtype=float)
@@ -597,7 +598,9 @@ class InertialFilter(ABC):
         """(6, 6) covariance of ``[dp_C, dtheta_C]`` (left C-frame attitude error), :mod:`fusion.types`."""
         nb = self._nb
         if nb is not None:
-            return nb.pose_cov(self._KIND, self._buf)
+            out = np.empty((6, 6))
+            nb.pose_cov(self._KIND, self._buf, out)
+            return out
         Pp = self._P[_POSE_IX]
         rp, rt = self._POSE_ROTATED
         if not (rp or rt):
@@ -1172,7 +1175,11 @@ class InertialFilter(ABC):
         self._require_init()
         cam = self._check_camera(camera)
         if self._nb is not None:
-            return self._nb.predict_markers(self._KIND, self._buf, self._cams, cam, self.markers_B_m)
+            n = len(self._all_markers)
+            uv, H, depth = np.empty((n, 2)), np.zeros((n, 2, N_ERR)), np.empty(n)
+            self._nb.predict_markers(self._KIND, self._buf, self._cams, cam, self.markers_B_m, self._idx_all,
+                                     self._Hs_ws, uv, H, depth)
+            return uv, H, depth
         uv, Hs, depth = self._pixel_model(cam, self._all_markers)
         H = np.zeros((len(uv), 2, N_ERR))
         H[:, :, H_COLS] = Hs
@@ -1183,7 +1190,10 @@ class InertialFilter(ABC):
         self._require_init()
         cam = self._check_camera(camera)
         if self._nb is not None:
-            return self._nb.innovation_cov(self._KIND, self._buf, self._cfg, self._cams, cam, self.markers_B_m)
+            S = np.empty((len(self._all_markers), 2, 2))
+            self._nb.innovation_cov(self._KIND, self._buf, self._cfg, self._cams, cam, self.markers_B_m,
+                                    self._idx_all, self._Hs_ws, self._uvh_ws, self._depth_ws, S)
+            return S
         _, Hs, _ = self._pixel_model(cam, self._all_markers)
         S = Hs @ self._P[_POSE_IX] @ Hs.transpose(0, 2, 1)
         S[:, 0, 0] += self.params.sigma_px ** 2

@@ -203,10 +203,10 @@ def test_backend_validation_and_lazy_import(thesis_rig):
     # importing the filters neither imports numba nor compiles anything
     code = ("import sys; import fusion.riekf, fusion.liekf, fusion.mekf, fusion.indirect; "
             "assert 'numba' not in sys.modules, 'numba imported at import time'")
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=str(thesis_rig_root()))
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=str(_repo_root()))
 
 
-def thesis_rig_root():
+def _repo_root():
     from pathlib import Path
 
     return Path(filter_base.__file__).resolve().parents[1]

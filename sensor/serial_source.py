@@ -184,6 +184,13 @@ class _Rates:
         return out
 
 
+def _counts_waiting(port) -> bool:
+    """True for pyserial's native port class, whose ``in_waiting`` is a byte count (TIOCINQ)."""
+    import serial
+
+    return isinstance(port, serial.Serial)
+
+
 class SerialSource:
     """Reader thread + decoder + bounded frame queue for one Sensor Unit stream.
 
@@ -381,15 +388,21 @@ class SerialSource:
                             self._recorder.mark_reconnect()
                     self.connected = True
             try:
-                # pyserial's read(n) waits for n bytes or the timeout: read one byte (returns as soon
-                # as it arrives), then what is waiting, so a frame is decoded when its last byte lands
-                # (a plain read(4096) held each frame up to read_timeout_s: ~10 ms mean latency)
+                # pyserial's read(n) waits for n bytes or the timeout. On a native port (device,
+                # pty) in_waiting is a byte count: read one byte (returns as soon as it arrives),
+                # then what is waiting, so a frame is decoded when its last byte lands (a plain
+                # read(4096) held each frame up to read_timeout_s: ~10 ms mean latency). URL
+                # handlers (socket://, loop://) report 0/1 "something waiting", not a count: for
+                # them read(read_size) as before (latency up to read_timeout_s).
                 port = self._port
-                data = port.read(1)
-                if data:
-                    waiting = port.in_waiting
-                    if waiting:
-                        data += port.read(min(waiting, self._read_size))
+                if _counts_waiting(port):
+                    data = port.read(1)
+                    if data:
+                        waiting = port.in_waiting
+                        if waiting:
+                            data += port.read(min(waiting, self._read_size))
+                else:
+                    data = port.read(self._read_size)
             except Exception as e:  # noqa: BLE001 - unplugged, EOF ('socket disconnected'), EIO on a pty
                 self._disconnected(e)
                 stop.wait(backoff)

@@ -1,0 +1,153 @@
+"""What the console knows about each calibration wizard: titles, targets, simulator scenarios, options.
+
+The wizard state machines are :mod:`calib_wizard.steps` (pure); this table adds what a
+console needs around them:
+
+- ``scenarios``: the built-in simulator scenario for each step (``sim.trajectories``):
+  the LED target for the cameras, tumbling for the accelerometer, static
+  orientations for the gyroscope, gravity and the marker-body rotation, the brisk
+  ``calibration_motion`` for the marker-body translation, rest for the noise.
+- ``settle_s``: device time skipped after the simulator was switched for this
+  wizard. The switch brings the running motion to rest (0.6 s) and moves the new
+  object to its start pose; until then the blobs may still be the Sensor Unit's
+  markers, which a camera wizard must not take for a target view. IMU wizards use
+  every sample (the transition is real motion, rejected or used on its merits).
+- ``tracking_filter``: the console's filter while the wizard collects. The camera
+  wizards show the cameras the LED target, not the Sensor Unit: the inertial
+  filters then try (and fail) to initialise on every exposure, which costs more
+  than real time (measured: the riekf tracker took 187 of 250 IMU frames/s of the
+  ``calibration_target`` scenario, so the frame queue, the console and the wizard
+  fall further and further behind). The optical tracker keeps up (1000 frames/s at
+  4x speed), so these wizards switch to it and switch back when they end.
+- ``options``: the wizard options the API accepts, with bounds. The lower bounds
+  are what the algorithms can still determine (e.g. 6 target views of 4 LEDs for
+  4 intrinsics + 2 distortion terms + 6 pose parameters per view), so a test can
+  use small data sets without the console accepting nonsense.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from rig.fields import KINDS
+
+
+@dataclass(frozen=True)
+class OptionSpec:
+    name: str
+    type: type  # int, float or str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] | None = None
+    description: str = ""
+
+    def check(self, value: Any) -> Any:
+        """The value converted to ``type``; ValueError (one sentence) when out of bounds."""
+        if self.choices is not None:
+            if not isinstance(value, str) or value not in self.choices:
+                raise ValueError(f"must be one of {', '.join(self.choices)}, got {value!r}")
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"must be a number, got {value!r}")
+        if self.type is int and float(value) != int(value):
+            raise ValueError(f"must be a whole number, got {value!r}")
+        v = self.type(value)
+        if v != v or (self.lo is not None and v < self.lo) or (self.hi is not None and v > self.hi):
+            raise ValueError(f"must be in [{self.lo:g}, {self.hi:g}], got {value!r}")
+        return v
+
+    def to_dict(self, default: Any) -> dict:
+        return {"name": self.name, "type": self.type.__name__, "min": self.lo, "max": self.hi,
+                "choices": list(self.choices) if self.choices else None, "default": default,
+                "description": self.description}
+
+
+@dataclass(frozen=True)
+class WizardInfo:
+    kind: str
+    title: str
+    scenarios: tuple[str, ...]  # per step
+    index_name: str | None  # "camera", "unit" or None (single target)
+    options: tuple[OptionSpec, ...] = ()
+    defaults: dict[str, Any] = field(default_factory=dict)
+    settle_s: float = 0.0
+    tracking_filter: str | None = None  # the console's filter while this wizard collects (None: unchanged)
+
+    @property
+    def description(self) -> str:
+        return KINDS[self.kind].description
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        return KINDS[self.kind].fields
+
+    @property
+    def min_index(self) -> int:
+        return KINDS[self.kind].min_index
+
+    def option(self, name: str) -> OptionSpec | None:
+        return next((o for o in self.options if o.name == name), None)
+
+
+def _i(name, lo, hi, d):
+    return OptionSpec(name, int, lo, hi, description=d)
+
+
+def _f(name, lo, hi, d):
+    return OptionSpec(name, float, lo, hi, description=d)
+
+
+WIZARD_INFO: dict[str, WizardInfo] = {w.kind: w for w in (
+    WizardInfo("camera", "Camera intrinsics", ("calibration_target",), "camera", (
+        _i("min_views", 6, 500, "views needed before it may compute"),
+        _i("target_views", 6, 1000, "views for a good calibration (progress bar)"),
+        OptionSpec("distortion", str, choices=("none", "radial", "full"),
+                   description="distortion model: none, radial (k1, k2) or full (k1, k2, p1, p2)"),
+    ), {"min_views": 15, "target_views": 100, "distortion": "radial"}, settle_s=2.0, tracking_filter="optical"),
+    WizardInfo("stereo", "Stereo extrinsics", ("calibration_target",), "camera", (
+        _i("min_views", 4, 500, "poses seen by both cameras needed before it may compute"),
+        _i("target_pairs", 4, 1000, "poses for a good calibration (progress bar)"),
+    ), {"min_views": 10, "target_pairs": 40}, settle_s=2.0, tracking_filter="optical"),
+    WizardInfo("accel", "Accelerometer", ("tumbling",), None, (
+        _i("min_orientations", 9, 200, "distinct orientations (10 deg apart) needed"),
+        _f("target_coverage", 0.1, 1.0, "share of the sphere of gravity directions for a full progress bar"),
+    ), {"min_orientations": 9, "target_coverage": 0.7}),
+    WizardInfo("gyro", "Gyroscope bias and g-sensitivity", ("static_orientations",), None, (
+        _i("min_orientations", 1, 50, "distinct rest orientations (20 deg apart) for the progress bar"),
+        _f("target_static_s", 5.0, 7200.0, "seconds at rest for a full progress bar"),
+    ), {"min_orientations": 6, "target_static_s": 120.0}),
+    WizardInfo("noise", "IMU noise densities", ("static",), None, (
+        _f("min_duration_s", 10.0, 36000.0, "seconds at rest needed (white noise)"),
+    ), {"min_duration_s": 60.0}),
+    WizardInfo("marker_body", "Marker-body transform", ("static_orientations", "calibration_motion"), "unit", (
+        _i("min_orientations", 3, 50, "static orientations for the progress bar"),
+        _f("target_motion_s", 10.0, 600.0, "seconds of brisk motion for a full progress bar"),
+        _f("min_rate_rad_s", 0.1, 5.0, "RMS rate about each body axis that counts as brisk, rad/s"),
+    ), {"min_orientations": 6, "target_motion_s": 45.0, "min_rate_rad_s": 0.6}),
+    WizardInfo("gravity", "Gravity direction", ("static_orientations",), "unit", (
+        _i("min_orientations", 2, 50, "static orientations for the progress bar"),
+    ), {"min_orientations": 4}),
+)}
+
+
+def check_options(info: WizardInfo, options: dict[str, Any] | None) -> dict[str, Any]:
+    """Validated options (defaults filled in); ValueError ``(name, message)`` for the first bad one."""
+    out = dict(info.defaults)
+    for name, value in (options or {}).items():
+        spec = info.option(name)
+        if spec is None:
+            known = ", ".join(o.name for o in info.options) or "none"
+            raise ValueError(name, f"unknown option for the {info.kind} wizard (its options: {known})")
+        try:
+            out[name] = spec.check(value)
+        except ValueError as e:
+            raise ValueError(name, str(e)) from None
+    for lo_name, hi_name in (("min_views", "target_views"), ("min_views", "target_pairs")):
+        if lo_name in out and hi_name in out and out[hi_name] < out[lo_name]:
+            if hi_name in (options or {}):
+                raise ValueError(hi_name, f"must be at least {lo_name} ({out[lo_name]}), got {out[hi_name]}")
+            out[hi_name] = out[lo_name]
+    return out
+
+
+__all__ = ["WIZARD_INFO", "WizardInfo", "OptionSpec", "check_options"]

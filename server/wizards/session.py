@@ -1,0 +1,356 @@
+"""One wizard session: a :mod:`calib_wizard.steps` state machine fed from the console's live stream.
+
+States (``state``)::
+
+    collecting --compute--> computing --ok--> review --accept--> accepted (a new version in the store)
+        ^                      |                 |----reject--> rejected (nothing stored)
+        |                      v                 |
+        +------resume------- failed <------------+ (resume: back to collecting, the data kept)
+    any state that has not ended --cancel--> cancelled
+
+Threads (the session owns them; :meth:`close` joins them):
+
+- the feeder (``oitrack-wizard-<id>``): drains the :class:`ChannelTap` of the
+  console's frame channel (and of the pose channel for kinds that use tracker
+  estimates), feeds the wizard, and rebuilds the progress snapshot at most 5 times
+  a second (less when the wizard's analysis gets slow: the analysis may use at most
+  a fifth of a core). HTTP requests and the websocket only read that snapshot.
+- the compute job (``oitrack-wizard-<id>-compute``): ``wizard.compute()`` and
+  ``wizard.review(active rig document)``, which can take seconds.
+
+The wizard object is touched only under ``self._lock`` (feeder, job, requests).
+Device time that goes backwards by more than a second means the stream restarted
+(device reboot, a looping replay): the wizard starts again from its first step and
+says so in ``notes``.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from datetime import datetime, timezone
+from typing import Any
+
+from calib_wizard.algorithms import CalibrationError
+from server.wizards.catalog import WizardInfo
+from server.wizards.live import live_residual
+from server.wizards.tap import ChannelTap
+
+SNAPSHOT_MIN_PERIOD_S = 0.2  # 5 Hz
+ANALYSIS_DUTY = 0.2  # the analysis may use this share of a core
+RESIDUAL_MIN_PERIOD_S = 1.0
+STALL_S = 2.0  # no frame for this long while collecting: say so
+TIME_BACKWARDS_S = 1.0
+ENDED = ("accepted", "rejected", "cancelled")
+
+
+def json_clean(x: Any) -> Any:
+    """Plain JSON types: numpy scalars/arrays to Python, non-finite floats to None."""
+    if isinstance(x, dict):
+        return {str(k): json_clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_clean(v) for v in x]
+    if isinstance(x, bool) or x is None or isinstance(x, str):
+        return x
+    if isinstance(x, int):
+        return int(x)
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    tolist = getattr(x, "tolist", None)
+    if tolist is not None:
+        return json_clean(tolist())
+    return str(x)
+
+
+def _frame_item(item):
+    """Wire frames the wizards use (IMU and camera); status / hello frames are skipped."""
+    from sensor.frames import CameraFrame, ImuFrame
+
+    return item if isinstance(item, (ImuFrame, CameraFrame)) else None
+
+
+def _estimate_item(item):
+    return getattr(item, "est", None)
+
+
+class WizardSession:
+    """A running wizard (see module doc). Built by :class:`server.wizards.manager.WizardManager`."""
+
+    def __init__(self, session_id: str, info: WizardInfo, wizard, *, index: int | None, options: dict,
+                 frame_channel, pose_channel=None, source: dict | None = None,
+                 active_doc: Callable[[], dict], on_step: Callable[["WizardSession", int], None] | None = None,
+                 settle_s: float = 0.0):
+        self.id = session_id
+        self.info = info
+        self.kind = info.kind
+        self.wizard = wizard
+        self.index = index
+        self.options = dict(options)
+        self.created_utc = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        self.source = dict(source or {})
+        self.notes: list[str] = []
+        self._active_doc = active_doc
+        self._on_step = on_step
+        self._lock = threading.RLock()
+        self.state = "collecting"
+        self.job: dict[str, Any] = {"status": "idle", "reason": None, "elapsed_s": None}
+        self._job_t0: float | None = None
+        self.review: dict | None = None
+        self.saved: dict | None = None
+        self.ended_host_s: float | None = None
+
+        self._taps = [ChannelTap(frame_channel, _frame_item, f"wizard:{self.kind}:{session_id}")]
+        if pose_channel is not None:
+            self._taps.append(ChannelTap(pose_channel, _estimate_item, f"wizard:{self.kind}:{session_id}:pose"))
+        self._settle_s = float(settle_s)
+        self._settle_until: float | None = None
+        self._last_t: float | None = None
+        self._last_item_host_s: float | None = None
+        self.items_fed = 0
+        self.items_skipped = 0  # settling after a simulator switch
+        self.restarts = 0
+
+        self._snapshot: dict = {}
+        self._version = 0
+        self._residual: dict | None = None
+        self._residual_t = -math.inf
+        self._analysis_s = 0.0
+        self._stop = threading.Event()
+        self._feeder: threading.Thread | None = None
+        self._job_thread: threading.Thread | None = None
+        self._rebuild()
+
+    # ------------------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        for t in self._taps:
+            t.start()
+        self._feeder = threading.Thread(target=self._feed_loop, name=f"oitrack-wizard-{self.id}", daemon=True)
+        self._feeder.start()
+
+    def _stop_taps(self) -> None:
+        for t in self._taps:
+            t.stop()
+            t.clear()
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Stop collecting, join the threads (idempotent)."""
+        self._stop.set()
+        self._stop_taps()
+        for th in (self._feeder, self._job_thread):
+            if th is not None and th is not threading.current_thread():
+                th.join(timeout_s)
+
+    @property
+    def ended(self) -> bool:
+        return self.state in ENDED
+
+    def settle(self, seconds: float) -> None:
+        """Skip ``seconds`` of device time from the next item on (after a simulator switch)."""
+        with self._lock:
+            self._settle_s = float(seconds)
+            self._settle_until = None
+
+    # ------------------------------------------------------------------------------ feeder
+    def _feed_loop(self) -> None:
+        last_snap = -math.inf
+        while not self._stop.is_set():
+            self._taps[0].wake.wait(0.1)
+            if self._stop.is_set():
+                break
+            items = []
+            for t in self._taps:
+                items.extend(t.take())
+            try:
+                if items and self.state == "collecting":
+                    self._feed(items)
+                now = time.monotonic()
+                period = max(SNAPSHOT_MIN_PERIOD_S, self._analysis_s / ANALYSIS_DUTY)
+                if self.state == "collecting" and now - last_snap >= period:
+                    last_snap = now
+                    self._rebuild(analyse=True)
+            except Exception as e:  # noqa: BLE001 - a wizard bug must not go unnoticed, nor kill the session
+                traceback.print_exc()
+                with self._lock:
+                    self._note(f"wizard error while collecting: {type(e).__name__}: {e}")
+                self._rebuild()
+                self._stop.wait(1.0)
+
+    def _feed(self, items: list) -> None:
+        with self._lock:
+            if self.state != "collecting":
+                return
+            keep = []
+            for it in items:
+                t = float(it.t_s)
+                if self._last_t is not None and t < self._last_t - TIME_BACKWARDS_S:
+                    self._restart_stream(t)
+                    keep = []
+                self._last_t = t if self._last_t is None else max(t, self._last_t)
+                if self._settle_s > 0:
+                    if self._settle_until is None:
+                        self._settle_until = t + self._settle_s
+                    if t < self._settle_until:
+                        self.items_skipped += 1
+                        continue
+                    self._settle_s = 0.0
+                keep.append(it)
+            self._last_item_host_s = time.monotonic()
+            if keep:
+                self.wizard.feed(keep)
+                self.items_fed += len(keep)
+
+    def _restart_stream(self, t: float) -> None:
+        self.restarts += 1
+        self.wizard.reset()
+        self._last_t = None
+        self._note(f"the device stream restarted (device time went back to {t:.1f} s): the wizard started again "
+                   "from its first step")
+
+    def _note(self, msg: str) -> None:
+        self.notes.append(msg)
+        del self.notes[:-10]
+
+    # ------------------------------------------------------------------------------ snapshot
+    def _rebuild(self, analyse: bool = True) -> None:
+        with self._lock:
+            t0 = time.monotonic()
+            if (analyse and self.state == "collecting") or not self._snapshot.get("progress"):
+                progress = self.wizard.progress()
+                if t0 - self._residual_t >= max(RESIDUAL_MIN_PERIOD_S, 5 * self._analysis_s):
+                    try:
+                        self._residual = live_residual(self.wizard)
+                    except Exception as e:  # noqa: BLE001 - a number for the view only
+                        self._residual = {"name": "residual", "value": None, "unit": "",
+                                          "description": f"not available: {type(e).__name__}: {e}"}
+                    self._residual_t = t0
+                progress["residual"] = self._residual
+                self._analysis_s = 0.7 * self._analysis_s + 0.3 * (time.monotonic() - t0)
+            else:
+                progress = self._snapshot["progress"]
+            snap = self._compose(progress)
+            self._version += 1
+            snap["version"] = self._version
+            self._snapshot = snap
+
+    def _compose(self, progress: dict) -> dict:
+        now = time.monotonic()
+        job = dict(self.job)
+        if job["status"] == "running" and self._job_t0 is not None:
+            job["elapsed_s"] = now - self._job_t0
+        stalled = None
+        if self.state == "collecting":
+            ref = self._last_item_host_s
+            stalled = (now - ref) if ref is not None else None
+        live = {"items_fed": self.items_fed, "items_skipped_settling": self.items_skipped,
+                "received": sum(t.received for t in self._taps), "dropped": sum(t.dropped for t in self._taps),
+                "seconds_since_last_frame": stalled,
+                "stalled": bool(self.state == "collecting" and (stalled is None or stalled > STALL_S)),
+                "settling": bool(self._settle_s > 0), "stream_restarts": self.restarts}
+        return json_clean({
+            "id": self.id, "kind": self.kind, "title": self.info.title, "description": self.info.description,
+            "index": self.index, "options": self.options, "state": self.state, "created_utc": self.created_utc,
+            "steps": self.wizard.steps, "source": self.source, "notes": list(self.notes), "progress": progress,
+            "live": live, "job": job, "review": self.review, "saved": self.saved,
+            "history_url": f"/api/wizards/history?kind={self.kind}",
+        })
+
+    def refresh(self) -> None:
+        """Rebuild the snapshot now (after a change made from outside, e.g. ``source``)."""
+        self._rebuild(analyse=False)
+
+    def snapshot(self) -> dict:
+        """The latest session document (what ``GET`` and the websocket send); while computing, the job's
+        elapsed time is fresh."""
+        snap = self._snapshot
+        if self.state == "computing":
+            with self._lock:
+                fresh = self._compose(snap.get("progress") or {})
+            fresh["version"] = snap.get("version", 0)
+            return fresh
+        return snap
+
+    # ------------------------------------------------------------------------------ actions
+    def _need(self, *states: str) -> None:
+        from server.errors import ControlError
+
+        if self.state not in states:
+            raise ControlError(409, f"the {self.kind} wizard session {self.id} is {self.state}; this needs it "
+                                    f"{' or '.join(states)}")
+
+    def advance(self, force: bool = False) -> tuple[bool, str]:
+        with self._lock:
+            self._need("collecting")
+            ok, why = self.wizard.advance(force=force)
+            step = [st["id"] for st in self.wizard.steps].index(self.wizard.step)
+        if ok and self._on_step is not None:
+            self._on_step(self, step)
+        self._rebuild()
+        return ok, why
+
+    def start_compute(self) -> None:
+        from server.errors import ControlError
+
+        with self._lock:
+            self._need("collecting", "failed")
+            ok, why = self.wizard.can_compute()
+            if not ok:
+                raise ControlError(409, f"cannot compute yet: {why}")
+            self.state = "computing"
+            self._stop_taps()
+            self.review = None
+            self.job = {"status": "running", "reason": None, "elapsed_s": 0.0}
+            self._job_t0 = time.monotonic()
+            self._job_thread = threading.Thread(target=self._compute_job, name=f"oitrack-wizard-{self.id}-compute",
+                                                daemon=True)
+            self._job_thread.start()
+        self._rebuild(analyse=False)
+
+    def _compute_job(self) -> None:
+        t0 = time.monotonic()
+        try:
+            # no lock: while computing nothing else touches the wizard (the feeder, advance and resume
+            # need another state), and requests stay answered
+            self.wizard.compute()
+            review = json_clean(self.wizard.review(self._active_doc()))
+            status, reason, state = "done", None, "review"
+        except CalibrationError as e:
+            review, status, reason, state = None, "failed", e.reason, "failed"
+        except Exception as e:  # noqa: BLE001 - reported to the page with the reason
+            traceback.print_exc()
+            review, status, reason, state = None, "failed", f"{type(e).__name__}: {e}", "failed"
+        with self._lock:
+            if self.state != "computing":  # cancelled meanwhile
+                return
+            self.review = review
+            self.job = {"status": status, "reason": reason, "elapsed_s": time.monotonic() - t0}
+            self.state = state
+        self._rebuild(analyse=False)
+
+    def resume(self) -> None:
+        """Back to collecting after a failed compute or a review one does not want yet (data kept)."""
+        with self._lock:
+            self._need("failed", "review")
+            self.state = "collecting"
+            self.review = None
+            self.job = {"status": "idle", "reason": None, "elapsed_s": None}
+            self._last_item_host_s = None
+            for t in self._taps:
+                t.start()
+        self._rebuild()
+
+    def finish(self, state: str, saved: dict | None = None) -> None:
+        """End the session (accepted / rejected / cancelled)."""
+        with self._lock:
+            self.state = state
+            self.saved = saved
+            if state == "cancelled" and self.job["status"] == "running":
+                self.job = {"status": "failed", "reason": "cancelled", "elapsed_s": None}
+            self.ended_host_s = time.monotonic()
+        self._stop.set()
+        self._stop_taps()
+        self._rebuild(analyse=False)
+
+
+__all__ = ["WizardSession", "json_clean", "ENDED"]

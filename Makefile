@@ -20,6 +20,7 @@ run: install
 	$(VENV)/bin/oitrack serve
 
 test: install
+	$(VPY) -c "from fusion.tracker import warm_up; warm_up()"  # compile the numba kernels once, outside any test
 	$(VPY) -m pytest -q
 
 bench: install

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import threading
 
 import numpy as np
 import pytest
@@ -339,5 +340,10 @@ def test_without_a_database_results_cannot_be_saved(tmp_path):
         r = srv.post(f"/api/wizards/sessions/{sid}/accept", json={"author": "tester"})
         assert r.status_code == 503 and "--db" in r.json()["detail"]
         assert srv.get("/api/wizards/history").json()["items"] == []
+        # a session still collecting when the console stops: its threads are joined, its taps removed
+        r = srv.post("/api/wizards/sessions", json={"kind": "gyro"})
+        assert r.status_code == 201, r.text
+        assert any(c["peer"].startswith("wizard:gyro") for c in srv.get("/api/status").json()["clients"]["frames"])
     finally:
         srv.stop()
+    assert not [t.name for t in threading.enumerate() if t.name.startswith("oitrack-wizard-")]

@@ -198,8 +198,10 @@ def run_speed(quick: bool) -> dict:
         for cls in (RIEKF, LIEKF, MEKF):
             for joint in (False, True):
                 r = fs.time_filter(cls, rig, data, params, repeat, joint)
-                rows.append({"filter": cls.name, "mode": "joint" if joint else "2x1", **{k: float(v) for k, v in r.items()},
-                             "x_real_time": seconds / r["filter_s"]})
+                rows.append({"filter": cls.name, "mode": "joint" if joint else "2x1",
+                             "pred_med": r["pred"][0], "pred_p99": r["pred"][1],
+                             "frame_med": r["frame"][0], "frame_p99": r["frame"][1],
+                             "gate_med": r["gate"][0], "x_real_time": seconds / r["calls_s"]})
         return {"seconds": seconds, "repeat": repeat, "rows": rows}
     except Exception as e:  # the script is not ours: report, do not fail the benchmark
         return {"error": f"{type(e).__name__}: {e}"}
@@ -208,9 +210,10 @@ def run_speed(quick: bool) -> dict:
 def table_speed(sp: dict) -> str:
     if "error" in sp:
         return f"speed not measured: {sp['error']} (run `python -m bench.filter_speed`)"
-    h = ["filter", "correction", "predict med us", "p99", "frame med us", "p99", "x real time (filter only)"]
+    h = ["filter", "correction", "predict med us", "p99", "frame med us", "p99", "gating med us (per camera)",
+         "x real time (filter calls only)"]
     rows = [[r["filter"], r["mode"], _f(r["pred_med"], 1), _f(r["pred_p99"], 1), _f(r["frame_med"], 1),
-             _f(r["frame_p99"], 1), _f(r["x_real_time"], 1)] for r in sp["rows"]]
+             _f(r["frame_p99"], 1), _f(r["gate_med"], 1), _f(r["x_real_time"], 0)] for r in sp["rows"]]
     return (f"From `bench/filter_speed.py` ({sp['seconds']:g} s synthetic recording, best of {sp['repeat']}; "
             "machine-dependent):\n\n" + _md(h, rows))
 

@@ -9,8 +9,10 @@ own residual is in the review):
 - accel: RMS of ``|A y + b| - |g|`` over the quasi-static 0.1 s blocks with the
   active ``A``, ``b`` (thesis 3.10: the norm of the calibrated specific force at
   rest is ``|g|``);
-- gyro: RMS over the rest periods of the calibrated mean rate
-  ``w_raw - b_w - G a`` (zero at rest with a right bias and g-sensitivity).
+- gyro: the norm of the calibrated rate ``w_raw - b_w - G a`` averaged over every
+  sample at rest (zero at rest with a right bias; the white noise averages down as
+  ``sigma / sqrt(N)``, while the RMS of per-period means would stay at the noise of
+  a 3 s period, about 1.5e-3 rad/s for the thesis IMU, i.e. hide a bias that size).
 
 Other kinds have no cheap residual (the marker-body and gravity residuals need
 the optical poses of every exposure; the noise densities need the Allan
@@ -56,14 +58,16 @@ def live_residual(wizard) -> dict | None:
         if not iv:
             return None
         imu = rig.imu
-        w = []
+        w, n = [], []
         for s in iv:
             a = imu.accel_A @ s.accel_mean_m_s2 + imu.accel_bias_m_s2
             w.append(s.gyro_mean_rad_s - imu.gyro_bias_rad_s - imu.gyro_g_sensitivity_rad_s_per_m_s2 @ a)
-        w = np.asarray(w)
-        return {"name": "rate at rest RMS", "value": float(np.sqrt(np.mean(np.sum(w * w, axis=1)))),
-                "unit": "rad/s", "n": len(iv),
-                "description": "mean calibrated rate of the rest periods with the active bias and g-sensitivity"}
+            n.append(s.n)
+        mean = np.average(np.asarray(w), axis=0, weights=np.asarray(n, dtype=float))
+        return {"name": "uncorrected bias", "value": float(np.linalg.norm(mean)), "unit": "rad/s", "n": len(iv),
+                "vector": mean.tolist(),
+                "description": "norm of the mean calibrated rate over every sample at rest, with the active bias "
+                               "and g-sensitivity (white noise averages down as 1/sqrt(samples))"}
     return None
 
 

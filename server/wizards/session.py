@@ -18,7 +18,9 @@ Threads (the session owns them; :meth:`close` joins them):
 - the compute job (``oitrack-wizard-<id>-compute``): ``wizard.compute()`` and
   ``wizard.review(active rig document)``, which can take seconds.
 
-The wizard object is touched only under ``self._lock`` (feeder, job, requests).
+The wizard object is touched under ``self._lock`` (feeder, requests), except by the
+compute job: while the state is ``computing`` nothing else touches it (the feeder and
+the actions need another state), so requests are answered while it runs.
 Device time that goes backwards by more than a second means the stream restarted
 (device reboot, a looping replay): the wizard starts again from its first step and
 says so in ``notes``.
@@ -38,6 +40,7 @@ from server.wizards.catalog import WizardInfo
 from server.wizards.live import live_residual
 from server.wizards.tap import ChannelTap
 
+FEED_PERIOD_S = 0.05  # the feeder hands the wizard what arrived in this time
 SNAPSHOT_MIN_PERIOD_S = 0.2  # 5 Hz
 ANALYSIS_DUTY = 0.2  # the analysis may use this share of a core
 RESIDUAL_MIN_PERIOD_S = 1.0
@@ -155,10 +158,7 @@ class WizardSession:
     # ------------------------------------------------------------------------------ feeder
     def _feed_loop(self) -> None:
         last_snap = -math.inf
-        while not self._stop.is_set():
-            self._taps[0].wake.wait(0.1)
-            if self._stop.is_set():
-                break
+        while not self._stop.wait(FEED_PERIOD_S):  # batches: the per-batch cost (lock, caches) stays small
             items = []
             for t in self._taps:
                 items.extend(t.take())
@@ -174,7 +174,10 @@ class WizardSession:
                 traceback.print_exc()
                 with self._lock:
                     self._note(f"wizard error while collecting: {type(e).__name__}: {e}")
-                self._rebuild()
+                try:
+                    self._rebuild(analyse=False)
+                except Exception:  # noqa: BLE001
+                    pass
                 self._stop.wait(1.0)
 
     def _feed(self, items: list) -> None:
@@ -297,8 +300,10 @@ class WizardSession:
             ok, why = self.wizard.can_compute()
             if not ok:
                 raise ControlError(409, f"cannot compute yet: {why}")
-            self.state = "computing"
             self._stop_taps()
+            self._residual_t = -math.inf
+            self._rebuild(analyse=True)  # the progress and residual of exactly the data computed on
+            self.state = "computing"
             self.review = None
             self.job = {"status": "running", "reason": None, "elapsed_s": 0.0}
             self._job_t0 = time.monotonic()

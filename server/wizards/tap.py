@@ -41,7 +41,6 @@ class ChannelTap:
         self._lock = threading.Lock()
         self.received = 0
         self.dropped = 0
-        self.wake = threading.Event()  # set when items arrive (the feeder may wait on it)
 
     # -- event-loop side ----------------------------------------------------------------------
     def _want(self, item) -> bool:
@@ -53,7 +52,6 @@ class ChannelTap:
                 self.dropped += 1
             q.append(kept)
             self.received += 1
-            self.wake.set()
         return False  # never encoded nor queued for a socket
 
     # -- any thread ---------------------------------------------------------------------------
@@ -110,9 +108,6 @@ class ChannelTap:
                 out.append(q.popleft())
             except IndexError:
                 break
-        self.wake.clear()
-        if q:
-            self.wake.set()
         return out
 
     def clear(self) -> None:

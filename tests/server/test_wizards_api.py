@@ -173,7 +173,9 @@ def test_accel_wizard_end_to_end_saves_a_version_the_console_uses(wiz_server):
     srv = wiz_server
     rig = srv.runtime.rig
     before = srv.get("/api/status").json()["simulator"]["scenario"]
-    r = srv.post("/api/wizards/sessions", json={"kind": "accel"})
+    # a full bar at 80 % of the sphere: the wizard's minimum (9 orientations, spread 0.04) comes long before the
+    # fit is determined (it refuses up to about 65-70 % coverage of the tumbling scenario)
+    r = srv.post("/api/wizards/sessions", json={"kind": "accel", "options": {"target_coverage": 0.8}})
     assert r.status_code == 201, r.text
     d = r.json()
     sid = d["id"]
@@ -198,7 +200,7 @@ def test_accel_wizard_end_to_end_saves_a_version_the_console_uses(wiz_server):
         p = full["progress"]
         assert p["ready"] and p["fraction"] > early["progress"]["fraction"]
         fb = p["feedback"]
-        assert fb["sphere_coverage"] >= 0.7 and len(fb["directions_B"]) > 20
+        assert fb["sphere_coverage"] >= 0.8 and len(fb["directions_B"]) > 20
         assert np.allclose(np.linalg.norm(fb["directions_B"], axis=1), 1.0)
         assert p["residual"]["unit"] == "m/s^2" and p["residual"]["value"] > 0
         assert full["live"]["dropped"] == 0 and p["blobs_seen"] == {"0": 4, "1": 4}
@@ -284,6 +286,31 @@ def test_camera_wizard_reject_leaves_the_store_unchanged(wiz_server):
         assert len(store_history(srv.db, "camera")) == n_before
         assert srv.get("/api/status").json()["filter"]["name"] == "riekf"
         assert srv.post(f"/api/wizards/sessions/{sid}/accept", json={"author": "x"}).status_code == 409
+    finally:
+        _cancel_open(srv)
+
+
+def test_gyro_live_residual_agrees_with_the_fitted_bias(wiz_server):
+    """The live 'uncorrected bias' (mean calibrated rate over every rest sample, computed by the console
+    from the wizard's rest periods) and the bias the gyro calibration fits (least squares over the same
+    periods; no g-sensitivity with only 3 orientations) estimate the same vector."""
+    srv = wiz_server
+    opts = {"min_orientations": 3, "target_static_s": 10}
+    sid = srv.post("/api/wizards/sessions", json={"kind": "gyro", "options": opts}).json()["id"]
+    try:
+        d = wait_session(srv, sid, lambda d: d["progress"]["fraction"] >= 1 and (d["progress"]["residual"] or {})
+                         .get("n", 0) >= 3, 60, "three rest periods")
+        assert d["source"]["scenario"] == "static_orientations" and d["progress"]["feedback"]["n_intervals"] >= 3
+        done = compute_and_wait(srv, sid)
+        assert done["state"] == "review", done["job"]
+        res = done["progress"]["residual"]  # the last snapshot before computing: the same rest periods
+        rv = srv.get(f"/api/wizards/sessions/{sid}/review").json()
+        b = np.array(rv["fields"]["imu.gyro_bias_rad_s"])
+        b0 = srv.runtime.rig.imu.gyro_bias_rad_s
+        q = rv["quality"]
+        assert not q["g_sensitivity_estimated"] and q["n_intervals"] == res["n"]
+        np.testing.assert_allclose(b - b0, res["vector"], atol=3 * q["std_bias_rad_s_max"])
+        assert srv.post(f"/api/wizards/sessions/{sid}/reject").json()["state"] == "rejected"
     finally:
         _cancel_open(srv)
 

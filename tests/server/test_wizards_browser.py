@@ -62,6 +62,7 @@ def _accept(page, author: str, note: str) -> None:
     page.wait_for_function("document.getElementById('s-state').textContent === 'accepted'", timeout=20000)
     page.wait_for_function("document.getElementById('saved-console').textContent.includes('now uses')",
                            timeout=20000)
+    page.wait_for_function(f"document.getElementById('history').textContent.includes({author!r})", timeout=20000)
 
 
 def test_accel_and_camera_wizards_from_start_to_saved_version(browser, tmp_path):
@@ -77,6 +78,8 @@ def test_accel_and_camera_wizards_from_start_to_saved_version(browser, tmp_path)
         _shot(page, tmp_path, "list")
 
         # --- accelerometer: start, refusal while the orientations are too few, compute, review, accept
+        page.click("#kind-accel summary")
+        page.fill("#opt-accel-target_coverage", "0.8")  # a full bar well past where the fit is determined
         page.click("#start-accel")
         page.wait_for_function("document.getElementById('s-state').textContent === 'collecting'", timeout=15000)
         assert "tumbling" in _text(page, "#s-source")
@@ -98,7 +101,6 @@ def test_accel_and_camera_wizards_from_start_to_saved_version(browser, tmp_path)
         _shot(page, tmp_path, "accel-review")
         _accept(page, "browser tester", "accelerometer from the page")
         assert "version 1 of accel" in _text(page, "#saved")
-        assert "browser tester" in _text(page, "#history")
         _shot(page, tmp_path, "accel-saved")
         acc = store_history(srv.db, "accel")
         assert len(acc) == 1 and acc[0].active and acc[0].author == "browser tester"

@@ -120,6 +120,9 @@ class TrackerConfig:
     snapshot_every: int = 5  # IMU samples between roll-back snapshots (re-application covers the rest)
     exposure_tol_s: float = 0.002  # frames closer than this belong to one exposure
     init_exposures: int = 3  # exposures handed to the initialisation (velocity by finite difference)
+    init_retry_free: int = 5  # failed initialisations tried on every exposure; then back off ...
+    init_retry_s: float = 0.04  # ... doubling from this (device time) ...
+    init_retry_max_s: float = 0.3  # ... up to this, until one succeeds (a few ms each: never starve the IMU)
     stereo_gate_px: float = 4.0  # epipolar gate of the indirect filter's stereo matching
     # Pixel noise estimated from the redundancy of each frame (see the module docstring)
     adaptive_pixel_noise: bool = True
@@ -221,6 +224,8 @@ class Tracker:
         self._optical_new = False
         self._optical.reset()
         self._biases = None  # (a_b, w_b, P_ba, P_bw) kept across a loss of track
+        self._init_failures_run = 0
+        self._next_init_t = -math.inf
         self._noise_sum = 0.0  # running sum of y_i^2 - (H P H^T)_ii (px^2)
         self._noise_n = 0
         self._noise_frames = 0
@@ -555,12 +560,24 @@ class Tracker:
         if exposure is None:
             return
         self._exposures.append(exposure)
+        t = exposure[0].t_s
+        if max(len(o.uv_px) for o in exposure) < 3:  # nothing to try: not an attempt, no back-off
+            self.health_.last_init_reason = "fewer than 3 blobs in every camera"
+            return
+        if t < self._next_init_t:  # failed attempts cost milliseconds: back off while nothing fits
+            return
         res = initialise(self.rig, list(self._exposures), list(self._imu_recent)[-25:], tracker=self._optical,
                          unit_index=self.unit_index)
         if not res.ok:
             self.health_.n_init_failures += 1
             self.health_.last_init_reason = res.reason
+            self._init_failures_run += 1
+            cfg = self.config
+            wait = min(cfg.init_retry_max_s, cfg.init_retry_s * 2 ** max(0, self._init_failures_run - cfg.init_retry_free))
+            self._next_init_t = t + wait if self._init_failures_run > cfg.init_retry_free else -math.inf
             return
+        self._init_failures_run = 0
+        self._next_init_t = -math.inf
         f = self.filter
         state, P0 = res.state, res.P0.copy()
         if self._biases is not None:  # a re-initialisation keeps what was learnt of the biases

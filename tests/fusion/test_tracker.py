@@ -150,3 +150,17 @@ def test_every_filter_tracks(thesis_rig, name):
 def test_unknown_filter_is_refused(thesis_rig):
     with pytest.raises(ValueError, match="unknown filter"):
         Tracker(thesis_rig, "kalman")
+
+
+def test_failed_initialisations_back_off(thesis_rig):
+    """Blobs that never fit the marker model (a calibration target) must not cost an initialisation
+    attempt per exposure for ever: after a few failures the attempts are spaced out."""
+    data, _ = SensorUnitSim(thesis_rig, "calibration_target", 2, SimOptions()).generate(4.0)
+    inputs = to_inputs(decode_bytes(data)[0], thesis_rig)
+    tr = Tracker(thesis_rig, "riekf")
+    for i in inputs:
+        tr.step(i)
+    h = tr.health()
+    exposures = sum(isinstance(i, CameraObservation) for i in inputs) // 2
+    assert not tr.initialized and h["init_failures"] > 5
+    assert h["init_failures"] < exposures / 5  # at most one attempt per ~0.1 s once backed off

@@ -130,6 +130,19 @@ def _jacobian(S: np.ndarray, b: np.ndarray, y: np.ndarray) -> np.ndarray:
     return J
 
 
+def fit_condition(a_raw_m_s2: np.ndarray, g_m_s2: float = 9.81) -> float:
+    """Condition number of the normal matrix of the fit (``J^T J`` of ``|S y + b|`` w.r.t. the nine
+    parameters) at the nominal calibration ``S = (g / median |y|) I``, ``b = 0``: what
+    :func:`calibrate_accelerometer` refuses above 1e12 at its solution, available before the fit (a
+    wizard's "enough data" check). ``inf`` for fewer than nine samples."""
+    y = np.asarray(a_raw_m_s2, dtype=float).reshape(-1, 3)
+    if len(y) < 9:
+        return float("inf")
+    S = (g_m_s2 / float(np.median(np.linalg.norm(y, axis=1)))) * np.eye(3)
+    J = _jacobian(S, np.zeros(3), y)
+    return float(np.linalg.cond(J.T @ J))
+
+
 def calibrate_accelerometer(
     a_raw_m_s2: np.ndarray,
     *,

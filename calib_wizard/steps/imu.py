@@ -19,7 +19,11 @@ import numpy as np
 from calib_wizard import calibrate as cal
 from calib_wizard.algorithms import CalibrationError
 from calib_wizard.algorithms._common import count_distinct_directions, direction_spread
+from calib_wizard.algorithms.accel import fit_condition
 from calib_wizard.algorithms.static_detect import moving_variance, sample_sigmas
+
+# the accelerometer fit refuses above 1e12 at its solution; demand a margin before saying "ready"
+FIT_COND_READY = 1e10
 from calib_wizard.steps._base import Step, Wizard, sphere_coverage, thin_directions
 
 
@@ -40,6 +44,9 @@ class AccelWizard(Wizard):
     def _reset_extra(self) -> None:
         self.target_coverage = float(self.options.get("target_coverage", 0.7))
         self.min_orientations = int(self.options.get("min_orientations", 9))
+        self.fit_every_s = float(self.options.get("fit_every_s", 1.0))
+        self._fit_state = None  # (n_imu at the last trial fit, accepted)
+        self._fit_reason = ""
 
     def _blocks(self) -> np.ndarray:
         d = self.data()
@@ -57,17 +64,42 @@ class AccelWizard(Wizard):
         cov = sphere_coverage(U)
         eig = direction_spread(U)[0] if len(U) > 2 else 0.0
         n_dist = count_distinct_directions(U, 10.0) if len(U) else 0
+        cond = fit_condition(y) if len(y) >= 9 else float("inf")
+        determined = cond < FIT_COND_READY and self._fit_determines(d, cov, eig, n_dist)
         n_block = max(2, int(round(0.1 * self.rig.imu.rate_hz)))
         qs = float(len(y) * n_block / d.n_imu) if d.n_imu else 0.0
         warnings = []
         if d.n_imu > 5 * self.rig.imu.rate_hz and qs < 0.3:
             warnings.append(f"only {100 * qs:.0f} % of the samples are quasi-static: turn more slowly and smoothly")
-        hint = ("keep turning: point the sides that have not been up yet upwards" if cov < self.target_coverage
-                else "enough orientations: compute the calibration")
-        return {"fraction": min(1.0, cov / self.target_coverage), "hint": hint, "warnings": warnings,
+        ready = cov >= self.target_coverage and determined
+        hint = ("enough orientations: compute the calibration" if ready else
+                "keep turning: point the sides that have not been up yet upwards" if cov < self.target_coverage
+                else "keep turning, also about another axis: these orientations do not yet fix all nine parameters")
+        fraction = min(1.0, cov / self.target_coverage)
+        if not determined:
+            fraction = min(fraction, 0.95)  # the bar is full only when the fit is determined
+        return {"fraction": fraction, "hint": hint, "warnings": warnings,
                 "feedback": {"directions_B": thin_directions(U), "sphere_coverage": cov,
                              "direction_min_eig": float(eig), "n_distinct_orientations": int(n_dist),
+                             "fit_condition": cond if np.isfinite(cond) else None,
+                             "fit_determined": bool(determined),
                              "n_blocks": int(len(y)), "quasi_static_fraction": qs}}
+
+    def _fit_determines(self, d, cov: float, eig: float, n_dist: int) -> bool:
+        """Whether the fit itself accepts the data (its uncertainty test is the real criterion; the
+        coverage numbers only approximate it). The fit takes ~60 ms per minute of data, so it is
+        re-run at most once per ``fit_every_s`` of new IMU data, and only once the cheap checks pass."""
+        if cov < self.target_coverage or eig < 0.04 or n_dist < self.min_orientations:
+            return False
+        if self._fit_state is not None and d.n_imu < self._fit_state[0] + self.fit_every_s * self.rig.imu.rate_hz:
+            return self._fit_state[1]
+        try:
+            cal.calibrate_accel(d, self.rig)
+            ok, self._fit_reason = True, ""
+        except CalibrationError as e:
+            ok, self._fit_reason = False, e.reason
+        self._fit_state = (d.n_imu, ok)
+        return ok
 
     def _check(self) -> None:
         a = self.analysis()["feedback"]
@@ -77,6 +109,16 @@ class AccelWizard(Wizard):
         if a["direction_min_eig"] < 0.04:
             raise CalibrationError(f"orientations too similar: the gravity directions lie in a plane or a cone "
                                    f"(spread {a['direction_min_eig']:.3f} < 0.04); turn about another axis too")
+        if a["fit_condition"] is None or a["fit_condition"] >= FIT_COND_READY:
+            raise CalibrationError("these orientations do not yet determine all nine parameters of the fit "
+                                   f"(condition {a['fit_condition'] or float('inf'):.2g} >= {FIT_COND_READY:.0e}); "
+                                   "keep turning through more orientations")
+        if not a["fit_determined"]:
+            if a["sphere_coverage"] < self.target_coverage:
+                raise CalibrationError(f"orientations cover {100 * a['sphere_coverage']:.0f} % of the sphere, need "
+                                       f"{100 * self.target_coverage:.0f} %: keep turning")
+            raise CalibrationError(f"{self._fit_reason or 'the fit is not determined yet'} "
+                                   "(keep turning; the fit is retried as data arrives)")
 
     def _compute(self):
         return cal.calibrate_accel(self.data(), self.rig)

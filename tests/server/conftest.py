@@ -7,6 +7,8 @@ import time
 from pathlib import Path
 
 import httpx
+import os
+
 import pytest
 
 
@@ -107,3 +109,26 @@ def shared_server(tmp_path_factory):
     s = LiveServer(make_settings(tmp)).start()
     yield s
     s.stop()
+
+
+# --------------------------------------------------------------------------- headless browser
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--no-first-run", "--disable-sync"]
+
+
+@pytest.fixture
+def browser():
+    """Debian's chromium driven by Playwright (never a downloaded browser). Skipped on a developer
+    machine without it; under CI (``CI`` set, ``.ci/run`` installs it) its absence is a failure."""
+    if not os.path.exists(CHROMIUM):
+        if os.environ.get("CI"):
+            pytest.fail(f"{CHROMIUM} is missing on CI (.ci/run installs Debian's chromium)")
+        pytest.skip("needs Debian's chromium (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()

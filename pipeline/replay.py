@@ -8,6 +8,7 @@ place (:func:`pipeline.inputs.to_inputs`) and fed in wire order to
 """
 from __future__ import annotations
 
+import gc
 import io
 import math
 from dataclasses import dataclass
@@ -53,13 +54,23 @@ def run_tracker(inputs: Iterable, tracker: Tracker,
 def replay_bytes(data: bytes, rig, filter_name: str = "riekf", params: FilterParams | None = None,
                  config: TrackerConfig | None = None,
                  progress: Callable[[int, int], None] | None = None) -> ReplayResult:
-    """Decode ``data`` and run the tracker over it; every estimate in memory."""
-    frames, stats = decode_bytes(data)
-    inputs = to_inputs(frames, rig)
-    tracker = Tracker(rig, filter_name, params, config)
-    n = len(inputs)
-    prog = (lambda k: progress(k, n)) if progress is not None else None
-    ests = list(run_tracker(inputs, tracker, prog))
+    """Decode ``data`` and run the tracker over it; every estimate in memory.
+
+    The cyclic garbage collector is paused meanwhile: the replay allocates some 10^5 small,
+    acyclic objects (frames, inputs, estimates) and the collector's generation scans over them
+    cost a third of the run; reference counting frees everything as usual."""
+    gc_was_on = gc.isenabled()
+    gc.disable()
+    try:
+        frames, stats = decode_bytes(data)
+        inputs = to_inputs(frames, rig)
+        tracker = Tracker(rig, filter_name, params, config)
+        n = len(inputs)
+        prog = (lambda k: progress(k, n)) if progress is not None else None
+        ests = list(run_tracker(inputs, tracker, prog))
+    finally:
+        if gc_was_on:
+            gc.enable()
     if progress is not None:
         progress(n, n)
     return ReplayResult(ests, stats.to_dict(), tracker.health(), n)

@@ -350,14 +350,16 @@ class Tracker:
     def _observe_noise(self, t_s: float, uv, uv_pred, H, a) -> None:
         """Accumulate the redundancy estimate of the pixel variance (see module docstring)."""
         cfg = self.config
-        if self._coords_seen < 20000:  # quantisation of the blob coordinates: whole pixels or finer
+        if self._coords_seen < 4000:  # quantisation of the blob coordinates: whole pixels or finer
             self._coords_seen += uv.size
             self._coords_integer += int(np.count_nonzero(uv == np.round(uv)))
         k = len(a.blob_idx)
         self._noise_calls += 1
-        steady = self._noise_n >= cfg.noise_window  # once the window is full, a fraction of frames suffices
+        steady = self._noise_n >= cfg.noise_window
+        # after the first estimate a fraction of the frames suffices (the window then fills in ~30 s)
+        thin = self._noise_n >= cfg.noise_min_dof
         if (k < 4 or self.status != TrackStatus.TRACKING or t_s - self._tracking_since < cfg.noise_settle_s
-                or (steady and self._noise_calls % cfg.noise_subsample)):
+                or (thin and self._noise_calls % cfg.noise_subsample)):
             return
         # least-squares pose fit of this frame alone, linearised at the prediction: the residual
         # has 2k - 6 degrees of freedom whatever the filter's covariance (no feedback of R on R_hat)
@@ -370,6 +372,8 @@ class Tracker:
         self._noise_n += 2 * k - 6
         self._noise_frames += 1
         every = max(1, cfg.noise_update_every // cfg.noise_subsample) if steady else cfg.noise_update_every_early
+        if thin and not steady:
+            every = max(1, every // cfg.noise_subsample)
         if self._noise_frames % every == 0 and self._noise_n >= cfg.noise_min_dof:
             est = self._noise_sum / self._noise_n
             q = 1.0 if self._coords_integer >= 0.99 * self._coords_seen else 1.0 / 16.0

@@ -26,10 +26,13 @@ Camera frame (:meth:`Tracker.on_camera`)
 Out-of-sequence frames
     A camera frame older than the filter time (its bytes arrived after IMU
     samples that were taken later, e.g. camera readout latency) is not thrown
-    away: the filter is rolled back to the last snapshot before the frame,
-    corrected at the frame's time, and the IMU samples since are re-applied
-    (bounded history, ``oosm_history_s``). Estimates already emitted are not
-    revised; the next one carries the correction.
+    away: the filter is rolled back to the last snapshot before the frame
+    (one every ``snapshot_every`` IMU samples, kept for ``oosm_history_s``)
+    and every input applied since, IMU samples and camera frames alike, is
+    re-applied in device-time order with the late frame in its place, so no
+    correction made in between is lost. Estimates already emitted are not
+    revised; the next one carries the correction. Direct filters only (the
+    indirect filter drops a late exposure, counted).
 
 Status
     ``initialising`` until an exposure yields a pose (:func:`fusion.init.initialise`:
@@ -40,7 +43,11 @@ Status
     the position uncertainty exceeds ``max_sigma_p_m``, the NIS over the last
     corrections is implausible (divergence), or blobs are seen but none
     associates for ``max_rejected_frames`` frames. A lost tracker tries to
-    re-initialise on every exposure, keeping its bias estimates.
+    re-initialise on every exposure with >= 3 blobs in a camera, keeping its
+    bias estimates; after ``init_retry_free`` failures in a row the attempts
+    back off (doubling up to ``init_retry_max_s``), so that blobs that never fit
+    the marker model (a calibration target, reflections) cannot starve the
+    IMU path of time.
 
 Pixel noise (better than the thesis's guess)
     The thesis tuned the pixel noise by hand (``xi_y = 1.5 px/sqrt(Hz)``, i.e.
@@ -55,12 +62,14 @@ Pixel noise (better than the thesis's guess)
     (k >= 4 markers) are fitted by a least-squares pose correction linearised
     at the prediction, and the residual sum of squares over its ``2k - 6``
     degrees of freedom estimates the pixel variance whatever the filter's
-    covariance; summed over a running window (about 5 s), once tracking has
-    settled. The filter's ``sigma_px`` follows,
+    covariance; summed over a running window, from 0.3 s of tracking on
+    (the first value after ~40 frames, then one frame in three). The filter's
+    ``sigma_px`` follows,
     bounded below by the quantisation noise of the blob coordinates (``q^2/12``
     with ``q`` detected from the data: whole pixels or 1/16 px) plus a floor, and
-    above by the rig's tuning. Innovations outside the association gate never
-    enter the estimate.
+    above by the rig's tuning. Only associated (gated) blobs enter the estimate.
+    The optical tracker's covariance uses the same estimate from its own pose
+    fits, and the indirect filter's triangulation the filter's.
 """
 from __future__ import annotations
 

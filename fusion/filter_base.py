@@ -1200,6 +1200,26 @@ class InertialFilter(ABC):
         S[:, 1, 1] += self.params.sigma_px ** 2
         return S
 
+    def gating(self, camera: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Everything a tracker needs to associate one camera's blobs, from one pass of the pixel
+        model: ``(uv (n, 2), Hp (n, 2, 6), depth (n,), S (n, 2, 2))`` of every marker, where ``Hp``
+        are the non-zero columns ``[dp | dtheta]`` of :meth:`predict_markers`'s ``H`` and ``S`` is
+        :meth:`innovation_cov`."""
+        self._require_init()
+        cam = self._check_camera(camera)
+        n = len(self._all_markers)
+        if self._nb is not None:
+            S = np.empty((n, 2, 2))
+            self._nb.innovation_cov(self._KIND, self._buf, self._cfg, self._cams, cam, self.markers_B_m,
+                                    self._idx_all, self._Hs_ws, self._uvh_ws, self._depth_ws, S)
+            return (self._uvh_ws[:n].copy(), self._Hs_ws[:2 * n].reshape(n, 2, 6).copy(),
+                    self._depth_ws[:n].copy(), S)
+        uv, Hs, depth = self._pixel_model(cam, self._all_markers)
+        S = Hs @ self._P[_POSE_IX] @ Hs.transpose(0, 2, 1)
+        S[:, 0, 0] += self.params.sigma_px ** 2
+        S[:, 1, 1] += self.params.sigma_px ** 2
+        return uv, Hs, depth, S
+
     def measure(self, x: NavState, camera: int) -> np.ndarray:
         """Pixel coordinates ``(n, 2)`` of every marker in ``camera`` for a state ``x`` (the
         measurement function ``y(x)``; for tests and simulation)."""

@@ -108,7 +108,6 @@ FILTER_CLASSES: dict[str, type[InertialFilter]] = {
     "riekf-indirect": IndirectRIEKF,
 }
 FILTERS: tuple[str, ...] = (*FILTER_CLASSES, "optical")
-_POSE_COLS = [0, 1, 2, 6, 7, 8]  # dp, dtheta in the error state
 _EMPTY = np.zeros(0, dtype=np.intp)
 _EMPTY_F = np.zeros(0)
 
@@ -344,20 +343,20 @@ class Tracker:
         f.propagate_to(obs.t_s)
         if len(uv) == 0:
             return CorrectionReport(obs.t_s, cam, 0, 0, float("nan"), 0)
-        uv_pred, H, depth = f.predict_markers(cam)
-        S = f.innovation_cov(cam)
+        uv_pred, Hp, depth, S = f.gating(cam)
         a = associate(uv, uv_pred, S, gate_d2=self._gate2, ambiguity_margin_d2=self.config.ambiguity_margin_d2,
                       valid=depth > f.params.min_depth_m)
         if len(a.blob_idx) == 0:
             return CorrectionReport(obs.t_s, cam, 0, len(uv), float("nan"), 0)
         if self.config.adaptive_pixel_noise:
-            self._observe_noise(obs.t_s, uv, uv_pred, H, a)
+            self._observe_noise(obs.t_s, uv, uv_pred, Hp, a)
         rep = f.correct(obs.t_s, cam, uv[a.blob_idx], a.marker_idx)
         return CorrectionReport(rep.t_s, rep.camera, rep.n_used, rep.n_rejected + len(a.rejected_blob_idx),
                                 rep.nis, rep.dof)
 
-    def _observe_noise(self, t_s: float, uv, uv_pred, H, a) -> None:
-        """Accumulate the redundancy estimate of the pixel variance (see module docstring)."""
+    def _observe_noise(self, t_s: float, uv, uv_pred, Hp, a) -> None:
+        """Accumulate the redundancy estimate of the pixel variance (see module docstring);
+        ``Hp (n, 2, 6)`` are the pose columns ``[dp | dtheta]`` of the measurement Jacobian."""
         cfg = self.config
         if self._coords_seen < 4000:  # quantisation of the blob coordinates: whole pixels or finer
             self._coords_seen += uv.size
@@ -372,9 +371,9 @@ class Tracker:
             return
         # least-squares pose fit of this frame alone, linearised at the prediction: the residual
         # has 2k - 6 degrees of freedom whatever the filter's covariance (no feedback of R on R_hat)
-        Hp = H[a.marker_idx][:, :, _POSE_COLS].reshape(2 * k, 6)
+        Hk = Hp[a.marker_idx].reshape(2 * k, 6)
         y = (uv[a.blob_idx] - uv_pred[a.marker_idx]).reshape(-1)
-        rss = _fit_rss(Hp, y)
+        rss = _fit_rss(Hk, y)
         if not rss >= 0.0:
             return
         self._noise_sum += rss
@@ -519,7 +518,7 @@ class Tracker:
                     # the labelled blobs of each camera feed the same pixel-noise estimate as the direct
                     # filters (their redundancy, before this exposure's correction)
                     for c, idx in ((0, pm.idx_a), (1, pm.idx_b)):
-                        uv_pred, Hc, _ = f.predict_markers(c)
+                        uv_pred, Hc, _, _ = f.gating(c)
                         lab = Association(idx[a.blob_idx], a.marker_idx, _EMPTY, _EMPTY_F)
                         self._observe_noise(t, by_cam[c], uv_pred, Hc, lab)
                 if len(a.blob_idx):

@@ -210,3 +210,25 @@ def _repo_root():
     from pathlib import Path
 
     return Path(filter_base.__file__).resolve().parents[1]
+
+
+def test_gating_equals_predict_markers_and_innovation_cov(thesis_rig):
+    """``gating`` (one pixel-model pass) gives exactly what the two separate calls give, both backends."""
+    from fusion import so3 as _so3
+    from fusion.mekf import MEKF as _MEKF
+    from fusion.params import FilterParams as _FP
+    from fusion.riekf import RIEKF as _RIEKF
+    from fusion.types import NavState as _NS
+
+    for cls in (_RIEKF, _MEKF):
+        for be in ("numba", "python"):
+            f = cls(thesis_rig, _FP.from_rig(thesis_rig, backend=be))
+            f.initialize(1.0, _NS(np.array([0.01, -0.01, 0.93]), np.zeros(3), _so3.quat_exp(np.array([3.0, 0.1, 0.2])),
+                                  np.zeros(3), np.zeros(3)))
+            for c in (0, 1):
+                uv, H, d = f.predict_markers(c)
+                S = f.innovation_cov(c)
+                uv2, Hp, d2, S2 = f.gating(c)
+                assert np.array_equal(uv, uv2) and np.array_equal(d, d2) and np.array_equal(S, S2)
+                assert np.array_equal(H[:, :, [0, 1, 2, 6, 7, 8]], Hp)
+                assert not np.any(np.delete(H, [0, 1, 2, 6, 7, 8], axis=2))

@@ -165,17 +165,20 @@ def assign(d2: np.ndarray, gate_d2: float, *, ambiguity_margin_d2: float = 9.21)
 
 @njit(cache=True, nogil=True)
 def _d2_matching(y, yh, S, valid, gate_d2):  # pragma: no cover - compiled
-    """``d2 (m, n)`` (inf for invalid predictions) and whether the gated pairs form a matching
-    (every blob and every marker in at most one gate); the common case, decided in one pass."""
+    """``d2 (m, n)`` (inf for invalid predictions), whether the gated pairs form a matching (every
+    blob and every marker in at most one gate: the common case, decided in one pass), whether every
+    ``S`` is SPD, and for a matching its pairs ``(blob_idx, marker_idx, rejected_blob_idx, d2)``."""
     m, n = y.shape[0], yh.shape[0]
     d2 = np.empty((m, n))
     per_marker = np.zeros(n, np.int64)
+    per_blob = np.zeros(m, np.int64)
     matching = True
     for j in range(n):
         a, b, c = S[j, 0, 0], S[j, 0, 1], S[j, 1, 1]
         det = a * c - b * b
         if not (det > 0.0 and a > 0.0):
-            return d2, False, False
+            e = np.zeros(0, np.int64)
+            return d2, False, False, e, e, e, np.zeros(0)
         for i in range(m):
             if not valid[j]:
                 d2[i, j] = np.inf
@@ -185,16 +188,33 @@ def _d2_matching(y, yh, S, valid, gate_d2):  # pragma: no cover - compiled
             d2[i, j] = (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det
             if d2[i, j] <= gate_d2:
                 per_marker[j] += 1
-                if per_marker[j] > 1:
+                per_blob[i] += 1
+                if per_marker[j] > 1 or per_blob[i] > 1:
                     matching = False
+    if not matching:
+        e = np.zeros(0, np.int64)
+        return d2, False, True, e, e, e, np.zeros(0)
+    k = 0
     for i in range(m):
-        k = 0
+        k += per_blob[i]
+    bi = np.empty(k, np.int64)
+    mj = np.empty(k, np.int64)
+    dv = np.empty(k)
+    rej = np.empty(m - k, np.int64)
+    p = 0
+    r = 0
+    for i in range(m):  # blob order, as assign() returns them
+        if per_blob[i] == 0:
+            rej[r] = i
+            r += 1
+            continue
         for j in range(n):
             if d2[i, j] <= gate_d2:
-                k += 1
-        if k > 1:
-            matching = False
-    return d2, matching, True
+                bi[p] = i
+                mj[p] = j
+                dv[p] = d2[i, j]
+                p += 1
+    return d2, True, True, bi, mj, rej, dv
 
 
 def associate(uv_blobs: np.ndarray, uv_pred: np.ndarray, S: np.ndarray, *, gate_prob: float = 0.999,
@@ -212,13 +232,12 @@ def associate(uv_blobs: np.ndarray, uv_pred: np.ndarray, S: np.ndarray, *, gate_
     if len(yh) == 0 or len(y) == 0:
         return assign(np.zeros((len(y), len(yh))), g, ambiguity_margin_d2=ambiguity_margin_d2)
     ok = np.ones(len(yh), dtype=np.bool_) if valid is None else np.asarray(valid, dtype=np.bool_).reshape(-1)
-    d2, matching, spd = _d2_matching(y, yh, np.ascontiguousarray(S, dtype=float).reshape(-1, 2, 2), ok, g)
+    d2, matching, spd, bi, mj, rej, dv = _d2_matching(y, yh, np.ascontiguousarray(S, dtype=float).reshape(-1, 2, 2),
+                                                      ok, g)
     if not spd:
         raise ValueError("innovation covariances must be symmetric positive definite")
-    if matching:  # the fast path of assign(), without re-deriving the gated graph
-        gated = d2 <= g
-        bi, mj = np.nonzero(gated)
-        return Association(bi, mj, np.flatnonzero(~gated.any(axis=1)), d2[bi, mj])
+    if matching:  # the fast path of assign(), decided and built in the kernel
+        return Association(bi, mj, rej, dv)
     return assign(d2, g, ambiguity_margin_d2=ambiguity_margin_d2)
 
 

@@ -387,7 +387,9 @@ class Tracker:
             q = 1.0 if self._coords_integer >= 0.99 * self._coords_seen else 1.0 / 16.0
             floor2 = q * q / 12.0 + cfg.noise_floor_px ** 2
             ceil2 = self.params.sigma_px ** 2
-            self.filter.params = self.filter.params.with_(sigma_px=math.sqrt(min(max(est, floor2), ceil2)))
+            sigma = math.sqrt(min(max(est, floor2), ceil2))
+            if abs(sigma - self.filter.params.sigma_px) > 0.002 * sigma:  # replacing params is not free
+                self.filter.params = self.filter.params.with_(sigma_px=sigma)
             if self._noise_n > cfg.noise_window:  # forget slowly: a running window
                 scale = cfg.noise_window / self._noise_n
                 self._noise_sum *= scale

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import copy
 import json
+import os
+import tempfile
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -258,12 +260,29 @@ def rig_to_dict(rig: Rig) -> dict:
     return d
 
 
-def save_rig(rig: Rig, path: str | Path) -> None:
-    """Write the rig atomically (temporary file, then rename)."""
+def write_rig_doc(doc: dict, path: str | Path) -> None:
+    """Write a rig document as JSON atomically: a temporary file in the same folder, flushed to
+    disk, then renamed over ``path`` (a crash leaves the old file or the new one, never half)."""
     p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(json.dumps(rig_to_dict(rig), indent=1) + "\n", encoding="utf-8")
-    tmp.replace(p)
+    data = (json.dumps(doc, indent=1, allow_nan=False) + "\n").encode("utf-8")
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def save_rig(rig: Rig, path: str | Path) -> None:
+    """Write the rig atomically (:func:`write_rig_doc`)."""
+    write_rig_doc(rig_to_dict(rig), path)
 
 
 def parse_target(doc: Any) -> Target:
@@ -299,4 +318,4 @@ def rig_with(rig: Rig, **changes: Any) -> Rig:
 
 
 __all__ = ["RigError", "parse_rig", "load_rig", "default_rig", "rig_to_dict", "save_rig",
-           "parse_target", "load_target", "rig_with", "so3"]
+           "parse_target", "load_target", "rig_with", "write_rig_doc", "so3"]

@@ -40,7 +40,6 @@ import json
 import logging
 import os
 import re
-import tempfile
 import threading
 from contextlib import contextmanager
 from datetime import datetime, timezone
@@ -51,7 +50,7 @@ from sqlalchemy import Connection, Engine, and_, delete, func, insert, select, u
 from sqlalchemy.exc import IntegrityError
 
 from rig import fields as rf
-from rig.io import RigError, load_rig, parse_rig
+from rig.io import RigError, load_rig, parse_rig, write_rig_doc
 from storage import schema as s
 from storage.engine import make_engine
 from storage.errors import NotFoundError, StoreError
@@ -402,20 +401,7 @@ class CalibrationStore:
         p = Path(path)
         if not p.parent.is_dir():
             raise StoreError(f"cannot export to {p}: folder {p.parent} does not exist")
-        data = (json.dumps(doc, indent=1, allow_nan=False) + "\n").encode("utf-8")
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, p)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
+        write_rig_doc(doc, p)
         with self._write() as (conn, _):
             self._audit(conn, author, "export", info.id, None, {"path": str(p.resolve()), "generation": gen})
         return p

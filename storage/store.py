@@ -36,7 +36,6 @@ PostgreSQL is ``open_store("postgresql+psycopg://...")`` plus the driver.
 from __future__ import annotations
 
 import copy
-import json
 import logging
 import os
 import re

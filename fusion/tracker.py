@@ -483,11 +483,9 @@ class Tracker:
                               or any(o.camera == obs.camera for o in self._pending)):
             done, self._pending = self._pending, []
         self._pending.append(obs)
-        if len(self._pending) >= len(self.rig.cameras):
-            if done is None:
-                done, self._pending = self._pending, []
-            else:  # both complete at once: hand back the older, keep the newer for the next call
-                pass
+        # one exposure per call: if an older one was just closed, a complete new one waits a call
+        if done is None and len(self._pending) >= len(self.rig.cameras):
+            done, self._pending = self._pending, []
         return done
 
     def _correct_indirect(self, exposure: list[CameraObservation]) -> CorrectionReport | None:

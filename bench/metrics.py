@@ -28,15 +28,11 @@ class TruthSeries:
 
     @staticmethod
     def from_csv(path) -> "TruthSeries":
-        d = np.genfromtxt(path, delimiter=",", names=True)
-        return TruthSeries(
-            t_s=np.asarray(d["t_s"], float),
-            p_C=np.c_[d["px_m"], d["py_m"], d["pz_m"]],
-            q_BC=np.c_[d["qw"], d["qx"], d["qy"], d["qz"]],
-            v_C=np.c_[d["vx_m_s"], d["vy_m_s"], d["vz_m_s"]],
-            b_a=np.c_[d["bax_m_s2"], d["bay_m_s2"], d["baz_m_s2"]],
-            b_w=np.c_[d["bwx_rad_s"], d["bwy_rad_s"], d["bwz_rad_s"]],
-        )
+        """A truth CSV (ours or the independent sample's), read by :func:`sim.truth.read_truth_csv`."""
+        from sim.truth import read_truth_csv
+
+        t = read_truth_csv(path)
+        return TruthSeries(t_s=t.t_s, p_C=t.p_C, q_BC=t.q_BC, v_C=t.v_C, b_a=t.b_a, b_w=t.b_w)
 
     def at(self, t_s: np.ndarray) -> "TruthSeries":
         """Truth at the times ``t_s`` (exact where they coincide with samples; linear/slerp between)."""

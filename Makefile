@@ -4,14 +4,14 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test bench clean
+.PHONY: install run test bench clean pg-server
 
 $(VPY):
 	$(PY) -m venv $(VENV)
 
 $(STAMP): $(VPY) pyproject.toml
 	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet -e '.[test]'
+	$(VPY) -m pip install --quiet -e '.[test,fleet]'
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -19,9 +19,19 @@ install: $(STAMP)
 run: install
 	$(VENV)/bin/oitrack serve
 
-test: install
+test: install pg-server
 	$(VPY) -c "from fusion.tracker import warm_up; warm_up()"  # compile the numba kernels once, outside any test
 	$(VPY) -m pytest -q
+
+# PostgreSQL server binaries for the two-backend storage tests (Debian's postgresql; tests skip
+# without it on a developer machine and fail under CI)
+pg-server:
+	@$(VPY) -c "import sys; from storage.pgcluster import find_bindir; sys.exit(find_bindir() is None)" 2>/dev/null || \
+	  { if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	      echo "make: installing Debian's postgresql (for the PostgreSQL tests)"; \
+	      DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends postgresql >/dev/null || \
+	      { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends postgresql >/dev/null; }; \
+	    else echo "make: PostgreSQL server not found (apt-get install postgresql as root); its tests will skip"; fi; }
 
 bench: install
 	$(VPY) -m bench.run

@@ -5,7 +5,7 @@ Usage::
     oitrack calibrate {camera,stereo,accel,gyro,marker-body,noise,gravity} REC.bin [REC2.bin ...]
         [--rig FILE] [--target FILE] [--camera I] [--unit I] [--distortion none|radial|full]
         [--part full|rotation] [--out RESULT.json] [--print]
-        [--db FILE [--name RIG] [--activate] [--author NAME] [--note TEXT]]
+        [--db FILE|URL [--name RIG] [--activate] [--author NAME] [--note TEXT]]
 
 The rig given (``--rig``; else, with ``--db`` and ``--name``, that rig's active
 document; else the recording's sidecar rig; else the built-in thesis rig) is the
@@ -61,7 +61,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="RESULT.json", help="where to write the result")
     p.add_argument("--print", dest="show", action="store_true",
                    help="print the result and the difference from the rig's current value")
-    p.add_argument("--db", metavar="FILE", help="save the result as a new calibration version in this store")
+    p.add_argument("--db", metavar="FILE|URL", help="save the result as a new calibration version in this store "
+                   "(SQLite file or postgresql:// URL)")
     p.add_argument("--name", metavar="RIG", help="rig name in the store (default: the starting rig's name)")
     p.add_argument("--activate", action="store_true", help="with --db: activate the new version")
     p.add_argument("--author", default="", metavar="NAME", help="with --db: who calibrated")
@@ -111,9 +112,9 @@ def run(args: argparse.Namespace) -> int:
 
     kind = args.kind.replace("-", "_")
     if not (args.out or args.show or args.db):
-        raise CliError("nothing to do: give --out RESULT.json, --print and/or --db FILE")
+        raise CliError("nothing to do: give --out RESULT.json, --print and/or --db FILE|URL")
     if (args.activate or args.author or args.note) and not args.db:
-        raise CliError("--activate, --author and --note need --db FILE")
+        raise CliError("--activate, --author and --note need --db FILE|URL")
     if len(args.recordings) > 1 and kind not in ("camera", "stereo"):
         raise CliError(f"{args.kind} takes one recording (several are pooled only for camera and stereo)")
     if args.out:
@@ -126,13 +127,16 @@ def run(args: argparse.Namespace) -> int:
 
     store = None
     rig = rig_source = None
+    db_shown = None
     if args.db:
         from storage import open_store
+        from storage.engine import display_location
         store = open_store(args.db)
+        db_shown = display_location(args.db)
     if args.rig:
         rig, rig_source = load_rig(args.rig), f"--rig {args.rig}"
     elif store is not None and args.name:
-        rig, rig_source = parse_rig(store.active_rig_doc(args.name)), f"active rig {args.name!r} of {args.db}"
+        rig, rig_source = parse_rig(store.active_rig_doc(args.name)), f"active rig {args.name!r} of {db_shown}"
     target = load_target(args.target) if args.target else None
 
     say = _progress(args.kind)
@@ -145,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
         if store is not None:  # the store's active version of the recording's rig, when it has one
             from storage import NotFoundError
             try:
-                rig, rig_source = parse_rig(store.active_rig_doc(rig.name)), f"active rig {rig.name!r} of {args.db}"
+                rig, rig_source = parse_rig(store.active_rig_doc(rig.name)), f"active rig {rig.name!r} of {db_shown}"
             except NotFoundError:
                 pass
     data = loaded[0].data if len(loaded) == 1 else rio.SensorData.concat([x.data for x in loaded])

@@ -5,7 +5,7 @@ Without a store::
     oitrack rig check FILE                         validate a rig file and print a summary
     oitrack rig export [--rig FILE] --out FILE     write a rig file (the built-in thesis rig by default)
 
-With a store (``--db``: a SQLite file path or a database URL, :func:`storage.open_store`)::
+With a store (``--db``: a SQLite file path or a ``postgresql://`` URL, :func:`storage.open_store`)::
 
     oitrack rig import FILE --db DB [--name NAME] [--author A] [--note T]
         new name: creates the rig with FILE as its base; existing rig: every calibration target
@@ -57,13 +57,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _store(db: str):
-    from pathlib import Path
-
     from cli.main import CliError
-    from storage import open_store
+    from storage import StoreError, open_store
+    from storage.engine import check_location
 
-    if "://" not in db and not Path(db).resolve().parent.is_dir():
-        raise CliError(f"--db: folder {Path(db).resolve().parent} does not exist")
+    try:
+        check_location(db)  # before connecting: a bad path or URL is a usage error
+    except StoreError as e:
+        raise CliError(f"--db: {e}") from None
     return open_store(db)
 
 

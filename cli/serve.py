@@ -18,7 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(/dev/ttyACM0, socket://host:port, ...); default: the built-in simulator")
     p.add_argument("--rig", metavar="FILE", help="rig file (oitrack.rig/1); default: the database's active "
                    "calibration with --db, else the built-in thesis rig")
-    p.add_argument("--db", metavar="FILE", help="SQLite calibration store (created if missing)")
+    p.add_argument("--db", metavar="FILE|URL", help="calibration store: a SQLite file (created if missing) or "
+                   "postgresql://user@host:port/db shared by several consoles")
     p.add_argument("--rig-name", metavar="NAME", help="rig in the database (default: its first rig)")
     p.add_argument("--host", metavar="ADDR", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--http-port", metavar="PORT", type=int, help="HTTP port (default 8000; 0 = any free port)")

@@ -9,7 +9,8 @@ every port, when the server shuts down.
 Errors: request validation is FastAPI's 422 (``detail`` is a list of
 ``{loc, msg, type}``); a control request that cannot be done now is a 404 / 409
 / 503 with ``{"detail": "one sentence"}`` (a 422 from the runtime, like an
-unknown filter name, has FastAPI's list form).
+unknown filter name, has FastAPI's list form); a calibration database that cannot be
+reached is a 503 with ``Retry-After``.
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from server.components import Components
 from server.errors import ControlError
 from server.runtime import Runtime
 from server.settings import Settings
+from storage.errors import UnavailableError
 
 API_DESCRIPTION = """
 Optical-inertial tracking console (direct right-invariant EKF, Claasen 2012).
@@ -78,6 +80,11 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
             detail = [{"loc": list(exc.loc) or ["body"], "msg": exc.message, "type": "value_error"}]
             return JSONResponse({"detail": detail}, status_code=422)
         return JSONResponse({"detail": exc.message}, status_code=exc.status_code)
+
+    @app.exception_handler(UnavailableError)
+    async def _database_unavailable(request: Request, exc: UnavailableError) -> JSONResponse:
+        # the calibration database is away (the console keeps tracking): retry later
+        return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": "2"})
 
     from server.routes import calibrations, control, pages, pose, recordings, status, ws
     from server.routes import wizards

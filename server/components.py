@@ -69,7 +69,7 @@ class Components:
     make_tracker: Callable[[Rig, str], TrackerLike]  # (rig, filter name)
     filters: tuple[str, ...]
     to_input: Callable[[Any, Rig], Any]
-    open_store: Callable[[Path], Any] | None = None
+    open_store: Callable[[str], Any] | None = None  # (file path or database URL)
 
 
 def default_components() -> Components:

@@ -8,9 +8,12 @@ Threads (all joined by :meth:`Runtime.stop`):
 - the simulator / replay writer (when used);
 - fusion (``oitrack-fusion``): frames -> :func:`pipeline.inputs.to_input` ->
   ``Tracker.on_imu`` / ``on_camera`` -> estimates -> latest, history, publisher;
-- calibration watcher (``oitrack-calib-watch``, with a database): polls the
-  store's generation of the rig and hands a newly activated calibration to the
-  fusion thread, which rebuilds the tracker at a safe point (between frames).
+- calibration watcher (``oitrack-calib-watch``, with a database): a
+  :class:`storage.watch.RigWatcher` woken by PostgreSQL ``NOTIFY`` (SQLite: polls
+  the rig's generation every ``storage_poll_s``) hands a newly activated calibration
+  to the fusion thread, which rebuilds the tracker at a safe point (between frames).
+  When the database cannot be reached the console keeps tracking on the calibration
+  it has, says so in ``/api/status`` (``storage.connected``) and reconnects.
 
 Publishing never slows the filter: the fusion thread hands each estimate to
 :class:`server.hub.Channel` (an append and a wake-up; nothing when nobody
@@ -90,7 +93,9 @@ class Runtime:
         if settings.filter not in self.c.filters:
             raise ValueError(f"unknown filter {settings.filter!r}; choose one of {', '.join(self.c.filters)}")
         self._store = None
+        self._watcher = None  # storage.watch.RigWatcher of our rig (with a database)
         self._rig_generation: int | None = None
+        self._rig_applied: dict[str, Any] | None = None  # the last calibration change the filter took
         self._rig_name: str | None = settings.rig_name
         self.rig, self.rig_origin = self._initial_rig()
         for dof in range(1, 2 * 16 + 1):  # warm the chi-square cache off the fusion thread
@@ -104,7 +109,7 @@ class Runtime:
         self._tracker_lock = threading.Lock()  # one fusion step vs. switch / reset / rig swap
         self._filter_name = settings.filter
         self._tracker = self.c.make_tracker(self.rig, self._filter_name)
-        self._pending_rig: tuple[Rig, str, int | None] | None = None
+        self._pending_rig: tuple[Rig, str, int | None, float] | None = None  # (rig, origin, generation, t_host_s)
 
         self._mode: str | None = None  # "simulator" | "device" | "replay" | None (stopped)
         self._source: SourceLike | None = None
@@ -161,30 +166,37 @@ class Runtime:
                 self._store.add_rig(rig.name, rig_to_dict(rig), author="oitrack serve")
                 name = rig.name
         self._rig_name = name
-        watcher = self._store.watch(name)  # raises NotFoundError (a StoreError) for an unknown rig
+        # raises NotFoundError (a StoreError) for an unknown rig
+        watcher = self._store.watch(name, poll_s=s.storage_poll_s)
         rig = watcher.current()
+        self._watcher = watcher
         self._rig_generation = watcher.generation
         return rig, f"db:{name}@{watcher.generation}"
 
     def _watch_calibration(self) -> None:
-        """Poll the store's generation of our rig (one primary-key lookup); hand a newly activated
-        calibration to the fusion thread, which swaps the tracker's rig between two frames."""
-        watcher = self._store.watch(self._rig_name)
-        watcher.generation = self._rig_generation
-        while not self._stop.wait(self.settings.storage_poll_s):
+        """Wait for a change of our rig's active calibration (woken by NOTIFY on PostgreSQL, a
+        generation poll on SQLite); hand it to the fusion thread, which swaps the tracker's rig
+        between two frames. An unreachable database is the watcher's status, not an error here:
+        the filter keeps the calibration it has."""
+        watcher = self._watcher
+        if watcher is None:
+            return
+        while not self._stop.is_set():
             try:
-                rig = watcher.poll()
+                rig = watcher.wait(0.5, self._stop)
             except Exception as e:  # noqa: BLE001 - keep tracking on the old rig, say why
                 self.last_error = f"calibration reload failed: {type(e).__name__}: {e}"
+                self._stop.wait(self.settings.storage_poll_s)
                 continue
             if rig is not None:
-                self._pending_rig = (rig, f"db:{self._rig_name}@{watcher.generation}", watcher.generation)
+                self._pending_rig = (rig, f"db:{self._rig_name}@{watcher.generation}", watcher.generation,
+                                     time.monotonic())
 
     def _apply_pending_rig(self) -> None:
         pending, self._pending_rig = self._pending_rig, None
         if pending is None:
             return
-        rig, origin, gen = pending
+        rig, origin, gen, t_received = pending
         tracker = self.c.make_tracker(rig, self._filter_name)  # built outside the lock (the filter waits less)
         with self._tracker_lock:
             self._tracker = tracker
@@ -192,6 +204,21 @@ class Runtime:
             self._rig_generation = gen
             self._cameras.clear()
             self.counters["rig_reloads"] += 1
+        self._rig_applied = {"generation": gen, "received_host_s": t_received, "applied_host_s": time.monotonic()}
+
+    def storage_status(self) -> dict[str, Any] | None:
+        """The calibration database: where, connected or not, how changes arrive, the last one
+        applied (``None`` without ``--db``)."""
+        if self._store is None:
+            return None
+        w = self._watcher.status() if self._watcher is not None else {
+            "backend": getattr(self._store, "backend", "sqlite"), "mode": "none", "connected": True,
+            "last_error": None, "outages": 0, "reconnects": 0, "notifications": 0, "generation": None}
+        return {"database": self.settings.db_display, "backend": w["backend"], "mode": w["mode"],
+                "connected": bool(w["connected"]), "last_error": w["last_error"], "outages": int(w["outages"]),
+                "reconnects": int(w["reconnects"]), "notifications": int(w["notifications"]),
+                "rig": self.rig_name, "generation": w["generation"],
+                "applied": dict(self._rig_applied) if self._rig_applied else None}
 
     # ------------------------------------------------------------------------------ lifecycle
 
@@ -224,6 +251,8 @@ class Runtime:
                 if t is not None:
                     t.join(5.0)
             self._fusion_thread = self._watch_thread = None
+            if self._watcher is not None:
+                self._watcher.close()
             if self._store is not None:
                 close = getattr(self._store, "close", None)
                 if close is not None:

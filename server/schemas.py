@@ -177,6 +177,27 @@ class RigPublic(BaseModel):
     markers: int
 
 
+class StorageChangePublic(BaseModel):
+    generation: int = Field(description="rig generation of the calibration now in use")
+    received_host_s: float | None = Field(description="host CLOCK_MONOTONIC when the watcher read it")
+    applied_host_s: float = Field(description="host CLOCK_MONOTONIC when the filter switched to it")
+
+
+class StoragePublic(BaseModel):
+    database: str = Field(description="the --db location (password hidden)")
+    backend: str = Field(description="sqlite | postgresql")
+    mode: str = Field(description="how activations are picked up: notify (PostgreSQL LISTEN) | poll (SQLite)")
+    connected: bool = Field(description="false while the database cannot be reached (tracking goes on "
+                                        "with the calibration in use)")
+    last_error: str | None
+    outages: int = Field(description="times the database was lost")
+    reconnects: int = Field(description="times the listener connected again after a loss")
+    notifications: int = Field(description="NOTIFY messages received (PostgreSQL)")
+    rig: str | None = Field(description="rig of the database in use (null with --rig FILE)")
+    generation: int | None = Field(description="latest generation the watcher read")
+    applied: StorageChangePublic | None = Field(description="the last calibration change applied to the filter")
+
+
 class StatusPublic(BaseModel):
     device: DevicePublic
     rates: RatesPublic
@@ -191,6 +212,7 @@ class StatusPublic(BaseModel):
     view3d_port: int | None = Field(description="port of the viser 3D view (null: disabled)")
     uptime_s: float
     last_error: str | None
+    storage: StoragePublic | None = Field(None, description="the calibration database (null without --db)")
 
 
 # ---------------------------------------------------------------------------------- control

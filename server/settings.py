@@ -9,6 +9,10 @@ Built per run by the caller (the CLI, a test) and handed to
 - ``rig``: a rig file (``oitrack.rig/1``); with ``db`` and no ``rig`` the rig is
   the storage's active calibration for ``rig_name`` (watched for new versions);
   with neither, the built-in thesis rig.
+- ``db``: the calibration store: a SQLite file path (created if missing; its folder
+  must exist) or a ``postgresql://user[:password]@host[:port]/dbname`` URL shared by
+  several consoles (:mod:`storage.engine`); checked here without connecting.
+  ``db_display`` is the form to show (password hidden).
 - ``viser_port``: port of the 3D view; ``None`` (env ``OITRACK_VISER_PORT=``
   empty or ``off``) disables it.
 """
@@ -39,7 +43,7 @@ class Settings(BaseSettings):
     device: str | None = Field(None, description="pyserial URL of the Sensor Unit; none = built-in simulator")
     baudrate: int = Field(921600, gt=0, le=20_000_000, description="serial baud rate (ignored by a pty)")
     rig: Path | None = Field(None, description="rig file (oitrack.rig/1)")
-    db: Path | None = Field(None, description="SQLite calibration store")
+    db: str | None = Field(None, description="calibration store: SQLite file path or postgresql:// URL")
     rig_name: str | None = Field(None, min_length=1, max_length=200,
                                  description="rig whose active calibration is used (with --db); default: the store's only/first rig")
     host: str = Field("127.0.0.1", min_length=1, description="address the HTTP and 3D-view servers bind to")
@@ -83,13 +87,25 @@ class Settings(BaseSettings):
             raise ValueError(f"rig file not found: {v}")
         return v
 
-    @field_validator("db")
+    @field_validator("db", mode="before")
     @classmethod
-    def _db_parent(cls, v: Path | None) -> Path | None:
-        if v is not None and not v.parent.is_dir():
-            raise ValueError(f"folder of the database does not exist: {v.parent}")
-        if v is not None and v.is_dir():
-            raise ValueError(f"database path is a folder: {v}")
+    def _db_location(cls, v):
+        if v is None:
+            return None
+        if isinstance(v, os.PathLike):
+            v = os.fspath(v)
+        if not isinstance(v, str):
+            raise ValueError("give a SQLite file path or a postgresql:// URL")
+        v = v.strip()
+        if not v:
+            return None
+        from storage.engine import check_location
+        from storage.errors import StoreError
+
+        try:
+            check_location(v)  # a path: its folder exists; a URL: a supported database (no connection)
+        except StoreError as e:
+            raise ValueError(str(e)) from None
         return v
 
     @model_validator(mode="after")
@@ -101,6 +117,15 @@ class Settings(BaseSettings):
     @property
     def simulated(self) -> bool:
         return self.device is None
+
+    @property
+    def db_display(self) -> str | None:
+        """``db`` as it may be shown (a URL's password hidden)."""
+        if self.db is None:
+            return None
+        from storage.engine import display_location
+
+        return display_location(self.db)
 
 
 def settings_error_message(exc: Exception) -> str:

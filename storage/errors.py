@@ -12,3 +12,8 @@ class NotFoundError(StoreError):
 
 class SchemaTooNewError(StoreError):
     """The database was written by a newer oitrack (its schema version is unknown here)."""
+
+
+class UnavailableError(StoreError):
+    """The database cannot be reached now (server down, network, connection dropped, file locked);
+    nothing was changed unless the message says the outcome of a commit is unknown. Retry later."""

@@ -13,29 +13,42 @@ nothing is written.
 
 Change notification. Every activation change increments ``rigs.generation`` in
 the same transaction, so any process can poll :meth:`CalibrationStore.generation`
-(one primary-key lookup) and reload :meth:`active_rig_doc` when it moved
-(:class:`storage.watch.RigWatcher` does exactly that). In-process,
-:meth:`subscribe` callbacks run after the commit, in the writing thread, with
-``(rig_id, kind, index, version_id)`` (``version_id`` None after a deactivation).
+(one primary-key lookup) and reload :meth:`active_rig_doc` when it moved. On
+PostgreSQL the same transaction also sends ``NOTIFY oitrack_calibration`` (payload
+JSON ``{"rig_id", "kind", "index", "version_id"}``; delivered by the server at the
+commit, never for a rolled-back change), so consoles are woken instead of polling
+(:class:`storage.watch.RigWatcher` does both: LISTEN on PostgreSQL, the generation
+poll on SQLite). In-process, :meth:`subscribe` callbacks run after the commit, in
+the writing thread, with ``(rig_id, kind, index, version_id)`` (``version_id`` None
+after a deactivation).
 
 Transactions. Every public write is one transaction (:meth:`_write`); a crash
 before the commit leaves the previous state (SQLite WAL discards uncommitted
 frames). Writers serialise per rig: SQLite by ``BEGIN IMMEDIATE``
 (:mod:`storage.engine`), PostgreSQL by ``SELECT ... FOR UPDATE`` on the rig row
 (rendered as nothing on SQLite), with ``UNIQUE(rig, kind, index, number)`` as a
-backstop. Reads run in one transaction each, a consistent snapshot.
+backstop. Reads run in one transaction each, a consistent snapshot (SQLite's
+``BEGIN``; REPEATABLE READ on PostgreSQL, whose default READ COMMITTED would let a
+commit land between two statements of one read).
+
+Outages. A database that cannot be reached (server down, connection dropped, file
+locked past the busy timeout) raises :class:`storage.errors.UnavailableError` (a
+``StoreError``) naming the location with its password hidden; the engine's pool
+replaces dead connections, so the next call after the outage simply works.
 
 Threads. One store may be shared by any number of threads: every call checks a
 connection out of SQLAlchemy's pool for its own duration (one connection per
 thread at a time, never shared); the subscriber list has its own lock.
 
 Portability. SQLAlchemy Core only, no raw SQL except ``pg_advisory_xact_lock`` in
-migrations and ``BEGIN [IMMEDIATE]`` in the SQLite engine setup. Moving a fleet to
-PostgreSQL is ``open_store("postgresql+psycopg://...")`` plus the driver.
+migrations and ``BEGIN [IMMEDIATE]`` in the SQLite engine setup (``pg_notify`` is a
+Core function call). Moving a fleet to PostgreSQL is
+``open_store("postgresql://user@host:port/db")`` (psycopg 3 is a dependency).
 """
 from __future__ import annotations
 
 import copy
+import json
 import logging
 import os
 import re
@@ -46,19 +59,20 @@ from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping
 
 from sqlalchemy import Connection, Engine, and_, delete, func, insert, select, update
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import DBAPIError, IntegrityError, InterfaceError, OperationalError
 
 from rig import fields as rf
 from rig.io import RigError, load_rig, parse_rig, write_rig_doc
 from storage import schema as s
-from storage.engine import make_engine
-from storage.errors import NotFoundError, StoreError
+from storage.engine import display_location, make_engine
+from storage.errors import NotFoundError, StoreError, UnavailableError
 from storage.migrations import migrate
 from storage.models import AuditEntry, CalibrationVersion, ImportResult, Recording, RigInfo
 
 log = logging.getLogger(__name__)
 
 RECORDING_SCHEMA = "oitrack.recording/1"
+NOTIFY_CHANNEL = "oitrack_calibration"  # PostgreSQL LISTEN/NOTIFY channel of activation changes
 
 RigRef = int | str | RigInfo
 Callback = Callable[[int, str, int, int | None], None]
@@ -76,14 +90,35 @@ def _json(value: Any, what: str) -> Any:
         raise StoreError(str(e)) from None
 
 
+@contextmanager
+def unavailable_as_error(location: str) -> Iterator[None]:
+    """Turn "cannot reach the database" errors of SQLAlchemy (and psycopg) into
+    :class:`UnavailableError` with one clear line; other errors pass unchanged."""
+    try:
+        yield
+    except (OperationalError, InterfaceError) as e:
+        raise UnavailableError(f"database {location} unavailable: {_first_line(e.orig or e)}") from e
+    except DBAPIError as e:
+        if e.connection_invalidated:
+            raise UnavailableError(f"database {location} unavailable: {_first_line(e.orig or e)}") from e
+        raise
+
+
+def _first_line(e: BaseException) -> str:
+    lines = [ln.strip() for ln in str(e).strip().splitlines() if ln.strip()]
+    return lines[0] if lines else type(e).__name__
+
+
 class CalibrationStore:
     """The repository: every database access of oitrack's calibrations goes through here."""
 
     def __init__(self, engine: Engine):
         self.engine = engine
+        self.backend = engine.dialect.name  # "sqlite" | "postgresql"
         self._subscribers: list[Callback] = []
         self._sub_lock = threading.Lock()
-        self.schema_version = migrate(engine)
+        with unavailable_as_error(self.url):
+            self.schema_version = migrate(engine)
 
     # ------------------------------------------------------------------ plumbing
     def close(self) -> None:
@@ -97,21 +132,32 @@ class CalibrationStore:
 
     @property
     def url(self) -> str:
-        return self.engine.url.render_as_string(hide_password=True)
+        """The database URL with its password hidden (for messages and status)."""
+        return display_location(self.engine.url.render_as_string(hide_password=True))
 
     @contextmanager
     def _read(self) -> Iterator[Connection]:
-        with self.engine.connect() as conn, conn.begin():
-            yield conn
+        with unavailable_as_error(self.url), self.engine.connect() as conn:
+            if self.backend == "postgresql":
+                conn.execution_options(isolation_level="REPEATABLE READ")
+            with conn.begin():
+                yield conn
 
     @contextmanager
     def _write(self) -> Iterator[tuple[Connection, list[Event]]]:
-        """One write transaction; subscribers hear of its events only after the commit."""
+        """One write transaction; subscribers hear of its events only after the commit (and so
+        do other processes: on PostgreSQL the NOTIFYs are sent in the transaction, delivered at
+        its commit)."""
         events: list[Event] = []
-        with self.engine.connect() as conn:
+        with unavailable_as_error(self.url), self.engine.connect() as conn:
             conn.execution_options(oitrack_write=True)
             with conn.begin():
                 yield conn, events
+                if events and self.backend == "postgresql":
+                    for rig_id, kind, index, version_id in events:
+                        payload = json.dumps({"rig_id": rig_id, "kind": kind, "index": index,
+                                              "version_id": version_id})
+                        conn.execute(select(func.pg_notify(NOTIFY_CHANNEL, payload)))
         self._notify(events)
 
     def subscribe(self, callback: Callback) -> Callable[[], None]:
@@ -199,7 +245,7 @@ class CalibrationStore:
         if isinstance(rig, RigInfo):
             rig = rig.id
         q = select(t.c.generation).where(t.c.id == rig if isinstance(rig, int) else t.c.name == rig)
-        with self.engine.connect() as conn:
+        with unavailable_as_error(self.url), self.engine.connect() as conn:
             g = conn.execute(q).scalar_one_or_none()
         if g is None:
             raise NotFoundError(f"no rig {rig!r}")
@@ -511,10 +557,11 @@ class CalibrationStore:
         return self._recording(row)
 
     # ------------------------------------------------------------------ watching
-    def watch(self, rig: RigRef):
-        """A :class:`storage.watch.RigWatcher` that reloads the active rig when its generation moves."""
+    def watch(self, rig: RigRef, **options):
+        """A :class:`storage.watch.RigWatcher` of the rig's active calibration (LISTEN/NOTIFY on
+        PostgreSQL, generation poll on SQLite); ``options``: its ``poll_s``, ``ping_s``, ..."""
         from storage.watch import RigWatcher
-        return RigWatcher(self, rig)
+        return RigWatcher(self, rig, **options)
 
 
 def _parse_utc(value: str) -> datetime:
@@ -591,8 +638,9 @@ def _is_calibration_path(path: str) -> bool:
 
 def open_store(url_or_path: str | os.PathLike) -> CalibrationStore:
     """Open (and migrate) a store: a file path or ``sqlite:///...`` URL is SQLite, a
-    ``postgresql[+driver]://`` URL PostgreSQL. Raises :class:`storage.errors.SchemaTooNewError`
-    for a database written by a newer oitrack."""
+    ``postgresql://`` (``postgresql+psycopg://``) URL PostgreSQL. Raises
+    :class:`storage.errors.SchemaTooNewError` for a database written by a newer oitrack and
+    :class:`storage.errors.UnavailableError` when it cannot be reached."""
     engine = make_engine(url_or_path)
     try:
         return CalibrationStore(engine)

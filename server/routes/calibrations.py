@@ -14,5 +14,5 @@ router = APIRouter(prefix="/api/calibrations", tags=["calibrations"])
                         "active. Without a database (`--db`) the list is empty and `database` is null.")
 def list_calibrations(runtime: RuntimeDep, settings: SettingsDep) -> CalibrationListPublic:
     items, gen = runtime.calibration_versions()
-    return CalibrationListPublic(database=str(settings.db) if settings.db else None, rig=runtime.rig_name,
+    return CalibrationListPublic(database=settings.db_display, rig=runtime.rig_name,
                                  active_generation=gen, items=items)

@@ -1,4 +1,4 @@
-"""``/api/status``: device, rates, drops, filter health, lag, websocket clients, recording."""
+"""``/api/status``: device, rates, drops, filter health, lag, websocket clients, recording, database."""
 from __future__ import annotations
 
 from fastapi import APIRouter
@@ -56,6 +56,7 @@ def build_status(runtime, settings) -> dict:
         "view3d_port": getattr(runtime, "view3d_port", None),
         "uptime_s": runtime.uptime_s,
         "last_error": runtime.last_error,
+        "storage": runtime.storage_status(),
     }
 
 
@@ -85,6 +86,7 @@ def _jsonable(v):
 @router.get("/status", response_model=StatusPublic, summary="Console status",
             description="Device connection and URL, measured IMU/camera rates (device time), dropped "
                         "frames by reason, sequence gaps, reconnects, filter name/status/NIS, processing "
-                        "lag, websocket clients with their drop counts, recording and replay state.")
+                        "lag, websocket clients with their drop counts, recording and replay state, and "
+                        "the calibration database (connected or not, how activations are picked up).")
 def get_status(runtime: RuntimeDep, settings: SettingsDep) -> StatusPublic:
     return StatusPublic.model_validate(build_status(runtime, settings))

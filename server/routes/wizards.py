@@ -88,7 +88,7 @@ P = "/api/wizards"
 def catalog(wz: WizardsDep) -> WizardCatalogPublic:
     rt = wz.runtime
     return WizardCatalogPublic(kinds=wz.kinds(), simulated=rt.settings.simulated, mode=rt.mode,
-                               scenario=rt.scenario, database=str(rt.settings.db) if rt.settings.db else None,
+                               scenario=rt.scenario, database=rt.settings.db_display,
                                rig=wz.rig_name())
 
 

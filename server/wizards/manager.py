@@ -51,7 +51,7 @@ class WizardManager:
 
     def store(self):
         if self.settings.db is None:
-            raise ControlError(503, "no calibration database: start the console with --db FILE to save "
+            raise ControlError(503, "no calibration database: start the console with --db FILE|URL to save "
                                     "calibrations")
         with self._lock:
             if self._store is None:
@@ -356,10 +356,10 @@ class WizardManager:
                                ("query", "kind"))
         name = self.rig_name()
         if not self.has_store or name is None:
-            return {"database": str(self.settings.db) if self.settings.db else None, "rig": name, "items": []}
+            return {"database": self.settings.db_display, "rig": name, "items": []}
         items = [v.to_dict() for v in self.store().history(name, kind, index)]
         items.sort(key=lambda d: d["id"], reverse=True)
-        return json_clean({"database": str(self.settings.db), "rig": name,
+        return json_clean({"database": self.settings.db_display, "rig": name,
                            "generation": int(self.store().generation(name)), "items": items})
 
     def close(self) -> None:

@@ -1,4 +1,5 @@
-"""Concurrent writers (threads, two engines) and crash safety (a writer process dies before commit)."""
+"""Concurrent writers (threads, two engines) and crash safety (a writer process dies before commit),
+on both backends."""
 import json
 import os
 import signal
@@ -16,8 +17,8 @@ from storage import open_store
 REPO = Path(__file__).resolve().parents[2]
 
 
-def test_concurrent_writers_keep_numbering(store, rig_id, db_path):
-    other = open_store(db_path)  # a second engine on the same file: another "process" as far as SQLite is concerned
+def test_concurrent_writers_keep_numbering(store, rig_id, db):
+    other = open_store(db)  # a second engine on the same database: another "process" as far as the database is concerned
     n_each, errors = 15, []
     barrier = threading.Barrier(3)
 
@@ -66,12 +67,12 @@ CHILD = textwrap.dedent("""
 
 
 @pytest.mark.parametrize("mode", ["exit", "kill"])
-def test_crash_before_commit_leaves_previous_state(store, rig_id, db_path, db_dump, mode):
+def test_crash_before_commit_leaves_previous_state(store, rig_id, db, backend, db_dump, mode):
     store.add_version(rig_id, "noise", 0, {"imu.noise.accel_white_m_s2_rtHz": 0.02}, {}, None, "a", "", activate=True)
     store.close()
     before = db_dump()
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(db_path), mode], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, db, mode], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
     if mode == "kill":
         line = proc.stdout.readline()
@@ -80,11 +81,12 @@ def test_crash_before_commit_leaves_previous_state(store, rig_id, db_path, db_du
     out, err = proc.communicate(timeout=60)
     assert "committed" not in out, err
     assert proc.returncode == (1 if mode == "exit" else -signal.SIGKILL), err
-    con = sqlite3.connect(db_path)
-    assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
-    con.close()
+    if backend == "sqlite":
+        con = sqlite3.connect(db)
+        assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        con.close()
     assert db_dump() == before
-    st = open_store(db_path)
+    st = open_store(db)
     try:
         assert st.active(rig_id, "noise").params == {"imu.noise.accel_white_m_s2_rtHz": 0.02}
         assert st.generation(rig_id) == 1

@@ -11,8 +11,8 @@ def _grav(store, rig, gz, activate=True):
                              activate=activate)
 
 
-def test_generation_counts_activations_and_is_seen_by_another_store(store, rig_id, db_path):
-    other = open_store(db_path)
+def test_generation_counts_activations_and_is_seen_by_another_store(store, rig_id, db):
+    other = open_store(db)
     try:
         assert store.generation(rig_id) == 0 and other.generation("bench") == 0
         v1 = _grav(store, rig_id, 0.01)
@@ -34,9 +34,9 @@ def test_generation_counts_activations_and_is_seen_by_another_store(store, rig_i
         other.close()
 
 
-def test_subscriber_runs_after_commit(store, rig_id, db_path):
+def test_subscriber_runs_after_commit(store, rig_id, db):
     seen = []
-    observer = open_store(db_path)  # a separate engine: sees only committed data
+    observer = open_store(db)  # a separate engine: sees only committed data
 
     def cb(rig, kind, index, version_id):
         active = observer.active(rig, kind, index)
@@ -71,12 +71,12 @@ def test_subscriber_runs_after_commit(store, rig_id, db_path):
         observer.close()
 
 
-def test_watcher_picks_up_activation_from_another_store(store, rig_id, db_path):
+def test_watcher_picks_up_activation_from_another_store(store, rig_id, db):
     watcher = store.watch("bench")
     first = watcher.current()
     assert np.allclose(first.gravity_C_m_s2, [0.0, 9.81, 0.0])
     assert watcher.poll() is None
-    writer = open_store(db_path)
+    writer = open_store(db)
     try:
         _grav(writer, rig_id, 0.2)
     finally:

@@ -1,13 +1,13 @@
 """Versions: numbering, activation and roll-back, one active per target, diff, validation."""
 import json
-import sqlite3
 
 import numpy as np
 import pytest
+from sqlalchemy import select
 
 from fusion import so3
 from rig.io import RigError, parse_rig
-from storage import NotFoundError, StoreError
+from storage import NotFoundError, StoreError, schema
 
 
 def _K(doc, cam, dfx):
@@ -37,7 +37,7 @@ def test_numbering_per_target(store, rig_id, rig_doc):
         store.history("no-such-rig")
 
 
-def test_activate_and_roll_back_exactly_one_active(store, rig_id, rig_doc, db_path):
+def test_activate_and_roll_back_exactly_one_active(store, rig_id, rig_doc, raw_engine):
     v1 = store.add_version(rig_id, "camera", 1, {"cameras[1].K": _K(rig_doc, 1, 5.0)}, {}, None, "a", "", activate=True)
     v2 = store.add_version(rig_id, "camera", 1, {"cameras[1].K": _K(rig_doc, 1, 9.0)}, {}, None, "a", "", activate=True)
     assert v1.active and v2.active
@@ -47,11 +47,11 @@ def test_activate_and_roll_back_exactly_one_active(store, rig_id, rig_doc, db_pa
     back = store.activate(v1.id, author="rollback")  # roll back
     assert back.active and store.active(rig_id, "camera", 1).id == v1.id
     assert store.active_rig_doc(rig_id)["cameras"][1]["K"][0][0] == pytest.approx(rig_doc["cameras"][1]["K"][0][0] + 5)
-    con = sqlite3.connect(db_path)
-    rows = con.execute("SELECT version_id FROM active_versions WHERE rig_id=? AND kind='camera' AND target_index=1",
-                       (rig_id,)).fetchall()
-    con.close()
-    assert rows == [(v1.id,)]
+    av = schema.active_versions
+    with raw_engine.connect() as con:
+        rows = con.execute(select(av.c.version_id).where(av.c.rig_id == rig_id, av.c.kind == "camera",
+                                                         av.c.target_index == 1)).all()
+    assert [tuple(r) for r in rows] == [(v1.id,)]
     # a target without any activation falls back to the base rig
     assert store.active(rig_id, "camera", 0) is None
     assert store.active_rig_doc(rig_id)["cameras"][0]["K"] == rig_doc["cameras"][0]["K"]

@@ -18,6 +18,7 @@ COMMANDS = [
     ("simulate", "cli.simulate"),
     ("inspect", "cli.inspect_cmd"),
     ("replay", "cli.replay"),
+    ("batch", "cli.batch"),
     ("calibrate", "cli.calibrate"),
     ("rig", "cli.rig_cmd"),
 ]

@@ -22,35 +22,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
-def _rig_for(args, sidecar):
-    from rig.io import RigError, default_rig, load_rig, parse_rig
-
-    if args.rig:
-        return load_rig(args.rig), args.rig
-    if sidecar and isinstance(sidecar.get("rig"), dict):
-        try:
-            return parse_rig(sidecar["rig"]), "recording sidecar"
-        except RigError as e:
-            raise RigError(f"sidecar rig {e.field}", f"{e.message} (pass --rig FILE to override)") from None
-    return default_rig(), "built-in thesis rig"
-
-
 def run(args: argparse.Namespace) -> int:
     import time
 
     from cli.main import CliError
-    from fusion.params import FilterParams
-    from fusion.tracker import TrackerConfig
-    from pipeline.replay import estimates_to_csv, replay_bytes
+    from pipeline.jobs import ReplayOptions, replay_recording
+    from pipeline.replay import estimates_to_csv
+    from rig.io import load_rig
     from sensor.recording import read_recording
 
     if args.sigma_px is not None and not (args.sigma_px > 0):
         raise CliError(f"--sigma-px must be positive, got {args.sigma_px}")
+    options = ReplayOptions(sigma_px=args.sigma_px, rig_tuning=args.rig_tuning)
     data, sidecar = read_recording(args.recording)
-    rig, rig_src = _rig_for(args, sidecar)
-    overrides = {} if args.sigma_px is None else {"sigma_px": args.sigma_px}
-    params = FilterParams.from_rig(rig, **overrides)
-    config = TrackerConfig(adaptive_pixel_noise=args.sigma_px is None and not args.rig_tuning)
+    rig = load_rig(args.rig) if args.rig else None
     bar = None
     if not args.quiet and sys.stderr.isatty():
         from tqdm import tqdm
@@ -68,7 +53,9 @@ def run(args: argparse.Namespace) -> int:
     t_load = time.perf_counter()
     warm_up()  # compiled kernels: loaded (or compiled, once per machine) before the clock starts
     t0 = time.perf_counter()
-    res = replay_bytes(data, rig, args.filter, params, config, progress)
+    out = replay_recording(data, sidecar, args.filter, rig=rig, rig_label=args.rig, options=options,
+                           progress=progress)
+    res, rig_src = out.result, out.rig_source
     elapsed = time.perf_counter() - t0
     load_s = t0 - t_load
     if bar is not None:

@@ -53,8 +53,10 @@ def run_tracker(inputs: Iterable, tracker: Tracker,
 
 def replay_bytes(data: bytes, rig, filter_name: str = "riekf", params: FilterParams | None = None,
                  config: TrackerConfig | None = None,
-                 progress: Callable[[int, int], None] | None = None) -> ReplayResult:
-    """Decode ``data`` and run the tracker over it; every estimate in memory.
+                 progress: Callable[[int, int], None] | None = None,
+                 reports: list | None = None) -> ReplayResult:
+    """Decode ``data`` and run the tracker over it; every estimate in memory. ``reports``, when
+    given, receives every camera correction's :class:`fusion.types.CorrectionReport` (NIS, dof).
 
     The cyclic garbage collector is paused meanwhile: the replay allocates some 10^5 small,
     acyclic objects (frames, inputs, estimates) and the collector's generation scans over them
@@ -65,6 +67,8 @@ def replay_bytes(data: bytes, rig, filter_name: str = "riekf", params: FilterPar
         frames, stats = decode_bytes(data)
         inputs = to_inputs(frames, rig)
         tracker = Tracker(rig, filter_name, params, config)
+        if reports is not None:
+            tracker.on_camera = _keeping_reports(tracker.on_camera, reports)  # step() calls self.on_camera
         n = len(inputs)
         prog = (lambda k: progress(k, n)) if progress is not None else None
         ests = list(run_tracker(inputs, tracker, prog))
@@ -74,6 +78,15 @@ def replay_bytes(data: bytes, rig, filter_name: str = "riekf", params: FilterPar
     if progress is not None:
         progress(n, n)
     return ReplayResult(ests, stats.to_dict(), tracker.health(), n)
+
+
+def _keeping_reports(inner, reports: list):
+    def on_camera(obs):
+        rep = inner(obs)
+        if rep is not None:
+            reports.append(rep)
+        return rep
+    return on_camera
 
 
 def _fmt(x: float) -> str:

@@ -137,10 +137,17 @@ class View3D:
                 self.gui_scenario = gui.add_dropdown("Scenario", tuple(rt.c.scenarios),
                                                      initial_value=rt.scenario or rt.c.scenarios[0])
 
+        # What the controls last showed of the runtime: the update thread pushes a runtime change into
+        # a control only when the runtime changed, never because the control differs (that would undo
+        # a user's choice whose callback has not reached the runtime yet: a race with the 30 Hz loop).
+        self._shown_filter = rt.filter_name
+        self._shown_scenario = rt.scenario
+
         @self.gui_filter.on_update
         def _(_event) -> None:
-            if self.gui_filter.value != rt.filter_name:  # not our own echo of a change made elsewhere
-                self._control(lambda: rt.set_filter(self.gui_filter.value))
+            value = self.gui_filter.value  # read once: the update thread may assign it meanwhile
+            if value != rt.filter_name:  # not our own echo of a change made elsewhere
+                self._control(lambda: rt.set_filter(value))
 
         @self.gui_reset.on_click
         def _(_event) -> None:
@@ -149,8 +156,9 @@ class View3D:
         if self.gui_scenario is not None:
             @self.gui_scenario.on_update
             def _(_event) -> None:
-                if self.gui_scenario.value != rt.scenario:
-                    self._control(lambda: rt.set_scenario(self.gui_scenario.value))
+                value = self.gui_scenario.value
+                if value != rt.scenario:
+                    self._control(lambda: rt.set_scenario(value))
 
         x = np.zeros(2)
         xs = {"x": {"time": False}}
@@ -255,10 +263,12 @@ class View3D:
                                                  thickness=0.001)
 
     def _sync_controls(self, snap) -> None:
-        """Show changes made elsewhere (web page, REST) in the GUI controls."""
-        if self.gui_filter.value != snap.filter:
+        """Show changes of the runtime (made here, on the web page or by REST) in the GUI controls."""
+        if snap.filter != self._shown_filter:
+            self._shown_filter = snap.filter
             self.gui_filter.value = snap.filter
-        if self.gui_scenario is not None and snap.scenario and self.gui_scenario.value != snap.scenario:
+        if self.gui_scenario is not None and snap.scenario and snap.scenario != self._shown_scenario:
+            self._shown_scenario = snap.scenario
             self.gui_scenario.value = snap.scenario
 
     def _status_line(self, snap) -> None:

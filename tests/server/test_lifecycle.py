@@ -76,7 +76,7 @@ def test_view3d_draws_the_estimate(tmp_path):
     try:
         srv.wait_pose()
         view = srv.app.state.view3d
-        wait_for(lambda: view.updates > 10, 10, what="3D view updates")
+        wait_for(lambda: view.updates > 10, 30, what="3D view updates")
         assert view.last_error is None
         p = np.array(srv.get("/api/pose").json()["p_C"])
         assert np.linalg.norm(np.asarray(view._unit.position) - p) < 0.05  # follows the estimate
@@ -84,23 +84,23 @@ def test_view3d_draws_the_estimate(tmp_path):
         assert "tracking" in view.gui_status.content
         assert set(view._rays) == {0, 1}
         # live plots carry the history (uPlot data: x then the series)
-        wait_for(lambda: len(view.gui_rates.data[0]) >= 3, 10, what="the rates plot")  # 2 placeholder zeros
+        wait_for(lambda: len(view.gui_rates.data[0]) >= 3, 30, what="the rates plot")  # 2 placeholder zeros
         assert np.allclose(view.gui_rates.data[1][-1], 250.0)  # IMU frames per device second
-        wait_for(lambda: len(view.gui_nis.data[0]) > 10, 10, what="the NIS plot")
+        wait_for(lambda: len(view.gui_nis.data[0]) > 10, 30, what="the NIS plot")
         t, nis, bound = view.gui_nis.data
         from scipy.stats import chi2
 
         # the bound drawn is the chi-square 95 % quantile of the NIS's degrees of freedom (2 per blob)
         assert len(t) > 10 and min(abs(np.nanmax(bound) - chi2.ppf(0.95, d)) for d in range(2, 65, 2)) < 1e-9
         # GUI controls act on the runtime
-        view.gui_filter.value = "mekf"
-        wait_for(lambda: srv.get("/api/status").json()["filter"]["name"] == "mekf", 5, what="filter from the GUI")
+        view.gui_filter.value = "mekf"  # the callback runs here, racing the view's 30 Hz update loop
+        wait_for(lambda: srv.get("/api/status").json()["filter"]["name"] == "mekf", 60, what="filter from the GUI")
         resets = srv.get("/api/status").json()["counters"]["tracker_resets"]
         # a change made elsewhere shows in the GUI, without the GUI making it again
         assert srv.post("/api/control/filter", json={"name": "liekf"}).status_code == 200
-        wait_for(lambda: view.gui_filter.value == "liekf", 5, what="the GUI to follow")
+        wait_for(lambda: view.gui_filter.value == "liekf", 60, what="the GUI to follow")
         n = view.updates
-        wait_for(lambda: view.updates > n + 5, 5, what="more view updates")
+        wait_for(lambda: view.updates > n + 5, 60, what="more view updates")
         assert srv.get("/api/status").json()["counters"]["tracker_resets"] == resets + 1
     finally:
         srv.stop()

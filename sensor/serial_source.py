@@ -53,7 +53,7 @@ from typing import Any
 
 from sensor.clock import DeviceClock
 from sensor.decoder import TYPE_NAMES, Decoder
-from sensor.frames import CameraFrame, Frame
+from sensor.frames import CameraFrame, Frame, HelloFrame
 from sensor.recording import RecordingWriter
 
 _STOP = object()
@@ -149,38 +149,82 @@ class _Recorder:
 
 
 class _Rates:
-    """Frame rates per key over a sliding window of device time."""
+    """Frame rates per key over a sliding window of device time, measured against *now*.
 
-    def __init__(self, window_s: float):
+    Each key keeps the device times ``t_s`` of its frames of the last ``window_s`` and the host
+    time its newest frame arrived. The rate is counted in device time (transport jitter is not
+    part of it); the window ends at the device's "now": the newest device time plus the host time
+    elapsed since it arrived, less a grace of two frame intervals (at least ``grace_s``: the normal
+    spacing and jitter of arrivals). So a stream that stops shows its rate falling to 0 within a
+    window, instead of keeping its last value until a new frame arrives.
+    """
+
+    def __init__(self, window_s: float, grace_s: float = 0.05):
         self.window_s = window_s
+        self.grace_s = grace_s
         self._t: dict[str, collections.deque] = {}
+        self._host: dict[str, float] = {}
 
-    def add(self, key: str, t_s: float) -> None:
+    def add(self, key: str, t_s: float, host_s: float | None = None) -> None:
         dq = self._t.get(key)
         if dq is None:
             dq = self._t[key] = collections.deque()
         if dq and t_s < dq[-1] - self.window_s:  # device clock jumped back (reboot): start over
             dq.clear()
         dq.append(t_s)
+        self._host[key] = time.monotonic() if host_s is None else host_s
         lo = t_s - self.window_s
         while dq[0] < lo:
             dq.popleft()
 
-    def rates_hz(self) -> dict[str, float]:
+    def clear(self) -> None:
+        self._t.clear()
+        self._host.clear()
+
+    @staticmethod
+    def _span(dq) -> tuple[float, int]:
+        """``(t_first, n_first)``: the first stamp and how many frames share it."""
+        t0, n0 = dq[0], 0
+        for t in dq:
+            if t != t0:
+                break
+            n0 += 1
+        return t0, n0
+
+    def interval_s(self, key: str) -> float | None:
+        """Mean device-time interval between the frames of ``key`` in the window (None: too few)."""
+        dq = self._t.get(key)
+        if not dq:
+            return None
+        t0, n0 = self._span(dq)
+        span = dq[-1] - t0
+        return span / (len(dq) - n0) if span > 0 else None
+
+    def last_host_s(self) -> dict[str, float]:
+        return dict(self._host)
+
+    def rates_hz(self, now_host_s: float | None = None) -> dict[str, float]:
         # frames after the first stamp over the span: unbiased also when several frames share a
         # stamp (both cameras of one exposure)
         out = {}
         for key, dq in self._t.items():
-            span = dq[-1] - dq[0]
-            if span <= 0:
+            if not dq:
                 out[key] = 0.0
                 continue
-            t0, n0 = dq[0], 0
-            for t in dq:
-                if t != t0:
-                    break
-                n0 += 1
-            out[key] = (len(dq) - n0) / span
+            t_end = dq[-1]
+            if now_host_s is not None and key in self._host:
+                iv = self.interval_s(key)
+                grace = max(self.grace_s, 2.0 * iv) if iv is not None else self.grace_s
+                t_end += max(0.0, now_host_s - self._host[key] - grace)
+                lo = t_end - self.window_s
+                while dq and dq[0] < lo:
+                    dq.popleft()
+                if not dq:
+                    out[key] = 0.0
+                    continue
+            t0, n0 = self._span(dq)
+            span = t_end - t0
+            out[key] = (len(dq) - n0) / span if span > 0 else 0.0
         return out
 
 
@@ -236,6 +280,9 @@ class SerialSource:
         self.dropped_slow_consumer = 0
         self.delivered = 0                     # frames put into the queue
         self.last_t_s: float | None = None
+        self.hello: dict[str, Any] | None = None  # the device's last hello (its own rates), if any
+        self.reader_errors = 0                 # unexpected errors in the reader loop (caught, retried)
+        self.last_error_host_s: float | None = None  # host time (monotonic) of last_error
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -319,8 +366,11 @@ class SerialSource:
         ``{active, path, bytes_offered, bytes_written, lost_bytes, error}``)."""
         with self._lock:
             st = self._decoder.stats.to_dict()
-            rates = self._rates.rates_hz()
-            cam_rates = self._camera_rates.rates_hz()
+            now = time.monotonic()
+            rates = self._rates.rates_hz(now)
+            cam_rates = self._camera_rates.rates_hz(now)
+            intervals = {name: self._rates.interval_s(name) for name in TYPE_NAMES.values()}
+            ages = {k: now - h for k, h in self._rates.last_host_s().items()}
             rec = self._recorder.state() if self._recorder is not None else None
             out = {
                 "url": self.url,
@@ -342,9 +392,27 @@ class SerialSource:
                 "rates_hz": {name: rates.get(name, 0.0) for name in TYPE_NAMES.values()},
                 "camera_rates_hz": {k: v for k, v in sorted(cam_rates.items())},
                 "last_t_s": self.last_t_s,
+                "interval_s": intervals,
+                "age_s": ages,
+                "hello": dict(self.hello) if self.hello is not None else None,
+                "reader_errors": self.reader_errors,
+                "last_error_host_s": self.last_error_host_s,
                 "recording": rec,
             }
         return out
+
+    def activity(self) -> dict[str, Any]:
+        """What a freshness watchdog needs, cheaply (called ~100 times a second): ``connected``,
+        ``running``, ``last_host_s{type}`` (host ``time.monotonic()`` the newest frame of each type
+        arrived), ``interval_s{imu, camera}`` (device time over the rate window; for cameras the
+        exposure interval: the shortest of any one camera), ``hello``, ``last_error``."""
+        with self._lock:
+            cams = [iv for iv in (self._camera_rates.interval_s(k) for k in self._camera_rates.last_host_s())
+                    if iv is not None]
+            return {"connected": self.connected, "running": self.running,
+                    "last_host_s": self._rates.last_host_s(),
+                    "interval_s": {"imu": self._rates.interval_s("imu"), "camera": min(cams) if cams else None},
+                    "hello": self.hello, "last_error": self.last_error}
 
     # -- reader thread -----------------------------------------------------------------------
 
@@ -361,8 +429,12 @@ class SerialSource:
             except Exception:  # noqa: BLE001 - closing a dead port
                 pass
 
-    def _disconnected(self, err: BaseException | str) -> None:
+    def _set_error(self, err: BaseException | str) -> None:
         self.last_error = err if isinstance(err, str) else f"{type(err).__name__}: {err}"
+        self.last_error_host_s = time.monotonic()
+
+    def _disconnected(self, err: BaseException | str) -> None:
+        self._set_error(err)
         self._close_port()
         with self._lock:
             self.connected = False
@@ -376,7 +448,7 @@ class SerialSource:
                 try:
                     self._port = self._open()
                 except Exception as e:  # noqa: BLE001 - SerialException, OSError, ValueError for bad URLs
-                    self.last_error = f"{type(e).__name__}: {e}"
+                    self._set_error(e)
                     stop.wait(backoff)
                     backoff = min(2 * backoff, self._backoff_max_s)
                     continue
@@ -411,13 +483,20 @@ class SerialSource:
             if not data:
                 continue
             backoff = self._backoff_min_s
-            self._handle(data)
+            try:
+                self._handle(data)
+            except Exception as e:  # noqa: BLE001 - nothing that arrives may stop the receiver (protocol)
+                self.reader_errors += 1
+                self._set_error(f"reader: {type(e).__name__}: {e}")
+                with self._lock:
+                    self._decoder.reset()
         self._close_port()
         with self._lock:
             self.connected = False
 
     def _handle(self, data: bytes) -> None:
         q = self.queue
+        now = time.monotonic()
         with self._lock:
             self.bytes_read += len(data)
             rec = self._recorder
@@ -426,9 +505,12 @@ class SerialSource:
             frames = self._decoder.feed(data)
             add, add_cam = self._rates.add, self._camera_rates.add
             for f in frames:
-                add(TYPE_NAMES[f.type], f.t_s)
+                add(TYPE_NAMES[f.type], f.t_s, now)
                 if isinstance(f, CameraFrame):
-                    add_cam(str(f.camera), f.t_s)
+                    add_cam(str(f.camera), f.t_s, now)
+                elif isinstance(f, HelloFrame):
+                    self.hello = {"protocol": f.protocol, "n_cameras": f.n_cameras, "imu_rate_hz": f.imu_rate_hz,
+                                  "camera_rate_hz": f.camera_rate_hz, "firmware": f.firmware, "t_s": f.t_s}
                 try:
                     q.put_nowait(f)
                     self.delivered += 1

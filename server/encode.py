@@ -27,6 +27,9 @@ class Published:
     t_pub_host_s: float  # host time of publication (handed to the publisher)
     seq: int  # publication counter (per runtime; resets never)
     nis_dof: int = 0  # degrees of freedom of the last correction's NIS (2 x blobs used; 0 = none yet)
+    status: str | None = None  # freshness override ("stale") of the tracker's status at publication
+    reason_code: str | None = None  # why (server.freshness), with ``status``
+    reason: str | None = None
 
     @property
     def lag_s(self) -> float:
@@ -80,7 +83,10 @@ def estimate_dict(pub: Published) -> dict[str, Any]:
         "P_pose": _arr(e.P_pose),
         "sigma_p_m": _arr(e.sigma_p_m),
         "sigma_theta_rad": _arr(e.sigma_theta_rad),
-        "status": e.status.value if hasattr(e.status, "value") else str(e.status),
+        "status": pub.status or (e.status.value if hasattr(e.status, "value") else str(e.status)),
+        "fresh": pub.status is None,
+        "reason_code": pub.reason_code,
+        "reason": pub.reason,
         "nis": _f(e.nis),
         "nis_dof": pub.nis_dof,
         "nis_bound": nis_bound(pub.nis_dof),
@@ -92,6 +98,12 @@ def estimate_dict(pub: Published) -> dict[str, Any]:
 
 def estimate_json(pub: Published) -> str:
     return json.dumps(estimate_dict(pub), separators=(",", ":"), allow_nan=False)
+
+
+def status_json(msg: dict[str, Any]) -> str:
+    """A ``{"type": "status"}`` message (freshness change) as JSON; non-finite numbers -> null."""
+    clean = {k: (_f(v) if isinstance(v, float) else v) for k, v in msg.items()}
+    return json.dumps(clean, separators=(",", ":"), allow_nan=False)
 
 
 def frame_dict(frame: Any) -> dict[str, Any]:

@@ -14,7 +14,15 @@ it to every subscriber, which keeps its own bounded queue:
   channel (``dropped_total`` keeps the drops of clients that have left).
 
 Each websocket has its own sender task awaiting its own socket, so a slow or
-dead client stalls only itself: nothing upstream waits on a socket.
+dead client stalls only itself: nothing upstream waits on a socket. A sender
+that finds several messages queued (its client fell behind) sends them as ONE
+websocket message, a JSON array of the objects oldest first (at most
+``MAX_BATCH``): the client's rate is kept, the per-message cost (framing,
+system call, the client's wake-up) is paid once.
+
+:meth:`Channel.broadcast` hands a ready JSON text (a freshness ``status``
+message) to every websocket subscriber in order with the items, whatever its
+rate or item filter.
 """
 from __future__ import annotations
 
@@ -27,6 +35,16 @@ from dataclasses import dataclass, field
 from typing import Any
 
 _ids = itertools.count(1)
+MAX_BATCH = 50  # messages in one websocket message at most (~60 kB of poses)
+
+
+class _Broadcast:
+    """A text for every websocket subscriber (not rate-limited, not filtered)."""
+
+    __slots__ = ("text",)
+
+    def __init__(self, text: str):
+        self.text = text
 
 
 @dataclass(eq=False)
@@ -41,6 +59,8 @@ class Subscriber:
     dropped: int = 0
     connected_host_s: float = field(default_factory=time.monotonic)
     want: Callable[[Any], bool] | None = None  # item filter (e.g. frame types)
+    control: bool = True  # receives broadcasts (a websocket client; not an in-process tap)
+    messages: int = 0  # websocket messages sent (``sent`` counts the items in them)
     _next_due: float | None = None
     _last_t: float | None = None
 
@@ -78,18 +98,30 @@ class Subscriber:
         self.event.set()
         return not lost
 
-    async def next_messages(self) -> list[str]:
-        """Wait for and take everything queued (oldest first)."""
-        while not self.queue:
+    async def next_messages(self, limit: int | None = None) -> list[str]:
+        """Wait for and take what is queued, oldest first (at most ``limit``)."""
+        q = self.queue
+        while not q:
             self.event.clear()
             await self.event.wait()
-        out = list(self.queue)
-        self.queue.clear()
+        if limit is None or len(q) <= limit:
+            out = list(q)
+            q.clear()
+        else:
+            out = [q.popleft() for _ in range(limit)]
         return out
+
+    async def next_text(self) -> tuple[str, int]:
+        """The next websocket message and how many items it holds: one JSON object, or a JSON array
+        of the objects queued (oldest first, at most ``MAX_BATCH``) when the client fell behind."""
+        msgs = await self.next_messages(MAX_BATCH)
+        if len(msgs) == 1:
+            return msgs[0], 1
+        return "[" + ",".join(msgs) + "]", len(msgs)
 
     def info(self) -> dict[str, Any]:
         return {"id": self.id, "peer": self.peer, "rate_hz": self.rate_hz, "sent": self.sent,
-                "dropped": self.dropped, "queued": len(self.queue),
+                "messages": self.messages, "dropped": self.dropped, "queued": len(self.queue),
                 "connected_s": round(time.monotonic() - self.connected_host_s, 3)}
 
 
@@ -123,6 +155,13 @@ class Channel:
     def publish(self, item: Any) -> None:
         """Hand an item to the subscribers; never blocks, never raises on a closed loop."""
         self.published += 1
+        self._hand_over(item)
+
+    def broadcast(self, text: str) -> None:
+        """Hand a ready JSON text to every websocket subscriber (in order with the items)."""
+        self._hand_over(_Broadcast(text))
+
+    def _hand_over(self, item: Any) -> None:
         loop = self._loop
         if loop is None or not self._subs:
             return
@@ -145,8 +184,10 @@ class Channel:
         self._pending.clear()
 
     def subscribe(self, rate_hz: float | None = None, peer: str = "",
-                  want: Callable[[Any], bool] | None = None) -> Subscriber:
-        sub = Subscriber(queue_len=self.queue_len, rate_hz=rate_hz, peer=peer, want=want)
+                  want: Callable[[Any], bool] | None = None, control: bool | None = None) -> Subscriber:
+        """A new subscriber; ``control`` (broadcasts) defaults to True without an item filter."""
+        sub = Subscriber(queue_len=self.queue_len, rate_hz=rate_hz, peer=peer, want=want,
+                         control=(want is None) if control is None else control)
         self._subs = [*self._subs, sub]  # copy-on-write: the drain iterates a snapshot
         return sub
 
@@ -160,6 +201,11 @@ class Channel:
         while pending:
             item = pending.popleft()
             if not subs:
+                continue
+            if type(item) is _Broadcast:
+                for s in subs:
+                    if s.control and not s.put(item.text):
+                        self.dropped_total += 1
                 continue
             t = self._t_of(item)
             msg = None

@@ -45,13 +45,15 @@ from fusion.types import CameraObservation, CorrectionReport, ImuSample
 from rig.io import default_rig, load_rig, rig_to_dict
 from rig.model import Rig
 from server.components import Components, SourceLike, StampingQueue, default_components
-from server.encode import Published, estimate_json, frame_json, frame_t, nis_bound
+from server import freshness
+from server.encode import Published, estimate_json, frame_json, frame_t, nis_bound, status_json
 from server.errors import ControlError
 from server.history import PoseHistory
 from server.hub import Channel
 from server.recording_files import RecordingFiles
 from server.replay import Replay
 from server.settings import Settings
+from server.supervision import Supervised, utc_iso
 
 TIME_BACKWARDS_S = 1.0  # device time this far behind the last input = a new stream (reboot, loop)
 
@@ -125,15 +127,30 @@ class Runtime:
         self._lags = deque(maxlen=2000)
         self.counters = {"imu_inputs": 0, "camera_inputs": 0, "estimates": 0, "corrections": 0,
                          "tracker_errors": 0, "tracker_resets": 0, "stale_frames": 0, "rig_reloads": 0,
-                         "stream_restarts": 0}
+                         "stream_restarts": 0, "stale_transitions": 0, "recoveries": 0}
         self.last_error: str | None = None
         self.view3d_port: int | None = None  # set by the app when the 3D view runs
 
         self._stop = threading.Event()
-        self._fusion_thread: threading.Thread | None = None
-        self._watch_thread: threading.Thread | None = None
+        self._fusion = Supervised("oitrack-fusion", self._fusion_loop, self._stop, on_error=self._fusion_failed)
+        self._watcher = Supervised("oitrack-calib-watch", self._watch_calibration, self._stop)
+        self._watchdog = Supervised("oitrack-watchdog", self._watchdog_loop, self._stop)
         self._started_host_s: float | None = None
         self.running = False
+
+        # freshness (host clock, presentation only; see server.freshness)
+        self._processed_host_s: float | None = None  # arrival time of the newest frame fusion processed
+        self._est_interval_s: float | None = None  # mean device-time interval between estimates
+        self._last_pub_t_s: float | None = None
+        self._verdict: freshness.Verdict | None = None  # the watchdog's newest verdict
+        self._verdict_since_host_s: float | None = None
+        self._unfresh_since_host_s: float | None = None  # start of the current non-fresh episode
+        self._unfresh_first: freshness.Verdict | None = None  # and what started it
+        self._fresh_once = False  # a fresh pose since the source was attached
+        self._last_recovery: dict[str, Any] | None = None
+        self._acq = {"restarts": 0, "last_error": None, "last_error_utc": None, "next_restart_host_s": 0.0,
+                     "backoff_s": 0.1}
+        self._warming_up = False
 
     # ------------------------------------------------------------------------------ rig
 
@@ -202,12 +219,10 @@ class Runtime:
                 return
             self._stop.clear()
             self._started_host_s = time.monotonic()
-            self._fusion_thread = threading.Thread(target=self._fusion_loop, name="oitrack-fusion", daemon=True)
-            self._fusion_thread.start()
+            self._fusion.start()
             if self._store is not None and self.settings.rig is None:
-                self._watch_thread = threading.Thread(target=self._watch_calibration, name="oitrack-calib-watch",
-                                                      daemon=True)
-                self._watch_thread.start()
+                self._watcher.start()
+            self._watchdog.start()
             self.running = True
             try:
                 self._start_live()
@@ -220,10 +235,8 @@ class Runtime:
         with self._ctl:
             self._stop_source()
             self._stop.set()
-            for t in (self._fusion_thread, self._watch_thread):
-                if t is not None:
-                    t.join(5.0)
-            self._fusion_thread = self._watch_thread = None
+            for t in (self._fusion, self._watcher, self._watchdog):
+                t.join(5.0)
             if self._store is not None:
                 close = getattr(self._store, "close", None)
                 if close is not None:
@@ -249,6 +262,8 @@ class Runtime:
             self.history.clear()
             self._source = src
             self._mode = mode
+            self._fresh_once = False
+            self._processed_host_s = None
         src.start()
 
     def _start_live(self) -> None:
@@ -469,6 +484,9 @@ class Runtime:
             items = src.get_frames(timeout=0.05)
             if items:
                 self._process_batch(items, gen)
+                last = items[-1]
+                if isinstance(last, tuple):
+                    self._processed_host_s = last[0]
 
     def _process_batch(self, items: list, gen: int) -> None:
         frames_pub = self.frame_channel
@@ -524,13 +542,177 @@ class Runtime:
     def _publish(self, est, t_read: float) -> None:
         rep = self._last_report
         self._pub_seq += 1
-        pub = Published(est=est, filter=self._filter_name, t_read_host_s=t_read, t_pub_host_s=time.monotonic(),
-                        seq=self._pub_seq, nis_dof=int(rep.dof) if rep is not None else 0)
+        t_pub = time.monotonic()
+        last_t, self._last_pub_t_s = self._last_pub_t_s, est.t_s
+        if last_t is not None and 0.0 < est.t_s - last_t < 1.0:  # device-time interval between estimates
+            iv = est.t_s - last_t
+            self._est_interval_s = iv if self._est_interval_s is None else 0.98 * self._est_interval_s + 0.02 * iv
+        status, code, reason = self._publish_freshness(t_read, t_pub)
+        pub = Published(est=est, filter=self._filter_name, t_read_host_s=t_read, t_pub_host_s=t_pub,
+                        seq=self._pub_seq, nis_dof=int(rep.dof) if rep is not None else 0, status=status,
+                        reason_code=code, reason=reason)
         self._latest = pub
         self.history.append(est)
         self.counters["estimates"] += 1
         self.pose_channel.publish(pub)
         self._lags.append(pub.lag_s)
+
+    # ------------------------------------------------------------------------------ supervision, freshness
+
+    def _fusion_failed(self, e: BaseException) -> None:
+        self.last_error = f"fusion: {type(e).__name__}: {e}"
+
+    def _activity(self, src) -> dict[str, Any]:
+        act = getattr(src, "activity", None)
+        if act is not None:
+            return act()
+        st = src.status()  # a source without the light accessor
+        return {"connected": bool(st.get("connected")), "running": bool(st.get("running", True)),
+                "last_host_s": {}, "interval_s": {}, "hello": st.get("hello"), "last_error": st.get("last_error")}
+
+    def _timeouts(self, act: dict[str, Any]) -> freshness.Timeouts:
+        iv = act.get("interval_s") or {}
+        hello = act.get("hello") or {}
+        return freshness.timeouts(iv.get("imu"), iv.get("camera"), self._est_interval_s,
+                                  hello_imu_hz=hello.get("imu_rate_hz"), hello_camera_hz=hello.get("camera_rate_hz"))
+
+    def freshness(self, now_s: float | None = None) -> freshness.Verdict:
+        """The freshness verdict now (host clock; see :mod:`server.freshness`)."""
+        now_s = time.monotonic() if now_s is None else now_s
+        src = self._source
+        if src is None or self._mode is None:
+            obs = freshness.Observed(now_s, fusion_alive=self._fusion.alive, connected=False, source_running=False)
+            return freshness.judge(obs, freshness.timeouts(None))
+        act = self._activity(src)
+        last = act.get("last_host_s") or {}
+        latest = self._latest
+        obs = freshness.Observed(
+            now_s, fusion_alive=self._fusion.alive, connected=bool(act.get("connected")),
+            warming_up=self._warming_up, imu_host_s=last.get("imu"), camera_host_s=last.get("camera"),
+            processed_host_s=self._processed_host_s,
+            pose_read_host_s=latest.t_read_host_s if latest is not None else None,
+            fusion_error=self._fusion.last_error, source_error=act.get("last_error"))
+        return freshness.judge(obs, self._timeouts(act))
+
+    def _publish_freshness(self, t_read: float, t_pub: float) -> tuple[str | None, str | None, str | None]:
+        """``(status, reason_code, reason)`` override of an estimate being published (fusion thread;
+        a few reads): the watchdog's verdict when it is one that holds while estimates flow (no
+        camera data, fusion behind), or this estimate's own lag beyond the IMU timeout."""
+        v = self._verdict
+        if v is not None and not v.fresh and v.reason_code in freshness.WHILE_PUBLISHING:
+            return "stale", v.reason_code, v.reason
+        if v is not None and t_pub - t_read > v.imu_timeout_ms * 1e-3:
+            return "stale", "fusion_behind", f"fusion is {(t_pub - t_read) * 1e3:.0f} ms behind the data"
+        return None, None, None
+
+    def status_message(self, verdict: freshness.Verdict | None = None) -> dict[str, Any]:
+        """The ``{"type": "status"}`` message of the pose websocket for ``verdict`` (default: now)."""
+        v = verdict if verdict is not None else self.freshness()
+        latest = self._latest
+        track = latest.est.status.value if latest is not None else None
+        msg = {"type": "status", "state": v.state, "fresh": v.fresh,
+               "status": freshness.pose_status(v, track) if track is not None else v.state,
+               "reason_code": v.reason_code, "reason": v.reason,
+               "t_s": float(latest.est.t_s) if latest is not None else None,
+               "seq": latest.seq if latest is not None else None,
+               "imu_age_ms": v.imu_age_ms, "imu_timeout_ms": v.imu_timeout_ms}
+        return msg
+
+    def _watchdog_loop(self) -> None:
+        """Every ``freshness.TICK_S``: judge freshness, tell the pose websocket about a change, and
+        restart a serial reader thread that died."""
+        stop = self._stop
+        while not stop.wait(freshness.TICK_S):
+            self._supervise_source()
+            v = self.freshness()
+            old = self._verdict
+            if old is not None and (old.state, old.reason_code) == (v.state, v.reason_code):
+                self._verdict = v
+                continue
+            now = time.monotonic()
+            msg = self.status_message(v)
+            if v.fresh and not self._fresh_once:  # the first fresh pose of this source: not a recovery
+                self._fresh_once = True
+            elif old is not None and not old.fresh and v.fresh:
+                first = self._unfresh_first
+                after = (now - self._unfresh_since_host_s) * 1e3 if self._unfresh_since_host_s else None
+                self.counters["recoveries"] += 1
+                self._last_recovery = {"after_ms": after, "from": first.reason_code if first else None,
+                                       "last": old.reason_code, "utc": utc_iso()}
+                msg["recovered_after_ms"] = after
+                if after is not None and first is not None:
+                    msg["reason"] = f"recovered after {after:.0f} ms ({first.reason})"
+            elif not v.fresh and (old is None or old.fresh):
+                self.counters["stale_transitions"] += 1
+                self._unfresh_since_host_s, self._unfresh_first = now, v
+            self._verdict = v
+            self._verdict_since_host_s = now
+            self.pose_channel.broadcast(status_json(msg))
+
+    def _supervise_source(self) -> None:
+        """A serial reader thread that died while its source should run is started again (back-off)."""
+        src = self._source
+        if src is None or self._mode is None:
+            return
+        running = getattr(src, "running", True)
+        if running:
+            return
+        a = self._acq
+        now = time.monotonic()
+        if now < a["next_restart_host_s"]:
+            return
+        with self._ctl:
+            if src is not self._source:
+                return
+            a["restarts"] += 1
+            a["last_error"] = (self._activity(src).get("last_error") or "the serial reader thread ended")
+            a["last_error_utc"] = utc_iso()
+            a["next_restart_host_s"] = now + a["backoff_s"]
+            a["backoff_s"] = min(2.0 * a["backoff_s"], 5.0)
+            try:
+                src.start()
+            except Exception as e:  # noqa: BLE001 - retried at the next back-off
+                a["last_error"] = f"restart failed: {type(e).__name__}: {e}"
+
+    def threads_info(self) -> dict[str, Any]:
+        """``/api/status`` ``threads``: alive, restarts, last error with its time, per supervised thread."""
+        src = self._source
+        act = self._activity(src) if src is not None else {}
+        a = self._acq
+        acq = {"alive": bool(act.get("running")) if src is not None else False, "restarts": a["restarts"],
+               "errors": a["restarts"] + int(getattr(src, "reader_errors", 0) or 0),
+               "last_error": a["last_error"] or act.get("last_error"), "last_error_utc": a["last_error_utc"],
+               "last_error_age_s": None}
+        leh = getattr(src, "last_error_host_s", None)
+        if leh is not None:
+            acq["last_error_age_s"] = time.monotonic() - leh
+        out = {"acquisition": acq, "fusion": self._fusion.info(), "watchdog": self._watchdog.info()}
+        if self._store is not None and self.settings.rig is None:
+            out["calibration_watcher"] = self._watcher.info()
+        return out
+
+    def freshness_info(self) -> dict[str, Any]:
+        """``/api/status`` ``freshness``: the verdict now, the timeouts and where they came from."""
+        v = self.freshness()
+        src = self._source
+        act = self._activity(src) if src is not None else {}
+        to = self._timeouts(act)
+        return {**v.to_dict(), "timeouts_ms": {"imu": to.imu_s * 1e3, "camera": to.camera_s * 1e3,
+                                               "estimate": to.estimate_s * 1e3},
+                "timeouts_from": to.source, "contract_ms": freshness.CONTRACT_S * 1e3,
+                "since_s": (time.monotonic() - self._verdict_since_host_s) if self._verdict_since_host_s else None,
+                "last_recovery": self._last_recovery}
+
+    def rate_info(self, measured: dict[str, float]) -> dict[str, Any]:
+        """The device's own rates (hello), the rig's nominal ones, and sentences where they disagree."""
+        src = self._source
+        hello = (self._activity(src).get("hello") if src is not None else None) or {}
+        dev = {"imu": hello.get("imu_rate_hz"), "camera": hello.get("camera_rate_hz")}
+        rig = {"imu": float(self.rig.imu.rate_hz), "camera": float(self.rig.camera_rate_hz)}
+        # measured camera rate per exposure: the fastest single camera (all cameras together count double)
+        meas = {"imu": measured.get("imu") or None, "camera": measured.get("camera_exposure") or None}
+        return {"device_imu_hz": dev["imu"], "device_camera_hz": dev["camera"], "rig_imu_hz": rig["imu"],
+                "rig_camera_hz": rig["camera"], "mismatch": freshness.rate_mismatches(meas, dev, rig)}
 
     # ------------------------------------------------------------------------------ reading
 
@@ -551,10 +733,21 @@ class Runtime:
                 "p99": float(np.percentile(lags, 99)), "max": float(lags.max()), "n": int(len(lags))}
 
     def estimate_rate_hz(self, window_s: float = 2.0) -> float:
+        """Estimates per second of device time over the last ``window_s``, measured against now: the
+        window ends at the newest estimate's device time plus the host time since it was published
+        (less a grace of two estimate intervals), so the rate falls to 0 when estimates stop."""
         t = self.history.last(window_s, fields=("t_s",))["t_s"]
         if len(t) < 2 or t[-1] <= t[0]:
             return 0.0
-        return float((len(t) - 1) / (t[-1] - t[0]))
+        t_end = float(t[-1])
+        latest = self._latest
+        if latest is not None:
+            iv = (t_end - t[0]) / (len(t) - 1)
+            t_end += max(0.0, time.monotonic() - latest.t_pub_host_s - max(0.05, 2.0 * iv))
+        t = t[t > t_end - window_s]
+        if len(t) < 2 or t_end <= t[0]:
+            return 0.0
+        return float((len(t) - 1) / (t_end - t[0]))
 
     def tracker_health(self) -> dict[str, Any]:
         with self._tracker_lock:
@@ -589,8 +782,10 @@ class Runtime:
         rep = self._last_report
         st = self.source_status() or {}
         lag = latest.lag_s * 1e3 if latest is not None else None
+        verdict = self.freshness() if latest is not None else None
+        track = (freshness.pose_status(verdict, latest.est.status.value) if latest is not None else "no estimate")
         return Snapshot(rig=self.rig, latest=latest, cameras=dict(self._cameras), filter=self._filter_name,
-                        track_status=latest.est.status.value if latest is not None else "no estimate",
+                        track_status=track,
                         mode=self._mode, scenario=self.scenario,
                         nis_bound=nis_bound(int(rep.dof)) if rep is not None else None, lag_ms=lag,
                         rates_hz=dict(st.get("rates_hz") or {}))

@@ -17,6 +17,9 @@ Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Quat = Annotated[list[float], Field(min_length=4, max_length=4, description="Hamilton, scalar first (wxyz)")]
 Mat6 = Annotated[list[Annotated[list[float], Field(min_length=6, max_length=6)]], Field(min_length=6, max_length=6)]
 TrackStatusName = Literal[tuple(s.value for s in TrackStatus)]  # type: ignore[valid-type]
+# what a client is told: the tracker's status while the data is fresh, else "stale" (or "lost")
+PoseStatusName = Literal[tuple(dict.fromkeys([*(s.value for s in TrackStatus), "stale", "lost"]))]  # type: ignore[valid-type]
+FreshnessState = Literal["fresh", "stale", "lost"]
 RecordingId = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$",
                                    description="letters, digits, '_', '-', '.'; at most 100 characters",
                                    examples=["rec-20250101-120000"])]
@@ -42,7 +45,13 @@ class PosePublic(BaseModel):
     P_pose: Mat6 = Field(description="6x6 covariance of [dp_C (m), dtheta_C (rad)]")
     sigma_p_m: Vec3 = Field(description="1-sigma position, m (sqrt of the diagonal)")
     sigma_theta_rad: Vec3 = Field(description="1-sigma attitude, rad")
-    status: TrackStatusName = Field(description="tracking status")
+    status: PoseStatusName = Field(description="tracking status: the tracker's while the data behind the pose "
+                                                "is fresh, else stale / lost (see reason)")
+    fresh: bool = Field(description="the data behind this pose is current (freshness contract)")
+    reason: str | None = Field(None, description="why the pose is not fresh (null when it is)")
+    reason_code: str | None = Field(None, description="device_stopped, warming_up, fusion_stopped, "
+                                                      "device_disconnected, no_imu, fusion_behind, no_estimate, "
+                                                      "no_camera")
     nis: float | None = Field(description="NIS of the last camera correction (null before one)")
     nis_dof: int = Field(description="degrees of freedom of that NIS (2 x blobs used)")
     nis_bound: float | None = Field(description="95 % chi-square bound for nis_dof")
@@ -95,10 +104,42 @@ class DevicePublic(BaseModel):
 
 
 class RatesPublic(BaseModel):
-    imu_hz: float = Field(description="IMU frames per second of device time")
+    imu_hz: float = Field(description="IMU frames per second of device time, measured against now")
     camera_hz: float = Field(description="camera frames per second of device time (all cameras)")
     camera_hz_by_index: dict[str, float]
-    estimate_hz: float = Field(description="estimates per second of device time")
+    estimate_hz: float = Field(description="estimates per second of device time, measured against now")
+    device_imu_hz: float | None = Field(None, description="IMU rate the device announces (hello)")
+    device_camera_hz: float | None = Field(None, description="camera rate the device announces (hello)")
+    rig_imu_hz: float | None = Field(None, description="the rig file's nominal IMU rate (a hint only)")
+    rig_camera_hz: float | None = Field(None, description="the rig file's nominal camera rate (a hint only)")
+    mismatch: list[str] = Field(default_factory=list, description="rates that disagree (measured, device, rig)")
+
+
+class ThreadPublic(BaseModel):
+    alive: bool
+    restarts: int
+    errors: int = 0
+    last_error: str | None
+    last_error_utc: str | None = None
+    last_error_age_s: float | None = None
+
+
+class FreshnessPublic(BaseModel):
+    """The freshness verdict now (host clock) and where its timeouts come from."""
+
+    state: FreshnessState
+    fresh: bool
+    reason_code: str | None
+    reason: str | None
+    imu_age_ms: float | None
+    camera_age_ms: float | None
+    pose_age_ms: float | None = Field(description="age of the data behind the newest estimate")
+    imu_timeout_ms: float
+    timeouts_ms: dict[str, float] = Field(description="imu, camera, estimate")
+    timeouts_from: str = Field(description="measured (device time), hello, or default")
+    contract_ms: float = Field(description="from the last IMU sample to a non-tracking status, at most")
+    since_s: float | None = Field(description="host time since the state last changed")
+    last_recovery: dict[str, Any] | None
 
 
 class FilterPublic(BaseModel):
@@ -126,7 +167,8 @@ class ClientPublic(BaseModel):
     id: int
     peer: str
     rate_hz: float | None
-    sent: int
+    sent: int = Field(description="items (poses, frames, status messages) sent")
+    messages: int = Field(0, description="websocket messages they travelled in (fewer when batched)")
     dropped: int = Field(description="messages this client lost (its queue was full)")
     queued: int
     connected_s: float
@@ -180,6 +222,9 @@ class RigPublic(BaseModel):
 class StatusPublic(BaseModel):
     device: DevicePublic
     rates: RatesPublic
+    freshness: FreshnessPublic
+    threads: dict[str, ThreadPublic] = Field(description="supervised threads: acquisition, fusion, watchdog, "
+                                                         "calibration_watcher")
     filter: FilterPublic
     lag_ms: LagPublic
     clients: ClientsPublic

@@ -68,14 +68,30 @@ function showNumbers(m) {
   ["vx", "vy", "vz"].forEach((id, i) => setText(id, fmt(v[i], 1)));
   setText("pose-t", `t = ${m.t_s.toFixed(3)} s`);
   const st = $("f-status");
-  st.textContent = m.status;
+  st.textContent = m.fresh === false && m.reason ? `${m.status} (${m.reason})` : m.status;
   st.className = `status-${m.status}`;
   setText("f-nis", m.nis === null ? "- (no correction yet)"
     : `${fmt(m.nis, 2)} / ${fmt(m.nis_bound, 1)} (dof ${m.nis_dof})`);
   setText("f-markers", m.markers_used.length ? m.markers_used.join(" / ") + " per camera" : "-");
   const badge = $("track");
   badge.textContent = `${m.filter}: ${m.status}`;
-  badge.className = "badge " + ({ tracking: "ok", coasting: "warn", initialising: "warn", lost: "bad" }[m.status] || "off");
+  badge.className = "badge " + ({ tracking: "ok", coasting: "warn", initialising: "warn", stale: "warn",
+    lost: "bad" }[m.status] || "off");
+}
+
+// freshness: when the data stops no pose comes, this message says so (and again on recovery)
+function onFreshness(m) {
+  const badge = $("track");
+  if (!m.fresh) {
+    badge.textContent = `${m.status}: ${m.reason}`;
+    badge.className = "badge " + (m.state === "lost" ? "bad" : "warn");
+    const st = $("f-status");
+    st.textContent = `${m.status} (${m.reason})`;
+    st.className = `status-${m.status}`;
+  } else if (lastPose) {
+    showNumbers(lastPose);
+  }
+  if (m.recovered_after_ms != null) message(m.reason);
 }
 
 function drawLoop() {
@@ -97,9 +113,13 @@ function connectPose() {
   const ws = new WebSocket(`${proto}://${location.host}/ws/pose?rate_hz=${WS_RATE_HZ}`);
   ws.onopen = () => { wsBackoff = 250; };
   ws.onmessage = (ev) => {
-    const m = JSON.parse(ev.data);
-    if (m.type === "pose") onPose(m);
-    else if (m.type === "error") message(`websocket: ${m.detail}`, true);
+    const data = JSON.parse(ev.data);
+    // one object, or an array of them (oldest first) when this page fell behind
+    for (const m of Array.isArray(data) ? data : [data]) {
+      if (m.type === "pose") onPose(m);
+      else if (m.type === "status") onFreshness(m);
+      else if (m.type === "error") message(`websocket: ${m.detail}`, true);
+    }
   };
   ws.onclose = () => {
     setTimeout(connectPose, wsBackoff);

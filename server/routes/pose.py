@@ -30,13 +30,20 @@ def _no_estimate_reason(runtime) -> str:
 @router.get("", response_model=PosePublic, summary="Latest pose estimate",
             responses=errors(503),
             description="The newest estimate of the filter with its 6x6 pose covariance. "
-                        "503 until the filter produced a first estimate (the message says why).")
+                        "503 until the filter produced a first estimate (the message says why). "
+                        "`status` is the tracker's only while the data behind the pose is fresh "
+                        "(IMU data within the timeout, fusion running, device connected, cameras "
+                        "reporting); otherwise `stale` or `lost` with `fresh: false` and the `reason`.")
 def get_pose(runtime: RuntimeDep) -> PosePublic:
     pub = runtime.latest
     if pub is None:
         raise HTTPException(503, _no_estimate_reason(runtime))
+    now = time.monotonic()
     d = estimate_dict(pub)
-    d["age_ms"] = (time.monotonic() - pub.t_pub_host_s) * 1e3
+    d["age_ms"] = (now - pub.t_pub_host_s) * 1e3
+    v = runtime.freshness(now)  # judged at the request: a pose older than its data is never "tracking"
+    if not v.fresh:
+        d.update(status=v.state, fresh=False, reason=v.reason, reason_code=v.reason_code)
     return PosePublic.model_validate(d)
 
 

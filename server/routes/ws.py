@@ -2,10 +2,19 @@
 
 ``/ws/pose?rate_hz=R`` or a message ``{"rate_hz": R}`` (``null`` or 0 = every
 estimate, 250 Hz on the reference rig) lowers the rate on the device-time
-schedule. Messages are JSON objects with a ``type``: ``pose`` (fields as
-``GET /api/pose`` without ``age_ms``), ``ack`` (a rate change), ``error`` (a bad
-message; the connection stays open). A bad query parameter refuses the
-handshake with HTTP 422 and a JSON ``detail``.
+schedule. Messages are JSON objects with a ``type``, or, when the client fell
+behind, a JSON array of such objects (oldest first; the rate is kept, several
+objects travel in one websocket message):
+
+- ``pose``: fields as ``GET /api/pose`` without ``age_ms``; ``status`` is the
+  tracker's while the data is fresh, ``stale`` with a ``reason`` otherwise;
+- ``status``: the freshness verdict (:mod:`server.freshness`): the first message
+  of every connection, then one at every change (``state`` fresh / stale / lost,
+  ``reason_code``, ``reason``; a recovery carries ``recovered_after_ms``). When
+  the device goes silent no pose comes: this message says so at once;
+- ``ack`` (a rate change), ``error`` (a bad message; the connection stays open).
+
+A bad query parameter refuses the handshake with HTTP 422 and a JSON ``detail``.
 
 ``/ws/frames?types=imu,camera`` streams frames (``type`` imu, camera, status,
 hello) for tools, optionally only some types.
@@ -24,6 +33,7 @@ from fastapi.responses import JSONResponse
 from starlette.websockets import WebSocketDisconnect
 
 from server.deps import RuntimeDep
+from server.encode import status_json
 from sensor.decoder import TYPE_NAMES
 from server.hub import Channel, Subscriber
 
@@ -58,9 +68,10 @@ async def _deny(ws: WebSocket, status: int, message: str) -> None:
 
 async def _pump(ws: WebSocket, sub: Subscriber) -> None:
     while True:
-        for msg in await sub.next_messages():
-            await ws.send_text(msg)
-            sub.sent += 1
+        text, n = await sub.next_text()  # one object, or an array of them when the client fell behind
+        await ws.send_text(text)
+        sub.sent += n
+        sub.messages += 1
 
 
 def _peer(ws: WebSocket) -> str:
@@ -108,7 +119,8 @@ async def ws_pose(ws: WebSocket, runtime: RuntimeDep):
         return
     await ws.accept()
     channel = runtime.pose_channel
-    sub = channel.subscribe(rate, _peer(ws))
+    sub = channel.subscribe(rate, _peer(ws), control=True)
+    sub.put(status_json(runtime.status_message()))  # where things stand, before the first pose
 
     def on_text(text: str):
         try:
@@ -148,5 +160,5 @@ async def ws_frames(ws: WebSocket, runtime: RuntimeDep):
         return
     await ws.accept()
     channel = runtime.frame_channel
-    sub = channel.subscribe(rate, _peer(ws), want=want)
+    sub = channel.subscribe(rate, _peer(ws), want=want, control=True)
     await _serve(ws, channel, sub)

@@ -2,8 +2,10 @@
 the built-in simulator on a pty, recordings and the SQLite store in ``tmp_path``."""
 from __future__ import annotations
 
+import json
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import httpx
@@ -25,6 +27,50 @@ def wait_for(pred, timeout: float = 15.0, interval: float = 0.02, what: str = "c
             last_exc = e
         time.sleep(interval)
     raise AssertionError(f"timed out waiting for {what}" + (f" (last error: {last_exc!r})" if last_exc else ""))
+
+
+class WsClient:
+    """A websocket client of the console (``websockets``' sync client) that hands out one JSON object at a
+    time: a message is one object, or an array of objects (oldest first) when the client fell behind."""
+
+    def __init__(self, ws):
+        self.ws = ws
+        self._buf: deque = deque()
+
+    def recv_obj(self, timeout: float = 10.0):
+        """The next JSON object (from a single message or a batch)."""
+        while not self._buf:
+            m = json.loads(self.ws.recv(timeout=timeout))
+            self._buf.extend(m if isinstance(m, list) else [m])
+        return self._buf.popleft()
+
+    def objects(self, n: int, type: str | None = None, timeout: float = 10.0) -> list:
+        """The next ``n`` objects (of ``type`` only, when given; others are skipped)."""
+        out = []
+        while len(out) < n:
+            m = self.recv_obj(timeout)
+            if type is None or m.get("type") == type:
+                out.append(m)
+        return out
+
+    def send(self, data) -> None:
+        self.ws.send(data if isinstance(data, (str, bytes)) else json.dumps(data))
+
+    @property
+    def socket(self):
+        return self.ws.socket
+
+    def close(self) -> None:
+        self.ws.close()
+
+    def close_socket(self) -> None:
+        self.ws.close_socket()
+
+    def __enter__(self) -> "WsClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.ws.close()
 
 
 def components():
@@ -70,6 +116,12 @@ class LiveServer:
 
     def post(self, path, **kw):
         return self.http.post(path, **kw)
+
+    def ws(self, path: str, **kw) -> WsClient:
+        """A connected websocket client of ``path`` (``websockets.sync.client.connect`` keywords)."""
+        from websockets.sync.client import connect
+
+        return WsClient(connect(self.ws_url + path, **kw))
 
     def wait_pose(self, timeout: float = 20.0) -> dict:
         def ok():

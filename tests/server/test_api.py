@@ -7,7 +7,6 @@ import json
 import numpy as np
 import pytest
 from websockets.exceptions import InvalidStatus
-from websockets.sync.client import connect
 
 from tests.server.conftest import wait_for
 
@@ -15,12 +14,7 @@ IMU_DT = 1.0 / 250.0
 
 
 def _poses(ws, n: int, timeout: float = 10.0) -> list[dict]:
-    out = []
-    while len(out) < n:
-        m = json.loads(ws.recv(timeout=timeout))
-        if m["type"] == "pose":
-            out.append(m)
-    return out
+    return ws.objects(n, "pose", timeout)
 
 
 def test_pose_fields_and_covariance(shared_server):
@@ -36,7 +30,7 @@ def test_pose_fields_and_covariance(shared_server):
     np.testing.assert_allclose(p["sigma_theta_rad"], np.sqrt(np.diag(P)[3:]), rtol=1e-12)
     assert np.linalg.norm(p["q_BC"]) == pytest.approx(1.0, abs=1e-9)
     assert len(p["p_C"]) == 3 and len(p["v_C"]) == 3
-    assert p["status"] in ("initialising", "tracking", "coasting", "lost")
+    assert p["status"] in ("initialising", "tracking", "coasting", "lost", "stale")
     assert p["filter"] == "riekf" and p["age_ms"] >= 0
     # the simulator's unit is in front of the reference camera (z along the optical axis)
     assert 0.2 < p["p_C"][2] < 3.0
@@ -102,7 +96,7 @@ def test_status_counters_move(shared_server):
 def test_ws_pose_every_estimate_then_lower_rate(shared_server):
     srv = shared_server
     srv.wait_pose()
-    with connect(f"{srv.ws_url}/ws/pose") as ws:
+    with srv.ws("/ws/pose") as ws:
         full = _poses(ws, 60)
         t = np.array([m["t_s"] for m in full])
         np.testing.assert_allclose(np.diff(t), IMU_DT, atol=1e-6)  # 250 Hz: every estimate
@@ -110,7 +104,7 @@ def test_ws_pose_every_estimate_then_lower_rate(shared_server):
         np.testing.assert_allclose(np.array(full[0]["P_pose"]).shape, (6, 6))
         # lower the rate by message: acknowledged, then 25 Hz of device time
         ws.send(json.dumps({"rate_hz": 25}))
-        while (m := json.loads(ws.recv(timeout=5)))["type"] != "ack":
+        while (m := ws.recv_obj(timeout=5))["type"] != "ack":
             pass
         assert m["rate_hz"] == 25
         slow = _poses(ws, 26)
@@ -118,7 +112,7 @@ def test_ws_pose_every_estimate_then_lower_rate(shared_server):
         assert (len(ts) - 1) / (ts[-1] - ts[0]) == pytest.approx(25.0, rel=0.05)
         # back to every estimate
         ws.send(json.dumps({"rate_hz": None}))
-        while json.loads(ws.recv(timeout=5))["type"] != "ack":
+        while ws.recv_obj(timeout=5)["type"] != "ack":
             pass
         again = _poses(ws, 20)
         np.testing.assert_allclose(np.diff([m["t_s"] for m in again]), IMU_DT, atol=1e-6)
@@ -127,7 +121,7 @@ def test_ws_pose_every_estimate_then_lower_rate(shared_server):
 def test_ws_pose_rate_from_query(shared_server):
     srv = shared_server
     srv.wait_pose()
-    with connect(f"{srv.ws_url}/ws/pose?rate_hz=10") as ws:
+    with srv.ws("/ws/pose?rate_hz=10") as ws:
         ms = _poses(ws, 11)
     ts = np.array([m["t_s"] for m in ms])
     assert (len(ts) - 1) / (ts[-1] - ts[0]) == pytest.approx(10.0, rel=0.05)
@@ -136,7 +130,7 @@ def test_ws_pose_rate_from_query(shared_server):
 @pytest.mark.parametrize("query", ["rate_hz=abc", "rate_hz=-5", "rate_hz=5000", "rate_hz=inf"])
 def test_ws_pose_bad_query_is_a_422_handshake(shared_server, query):
     with pytest.raises(InvalidStatus) as e:
-        connect(f"{shared_server.ws_url}/ws/pose?{query}")
+        shared_server.ws(f"/ws/pose?{query}")
     resp = e.value.response
     assert resp.status_code == 422
     assert "rate_hz" in json.loads(resp.body)["detail"]
@@ -145,11 +139,11 @@ def test_ws_pose_bad_query_is_a_422_handshake(shared_server, query):
 def test_ws_pose_bad_messages_get_an_error_and_the_stream_goes_on(shared_server):
     srv = shared_server
     srv.wait_pose()
-    with connect(f"{srv.ws_url}/ws/pose?rate_hz=50") as ws:
+    with srv.ws("/ws/pose?rate_hz=50") as ws:
         for bad in ("not json", json.dumps([1, 2]), json.dumps({"rate": 5}), json.dumps({"rate_hz": "fast"}),
                     json.dumps({"rate_hz": -1})):
             ws.send(bad)
-            while (m := json.loads(ws.recv(timeout=5)))["type"] == "pose":
+            while (m := ws.recv_obj(timeout=5))["type"] in ("pose", "status"):
                 pass
             assert m["type"] == "error" and m["detail"]
         assert len(_poses(ws, 3)) == 3
@@ -158,17 +152,17 @@ def test_ws_pose_bad_messages_get_an_error_and_the_stream_goes_on(shared_server)
 def test_ws_frames_streams_decoded_frames(shared_server):
     srv = shared_server
     srv.wait_pose()
-    with connect(f"{srv.ws_url}/ws/frames?types=camera") as ws:
-        ms = [json.loads(ws.recv(timeout=5)) for _ in range(10)]
+    with srv.ws("/ws/frames?types=camera") as ws:
+        ms = [ws.recv_obj(timeout=5) for _ in range(10)]
     assert {m["type"] for m in ms} == {"camera"}
     assert {m["camera"] for m in ms} == {0, 1}
     b = np.array(ms[0]["blobs"])
     assert b.shape == (4, 3)  # x, y (px), size; the simulator's four markers
-    with connect(f"{srv.ws_url}/ws/frames") as ws:
-        kinds = {json.loads(ws.recv(timeout=5))["type"] for _ in range(40)}
+    with srv.ws("/ws/frames") as ws:
+        kinds = {ws.recv_obj(timeout=5)["type"] for _ in range(40)}
     assert {"imu", "camera"} <= kinds
     with pytest.raises(InvalidStatus) as e:
-        connect(f"{srv.ws_url}/ws/frames?types=imu,bogus")
+        srv.ws("/ws/frames?types=imu,bogus")
     assert e.value.response.status_code == 422
 
 

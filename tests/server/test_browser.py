@@ -42,6 +42,12 @@ def test_console_page_shows_live_numbers(browser, tmp_path):
         # a control from the page: switch the filter
         page.select_option("#sel-filter", "mekf")
         page.wait_for_function("document.getElementById('f-name').textContent === 'mekf'", timeout=15000)
+        # the device stops: no pose comes, the websocket's status message says so on the page
+        assert srv.post("/api/control/device", json={"action": "stop"}).status_code == 200
+        page.wait_for_function("document.getElementById('track').textContent.includes('no device is running')",
+                               timeout=15000)
+        assert srv.post("/api/control/device", json={"action": "start"}).status_code == 200
+        page.wait_for_function("document.getElementById('f-status').textContent === 'tracking'", timeout=30000)
         shot = tmp_path / "console.png"
         page.screenshot(path=str(shot), full_page=True)
         assert shot.stat().st_size > 20_000

@@ -9,7 +9,6 @@ import threading
 
 import numpy as np
 import pytest
-from websockets.sync.client import connect
 
 from sensor.decoder import decode_bytes
 from tests.server.conftest import wait_for
@@ -30,8 +29,8 @@ def test_switch_and_reset_filter(live_server):
         assert _status(srv)["filter"]["name"] == name
         # estimates of the new filter arrive (the optical tracker's at the camera rate)
         wait_for(lambda: srv.get("/api/pose").json().get("filter") == name, 20, what=f"an estimate of {name}")
-    with connect(f"{srv.ws_url}/ws/pose") as ws:
-        m = json.loads(ws.recv(timeout=10))
+    with srv.ws("/ws/pose") as ws:
+        m = ws.objects(1, "pose")[0]
         assert m["filter"] == "riekf"
     before = _status(srv)["counters"]["tracker_resets"]
     r = srv.post("/api/control/filter/reset")
@@ -140,9 +139,9 @@ def test_slow_client_loses_its_own_messages_only(live_server):
     # a client that never reads, with a tiny receive buffer: the server's buffers for it fill up
     raw = socket.create_connection(("127.0.0.1", srv.port))
     raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)
-    slow = connect(f"{srv.ws_url}/ws/pose", sock=raw)
+    slow = srv.ws("/ws/pose", sock=raw)
     try:
-        with connect(f"{srv.ws_url}/ws/pose", max_queue=None) as fast:
+        with srv.ws("/ws/pose", max_queue=None) as fast:
             def slow_dropping():
                 cl = {c["peer"]: c for c in _status(srv)["clients"]["pose"]}
                 me = cl.get("%s:%d" % slow.socket.getsockname()[:2])
@@ -150,8 +149,7 @@ def test_slow_client_loses_its_own_messages_only(live_server):
             got = []
             ok = False
             while not ok:  # read the fast client meanwhile (it must not fall behind)
-                for _ in range(25):
-                    got.append(json.loads(fast.recv(timeout=10)))
+                got += fast.objects(25, "pose")
                 ok = slow_dropping()
                 assert len(got) < 250 * 60, "the slow client never lost messages"
             st = _status(srv)

@@ -15,7 +15,6 @@ import time
 import httpx
 import numpy as np
 import pytest
-from websockets.sync.client import connect
 
 from tests.server.conftest import LiveServer, make_settings, wait_for
 
@@ -54,12 +53,12 @@ def test_clean_shutdown_leaves_nothing_behind(tmp_path):
     names = {t.name for t in threading.enumerate()}
     assert {"oitrack-fusion", "pty-streamer", "oitrack-recorder", "oitrack-view3d"} <= names
     assert any(n.startswith("oitrack-serial-reader") for n in names)
-    ws = connect(f"{srv.ws_url}/ws/pose")  # a client still connected at shutdown
-    ws.recv(timeout=5)
+    ws = srv.ws("/ws/pose")  # a client still connected at shutdown
+    ws.recv_obj(timeout=5)
     srv.stop()
     with pytest.raises(Exception):  # the server closed it (going away)
         while True:
-            ws.recv(timeout=5)
+            ws.recv_obj(timeout=5)
     ws.close()  # ends the client's own reader thread
     wait_for(lambda: set(threading.enumerate()) <= threads_before, 10, 0.05, "every thread to end")
     wait_for(lambda: _port_free(srv.port) and _port_free(view_port), 10, 0.05, "the ports to be free")

@@ -7,7 +7,9 @@ view) when the server starts and stops it, joining every thread and closing
 every port, when the server shuts down.
 
 Errors: request validation is FastAPI's 422 (``detail`` is a list of
-``{loc, msg, type}``); a control request that cannot be done now is a 404 / 409
+``{loc, msg, type}``, with ``input`` only when it is short; :mod:`server.hardening`);
+NaN, Infinity and out-of-range numbers are refused when the JSON is parsed (422),
+a body over ``max_body_bytes`` is a 413, too many connections a 429 / 503; a control request that cannot be done now is a 404 / 409
 / 503 with ``{"detail": "one sentence"}`` (a 422 from the runtime, like an
 unknown filter name, has FastAPI's list form).
 """
@@ -19,7 +21,10 @@ from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
+from fastapi.exceptions import RequestValidationError
+
 from server.components import Components
+from server.hardening import InputLimits, Limits, validation_error_handler
 from server.errors import ControlError
 from server.runtime import Runtime
 from server.settings import Settings
@@ -72,12 +77,21 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
     app.state.runtime = runtime
     app.state.view3d = None
 
+    # input hardening (server.hardening): body size, strict JSON, connection caps; 422 without echoes
+    limits = Limits(max_body_bytes=settings.max_body_bytes, max_requests_per_client=settings.max_requests_per_client,
+                    max_websockets=settings.max_websockets,
+                    max_websockets_per_client=settings.max_websockets_per_client)
+    app.state.input_limits = limits
+    app.add_middleware(InputLimits, limits=limits)
+    app.add_exception_handler(RequestValidationError, validation_error_handler)
+
     @app.exception_handler(ControlError)
     async def _control_error(request: Request, exc: ControlError) -> JSONResponse:
+        message = exc.message if len(exc.message) <= 1000 else exc.message[:1000] + "..."
         if exc.status_code == 422:
-            detail = [{"loc": list(exc.loc) or ["body"], "msg": exc.message, "type": "value_error"}]
+            detail = [{"loc": list(exc.loc) or ["body"], "msg": message, "type": "value_error"}]
             return JSONResponse({"detail": detail}, status_code=422)
-        return JSONResponse({"detail": exc.message}, status_code=exc.status_code)
+        return JSONResponse({"detail": message}, status_code=exc.status_code)
 
     from server.routes import calibrations, control, pages, pose, recordings, status, ws
     from server.routes import wizards

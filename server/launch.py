@@ -38,9 +38,17 @@ def bind_socket(host: str, port: int) -> socket.socket:
 
 
 def uvicorn_server(app, *, log_level: str = "warning"):
-    """A ``uvicorn.Server`` for ``app`` with the console's settings (run it with ``sockets=[sock]``)."""
+    """A ``uvicorn.Server`` for ``app`` with the console's settings (run it with ``sockets=[sock]``).
+
+    From the app's settings (when it has them): ``limit_concurrency`` (open connections and tasks
+    in all; 503 beyond) and ``ws_max_size`` (largest websocket message a client may send; the
+    connection closes with 1009 beyond)."""
     import uvicorn
 
+    s = getattr(getattr(app, "state", None), "settings", None)
+    extra = {}
+    if s is not None:
+        extra = {"limit_concurrency": s.max_connections, "ws_max_size": s.ws_max_message_bytes}
     config = uvicorn.Config(app, log_level=log_level, lifespan="on", ws_per_message_deflate=False,
-                            timeout_graceful_shutdown=3)
+                            timeout_graceful_shutdown=3, h11_max_incomplete_event_size=16 * 1024, **extra)
     return uvicorn.Server(config)

@@ -20,6 +20,8 @@ TrackStatusName = Literal[tuple(s.value for s in TrackStatus)]  # type: ignore[v
 # what a client is told: the tracker's status while the data is fresh, else "stale" (or "lost")
 PoseStatusName = Literal[tuple(dict.fromkeys([*(s.value for s in TrackStatus), "stale", "lost"]))]  # type: ignore[valid-type]
 FreshnessState = Literal["fresh", "stale", "lost"]
+# a short name chosen from a list (filter, scenario): bounded, so that a 422 never echoes much
+Name = Annotated[str, Field(min_length=1, max_length=64)]
 RecordingId = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$",
                                    description="letters, digits, '_', '-', '.'; at most 100 characters",
                                    examples=["rec-20250101-120000"])]
@@ -219,6 +221,19 @@ class RigPublic(BaseModel):
     markers: int
 
 
+class ConnectionsPublic(BaseModel):
+    """Input limits (server.hardening): what is open now, the caps, and what was refused."""
+
+    websockets_open: int
+    requests_in_flight: int
+    refused: dict[str, int] = Field(description="refusals by reason: body_too_large, json, requests_per_client, "
+                                                "websockets, websockets_per_client")
+    max_body_bytes: int
+    max_requests_per_client: int
+    max_websockets: int
+    max_websockets_per_client: int
+
+
 class StatusPublic(BaseModel):
     device: DevicePublic
     rates: RatesPublic
@@ -232,6 +247,7 @@ class StatusPublic(BaseModel):
     replay: ReplayPublic | None
     simulator: SimulatorPublic
     rig: RigPublic
+    connections: ConnectionsPublic | None = None
     counters: dict[str, int]
     view3d_port: int | None = Field(description="port of the viser 3D view (null: disabled)")
     uptime_s: float
@@ -246,11 +262,11 @@ class _Request(BaseModel):
 
 
 class FilterRequest(_Request):
-    name: str = Field(description="one of the available filters", examples=["riekf"])
+    name: Name = Field(description="one of the available filters", examples=["riekf"])
 
 
 class ScenarioRequest(_Request):
-    name: str = Field(description="a simulator scenario", examples=["freehand"])
+    name: Name = Field(description="a simulator scenario", examples=["freehand"])
 
 
 class DeviceRequest(_Request):

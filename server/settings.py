@@ -54,6 +54,17 @@ class Settings(BaseSettings):
     storage_poll_s: float = Field(1.0, gt=0, le=60, description="how often the active calibration is checked")
     view_rate_hz: float = Field(30.0, gt=0, le=120, description="3D view update rate")
     source_queue_len: int = Field(4096, ge=16, le=1_000_000, description="decoded frames buffered between acquisition and fusion")
+    # input hardening (server.hardening, server.launch)
+    max_body_bytes: int = Field(1 << 20, ge=1024, le=1 << 30, description="largest request body (413 beyond)")
+    max_connections: int = Field(512, ge=8, le=100_000, description="open HTTP connections and tasks in all "
+                                                                   "(503 beyond; uvicorn limit_concurrency)")
+    max_requests_per_client: int = Field(32, ge=1, le=10_000, description="concurrent HTTP requests per client "
+                                                                         "address (429 beyond)")
+    max_websockets: int = Field(200, ge=1, le=10_000, description="open websockets in all (503 beyond)")
+    max_websockets_per_client: int = Field(64, ge=1, le=10_000, description="open websockets per client address "
+                                                                           "(429 beyond)")
+    ws_max_message_bytes: int = Field(64 * 1024, ge=1024, le=16 << 20, description="largest websocket message a "
+                                                                                  "client may send")
 
     @field_validator("viser_port", mode="before")
     @classmethod

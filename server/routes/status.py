@@ -1,7 +1,7 @@
 """``/api/status``: device, rates, drops, filter health, lag, websocket clients, recording."""
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
 from server.deps import RuntimeDep, SettingsDep
 from server.schemas import StatusPublic
@@ -9,7 +9,7 @@ from server.schemas import StatusPublic
 router = APIRouter(prefix="/api", tags=["status"])
 
 
-def build_status(runtime, settings) -> dict:
+def build_status(runtime, settings, limits=None) -> dict:
     st = runtime.source_status() or {}
     rates = st.get("rates_hz") or {}
     cam_rates = st.get("camera_rates_hz") or {}
@@ -56,6 +56,7 @@ def build_status(runtime, settings) -> dict:
                       "scenarios": list(runtime.c.scenarios) if settings.simulated else []},
         "rig": {"name": runtime.rig.name, "origin": runtime.rig_origin, "cameras": len(runtime.rig.cameras),
                 "markers": runtime.rig.unit.n_markers},
+        "connections": limits.info() if limits is not None else None,
         "counters": dict(runtime.counters),
         "view3d_port": getattr(runtime, "view3d_port", None),
         "uptime_s": runtime.uptime_s,
@@ -90,5 +91,6 @@ def _jsonable(v):
             description="Device connection and URL, measured IMU/camera rates (device time), dropped "
                         "frames by reason, sequence gaps, reconnects, filter name/status/NIS, processing "
                         "lag, websocket clients with their drop counts, recording and replay state.")
-def get_status(runtime: RuntimeDep, settings: SettingsDep) -> StatusPublic:
-    return StatusPublic.model_validate(build_status(runtime, settings))
+def get_status(request: Request, runtime: RuntimeDep, settings: SettingsDep) -> StatusPublic:
+    limits = getattr(request.app.state, "input_limits", None)
+    return StatusPublic.model_validate(build_status(runtime, settings, limits))

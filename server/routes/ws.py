@@ -34,12 +34,14 @@ from starlette.websockets import WebSocketDisconnect
 
 from server.deps import RuntimeDep
 from server.encode import status_json
+from server.hardening import JsonInputError, strict_json_loads
 from sensor.decoder import TYPE_NAMES
 from server.hub import Channel, Subscriber
 
 router = APIRouter(tags=["websockets"])
 
 MAX_RATE_HZ = 1000.0
+MAX_MESSAGE_CHARS = 1024  # a client's message (the only one is {"rate_hz": R})
 FRAME_TYPES = tuple(TYPE_NAMES.values())  # imu, camera, status, hello
 _TYPE_CODES = {name: code for code, name in TYPE_NAMES.items()}
 
@@ -50,13 +52,22 @@ def parse_rate(value) -> float | None:
         return None
     if isinstance(value, bool):
         raise ValueError("rate_hz must be a number, not a boolean")
+    shown = _shown(value)
     try:
         r = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"rate_hz must be a number, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an integer too large for a float
+        raise ValueError(f"rate_hz must be a number in (0, {MAX_RATE_HZ:g}], got {shown}") from None
     if not math.isfinite(r) or r < 0 or r > MAX_RATE_HZ:
-        raise ValueError(f"rate_hz must be in (0, {MAX_RATE_HZ:g}] (or 0 for every estimate), got {value!r}")
+        raise ValueError(f"rate_hz must be in (0, {MAX_RATE_HZ:g}] (or 0 for every estimate), got {shown}")
     return r or None
+
+
+def _shown(value, limit: int = 40) -> str:
+    """``repr`` of a client's value, cut: error messages never echo large input."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10 ** 30:
+        return f"an integer of {len(str(abs(value)))} digits"
+    r = repr(value)
+    return r if len(r) <= limit else r[:limit] + "..."
 
 
 async def _deny(ws: WebSocket, status: int, message: str) -> None:
@@ -123,10 +134,13 @@ async def ws_pose(ws: WebSocket, runtime: RuntimeDep):
     sub.put(status_json(runtime.status_message()))  # where things stand, before the first pose
 
     def on_text(text: str):
+        if len(text) > MAX_MESSAGE_CHARS:
+            return {"type": "error", "detail": f"messages are at most {MAX_MESSAGE_CHARS} characters "
+                                               f"(got {len(text)})"}
         try:
-            doc = json.loads(text)
-        except ValueError:
-            return {"type": "error", "detail": "messages must be JSON objects like {\"rate_hz\": 30}"}
+            doc = strict_json_loads(text)
+        except JsonInputError as e:
+            return {"type": "error", "detail": f"messages must be JSON objects like {{\"rate_hz\": 30}}: {e}"}
         if not isinstance(doc, dict) or set(doc) - {"rate_hz"} or "rate_hz" not in doc:
             return {"type": "error", "detail": "the only message is {\"rate_hz\": R} (R in (0, 1000], or null)"}
         try:

@@ -26,6 +26,7 @@ console needs around them:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -48,18 +49,30 @@ class OptionSpec:
                 raise ValueError(f"must be one of {', '.join(self.choices)}, got {value!r}")
             return value
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"must be a number, got {value!r}")
-        if self.type is int and float(value) != int(value):
+            raise ValueError(f"must be a number, got {_shown(value)}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"must be a finite number, got {value!r}")
+        # compare before converting: a huge integer overflows float() and int(1e300) is exact but huge
+        if (self.lo is not None and value < self.lo) or (self.hi is not None and value > self.hi):
+            lo = "-inf" if self.lo is None else f"{self.lo:g}"
+            hi = "inf" if self.hi is None else f"{self.hi:g}"
+            raise ValueError(f"must be in [{lo}, {hi}], got {_shown(value)}")
+        if self.type is int and isinstance(value, float) and not value.is_integer():
             raise ValueError(f"must be a whole number, got {value!r}")
-        v = self.type(value)
-        if v != v or (self.lo is not None and v < self.lo) or (self.hi is not None and v > self.hi):
-            raise ValueError(f"must be in [{self.lo:g}, {self.hi:g}], got {value!r}")
-        return v
+        return self.type(value)
 
     def to_dict(self, default: Any) -> dict:
         return {"name": self.name, "type": self.type.__name__, "min": self.lo, "max": self.hi,
                 "choices": list(self.choices) if self.choices else None, "default": default,
                 "description": self.description}
+
+
+def _shown(value, limit: int = 40) -> str:
+    """``repr`` of a client's value, cut (an error never echoes large input)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10 ** 30:
+        return f"an integer of {len(str(abs(value)))} digits"
+    r = repr(value)
+    return r if len(r) <= limit else r[:limit] + "..."
 
 
 @dataclass(frozen=True)

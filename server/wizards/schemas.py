@@ -28,9 +28,9 @@ class StartRequest(_Request):
     kind: WizardKind = Field(description="calibration kind (GET /api/wizards lists them)")
     index: int | None = Field(None, ge=0, le=63, description="camera (camera, stereo) or sensor unit "
                                                               "(marker_body, gravity); default: the first valid one")
-    options: dict[str, Any] | None = Field(
-        None, description="wizard options within their bounds (GET /api/wizards lists them), e.g. "
-                          "{\"min_views\": 8} for test-sized data sets")
+    options: dict[Annotated[str, Field(max_length=64)], Any] | None = Field(
+        None, max_length=32, description="wizard options within their bounds (GET /api/wizards lists them), e.g. "
+                                         "{\"min_views\": 8} for test-sized data sets")
 
 
 class AdvanceRequest(_Request):

@@ -64,7 +64,7 @@ from sqlalchemy.exc import DBAPIError, IntegrityError, InterfaceError, Operation
 from rig import fields as rf
 from rig.io import RigError, load_rig, parse_rig, write_rig_doc
 from storage import schema as s
-from storage.engine import display_location, make_engine
+from storage.engine import PG_CONNECT_DEFAULTS, display_location, make_engine
 from storage.errors import NotFoundError, StoreError, UnavailableError
 from storage.migrations import migrate
 from storage.models import AuditEntry, CalibrationVersion, ImportResult, Recording, RigInfo
@@ -132,8 +132,11 @@ class CalibrationStore:
 
     @property
     def url(self) -> str:
-        """The database URL with its password hidden (for messages and status)."""
-        return display_location(self.engine.url.render_as_string(hide_password=True))
+        """The database URL with its password hidden (for messages and status), without the
+        connection defaults :mod:`storage.engine` adds."""
+        u = self.engine.url
+        u = u.set(query={k: v for k, v in u.query.items() if PG_CONNECT_DEFAULTS.get(k) != v})
+        return display_location(u.render_as_string(hide_password=True))
 
     @contextmanager
     def _read(self) -> Iterator[Connection]:

@@ -55,6 +55,7 @@ class RigWatcher:
         self._last_traffic = 0.0
         self._catch_up = True  # poll at the next wait (first use, after a reconnection)
         self._next_poll = 0.0  # SQLite: when the next generation poll is due
+        self._notified = False  # the current wait was woken by a notification for our rig
         self.connected = True
         self.last_error: str | None = None
         self.outages = 0  # times the database was lost
@@ -70,10 +71,11 @@ class RigWatcher:
         assert self.doc is not None
         return parse_rig(self.doc)
 
-    def poll(self) -> Rig | None:
-        """The new active rig if its generation changed since the last poll, else None.
-        Raises :class:`UnavailableError` when the database cannot be reached."""
-        if self.generation is not None and self.store.generation(self.rig_id) == self.generation:
+    def poll(self, *, changed: bool = False) -> Rig | None:
+        """The new active rig if its generation changed since the last poll, else None
+        (``changed=True``: a notification said so, skip the cheap generation check and read the
+        state at once). Raises :class:`UnavailableError` when the database cannot be reached."""
+        if not changed and self.generation is not None and self.store.generation(self.rig_id) == self.generation:
             return None
         gen, doc = self.store.active_rig_state(self.rig_id)
         changed = gen != self.generation
@@ -87,11 +89,12 @@ class RigWatcher:
         Never raises for an unreachable database (see :meth:`status`); a rig that was removed
         raises :class:`NotFoundError`."""
         stop = stop if stop is not None else threading.Event()
+        self._notified = False
         due = self._wait_notify(timeout, stop) if self.mode == "notify" else self._wait_poll(timeout, stop)
         if not due or stop.is_set():
             return None
         try:
-            rig = self.poll()
+            rig = self.poll(changed=self._notified)
         except UnavailableError as e:
             self._lost(e)
             self._catch_up = True
@@ -137,6 +140,7 @@ class RigWatcher:
                 for n in self._conn.notifies(timeout=0.0):
                     ours |= self._is_ours(n.payload)
                 self._last_traffic = time.monotonic()
+                self._notified = True
                 return True
             if time.monotonic() - self._last_traffic >= self.ping_s:
                 self._conn.execute("SELECT 1")

@@ -71,7 +71,7 @@ class CameraModel:
         cams = self.rig.cameras
         M, nc, nm = len(kin), len(cams), len(markers_B_m)
         uv0, depth = self.project_markers(kin, markers_B_m)
-        uv = uv0 + (rng.standard_normal(uv0.shape) * opt.pixel_noise_px if opt.pixel_noise_px > 0 else 0.0)
+        uv = uv0 + (self._pixel_noise(uv0.shape) if opt.pixel_noise_px > 0 else 0.0)
         q = opt.pixel_quantum_px
         uv = np.round(uv / q) * q
         W = np.array([c.width for c in cams], dtype=float)[None, :, None]
@@ -95,6 +95,17 @@ class CameraModel:
                 row.append(blobs[:opt.max_blobs])
             out.append(row)
         return out, uv0, visible
+
+    def _pixel_noise(self, shape) -> np.ndarray:
+        """Pixel noise of std ``pixel_noise_px`` drawn from ``pixel_noise_dist``."""
+        rng, s, kind = self._rng, self.opt.pixel_noise_px, self.opt.pixel_noise_dist
+        if kind == "laplace":
+            return rng.laplace(0.0, s / np.sqrt(2.0), shape)
+        if kind == "student3":  # variance of t(3) is 3
+            return rng.standard_t(3.0, shape) * (s / np.sqrt(3.0))
+        if kind == "uniform":
+            return rng.uniform(-np.sqrt(3.0) * s, np.sqrt(3.0) * s, shape)
+        return rng.standard_normal(shape) * s
 
     def _spurious(self, cam, blobs: Blobs):
         """One false blob: half the time a reflection 4-20 px from a real blob, else anywhere."""

@@ -1,6 +1,8 @@
 """Simulated IMU: point samples of specific force and angular rate, to raw counts (thesis 2.2.5).
 
-At each sample time ``t_k`` (the IMU samples, it does not average)::
+At each sample time ``t_k`` (the IMU samples, it does not average, unless
+``SimOptions.imu_sampling="average"``: then ``f_B`` and ``omega_B`` are their means over
+``(t_{k-1}, t_k]``)::
 
     f_B = R_BC^T (a_C - g_C)                     # specific force, body axes
     a_m = f_B + b_a(t_k) + n_a,   n_a ~ N(0, (sigma_a^2 * rate) I)   # density -> discrete std
@@ -37,8 +39,8 @@ class ImuModel:
         n = rig.imu.noise
         self.white_a = n.accel_white_m_s2_rtHz * np.sqrt(rig.imu.rate_hz)
         self.white_w = n.gyro_white_rad_s_rtHz * np.sqrt(rig.imu.rate_hz)
-        self.walk_a = n.accel_bias_walk_m_s3_rtHz * np.sqrt(self.dt)
-        self.walk_w = n.gyro_bias_walk_rad_s2_rtHz * np.sqrt(self.dt)
+        self.walk_a = n.accel_bias_walk_m_s3_rtHz * np.sqrt(self.dt) * options.bias_walk_scale
+        self.walk_w = n.gyro_bias_walk_rad_s2_rtHz * np.sqrt(self.dt) * options.bias_walk_scale
         # the initial in-run bias: always drawn (so that switching it off changes nothing else)
         ba0 = bias0_rng.normal(0.0, ACCEL_BIAS0_SCALE_M_S2 / np.sqrt(3), 3)
         bw0 = bias0_rng.normal(0.0, GYRO_BIAS0_SCALE_RAD_S / np.sqrt(3), 3)
@@ -64,14 +66,17 @@ class ImuModel:
         self.b_w = bw[-1] + inc_w[-1]
         return ba, bw
 
-    def measure(self, kin: Kinematics) -> dict[str, np.ndarray]:
+    def measure(self, kin: Kinematics, ideal: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:
         """Measure the samples of ``kin``: arrays ``f_B, b_a, b_w, a_m, w_m, gyro_counts,
-        accel_counts`` (unrounded) and ``gyro_q, accel_q`` (int16, what the wire carries)."""
+        accel_counts`` (unrounded) and ``gyro_q, accel_q`` (int16, what the wire carries).
+        ``ideal = (f_B, omega_B)`` replaces the point values at the sample instants as what the
+        sensor senses (``imu_sampling="average"``); ``f_B`` in the result stays the point value."""
         n = len(kin)
         f_B = rotate_inv_batch(kin.q_BC, kin.a_C - self.rig.gravity_C_m_s2)
+        f_sense, w_sense = (f_B, kin.omega_B) if ideal is None else ideal
         ba, bw = self._biases(n)
-        a_m = f_B + ba
-        w_m = kin.omega_B + bw
+        a_m = f_sense + ba
+        w_m = w_sense + bw
         if self.opt.imu_noise:
             z = self._noise_rng.standard_normal((n, 6))
             a_m = a_m + self.white_a * z[:, :3]

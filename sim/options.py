@@ -11,6 +11,9 @@ DEFAULT_START_T_US = 1_000_000
 NEAR_WRAP_START_T_US = (1 << 32) - 3_000_000  # first stamp 3 s before the u32 wrap
 ACCEL_BIAS0_SCALE_M_S2 = 0.03  # |b_a| of a drawn initial in-run bias (about)
 GYRO_BIAS0_SCALE_RAD_S = 0.004  # |b_w|
+IMU_SAMPLINGS = ("point", "average")
+PIXEL_NOISE_DISTS = ("gauss", "laplace", "student3", "uniform")
+IMU_AVERAGE_SUBSAMPLES = 8  # "average": the mean of this many sub-interval midpoints
 
 
 @dataclass(frozen=True)
@@ -75,6 +78,15 @@ class SimOptions:
     reports at most n blobs keeps n of them); ``cam_time_offset_s`` (a frame stamped
     ``t`` shows the pose at ``t + offset``, i.e. ``t_true = t_stamp + td`` as in VINS).
 
+    Variations that another simulator honouring the same contracts may plausibly make (for the
+    accuracy benchmark's ``--variations``): ``imu_sampling`` (``"point"``: the value at the
+    sample instant; ``"average"``: the mean over the sample interval ending at the stamp, as an
+    integrating IMU reports); ``bias_walk_scale`` (bias random walk times this, against the rig's
+    densities); ``pixel_noise_dist`` (``"gauss"``, ``"laplace"``, ``"student3"``, ``"uniform"``,
+    all with the std ``pixel_noise_px``); ``cam_before_imu`` (at one instant the camera frames go
+    out before the IMU frame); ``cam_phase_s`` (exposures, and their stamps, shifted off the IMU
+    sample grid); ``cam_drop_prob`` (camera frames only lost in transmission).
+
     Link: ``drop_prob`` (IMU and camera frames lost in transmission; the seq counter still
     advances so the receiver sees the gap; the firmware does not know, status ``dropped``
     stays 0); ``start_t_us`` (first stamp; :data:`NEAR_WRAP_START_T_US` tests the wrap);
@@ -96,6 +108,12 @@ class SimOptions:
     cam_time_offset_s: float = 0.0
     blob_size_k_m: float = 5.5  # blob size = k / depth (m), clipped to 0..15 (Wiimote: about 6 at 0.93 m)
     drop_prob: float = 0.0
+    imu_sampling: str = "point"
+    bias_walk_scale: float = 1.0
+    pixel_noise_dist: str = "gauss"
+    cam_before_imu: bool = False
+    cam_phase_s: float = 0.0
+    cam_drop_prob: float = 0.0
     start_t_us: int = DEFAULT_START_T_US
     status_period_s: float = 1.0
     hello_period_s: float = 5.0
@@ -115,6 +133,14 @@ class SimOptions:
         fin("pixel_quantum_px", 1.0 / BLOB_SCALE)
         fin("spurious_prob", 0.0, 1.0)
         fin("drop_prob", 0.0, 1.0)
+        fin("cam_drop_prob", 0.0, 1.0)
+        fin("bias_walk_scale", 0.0)
+        fin("cam_phase_s", 0.0, 0.1)
+        if self.imu_sampling not in IMU_SAMPLINGS:
+            raise ValueError(f"imu_sampling must be one of {', '.join(IMU_SAMPLINGS)}, got {self.imu_sampling!r}")
+        if self.pixel_noise_dist not in PIXEL_NOISE_DISTS:
+            raise ValueError(f"pixel_noise_dist must be one of {', '.join(PIXEL_NOISE_DISTS)}, "
+                             f"got {self.pixel_noise_dist!r}")
         fin("cam_time_offset_s", -1.0, 1.0)
         fin("blob_size_k_m", 0.0)
         fin("status_period_s", 0.0, lo_open=True)
@@ -156,5 +182,5 @@ def occlusion_list(items: Sequence[str]) -> tuple[Occlusion, ...]:
     return tuple(parse_occlusion(s) for s in items)
 
 
-__all__ = ["SimOptions", "Occlusion", "parse_occlusion", "occlusion_list", "DEFAULT_START_T_US",
+__all__ = ["IMU_SAMPLINGS", "PIXEL_NOISE_DISTS", "IMU_AVERAGE_SUBSAMPLES", "SimOptions", "Occlusion", "parse_occlusion", "occlusion_list", "DEFAULT_START_T_US",
            "NEAR_WRAP_START_T_US", "ACCEL_BIAS0_SCALE_M_S2", "GYRO_BIAS0_SCALE_RAD_S"]

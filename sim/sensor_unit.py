@@ -36,7 +36,8 @@ from sensor.codec import encode
 from sensor.frames import Blob, CameraFrame, HelloFrame, ImuFrame, StatusFrame
 from sim.camera_model import CameraModel
 from sim.imu_model import ImuModel
-from sim.options import SimOptions
+from sim.kinematics import rotate_inv_batch
+from sim.options import IMU_AVERAGE_SUBSAMPLES, SimOptions
 from sim.trajectories import SCENARIOS, Schedule, make_scenario
 from sim.truth import Truth
 
@@ -254,6 +255,18 @@ class _Run:
             return np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, 4))
         return np.array(T), np.array(P), np.array(Q)
 
+    def _interval_means(self, t_rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(f_B, omega_B)`` averaged over each sample interval ``(t - dt, t]`` (midpoint rule on
+        :data:`sim.options.IMU_AVERAGE_SUBSAMPLES` sub-intervals; not before the start)."""
+        n, m = len(t_rel), IMU_AVERAGE_SUBSAMPLES
+        if n == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        dt = 1.0 / self.sim.imu_rate_hz
+        ts = np.maximum(t_rel[:, None] - dt * (np.arange(m)[::-1] + 0.5) / m, 0.0).ravel()
+        k = self.schedule(ts)
+        f = rotate_inv_batch(k.q_BC, k.a_C - self.rig.gravity_C_m_s2)
+        return f.reshape(n, m, 3).mean(axis=1), k.omega_B.reshape(n, m, 3).mean(axis=1)
+
     def _drops(self, n: int) -> np.ndarray:
         p = self.opt.drop_prob
         return self._drop_rng.random(n) < p if p > 0 else np.zeros(n, bool)
@@ -280,7 +293,7 @@ class _Run:
         _, offs = _grid(lo, hi, self.sim.imu_rate_hz)
         t_rel = offs / 1e6
         kin = self.schedule(t_rel)
-        m = self.imu.measure(kin)
+        m = self.imu.measure(kin, self._interval_means(t_rel) if opt.imu_sampling == "average" else None)
         sent = ~self._drops(len(offs))
         for k, off in enumerate(offs):
             s = self.seq["imu"] & 0xFF
@@ -290,12 +303,14 @@ class _Run:
                 g, a = m["gyro_q"][k], m["accel_q"][k]
                 f = ImuFrame(s, (start + int(off)) & 0xFFFFFFFF, (int(g[0]), int(g[1]), int(g[2])),
                              (int(a[0]), int(a[1]), int(a[2])))
-            events.append((int(off), _ORDER_IMU, f, k))
+            events.append((int(off), _ORDER_CAM + len(rig.cameras) if opt.cam_before_imu else _ORDER_IMU, f, k))
         imu_truth = dict(t_s=(start + offs) / 1_000_000, p_C=kin.p_C, q_BC=kin.q_BC, v_C=kin.v_C, a_C=kin.a_C,
                          omega_B=kin.omega_B, b_a=m["b_a"], b_w=m["b_w"], f_B=m["f_B"],
                          gyro_counts=m["gyro_counts"], accel_counts=m["accel_counts"], imu_sent=sent)
         # -- cameras (one exposure for all cameras)
-        _, coffs = _grid(lo, hi, self.sim.cam_rate_hz)
+        phase_us = int(round(opt.cam_phase_s * 1e6))
+        _, coffs = _grid(lo - phase_us, hi - phase_us, self.sim.cam_rate_hz)
+        coffs = coffs + phase_us
         ct_rel = coffs / 1e6 + opt.cam_time_offset_s
         ckin = self.schedule(ct_rel)
         nc = len(rig.cameras)
@@ -317,6 +332,8 @@ class _Run:
         uv0 = np.concatenate([_pad(u, nm, np.nan) for u in uv0]) if uv0 else np.zeros((0, nc, nm, 2))
         vis = np.concatenate([_pad(v, nm, False) for v in vis]) if vis else np.zeros((0, nc, nm), bool)
         csent = ~self._drops(len(coffs) * nc).reshape(len(coffs), nc)
+        if opt.cam_drop_prob > 0:
+            csent &= self._drop_rng.random(csent.shape) >= opt.cam_drop_prob
         for j, off in enumerate(coffs):
             t_us = (start + int(off)) & 0xFFFFFFFF
             for i in range(nc):

@@ -253,5 +253,11 @@ def initialise(rig: Rig, exposures: Sequence, imu: Sequence[ImuSample] | None = 
     P0[IDX_BA, IDX_BA] = s_ba ** 2 * np.eye(3)
     P0[IDX_BW, IDX_BW] = s_bw ** 2 * np.eye(3)
     state = NavState(pose.p_C.copy(), np.asarray(v, float), pose.q_BC.copy(), np.zeros(3), np.zeros(3))
+    # the pixel noise these fits show: residual sum of squares and its degrees of freedom (2n - 6 per
+    # pose fit of n blobs), for a caller that estimates the pixel noise (fusion.tracker)
+    fits = [p for p in poses if p.n_blobs >= 4 and np.isfinite(p.residual_px)]
+    rss = float(sum(p.residual_px ** 2 * p.n_blobs for p in fits))
+    dof = int(sum(2 * p.n_blobs - 6 for p in fits))
     return InitResult(True, "", t_last, state=state, P0=P0,
-                      extra={"velocity": v_src, "sigma_ba_m_s2": s_ba, "sigma_bw_rad_s": s_bw}, **common)
+                      extra={"velocity": v_src, "sigma_ba_m_s2": s_ba, "sigma_bw_rad_s": s_bw,
+                             "fit_rss_px2": rss, "fit_dof": dof}, **common)

@@ -94,6 +94,8 @@ from fusion.stereo import match_pair, triangulate
 from fusion.types import (
     IDX_BA,
     IDX_BW,
+    IDX_P,
+    IDX_TH,
     CameraObservation,
     CorrectionReport,
     Estimate,
@@ -358,9 +360,7 @@ class Tracker:
         """Accumulate the redundancy estimate of the pixel variance (see module docstring);
         ``Hp (n, 2, 6)`` are the pose columns ``[dp | dtheta]`` of the measurement Jacobian."""
         cfg = self.config
-        if self._coords_seen < 4000:  # quantisation of the blob coordinates: whole pixels or finer
-            self._coords_seen += uv.size
-            self._coords_integer += int(np.count_nonzero(uv == np.round(uv)))
+        self._count_coords(uv)
         k = len(a.blob_idx)
         self._noise_calls += 1
         steady = self._noise_n >= cfg.noise_window
@@ -383,17 +383,53 @@ class Tracker:
         if thin and not steady:
             every = max(1, every // cfg.noise_subsample)
         if self._noise_frames % every == 0 and self._noise_n >= cfg.noise_min_dof:
-            est = self._noise_sum / self._noise_n
-            q = 1.0 if self._coords_integer >= 0.99 * self._coords_seen else 1.0 / 16.0
-            floor2 = q * q / 12.0 + cfg.noise_floor_px ** 2
-            ceil2 = self.params.sigma_px ** 2
-            sigma = math.sqrt(min(max(est, floor2), ceil2))
+            sigma = self._bounded_sigma(self._noise_sum / self._noise_n)
             if abs(sigma - self.filter.params.sigma_px) > 0.002 * sigma:  # replacing params is not free
                 self.filter.params = self.filter.params.with_(sigma_px=sigma)
             if self._noise_n > cfg.noise_window:  # forget slowly: a running window
                 scale = cfg.noise_window / self._noise_n
                 self._noise_sum *= scale
                 self._noise_n = int(self._noise_n * scale)
+
+    def _count_coords(self, uv: np.ndarray) -> None:
+        """Quantisation of the blob coordinates (whole pixels or finer), from the first 4000."""
+        if self._coords_seen < 4000:
+            self._coords_seen += uv.size
+            self._coords_integer += int(np.count_nonzero(uv == np.round(uv)))
+
+    def _bounded_sigma(self, est_px2: float) -> float:
+        """The filter's ``sigma_px`` for an estimated pixel variance: at least the quantisation noise of
+        the coordinates (``q^2/12``, ``q`` detected from the data) plus the floor, at most the rig's tuning."""
+        q = 1.0 if self._coords_integer >= 0.99 * self._coords_seen else 1.0 / 16.0
+        floor2 = q * q / 12.0 + self.config.noise_floor_px ** 2
+        return math.sqrt(min(max(est_px2, floor2), self.params.sigma_px ** 2))
+
+    def _seed_noise(self, res, exposures) -> float | None:
+        """Seed the pixel-noise estimate with the initialisation's own pose fits and apply it at once;
+        the new ``sigma_px``, or ``None`` when there is nothing to seed from.
+
+        The fits are the same redundancy estimate as :meth:`_observe_noise` (the residual sum of
+        squares of a least-squares pose fit over its ``2n - 6`` degrees of freedom, independent of
+        the filter's covariance), with stereo: one exposure of 4 markers in 2 cameras gives 10 dof, the
+        initialisation's 2-3 exposures 20-30 (sigma to ~15 %). Without the seed the filter ran on the
+        rig's tuning (10.6 px for the thesis rig, 25 x the data's noise) until the running estimate had
+        ``noise_settle_s`` + ``noise_min_dof``, about 0.7 s: the first second leaned on the IMU, and the
+        attitude and gyro-bias transient it left still showed 5-10 s later (shared sample, attitude over
+        5-10 s: 0.096 deg against 0.091 deg with the noise known; the plain EKF of bench/plain_ekf.py
+        with the noise known matches the latter)."""
+        if not self.config.adaptive_pixel_noise or self.filter is None:
+            return None
+        rss, dof = float(res.extra.get("fit_rss_px2", 0.0)), int(res.extra.get("fit_dof", 0))
+        if dof <= 0 or not math.isfinite(rss):
+            return None
+        for e in exposures:
+            for o in e:
+                self._count_coords(np.asarray(o.uv_px, float))
+        self._noise_sum += rss
+        self._noise_n += dof
+        sigma = self._bounded_sigma(self._noise_sum / self._noise_n)
+        self.filter.params = self.filter.params.with_(sigma_px=sigma)
+        return sigma
 
     def _after_correction(self, obs: CameraObservation, rep: CorrectionReport | None) -> None:
         h = self.health_
@@ -592,6 +628,15 @@ class Tracker:
         self._next_init_t = -math.inf
         f = self.filter
         state, P0 = res.state, res.P0.copy()
+        sigma = self._seed_noise(res, self._exposures)
+        if sigma is not None and self._optical.sigma_px > 0:
+            # the initial pose covariance is (J^T J)^-1 sigma^2 of the fit at the optical tracker's sigma:
+            # rescale it to the estimated one (the velocity block is left as is: larger, i.e. conservative)
+            r2 = (sigma / self._optical.sigma_px) ** 2
+            P0[IDX_P, IDX_P] *= r2
+            P0[IDX_P, IDX_TH] *= r2
+            P0[IDX_TH, IDX_P] *= r2
+            P0[IDX_TH, IDX_TH] *= r2
         if self._biases is not None:  # a re-initialisation keeps what was learnt of the biases
             ba, bw, Pba, Pbw = self._biases
             state.a_b_B_m_s2, state.w_b_B_rad_s = ba, bw

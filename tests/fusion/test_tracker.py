@@ -164,3 +164,53 @@ def test_failed_initialisations_back_off(thesis_rig):
     exposures = sum(isinstance(i, CameraObservation) for i in inputs) // 2
     assert not tr.initialized and h["init_failures"] > 5
     assert h["init_failures"] < exposures / 5  # at most one attempt per ~0.1 s once backed off
+
+
+def _early(rig, inputs, truth, t0, t1, **tk):
+    """The tracker's sigma_px at its first correction and its RMSE (position, attitude) over [t0, t1)."""
+    tr = Tracker(rig, "riekf", **tk)
+    sigma0, ests = None, []
+    for inp in inputs:
+        e = tr.step(inp)
+        if sigma0 is None and tr.initialized:
+            sigma0 = tr.filter.params.sigma_px
+        if e is not None:
+            ests.append(e)
+    t, ep, eth = _errors(ests, truth)
+    w = (t - truth.t_s[0] >= t0) & (t - truth.t_s[0] < t1)
+    return sigma0, rmse(ep[w]), rmse(eth[w]), ests
+
+
+def test_pixel_noise_is_the_data_s_from_the_first_correction(thesis_rig, shared_dir):
+    """The pixel-noise estimate is seeded by the initialisation's own pose fits (their residual over
+    2n - 6 dof), so the filter does not run its first ~0.7 s on the rig's tuning (10.6 px, 25 x the
+    sample's noise) and its first seconds are as accurate as the plain EKF's told the true noise
+    (bench/plain_ekf.py; before the seed: 0.63 mm / 0.25 deg against its 0.41 mm / 0.10 deg over
+    0.5-2 s of the independent sample)."""
+    from bench.plain_ekf import PlainConfig, replay_plain
+
+    data = (shared_dir / "samples" / "freehand-20s.bin").read_bytes()
+    truth = TruthSeries.from_csv(shared_dir / "samples" / "freehand-20s.truth.csv")
+    sigma_true = float(np.sqrt(0.3 ** 2 + 1 / 12))
+    frames, _ = decode_bytes(data)
+    sigma0, e_p, e_th, _ = _early(thesis_rig, to_inputs(frames, thesis_rig), truth, 0.5, 2.0)
+    # one exposure (10 dof) seeds it: sigma within about +-45 % at 95 %; before the seed it was 25 x
+    assert abs(sigma0 / sigma_true - 1.0) < 0.4
+    plain, _ = replay_plain(data, thesis_rig, PlainConfig(sigma_px=sigma_true))
+    _, pp, pth = _errors(plain, truth)
+    tp = np.array([e.t_s for e in plain]) - truth.t_s[0]
+    w = (tp >= 0.5) & (tp < 2.0)
+    assert e_p < 1.1 * rmse(pp[w]) and e_th < 1.1 * rmse(pth[w])
+
+
+@pytest.mark.parametrize("opt", [dict(pixel_noise_px=0.6), dict(pixel_quantum_px=1.0 / 16.0, pixel_noise_px=0.15)])
+def test_seeded_pixel_noise_on_other_noise_levels(thesis_rig, opt):
+    """The seed follows the data, not our default: 0.6 px then whole pixels (0.67 px effective), and
+    0.15 px at the wire's 1/16 px (0.15 px: below the whole-pixel floor, which must not apply)."""
+    o = SimOptions(**opt)
+    sigma_true = float(np.sqrt(o.pixel_noise_px ** 2 + o.pixel_quantum_px ** 2 / 12))
+    data, truth = SensorUnitSim(thesis_rig, "freehand", 8, o).generate(2.0)
+    frames, _ = decode_bytes(data)
+    sigma0, e_p, _, _ = _early(thesis_rig, to_inputs(frames, thesis_rig), truth, 0.5, 2.0)
+    assert abs(sigma0 / sigma_true - 1.0) < 0.4
+    assert e_p < 1.5e-3 * sigma_true / 0.42

@@ -169,7 +169,8 @@ def test_refinement_beats_triangulate_then_align_and_methods_agree(thesis_rig):
         outs = {k: t.process(obs) for k, t in trs.items()}
         for o in outs.values():
             assert np.allclose(o.p_C, outs["umeyama"].p_C, atol=1e-9)
-            assert so3.angle_between(o.q_BC, outs["umeyama"].q_BC) < 1e-8
+            # arccos near 1 resolves angles only to ~sqrt(eps) = 1.5e-8 rad
+            assert so3.angle_between(o.q_BC, outs["umeyama"].q_BC) < 1e-7
         r = ref.process(obs)
         e_ao.append(_err(outs["umeyama"], p, R))
         e_gn.append(_err(r, p, R))

@@ -49,10 +49,12 @@ from typing import Callable
 import numpy as np
 
 from bench.metrics import TruthSeries, attitude_errors_C, chi2_mean_bounds, nees, rmse
+from bench.plain_ekf import PlainConfig, replay_plain
 from bench.pcrb import TruthTrack, effective_sigma_px, kinematics_from_poses, optical_crb, pcrb
 from fusion.tracker import FILTERS
 
 CONVERGE_S = 5.0
+PLAIN = "plain-ekf"  # bench.plain_ekf: the reference error-state EKF, told the simulator's pixel noise
 PIXEL_NOISE_PX = 0.3  # the simulator's default (SimOptions), as in the independent sample
 PIXEL_QUANTUM_PX = 1.0
 SAMPLE_BIN = Path(__file__).resolve().parents[2] / "shared" / "samples" / "freehand-20s.bin"
@@ -77,6 +79,7 @@ class Case:
     sample: bool = False
     pixel_noise_px: float = PIXEL_NOISE_PX
     pixel_quantum_px: float = PIXEL_QUANTUM_PX
+    sim: tuple = ()  # further SimOptions fields, ((name, value), ...) (the variations)
 
     def occlusion_windows(self, quick: bool) -> list[tuple[float, float]]:
         """``[(t0, t1), ...]`` in seconds since the start."""
@@ -91,7 +94,7 @@ class Case:
         markers = None if self.occlusion is None else self.occlusion[2]
         occ = tuple(Occlusion(a, b, markers, None) for a, b in self.occlusion_windows(quick))
         return SimOptions(cam_rate_hz=self.cam_rate_hz, pixel_noise_px=self.pixel_noise_px,
-                          pixel_quantum_px=self.pixel_quantum_px, occlusions=occ)
+                          pixel_quantum_px=self.pixel_quantum_px, occlusions=occ, **dict(self.sim))
 
 
 OCC_STARTS_S = (8.0, 12.0, 16.0, 20.0, 24.0, 28.0, 32.0, 36.0)
@@ -114,6 +117,31 @@ CASES: tuple[Case, ...] = (
          sample=True),
 )
 CASE_NAMES = tuple(c.name for c in CASES)
+
+_V = dict(scenario="freehand", duration_s=20.0, quick_s=8.0, seed=21)
+#: What another simulator honouring the same contracts may plausibly do differently from ours
+#: (``bench.run --variations``): each is the free-hand control ``v_control`` with one change.
+VARIATIONS: tuple[Case, ...] = (
+    Case("v_control", description="free-hand, 20 s (as the shared sample), our simulator's defaults", **_V),
+    Case("v_imu_avg", description="IMU samples are means over the sample interval", sim=(("imu_sampling", "average"),), **_V),
+    Case("v_bias_big", description="in-run biases (0.15, -0.1, 0.12) m/s^2, (0.02, -0.015, 0.01) rad/s",
+         sim=(("accel_bias0_m_s2", (0.15, -0.1, 0.12)), ("gyro_bias0_rad_s", (0.02, -0.015, 0.01))), **_V),
+    Case("v_walk10", description="bias random walks 10 x the rig's densities", sim=(("bias_walk_scale", 10.0),), **_V),
+    Case("v_px015", description="pixel noise 0.15 px, then whole pixels", pixel_noise_px=0.15, **_V),
+    Case("v_px06", description="pixel noise 0.6 px, then whole pixels", pixel_noise_px=0.6, **_V),
+    Case("v_q16", description="pixel noise 0.3 px, blobs at the wire's 1/16 px", pixel_quantum_px=1.0 / 16.0, **_V),
+    Case("v_laplace", description="Laplace pixel noise (std 0.3 px)", sim=(("pixel_noise_dist", "laplace"),), **_V),
+    Case("v_student3", description="Student-t(3) pixel noise (std 0.3 px)", sim=(("pixel_noise_dist", "student3"),), **_V),
+    Case("v_cam_first", description="camera frames of an instant sent before its IMU frame",
+         sim=(("cam_before_imu", True),), **_V),
+    Case("v_cam_phase", description="exposures 1.3 ms after an IMU sample (off the IMU grid)",
+         sim=(("cam_phase_s", 0.0013),), **_V),
+    Case("v_wrap", description="first stamp 3 s before the u32 clock wrap",
+         sim=(("start_t_us", (1 << 32) - 3_000_000),), **_V),
+    Case("v_spurious", description="a spurious blob in 30 % of the camera frames", sim=(("spurious_prob", 0.3),), **_V),
+    Case("v_cam_drop", description="10 % of the camera frames lost", sim=(("cam_drop_prob", 0.1),), **_V),
+)
+VARIATION_NAMES = tuple(c.name for c in VARIATIONS)
 
 
 # --------------------------------------------------------------------------- data of one case
@@ -464,9 +492,13 @@ def run_case(rig, case: Case, filters=FILTERS, quick: bool = False,
     out = CaseResult(case, cd, bound, ocrb, predicted_rounding_bias(rig, cd, cd.t0_s + CONVERGE_S))
     for name in filters:
         t1 = time.perf_counter()
-        r = replay_bytes(cd.data, rig, name)
+        if name == PLAIN:
+            ests, health = replay_plain(cd.data, rig, PlainConfig(sigma_px=cd.sigma_eff_px))
+        else:
+            r = replay_bytes(cd.data, rig, name)
+            ests, health = r.estimates, r.health
         out.seconds[name] = time.perf_counter() - t1
-        row, ser = score_filter(cd, name, r.estimates, r.health, bound, ocrb)
+        row, ser = score_filter(cd, name, ests, health, bound, ocrb)
         out.rows[name] = row
         out.series[name] = ser
         say(f"{case.name}/{name}: {row['pos_rmse_mm']:.3f} mm {row['att_rmse_deg']:.3f} deg "

@@ -1,7 +1,10 @@
 """The benchmark: accuracy of every filter against truth and the PCRB, targets, plots, speed.
 
-Run: ``python -m bench.run [--quick] [--out bench/out] [--cases a,b] [--filters a,b] [--no-speed]
-[--no-plots] [--no-diagnose]`` (``make bench`` runs it with the defaults).
+Run: ``python -m bench.run [--quick] [--out bench/out] [--cases a,b] [--variations] [--filters a,b]
+[--no-speed] [--no-plots] [--no-diagnose]`` (``make bench`` runs it with the defaults).
+``--variations`` adds :data:`bench.accuracy.VARIATIONS` (what another simulator may do differently;
+``--cases`` also takes their names); the plain error-state EKF (``plain-ekf``, ``bench/plain_ekf.py``)
+is a filter column like the others.
 
 Writes ``report.md`` (Markdown tables), ``results.json`` (every number) and PNG plots into the
 out folder, prints the tables, progress lines on stderr. ``--quick``: 8-s recordings (the
@@ -73,6 +76,25 @@ def table_accuracy(results) -> str:
                          _f(x["att_rmse_frames_deg"]), _f(x["pos_max_mm"], 2), _f(x["pcrb_pos_mm"]),
                          _f(x["ratio_pcrb_pos"], 2), _f(x["pcrb_att_deg"]), _f(x["ratio_pcrb_att"], 2)])
     return _md(h, rows)
+
+
+def table_vs_plain(results, filt: str = "riekf") -> str:
+    """RMSE, PCRB and their ratio for ``filt`` and the plain EKF side by side (both present)."""
+    from bench.accuracy import PLAIN
+
+    h = ["case", "PCRB pos mm", "PCRB att deg", f"{filt} pos mm", f"{filt} att deg", "plain pos mm", "plain att deg",
+         f"{filt} x PCRB pos / att", "plain x PCRB pos / att", f"{filt} NEES pos / att", "plain NEES pos / att"]
+    rows = []
+    for r in results:
+        a, b = r.rows.get(filt), r.rows.get(PLAIN)
+        if a is None or b is None:
+            continue
+        rows.append([r.case.name, _f(a["pcrb_pos_mm"]), _f(a["pcrb_att_deg"], 4), _f(a["pos_rmse_mm"]),
+                     _f(a["att_rmse_deg"], 4), _f(b["pos_rmse_mm"]), _f(b["att_rmse_deg"], 4),
+                     f"{_f(a['ratio_pcrb_pos'])} / {_f(a['ratio_pcrb_att'])}",
+                     f"{_f(b['ratio_pcrb_pos'])} / {_f(b['ratio_pcrb_att'])}",
+                     f"{_f(a['nees_pos'], 2)} / {_f(a['nees_att'], 2)}", f"{_f(b['nees_pos'], 2)} / {_f(b['nees_att'], 2)}"])
+    return _md(h, rows) if rows else ""
 
 
 def table_consistency(results) -> str:
@@ -236,8 +258,15 @@ def write_report(out: Path, results, targets, diagnostics, speed, meta, plots) -
         for d in diagnostics:
             parts += [f"- **{d['title']}**: {d['finding']}"]
         parts += [""]
+    vs = table_vs_plain(results)
     parts += ["## Cases", "", table_cases(results), "",
-              "## Accuracy", "", table_accuracy(results), "",
+              "## Accuracy", "", table_accuracy(results), ""]
+    if vs:
+        parts += ["## RIEKF against the plain error-state EKF", "",
+                  "`plain-ekf` (`bench/plain_ekf.py`): a textbook error-state EKF on the same bytes, told the simulated "
+                  "pixel noise (the product estimates it). Variations (`v_*`, `--variations`) are the free-hand control "
+                  "with one thing another simulator may do differently (`bench/accuracy.py` VARIATIONS).", "", vs, ""]
+    parts += [
               "## Consistency and biases", "",
               "NEES means with two-sided 95 % chi-square bounds for `n_eff` independent samples (`n_eff` = samples / "
               "integrated autocorrelation time); `low`/`HIGH` outside. Bias errors at the end of the recording (norm), "
@@ -263,22 +292,27 @@ def write_report(out: Path, results, targets, diagnostics, speed, meta, plots) -
 
 def main(argv=None) -> int:
     from bench import accuracy
-    from fusion.tracker import FILTERS
+    from fusion.tracker import FILTERS as TRACKER_FILTERS
     from rig.io import default_rig
+
+    FILTERS = (*TRACKER_FILTERS, accuracy.PLAIN)
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="short recordings (smoke test)")
     ap.add_argument("--out", default="bench/out", help="output folder (default bench/out)")
     ap.add_argument("--cases", default=",".join(accuracy.CASE_NAMES), help="comma-separated case names")
+    ap.add_argument("--variations", action="store_true", help="also the simulator variations (v_*)")
     ap.add_argument("--filters", default=",".join(FILTERS), help="comma-separated filter names")
     ap.add_argument("--no-speed", action="store_true")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--no-diagnose", action="store_true")
     args = ap.parse_args(argv)
-    cases = [c for c in accuracy.CASES if c.name in args.cases.split(",")]
-    unknown = set(args.cases.split(",")) - set(accuracy.CASE_NAMES)
+    every = accuracy.CASES + accuracy.VARIATIONS
+    names = set(args.cases.split(",")) | (set(accuracy.VARIATION_NAMES) if args.variations else set())
+    cases = [c for c in every if c.name in names]
+    unknown = names - {c.name for c in every}
     if unknown or not cases:
-        ap.error(f"unknown case(s) {sorted(unknown)}; choose from {', '.join(accuracy.CASE_NAMES)}")
+        ap.error(f"unknown case(s) {sorted(unknown)}; choose from {', '.join(c.name for c in every)}")
     filters = tuple(f for f in args.filters.split(",") if f)
     bad = set(filters) - set(FILTERS)
     if bad:
@@ -288,7 +322,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     rig = default_rig()
     results = accuracy.run_all(rig, cases, filters, args.quick, _say)
-    targets = accuracy.check_targets(results)
+    targets = accuracy.check_targets([r for r in results if r.case.name in accuracy.CASE_NAMES])
     diagnostics = [] if args.no_diagnose else accuracy.diagnose(rig, results, targets, args.quick, _say)
     speed = {"skipped": True} if args.no_speed else (_say("speed: bench/filter_speed.py") or run_speed(args.quick))
     plots = []
@@ -299,6 +333,7 @@ def main(argv=None) -> int:
         plots = plot_all(results, out)
     meta = {"command": "python -m bench.run" + (" --quick" if args.quick else "") +
                        ("" if args.cases == ",".join(accuracy.CASE_NAMES) else f" --cases {args.cases}") +
+                       (" --variations" if args.variations else "") +
                        ("" if args.filters == ",".join(FILTERS) else f" --filters {args.filters}"),
             "date": time.strftime("%Y-%m-%d %H:%M"), "quick": args.quick,
             "machine": f"{platform.machine()} {platform.python_version()}", "elapsed_s": time.perf_counter() - t0}

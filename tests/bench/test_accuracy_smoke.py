@@ -76,3 +76,22 @@ def test_integrated_autocorrelation_time_of_ar1():
         x[i] = rho * x[i - 1] + e[i]
     assert integrated_autocorr_time(x) == pytest.approx((1 + rho) / (1 - rho), rel=0.15)
     assert integrated_autocorr_time(rng.normal(size=10_000)) < 1.2
+
+
+def test_variations_with_the_plain_ekf_column(tmp_path):
+    """``--variations`` runs the simulator variations; the plain EKF is a column, and on the same bytes
+    it and the RIEKF agree to a few per cent (both near the bound)."""
+    from bench.run import main
+
+    rc = main(["--quick", "--cases", "v_imu_avg", "--filters", "riekf,plain-ekf", "--no-speed", "--no-diagnose",
+               "--no-plots", "--out", str(tmp_path)])
+    assert rc == 0
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert [c["case"] for c in doc["cases"]] == ["v_imu_avg"]
+    rows = doc["cases"][0]["filters"]
+    r, p = rows["riekf"], rows["plain-ekf"]
+    for k in ("ratio_pcrb_pos", "ratio_pcrb_att"):
+        assert 0.7 < p[k] < 1.3 and abs(r[k] / p[k] - 1.0) < 0.1, k
+    assert "RIEKF against the plain error-state EKF" in (tmp_path / "report.md").read_text()
+    with pytest.raises(SystemExit):
+        main(["--cases", "v_nonexistent", "--out", str(tmp_path)])

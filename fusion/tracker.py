@@ -63,7 +63,10 @@ Pixel noise (better than the thesis's guess)
     at the prediction, and the residual sum of squares over its ``2k - 6``
     degrees of freedom estimates the pixel variance whatever the filter's
     covariance; summed over a running window, from 0.3 s of tracking on
-    (the first value after ~40 frames, then one frame in three). The filter's
+    (the first value after ~40 frames, then one frame in three). It is seeded
+    at each initialisation by the initialisation's own pose fits (stereo, 10
+    dof per exposure), so the filter runs on the data's noise from its first
+    correction, not on the rig's tuning (see :meth:`Tracker._seed_noise`). The filter's
     ``sigma_px`` follows,
     bounded below by the quantisation noise of the blob coordinates (``q^2/12``
     with ``q`` detected from the data: whole pixels or 1/16 px) plus a floor, and

@@ -49,8 +49,10 @@ def pg_cluster():
         cluster = TempCluster().start()
     except ClusterError as e:
         _pg_unavailable(str(e))
+    base = cluster.base
     yield cluster
     cluster.stop()
+    assert not base.exists(), f"the temporary cluster {base} was not removed"
 
 
 _pg_db_counter = iter(range(1, 10**9))

@@ -20,6 +20,8 @@ COMMANDS = [
     ("replay", "cli.replay"),
     ("calibrate", "cli.calibrate"),
     ("rig", "cli.rig_cmd"),
+    ("token", "cli.token_cmd"),
+    ("audit", "cli.audit_cmd"),
 ]
 
 

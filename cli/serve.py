@@ -28,10 +28,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", metavar="N", type=int, dest="sim_seed", help="simulator seed (default 1)")
     p.add_argument("--recordings-dir", metavar="DIR", help="where recordings are written "
                    "(default ~/.local/share/oitrack/recordings)")
+    a = p.add_argument_group("access control")
+    a.add_argument("--login-as", metavar="NAME", help="principal of the printed one-time login link "
+                   "(default: your user name; created as admin)")
+    a.add_argument("--allowed-host", metavar="NAME", action="append", dest="allowed_hosts",
+                   help="a Host name the console answers to besides loopback and --host (repeatable)")
+    a.add_argument("--certfile", metavar="PEM", help="TLS certificate: serve HTTPS (needed for a non-loopback --host)")
+    a.add_argument("--keyfile", metavar="PEM", help="TLS private key")
+    a.add_argument("--insecure-http", action="store_true", default=None,
+                   help="allow plain HTTP on a non-loopback --host (tokens and cookies travel in clear)")
+    a.add_argument("--no-auth", action="store_true", default=None,
+                   help="development only: no credential needed (refused on a non-loopback host)")
+    a.add_argument("--auth-key-file", metavar="FILE", help="HMAC key of the credentials (default: DB.auth-key)")
 
 
 _FIELDS = ("device", "rig", "db", "rig_name", "host", "http_port", "viser_port", "filter", "scenario", "sim_seed",
-           "recordings_dir")
+           "recordings_dir", "login_as", "allowed_hosts", "certfile", "keyfile", "insecure_http", "no_auth",
+           "auth_key_file")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
         settings = Settings(**given)
     except ValidationError as e:
         raise CliError(settings_error_message(e)) from None
+    _setup_logging(settings)
     app = create_app(settings)
 
     # bind ourselves: a busy port is one clear line, and port 0 tells us the real port
@@ -58,7 +72,9 @@ def run(args: argparse.Namespace) -> int:
     except OSError as e:
         raise CliError(f"cannot listen on {settings.host}:{settings.http_port}: {e.strerror}") from None
     port = sock.getsockname()[1]
+    app.state.auth.port = port
     host = f"[{settings.host}]" if ":" in settings.host else settings.host
+    scheme = "https" if settings.tls else "http"
     server = uvicorn_server(app)
     # The fusion thread must get the GIL soon after a frame arrives, also while the event loop
     # serves many websocket clients or the simulator generates its next block: hand the GIL over
@@ -70,11 +86,25 @@ def run(args: argparse.Namespace) -> int:
         while not server.started:
             await asyncio.sleep(0.05)
         src = settings.device or f"built-in simulator (scenario {runtime.scenario}, pty {runtime.source_status()['url']})"
+        base = f"{scheme}://{host}:{port}"
         print(f"oitrack console on {src}, filter {runtime.filter_name}, rig {runtime.rig.name} ({runtime.rig_origin})")
-        print(f"  console   http://{host}:{port}/")
-        print(f"  API docs  http://{host}:{port}/docs")
+        print(f"  console   {base}/")
+        print(f"  wizards   {base}/wizards")
+        print(f"  API docs  {base}/docs")
         if runtime.view3d_port:
-            print(f"  3D view   http://{host}:{runtime.view3d_port}/")
+            print(f"  3D view   {base}/view3d/  (viser itself on 127.0.0.1:{runtime.view3d_port}, no controls)")
+        auth = app.state.auth
+        if not auth.enabled:
+            print("WARNING: --no-auth: anyone who can reach this port (any local process) controls the tracker")
+        else:
+            code = await asyncio.to_thread(auth.create_login_code)
+            print(f"  sign in   {base}/login#code={code}")
+            print(f"            (one-time link for {auth.login_principal()}, valid 15 min; API clients: "
+                  "oitrack token create --db DB ...)")
+            if not auth.persistent:
+                print("  no --db: tokens, sessions and the audit log last only for this run")
+        if settings.insecure_http:
+            print(f"WARNING: --insecure-http on {settings.host}: credentials travel in clear text")
         print("Ctrl-C to stop.", flush=True)
 
     async def main() -> None:
@@ -96,3 +126,18 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("the console did not start (see the messages above)")
     print("oitrack console stopped.")
     return 0
+
+
+def _setup_logging(settings) -> None:
+    """The access log (``oitrack.access``, one line per request) and audit warnings on stderr."""
+    import logging
+    import sys
+
+    h = logging.StreamHandler(sys.stderr)
+    h.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
+    for name, level in (("oitrack.access", logging.INFO if settings.access_log else logging.WARNING),
+                        ("oitrack.audit", logging.WARNING), ("oitrack.auth", logging.WARNING)):
+        lg = logging.getLogger(name)
+        lg.setLevel(level)
+        lg.addHandler(h)
+        lg.propagate = False

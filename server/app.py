@@ -16,11 +16,13 @@ from __future__ import annotations
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse
-from fastapi.staticfiles import StaticFiles
+from fastapi.responses import JSONResponse, RedirectResponse
+from starlette.websockets import WebSocket
 
+from server.auth import AuthError, AuthService
 from server.components import Components
 from server.errors import ControlError
+from server.guard import Guard
 from server.runtime import Runtime
 from server.settings import Settings
 
@@ -38,6 +40,7 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
     """The console app for ``settings`` (default: from ``OITRACK_*`` env vars)."""
     settings = settings if settings is not None else Settings()
     runtime = Runtime(settings, components)
+    auth = AuthService(settings)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -52,7 +55,8 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
             if settings.viser_port is not None:
                 from server.view3d import View3D
 
-                view = View3D(runtime, host=settings.host, port=settings.viser_port,
+                # loopback only: browsers reach it through /view3d/ (server.routes.view3d), behind the credential
+                view = View3D(runtime, host="127.0.0.1", port=settings.viser_port,
                               rate_hz=settings.view_rate_hz)
                 view.start()
                 app.state.view3d = view
@@ -66,11 +70,29 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
             runtime.stop()
             runtime.pose_channel.detach()
             runtime.frame_channel.detach()
+            auth.close()
 
-    app = FastAPI(title="oitrack console", version="1", description=API_DESCRIPTION, lifespan=lifespan)
+    # the documentation routes are ours (behind the viewer role), not FastAPI's open ones
+    app = FastAPI(title="oitrack console", version="1", description=API_DESCRIPTION, lifespan=lifespan,
+                  docs_url=None, redoc_url=None, openapi_url=None)
     app.state.settings = settings
     app.state.runtime = runtime
+    app.state.auth = auth
     app.state.view3d = None
+    app.add_middleware(Guard, settings=settings, auth=auth)
+
+    @app.exception_handler(AuthError)
+    async def _auth_error(conn, exc: AuthError):
+        if isinstance(conn, WebSocket):
+            try:
+                await conn.send_denial_response(JSONResponse({"detail": exc.detail}, status_code=exc.status_code,
+                                                             headers=exc.headers))
+            except RuntimeError:  # server without the denial-response extension
+                await conn.close(code=1008, reason=exc.detail[:120])
+            return None
+        if exc.redirect is not None and conn.method in ("GET", "HEAD"):
+            return RedirectResponse(exc.redirect, status_code=303)
+        return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=exc.headers)
 
     @app.exception_handler(ControlError)
     async def _control_error(request: Request, exc: ControlError) -> JSONResponse:
@@ -79,13 +101,13 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
             return JSONResponse({"detail": detail}, status_code=422)
         return JSONResponse({"detail": exc.message}, status_code=exc.status_code)
 
-    from server.routes import calibrations, control, pages, pose, recordings, status, ws
+    from server.routes import auth as auth_routes
+    from server.routes import calibrations, control, docs, pages, pose, recordings, status, view3d, ws
     from server.routes import wizards
-    from server.routes.pages import WEB_DIR
 
     for r in (pose.router, status.router, control.router, recordings.router, calibrations.router, ws.router,
-              pages.router):
+              pages.router, auth_routes.router, docs.router, view3d.router):
         app.include_router(r)
     app.include_router(wizards.router)  # the calibration wizards (their own lifespan: sessions)
-    app.mount("/web", StaticFiles(directory=WEB_DIR), name="web")
+    app.mount("/web", pages.web_assets(), name="web")
     return app

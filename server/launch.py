@@ -38,9 +38,16 @@ def bind_socket(host: str, port: int) -> socket.socket:
 
 
 def uvicorn_server(app, *, log_level: str = "warning"):
-    """A ``uvicorn.Server`` for ``app`` with the console's settings (run it with ``sockets=[sock]``)."""
+    """A ``uvicorn.Server`` for ``app`` with the console's settings (run it with ``sockets=[sock]``).
+
+    TLS (``settings.certfile``/``keyfile``) is uvicorn's own (``ssl_certfile``/``ssl_keyfile``).
+    uvicorn's access log is off: :mod:`server.guard` writes one with the principal."""
     import uvicorn
 
+    settings = getattr(getattr(app, "state", None), "settings", None)
+    tls = {}
+    if settings is not None and settings.certfile is not None:
+        tls = dict(ssl_certfile=str(settings.certfile), ssl_keyfile=str(settings.keyfile))
     config = uvicorn.Config(app, log_level=log_level, lifespan="on", ws_per_message_deflate=False,
-                            timeout_graceful_shutdown=3)
+                            timeout_graceful_shutdown=3, access_log=False, **tls)
     return uvicorn.Server(config)

@@ -9,11 +9,17 @@ Built per run by the caller (the CLI, a test) and handed to
 - ``rig``: a rig file (``oitrack.rig/1``); with ``db`` and no ``rig`` the rig is
   the storage's active calibration for ``rig_name`` (watched for new versions);
   with neither, the built-in thesis rig.
-- ``viser_port``: port of the 3D view; ``None`` (env ``OITRACK_VISER_PORT=``
-  empty or ``off``) disables it.
+- ``viser_port``: port of the 3D view's own server, always bound to loopback (the browser
+  reaches it through the console at ``/view3d/``, behind the same credential); ``0`` any free
+  port; ``None`` (env ``OITRACK_VISER_PORT=`` empty or ``off``) disables it.
+- Access control (:mod:`server.auth`): every route needs a credential unless ``no_auth``
+  (development only, loopback only). ``host`` other than loopback needs TLS (``certfile``,
+  ``keyfile``) or ``insecure_http``. ``allowed_hosts`` are the Host names answered besides the
+  loopback names and ``host``.
 """
 from __future__ import annotations
 
+import ipaddress
 import os
 from pathlib import Path
 
@@ -23,6 +29,20 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 # Filter names the tracker implements (``fusion.tracker.Tracker.FILTERS``); kept here so that
 # settings validate without importing the filters. A test checks the two agree.
 FILTER_NAMES: tuple[str, ...] = ("riekf", "liekf", "mekf", "riekf-indirect", "optical")
+
+
+LOOPBACK_NAMES: tuple[str, ...] = ("127.0.0.1", "localhost", "::1")
+
+
+def is_loopback(host: str) -> bool:
+    """``localhost`` or a loopback address (``127.0.0.0/8``, ``::1``); not a wildcard address."""
+    h = host.strip().strip("[]").lower()
+    if h == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(h).is_loopback
+    except ValueError:
+        return False
 
 
 def default_recordings_dir() -> Path:
@@ -54,6 +74,16 @@ class Settings(BaseSettings):
     storage_poll_s: float = Field(1.0, gt=0, le=60, description="how often the active calibration is checked")
     view_rate_hz: float = Field(30.0, gt=0, le=120, description="3D view update rate")
     source_queue_len: int = Field(4096, ge=16, le=1_000_000, description="decoded frames buffered between acquisition and fusion")
+    no_auth: bool = Field(False, description="development only: no credential needed (refused on a non-loopback host)")
+    allowed_hosts: list[str] = Field(default_factory=list, description="Host names answered besides loopback and --host")
+    certfile: Path | None = Field(None, description="TLS certificate (PEM) for HTTPS")
+    keyfile: Path | None = Field(None, description="TLS private key (PEM) for HTTPS")
+    insecure_http: bool = Field(False, description="allow plain HTTP on a non-loopback host (credentials travel in clear)")
+    login_as: str | None = Field(None, min_length=1, max_length=100,
+                                 description="principal of the printed login link (default: the OS user, admin)")
+    session_hours: float = Field(12.0, gt=0, le=24 * 30, description="lifetime of a browser session")
+    auth_key_file: Path | None = Field(None, description="HMAC key of the credentials (default: <db>.auth-key)")
+    access_log: bool = Field(True, description="one line per request on the console's log (principal, status)")
 
     @field_validator("viser_port", mode="before")
     @classmethod
@@ -62,7 +92,32 @@ class Settings(BaseSettings):
             return None
         return v
 
-    @field_validator("device", "rig_name", mode="before")
+    @field_validator("allowed_hosts", mode="before")
+    @classmethod
+    def _hosts_list(cls, v):
+        if isinstance(v, str):
+            v = [x for x in v.replace(",", " ").split() if x]
+        return v
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _hosts_valid(cls, v: list[str]) -> list[str]:
+        out = []
+        for h in v:
+            h = h.strip().lower()
+            if not h or any(c in h for c in "/@?#* "):
+                raise ValueError(f"not a host name: {h!r} (give names like console.lab or 10.0.0.5, no port)")
+            out.append(h.strip("[]"))
+        return out
+
+    @field_validator("certfile", "keyfile")
+    @classmethod
+    def _tls_file(cls, v: Path | None) -> Path | None:
+        if v is not None and not v.is_file():
+            raise ValueError(f"file not found: {v}")
+        return v
+
+    @field_validator("device", "rig_name", "login_as", mode="before")
     @classmethod
     def _blank_is_none(cls, v):
         if isinstance(v, str) and not v.strip():
@@ -98,9 +153,36 @@ class Settings(BaseSettings):
             raise ValueError(f"http_port and viser_port must differ (both {self.http_port})")
         return self
 
+    @model_validator(mode="after")
+    def _exposure(self) -> "Settings":
+        if (self.certfile is None) != (self.keyfile is None):
+            raise ValueError("TLS needs both --certfile and --keyfile")
+        if not is_loopback(self.host):
+            if self.no_auth:
+                raise ValueError(f"--no-auth is refused on a non-loopback host ({self.host}): anyone on the "
+                                 "network could control the tracker")
+            if self.certfile is None and not self.insecure_http:
+                raise ValueError(f"--host {self.host} is reachable from the network: give --certfile and --keyfile "
+                                 "(HTTPS), or --insecure-http to accept credentials in clear text")
+        return self
+
     @property
     def simulated(self) -> bool:
         return self.device is None
+
+    @property
+    def tls(self) -> bool:
+        return self.certfile is not None
+
+    def trusted_hosts(self) -> tuple[str, ...]:
+        """Host names (no port) the console answers to: loopback names, ``host`` (unless a wildcard
+        address) and ``allowed_hosts``. Anything else is refused (DNS rebinding)."""
+        names = list(LOOPBACK_NAMES)
+        h = self.host.strip("[]").lower()
+        if h not in ("0.0.0.0", "::"):
+            names.append(h)
+        names += self.allowed_hosts
+        return tuple(dict.fromkeys(names))
 
 
 def settings_error_message(exc: Exception) -> str:

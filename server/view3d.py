@@ -1,4 +1,4 @@
-"""The viser 3D view (its own port): the rig, the estimate, its uncertainty, the measurements.
+"""The viser 3D view (through the console at ``/view3d/``): the rig, the estimate, its uncertainty, the blobs.
 
 Scene tree (world = the reference camera frame ``C``; up is ``-y`` since gravity
 ``g_C`` points along ``+y`` for a level camera)::
@@ -13,9 +13,14 @@ Scene tree (world = the reference camera frame ``C``; up is ``-y`` since gravity
 
 The view owns no filter state: its own thread reads :meth:`Runtime.snapshot` and
 the pose history at ``rate_hz`` (30 Hz) and pushes the changes in one viser
-``atomic()`` batch. The GUI panel has a status line, the controls (filter,
-reset, scenario) and live uPlot charts (bias estimates, position, NIS with its
-chi-square bound, frame and pose rates), refreshed at a few hertz.
+``atomic()`` batch. The GUI panel has a status line and live uPlot charts (bias
+estimates, position, NIS with its chi-square bound, frame and pose rates),
+refreshed at a few hertz.
+
+Read-only by design: viser has no notion of a credential, so the view has no control
+widgets (filter, reset and scenario are on the console page, behind the operator role),
+binds to loopback and reaches browsers only through the console's ``/view3d/`` (viewer
+role, :mod:`server.routes.view3d`). Nothing a viser client sends can change the tracker.
 """
 from __future__ import annotations
 
@@ -127,31 +132,7 @@ class View3D:
 
     def _build_gui(self) -> None:
         gui = self.server.gui
-        rt = self.runtime
         self.gui_status = gui.add_markdown("**oitrack** starting ...")
-        with gui.add_folder("Controls"):
-            self.gui_filter = gui.add_dropdown("Filter", tuple(rt.c.filters), initial_value=rt.filter_name)
-            self.gui_reset = gui.add_button("Reset filter")
-            self.gui_scenario = None
-            if rt.settings.simulated and rt.c.scenarios:
-                self.gui_scenario = gui.add_dropdown("Scenario", tuple(rt.c.scenarios),
-                                                     initial_value=rt.scenario or rt.c.scenarios[0])
-
-        @self.gui_filter.on_update
-        def _(_event) -> None:
-            if self.gui_filter.value != rt.filter_name:  # not our own echo of a change made elsewhere
-                self._control(lambda: rt.set_filter(self.gui_filter.value))
-
-        @self.gui_reset.on_click
-        def _(_event) -> None:
-            self._control(rt.reset_filter)
-
-        if self.gui_scenario is not None:
-            @self.gui_scenario.on_update
-            def _(_event) -> None:
-                if self.gui_scenario.value != rt.scenario:
-                    self._control(lambda: rt.set_scenario(self.gui_scenario.value))
-
         x = np.zeros(2)
         xs = {"x": {"time": False}}
         with gui.add_folder("Plots"):
@@ -172,13 +153,6 @@ class View3D:
                                            {"label": "poses", "stroke": "teal", "dash": (4, 3)}),
                                            title="rates (Hz, device time)", scales=xs, aspect=2.0)
         self._rates: deque = deque(maxlen=int(PLOT_S * self.rate_hz / PLOT_EVERY) + 1)
-
-    def _control(self, fn) -> None:
-        try:
-            fn()
-        except Exception as e:  # noqa: BLE001 - a ControlError (409/422): show it, keep running
-            self.last_error = str(e)
-            self.gui_status.content = f"**error:** {e}"
 
     # -- update thread -------------------------------------------------------------------------------
 
@@ -230,7 +204,6 @@ class View3D:
                 self._ellipsoid.visible = False
             self._draw_rays(snap)
         self._status_line(snap)
-        self._sync_controls(snap)
         self.updates += 1
         if self.updates % PLOT_EVERY == 1:
             self._plots(snap)
@@ -253,13 +226,6 @@ class View3D:
             seg = np.stack([np.broadcast_to(o, d.shape), o + d * length], axis=1).astype(np.float32)
             self._rays[i] = sc.add_line_segments(f"/C/rays/cam{i}", seg, (60, 160, 60) if i == 0 else (160, 60, 160),
                                                  thickness=0.001)
-
-    def _sync_controls(self, snap) -> None:
-        """Show changes made elsewhere (web page, REST) in the GUI controls."""
-        if self.gui_filter.value != snap.filter:
-            self.gui_filter.value = snap.filter
-        if self.gui_scenario is not None and snap.scenario and self.gui_scenario.value != snap.scenario:
-            self.gui_scenario.value = snap.scenario
 
     def _status_line(self, snap) -> None:
         pub = snap.latest

@@ -12,3 +12,17 @@ class NotFoundError(StoreError):
 
 class SchemaTooNewError(StoreError):
     """The database was written by a newer oitrack (its schema version is unknown here)."""
+
+
+class StaleActiveError(StoreError):
+    """A new version was to replace the active version a review saw, but another one is active now."""
+
+    def __init__(self, kind: str, index: int, expected_id: int | None, current):
+        self.kind, self.index, self.expected_id, self.current = kind, index, expected_id, current
+        saw = f"version id {expected_id}" if expected_id is not None else "no active version"
+        if current is None:
+            now = "none is active now (it was deactivated meanwhile)"
+        else:
+            now = (f"version {current.number} (id {current.id}, by {current.author or '?'}, "
+                   f"activated {(current.activated_utc or current.created_utc):%Y-%m-%d %H:%M:%S} UTC) is active now")
+        super().__init__(f"{kind}[{index}]: the review was made against {saw}; {now}")

@@ -17,10 +17,11 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Callable
 
-from sqlalchemy import Connection, Engine, MetaData, inspect, select, text
+from sqlalchemy import Connection, Engine, MetaData, Table, inspect, select, text
+from sqlalchemy.schema import CreateColumn
 
 from storage.errors import SchemaTooNewError, StoreError
-from storage.schema import NAMING, define_tables_v1
+from storage.schema import NAMING, audit_columns_v2, define_tables_v1, define_tables_v2
 
 
 def _v1_initial(conn: Connection) -> None:
@@ -29,10 +30,28 @@ def _v1_initial(conn: Connection) -> None:
     md.create_all(conn)
 
 
+def _add_column(conn: Connection, table: str, column) -> None:
+    """Portable ``ALTER TABLE t ADD COLUMN c`` (SQLite and PostgreSQL both take it for a nullable
+    column without constraints); the column's DDL is compiled for the connection's dialect."""
+    Table(table, MetaData(), column)  # binds the column to a table so that it compiles
+    ddl = CreateColumn(column).compile(dialect=conn.dialect)
+    conn.exec_driver_sql(f"ALTER TABLE {conn.dialect.identifier_preparer.quote(table)} ADD COLUMN {ddl}")
+
+
+def _v2_access_control(conn: Connection) -> None:
+    md = MetaData(naming_convention=NAMING)
+    tables = define_tables_v2(md)
+    md.create_all(conn, tables=list(tables.values()))
+    for col in audit_columns_v2():
+        _add_column(conn, "audit_log", col)
+
+
 Migration = tuple[int, str, Callable[[Connection], None]]
 
 MIGRATIONS: list[Migration] = [
     (1, "initial: rigs, calibration versions, active versions, audit log, recordings", _v1_initial),
+    (2, "access control: principals, tokens; audit log with principal, role, client, target, outcome",
+     _v2_access_control),
 ]
 
 LATEST = MIGRATIONS[-1][0]

@@ -63,13 +63,22 @@ class CalibrationVersion(_Record):
 
 @dataclass(frozen=True)
 class AuditEntry(_Record):
+    """One audit row. ``actor`` is the principal's name (or the command line's user); rows of a
+    request to the console also carry the principal's id and role, the client address, the
+    target and the outcome (``ok``/``denied``/``failed`` with the HTTP status)."""
+
     id: int
     utc: datetime
     actor: str
-    action: str  # add_rig, add_version, activate, deactivate, import, export, add_recording
+    action: str  # add_rig, add_version, activate, ..., create_token, revoke_token, or a request's route
     rig_id: int | None
     version_id: int | None
     detail: dict[str, Any]
+    principal_id: int | None = None
+    role: str | None = None
+    client: str | None = None
+    target: str | None = None
+    outcome: str | None = None
 
 
 @dataclass(frozen=True)

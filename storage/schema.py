@@ -20,6 +20,17 @@ Tables:
 - ``recordings(id PK, path UNIQUE, source, rig_name, start_time_utc, byte_count,
   sha256, complete, sidecar JSON, added_utc)``.
 
+Migration 2 (access control, :mod:`storage.auth`):
+
+- ``principals(id PK, name UNIQUE, role, created_utc, created_by, disabled_utc NULL)``:
+  who may use the console, with one role (viewer < operator < calibrator < admin).
+- ``tokens(id PK, principal_id FK, kind, label, lookup_key UNIQUE, created_utc, created_by,
+  expires_utc NULL, revoked_utc NULL, used_utc NULL, last_used_utc NULL)``: API tokens,
+  browser sessions and one-time login codes. Only ``lookup_key`` = HMAC-SHA256(key, secret)
+  is stored, never the secret.
+- ``audit_log`` gains ``principal_id, role, client, target, outcome`` (NULL on rows written
+  before, and on the store's own rows from the command line).
+
 This module describes the schema at the newest migration; :mod:`storage.migrations`
 creates it step by step (its definitions are frozen per migration), and a test checks
 that both agree.
@@ -157,12 +168,58 @@ def define_tables_v1(metadata: MetaData) -> dict[str, Table]:
     return t
 
 
+def define_tables_v2(metadata: MetaData) -> dict[str, Table]:
+    """The new tables of migration 2 (frozen)."""
+    t: dict[str, Table] = {}
+    t["principals"] = Table(
+        "principals", metadata,
+        Column("id", Integer, primary_key=True),
+        Column("name", String(100), nullable=False, unique=True),
+        Column("role", String(20), nullable=False),
+        Column("created_utc", UTCDateTime, nullable=False),
+        Column("created_by", String(200), nullable=False),
+        Column("disabled_utc", UTCDateTime, nullable=True),
+    )
+    t["tokens"] = Table(
+        "tokens", metadata,
+        Column("id", Integer, primary_key=True),
+        Column("principal_id", Integer, ForeignKey("principals.id", ondelete="CASCADE"), nullable=False),
+        Column("kind", String(10), nullable=False),  # api, session, login
+        Column("label", String(100), nullable=False),
+        Column("lookup_key", String(64), nullable=False, unique=True),
+        Column("created_utc", UTCDateTime, nullable=False),
+        Column("created_by", String(200), nullable=False),
+        Column("expires_utc", UTCDateTime, nullable=True),
+        Column("revoked_utc", UTCDateTime, nullable=True),
+        Column("used_utc", UTCDateTime, nullable=True),
+        Column("last_used_utc", UTCDateTime, nullable=True),
+        Index("ix_tokens_principal_id", "principal_id"),
+    )
+    return t
+
+
+def audit_columns_v2() -> list[Column]:
+    """Columns migration 2 adds to ``audit_log`` (frozen; all nullable: older rows have none)."""
+    return [
+        Column("principal_id", Integer, nullable=True),
+        Column("role", String(20), nullable=True),
+        Column("client", String(100), nullable=True),
+        Column("target", Text, nullable=True),
+        Column("outcome", String(200), nullable=True),
+    ]
+
+
 # The current schema (= after the newest migration).
 metadata = MetaData(naming_convention=NAMING)
 _t = define_tables_v1(metadata)
+for _c in audit_columns_v2():
+    _t["audit_log"].append_column(_c)
+_t.update(define_tables_v2(metadata))
 schema_version = _t["schema_version"]
 rigs = _t["rigs"]
 calibration_versions = _t["calibration_versions"]
 active_versions = _t["active_versions"]
 audit_log = _t["audit_log"]
 recordings = _t["recordings"]
+principals = _t["principals"]
+tokens = _t["tokens"]

@@ -52,7 +52,7 @@ from rig import fields as rf
 from rig.io import RigError, load_rig, parse_rig, write_rig_doc
 from storage import schema as s
 from storage.engine import make_engine
-from storage.errors import NotFoundError, StoreError
+from storage.errors import NotFoundError, StaleActiveError, StoreError
 from storage.migrations import migrate
 from storage.models import AuditEntry, CalibrationVersion, ImportResult, Recording, RigInfo
 
@@ -62,6 +62,7 @@ RECORDING_SCHEMA = "oitrack.recording/1"
 
 RigRef = int | str | RigInfo
 Callback = Callable[[int, str, int, int | None], None]
+ANY_ACTIVE = object()  # add_version(expect_active=...) default: no check
 Event = tuple[int, str, int, int | None]
 
 
@@ -258,13 +259,16 @@ class CalibrationStore:
 
     def add_version(self, rig: RigRef, kind: str, index: int | None, params: Mapping[str, Any],
                     quality: Mapping[str, Any] | None = None, source_recording: str | None = None,
-                    author: str = "", note: str = "", activate: bool = False) -> CalibrationVersion:
+                    author: str = "", note: str = "", activate: bool = False,
+                    expect_active: int | None | object = ANY_ACTIVE) -> CalibrationVersion:
         """Store a new calibration result as the next version of ``(rig, kind, index)``.
 
         ``params`` (field path -> value, only fields of ``kind``) are validated by applying them to
         the current active rig document; a value that makes the rig invalid raises ``RigError``
         naming the field and nothing is written. ``activate=True`` activates it in the same
-        transaction.
+        transaction. ``expect_active`` (a version id, or None for "none active") is checked in the
+        same transaction: if the target's active version is another one, :class:`StaleActiveError`
+        names it and nothing is written (a review computed against an older calibration).
         """
         i, p = self._check_params(kind, index, params)
         q = _json(dict(quality or {}), "quality")
@@ -272,6 +276,11 @@ class CalibrationStore:
             raise StoreError("source_recording must be a string (recording path or id) or None")
         with self._write() as (conn, events):
             rig_row = self._rig_row(conn, rig, lock=True)
+            if expect_active is not ANY_ACTIVE:
+                now = self._active_params(conn, rig_row.id).get((kind, i), (None, None))[0]
+                if now != expect_active:
+                    cur = self._version_by_id(conn, now) if now is not None else None
+                    raise StaleActiveError(kind, i, expect_active, cur)
             v_id = self._add_version_tx(conn, events, rig_row, kind, i, p, q, source_recording,
                                         author, note, activate)
             return self._version_by_id(conn, v_id)
@@ -386,6 +395,14 @@ class CalibrationStore:
         """The base rig with every active version applied (validated)."""
         return self.active_rig_state(rig)[1]
 
+    def active_snapshot(self, rig: RigRef) -> tuple[int, dict, dict[tuple[str, int], int]]:
+        """``(generation, active rig document, {(kind, index): active version id})`` in one snapshot."""
+        with self._read() as conn:
+            rig_row = self._rig_row(conn, rig)
+            active = self._active_params(conn, rig_row.id)
+            return (int(rig_row.generation), self._compose(rig_row.base_doc, active),
+                    {k: v[0] for k, v in active.items()})
+
     def active_rig_state(self, rig: RigRef) -> tuple[int, dict]:
         """``(generation, active rig document)`` read in one snapshot."""
         with self._read() as conn:
@@ -458,8 +475,7 @@ class CalibrationStore:
             if limit is not None:
                 q = q.limit(int(limit))
             rows = list(conn.execute(q))
-        return [AuditEntry(id=r.id, utc=r.utc, actor=r.actor, action=r.action, rig_id=r.rig_id,
-                           version_id=r.version_id, detail=r.detail) for r in reversed(rows)]
+        return [audit_entry(r) for r in reversed(rows)]
 
     # ------------------------------------------------------------------ recordings
     def add_recording(self, path: str | os.PathLike, sidecar: Mapping[str, Any], author: str = "") -> Recording:
@@ -515,6 +531,13 @@ class CalibrationStore:
         """A :class:`storage.watch.RigWatcher` that reloads the active rig when its generation moves."""
         from storage.watch import RigWatcher
         return RigWatcher(self, rig)
+
+
+def audit_entry(r) -> AuditEntry:
+    """An :class:`AuditEntry` from an ``audit_log`` row."""
+    return AuditEntry(id=r.id, utc=r.utc, actor=r.actor, action=r.action, rig_id=r.rig_id,
+                      version_id=r.version_id, detail=r.detail, principal_id=r.principal_id, role=r.role,
+                      client=r.client, target=r.target, outcome=r.outcome)
 
 
 def _parse_utc(value: str) -> datetime:

@@ -1,6 +1,9 @@
 // The console page: live numbers from WS /ws/pose, status from GET /api/status, controls by POST.
 // SI units arrive from the API; this is the edge where they become mm and degrees.
 import { StripChart } from "./plots.js";
+import { can, session } from "./session.js";
+
+let me = null; // the signed-in principal (GET /api/auth/me)
 
 const $ = (id) => document.getElementById(id);
 const WS_RATE_HZ = 50; // the page does not need 250 Hz
@@ -150,7 +153,7 @@ async function pollStatus() {
       fillSelect($("sel-filter"), s.filter.available, s.filter.name);
       if (s.simulator.scenarios.length) fillSelect($("sel-scenario"), s.simulator.scenarios, s.simulator.scenario);
       else $("lbl-scenario").hidden = true;
-      if (s.view3d_port) $("link-3d").href = `${location.protocol}//${location.hostname}:${s.view3d_port}/`;
+      if (s.view3d_port) $("link-3d").href = "/view3d/"; // through the console, behind the same sign-in
       else $("link-3d").hidden = true;
       selectsFilled = true;
     }
@@ -172,6 +175,7 @@ async function pollStatus() {
 }
 
 async function refreshRecordings() {
+  if (!can(me, "operator")) return; // the list needs the operator role
   try {
     const r = await fetch("/api/recordings");
     const items = await r.json();
@@ -236,6 +240,7 @@ $("btn-rec-start").onclick = () => {
 $("btn-rec-stop").onclick = () => post("/api/recordings/stop", undefined, "recording stopped");
 $("btn-replay-stop").onclick = () => post("/api/control/replay/stop");
 
+me = await session();
 connectPose();
 pollStatus();
 refreshRecordings();

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
+from server.auth import Role, require
 from server.deps import RuntimeDep, errors
 from server.schemas import ControlPublic, DeviceRequest, FilterRequest, ReplayPublic, ReplayRequest, ScenarioRequest
 
-router = APIRouter(prefix="/api/control", tags=["control"])
+router = APIRouter(prefix="/api/control", tags=["control"], dependencies=[require(Role.operator)])
 
 
 def _state(runtime, message: str) -> ControlPublic:

@@ -8,12 +8,13 @@ from typing import Annotated
 import numpy as np
 from fastapi import APIRouter, HTTPException, Query
 
+from server.auth import Role, require
 from server.deps import RuntimeDep, errors
 from server.encode import estimate_dict
 from server.history import STATUS_CODES
 from server.schemas import PoseHistoryPublic, PosePublic
 
-router = APIRouter(prefix="/api/pose", tags=["pose"])
+router = APIRouter(prefix="/api/pose", tags=["pose"], dependencies=[require(Role.viewer)])
 
 
 def _no_estimate_reason(runtime) -> str:

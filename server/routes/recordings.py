@@ -7,6 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Path
 from fastapi.responses import FileResponse
 
+from server.auth import Role, require
 from server.deps import RuntimeDep, errors
 from server.errors import ControlError
 from server.schemas import (
@@ -17,7 +18,7 @@ from server.schemas import (
     RecordingStoppedPublic,
 )
 
-router = APIRouter(prefix="/api/recordings", tags=["recordings"])
+router = APIRouter(prefix="/api/recordings", tags=["recordings"], dependencies=[require(Role.operator)])
 
 IdPath = Annotated[RecordingId, Path(description="recording id (file name without .bin)")]
 

@@ -3,10 +3,11 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
+from server.auth import Role, require
 from server.deps import RuntimeDep, SettingsDep
 from server.schemas import StatusPublic
 
-router = APIRouter(prefix="/api", tags=["status"])
+router = APIRouter(prefix="/api", tags=["status"], dependencies=[require(Role.viewer)])
 
 
 def build_status(runtime, settings) -> dict:

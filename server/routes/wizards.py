@@ -36,9 +36,10 @@ from fastapi.responses import JSONResponse
 from starlette.requests import HTTPConnection
 from starlette.websockets import WebSocketDisconnect
 
+from server.auth import RequireCalibrator, Role, WatchedViewer, require
 from server.deps import errors
 from server.errors import ControlError
-from server.wizards.manager import WizardManager
+from server.wizards.manager import UNSET, WizardManager
 from server.wizards.schemas import (
     AcceptPublic,
     AcceptRequest,
@@ -80,9 +81,12 @@ def get_wizards(conn: HTTPConnection) -> WizardManager:
 
 WizardsDep = Annotated[WizardManager, Depends(get_wizards)]
 P = "/api/wizards"
+READ = [require(Role.viewer)]  # watch: catalog, sessions, review, history, the session websocket
+WRITE = [require(Role.calibrator)]  # start, step, compute, accept, reject, resume, cancel
 
 
-@router.get(P, response_model=WizardCatalogPublic, summary="List the calibration wizards",
+@router.get(P, dependencies=READ,
+            response_model=WizardCatalogPublic, summary="List the calibration wizards",
             description="Every calibration kind with its description, the rig fields it determines, its steps, "
                         "what `index` selects and its valid values, and the options with their bounds.")
 def catalog(wz: WizardsDep) -> WizardCatalogPublic:
@@ -92,13 +96,15 @@ def catalog(wz: WizardsDep) -> WizardCatalogPublic:
                                rig=wz.rig_name())
 
 
-@router.get(P + "/sessions", response_model=SessionListPublic, summary="List wizard sessions",
+@router.get(P + "/sessions", dependencies=READ,
+            response_model=SessionListPublic, summary="List wizard sessions",
             description="Unfinished sessions and the newest ended ones, newest first.")
 def list_sessions(wz: WizardsDep) -> SessionListPublic:
     return SessionListPublic(items=wz.list())
 
 
-@router.post(P + "/sessions", response_model=WizardSessionPublic, status_code=201, summary="Start a wizard",
+@router.post(P + "/sessions", dependencies=WRITE,
+             response_model=WizardSessionPublic, status_code=201, summary="Start a wizard",
              responses=errors(409, 503),
              description="Builds the wizard on the rig the console uses now and feeds it the live frames. On the "
                          "built-in simulator the scenario the wizard needs is switched on (`source.message` says "
@@ -109,7 +115,8 @@ def start_session(body: StartRequest, wz: WizardsDep) -> dict:
     return wz.start(body.kind, body.index, body.options).snapshot()
 
 
-@router.get(P + "/sessions/{session_id}", response_model=WizardSessionPublic, summary="A wizard session",
+@router.get(P + "/sessions/{session_id}", dependencies=READ,
+            response_model=WizardSessionPublic, summary="A wizard session",
             responses=errors(404),
             description="State, live progress (rebuilt at most 5 times a second), the compute job, the review "
                         "once computed and the saved version once accepted.")
@@ -117,7 +124,8 @@ def get_session(session_id: SessionId, wz: WizardsDep) -> dict:
     return wz.get(session_id).snapshot()
 
 
-@router.post(P + "/sessions/{session_id}/advance", response_model=AdvancePublic, summary="Next step",
+@router.post(P + "/sessions/{session_id}/advance", dependencies=WRITE,
+             response_model=AdvancePublic, summary="Next step",
              responses=errors(404, 409),
              description="On to the wizard's next step; 409 with the reason while the step lacks data (unless "
                          "`force`) or on the last step. On the simulator the next step's scenario is switched on.")
@@ -128,7 +136,8 @@ def advance(session_id: SessionId, wz: WizardsDep, body: AdvanceRequest | None =
     return AdvancePublic(message=why, session=wz.get(session_id).snapshot())
 
 
-@router.post(P + "/sessions/{session_id}/compute", response_model=WizardSessionPublic, status_code=202,
+@router.post(P + "/sessions/{session_id}/compute", dependencies=WRITE,
+             response_model=WizardSessionPublic, status_code=202,
              summary="Compute the calibration", responses=errors(404, 409),
              description="Stops collecting and runs the calibration in a background job (it can take seconds); "
                          "follow `job.status` (running, done, failed with `job.reason`). 409 with the reason when "
@@ -138,7 +147,8 @@ def compute(session_id: SessionId, wz: WizardsDep) -> dict:
     return wz.compute(session_id).snapshot()
 
 
-@router.get(P + "/sessions/{session_id}/review", response_model=ReviewPublic, summary="Review the result",
+@router.get(P + "/sessions/{session_id}/review", dependencies=READ,
+            response_model=ReviewPublic, summary="Review the result",
             responses=errors(404, 409),
             description="The result (rig fields), its quality (RMS residuals, standard deviations) and the "
                         "difference from the active version of the same target.")
@@ -146,39 +156,46 @@ def review(session_id: SessionId, wz: WizardsDep) -> dict:
     return wz.review(session_id)
 
 
-@router.post(P + "/sessions/{session_id}/accept", response_model=AcceptPublic, summary="Accept: save a version",
+@router.post(P + "/sessions/{session_id}/accept", dependencies=WRITE,
+             response_model=AcceptPublic, summary="Accept: save a version",
              responses=errors(404, 409, 503),
              description="Saves the reviewed result as the next version of its target in the calibration store "
-                         "(with author, note and quality) and activates it; the console switches to it within "
-                         "`storage_poll_s`. 503 without a database.")
-def accept(session_id: SessionId, body: AcceptRequest, wz: WizardsDep) -> AcceptPublic:
-    saved = wz.accept(session_id, body.author, body.note)
+                         "(author: the signed-in principal; note and quality) and activates it; the console switches to "
+                         "it within `storage_poll_s`. 409 when the target's active version changed since the review "
+                         "was computed (stale review, naming the version active now). 503 without a database.")
+def accept(who: RequireCalibrator, session_id: SessionId, body: AcceptRequest, wz: WizardsDep) -> AcceptPublic:
+    against = body.against if "against" in body.model_fields_set else UNSET
+    saved = wz.accept(session_id, who.name, body.note, against=against)
     s = wz.get(session_id)
     return AcceptPublic(version=saved, history_url=f"{P}/history?kind={saved['kind']}&index={saved['index']}",
                         session=s.snapshot())
 
 
-@router.post(P + "/sessions/{session_id}/reject", response_model=WizardSessionPublic, summary="Reject the result",
+@router.post(P + "/sessions/{session_id}/reject", dependencies=WRITE,
+             response_model=WizardSessionPublic, summary="Reject the result",
              responses=errors(404, 409),
              description="Discards the computed result; nothing is stored and the session ends.")
 def reject(session_id: SessionId, wz: WizardsDep) -> dict:
     return wz.reject(session_id).snapshot()
 
 
-@router.post(P + "/sessions/{session_id}/resume", response_model=WizardSessionPublic, summary="Collect more",
+@router.post(P + "/sessions/{session_id}/resume", dependencies=WRITE,
+             response_model=WizardSessionPublic, summary="Collect more",
              responses=errors(404, 409),
              description="After a failed computation or from a review: back to collecting, keeping the data.")
 def resume(session_id: SessionId, wz: WizardsDep) -> dict:
     return wz.resume(session_id).snapshot()
 
 
-@router.post(P + "/sessions/{session_id}/cancel", response_model=WizardSessionPublic, summary="Cancel",
+@router.post(P + "/sessions/{session_id}/cancel", dependencies=WRITE,
+             response_model=WizardSessionPublic, summary="Cancel",
              responses=errors(404, 409), description="Ends the session; nothing is stored.")
 def cancel(session_id: SessionId, wz: WizardsDep) -> dict:
     return wz.cancel(session_id).snapshot()
 
 
-@router.get(P + "/history", response_model=HistoryPublic, summary="Stored calibration versions",
+@router.get(P + "/history", dependencies=READ,
+            response_model=HistoryPublic, summary="Stored calibration versions",
             responses=errors(422),
             description="The calibration versions of the console's rig in the store, newest first, optionally of "
                         "one kind and target index (the console's `GET /api/calibrations` lists them all).")
@@ -195,7 +212,7 @@ async def _deny(ws: WebSocket, status: int, message: str) -> None:
 
 
 @router.websocket("/ws/wizards/{session_id}")
-async def ws_session(ws: WebSocket, session_id: str):
+async def ws_session(ws: WebSocket, session_id: str, _: WatchedViewer):
     """The session document (as ``GET .../sessions/{id}``) whenever it changed, at most ``rate_hz`` (default 5)
     times a second; the socket closes (1000) after the document of the ended session was sent."""
     wz = getattr(ws.app.state, "wizards", None)

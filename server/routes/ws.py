@@ -23,6 +23,7 @@ from fastapi import APIRouter, WebSocket
 from fastapi.responses import JSONResponse
 from starlette.websockets import WebSocketDisconnect
 
+from server.auth import WatchedViewer
 from server.deps import RuntimeDep
 from sensor.decoder import TYPE_NAMES
 from server.hub import Channel, Subscriber
@@ -99,7 +100,7 @@ async def _serve(ws: WebSocket, channel: Channel, sub: Subscriber, on_text=None)
 
 
 @router.websocket("/ws/pose")
-async def ws_pose(ws: WebSocket, runtime: RuntimeDep):
+async def ws_pose(ws: WebSocket, runtime: RuntimeDep, _: WatchedViewer):
     """Every estimate as JSON (see module doc)."""
     try:
         rate = parse_rate(ws.query_params.get("rate_hz"))
@@ -128,7 +129,7 @@ async def ws_pose(ws: WebSocket, runtime: RuntimeDep):
 
 
 @router.websocket("/ws/frames")
-async def ws_frames(ws: WebSocket, runtime: RuntimeDep):
+async def ws_frames(ws: WebSocket, runtime: RuntimeDep, _: WatchedViewer):
     """Decoded frames as JSON, optionally only ``?types=imu,camera``."""
     raw = ws.query_params.get("types")
     want = None

@@ -31,6 +31,7 @@ from server.wizards.catalog import WIZARD_INFO, WizardInfo, check_options
 from server.wizards.session import WizardSession, json_clean
 
 KEEP_ENDED = 20  # ended sessions kept for GET (the newest)
+UNSET: Any = object()  # accept(against=...) not given
 
 
 class WizardManager:
@@ -72,6 +73,20 @@ class WizardManager:
         from rig.io import rig_to_dict
 
         return rig_to_dict(self.runtime.rig)
+
+    def review_state(self, kind: str, index: int) -> tuple[dict, dict | None]:
+        """``(active rig document, the active version of (kind, index) or None)`` from one snapshot:
+        what a review is computed against, and what its accept must still find active."""
+        name = self.rig_name()
+        if not self.has_store or name is None:
+            return self.active_rig_doc(), None
+        store = self.store()
+        _, doc, active = store.active_snapshot(name)
+        vid = active.get((kind, index))
+        if vid is None:
+            return doc, None
+        v = store.get_version(vid)
+        return doc, {"id": v.id, "number": v.number, "author": v.author, "created_utc": v.to_dict()["created_utc"]}
 
     # ------------------------------------------------------------------------------ catalog
     def kinds(self) -> list[dict]:
@@ -159,7 +174,8 @@ class WizardManager:
             session = WizardSession(sid, info, wizard, index=index if info.index_name else None, options=opts,
                                     frame_channel=rt.frame_channel,
                                     pose_channel=rt.pose_channel if kind == "gravity" else None,
-                                    active_doc=self.active_rig_doc, on_step=self._on_step)
+                                    active_state=lambda: self.review_state(kind, index if info.index_name else 0),
+                                    on_step=self._on_step)
             session.source = self._use_scenario(session, scenario)
             self._use_filter(session)
             session.refresh()
@@ -288,7 +304,10 @@ class WizardManager:
                 raise ControlError(409, f"the computation failed: {s.job.get('reason')}")
             raise ControlError(409, f"no result to review: the session is {s.state} (compute first)")
         out = dict(s.review)
-        out["active_version"] = self._active_version(out["kind"], out["index"])
+        out["active_version"] = s.review_basis  # what the diff was computed against
+        now = self._active_version(out["kind"], out["index"])
+        out["stale"] = (now or {}).get("id") != (s.review_basis or {}).get("id")
+        out["active_now"] = now
         return json_clean(out)
 
     def _active_version(self, kind: str, index: int) -> dict | None:
@@ -299,11 +318,22 @@ class WizardManager:
         return None if v is None else {"id": v.id, "number": v.number, "author": v.author,
                                        "created_utc": v.to_dict()["created_utc"]}
 
-    def accept(self, session_id: str, author: str, note: str = "") -> dict:
+    def accept(self, session_id: str, author: str, note: str = "", against: Any = UNSET) -> dict:
+        """Save the review as a new active version, by ``author`` (the signed-in principal).
+
+        Refused (409, naming the version) when the target's active version is no longer the one
+        the review was computed against (activated meanwhile by another console or the command
+        line), checked in the store's write transaction. ``against``, when given, is the version id
+        (or None) the client's review showed; it must be the session's too."""
         s = self.get(session_id)
         with self._lock:
             if s.state != "review" or s.review is None:
                 raise ControlError(409, f"nothing to accept: the session is {s.state} (compute and review first)")
+            basis_id = (s.review_basis or {}).get("id")
+            if against is not UNSET and against != basis_id:
+                raise ControlError(409, f"this review was computed against "
+                                        f"{'version id ' + str(basis_id) if basis_id else 'no active version'}, "
+                                        f"not {'version id ' + str(against) if against else 'none'}: reload it")
             name = self.rig_name()
             store = self.store()
             if name is None:
@@ -311,11 +341,16 @@ class WizardManager:
                                         "nothing to save the calibration to")
             rv = s.review
             from rig.io import RigError
+            from storage.errors import StaleActiveError
 
             try:
                 v = store.add_version(name, rv["kind"], rv["index"], rv["fields"], quality=rv.get("quality") or {},
                                       source_recording=None, author=author,
-                                      note=note or f"wizard session {s.id}", activate=True)
+                                      note=note or f"wizard session {s.id}", activate=True,
+                                      expect_active=basis_id)
+            except StaleActiveError as e:
+                raise ControlError(409, f"stale review: {e}; collect more or compute again to review against "
+                                        "it") from None
             except RigError as e:
                 raise ControlError(409, f"the store refused the calibration: {e}") from None
             saved = v.to_dict()

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field
 
 from server.wizards.catalog import WIZARD_INFO
 
@@ -38,15 +38,12 @@ class AdvanceRequest(_Request):
 
 
 class AcceptRequest(_Request):
-    author: str = Field(min_length=1, max_length=100, description="who accepts the calibration (audit log)")
     note: str = Field("", max_length=1000, description="why / what changed (default: the session id)")
-
-    @field_validator("author")
-    @classmethod
-    def _not_blank(cls, v: str) -> str:
-        if not v.strip():
-            raise ValueError("author must not be blank")
-        return v.strip()
+    against: int | None = Field(None, description="id of the active version the review showed "
+                                "(`review.active_version.id`, null: none); accept is refused with 409 when "
+                                "another version was activated meanwhile. Default: the session's review.")
+    author: str | None = Field(None, max_length=100, deprecated=True,
+                               description="ignored: the version's author is the signed-in principal")
 
 
 class OptionPublic(BaseModel):
@@ -158,7 +155,10 @@ class ReviewPublic(BaseModel):
     quality: dict[str, Any] = Field(description="residuals and uncertainties (rms_px, residual_rms_m_s2, std_*, ...)")
     current: dict[str, Any] = Field(description="the same fields in the active rig document")
     diff: list[dict[str, Any]] = Field(description="per field: old, new, changed, max_abs_change[, angle_deg]")
-    active_version: dict[str, Any] | None = Field(description="the store's active version of this target, if any")
+    active_version: dict[str, Any] | None = Field(description="the store's active version of this target the "
+                                                  "review was computed against (null: none)")
+    stale: bool = Field(False, description="another version is active now (accept would be refused)")
+    active_now: dict[str, Any] | None = Field(None, description="the target's active version now")
     model_config = ConfigDict(extra="allow")
 
 

@@ -83,7 +83,7 @@ class WizardSession:
 
     def __init__(self, session_id: str, info: WizardInfo, wizard, *, index: int | None, options: dict,
                  frame_channel, pose_channel=None, source: dict | None = None,
-                 active_doc: Callable[[], dict], on_step: Callable[["WizardSession", int], None] | None = None,
+                 active_state: Callable[[], tuple[dict, dict | None]], on_step: Callable[["WizardSession", int], None] | None = None,
                  settle_s: float = 0.0):
         self.id = session_id
         self.info = info
@@ -94,13 +94,14 @@ class WizardSession:
         self.created_utc = datetime.now(timezone.utc).isoformat(timespec="seconds")
         self.source = dict(source or {})
         self.notes: list[str] = []
-        self._active_doc = active_doc
+        self._active_state = active_state  # () -> (active rig document, its version of this target)
         self._on_step = on_step
         self._lock = threading.RLock()
         self.state = "collecting"
         self.job: dict[str, Any] = {"status": "idle", "reason": None, "elapsed_s": None}
         self._job_t0: float | None = None
         self.review: dict | None = None
+        self.review_basis: dict | None = None  # the active version the review was computed against
         self.saved: dict | None = None
         self.ended_host_s: float | None = None
 
@@ -318,17 +319,21 @@ class WizardSession:
             # no lock: while computing nothing else touches the wizard (the feeder, advance and resume
             # need another state), and requests stay answered
             self.wizard.compute()
-            review = json_clean(self.wizard.review(self._active_doc()))
+            doc, basis = self._active_state()
+            review = json_clean(self.wizard.review(doc))
             status, reason, state = "done", None, "review"
         except CalibrationError as e:
+            basis = None
             review, status, reason, state = None, "failed", e.reason, "failed"
         except Exception as e:  # noqa: BLE001 - reported to the page with the reason
             traceback.print_exc()
+            basis = None
             review, status, reason, state = None, "failed", f"{type(e).__name__}: {e}", "failed"
         with self._lock:
             if self.state != "computing":  # cancelled meanwhile
                 return
             self.review = review
+            self.review_basis = basis
             self.job = {"status": status, "reason": reason, "elapsed_s": time.monotonic() - t0}
             self.state = state
         self._rebuild(analyse=False)

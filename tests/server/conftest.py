@@ -34,7 +34,13 @@ def components():
 
 
 class LiveServer:
-    """``create_app(settings)`` served by uvicorn in a thread, on a socket bound to port 0."""
+    """``create_app(settings)`` served by uvicorn in a thread, on a socket bound to port 0.
+
+    It carries an admin credential by default: ``http`` sends ``Authorization: Bearer`` with the
+    admin token ``token`` (made in the console's own auth store before it starts), and
+    ``ws_url`` holds it as the URL's password (websocket clients send it as ``Basic``). ``url``
+    has none (browsers sign in: :meth:`login_link`). ``client(role)`` / ``token_for(role)`` give
+    other roles, ``client(None)`` no credential."""
 
     def __init__(self, settings, comps=None):
         from server.app import create_app
@@ -42,14 +48,43 @@ class LiveServer:
 
         self.app = create_app(settings, components=comps if comps is not None else components())
         self.runtime = self.app.state.runtime
+        self.auth = self.app.state.auth
         self.sock = bind_socket("127.0.0.1", 0)
         self.port = self.sock.getsockname()[1]
+        self.auth.port = self.port
         self.server = uvicorn_server(self.app)
         self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]},
                                        name="test-uvicorn", daemon=True)
+        self._tokens: dict[str, str] = {}
+        self._clients: list[httpx.Client] = []
+        self.token = self.token_for("admin")
         self.url = f"http://127.0.0.1:{self.port}"
-        self.ws_url = f"ws://127.0.0.1:{self.port}"
-        self.http = httpx.Client(base_url=self.url, timeout=10.0)
+        self.ws_url = f"ws://test:{self.token}@127.0.0.1:{self.port}"
+        self.ws_url_anon = f"ws://127.0.0.1:{self.port}"
+        self.http = httpx.Client(base_url=self.url, timeout=10.0, headers={"Authorization": f"Bearer {self.token}"})
+
+    def token_for(self, role: str) -> str:
+        """An API token of principal ``test-<role>`` with ``role`` (one per role and server)."""
+        if role not in self._tokens:
+            self._tokens[role] = self.auth.store.create_token(f"test-{role}", role, label="tests", by="tests")[0]
+        return self._tokens[role]
+
+    def client(self, role: str | None, **headers) -> httpx.Client:
+        """An httpx client with the token of ``role`` (None: no credential) and extra ``headers``."""
+        h = dict(headers)
+        if role is not None:
+            h["Authorization"] = f"Bearer {self.token_for(role)}"
+        c = httpx.Client(base_url=self.url, timeout=10.0, headers=h)
+        self._clients.append(c)
+        return c
+
+    def ws_url_for(self, role: str | None) -> str:
+        return self.ws_url_anon if role is None else f"ws://test:{self.token_for(role)}@127.0.0.1:{self.port}"
+
+    def login_link(self, name: str = "browser-admin", role: str = "admin") -> str:
+        """A one-time sign-in link (as ``oitrack serve`` prints) for ``name`` with ``role``."""
+        code = self.auth.create_login_code(name, role, by="tests")
+        return f"{self.url}/login#code={code}"
 
     def start(self) -> "LiveServer":
         self.thread.start()
@@ -60,6 +95,8 @@ class LiveServer:
 
     def stop(self) -> None:
         self.http.close()
+        for c in self._clients:
+            c.close()
         self.server.should_exit = True
         self.thread.join(20)
         self.sock.close()

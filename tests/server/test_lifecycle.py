@@ -92,16 +92,12 @@ def test_view3d_draws_the_estimate(tmp_path):
 
         # the bound drawn is the chi-square 95 % quantile of the NIS's degrees of freedom (2 per blob)
         assert len(t) > 10 and min(abs(np.nanmax(bound) - chi2.ppf(0.95, d)) for d in range(2, 65, 2)) < 1e-9
-        # GUI controls act on the runtime
-        view.gui_filter.value = "mekf"
-        wait_for(lambda: srv.get("/api/status").json()["filter"]["name"] == "mekf", 5, what="filter from the GUI")
-        resets = srv.get("/api/status").json()["counters"]["tracker_resets"]
-        # a change made elsewhere shows in the GUI, without the GUI making it again
-        assert srv.post("/api/control/filter", json={"name": "liekf"}).status_code == 200
-        wait_for(lambda: view.gui_filter.value == "liekf", 5, what="the GUI to follow")
+        # read-only: no control widget reaches the runtime (controls are on the console page, behind
+        # the operator role), and viser listens on loopback only
+        assert not any(hasattr(view, a) for a in ("gui_filter", "gui_reset", "gui_scenario"))
+        assert view.host == "127.0.0.1"
         n = view.updates
         wait_for(lambda: view.updates > n + 5, 5, what="more view updates")
-        assert srv.get("/api/status").json()["counters"]["tracker_resets"] == resets + 1
     finally:
         srv.stop()
 
@@ -173,19 +169,27 @@ def test_oitrack_serve_prints_urls_and_stops_cleanly_on_ctrl_c(tmp_path):
                             text=True, env=env, cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
     try:
         lines = []
-        port = None
+        port = code = None
         deadline = time.monotonic() + 60
-        while port is None and time.monotonic() < deadline:
+        while code is None and time.monotonic() < deadline:
             line = proc.stdout.readline()
             if not line:
                 break
             lines.append(line)
             m = re.search(r"console\s+http://127\.0\.0\.1:(\d+)/", line)
-            port = int(m.group(1)) if m else None
-        assert port, "".join(lines)
+            port = int(m.group(1)) if m else port
+            m = re.search(r"sign in\s+http://127\.0\.0\.1:(\d+)/login#code=(\S+)", line)
+            code = m.group(2) if m else None
+        assert port and code, "".join(lines)
         assert any("built-in simulator" in ln for ln in lines)
-        wait_for(lambda: httpx.get(f"http://127.0.0.1:{port}/api/pose", timeout=2).status_code == 200, 30,
-                 0.1, "a pose from the CLI console")
+        base = f"http://127.0.0.1:{port}"
+        assert httpx.get(f"{base}/api/pose", timeout=5).status_code == 401  # no credential
+        # the printed one-time link signs a browser in (a session cookie), once
+        with httpx.Client(base_url=base, timeout=5) as browser:
+            r = browser.post("/api/auth/login", json={"code": code}, headers={"Origin": base})
+            assert r.status_code == 200 and r.json()["role"] == "admin", r.text
+            assert browser.post("/api/auth/login", json={"code": code}).status_code == 401
+            wait_for(lambda: browser.get("/api/pose").status_code == 200, 30, 0.1, "a pose from the CLI console")
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=20)
         assert proc.returncode == 0, out

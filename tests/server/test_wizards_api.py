@@ -155,8 +155,9 @@ def test_refusals_before_enough_data_and_state_errors(wiz_server):
         r = srv.post(f"/api/wizards/sessions/{sid}/accept", json={"author": "test"})
         assert r.status_code == 409 and "nothing to accept" in r.json()["detail"]
         assert srv.post(f"/api/wizards/sessions/{sid}/reject").status_code == 409
-        assert srv.post(f"/api/wizards/sessions/{sid}/accept", json={"author": "  "}).status_code == 422
-        assert srv.post(f"/api/wizards/sessions/{sid}/accept", json={}).status_code == 422
+        assert srv.post(f"/api/wizards/sessions/{sid}/accept", json={"bogus": 1}).status_code == 422
+        assert srv.post(f"/api/wizards/sessions/{sid}/accept", json={"against": "x"}).status_code == 422
+        assert srv.post(f"/api/wizards/sessions/{sid}/accept", json={}).status_code == 409
     finally:
         r = srv.post(f"/api/wizards/sessions/{sid}/cancel")
     assert r.status_code == 200 and r.json()["state"] == "cancelled"
@@ -222,7 +223,8 @@ def test_accel_wizard_end_to_end_saves_a_version_the_console_uses(wiz_server):
         assert dA < 4 * q["std_A_max"] + 5e-4
         assert db_ < 4 * np.sqrt(3) * q["std_bias_m_s2_max"] + 0.06
         assert 0 < q["residual_rms_m_s2"] < 0.2
-        # accept: a new active version in the SQLite file, with author and note
+        # accept: a new active version in the SQLite file, with note; the author is the principal (the
+        # fixture's admin token), not a text field (an "author" sent is ignored)
         n_before = len(store_history(srv.db, "accel"))
         r = srv.post(f"/api/wizards/sessions/{sid}/accept", json={"author": "tester", "note": "tumbling run"})
         assert r.status_code == 200, r.text
@@ -231,7 +233,7 @@ def test_accel_wizard_end_to_end_saves_a_version_the_console_uses(wiz_server):
         hist = store_history(srv.db, "accel")
         assert len(hist) == n_before + 1
         v = hist[-1]
-        assert v.active and v.author == "tester" and v.note == "tumbling run" and v.id == acc["version"]["id"]
+        assert v.active and v.author == "test-admin" and v.note == "tumbling run" and v.id == acc["version"]["id"]
         np.testing.assert_allclose(v.params["imu.accel_A"], A, atol=0)
         assert v.quality["residual_rms_m_s2"] == pytest.approx(q["residual_rms_m_s2"])
         h = srv.get(acc["history_url"]).json()
@@ -310,9 +312,49 @@ def test_gyro_live_residual_agrees_with_the_fitted_bias(wiz_server):
         q = rv["quality"]
         assert not q["g_sensitivity_estimated"] and q["n_intervals"] == res["n"]
         np.testing.assert_allclose(b - b0, res["vector"], atol=3 * q["std_bias_rad_s_max"])
-        assert srv.post(f"/api/wizards/sessions/{sid}/reject").json()["state"] == "rejected"
+        _stale_review_then_accept_by_the_principal(srv, sid, rv)
     finally:
         _cancel_open(srv)
+
+
+def _stale_review_then_accept_by_the_principal(srv, sid: str, rv: dict) -> None:
+    """Another version activated meanwhile (another console, the command line): accept refused with 409
+    naming it, nothing stored; after computing again against it, accepted, authored by the principal."""
+    from storage import open_store
+
+    assert rv["active_version"] is None and not rv["stale"]
+    with open_store(srv.db) as st:
+        rig_name = st.list_rigs()[0].name
+        other = st.add_version(rig_name, "gyro", 0, rv["fields"], {}, None, "someone-else", "from the CLI",
+                               activate=True)
+        n = len(st.history(rig_name, "gyro"))
+    rv2 = srv.get(f"/api/wizards/sessions/{sid}/review").json()
+    assert rv2["stale"] and rv2["active_version"] is None and rv2["active_now"]["id"] == other.id
+    cal = srv.client("calibrator")
+    r = cal.post(f"/api/wizards/sessions/{sid}/accept", json={"note": "stale"})
+    assert r.status_code == 409, r.text
+    assert f"version {other.number} (id {other.id}, by someone-else" in r.json()["detail"]
+    assert "stale review" in r.json()["detail"]
+    # the client's idea of what it reviewed must be the session's
+    r = cal.post(f"/api/wizards/sessions/{sid}/accept", json={"against": other.id})
+    assert r.status_code == 409 and "reload" in r.json()["detail"]
+    assert len(store_history(srv.db, "gyro")) == n  # nothing stored
+    assert srv.client("operator").post(f"/api/wizards/sessions/{sid}/accept", json={}).status_code == 403
+    # review again: now against the version active now, and accepted by the calibrator's token
+    assert cal.post(f"/api/wizards/sessions/{sid}/resume").status_code == 200
+    done = compute_and_wait(srv, sid)
+    assert done["state"] == "review", done["job"]
+    rv3 = srv.get(f"/api/wizards/sessions/{sid}/review").json()
+    assert rv3["active_version"]["id"] == other.id and not rv3["stale"]
+    r = cal.post(f"/api/wizards/sessions/{sid}/accept", json={"note": "again", "against": other.id})
+    assert r.status_code == 200, r.text
+    hist = store_history(srv.db, "gyro")
+    assert len(hist) == n + 1 and hist[-1].author == "test-calibrator" and hist[-1].active
+    rows = srv.get("/api/audit", params={"action": "wizards.accept", "limit": 10}).json()["items"]
+    assert [(x["actor"], x["role"], x["outcome"].split(":")[0]) for x in rows[:4]] == [
+        ("test-calibrator", "calibrator", "ok 200"), ("test-operator", "operator", "denied 403"),
+        ("test-calibrator", "calibrator", "refused 409"), ("test-calibrator", "calibrator", "refused 409")]
+    assert rows[0]["target"] == f"session_id={sid}" and rows[0]["client"].startswith("127.0.0.1:")
 
 
 def test_two_step_wizard_advance_switches_the_scenario(wiz_server):

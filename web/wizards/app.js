@@ -3,6 +3,9 @@
 // document whenever it changes, ~5 Hz; GET polling when the socket is gone), POST .../compute, .../accept,
 // .../reject, .../resume, .../cancel, .../advance. SI units from the API become display units here only.
 import { drawBars, drawCoverage, drawHistogram, drawSphere } from "./draw.js";
+import { applyRoles, session } from "../session.js";
+
+let me = null; // the signed-in principal: the author of what is accepted here
 
 const $ = (id) => document.getElementById(id);
 const ENDED = ["accepted", "rejected", "cancelled"];
@@ -122,6 +125,7 @@ async function showList() {
     : "No calibration database (start the console with --db FILE): results can be computed and reviewed, not saved.";
   const cards = $("kind-cards");
   cards.replaceChildren(...catalog.kinds.map(kindCard));
+  if (me) applyRoles(me, cards);
   try {
     const sessions = (await api("GET", "/api/wizards/sessions")).items;
     show("card-recent", sessions.length > 0);
@@ -148,7 +152,8 @@ function kindCard(k) {
   const sim = catalog.simulated ? h("p", { class: "note" }, `simulator: ${k.scenarios.join(" → ")}`) : null;
   const action = k.active_session
     ? h("a", { class: "button primary", href: `#/s/${k.active_session}`, id: `open-${k.kind}` }, "Open the running session")
-    : h("button", { class: "primary", id: `start-${k.kind}`, onclick: () => startWizard(k) }, "Start");
+    : h("button", { class: "primary", id: `start-${k.kind}`, "data-needs": "calibrator", onclick: () => startWizard(k) },
+      "Start");
   return h("section", { class: "card kind", id: `kind-${k.kind}` },
     h("h2", {}, k.title, h("small", {}, k.kind)),
     h("p", {}, k.description),
@@ -239,12 +244,12 @@ $("btn-resume").addEventListener("click", () => act("resume", undefined, "cannot
 $("btn-cancel").addEventListener("click", () => act("cancel", undefined, "cannot cancel"));
 $("btn-reject").addEventListener("click", () => act("reject", undefined, "cannot reject"));
 $("btn-accept").addEventListener("click", async () => {
-  const author = $("in-author").value.trim();
-  if (!author) { message("enter your name as the author of the calibration", true); $("in-author").focus(); return; }
-  localStorage.setItem("oitrack.author", author);
-  await act("accept", { author, note: $("in-note").value.trim() }, "cannot save"); // render() shows the version
+  // the author is the signed-in principal (the server takes it from the session); `against` is the
+  // active version this review was computed against: the server refuses (409) if another one is active now
+  const body = { note: $("in-note").value.trim() };
+  if (current && current.against !== undefined) body.against = current.against;
+  await act("accept", body, "cannot save"); // render() shows the version
 });
-$("in-author").value = localStorage.getItem("oitrack.author") || "";
 
 function render(doc) {
   if (!current || doc.id !== current.id) return;
@@ -428,8 +433,17 @@ function renderReview(doc) {
   if (!rv || key === current.reviewKey) return;
   current.reviewKey = key;
   setText("r-against", "against the active calibration");
+  setText("r-author", me ? `saved as ${me.name} (${me.role})` : "");
   api("GET", `/api/wizards/sessions/${doc.id}/review`).then((full) => {
     const av = full.active_version;
+    current.against = av ? av.id : null;
+    const stale = $("r-stale");
+    stale.hidden = !full.stale;
+    if (full.stale) {
+      const now = full.active_now;
+      stale.textContent = `Another version is active now (${now ? `version ${now.number} by ${now.author}` : "none"}): `
+        + "accepting would be refused; collect more and compute again.";
+    }
     setText("r-against", av ? `against the active version ${av.number} (by ${av.author || "?"}, ${av.created_utc.slice(0, 16).replace("T", " ")})`
       : "against the rig's values (no stored version of this target yet)");
   }).catch(() => { /* header only */ });
@@ -483,4 +497,5 @@ function showSaved(v, historyUrl) {
   }
 }
 
+me = await session();
 route();

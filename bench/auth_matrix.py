@@ -21,7 +21,7 @@ import socket
 import sys
 from dataclasses import dataclass, field
 
-from fastapi.routing import APIRoute, APIWebSocketRoute
+from fastapi.routing import APIWebSocketRoute, iter_route_contexts
 from starlette.routing import Mount
 
 ROLES = ("viewer", "operator", "calibrator", "admin")
@@ -43,11 +43,21 @@ class Entry:
     codes: dict[str, int] = field(default_factory=dict)
 
 
+def routes(app) -> list:
+    """The app's effective routes (FastAPI's ``iter_route_contexts``: routers included under their
+    prefixes, with their router-level dependencies)."""
+    return list(iter_route_contexts(app.routes))
+
+
+def _kind(route):
+    return getattr(route, "original_route", route)
+
+
 def declared(route) -> tuple[str | None, bool] | None:
     """``(least role or None for public, page)`` declared by a route; None: nothing declared."""
     from server.auth import route_requirements
 
-    if isinstance(route, Mount):
+    if isinstance(_kind(route), Mount):
         r = getattr(route.app, "min_role", None)
         return (r.name, False) if r is not None else None
     reqs = route_requirements(route)
@@ -60,10 +70,10 @@ def declared(route) -> tuple[str | None, bool] | None:
 def entries(app) -> list[Entry]:
     """One entry per (method, route) of the app, plus a protected and a public asset of each mount."""
     out = []
-    for route in app.routes:
+    for route in routes(app):
         d = declared(route)
         role, page = d if d is not None else ("UNDECLARED", False)
-        if isinstance(route, Mount):
+        if isinstance(_kind(route), Mount):
             public = sorted(getattr(route.app, "public", ()))
             out.append(Entry("http", "GET", f"{route.path}/<asset>", f"{route.path}/console.js", role))
             if public:
@@ -72,7 +82,7 @@ def entries(app) -> list[Entry]:
         url = route.path_format
         for k, v in SAMPLE_PARAMS.items():
             url = url.replace("{" + k + "}", v)
-        if isinstance(route, APIWebSocketRoute):
+        if isinstance(_kind(route), APIWebSocketRoute):
             out.append(Entry("ws", "WS", route.path_format, url, role))
             continue
         methods = sorted(m for m in getattr(route, "methods", None) or {"GET"} if m != "HEAD")
@@ -81,12 +91,10 @@ def entries(app) -> list[Entry]:
     return out
 
 
-def _http(base: str, e: Entry, headers: dict) -> int:
-    import httpx
-
-    with httpx.Client(base_url=base, timeout=20.0, follow_redirects=False) as c:
-        kw = {"json": {}} if e.method in ("POST", "PUT", "PATCH") else {}
-        return c.request(e.method, e.url, headers=headers, **kw).status_code
+def _http(client, e: Entry, headers: dict) -> int:
+    client.cookies.clear()  # only the credential under test (sign-out answers with a cookie deletion)
+    kw = {"json": {}} if e.method in ("POST", "PUT", "PATCH") else {}
+    return client.request(e.method, e.url, headers=headers, **kw).status_code
 
 
 def _ws(port: int, e: Entry, headers: dict, host: str = "127.0.0.1") -> int:
@@ -106,8 +114,11 @@ def _ws(port: int, e: Entry, headers: dict, host: str = "127.0.0.1") -> int:
 def matrix(srv) -> list[Entry]:
     """Fill every entry's ``codes`` against a started :class:`tests.server.conftest.LiveServer`-like
     server (``url``, ``port``, ``token_for(role)``, ``app``)."""
+    import httpx
+
     out = entries(srv.app)
     admin = {"Authorization": f"Bearer {srv.token_for('admin')}"}
+    client = httpx.Client(base_url=srv.url, timeout=20.0, follow_redirects=False)  # keeps its connection
     for e in out:
         for caller in CALLERS:
             if caller == "none":
@@ -123,7 +134,8 @@ def matrix(srv) -> list[Entry]:
             else:
                 if caller == "foreign-host":
                     h["Host"] = EVIL_HOST
-                e.codes[caller] = _http(srv.url, e, h)
+                e.codes[caller] = _http(client, e, h)
+    client.close()
     return out
 
 

@@ -151,8 +151,11 @@ def main(argv: list[str] | None = None) -> int:
     import tempfile
 
     tmp = tempfile.mkdtemp(prefix="oitrack-bench-")
+    db = os.path.join(tmp, "bench.db")  # the console's credentials: a viewer token made by the CLI
+    token = subprocess.run([sys.executable, "-m", "cli.main", "token", "create", "--db", db, "--role", "viewer",
+                            "--name", "bench"], capture_output=True, text=True, check=True, env=env).stdout.strip()
     proc = subprocess.Popen([sys.executable, "-m", "cli.main", "serve", "--device", streamer.port,
-                             "--http-port", "0", "--viser-port", "off", "--filter", args.filter,
+                             "--http-port", "0", "--viser-port", "off", "--filter", args.filter, "--db", db,
                              "--recordings-dir", tmp], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=env)
     results: dict = {"phases": [], "loadavg_start": os.getloadavg()}
@@ -171,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         if port is None:
             raise SystemExit("console did not start:\n" + "".join(lines))
         base = f"http://127.0.0.1:{port}"
-        http = httpx.Client(base_url=base, timeout=10)
+        http = httpx.Client(base_url=base, timeout=10, headers={"Authorization": f"Bearer {token}"})
         t_end = time.monotonic() + 60
         while time.monotonic() < t_end and http.get("/api/pose").status_code != 200:
             time.sleep(0.1)
@@ -184,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
                                   "console_cpu": (_cpu_s(proc.pid) - c0) / (time.monotonic() - w0)})
         for n in ns:
             c0, w0 = _cpu_s(proc.pid), time.monotonic()
-            r = asyncio.run(_clients_phase(f"ws://127.0.0.1:{port}", n, args.seconds, writes))
+            r = asyncio.run(_clients_phase(f"ws://bench:{token}@127.0.0.1:{port}", n, args.seconds, writes))
             r["console_cpu"] = (_cpu_s(proc.pid) - c0) / (time.monotonic() - w0)
             st = http.get("/api/status").json()
             r["dropped_by_console"] = st["clients"]["pose_dropped_total"]

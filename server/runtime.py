@@ -609,6 +609,29 @@ class Runtime:
         items.sort(key=lambda d: d["id"], reverse=True)
         return items, int(store.generation(name))
 
+    def activate_version(self, version_id: int, author: str) -> dict[str, Any]:
+        """Activate a stored version of our rig (an older one: the roll-back), by ``author``; the
+        calibration watcher then swaps the tracker's rig. ControlError 503 / 404 / 409."""
+        from storage.errors import NotFoundError, StoreError
+
+        store, name = self._store, self._rig_name
+        if store is None or name is None:
+            raise ControlError(503, "no calibration database: start the console with --db FILE")
+        try:
+            v = store.get_version(version_id)
+            if v.rig_id != store.get_rig(name).id:
+                raise ControlError(409, f"version {version_id} belongs to another rig than {name!r}")
+            v = store.activate(version_id, author=author)
+        except NotFoundError as e:
+            raise ControlError(404, str(e)) from None
+        except (StoreError, ValueError) as e:  # RigError: the rig with it would be invalid
+            if isinstance(e, ControlError):
+                raise
+            raise ControlError(409, f"cannot activate version {version_id}: {e}") from None
+        d = v.to_dict()
+        d["generation"] = int(store.generation(name))
+        return d
+
     @property
     def uptime_s(self) -> float:
         return time.monotonic() - self._started_host_s if self._started_host_s else 0.0

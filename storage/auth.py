@@ -200,11 +200,11 @@ class AuthStore:
     def ensure_principal(self, name: str, role: str | Role | None, by: str) -> PrincipalInfo:
         """The principal ``name``; created with ``role`` if missing. An existing principal keeps its
         role: asking for another one is refused (roles are not changed as a side effect)."""
-        check_name(name)
         with self._write() as conn:
             return self._ensure_principal_tx(conn, name, role, by)
 
     def _ensure_principal_tx(self, conn: Connection, name: str, role, by: str) -> PrincipalInfo:
+        check_name(name)
         row = self._principal_row(conn, name)
         if row is not None:
             if role is not None and Role.parse(role).name != row.role:

@@ -1,10 +1,12 @@
-"""``/api/calibrations``: read-only listing of the stored calibration versions of the rig in use."""
+"""``/api/calibrations``: the stored calibration versions of the rig in use; activating one (calibrator)."""
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Annotated
 
-from server.auth import Role, require
-from server.deps import RuntimeDep, SettingsDep
+from fastapi import APIRouter, Path, Request
+
+from server.auth import RequireCalibrator, Role, require
+from server.deps import RuntimeDep, SettingsDep, errors
 from server.schemas import CalibrationListPublic
 
 router = APIRouter(prefix="/api/calibrations", tags=["calibrations"])
@@ -18,3 +20,13 @@ def list_calibrations(runtime: RuntimeDep, settings: SettingsDep) -> Calibration
     items, gen = runtime.calibration_versions()
     return CalibrationListPublic(database=str(settings.db) if settings.db else None, rig=runtime.rig_name,
                                  active_generation=gen, items=items)
+
+
+@router.post("/{version_id}/activate", summary="Activate a calibration version", responses=errors(404, 409, 503),
+             description="Makes a stored version the active one of its target (an older one: the roll-back), "
+                         "recorded as done by the signed-in principal; the console switches to it within "
+                         "`storage_poll_s`. Calibrator role.")
+def activate(who: RequireCalibrator, version_id: Annotated[int, Path(ge=1)], request: Request,
+             runtime: RuntimeDep) -> dict:
+    request.state.audit_target = f"version {version_id}"
+    return runtime.activate_version(version_id, who.name)

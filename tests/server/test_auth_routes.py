@@ -10,7 +10,7 @@ import os
 import pytest
 from fastapi import APIRouter
 
-from bench.auth_matrix import CALLERS, ROLES, declared, entries, markdown, matrix
+from bench.auth_matrix import CALLERS, ROLES, declared, entries, markdown, matrix, routes
 from tests.server.conftest import LiveServer, make_settings
 
 RANK = {r: i for i, r in enumerate(ROLES, start=1)}
@@ -21,7 +21,8 @@ def test_every_route_and_websocket_declares_its_least_role(tmp_path):
 
     app = create_app(make_settings(tmp_path))
     try:
-        missing = [getattr(r, "path", r) for r in app.routes if declared(r) is None]
+        assert len(routes(app)) >= 40
+        missing = [getattr(r, "path", r) for r in routes(app) if declared(r) is None]
         assert not missing, f"routes without an explicit role (use server.auth's Require* aliases): {missing}"
         kinds = {(e.kind, e.role) for e in entries(app)}
         assert ("ws", "viewer") in kinds and ("http", "admin") in kinds and ("http", None) in kinds
@@ -37,7 +38,7 @@ def test_every_route_and_websocket_declares_its_least_role(tmp_path):
             pass
 
         app.include_router(extra)
-        missing = [r.path for r in app.routes if declared(r) is None]
+        missing = [r.path for r in routes(app) if declared(r) is None]
         assert missing == ["/api/open-door", "/ws/open-door"]
     finally:
         app.state.auth.close()

@@ -18,7 +18,15 @@ def test_console_page_shows_live_numbers(browser, tmp_path):
         page = browser.new_page(viewport={"width": 1440, "height": 900})
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
+        # signed out: the console sends the browser to the sign-in screen; the one-time link signs it in
         page.goto(srv.url + "/")
+        page.wait_for_url("**/login?next=%2F")
+        page.goto(srv.login_link("browser-operator", "operator"))
+        page.wait_for_url(srv.url + "/")
+        page.wait_for_function("document.getElementById('who') && "
+                               "document.getElementById('who').textContent.includes('browser-operator (operator)')",
+                               timeout=15000)
+        assert "#code=" not in page.url and page.is_visible("#btn-reset") and page.is_visible("#card-rec")
         page.wait_for_function("document.getElementById('px').textContent !== '-'", timeout=15000)
         first = page.text_content("#px")
         page.wait_for_function(f"document.getElementById('px').textContent !== {first!r}", timeout=15000)
@@ -35,9 +43,8 @@ def test_console_page_shows_live_numbers(browser, tmp_path):
             for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 0 && (d[i] > 150) !== (d[i + 2] > 150)) n++;
             return n; }""")
         assert coloured > 100
-        # links: 3D view on the viser port, wizards, API docs
-        view_port = srv.get("/api/status").json()["view3d_port"]
-        assert page.get_attribute("#link-3d", "href").endswith(f":{view_port}/")
+        # links: the 3D view through the console (same origin, same sign-in), wizards, API docs
+        assert page.get_attribute("#link-3d", "href") == "/view3d/"
         assert page.get_attribute("a[href='/wizards']", "href") == "/wizards"
         # a control from the page: switch the filter
         page.select_option("#sel-filter", "mekf")
@@ -47,6 +54,19 @@ def test_console_page_shows_live_numbers(browser, tmp_path):
         assert shot.stat().st_size > 20_000
         if os.environ.get("OITRACK_SCREENSHOT_DIR"):
             shutil.copy(shot, os.environ["OITRACK_SCREENSHOT_DIR"])
+        # sign out: back to the sign-in screen, and the console is closed to this browser again
+        page.click("#btn-signout")
+        page.wait_for_url("**/login")
+        page.goto(srv.url + "/")
+        page.wait_for_url("**/login?next=%2F")
+        # a viewer sees the numbers but not the controls (the API refuses them anyway)
+        page.goto(srv.login_link("browser-viewer", "viewer"))
+        page.wait_for_url(srv.url + "/")
+        page.wait_for_function("document.getElementById('px').textContent !== '-'", timeout=15000)
+        assert not page.is_visible("#btn-reset") and not page.is_visible("#card-rec")
+        assert not page.is_visible("#sel-filter") and page.is_visible("#card-pose")
+        status = page.evaluate("""async () => (await fetch('/api/control/filter/reset', {method: 'POST'})).status""")
+        assert status == 403
         assert not errors, errors
     finally:
         srv.stop()

@@ -40,7 +40,7 @@ def _coloured_pixels(page, canvas_id: str) -> int:
 
 
 def _accept(page, author: str, note: str) -> None:
-    page.fill("#in-author", author)
+    assert f"saved as {author} (calibrator)" in _text(page, "#r-author")
     page.fill("#in-note", note)
     page.click("#btn-accept")
     page.wait_for_function("document.getElementById('s-state').textContent === 'accepted'", timeout=20000)
@@ -55,8 +55,11 @@ def test_accel_and_camera_wizards_from_start_to_saved_version(browser, tmp_path)
         page = browser.new_page(viewport={"width": 1440, "height": 1000})
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
-        page.goto(srv.url + "/wizards")
+        # signed in through the one-time link (as `oitrack serve` prints it), as a calibrator
+        page.goto(srv.login_link("browser-tester", "calibrator").replace("/login#", "/login?next=%2Fwizards#"))
+        page.wait_for_url(srv.url + "/wizards")
         page.wait_for_selector("#start-accel")
+        assert "browser-tester (calibrator)" in _text(page, "#who")
         assert page.locator(".card.kind").count() == 7
         assert "simulator" in _text(page, "#list-source") and "calib.db" in _text(page, "#list-db")
         _shot(page, tmp_path, "list")
@@ -83,11 +86,15 @@ def test_accel_and_camera_wizards_from_start_to_saved_version(browser, tmp_path)
         page.wait_for_selector("#q-residual_rms_m_s2")
         assert "imu.accel_A" in _text(page, "#r-diff") and "no stored version" in _text(page, "#r-against")
         _shot(page, tmp_path, "accel-review")
-        _accept(page, "browser tester", "accelerometer from the page")
+        _accept(page, "browser-tester", "accelerometer from the page")
         assert "version 1 of accel" in _text(page, "#saved")
         _shot(page, tmp_path, "accel-saved")
         acc = store_history(srv.db, "accel")
-        assert len(acc) == 1 and acc[0].active and acc[0].author == "browser tester"
+        assert len(acc) == 1 and acc[0].active and acc[0].author == "browser-tester"
+        # the audit row of the accept names the signed-in principal, its role and the outcome
+        row = srv.get("/api/audit", params={"action": "wizards.accept"}).json()["items"][0]
+        assert (row["actor"], row["role"], row["outcome"]) == ("browser-tester", "calibrator", "ok 200")
+        assert row["client"].startswith("127.0.0.1:") and row["target"].startswith("session_id=accel-")
         np.testing.assert_allclose(srv.runtime.rig.imu.accel_A, acc[0].params["imu.accel_A"], atol=1e-12)
 
         # --- camera 1 intrinsics with test-sized options from the page's option form
@@ -116,7 +123,7 @@ def test_accel_and_camera_wizards_from_start_to_saved_version(browser, tmp_path)
         assert float(_text(page, "#q-rms_px").split()[0]) < 0.5
         assert "cameras[1].K" in _text(page, "#r-diff")
         _shot(page, tmp_path, "camera-review")
-        _accept(page, "browser tester", "camera 1 from the page")
+        _accept(page, "browser-tester", "camera 1 from the page")
         assert "version 1 of camera[1]" in _text(page, "#saved")
         _shot(page, tmp_path, "camera-saved")
         cam = store_history(srv.db, "camera")

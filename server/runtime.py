@@ -632,6 +632,21 @@ class Runtime:
         d["generation"] = int(store.generation(name))
         return d
 
+    def import_rig(self, doc: dict, name: str | None, author: str, note: str = "") -> dict[str, Any]:
+        """Import a rig document into the store (:meth:`storage.CalibrationStore.import_rig`): a new
+        name creates a rig; the console's rig gets a new active version per changed target."""
+        from rig.io import RigError
+        from storage.errors import StoreError
+
+        store = self._store
+        if store is None:
+            raise ControlError(503, "no calibration database: start the console with --db FILE")
+        try:
+            res = store.import_rig(doc, name=name or self._rig_name, author=author, note=note)
+        except (RigError, StoreError) as e:
+            raise ControlError(409, f"import refused: {e}") from None
+        return res.to_dict()
+
     @property
     def uptime_s(self) -> float:
         return time.monotonic() - self._started_host_s if self._started_host_s else 0.0

@@ -22,9 +22,10 @@ from __future__ import annotations
 import ipaddress
 import os
 from pathlib import Path
+from typing import Annotated
 
 from pydantic import Field, field_validator, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 # Filter names the tracker implements (``fusion.tracker.Tracker.FILTERS``); kept here so that
 # settings validate without importing the filters. A test checks the two agree.
@@ -75,7 +76,8 @@ class Settings(BaseSettings):
     view_rate_hz: float = Field(30.0, gt=0, le=120, description="3D view update rate")
     source_queue_len: int = Field(4096, ge=16, le=1_000_000, description="decoded frames buffered between acquisition and fusion")
     no_auth: bool = Field(False, description="development only: no credential needed (refused on a non-loopback host)")
-    allowed_hosts: list[str] = Field(default_factory=list, description="Host names answered besides loopback and --host")
+    allowed_hosts: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="Host names answered besides loopback and --host (env: comma-separated)")
     certfile: Path | None = Field(None, description="TLS certificate (PEM) for HTTPS")
     keyfile: Path | None = Field(None, description="TLS private key (PEM) for HTTPS")
     insecure_http: bool = Field(False, description="allow plain HTTP on a non-loopback host (credentials travel in clear)")

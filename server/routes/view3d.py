@@ -41,7 +41,7 @@ def view3d_redirect(_: RequirePage) -> RedirectResponse:
 
 
 @router.get("/view3d/")
-def view3d_page(ws_app: RequirePage) -> HTMLResponse:
+def view3d_page(_: RequirePage) -> HTMLResponse:
     p = _client_html()
     if not p.is_file():
         raise ControlError(503, "the 3D view's client is not installed (viser's client build is missing)")

@@ -234,3 +234,23 @@ def test_a_calibrator_activates_a_stored_version_as_the_principal(srv):
     assert [(x["actor"], x["target"], x["outcome"]) for x in row[:2]] == [
         ("test-calibrator", "version 999999", row[0]["outcome"]), ("test-calibrator", f"version {v1.id}", "ok 200")]
     assert row[0]["outcome"].startswith("refused 404")
+
+
+def test_a_calibrator_imports_a_rig_document_as_the_principal(srv):
+    from storage import open_store
+
+    with open_store(srv.app.state.settings.db) as st:
+        name = st.list_rigs()[0].name
+        doc = st.active_rig_doc(name)
+    g = list(doc["gravity_C_m_s2"])
+    doc["gravity_C_m_s2"] = [g[0] + 0.01, g[1], g[2]]
+    assert srv.client("operator").post("/api/calibrations/import", json={"document": doc}).status_code == 403
+    r = srv.client("calibrator").post("/api/calibrations/import", json={"document": doc, "note": "from a file"})
+    assert r.status_code == 201, r.text
+    body = r.json()
+    assert body["rig"] == name and not body["created_rig"]
+    assert [(v["kind"], v["author"]) for v in body["versions"]] == [("gravity", "test-calibrator")]
+    bad = dict(doc, name=doc["name"])
+    bad["cameras"] = [dict(c, width=c["width"] + 2) for c in doc["cameras"]]  # not a versioned field
+    r = srv.client("calibrator").post("/api/calibrations/import", json={"document": bad})
+    assert r.status_code == 409 and "not versioned calibration fields" in r.json()["detail"]

@@ -188,7 +188,7 @@ def test_oitrack_serve_prints_urls_and_stops_cleanly_on_ctrl_c(tmp_path):
         with httpx.Client(base_url=base, timeout=5) as browser:
             r = browser.post("/api/auth/login", json={"code": code}, headers={"Origin": base})
             assert r.status_code == 200 and r.json()["role"] == "admin", r.text
-            assert browser.post("/api/auth/login", json={"code": code}).status_code == 401
+            assert browser.post("/api/auth/login", json={"code": code}, headers={"Origin": base}).status_code == 401
             wait_for(lambda: browser.get("/api/pose").status_code == 200, 30, 0.1, "a pose from the CLI console")
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=20)

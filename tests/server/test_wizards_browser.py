@@ -84,7 +84,9 @@ def test_accel_and_camera_wizards_from_start_to_saved_version(browser, tmp_path)
         page.click("#btn-compute")
         page.wait_for_function("document.getElementById('s-state').textContent === 'review'", timeout=60000)
         page.wait_for_selector("#q-residual_rms_m_s2")
-        assert "imu.accel_A" in _text(page, "#r-diff") and "no stored version" in _text(page, "#r-against")
+        page.wait_for_function("document.getElementById('r-against').textContent.includes('no stored version')",
+                               timeout=15000)  # filled in by the review request
+        assert "imu.accel_A" in _text(page, "#r-diff")
         _shot(page, tmp_path, "accel-review")
         _accept(page, "browser-tester", "accelerometer from the page")
         assert "version 1 of accel" in _text(page, "#saved")

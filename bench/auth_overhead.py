@@ -11,8 +11,9 @@ between the two request by request, so that machine load hits both alike:
   first pose message (``--connects`` each), p50 / p99;
 - pose websocket stream: messages per second and inter-arrival p99 over ``--seconds`` on one
   connection each (the credential is checked at the handshake and every 5 s, not per message);
-- in-process: the credential check alone (``AuthService.authenticate``: HMAC + one indexed
-  SQLite read), microseconds per call.
+- in-process: the credential check alone, microseconds per call: ``AuthService.authenticate``
+  (HMAC, then the verified-credential cache of 2 s) and ``AuthStore.verify`` (HMAC + one
+  indexed SQLite read: what a cache miss costs).
 
 Run: ``python -m bench.auth_overhead [--requests 2000] [--connects 100] [--seconds 5]``.
 """
@@ -73,8 +74,8 @@ async def _stream(url: str, headers: dict, seconds: float) -> dict:
     return {"rate_hz": len(stamps) / seconds, "gap_p99_ms": float(np.percentile(gaps, 99) * 1e3)}
 
 
-def _check_cost(n: int) -> float:
-    """Microseconds per ``AuthService.authenticate`` of a bearer token (in this process)."""
+def _check_cost(n: int) -> tuple[float, float]:
+    """Microseconds per ``AuthService.authenticate`` of a bearer token and per ``AuthStore.verify``."""
     from starlette.requests import Request
 
     from server.auth import AuthService
@@ -91,8 +92,12 @@ def _check_cost(n: int) -> float:
     for _ in range(n):
         svc.authenticate(req)
     dt = (time.perf_counter() - t0) / n
+    t0 = time.perf_counter()
+    for _ in range(n):
+        svc.store.verify(tok)
+    dv = (time.perf_counter() - t0) / n
     svc.close()
-    return dt * 1e6
+    return dt * 1e6, dv * 1e6
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -163,7 +168,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{w['auth']['p99_ms']:.2f} ms | {w['no-auth']['p50_ms']:.2f} ms | {w['no-auth']['p99_ms']:.2f} ms |")
     print(f"| WS /ws/pose stream: messages/s, inter-arrival p99 | {s['auth']['rate_hz']:.1f} /s | "
           f"{s['auth']['gap_p99_ms']:.2f} ms | {s['no-auth']['rate_hz']:.1f} /s | {s['no-auth']['gap_p99_ms']:.2f} ms |")
-    print(f"credential check alone (HMAC + indexed SQLite read, in-process): {res['auth_check_us']:.0f} us per request")
+    print(f"credential check alone, in-process: {res['auth_check_us'][0]:.0f} us per request (cached), "
+          f"{res['auth_check_us'][1]:.0f} us on a cache miss (HMAC + indexed SQLite read)")
     return 0
 
 

@@ -24,6 +24,12 @@ with the admin role; the pages show a banner while it is on.
 Long-lived websockets are watched: when their credential is revoked, signed out or expires
 the socket is closed (1008), within :data:`WS_RECHECK_S` for a revocation made elsewhere
 (the command line) and at once for one made through this console.
+
+Verified credentials are remembered for :data:`CRED_CACHE_S` (keyed by the secret's HMAC; the
+expiry is checked on every use): a request then costs one HMAC instead of a database read
+(~1 ms under load, ``bench/auth_overhead.py``). A revocation or sign-out through this console
+clears the entry at once; one made by another process (the command line, another console on
+the same database) takes effect within :data:`CRED_CACHE_S`.
 """
 from __future__ import annotations
 
@@ -50,6 +56,8 @@ from storage.engine import make_engine
 log = logging.getLogger("oitrack.auth")
 
 WS_RECHECK_S = 5.0
+CRED_CACHE_S = 2.0
+CRED_CACHE_MAX = 4096
 TOUCH_EVERY_S = 60.0  # last_used_utc is written at most this often per token
 LOGIN_CODE_S = 15 * 60  # lifetime of a printed one-time login link
 NO_AUTH_NAME = "no-auth"
@@ -104,6 +112,7 @@ class AuthService:
         self._touched: dict[int, float] = {}
         self._lock = threading.Lock()
         self._ws: dict[int, set] = {}  # token id -> {asyncio.Event set when it must close}
+        self._cache: dict[str, tuple[Credential, float]] = {}  # HMAC of the secret -> (credential, checked at)
         self.port: int | None = None
 
     def _open(self, settings) -> AuthStore:
@@ -169,17 +178,43 @@ class AuthService:
         header = conn.headers.get("authorization")
         if header:
             secret = _secret_from_header(header)
-            cred = self.store.verify(secret, ("api",)) if secret else None
+            cred = self._verify(secret, "api") if secret else None
             if cred is None:
                 raise AuthError(401, "the credential in the Authorization header is unknown, revoked or expired")
             return self._principal(cred, "token")
         secret = conn.cookies.get(self.cookie_name)
         if secret:
-            cred = self.store.verify(secret, ("session",))
+            cred = self._verify(secret, "session")
             if cred is None:
                 raise AuthError(401, "the session has ended (signed out, expired or revoked): sign in again")
             return self._principal(cred, "session")
         return None
+
+    def _verify(self, secret: str, kind: str) -> Credential | None:
+        if not 8 <= len(secret) <= 200:
+            return None
+        key = self.store.lookup_key(secret)
+        now = time.monotonic()
+        with self._lock:
+            hit = self._cache.get(key)
+        if hit is not None and hit[0].kind == kind and now - hit[1] < CRED_CACHE_S and (
+                hit[0].expires_utc is None or hit[0].expires_utc > datetime.now(timezone.utc)):
+            return hit[0]
+        cred = self.store.verify(secret, (kind,))
+        with self._lock:
+            if cred is None:
+                self._cache.pop(key, None)
+            else:
+                if len(self._cache) >= CRED_CACHE_MAX:
+                    self._cache.clear()
+                self._cache[key] = (cred, now)
+        return cred
+
+    def forget(self, token_id: int) -> None:
+        """Drop a token from the verified-credential cache (it was revoked here)."""
+        with self._lock:
+            for k in [k for k, (c, _) in self._cache.items() if c.token_id == token_id]:
+                del self._cache[k]
 
     def _principal(self, cred: Credential, via: str) -> Principal:
         now = time.monotonic()
@@ -198,6 +233,7 @@ class AuthService:
     # ------------------------------------------------------------------ revocation and websockets
     def revoke(self, token_id: int, by: str):
         info = self.store.revoke(token_id, by)
+        self.forget(token_id)
         self._kick(token_id)
         return info
 
@@ -205,6 +241,7 @@ class AuthService:
         if principal.via != "session" or principal.token_id is None:
             return False
         self.store.revoke(principal.token_id, principal.name, audit=False)  # the request row says it
+        self.forget(principal.token_id)
         self._kick(principal.token_id)
         return True
 

@@ -136,7 +136,8 @@ def test_revoked_or_expired_tokens_are_refused_and_their_websockets_closed(srv):
     assert closed.value.rcvd.code == 1008
     ws.close()
     # revoked from another process (the command line: its own store object, no in-process signal):
-    # the console refuses at once and closes the websocket at its next check (WS_RECHECK_S)
+    # the console refuses it once its cache entry is older than CRED_CACHE_S, and closes the
+    # websocket at its next check (WS_RECHECK_S)
     from storage.auth import open_auth_store
 
     tok2, info2 = srv.auth.store.create_token("bot", None, label="second", by="tests")
@@ -144,7 +145,8 @@ def test_revoked_or_expired_tokens_are_refused_and_their_websockets_closed(srv):
     ws.recv(timeout=10)
     with open_auth_store(srv.app.state.settings.db) as other:
         other.revoke(info2.id, "someone (cli)")
-    assert srv.client(None, Authorization=f"Bearer {tok2}").get("/api/status").status_code == 401
+    c2 = srv.client(None, Authorization=f"Bearer {tok2}")
+    wait_for(lambda: c2.get("/api/status").status_code == 401, 10, 0.1, "the revocation to take effect")
     with pytest.raises(ConnectionClosed):
         while True:
             ws.recv(timeout=15)

@@ -395,10 +395,6 @@ def route_requirements(route) -> list[RoleRequirement]:
     return out
 
 
-def ws_principal(ws) -> Principal | None:
-    return getattr(ws.state, "principal", None)
-
-
 async def _watched_viewer(conn: HTTPConnection, who: RequireViewer):
     """For websockets: the viewer requirement plus a watcher that closes the socket when its
     credential ends (see the module docstring)."""

@@ -19,7 +19,7 @@ def test_loopback(host, loop):
 def test_non_loopback_needs_tls_or_an_explicit_insecure_http(tmp_path):
     with pytest.raises(ValidationError, match="give --certfile and --keyfile"):
         Settings(host="0.0.0.0")
-    s = Settings(host="0.0.0.0", insecure_http=True, allowed_hosts="console.lab, 10.0.0.5")
+    s = Settings(host="0.0.0.0", insecure_http=True, allowed_hosts="console.lab, 10.0.0.5")  # as env var text
     assert s.trusted_hosts() == ("127.0.0.1", "localhost", "::1", "console.lab", "10.0.0.5")  # no wildcard
     assert Settings(host="10.1.2.3", insecure_http=True).trusted_hosts()[-1] == "10.1.2.3"
     (tmp_path / "c.pem").write_text("x")
@@ -32,8 +32,6 @@ def test_non_loopback_needs_tls_or_an_explicit_insecure_http(tmp_path):
 
 
 def test_serve_refuses_a_network_host_without_tls_in_one_line():
-    from cli.main import main
-
     import subprocess
     import sys
 
@@ -41,7 +39,6 @@ def test_serve_refuses_a_network_host_without_tls_in_one_line():
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
     assert "reachable from the network" in p.stderr and "--insecure-http" in p.stderr
-    assert callable(main)
 
 
 def test_https_with_uvicorns_tls_and_a_secure_host_cookie(tmp_path):

@@ -14,7 +14,7 @@ import pytest
 from sqlalchemy import MetaData, create_engine, insert
 
 from storage import StaleActiveError, StoreError, open_store
-from storage.auth import AuthStore, Role, key_file_for, load_or_create_key, open_auth_store
+from storage.auth import Role, key_file_for, load_or_create_key, open_auth_store
 from tests.storage.conftest import dump_db
 
 

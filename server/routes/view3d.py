@@ -96,5 +96,5 @@ async def view3d_socket(ws: WebSocket, _: WatchedViewer):
         await upstream.close()
         try:
             await ws.close()
-        except RuntimeError:
+        except (RuntimeError, WebSocketDisconnect):  # the browser is gone already
             pass

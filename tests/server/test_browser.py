@@ -15,7 +15,8 @@ def test_console_page_shows_live_numbers(browser, tmp_path):
     srv = LiveServer(make_settings(tmp_path, viser_port=0)).start()
     try:
         srv.wait_pose()
-        page = browser.new_page(viewport={"width": 1440, "height": 900})
+        ctx = browser.new_context(viewport={"width": 1440, "height": 900})
+        page = ctx.new_page()
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
         # signed out: the console sends the browser to the sign-in screen; the one-time link signs it in
@@ -45,6 +46,13 @@ def test_console_page_shows_live_numbers(browser, tmp_path):
         assert coloured > 100
         # links: the 3D view through the console (same origin, same sign-in), wizards, API docs
         assert page.get_attribute("#link-3d", "href") == "/view3d/"
+        view = ctx.new_page()  # same browser session: the cookie opens viser's client and its socket
+        sockets: list[str] = []
+        view.on("websocket", lambda ws: sockets.append(ws.url))
+        view.goto(srv.url + "/view3d/")
+        view.wait_for_function("document.body.innerText.includes('tracking')", timeout=30000)  # viser's status line
+        assert sockets == [f"{srv.ws_url_anon}/view3d"] and "Reset filter" not in view.inner_text("body")
+        view.close()
         assert page.get_attribute("a[href='/wizards']", "href") == "/wizards"
         # a control from the page: switch the filter
         page.select_option("#sel-filter", "mekf")

@@ -86,6 +86,17 @@ class Settings(BaseSettings):
     session_hours: float = Field(12.0, gt=0, le=24 * 30, description="lifetime of a browser session")
     auth_key_file: Path | None = Field(None, description="HMAC key of the credentials (default: <db>.auth-key)")
     access_log: bool = Field(True, description="one line per request on the console's log (principal, status)")
+    # input hardening (server.hardening, server.launch)
+    max_body_bytes: int = Field(1 << 20, ge=1024, le=1 << 30, description="largest request body (413 beyond)")
+    max_connections: int = Field(512, ge=8, le=100_000, description="open HTTP connections and tasks in all "
+                                                                   "(503 beyond; uvicorn limit_concurrency)")
+    max_requests_per_client: int = Field(32, ge=1, le=10_000, description="concurrent HTTP requests per client "
+                                                                         "address (429 beyond)")
+    max_websockets: int = Field(200, ge=1, le=10_000, description="open websockets in all (503 beyond)")
+    max_websockets_per_client: int = Field(64, ge=1, le=10_000, description="open websockets per client address "
+                                                                           "(429 beyond)")
+    ws_max_message_bytes: int = Field(64 * 1024, ge=1024, le=16 << 20, description="largest websocket message a "
+                                                                                  "client may send")
 
     @field_validator("viser_port", mode="before")
     @classmethod

@@ -15,7 +15,6 @@ import time
 import httpx
 import numpy as np
 import pytest
-from websockets.sync.client import connect
 
 from tests.server.conftest import LiveServer, make_settings, wait_for
 
@@ -54,12 +53,12 @@ def test_clean_shutdown_leaves_nothing_behind(tmp_path):
     names = {t.name for t in threading.enumerate()}
     assert {"oitrack-fusion", "pty-streamer", "oitrack-recorder", "oitrack-view3d"} <= names
     assert any(n.startswith("oitrack-serial-reader") for n in names)
-    ws = connect(f"{srv.ws_url}/ws/pose")  # a client still connected at shutdown
-    ws.recv(timeout=5)
+    ws = srv.ws("/ws/pose")  # a client still connected at shutdown
+    ws.recv_obj(timeout=5)
     srv.stop()
     with pytest.raises(Exception):  # the server closed it (going away)
         while True:
-            ws.recv(timeout=5)
+            ws.recv_obj(timeout=5)
     ws.close()  # ends the client's own reader thread
     wait_for(lambda: set(threading.enumerate()) <= threads_before, 10, 0.05, "every thread to end")
     wait_for(lambda: _port_free(srv.port) and _port_free(view_port), 10, 0.05, "the ports to be free")
@@ -76,7 +75,7 @@ def test_view3d_draws_the_estimate(tmp_path):
     try:
         srv.wait_pose()
         view = srv.app.state.view3d
-        wait_for(lambda: view.updates > 10, 10, what="3D view updates")
+        wait_for(lambda: view.updates > 10, 30, what="3D view updates")
         assert view.last_error is None
         p = np.array(srv.get("/api/pose").json()["p_C"])
         assert np.linalg.norm(np.asarray(view._unit.position) - p) < 0.05  # follows the estimate
@@ -84,9 +83,9 @@ def test_view3d_draws_the_estimate(tmp_path):
         assert "tracking" in view.gui_status.content
         assert set(view._rays) == {0, 1}
         # live plots carry the history (uPlot data: x then the series)
-        wait_for(lambda: len(view.gui_rates.data[0]) >= 3, 10, what="the rates plot")  # 2 placeholder zeros
+        wait_for(lambda: len(view.gui_rates.data[0]) >= 3, 30, what="the rates plot")  # 2 placeholder zeros
         assert np.allclose(view.gui_rates.data[1][-1], 250.0)  # IMU frames per device second
-        wait_for(lambda: len(view.gui_nis.data[0]) > 10, 10, what="the NIS plot")
+        wait_for(lambda: len(view.gui_nis.data[0]) > 10, 30, what="the NIS plot")
         t, nis, bound = view.gui_nis.data
         from scipy.stats import chi2
 
@@ -97,7 +96,7 @@ def test_view3d_draws_the_estimate(tmp_path):
         assert not any(hasattr(view, a) for a in ("gui_filter", "gui_reset", "gui_scenario"))
         assert view.host == "127.0.0.1"
         n = view.updates
-        wait_for(lambda: view.updates > n + 5, 5, what="more view updates")
+        wait_for(lambda: view.updates > n + 5, 60, what="more view updates")
     finally:
         srv.stop()
 

@@ -62,7 +62,7 @@ def test_login_link_gives_a_strict_httponly_cookie_once_and_sign_out_ends_it(srv
         # the session's websocket (cookie + own Origin) opens; sign-out closes it at once
         hdr = {"Cookie": f"{name}={b.cookies[name]}", "Origin": srv.url}
         ws = connect(f"{srv.ws_url_anon}/ws/pose?rate_hz=10", additional_headers=hdr)
-        assert json.loads(ws.recv(timeout=10))["type"] == "pose"
+        assert json.loads(ws.recv(timeout=10))["type"] in ("pose", "status")  # status: the freshness contract
         with pytest.raises(InvalidStatus) as e:
             connect(f"{srv.ws_url_anon}/ws/pose", additional_headers=dict(hdr, Origin="http://evil.example"))
         assert _status(e.value) == 403

@@ -92,9 +92,10 @@ def test_silent_closed_and_reopened_device(live_server, device):
         m = next(m for m in log.status if m["reason_code"] == "no_imu")
         assert m["fresh"] is False and m["status"] == "stale" and m["imu_age_ms"] > m["imu_timeout_ms"]
         # rates are measured against now: they fall to 0 within the 2 s window
-        wait_for(lambda: srv.get("/api/status").json()["rates"]["imu_hz"] == 0.0, 10, what="IMU rate 0")
+        # (each rate has its own window end: wait for all three, not for the IMU's alone)
+        wait_for(lambda: all(srv.get("/api/status").json()["rates"][k] == 0.0
+                             for k in ("imu_hz", "estimate_hz", "camera_hz")), 10, what="rates 0")
         st = srv.get("/api/status").json()
-        assert st["rates"]["estimate_hz"] == 0.0 and st["rates"]["camera_hz"] == 0.0
         assert st["device"]["connected"] and st["freshness"]["state"] == "lost"  # silent > 1 s: lost
         assert _pose(srv)["status"] == "lost"
 

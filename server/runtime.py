@@ -804,6 +804,44 @@ class Runtime:
         items.sort(key=lambda d: d["id"], reverse=True)
         return items, int(store.generation(name))
 
+    def activate_version(self, version_id: int, author: str) -> dict[str, Any]:
+        """Activate a stored version of our rig (an older one: the roll-back), by ``author``; the
+        calibration watcher then swaps the tracker's rig. ControlError 503 / 404 / 409."""
+        from storage.errors import NotFoundError, StoreError
+
+        store, name = self._store, self._rig_name
+        if store is None or name is None:
+            raise ControlError(503, "no calibration database: start the console with --db FILE")
+        try:
+            v = store.get_version(version_id)
+            if v.rig_id != store.get_rig(name).id:
+                raise ControlError(409, f"version {version_id} belongs to another rig than {name!r}")
+            v = store.activate(version_id, author=author)
+        except NotFoundError as e:
+            raise ControlError(404, str(e)) from None
+        except (StoreError, ValueError) as e:  # RigError: the rig with it would be invalid
+            if isinstance(e, ControlError):
+                raise
+            raise ControlError(409, f"cannot activate version {version_id}: {e}") from None
+        d = v.to_dict()
+        d["generation"] = int(store.generation(name))
+        return d
+
+    def import_rig(self, doc: dict, name: str | None, author: str, note: str = "") -> dict[str, Any]:
+        """Import a rig document into the store (:meth:`storage.CalibrationStore.import_rig`): a new
+        name creates a rig; the console's rig gets a new active version per changed target."""
+        from rig.io import RigError
+        from storage.errors import StoreError
+
+        store = self._store
+        if store is None:
+            raise ControlError(503, "no calibration database: start the console with --db FILE")
+        try:
+            res = store.import_rig(doc, name=name or self._rig_name, author=author, note=note)
+        except (RigError, StoreError) as e:
+            raise ControlError(409, f"import refused: {e}") from None
+        return res.to_dict()
+
     @property
     def uptime_s(self) -> float:
         return time.monotonic() - self._started_host_s if self._started_host_s else 0.0

@@ -21,6 +21,8 @@ COMMANDS = [
     ("batch", "cli.batch"),
     ("calibrate", "cli.calibrate"),
     ("rig", "cli.rig_cmd"),
+    ("token", "cli.token_cmd"),
+    ("audit", "cli.audit_cmd"),
 ]
 
 

@@ -19,14 +19,16 @@ from __future__ import annotations
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse
-from fastapi.staticfiles import StaticFiles
+from fastapi.responses import JSONResponse, RedirectResponse
+from starlette.websockets import WebSocket
 
 from fastapi.exceptions import RequestValidationError
 
+from server.auth import AuthError, AuthService
 from server.components import Components
 from server.hardening import InputLimits, Limits, validation_error_handler
 from server.errors import ControlError
+from server.guard import Guard
 from server.runtime import Runtime
 from server.settings import Settings
 from storage.errors import UnavailableError
@@ -45,6 +47,7 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
     """The console app for ``settings`` (default: from ``OITRACK_*`` env vars)."""
     settings = settings if settings is not None else Settings()
     runtime = Runtime(settings, components)
+    auth = AuthService(settings)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -59,7 +62,8 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
             if settings.viser_port is not None:
                 from server.view3d import View3D
 
-                view = View3D(runtime, host=settings.host, port=settings.viser_port,
+                # loopback only: browsers reach it through /view3d/ (server.routes.view3d), behind the credential
+                view = View3D(runtime, host="127.0.0.1", port=settings.viser_port,
                               rate_hz=settings.view_rate_hz)
                 view.start()
                 app.state.view3d = view
@@ -73,11 +77,28 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
             runtime.stop()
             runtime.pose_channel.detach()
             runtime.frame_channel.detach()
+            auth.close()
 
-    app = FastAPI(title="oitrack console", version="1", description=API_DESCRIPTION, lifespan=lifespan)
+    # the documentation routes are ours (behind the viewer role), not FastAPI's open ones
+    app = FastAPI(title="oitrack console", version="1", description=API_DESCRIPTION, lifespan=lifespan,
+                  docs_url=None, redoc_url=None, openapi_url=None)
     app.state.settings = settings
     app.state.runtime = runtime
+    app.state.auth = auth
     app.state.view3d = None
+
+    @app.exception_handler(AuthError)
+    async def _auth_error(conn, exc: AuthError):
+        if isinstance(conn, WebSocket):
+            try:
+                await conn.send_denial_response(JSONResponse({"detail": exc.detail}, status_code=exc.status_code,
+                                                             headers=exc.headers))
+            except RuntimeError:  # server without the denial-response extension
+                await conn.close(code=1008, reason=exc.detail[:120])
+            return None
+        if exc.redirect is not None and conn.method in ("GET", "HEAD"):
+            return RedirectResponse(exc.redirect, status_code=303)
+        return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=exc.headers)
 
     # input hardening (server.hardening): body size, strict JSON, connection caps; 422 without echoes
     limits = Limits(max_body_bytes=settings.max_body_bytes, max_requests_per_client=settings.max_requests_per_client,
@@ -86,6 +107,8 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
     app.state.input_limits = limits
     app.add_middleware(InputLimits, limits=limits)
     app.add_exception_handler(RequestValidationError, validation_error_handler)
+    # outermost (added last): Host and Origin first, and every refusal below it audited and logged
+    app.add_middleware(Guard, settings=settings, auth=auth)
 
     @app.exception_handler(ControlError)
     async def _control_error(request: Request, exc: ControlError) -> JSONResponse:
@@ -100,13 +123,13 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
         # the calibration database is away (the console keeps tracking): retry later
         return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": "2"})
 
-    from server.routes import calibrations, control, pages, pose, recordings, status, ws
+    from server.routes import auth as auth_routes
+    from server.routes import calibrations, control, docs, pages, pose, recordings, status, view3d, ws
     from server.routes import wizards
-    from server.routes.pages import WEB_DIR
 
     for r in (pose.router, status.router, control.router, recordings.router, calibrations.router, ws.router,
-              pages.router):
+              pages.router, auth_routes.router, docs.router, view3d.router):
         app.include_router(r)
     app.include_router(wizards.router)  # the calibration wizards (their own lifespan: sessions)
-    app.mount("/web", StaticFiles(directory=WEB_DIR), name="web")
+    app.mount("/web", pages.web_assets(), name="web")
     return app

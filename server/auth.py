@@ -25,6 +25,9 @@ Long-lived websockets are watched: when their credential is revoked, signed out 
 the socket is closed (1008), within :data:`WS_RECHECK_S` for a revocation made elsewhere
 (the command line) and at once for one made through this console.
 
+While the database cannot be reached, a credential verified before keeps working (expiry
+checked; revocations made elsewhere are seen once it is back); an unknown one gets 503.
+
 Verified credentials are remembered for :data:`CRED_CACHE_S` (keyed by the secret's HMAC; the
 expiry is checked on every use): a request then costs one HMAC instead of a database read
 (~1 ms under load, ``bench/auth_overhead.py``). A revocation or sign-out through this console
@@ -51,7 +54,9 @@ from fastapi import Depends
 from starlette.requests import HTTPConnection
 
 from storage.auth import AuthStore, Credential, Role, open_auth_store
-from storage.engine import make_engine
+from storage.engine import display_location, make_engine
+from storage.errors import UnavailableError
+from storage.store import unavailable_as_error
 
 log = logging.getLogger("oitrack.auth")
 
@@ -200,7 +205,18 @@ class AuthService:
         if hit is not None and hit[0].kind == kind and now - hit[1] < CRED_CACHE_S and (
                 hit[0].expires_utc is None or hit[0].expires_utc > datetime.now(timezone.utc)):
             return hit[0]
-        cred = self.store.verify(secret, (kind,))
+        try:
+            with unavailable_as_error(display_location(str(self.store.engine.url))):
+                cred = self.store.verify(secret, (kind,))
+        except UnavailableError:
+            # the database is away (a fleet console lost it): a credential verified before stays
+            # valid until it is back (its expiry still applies; a revocation made elsewhere meanwhile
+            # cannot be seen) so the console keeps answering, /api/status included; an unknown one
+            # is a 503 (server.app), never a 500
+            if hit is not None and hit[0].kind == kind and (
+                    hit[0].expires_utc is None or hit[0].expires_utc > datetime.now(timezone.utc)):
+                return hit[0]
+            raise
         with self._lock:
             if cred is None:
                 self._cache.pop(key, None)

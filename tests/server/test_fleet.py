@@ -28,10 +28,13 @@ def fleet(pg_cluster, tmp_path_factory):
     url = pg_cluster.create_database(name, owner=role)
     servers = []
     admin = None
+    # consoles on one database share the HMAC key of its credentials (a token works on each)
+    key_file = tmp_path_factory.mktemp("fleet-key") / "fleet.auth-key"
     try:
         for tag, seed in (("a", 3), ("b", 4)):
             tmp = tmp_path_factory.mktemp(f"console-{tag}")
-            servers.append(LiveServer(make_settings(tmp, db=url, storage_poll_s=POLL_S, sim_seed=seed)).start())
+            servers.append(LiveServer(make_settings(tmp, db=url, storage_poll_s=POLL_S, sim_seed=seed,
+                                                    auth_key_file=key_file)).start())
         admin = open_store(pg_cluster.url(name))  # the superuser: "another site", also during an outage
         yield servers[0], servers[1], role, url, admin
     finally:

@@ -45,8 +45,10 @@ def _pct(x, q):
 def _start_console(db: str, tmp: Path, seed: int, env: dict) -> tuple[subprocess.Popen, str]:
     log = tmp / f"console{seed}-{time.monotonic_ns()}.log"  # a file, not a pipe: a full pipe would block it
     with open(log, "w") as fh:
+        # --no-auth: a loopback-only benchmark (the consoles would otherwise need a token per request)
         p = subprocess.Popen([sys.executable, "-m", "cli.main", "serve", "--db", db, "--http-port", "0",
-                              "--viser-port", "off", "--seed", str(seed), "--recordings-dir", str(tmp / f"rec{seed}")],
+                              "--viser-port", "off", "--seed", str(seed), "--recordings-dir", str(tmp / f"rec{seed}"),
+                              "--no-auth", "--auth-key-file", str(tmp / "fleet.auth-key")],
                              stdout=fh, stderr=subprocess.STDOUT, text=True, cwd=REPO, env=env)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:

@@ -19,10 +19,14 @@ from tests.storage.conftest import dump_db
 
 
 @pytest.fixture()
-def auth(db_path):
-    st = open_auth_store(db_path)
+def auth(db, backend, tmp_path):
+    """On both backends (a PostgreSQL URL needs its key file given: consoles of a fleet share it)."""
+    st = open_auth_store(db, tmp_path / "fleet.auth-key" if backend == "postgresql" else None)
     yield st
     st.close()
+
+
+sqlite_only = pytest.mark.parametrize("backend", ["sqlite"])  # reads the SQLite file or its key file directly
 
 
 def test_roles_are_ordered_and_parsed():
@@ -32,11 +36,12 @@ def test_roles_are_ordered_and_parsed():
         Role.parse("root")
 
 
+@sqlite_only
 def test_only_hmacs_of_secrets_are_stored(auth, db_path):
     secret, info = auth.create_token("alice", "operator", label="laptop", by="setup")
     code, _ = auth.create_token("alice", None, kind="login", expires_s=60, by="setup")
     session, _ = auth.create_token("alice", None, kind="session", expires_s=60, by="alice")
-    dump = "\n".join(dump_db(db_path))
+    dump = "\n".join(map(str, dump_db(db_path)))
     for s in (secret, code, session):
         assert s not in dump and s.split("_", 1)[1] not in dump
     key = key_file_for(db_path).read_bytes()
@@ -111,7 +116,7 @@ def test_a_login_code_works_once_even_when_raced(auth):
     assert auth.consume_login(code) is None
 
 
-def test_the_key_file_is_required_and_checked(tmp_path, db_path):
+def test_the_key_file_is_required_and_checked(tmp_path, db_path):  # SQLite: the key file beside it
     open_auth_store(db_path).close()
     other_key = tmp_path / "other.key"
     with open_auth_store(db_path) as a:
@@ -152,7 +157,8 @@ def test_a_version_1_database_migrates_and_keeps_its_audit_rows(db_path, rig_doc
         assert [r.action for r in a.audit(action="control")] == ["control.reset_filter"]
 
 
-def test_add_version_with_an_expected_active_version_refuses_a_stale_one(db_path, rig_doc):
+def test_add_version_with_an_expected_active_version_refuses_a_stale_one(db, rig_doc):
+    db_path = db
     with open_store(db_path) as st:
         rig = st.add_rig("r", rig_doc)
         g = {"gravity_C_m_s2": [0, 9.81, 0]}

@@ -105,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
                 print("  no --db: tokens, sessions and the audit log last only for this run")
         if settings.insecure_http:
             print(f"WARNING: --insecure-http on {settings.host}: credentials travel in clear text")
+        if settings.host.strip("[]") in ("0.0.0.0", "::") or settings.allowed_hosts:
+            print(f"  answers to the Host names {', '.join(settings.trusted_hosts())} (more: --allowed-host NAME)")
         print("Ctrl-C to stop.", flush=True)
 
     async def main() -> None:

@@ -73,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"cannot listen on {settings.host}:{settings.http_port}: {e.strerror}") from None
     port = sock.getsockname()[1]
     app.state.auth.port = port
-    host = f"[{settings.host}]" if ":" in settings.host else settings.host
+    shown = "127.0.0.1" if settings.host.strip("[]") in ("0.0.0.0", "::") else settings.host  # a usable Host
+    host = f"[{shown}]" if ":" in shown else shown
     scheme = "https" if settings.tls else "http"
     server = uvicorn_server(app)
     # The fusion thread must get the GIL soon after a frame arrives, also while the event loop

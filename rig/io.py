@@ -4,6 +4,14 @@ A bad file raises :class:`RigError` naming the field (``cameras[1].R_Ci_C``) and
 what is wrong (missing, shape, orthonormality, unit quaternion, sign). Unknown
 extra fields are kept: :func:`rig_to_dict` writes the known fields over the
 document that was read.
+
+Several bodies (optional fields, ``shared/rigs/README.md``): ``tools[k]`` (``name``,
+``markers_T_m``, optional ``tip_T_m``), ``sensor_units[k].tip_B_m``, ``reference``,
+``cameras[i].max_blobs``. Refused: two bodies with one name, a ``reference`` that names
+no body, two marker models a frame cannot tell apart (:mod:`rig.separation`, the error
+names both), and a camera that reports fewer blobs than the rig has markers
+(``max_blobs``: every body may be in view at once, and a capped sensor drops blobs
+by its own order, so the tracker could not rely on any body being served).
 """
 from __future__ import annotations
 
@@ -23,11 +31,13 @@ from rig.model import (
     TARGET_SCHEMA,
     Camera,
     FilterTuning,
+    PROTOCOL_MAX_BLOBS,
     Imu,
     ImuNoise,
     Rig,
     SensorUnit,
     Target,
+    Tool,
 )
 
 UNIT_QUAT_TOL = 1e-5
@@ -115,7 +125,84 @@ def parse_camera(d: Any, path: str) -> Camera:
     R = _rotation(_get(d, "R_Ci_C", path), f"{path}.R_Ci_C")
     t = _array(_get(d, "t_Ci_C_m", path), (3,), f"{path}.t_Ci_C_m")
     name = _string(d.get("name", path), f"{path}.name")
-    return Camera(name=name, width=int(width), height=int(height), K=K, dist=dist, R_Ci_C=R, t_Ci_C_m=t)
+    max_blobs = PROTOCOL_MAX_BLOBS
+    if "max_blobs" in d:
+        mb = d["max_blobs"]
+        if isinstance(mb, bool) or not isinstance(mb, (int, float)) or mb != int(mb) or not 1 <= mb <= PROTOCOL_MAX_BLOBS:
+            raise RigError(f"{path}.max_blobs", f"must be a whole number 1..{PROTOCOL_MAX_BLOBS} (the wire "
+                           f"protocol's limit), got {mb!r}")
+        max_blobs = int(mb)
+    return Camera(name=name, width=int(width), height=int(height), K=K, dist=dist, R_Ci_C=R, t_Ci_C_m=t,
+                  max_blobs=max_blobs)
+
+
+def _markers(value: Any, path: str) -> np.ndarray:
+    """A marker model: at least 3 and at most 16 finite ``[x, y, z]`` points, 1 mm apart or more."""
+    try:
+        m = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise RigError(path, "must be a list of [x, y, z] points") from None
+    if m.ndim != 2 or m.shape[1] != 3:
+        raise RigError(path, "must be a list of [x, y, z] points")
+    if m.shape[0] < 3:
+        raise RigError(path, f"needs at least 3 markers, got {m.shape[0]}")
+    if not np.all(np.isfinite(m)):
+        raise RigError(path, "contains a non-finite number")
+    if m.shape[0] > PROTOCOL_MAX_BLOBS:
+        raise RigError(path, f"at most {PROTOCOL_MAX_BLOBS} markers (a camera frame carries at most "
+                       f"{PROTOCOL_MAX_BLOBS} blobs)")
+    dmin = min(np.linalg.norm(m[i] - m[j]) for i in range(len(m)) for j in range(i + 1, len(m)))
+    if dmin < 1e-3:
+        raise RigError(path, "two markers are closer than 1 mm")
+    return m
+
+
+def _tip(d: dict, key: str, path: str) -> np.ndarray | None:
+    if key not in d or d[key] is None:
+        return None
+    return _array(d[key], (3,), f"{path}.{key}")
+
+
+def parse_tool(d: Any, path: str) -> Tool:
+    if not isinstance(d, dict):
+        raise RigError(path, "must be an object")
+    name = _string(_get(d, "name", path), f"{path}.name")
+    if not name.strip():
+        raise RigError(f"{path}.name", "must not be empty")
+    return Tool(name=name, markers_T_m=_markers(_get(d, "markers_T_m", path), f"{path}.markers_T_m"),
+                tip_T_m=_tip(d, "tip_T_m", path))
+
+
+def _check_bodies(rig: Rig) -> None:
+    """Names unique, ``reference`` a body, marker models apart, cameras that can report every marker."""
+    from rig.separation import body_separations
+
+    seen: dict[str, str] = {}
+    for b in rig.bodies:
+        if b.name in seen:
+            raise RigError(f"{b.path}.name", f"duplicate body name {b.name!r} (also {seen[b.name]}.name): "
+                           "every Sensor Unit and tool needs its own name")
+        seen[b.name] = b.path
+    if rig.reference is not None and rig.reference not in seen:
+        raise RigError("reference", f"names no body: {rig.reference!r} (the bodies: {', '.join(seen)})")
+    n = rig.n_markers_total
+    for i, c in enumerate(rig.cameras):
+        if c.max_blobs < n:
+            per = ", ".join(f"{b.name} {b.n_markers}" for b in rig.bodies)
+            raise RigError(f"cameras[{i}].max_blobs", f"camera {c.name!r} reports at most {c.max_blobs} blobs per "
+                           f"frame but the rig has {n} markers that may be in view at once ({per}): it cannot "
+                           "serve this rig")
+    if len(rig.bodies) < 2:
+        return
+    paths = {b.name: b.path for b in rig.bodies}
+    for s in body_separations(rig.bodies, rig.cameras):
+        if s.alike:
+            field = "markers_T_m" if paths[s.a].startswith("tools") else "markers_M_m"
+            raise RigError(f"{paths[s.a]}.{field}",
+                           f"marker models of {s.a!r} and {s.b!r} are too alike: all {len(s.a_markers)} markers "
+                           f"of {s.a!r} fit markers {list(s.b_markers)} of {s.b!r} to {s.rms_m * 1e3:.2f} mm RMS, "
+                           f"under {s.threshold_m * 1e3:.2f} mm (5 sigma of a triangulated marker at 1 m): a "
+                           "frame cannot tell them apart")
 
 
 def parse_rig(doc: Any) -> Rig:
@@ -168,29 +255,30 @@ def parse_rig(doc: Any) -> Rig:
     units = []
     for k, u in enumerate(units_d):
         p = f"sensor_units[{k}]"
-        m = np.asarray(_get(u, "markers_M_m", p), dtype=float) if isinstance(u, dict) else None
-        if m is None or m.ndim != 2 or m.shape[1] != 3:
-            raise RigError(f"{p}.markers_M_m", "must be a list of [x, y, z] points")
-        if m.shape[0] < 3:
-            raise RigError(f"{p}.markers_M_m", f"needs at least 3 markers, got {m.shape[0]}")
-        if not np.all(np.isfinite(m)):
-            raise RigError(f"{p}.markers_M_m", "contains a non-finite number")
-        if m.shape[0] > 16:
-            raise RigError(f"{p}.markers_M_m", "at most 16 markers (a camera frame carries at most 16 blobs)")
-        dmin = min(np.linalg.norm(m[i] - m[j]) for i in range(len(m)) for j in range(i + 1, len(m)))
-        if dmin < 1e-3:
-            raise RigError(f"{p}.markers_M_m", "two markers are closer than 1 mm")
+        if not isinstance(u, dict):
+            raise RigError(p, "must be an object")
+        m = _markers(_get(u, "markers_M_m", p), f"{p}.markers_M_m")
         units.append(SensorUnit(
-            name=str(u.get("name", f"unit{k}")),
+            name=_string(u.get("name", f"unit{k}"), f"{p}.name"),
             markers_M_m=m,
             q_MB_wxyz=_unit_quat(_get(u, "q_MB_wxyz", p), f"{p}.q_MB_wxyz"),
             d_B_m=_array(_get(u, "d_B_m", p), (3,), f"{p}.d_B_m"),
+            tip_B_m=_tip(u, "tip_B_m", p),
         ))
+    tools_d = doc.get("tools", [])
+    if not isinstance(tools_d, list):
+        raise RigError("tools", "must be a list of tools")
+    tools = tuple(parse_tool(t, f"tools[{k}]") for k, t in enumerate(tools_d))
+    reference = doc.get("reference")
+    if reference is not None:
+        reference = _string(reference, "reference")
     filt_d = _get(doc, "filter", "")
     filt = FilterTuning(pixel_noise_px_rtHz=_number(
         _get(filt_d, "pixel_noise_px_rtHz", "filter"), "filter.pixel_noise_px_rtHz", positive=True))
-    return Rig(name=name, gravity_C_m_s2=g, cameras=cameras, imu=imu, camera_rate_hz=cam_rate,
-               sensor_units=tuple(units), filter=filt, raw=copy.deepcopy(doc))
+    rig = Rig(name=name, gravity_C_m_s2=g, cameras=cameras, imu=imu, camera_rate_hz=cam_rate,
+              sensor_units=tuple(units), filter=filt, tools=tools, reference=reference, raw=copy.deepcopy(doc))
+    _check_bodies(rig)
+    return rig
 
 
 def _read_json(path: str | Path) -> Any:
@@ -226,7 +314,20 @@ def camera_to_dict(c: Camera, base: dict | None = None) -> dict:
     d = copy.deepcopy(base) if isinstance(base, dict) else {}
     d.update(name=c.name, width=c.width, height=c.height, K=_list(c.K), dist=_list(c.dist),
              R_Ci_C=_list(c.R_Ci_C), t_Ci_C_m=_list(c.t_Ci_C_m))
+    _optional(d, "max_blobs", c.max_blobs, c.max_blobs != PROTOCOL_MAX_BLOBS)
     return d
+
+
+def _optional(d: dict, key: str, value: Any, present: bool) -> None:
+    """Write an optional field when it is set (or was in the source document); drop it when unset."""
+    if value is None:
+        d.pop(key, None)
+    elif present or key in d:
+        d[key] = value
+
+
+def _item(raw: Any, k: int) -> dict:
+    return copy.deepcopy(raw[k]) if isinstance(raw, list) and k < len(raw) and isinstance(raw[k], dict) else {}
 
 
 def rig_to_dict(rig: Rig) -> dict:
@@ -250,10 +351,20 @@ def rig_to_dict(rig: Rig) -> dict:
     raw_units = d.get("sensor_units") if isinstance(d.get("sensor_units"), list) else []
     units = []
     for k, u in enumerate(rig.sensor_units):
-        ud = copy.deepcopy(raw_units[k]) if k < len(raw_units) and isinstance(raw_units[k], dict) else {}
+        ud = _item(raw_units, k)
         ud.update(name=u.name, markers_M_m=_list(u.markers_M_m), q_MB_wxyz=_list(u.q_MB_wxyz), d_B_m=_list(u.d_B_m))
+        _optional(ud, "tip_B_m", None if u.tip_B_m is None else _list(u.tip_B_m), True)
         units.append(ud)
     d["sensor_units"] = units
+    tools = []
+    for k, t in enumerate(rig.tools):
+        td = _item(d.get("tools"), k)
+        td.update(name=t.name, markers_T_m=_list(t.markers_T_m))
+        _optional(td, "tip_T_m", None if t.tip_T_m is None else _list(t.tip_T_m), True)
+        tools.append(td)
+    if tools or "tools" in d:
+        d["tools"] = tools
+    _optional(d, "reference", rig.reference, True)
     filt = d.get("filter") if isinstance(d.get("filter"), dict) else {}
     filt["pixel_noise_px_rtHz"] = rig.filter.pixel_noise_px_rtHz
     d["filter"] = filt

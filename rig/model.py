@@ -7,6 +7,10 @@ Frames (see ``shared/rigs/README.md``):
 - ``Ci``: camera i, ``x_Ci = R_Ci_C @ x_C + t_Ci_C_m``.
 - ``B``: body (IMU) frame; ``M``: marker frame, ``m_B = R(q_MB) @ m_M + d_B_m``.
 - Tracked pose: ``p_C`` (origin of B in C), ``q_BC`` (``v_C = R(q_BC) @ v_B``).
+- ``T``: frame of an optical-only tool (``tools[k]``), where its marker model is given; its pose
+  is ``p_C`` (origin of T in C) and ``q_TC``.
+- Bodies: every Sensor Unit and every tool, by unique name (:attr:`Rig.bodies`, :meth:`Rig.body`);
+  ``Rig.reference`` names the body that relative poses refer to (``XToReference``).
 """
 from __future__ import annotations
 
@@ -18,6 +22,7 @@ import numpy as np
 from fusion import so3
 
 RIG_SCHEMA = "oitrack.rig/1"
+PROTOCOL_MAX_BLOBS = 16  # wire protocol v1: a camera frame carries at most 16 blobs
 TARGET_SCHEMA = "oitrack.target/1"
 
 
@@ -32,6 +37,7 @@ class Camera:
     dist: np.ndarray  # (5,)
     R_Ci_C: np.ndarray  # (3, 3)
     t_Ci_C_m: np.ndarray  # (3,)
+    max_blobs: int = PROTOCOL_MAX_BLOBS  # most blobs the sensor reports in one frame (Wiimote: 4)
 
     @property
     def fx(self) -> float:
@@ -86,6 +92,7 @@ class SensorUnit:
     markers_M_m: np.ndarray  # (n, 3)
     q_MB_wxyz: np.ndarray  # (4,)
     d_B_m: np.ndarray  # (3,)
+    tip_B_m: np.ndarray | None = None  # (3,) tool tip in B (pivot calibration), if known
 
     @property
     def R_MB(self) -> np.ndarray:
@@ -99,6 +106,63 @@ class SensorUnit:
     @property
     def n_markers(self) -> int:
         return int(self.markers_M_m.shape[0])
+
+
+@dataclass(frozen=True)
+class Tool:
+    """An optical-only rigid body (``tools[k]``): marker model in its own frame ``T``."""
+
+    name: str
+    markers_T_m: np.ndarray  # (n, 3)
+    tip_T_m: np.ndarray | None = None  # (3,) tool tip in T (pivot calibration), if known
+
+    @property
+    def n_markers(self) -> int:
+        return int(self.markers_T_m.shape[0])
+
+
+@dataclass(frozen=True)
+class Body:
+    """One tracked rigid body of a rig, Sensor Unit or tool, seen the same way.
+
+    ``markers_X_m`` are the markers in the body's own frame ``X`` (``B`` of a Sensor Unit,
+    through its marker-body transform; ``T`` of a tool); ``tip_X_m`` the tip in ``X``.
+    ``tip_field`` is the rig field path of the tip (``sensor_units[k].tip_B_m`` /
+    ``tools[k].tip_T_m``), ``frame`` the frame letter.
+    """
+
+    name: str
+    kind: str  # "sensor_unit" | "tool"
+    index: int  # into rig.sensor_units or rig.tools
+    markers_X_m: np.ndarray  # (n, 3)
+    tip_X_m: np.ndarray | None
+
+    @property
+    def inertial(self) -> bool:
+        return self.kind == "sensor_unit"
+
+    @property
+    def frame(self) -> str:
+        return "B" if self.inertial else "T"
+
+    @property
+    def n_markers(self) -> int:
+        return int(self.markers_X_m.shape[0])
+
+    @property
+    def path(self) -> str:
+        return f"{'sensor_units' if self.inertial else 'tools'}[{self.index}]"
+
+    @property
+    def tip_field(self) -> str:
+        return f"{self.path}.tip_{self.frame}_m"
+
+    def as_unit(self) -> SensorUnit:
+        """The body as a :class:`SensorUnit` whose marker frame is the body frame (identity
+        marker-body transform): what the optical pose code (:class:`fusion.optical.OpticalTracker`)
+        takes, so that its "body pose" is the pose of ``X``."""
+        return SensorUnit(name=self.name, markers_M_m=np.asarray(self.markers_X_m, dtype=float),
+                          q_MB_wxyz=np.array([1.0, 0.0, 0.0, 0.0]), d_B_m=np.zeros(3), tip_B_m=self.tip_X_m)
 
 
 @dataclass(frozen=True)
@@ -117,6 +181,8 @@ class Rig:
     camera_rate_hz: float
     sensor_units: tuple[SensorUnit, ...]
     filter: FilterTuning
+    tools: tuple[Tool, ...] = ()  # optical-only bodies
+    reference: str | None = None  # name of the body relative poses refer to
     # The document as read, so that unknown fields survive an export.
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
@@ -124,6 +190,33 @@ class Rig:
     def unit(self) -> SensorUnit:
         """The first (for now, the tracked) sensor unit."""
         return self.sensor_units[0]
+
+    @property
+    def bodies(self) -> tuple[Body, ...]:
+        """Every body: the Sensor Units first (in order), then the tools."""
+        out = [Body(u.name, "sensor_unit", k, u.markers_B_m, u.tip_B_m) for k, u in enumerate(self.sensor_units)]
+        out += [Body(t.name, "tool", k, t.markers_T_m, t.tip_T_m) for k, t in enumerate(self.tools)]
+        return tuple(out)
+
+    @property
+    def body_names(self) -> tuple[str, ...]:
+        return tuple(b.name for b in self.bodies)
+
+    def body(self, name: str) -> Body:
+        """The body called ``name``; KeyError naming the bodies the rig has."""
+        for b in self.bodies:
+            if b.name == name:
+                return b
+        raise KeyError(f"the rig has no body {name!r} (its bodies: {', '.join(self.body_names)})")
+
+    @property
+    def reference_body(self) -> Body | None:
+        return None if self.reference is None else self.body(self.reference)
+
+    @property
+    def n_markers_total(self) -> int:
+        """Markers of all bodies together (what a camera must report when all are in view)."""
+        return sum(b.n_markers for b in self.bodies)
 
 
 @dataclass(frozen=True)

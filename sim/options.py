@@ -15,13 +15,15 @@ GYRO_BIAS0_SCALE_RAD_S = 0.004  # |b_w|
 
 @dataclass(frozen=True)
 class Occlusion:
-    """Hide ``markers`` (indices; ``None`` = all) from ``cameras`` (``None`` = all) while
-    ``t_start_s <= t < t_end_s``, in seconds since the start of the simulation."""
+    """Hide ``markers`` (indices; ``None`` = all) of ``body`` (a tool's name; ``None`` = the
+    Sensor Unit) from ``cameras`` (``None`` = all) while ``t_start_s <= t < t_end_s``, in
+    seconds since the start of the simulation."""
 
     t_start_s: float
     t_end_s: float
     markers: tuple[int, ...] | None = None
     cameras: tuple[int, ...] | None = None
+    body: str | None = None
 
     def __post_init__(self):
         if not (math.isfinite(self.t_start_s) and math.isfinite(self.t_end_s)) or self.t_end_s <= self.t_start_s:
@@ -36,11 +38,13 @@ class Occlusion:
 
 
 def parse_occlusion(text: str) -> Occlusion:
-    """``T0:T1:MARKERS[:CAMERAS]`` with ``MARKERS``/``CAMERAS`` like ``0,2`` or ``all``
-    (e.g. ``2:3.5:all`` or ``4:5:1,3:0``)."""
+    """``T0:T1:MARKERS[:CAMERAS[:BODY]]`` with ``MARKERS``/``CAMERAS`` like ``0,2`` or ``all`` and
+    ``BODY`` a tool's name (default: the Sensor Unit), e.g. ``2:3.5:all``, ``4:5:1,3:0`` or
+    ``6:7:all:all:Reference``."""
     parts = text.split(":")
-    if len(parts) not in (3, 4):
-        raise ValueError(f"occlusion {text!r} must be T0:T1:MARKERS[:CAMERAS] (e.g. 2:3.5:0,1 or 4:5:all:1)")
+    if len(parts) not in (3, 4, 5):
+        raise ValueError(f"occlusion {text!r} must be T0:T1:MARKERS[:CAMERAS[:BODY]] (e.g. 2:3.5:0,1, 4:5:all:1 "
+                         "or 6:7:all:all:Reference)")
 
     def idx(s: str, what: str):
         s = s.strip()
@@ -55,7 +59,8 @@ def parse_occlusion(text: str) -> Occlusion:
         t0, t1 = float(parts[0]), float(parts[1])
     except ValueError:
         raise ValueError(f"occlusion {text!r}: T0 and T1 must be numbers (seconds since the start)") from None
-    return Occlusion(t0, t1, idx(parts[2], "MARKERS"), idx(parts[3], "CAMERAS") if len(parts) == 4 else None)
+    body = parts[4].strip() if len(parts) == 5 and parts[4].strip() else None
+    return Occlusion(t0, t1, idx(parts[2], "MARKERS"), idx(parts[3], "CAMERAS") if len(parts) >= 4 else None, body)
 
 
 @dataclass(frozen=True)
@@ -72,7 +77,8 @@ class SimOptions:
     ``pixel_quantum_px`` (1.0 = whole pixels like the Wiimote sensor, 1/16 = the wire
     resolution); ``occlusions``; ``spurious_prob`` (per camera frame, one extra blob:
     uniformly placed or a reflection near a real marker); ``max_blobs`` (a sensor that
-    reports at most n blobs keeps n of them); ``cam_time_offset_s`` (a frame stamped
+    reports at most n blobs keeps the n largest; each camera's ``max_blobs`` in the rig caps
+    it too, :mod:`sim.camera_model`); ``cam_time_offset_s`` (a frame stamped
     ``t`` shows the pose at ``t + offset``, i.e. ``t_true = t_stamp + td`` as in VINS).
 
     Link: ``drop_prob`` (IMU and camera frames lost in transmission; the seq counter still

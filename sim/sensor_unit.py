@@ -34,11 +34,11 @@ from rig.io import load_rig
 from rig.model import Rig
 from sensor.codec import encode
 from sensor.frames import Blob, CameraFrame, HelloFrame, ImuFrame, StatusFrame
-from sim.camera_model import CameraModel
+from sim.camera_model import BodyView, CameraModel
 from sim.imu_model import ImuModel
 from sim.options import SimOptions
 from sim.trajectories import SCENARIOS, Schedule, make_scenario
-from sim.truth import Truth
+from sim.truth import BodyTruth, Truth
 
 PROTOCOL_VERSION = 1
 FIRMWARE_VERSION = 0x5101  # "S" 1.1: the simulator
@@ -169,6 +169,17 @@ class SensorUnitSim:
         if self._run is not None and len(tr):
             t_end = tr.t_s[-1] - self.options.start_t_us / 1_000_000
             tr.target_t_s, tr.target_p_C, tr.target_q_TC = self._run.target_holds(t_end)
+        for tool in self.rig.tools:
+            key = f"tool/{tool.name}/"
+            present = cat(key + "present", "imu").astype(bool)
+            p_C, q_TC = cat(key + "p_C", "imu"), cat(key + "q_TC", "imu")
+            tip = None
+            if tool.tip_T_m is not None and len(p_C):
+                tip = p_C + np.einsum("nij,j->ni", _rot(q_TC), tool.tip_T_m)
+            tr.bodies[tool.name] = BodyTruth(
+                tool.name, t_s=tr.t_s, p_C=p_C, q_TC=q_TC, v_C=cat(key + "v_C", "imu"),
+                omega_T=cat(key + "omega_T", "imu"), present=present, tip_C=tip,
+                cam_uv_px=cat(key + "cam_uv_px", "cam"), cam_visible=cat(key + "cam_visible", "cam").astype(bool))
         tr.meta = {"scenario": self.scenario, "seed": self.seed, "options": self.options.to_dict(),
                    "switches": list(self._run.schedule.switches) if self._run else []}
         return tr
@@ -199,6 +210,13 @@ def _grid(lo_us: int, hi_us: int, rate_hz: float) -> tuple[np.ndarray, np.ndarra
     off = np.rint(k * period).astype(np.int64)
     sel = (off >= lo_us) & (off < hi_us)
     return k[sel], off[sel]
+
+
+def _rot(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices of ``(N, 4)`` quaternions; nan rows stay nan."""
+    from fusion.so3 import quat_to_rot_batch
+
+    return quat_to_rot_batch(np.asarray(q, dtype=float).reshape(-1, 4))
 
 
 def _pad(a: np.ndarray, n: int, fill) -> np.ndarray:
@@ -294,6 +312,11 @@ class _Run:
         imu_truth = dict(t_s=(start + offs) / 1_000_000, p_C=kin.p_C, q_BC=kin.q_BC, v_C=kin.v_C, a_C=kin.a_C,
                          omega_B=kin.omega_B, b_a=m["b_a"], b_w=m["b_w"], f_B=m["f_B"],
                          gyro_counts=m["gyro_counts"], accel_counts=m["accel_counts"], imu_sent=sent)
+        tool_names = [t.name for t in rig.tools]
+        for name, (tk, present) in self.schedule.tools(t_rel, tool_names).items():
+            key = f"tool/{name}/"
+            imu_truth.update({key + "p_C": tk.p_C, key + "q_TC": tk.q_BC, key + "v_C": tk.v_C,
+                              key + "omega_T": tk.omega_B, key + "present": present})
         # -- cameras (one exposure for all cameras)
         _, coffs = _grid(lo, hi, self.sim.cam_rate_hz)
         ct_rel = coffs / 1e6 + opt.cam_time_offset_s
@@ -301,17 +324,27 @@ class _Run:
         nc = len(rig.cameras)
         blobs, uv0, vis = [], [], []
         owners = self.schedule.owners(ct_rel)
+        tools_cam = self.schedule.tools(ct_rel, tool_names)
+        tool_uv = {t.name: np.full((len(coffs), nc, t.n_markers, 2), np.nan) for t in rig.tools}
+        tool_vis = {t.name: np.zeros((len(coffs), nc, t.n_markers), bool) for t in rig.tools}
         j = 0
         while j < len(owners):  # contiguous exposures of one object (the unit, or the target)
             e = j
             while e < len(owners) and owners[e] is owners[j]:
                 e += 1
             markers = getattr(owners[j], "markers_B_m", None)
-            b, u, v = self.cams.observe(ct_rel[j:e], ckin.take(slice(j, e)),
-                                        self.markers_B if markers is None else markers)
+            views = [BodyView(None, self.markers_B if markers is None else markers, ckin.take(slice(j, e)))]
+            moved = [t for t in rig.tools if np.any(tools_cam[t.name][1][j:e])]
+            for t in moved:  # tools the scenario puts in the scene, their blobs in the same frames
+                tk, present = tools_cam[t.name]
+                views.append(BodyView(t.name, t.markers_T_m, tk.take(slice(j, e)), present[j:e]))
+            b, u, v = self.cams.observe_bodies(ct_rel[j:e], views)
             blobs += b
-            uv0.append(u)
-            vis.append(v)
+            uv0.append(u[0])
+            vis.append(v[0])
+            for t, ut, vt in zip(moved, u[1:], v[1:]):
+                tool_uv[t.name][j:e] = ut
+                tool_vis[t.name][j:e] = vt
             j = e
         nm = max([u.shape[2] for u in uv0], default=len(self.markers_B))
         uv0 = np.concatenate([_pad(u, nm, np.nan) for u in uv0]) if uv0 else np.zeros((0, nc, nm, 2))
@@ -325,6 +358,9 @@ class _Run:
                 f = CameraFrame(s, t_us, i, tuple(Blob(x, y, sz) for x, y, sz in blobs[j][i])) if csent[j, i] else None
                 events.append((int(off), _ORDER_CAM + i, f, -1))
         cam_truth = dict(cam_t_s=(start + coffs) / 1_000_000, cam_uv_px=uv0, cam_visible=vis, cam_sent=csent)
+        for name in tool_names:
+            cam_truth[f"tool/{name}/cam_uv_px"] = tool_uv[name]
+            cam_truth[f"tool/{name}/cam_visible"] = tool_vis[name]
         events.sort(key=lambda e: (e[0], e[1]))
         return _Block(events, imu_truth, cam_truth, offs, coffs)
 

@@ -38,6 +38,12 @@ The experiments are those of thesis 5.2:
 - ``calibration_motion``: brisk free-hand rotation about all three axes (about
   +-35 deg, 3-4 rad/s peak) with a few cm of translation, after 1 s at rest: the
   excitation the marker-body translation needs (thesis 5.4.4.2).
+- ``navigation``: several bodies at once (:func:`navigation`): the Sensor Unit
+  free-hand (as ``freehand``), the rig's ``reference`` tool breathing with the
+  patient, every other tool with a tip pivoting about it (pivot calibration), tools
+  without a tip held still. A trajectory may carry ``tools`` (tool name ->
+  trajectory of its frame ``T`` in ``C``, on the scenario's own clock); the simulator
+  blobs those tools while the scenario runs.
 """
 from __future__ import annotations
 
@@ -339,6 +345,117 @@ def calibration_target(rig: Rig, rng: np.random.Generator, *, target=None, n_pos
     return seq
 
 
+# ---------------------------------------------------------------- several bodies (navigation)
+
+R_FACING = np.diag([1.0, -1.0, -1.0])  # a tool frame whose z_T points at the cameras, y_T up
+NAV_REFERENCE_P_C_M = np.array([-0.20, 0.17, 1.0])  # patient reference array: below-left of the unit
+NAV_PIVOT_SLOTS_C_M = (np.array([0.30, 0.22, 0.93]), np.array([-0.30, -0.20, 1.0]))  # pivot points (tips)
+NAV_PIVOT_LEAN_RAD = (-0.5, 0.5)  # each pivoting tool leans towards the image centre (about z_C)
+NAV_STATIC_SLOTS_C_M = (np.array([-0.20, 0.02, 1.05]), np.array([0.20, -0.16, 1.05]))
+BREATH_AMP_M = 0.0025  # half peak-to-peak along the breathing direction (5 mm peak to peak)
+BREATH_DIR_C = np.array([0.1, -0.6, -0.8]) / np.linalg.norm([0.1, -0.6, -0.8])  # up and towards the cameras
+
+
+def breathing(p0_C, R0, rng: np.random.Generator, *, amp_m: float = BREATH_AMP_M, tilt_rad: float = 0.004,
+              name: str = "breathing") -> Trajectory:
+    """A patient reference array moving with respiration: 0.2-0.3 Hz (drawn), ``amp_m`` along
+    ``BREATH_DIR_C`` with a second harmonic (inhale and exhale differ), and a small tilt about
+    ``x_T`` (``tilt_rad``, the chest wall turning), both closed form."""
+    f = rng.uniform(0.2, 0.3)
+    ph = rng.uniform(0, 2 * np.pi, 3)
+    amp = np.array([[amp_m], [0.25 * amp_m]]) * BREATH_DIR_C[None, :]  # (2, 3)
+    freq = np.array([f, 2 * f])
+    phase = np.array([[ph[0]] * 3, [ph[1]] * 3])
+
+    def position(t):
+        x, dx, ddx = multisine(t, amp, freq, phase)
+        return p0_C + x, dx, ddx
+
+    def attitude(t):
+        phi, dphi, _ = multisine(t, np.array([[tilt_rad, 0.0, 0.0]]), np.array([f]), np.array([[ph[2]] * 3]))
+        return phi, dphi
+
+    return Trajectory(name, position, so3.rot_to_quat(R0), [attitude],
+                      description=f"breathing: {2 * amp_m * 1e3:.0f} mm at {f:.2f} Hz")
+
+
+class PivotTrajectory:
+    """A tool turning about its tip held fixed at ``pivot_C`` (pivot calibration).
+
+    Attitude ``R(t) = R0 Exp(phi(t))`` (body side, multi-sines about the three ``T`` axes, ``amp_rad``
+    each, 0.12-0.45 Hz, drawn), origin ``p(t) = pivot_C - R(t) tip_T``, so the tip never moves;
+    ``v = -R (omega_T x tip_T)``. The acceleration (measured by nothing: a tool has no IMU) is
+    the central difference of ``v`` over 1 ms.
+    """
+
+    def __init__(self, name: str, pivot_C, tip_T, R0, rng: np.random.Generator, amp_rad=(0.22, 0.10, 0.22)):
+        self.name = name
+        self.pivot_C = np.asarray(pivot_C, dtype=float)
+        self.tip_T = np.asarray(tip_T, dtype=float)
+        f = np.array([[rng.uniform(0.12, 0.2), rng.uniform(0.25, 0.45)] for _ in range(3)])  # (axis, 2)
+        a = np.asarray(amp_rad, dtype=float)
+        self._amp = np.zeros((6, 3))
+        self._freq = f.reshape(-1)
+        for j in range(3):
+            self._amp[2 * j:2 * j + 2, j] = [0.7 * a[j], 0.4 * a[j]]
+        self._phase = rng.uniform(0, 2 * np.pi, (6, 3))
+        self._att = Trajectory(name, constant_position(np.zeros(3)), so3.rot_to_quat(R0), [self._phi])
+        self.description = f"pivoting about its tip at {np.round(self.pivot_C, 3).tolist()} m"
+
+    def _phi(self, t):
+        phi, dphi, _ = multisine(t, self._amp, self._freq, self._phase)
+        return phi, dphi
+
+    def _pv(self, t):
+        k = self._att(t)
+        R = so3.quat_to_rot_batch(k.q_BC)
+        p = self.pivot_C - R @ self.tip_T
+        v = -np.einsum("nij,nj->ni", R, np.cross(k.omega_B, self.tip_T))
+        return k, p, v
+
+    def __call__(self, t) -> Kinematics:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        k, p, v = self._pv(t)
+        h = 5e-4
+        a = (self._pv(t + h)[2] - self._pv(t - h)[2]) / (2 * h)
+        return Kinematics(p, v, a, k.q_BC, k.omega_B)
+
+
+def still(name: str, p_C, R0) -> Trajectory:
+    return Trajectory(name, constant_position(p_C), so3.rot_to_quat(R0), description="held still")
+
+
+def navigation(rig: Rig, rng: np.random.Generator) -> Trajectory:
+    """Navigated surgery: the Sensor Unit free-hand (``freehand``, drawn first from ``rng``), the
+    rig's reference tool breathing at ``NAV_REFERENCE_P_C_M`` (:func:`breathing`), each other tool
+    with a tip pivoting about a fixed point (:class:`PivotTrajectory`, the slots
+    ``NAV_PIVOT_SLOTS_C_M``; the shaft leans 20 deg back and ``NAV_PIVOT_LEAN_RAD`` sideways, up to
+    about +-25 deg of pivoting), each tool without a tip still
+    (``NAV_STATIC_SLOTS_C_M``). Every tool faces the cameras (``R_FACING``). On a rig without
+    tools this is ``freehand``. With the example ``rig/data/navigation-rig.json`` every marker
+    of every body stays in both images and no two bodies' blobs meet (tested)."""
+    unit = freehand(rig, rng)
+    unit.name = "navigation"
+    tools: dict[str, object] = {}
+    pivots, statics = list(NAV_PIVOT_SLOTS_C_M), list(NAV_STATIC_SLOTS_C_M)
+    for t in getattr(rig, "tools", ()):
+        if t.name == rig.reference:
+            tools[t.name] = breathing(NAV_REFERENCE_P_C_M, R_FACING, rng, name=t.name)
+        elif t.tip_T_m is not None and pivots:
+            lean = NAV_PIVOT_LEAN_RAD[len(NAV_PIVOT_SLOTS_C_M) - len(pivots)]
+            tools[t.name] = PivotTrajectory(t.name, pivots.pop(0), t.tip_T_m,
+                                            so3.exp([0.0, 0.0, lean]) @ R_FACING @ so3.exp([-0.35, 0.0, 0.0]), rng)
+        elif statics:
+            tools[t.name] = still(t.name, statics.pop(0), R_FACING)
+        else:
+            raise ValueError(f"the navigation scenario places at most {len(NAV_STATIC_SLOTS_C_M)} tools without "
+                             f"a tip and {len(NAV_PIVOT_SLOTS_C_M)} with one besides the reference")
+    unit.tools = tools
+    names = ", ".join(f"{n} {getattr(tr, 'description', '')}" for n, tr in tools.items())
+    unit.description = "navigation: the Sensor Unit free-hand" + (f"; {names}" if names else "")
+    return unit
+
+
 ScenarioFactory = Callable[[Rig, np.random.Generator], Trajectory]
 
 SCENARIOS: dict[str, ScenarioFactory] = {
@@ -350,6 +467,7 @@ SCENARIOS: dict[str, ScenarioFactory] = {
     "tumbling": tumbling,
     "calibration_target": calibration_target,
     "calibration_motion": calibration_motion,
+    "navigation": navigation,
 }
 
 
@@ -392,6 +510,34 @@ class Schedule:
         """The scenario whose object is moving at each time ``t`` (for its markers)."""
         idx = np.maximum(np.searchsorted(np.asarray(self._starts), np.atleast_1d(t), side="right") - 1, 0)
         return [self._owners[int(i)] for i in idx]
+
+    def tools(self, t, names) -> dict[str, tuple[Kinematics, np.ndarray]]:
+        """Poses of the tools ``names`` at times ``t``: ``{name: (Kinematics (N,), present (N,))}``.
+        A tool is present while a scenario that moves it (``traj.tools``) owns the scene, on that
+        scenario's clock (time since its first segment began); elsewhere its rows are nan."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        starts = np.asarray(self._starts)
+        idx = np.maximum(np.searchsorted(starts, t, side="right") - 1, 0)
+        first = list(range(len(self._owners)))  # first segment of each owner's unbroken stretch
+        for i in range(1, len(first)):
+            if self._owners[i] is self._owners[i - 1]:
+                first[i] = first[i - 1]
+        out = {}
+        for name in names:
+            n = len(t)
+            p, v, a, w = (np.full((n, 3), np.nan) for _ in range(4))
+            q = np.full((n, 4), np.nan)
+            present = np.zeros(n, bool)
+            for i in np.unique(idx):
+                fn = getattr(self._owners[int(i)], "tools", {}).get(name)
+                if fn is None:
+                    continue
+                sel = np.nonzero(idx == i)[0]
+                k = fn(t[sel] - starts[first[int(i)]])
+                p[sel], v[sel], a[sel], q[sel], w[sel] = k.p_C, k.v_C, k.a_C, k.q_BC, k.omega_B
+                present[sel] = True
+            out[name] = (Kinematics(p, v, a, q, w), present)
+        return out
 
     def switch(self, t_s: float, new: Trajectory, *, stop_s: float = 0.6, start_s: float = 0.6) -> float:
         """Switch to ``new`` from elapsed time ``t_s`` on; returns when the new motion starts."""
@@ -451,4 +597,5 @@ def _dispatch(starts, fns, t) -> Kinematics:
 
 __all__ = ["SCENARIOS", "make_scenario", "Schedule", "NOMINAL_P_C_M", "NOMINAL_Q_BC", "RAIL_DIR_C",
            "orientation_set", "static", "slow_linear", "fast_oscillation", "freehand", "static_orientations",
-           "tumbling", "calibration_target", "calibration_motion", "target_poses", "constant_factor"]
+           "tumbling", "calibration_target", "calibration_motion", "target_poses", "constant_factor", "navigation",
+           "breathing", "PivotTrajectory", "still", "R_FACING", "NAV_REFERENCE_P_C_M", "NAV_PIVOT_SLOTS_C_M"]

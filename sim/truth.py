@@ -8,6 +8,14 @@ exactly the columns of ``shared/samples/freehand-20s.truth.csv``
 (:data:`TRUTH_COLUMNS`); the in-memory :class:`Truth` carries more (exact
 acceleration, angular rate, specific force, the unrounded IMU counts, the
 noise-free marker projections of every camera frame).
+
+Several bodies (the ``navigation`` scenario): the truth of every tool is in
+:attr:`Truth.bodies` (:class:`BodyTruth`, name -> poses at the same IMU instants,
+``nan`` while the tool is not in the scene, and its noise-free blobs per exposure).
+The unit's CSV is unchanged; each tool gets its own CSV beside it,
+``<stem>.<Name>.csv`` (:func:`body_csv_path`), with :data:`BODY_COLUMNS`: the pose of its
+frame ``T`` in ``C`` (``q`` = ``q_TC``), velocity, and the tip in ``C`` when the tool
+has one.
 """
 from __future__ import annotations
 
@@ -21,8 +29,53 @@ TRUTH_COLUMNS = ("t_s", "px_m", "py_m", "pz_m", "qw", "qx", "qy", "qz", "vx_m_s"
                  "bax_m_s2", "bay_m_s2", "baz_m_s2", "bwx_rad_s", "bwy_rad_s", "bwz_rad_s")
 
 
+BODY_COLUMNS = ("t_s", "px_m", "py_m", "pz_m", "qw", "qx", "qy", "qz", "vx_m_s", "vy_m_s", "vz_m_s")
+TIP_COLUMNS = ("tipx_m", "tipy_m", "tipz_m")
+
+
 def _z(*shape) -> np.ndarray:
     return np.zeros(shape)
+
+
+@dataclass
+class BodyTruth:
+    """Truth of one optical-only tool: its frame ``T`` in ``C`` at every IMU instant of the run
+    (rows ``nan`` and ``present`` False while no scenario puts it in the scene), its tip in ``C``
+    (if the rig gives one), and per exposure its noise-free blobs and which were sent."""
+
+    name: str
+    t_s: np.ndarray = field(default_factory=lambda: _z(0))
+    p_C: np.ndarray = field(default_factory=lambda: _z(0, 3))
+    q_TC: np.ndarray = field(default_factory=lambda: _z(0, 4))  # wxyz, v_C = R v_T
+    v_C: np.ndarray = field(default_factory=lambda: _z(0, 3))
+    omega_T: np.ndarray = field(default_factory=lambda: _z(0, 3))  # rad/s in T
+    present: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    tip_C: np.ndarray | None = None  # (N, 3)
+    cam_uv_px: np.ndarray = field(default_factory=lambda: _z(0, 0, 0, 2))  # (M, n_cam, n_mk, 2)
+    cam_visible: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0), bool))
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+    def rows(self) -> np.ndarray:
+        cols = [self.t_s, self.p_C, self.q_TC, self.v_C]
+        if self.tip_C is not None:
+            cols.append(self.tip_C)
+        return np.column_stack(cols)
+
+    def columns(self) -> tuple[str, ...]:
+        return BODY_COLUMNS + (TIP_COLUMNS if self.tip_C is not None else ())
+
+    def interp(self, t_s) -> tuple[np.ndarray, np.ndarray]:
+        """``(p_C, q_TC)`` at ``t_s`` (as :meth:`Truth.interp`; nan where the tool is absent)."""
+        return interp_pose(self.t_s, self.p_C, self.q_TC, t_s)
+
+
+def body_csv_path(truth_csv: str | Path, name: str) -> Path:
+    """``truth.csv`` -> ``truth.<name>.csv`` (the tool's truth beside the unit's)."""
+    p = Path(truth_csv)
+    safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+    return p.with_name(f"{p.stem}.{safe}{p.suffix or '.csv'}")
 
 
 @dataclass
@@ -51,6 +104,8 @@ class Truth:
     target_t_s: np.ndarray = field(default_factory=lambda: _z(0, 2))  # (K, 2) [start, end] of each hold
     target_p_C: np.ndarray = field(default_factory=lambda: _z(0, 3))  # (K, 3) origin of T in C
     target_q_TC: np.ndarray = field(default_factory=lambda: _z(0, 4))  # (K, 4) wxyz, v_C = R v_T
+    # -- optical-only tools (several bodies): name -> BodyTruth
+    bodies: dict[str, BodyTruth] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)  # scenario, seed, options
 
     def __len__(self) -> int:
@@ -60,8 +115,13 @@ class Truth:
         """``(N, 17)`` in :data:`TRUTH_COLUMNS` order."""
         return np.column_stack([self.t_s, self.p_C, self.q_BC, self.v_C, self.b_a, self.b_w])
 
-    def to_csv(self, path: str | Path) -> None:
+    def to_csv(self, path: str | Path) -> list[Path]:
+        """The unit's CSV at ``path`` and one per tool beside it (:func:`body_csv_path`); the paths."""
         write_truth_csv(path, self)
+        out = [Path(path)]
+        for name, b in self.bodies.items():
+            out.append(write_body_csv(body_csv_path(path, name), b))
+        return out
 
     def interp(self, t_s) -> tuple[np.ndarray, np.ndarray]:
         """``(p_C, q_BC)`` at times ``t_s`` (linear position, normalised-lerp attitude between
@@ -86,6 +146,26 @@ def write_truth_csv(path: str | Path, truth: Truth) -> None:
     np.savetxt(path, truth.rows(), delimiter=",", fmt="%.9g", header=",".join(TRUTH_COLUMNS), comments="")
 
 
+def write_body_csv(path: str | Path, body: BodyTruth) -> Path:
+    """A tool's truth CSV (:data:`BODY_COLUMNS` [+ :data:`TIP_COLUMNS`]); rows while it is present."""
+    rows = body.rows()[np.asarray(body.present, bool)]
+    np.savetxt(path, rows, delimiter=",", fmt="%.9g", header=",".join(body.columns()), comments="")
+    return Path(path)
+
+
+def read_body_csv(path: str | Path, name: str = "") -> BodyTruth:
+    """Read a tool's truth CSV written by :func:`write_body_csv`."""
+    with open(path, encoding="utf-8") as f:
+        header = tuple(f.readline().strip().split(","))
+    if header not in (BODY_COLUMNS, BODY_COLUMNS + TIP_COLUMNS):
+        raise ValueError(f"{path}: a body truth CSV must have the columns {','.join(BODY_COLUMNS)}"
+                         f"[,{','.join(TIP_COLUMNS)}]")
+    a = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2).reshape(-1, len(header))
+    return BodyTruth(name=name or Path(path).stem.rsplit(".", 1)[-1], t_s=a[:, 0], p_C=a[:, 1:4], q_TC=a[:, 4:8],
+                     v_C=a[:, 8:11], omega_T=np.full((len(a), 3), np.nan), present=np.ones(len(a), bool),
+                     tip_C=a[:, 11:14] if len(header) > 11 else None)
+
+
 def read_truth_csv(path: str | Path) -> Truth:
     """Read a truth CSV with :data:`TRUTH_COLUMNS` (ours or the independent sample's)."""
     with open(path, encoding="utf-8") as f:
@@ -96,4 +176,5 @@ def read_truth_csv(path: str | Path) -> Truth:
     return Truth(t_s=a[:, 0], p_C=a[:, 1:4], q_BC=a[:, 4:8], v_C=a[:, 8:11], b_a=a[:, 11:14], b_w=a[:, 14:17])
 
 
-__all__ = ["TRUTH_COLUMNS", "Truth", "write_truth_csv", "read_truth_csv", "interp_pose"]
+__all__ = ["TRUTH_COLUMNS", "BODY_COLUMNS", "TIP_COLUMNS", "Truth", "BodyTruth", "write_truth_csv", "read_truth_csv",
+           "write_body_csv", "read_body_csv", "body_csv_path", "interp_pose"]

@@ -8,20 +8,23 @@ HELP = "simulate a Sensor Unit (wire protocol v1) and write a recording with its
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True, metavar="NAME",
-                   help="static, slow_linear, fast_oscillation, freehand, static_orientations, tumbling "
-                        "or calibration_target")
+                   help="static, slow_linear, fast_oscillation, freehand, static_orientations, tumbling, "
+                        "calibration_target, calibration_motion or navigation (several bodies: use a rig with "
+                        "tools, e.g. rig/data/navigation-rig.json)")
     p.add_argument("--duration", required=True, type=float, metavar="S", help="seconds of device time")
     p.add_argument("--out", required=True, metavar="REC.bin", help="recording to write (sidecar REC.json beside it)")
-    p.add_argument("--truth", metavar="TRUTH.csv", help="also write the truth CSV (one row per IMU sample)")
+    p.add_argument("--truth", metavar="TRUTH.csv",
+                   help="also write the truth CSV (one row per IMU sample); with tools in the scene also "
+                        "TRUTH.<Name>.csv per tool (its pose, velocity and tip in C)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0): same seed, same bytes")
     p.add_argument("--rig", metavar="FILE", help="rig file (default: the built-in thesis rig)")
     p.add_argument("--cam-rate", type=float, metavar="HZ", help="camera rate (default: the rig's, e.g. 50)")
     p.add_argument("--pixel-noise", type=float, default=0.3, metavar="PX", help="blob noise std (default 0.3 px)")
     p.add_argument("--subpixel", action="store_true",
                    help="report blobs in 1/16 px (default: whole pixels, like the Wiimote sensor)")
-    p.add_argument("--occlude", action="append", default=[], metavar="T0:T1:MARKERS[:CAMERAS]",
-                   help="hide markers (e.g. 0,2 or all) from cameras (default all) for T0 <= t < T1 "
-                        "(s since the start); repeatable")
+    p.add_argument("--occlude", action="append", default=[], metavar="T0:T1:MARKERS[:CAMERAS[:BODY]]",
+                   help="hide markers (e.g. 0,2 or all) of BODY (a tool's name; default the Sensor Unit) from "
+                        "cameras (default all) for T0 <= t < T1 (s since the start); repeatable")
     p.add_argument("--spurious", type=float, default=0.0, metavar="P", help="probability of a false blob per camera frame")
     p.add_argument("--drop", type=float, default=0.0, metavar="P", help="probability that a frame is lost on the link")
     p.add_argument("--cam-time-offset", type=float, default=0.0, metavar="S",
@@ -74,12 +77,14 @@ def run(args: argparse.Namespace) -> int:
             {"t0_s": float(t[0]), "t1_s": float(t[1]), "p_C_m": p.tolist(), "q_TC_wxyz": q.tolist()}
             for t, p, q in zip(truth.target_t_s, truth.target_p_C, truth.target_q_TC)]
     write_recording(args.out, data, rig_doc=rig_to_dict(rig), source="simulator", extra=extra)
+    written = []
     if args.truth:
-        truth.to_csv(args.truth)
+        written = truth.to_csv(args.truth)[1:]
     n_imu = int(truth.imu_sent.sum())
     n_cam = int(truth.cam_sent.sum())
     lost = (len(truth) - n_imu) + (truth.cam_sent.size - n_cam)
     print(f"wrote {args.out}: {args.scenario}, {args.duration:g} s, seed {args.seed}, {len(data)} bytes, "
           f"{n_imu} IMU + {n_cam} camera frames" + (f" ({lost} dropped)" if lost else "")
-          + (f"; truth {args.truth} ({len(truth)} rows)" if args.truth else ""))
+          + (f"; truth {args.truth} ({len(truth)} rows)" if args.truth else "")
+          + "".join(f", {p}" for p in written))
     return 0

@@ -47,8 +47,10 @@ _SEGMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
 class KindSpec:
     """One calibration kind: the field templates it determines (``{i}`` = target index).
 
-    ``collection`` is the list the index refers to (``cameras``, ``sensor_units``) or
-    ``None`` for a kind with a single target (its index is always 0).
+    ``collection`` is the list the index refers to (``cameras``, ``sensor_units``, ``tools``) or
+    ``None`` for a kind with a single target (its index is always 0). ``optional``: the rig may
+    lack the fields (a tool tip before its pivot calibration); :func:`extract_fields` then
+    leaves them out.
     """
 
     name: str
@@ -56,6 +58,7 @@ class KindSpec:
     collection: str | None
     min_index: int
     description: str
+    optional: bool = False
 
     @property
     def indexed(self) -> bool:
@@ -79,7 +82,12 @@ KINDS: dict[str, KindSpec] = {k.name: k for k in (
     KindSpec("noise", tuple(f"imu.noise.{n}" for n in NOISE_FIELDS), None, 0,
              "IMU white-noise and bias random-walk densities (thesis 2.2.5, 5.1.5.3)"),
     KindSpec("gravity", ("gravity_C_m_s2",), None, 0, "gravity in the reference camera frame C"),
+    KindSpec("pivot", ("tools[{i}].tip_T_m",), "tools", 0,
+             "tip of tool i in its frame T (pivot calibration)", optional=True),
+    KindSpec("pivot_unit", ("sensor_units[{i}].tip_B_m",), "sensor_units", 0,
+             "tip of the tool of sensor unit i in its body frame B (pivot calibration)", optional=True),
 )}
+PIVOT_KINDS = {"tool": "pivot", "sensor_unit": "pivot_unit"}  # rig.model.Body.kind -> calibration kind
 
 
 def kind_spec(kind: str) -> KindSpec:
@@ -230,9 +238,20 @@ def apply_fields(doc: Mapping[str, Any], fields: Mapping[str, Any]) -> dict:
 
 
 def extract_fields(doc: Mapping[str, Any], kind: str, index: int | None = None) -> dict[str, Any]:
-    """``{path: value}`` of the fields ``kind`` determines for target ``index`` in ``doc``."""
+    """``{path: value}`` of the fields ``kind`` determines for target ``index`` in ``doc`` (an
+    optional kind's fields only where the document has them)."""
     paths = kind_fields(kind, index)
     _check_target(doc, kind, normalize_index(kind, index), paths[0])
+    if KINDS[kind].optional:
+        out = {}
+        for p in paths:
+            try:
+                v = get_field(doc, p)
+            except RigError:
+                continue
+            if v is not None:
+                out[p] = v
+        return out
     return {p: get_field(doc, p) for p in paths}
 
 
@@ -310,6 +329,6 @@ def diff_fields(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[dict[str, An
     return out
 
 
-__all__ = ["KINDS", "KindSpec", "kind_spec", "NOISE_FIELDS", "normalize_index", "kind_fields", "classify", "get_field",
+__all__ = ["KINDS", "KindSpec", "PIVOT_KINDS", "kind_spec", "NOISE_FIELDS", "normalize_index", "kind_fields", "classify", "get_field",
            "set_field", "apply_fields", "extract_fields", "targets", "diff_fields", "to_json_value",
            "rotation_angle_rad", "quat_angle_rad"]

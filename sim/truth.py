@@ -116,11 +116,13 @@ class Truth:
         return np.column_stack([self.t_s, self.p_C, self.q_BC, self.v_C, self.b_a, self.b_w])
 
     def to_csv(self, path: str | Path) -> list[Path]:
-        """The unit's CSV at ``path`` and one per tool beside it (:func:`body_csv_path`); the paths."""
+        """The unit's CSV at ``path`` and one per tool that was in the scene beside it
+        (:func:`body_csv_path`); the paths written."""
         write_truth_csv(path, self)
         out = [Path(path)]
         for name, b in self.bodies.items():
-            out.append(write_body_csv(body_csv_path(path, name), b))
+            if np.any(b.present):
+                out.append(write_body_csv(body_csv_path(path, name), b))
         return out
 
     def interp(self, t_s) -> tuple[np.ndarray, np.ndarray]:

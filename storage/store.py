@@ -436,7 +436,7 @@ class CalibrationStore:
             _check_only_calibration_differs(current, doc, name)
             for kind, index in rf.targets(doc):
                 new = rf.extract_fields(doc, kind, index)
-                if new != rf.extract_fields(current, kind, index):
+                if new and new != rf.extract_fields(current, kind, index):  # ({}: an optional field unset)
                     created.append(self._add_version_tx(
                         conn, events, rig_row, kind, index, new, {"imported_from": origin}, None, author,
                         note or f"imported from {origin}", activate=True))

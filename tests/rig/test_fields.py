@@ -26,10 +26,12 @@ def test_kind_field_sets_are_disjoint_and_classify_back(doc):
             assert path not in seen, f"{path} in {kind} and {seen[path]}"
             seen[path] = kind
             assert rf.classify(path) == (kind, index)
-            rf.get_field(doc, path)  # every field of every target exists in a full rig
-    # the thesis rig: 2 cameras, 1 stereo pair, 1 sensor unit, 4 single-target kinds
+            if not rf.KINDS[kind].optional:
+                rf.get_field(doc, path)  # every required field of every target exists in a full rig
+    # the thesis rig: 2 cameras, 1 stereo pair, 1 sensor unit (its tip is optional), 4 single-target kinds
     assert sorted(rf.targets(doc)) == sorted([("camera", 0), ("camera", 1), ("stereo", 1), ("accel", 0),
-                                              ("gyro", 0), ("marker_body", 0), ("noise", 0), ("gravity", 0)])
+                                              ("gyro", 0), ("marker_body", 0), ("noise", 0), ("gravity", 0),
+                                              ("pivot_unit", 0)])
     assert set(rf.kind_fields("noise")) == {f"imu.noise.{k}" for k in doc["imu"]["noise"]}
 
 
@@ -150,3 +152,25 @@ def test_diff_angle_matches_scipy(u, v):
     assert e["angle_deg"] == pytest.approx(want, abs=1e-6)
     q = rf.diff_fields({"x_wxyz": so3.rot_to_quat(R_a).tolist()}, {"x_wxyz": so3.rot_to_quat(R_b).tolist()})[0]
     assert q["angle_deg"] == pytest.approx(want, abs=1e-6)
+
+
+def test_tip_fields_of_tools_and_units(doc):
+    """Pivot results: ``tools[k].tip_T_m`` / ``sensor_units[k].tip_B_m``, optional until calibrated."""
+    from importlib import resources
+    nav = json.loads(resources.files("rig").joinpath("data/navigation-rig.json").read_text())
+    assert rf.classify("tools[1].tip_T_m") == ("pivot", 1)
+    assert rf.classify("sensor_units[0].tip_B_m") == ("pivot_unit", 0)
+    assert rf.kind_fields("pivot", 1) == ["tools[1].tip_T_m"]
+    assert ("pivot", 0) in rf.targets(nav) and ("pivot", 1) in rf.targets(nav)
+    assert rf.extract_fields(nav, "pivot", 0) == {}  # the Reference has no tip
+    assert rf.extract_fields(nav, "pivot", 1) == {"tools[1].tip_T_m": nav["tools"][1]["tip_T_m"]}
+    assert rf.extract_fields(doc, "pivot_unit", 0) == {}
+    out = rf.apply_fields(nav, {"tools[0].tip_T_m": [0.01, -0.2, 0.0], "sensor_units[0].tip_B_m": [0, 0, -0.15]})
+    r = parse_rig(out)
+    assert np.allclose(r.tools[0].tip_T_m, [0.01, -0.2, 0.0]) and np.allclose(r.unit.tip_B_m, [0, 0, -0.15])
+    for fields, words in [({"tools[2].tip_T_m": [0, 0, 0]}, r"no tools\[2\]"), ({"tools[0].tip_T_m": [0, 0]}, "shape"),
+                          ({"tools[0].markers_T_m": [[0, 0, 0]] * 3}, "not a calibration field")]:
+        with pytest.raises(RigError, match=words):
+            rf.apply_fields(nav, fields)
+    with pytest.raises(RigError, match=r"no tools\[0\]"):
+        rf.apply_fields(doc, {"tools[0].tip_T_m": [0, 0, 0]})

@@ -147,7 +147,8 @@ class SimOptions:
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly (for the recording sidecar)."""
         d = asdict(self)
-        d["occlusions"] = [asdict(o) for o in self.occlusions]
+        d["occlusions"] = [{k: v for k, v in asdict(o).items() if k != "body" or v is not None}
+                           for o in self.occlusions]  # the Sensor Unit's windows as before (no "body")
         return d
 
     @staticmethod

@@ -12,6 +12,10 @@ $(VPY):
 $(STAMP): $(VPY) pyproject.toml
 	$(VPY) -m pip install --quiet --upgrade pip
 	$(VPY) -m pip install --quiet -e '.[test]'
+	# test-only: the independent pivot calibration (tests/calib_wizard/test_pivot.py). --no-deps: it
+	# asks for opencv-contrib, which would shadow our opencv-python-headless; its pivot functions
+	# need only numpy and scipy.
+	$(VPY) -m pip install --quiet --no-deps 'scikit-surgerycalibration==1.2.6'
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -23,18 +23,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from calib_wizard.recording_io import body_rig
 from fusion import association, so3
 from fusion.body_filter import BodyFilter, MotionModel, pose_error
 from fusion.optical import OpticalTracker, group_exposures
 from rig.model import Rig
-
-
-def body_rig(rig: Rig, name: str) -> Rig:
-    """``rig`` whose only Sensor Unit is body ``name`` with an identity marker-body transform: the
-    optical tracker's "body pose" is then the pose of that body's frame X."""
-    from dataclasses import replace
-
-    return replace(rig, sensor_units=(rig.body(name).as_unit(),), tools=(), reference=None)
 
 
 @dataclass

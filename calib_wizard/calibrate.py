@@ -28,6 +28,11 @@ What each kind uses (the rig's current values):
   calibrated IMU.
 - ``gravity``: static intervals, the body orientation from optics with the
   rig's marker-body transform, the calibrated accelerometer means.
+- ``pivot`` / ``pivot_unit``: optical poses of the chosen body (by name, a tool or a Sensor
+  Unit) from the frames with its marker model (:func:`recording_io.body_poses`: the optical
+  pose code, no multi-body tracker), optionally in another body's frame (``relative_to``: a
+  divot that moves with the patient); :func:`algorithms.pivot.pivot_calibration`. The kind
+  follows from the body (``rig.fields.PIVOT_KINDS``).
 """
 from __future__ import annotations
 
@@ -40,7 +45,7 @@ from calib_wizard.algorithms import CalibrationError
 from fusion import so3
 from rig.model import Rig, Target
 
-KIND_NAMES = ("camera", "stereo", "accel", "gyro", "marker_body", "noise", "gravity")
+KIND_NAMES = ("camera", "stereo", "accel", "gyro", "marker_body", "noise", "gravity", "pivot", "pivot_unit")
 DISTORTION_MODES = ("none", "radial", "full")
 
 
@@ -273,9 +278,61 @@ def calibrate_gravity(data: rio.SensorData, rig: Rig, *, unit_index: int = 0, in
     return estimate_gravity(q_BC, f, g_C_initial=rig.gravity_C_m_s2)
 
 
+def pivot_body(rig: Rig, body: str | None = None, kind: str = "pivot", index: int | None = None):
+    """The body a pivot calibration is for: by ``body`` name, else ``index`` into the tools
+    (``pivot``) or the Sensor Units (``pivot_unit``); :class:`CalibrationError` naming the bodies."""
+    if body is not None:
+        try:
+            return rig.body(body)
+        except KeyError as e:
+            raise CalibrationError(str(e.args[0])) from None
+    coll = rig.tools if kind == "pivot" else rig.sensor_units
+    i = 0 if index is None else int(index)
+    if not 0 <= i < len(coll):
+        what = "tools" if kind == "pivot" else "sensor units"
+        raise CalibrationError(f"{what[:-1]} {i} out of range: the rig has {len(coll)} {what}"
+                               + (f" (bodies: {', '.join(rig.body_names)})" if rig.body_names else ""))
+    return next(b for b in rig.bodies if b.kind == ("tool" if kind == "pivot" else "sensor_unit") and b.index == i)
+
+
+def calibrate_pivot(data: rio.SensorData, rig: Rig, *, body: str | None = None, index: int | None = None,
+                    kind: str = "pivot", relative_to: str | None = None, method: str = "ransac", every: int = 2,
+                    poses: tuple | None = None, progress=None, **kw):
+    """Pivot calibration of ``body``'s tip (module docstring); ``every``: every n-th exposure (the
+    optical pose of a frame with several bodies costs tens of ms; 25 poses/s are plenty).
+    ``poses`` ``(p_F (N, 3), q (N, 4))`` skips the optical step (the wizard's own)."""
+    from calib_wizard.algorithms.pivot import pivot_calibration
+    from rig.fields import PIVOT_KINDS
+
+    b = pivot_body(rig, body, kind, index)
+    if relative_to is not None and relative_to == b.name:
+        raise CalibrationError(f"{b.name!r} cannot pivot relative to itself")
+    if poses is None:
+        _say(progress, f"pivot {b.name}: optical poses of every {max(1, int(every))}. exposure", 0.05)
+        a = rio.body_poses(rig, data.observations, b.name, every=every, progress=progress)
+        if relative_to is not None:
+            try:
+                rig.body(relative_to)
+            except KeyError as e:
+                raise CalibrationError(str(e.args[0])) from None
+            ref = rio.body_poses(rig, data.observations, relative_to, every=every, progress=progress)
+            _, p, q = rio.relative_poses(a, ref)
+        else:
+            p, q = a[1], a[2]
+    else:
+        p, q = poses
+    _say(progress, f"pivot {b.name}: {len(p)} poses; {method}", 0.9)
+    res = pivot_calibration(p, q, method=method, tip_field=b.tip_field, body=b.name, **kw)
+    if relative_to is not None:
+        res.extra["relative_to"] = relative_to
+    res.extra["kind"] = PIVOT_KINDS[b.kind]
+    return res
+
+
 CALIBRATORS: dict[str, Callable[..., Any]] = {
     "camera": calibrate_camera, "stereo": calibrate_stereo, "accel": calibrate_accel, "gyro": calibrate_gyro,
     "marker_body": calibrate_marker_body, "noise": calibrate_noise, "gravity": calibrate_gravity,
+    "pivot": calibrate_pivot, "pivot_unit": calibrate_pivot,
 }
 NEEDS_TARGET = ("camera", "stereo")
 
@@ -295,6 +352,8 @@ def run(kind: str, data: rio.SensorData, rig: Rig, *, target: Target | None = No
                   progress=progress, **options)
     if kind in ("marker_body", "gravity") and index is not None:
         options["unit_index"] = index
+    if kind in ("pivot", "pivot_unit"):
+        return fn(data, rig, kind=kind, index=index, progress=progress, **options)
     return fn(data, rig, progress=progress, **options)
 
 
@@ -310,8 +369,10 @@ def review_document(kind: str, result, rig_doc: dict) -> dict:
     same fields in ``rig_doc`` (e.g. the store's active rig document), :func:`rig.fields.diff_fields`."""
     from rig.fields import diff_fields, extract_fields, to_json_value
 
+    from rig.fields import classify
+
     fields = to_json_value(result.to_fields(), "fields")
-    i = result_index(kind, result)
+    kind, i = classify(next(iter(fields)))  # the fields say which kind (pivot: a tool's or a unit's tip)
     current = {k: v for k, v in extract_fields(rig_doc, kind, i).items() if k in fields}
     return {"kind": kind, "index": i, "fields": fields, "quality": result.quality(), "current": current,
             "diff": diff_fields(current, fields)}
@@ -327,4 +388,5 @@ def current_fields(rig: Rig, kind: str, index: int) -> dict:
 
 __all__ = ["KIND_NAMES", "CALIBRATORS", "run", "calibrate_camera", "calibrate_stereo", "calibrate_accel",
            "calibrate_gyro", "calibrate_marker_body", "calibrate_noise", "calibrate_gravity", "static_rotation",
-           "accel_blocks", "camera_flags", "result_index", "current_fields", "review_document", "DISTORTION_MODES"]
+           "accel_blocks", "camera_flags", "result_index", "current_fields", "review_document", "DISTORTION_MODES",
+           "calibrate_pivot", "pivot_body"]

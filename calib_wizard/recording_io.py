@@ -329,6 +329,58 @@ def marker_poses(rig: Rig, observations: Sequence[CameraObservation], *, windows
     return np.array(t, dtype=float), np.array(r, dtype=float).reshape(m, 3), np.array(q, dtype=float).reshape(m, 4)
 
 
+def body_rig(rig: Rig, name: str) -> Rig:
+    """``rig`` whose only Sensor Unit is body ``name`` (a tool or a Sensor Unit) with an identity
+    marker-body transform, without the other bodies: the optical tracker's "body pose" is then the
+    pose of that body's own frame ``X`` (``T`` of a tool, ``B`` of a Sensor Unit). KeyError for an
+    unknown name. The other bodies' blobs stay in the frames: the tracker takes them for spurious."""
+    return replace(rig, sensor_units=(rig.body(name).as_unit(),), tools=(), reference=None)
+
+
+def body_poses(rig: Rig, observations: Sequence[CameraObservation], name: str, *, every: int = 1,
+               windows: Sequence[tuple] | None = None, progress: Progress | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Poses of body ``name`` from the optical tracker with its marker model, one per exposure (every
+    ``every``-th, inside ``windows`` when given): ``(t_s (K,), p_C (K, 3), q_XC (K, 4), P_pose (K, 6, 6))``."""
+    from fusion.optical import OpticalTracker, group_exposures
+
+    tracker = OpticalTracker(body_rig(rig, name), 0, use_prior=False)
+    groups = group_exposures(list(observations))
+    if windows is not None:
+        w = np.asarray(windows, dtype=float).reshape(-1, 2)
+        groups = [gr for gr in groups if np.any((w[:, 0] <= gr[0].t_s) & (gr[0].t_s <= w[:, 1]))]
+    groups = groups[::max(1, int(every))]
+    t, r, q, P = [], [], [], []
+    n = len(groups)
+    for k, gr in enumerate(groups):
+        if progress is not None and k % 200 == 0 and n > 400:
+            progress(f"optical poses of {name} {k}/{n}", k / n)
+        o = tracker.process(gr)
+        if o.ok:
+            t.append(o.t_s)
+            r.append(o.p_C)
+            q.append(o.q_BC)
+            P.append(o.P_pose)
+    m = len(t)
+    return (np.array(t, dtype=float), np.array(r, dtype=float).reshape(m, 3), np.array(q, dtype=float).reshape(m, 4),
+            np.array(P, dtype=float).reshape(m, 6, 6))
+
+
+def relative_poses(a: tuple, b: tuple, tol_s: float = 1e-4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Poses of body a in body b's frame at the exposures both have: ``(t_s, p_B, q_AB)`` from two
+    :func:`body_poses` results (``p_B = R_b^T (p_a - p_b)``, ``q_AB = q_b^-1 q_a``)."""
+    ta, pa, qa = a[0], a[1], a[2]
+    tb, pb, qb = b[0], b[1], b[2]
+    j = np.searchsorted(tb, ta)
+    j = np.clip(j, 0, max(len(tb) - 1, 0))
+    ok = (len(tb) > 0) & (np.abs(tb[j] - ta) <= tol_s) if len(tb) else np.zeros(len(ta), bool)
+    ia, ib = np.nonzero(ok)[0], j[ok]
+    Rb = so3.quat_to_rot_batch(qb[ib]) if len(ib) else np.zeros((0, 3, 3))
+    p = np.einsum("nji,nj->ni", Rb, pa[ia] - pb[ib])
+    q = np.array([so3.quat_mul(so3.quat_conj(qb[k]), qa[i]) for i, k in zip(ia, ib)]).reshape(-1, 4)
+    return ta[ia], p, q
+
+
 def body_to_marker(rig: Rig, p_C: np.ndarray, q_BC: np.ndarray, unit_index: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Marker-frame pose from a body pose computed with the rig's marker-body transform
     (``R_MC = R_BC R_MB``, ``r_C = p_C + R_BC d_B``; the inverse of :func:`fusion.optical.marker_to_body`)."""
@@ -361,4 +413,4 @@ def interval_orientations(t_pose: np.ndarray, q_pose: np.ndarray, intervals: Seq
 
 __all__ = ["SensorData", "SensorBuffer", "LoadedRecording", "load_recording", "sensor_data", "calibrated_imu",
            "uncalibrate", "camera_stream", "still_views", "stereo_pairs", "static_intervals", "marker_rig",
-           "marker_poses", "body_to_marker", "mean_quaternion", "interval_orientations"]
+           "marker_poses", "body_to_marker", "body_rig", "body_poses", "relative_poses", "mean_quaternion", "interval_orientations"]

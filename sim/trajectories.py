@@ -388,7 +388,7 @@ class PivotTrajectory:
     the central difference of ``v`` over 1 ms.
     """
 
-    def __init__(self, name: str, pivot_C, tip_T, R0, rng: np.random.Generator, amp_rad=(0.22, 0.10, 0.22)):
+    def __init__(self, name: str, pivot_C, tip_T, R0, rng: np.random.Generator, amp_rad=(0.28, 0.12, 0.28)):
         self.name = name
         self.pivot_C = np.asarray(pivot_C, dtype=float)
         self.tip_T = np.asarray(tip_T, dtype=float)

@@ -2,10 +2,16 @@
 
 Usage::
 
-    oitrack calibrate {camera,stereo,accel,gyro,marker-body,noise,gravity} REC.bin [REC2.bin ...]
+    oitrack calibrate {camera,stereo,accel,gyro,marker-body,noise,gravity,pivot} REC.bin [REC2.bin ...]
         [--rig FILE] [--target FILE] [--camera I] [--unit I] [--distortion none|radial|full]
-        [--part full|rotation] [--out RESULT.json] [--print]
+        [--part full|rotation] [--body NAME [--relative-to NAME] [--method lsq|ransac] [--every N]]
+        [--out RESULT.json] [--print]
         [--db FILE [--name RIG] [--activate] [--author NAME] [--note TEXT]]
+
+``pivot --body NAME``: the tip of that body (a tool: ``tools[k].tip_T_m``, kind ``pivot``; a
+Sensor Unit: ``sensor_units[k].tip_B_m``, kind ``pivot_unit``) from a recording of it turning
+about its tip in a divot; ``--relative-to NAME`` pivots in that body's frame (a divot on the
+patient's reference).
 
 The rig given (``--rig``; else, with ``--db`` and ``--name``, that rig's active
 document; else the recording's sidecar rig; else the built-in thesis rig) is the
@@ -38,9 +44,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-HELP = "calibrate the rig from a recording (camera, stereo, accel, gyro, marker-body, noise, gravity)"
+HELP = "calibrate the rig from a recording (camera, stereo, accel, gyro, marker-body, noise, gravity, pivot)"
 
-KINDS = ("camera", "stereo", "accel", "gyro", "marker-body", "noise", "gravity")
+KINDS = ("camera", "stereo", "accel", "gyro", "marker-body", "noise", "gravity", "pivot")
 SCHEMA = "oitrack.calibration/1"
 EXIT_REFUSED = 3
 
@@ -58,6 +64,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="marker-body: rotation and translation from the motion (default), or the rotation only "
                         "from static orientations")
     p.add_argument("--min-views", type=int, metavar="N", help="camera/stereo: fewest usable views (default 15/10)")
+    p.add_argument("--body", metavar="NAME", help="pivot: the body whose tip is calibrated (a tool or a Sensor Unit)")
+    p.add_argument("--relative-to", metavar="NAME", help="pivot: pivot in this body's frame (the divot moves with it)")
+    p.add_argument("--method", choices=("lsq", "ransac"), default="ransac",
+                   help="pivot: least squares, or RANSAC with a least-median threshold (default)")
+    p.add_argument("--every", type=int, default=2, metavar="N",
+                   help="pivot: optical pose of every N-th exposure (default 2: 25 poses/s at 50 Hz)")
     p.add_argument("--out", metavar="RESULT.json", help="where to write the result")
     p.add_argument("--print", dest="show", action="store_true",
                    help="print the result and the difference from the rig's current value")
@@ -85,7 +97,7 @@ def _fmt(v) -> str:
 def print_result(doc: dict, out=None) -> None:
     """Human-readable result: every field (current -> new, largest change) and the quality."""
     out = out or sys.stdout
-    idx = f"[{doc['index']}]" if doc["kind"] in ("camera", "stereo", "marker_body") else ""
+    idx = f"[{doc['index']}]" if doc["kind"] in ("camera", "stereo", "marker_body", "pivot", "pivot_unit") else ""
     out.write(f"{doc['kind']}{idx} calibration of rig {doc['rig_name']!r} from {doc['source_recording']}\n")
     for d in doc["diff"]:
         extra = ""
@@ -166,6 +178,16 @@ def run(args: argparse.Namespace) -> int:
         index = args.unit
     if kind == "marker_body":
         options["part"] = args.part
+    pivot_args = {"--body": args.body, "--relative-to": args.relative_to}
+    if kind == "pivot":
+        if not args.body:
+            raise CliError("pivot needs --body NAME (the body whose tip is calibrated)")
+        if args.every < 1:
+            raise CliError(f"--every must be at least 1, got {args.every}")
+        options.update(body=args.body, relative_to=args.relative_to, method=args.method, every=args.every)
+    elif any(v is not None for v in pivot_args.values()):
+        raise CliError(f"{', '.join(k for k, v in pivot_args.items() if v is not None)} applies to pivot, "
+                       f"not {args.kind}")
     try:
         result = cal.run(kind, data, rig, target=target, index=index, progress=say, **options)
     except CalibrationError as e:
@@ -183,6 +205,7 @@ def run(args: argparse.Namespace) -> int:
         print_result(doc)
     if store is not None:
         name = args.name or rig.name
+        kind = doc["kind"]  # pivot: "pivot" (a tool's tip) or "pivot_unit" (a Sensor Unit's)
         v = store.add_version(name, kind, i, fields, doc["quality"], ";".join(str(Path(r).resolve()) for r in src),
                               args.author, args.note, activate=args.activate)
         print(f"saved version {v.id} of rig {name!r}: {kind}[{i}] #{v.number}" + (" (active)" if v.active else

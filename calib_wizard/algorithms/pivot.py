@@ -34,6 +34,9 @@ direction is ``sigma_r / (spread sqrt(N))`` -- with the optical pose noise of ab
 0.15 mm at 500 poses but 0.5 mm at 50, and it grows without bound as the spread falls.
 The largest angle of a pose from the mean orientation (``max_angle_deg``) is reported too.
 
+A result whose RMS residual exceeds ``max_rms_mm`` (5 mm: several times what the optical pose
+noise gives at a 17 cm lever) is refused: the tip was not held still.
+
 Pure numpy; returns :class:`PivotResult` (``to_fields()``, ``quality()``) or raises
 :class:`CalibrationError`.
 """
@@ -139,8 +142,8 @@ def _residuals(p, R, t, c) -> np.ndarray:
 
 def pivot_calibration(p_F_m, R_or_q, *, method: str = "lsq", min_spread_deg: float = MIN_SPREAD_DEG,
                       min_poses: int = MIN_POSES, inlier_mm: float | None = None, iterations: int = 300,
-                      min_inlier_fraction: float = 0.5, seed: int = 0, tip_field: str = "",
-                      body: str = "") -> PivotResult:
+                      min_inlier_fraction: float = 0.5, seed: int = 0, max_rms_mm: float = 5.0,
+                      tip_field: str = "", body: str = "") -> PivotResult:
     """Tip and pivot point from poses ``p_F_m (N, 3)`` and rotations (``(N, 3, 3)`` or ``(N, 4)`` wxyz
     quaternions) of the body in a frame ``F`` (module docstring); ``method`` ``"lsq"`` or ``"ransac"``."""
     if method not in METHODS:
@@ -197,6 +200,9 @@ def pivot_calibration(p_F_m, R_or_q, *, method: str = "lsq", min_spread_deg: flo
     dof = max(A.shape[0] - 6, 1)
     cov = np.linalg.inv(A.T @ A) * (ssr / dof)
     rms = float(np.sqrt(np.mean(r_all[inl] ** 2)))
+    if rms * 1e3 > max_rms_mm:
+        raise CalibrationError(f"the tip did not stay in one place: RMS residual {rms * 1e3:.1f} mm > {max_rms_mm:g} mm "
+                               "(hold the tip in the divot while pivoting)")
     return PivotResult(t, c, rms, r_all, inl, sp, mx, cov[:3, :3], method, tip_field, body, extra)
 
 

@@ -10,11 +10,13 @@
 from calib_wizard.steps._base import Step, Wizard
 from calib_wizard.steps.camera import CameraWizard, StereoWizard
 from calib_wizard.steps.imu import AccelWizard, GyroWizard, NoiseWizard
+from calib_wizard.steps.pivot import PivotUnitWizard, PivotWizard
 from calib_wizard.steps.pose import GravityWizard, MarkerBodyWizard
 
 WIZARDS: dict[str, type[Wizard]] = {
     "camera": CameraWizard, "stereo": StereoWizard, "accel": AccelWizard, "gyro": GyroWizard,
     "marker_body": MarkerBodyWizard, "noise": NoiseWizard, "gravity": GravityWizard,
+    "pivot": PivotWizard, "pivot_unit": PivotUnitWizard,
 }
 
 
@@ -27,4 +29,4 @@ def make_wizard(kind: str, rig, target=None, **options) -> Wizard:
 
 
 __all__ = ["WIZARDS", "make_wizard", "Wizard", "Step", "CameraWizard", "StereoWizard", "AccelWizard", "GyroWizard",
-           "NoiseWizard", "MarkerBodyWizard", "GravityWizard"]
+           "NoiseWizard", "MarkerBodyWizard", "GravityWizard", "PivotWizard", "PivotUnitWizard"]

@@ -6,7 +6,9 @@ console needs around them:
 - ``scenarios``: the built-in simulator scenario for each step (``sim.trajectories``):
   the LED target for the cameras, tumbling for the accelerometer, static
   orientations for the gyroscope, gravity and the marker-body rotation, the brisk
-  ``calibration_motion`` for the marker-body translation, rest for the noise.
+  ``calibration_motion`` for the marker-body translation, rest for the noise, ``navigation``
+  (its stylus pivots about its tip) for the pivot calibrations (the Sensor Unit does not pivot
+  there: its tip is refused on the simulator, honestly).
 - ``settle_s``: device time skipped after the simulator was switched for this
   wizard. The switch brings the running motion to rest (0.6 s) and moves the new
   object to its start pose; until then the blobs may still be the Sensor Unit's
@@ -67,7 +69,7 @@ class WizardInfo:
     kind: str
     title: str
     scenarios: tuple[str, ...]  # per step
-    index_name: str | None  # "camera", "unit" or None (single target)
+    index_name: str | None  # "camera", "unit", "tool" or None (single target)
     options: tuple[OptionSpec, ...] = ()
     defaults: dict[str, Any] = field(default_factory=dict)
     settle_s: float = 0.0
@@ -96,6 +98,18 @@ def _i(name, lo, hi, d):
 def _f(name, lo, hi, d):
     return OptionSpec(name, float, lo, hi, description=d)
 
+
+_PIVOT_OPTIONS = (
+    OptionSpec("method", str, choices=("ransac", "lsq"),
+               description="RANSAC with a least-median threshold, or plain least squares"),
+    _i("min_poses", 10, 100000, "optical poses (of every 'every'-th exposure) needed before it may compute"),
+    _i("target_poses", 10, 100000, "poses for a full progress bar"),
+    _f("min_spread_deg", 2.0, 45.0, "least rotation spread (RMS about the least-turned axis, deg) accepted"),
+    _f("target_spread_deg", 2.0, 60.0, "spread for a full progress bar, deg"),
+    _i("every", 1, 50, "compute: optical pose of every n-th exposure"),
+)
+_PIVOT_DEFAULTS = {"method": "ransac", "min_poses": 50, "target_poses": 300, "min_spread_deg": 5.0,
+                   "target_spread_deg": 10.0, "every": 2}
 
 WIZARD_INFO: dict[str, WizardInfo] = {w.kind: w for w in (
     WizardInfo("camera", "Camera intrinsics", ("calibration_target",), "camera", (
@@ -127,6 +141,9 @@ WIZARD_INFO: dict[str, WizardInfo] = {w.kind: w for w in (
     WizardInfo("gravity", "Gravity direction", ("static_orientations",), "unit", (
         _i("min_orientations", 2, 50, "static orientations for the progress bar"),
     ), {"min_orientations": 4}),
+    *(WizardInfo(kind, title, ("navigation",), index, _PIVOT_OPTIONS, dict(_PIVOT_DEFAULTS), settle_s=2.0)
+      for kind, title, index in (("pivot", "Tool tip (pivot)", "tool"),
+                                 ("pivot_unit", "Sensor Unit tool tip (pivot)", "unit"))),
 )}
 
 

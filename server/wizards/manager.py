@@ -97,6 +97,8 @@ class WizardManager:
             return list(range(info.min_index, len(rig.cameras)))
         if info.index_name == "unit":
             return list(range(len(rig.sensor_units)))
+        if info.index_name == "tool":
+            return list(range(len(rig.tools)))
         return [0]
 
     @staticmethod
@@ -128,7 +130,7 @@ class WizardManager:
         if index is None:
             index = self._default_index(info)
         if index not in choices:
-            what = {"camera": "camera", "unit": "sensor unit"}.get(info.index_name or "", "target")
+            what = {"camera": "camera", "unit": "sensor unit", "tool": "tool"}.get(info.index_name or "", "target")
             raise ControlError(422, f"{what} index {index} is not available for the {kind} wizard on this rig "
                                     f"(choose one of {choices})", ("body", "index"))
         try:

@@ -71,7 +71,7 @@ class WizardKindPublic(BaseModel):
     description: str
     fields: list[str] = Field(description="rig fields it determines ({i} = the index)")
     steps: list[StepPublic]
-    index_name: Literal["camera", "unit"] | None = Field(description="what `index` selects (null: single target)")
+    index_name: Literal["camera", "unit", "tool"] | None = Field(description="what `index` selects (null: single target)")
     index_choices: list[int]
     default_index: int
     options: list[OptionPublic]

@@ -80,8 +80,12 @@ function unitOf(key) {
 function kindTarget(doc) {
   if (doc.index == null) return "";
   const info = catalog && catalog.kinds.find((k) => k.kind === doc.kind);
-  const name = info && info.index_name === "unit" ? "sensor unit" : "camera";
+  const name = info ? indexLabel(info.index_name) : "camera";
   return `${name} ${doc.index}`;
+}
+
+function indexLabel(indexName) {
+  return { unit: "sensor unit", tool: "tool", camera: "camera" }[indexName] || indexName;
 }
 
 // ------------------------------------------------------------------------------------------ routing
@@ -134,7 +138,7 @@ async function showList() {
 
 function kindCard(k) {
   const idxSel = k.index_name
-    ? h("label", {}, `${k.index_name === "unit" ? "sensor unit" : "camera"} `,
+    ? h("label", {}, `${indexLabel(k.index_name)} `,
       h("select", { id: `idx-${k.kind}` }, k.index_choices.map((i) => h("option", { value: i, selected: i === k.default_index }, String(i)))))
     : null;
   const opts = h("details", { class: "opts" }, h("summary", {}, "Options"),
@@ -363,6 +367,8 @@ function renderFeedback(doc) {
     if (kind === "camera" || kind === "stereo") {
       parts = [fig("fig-coverage", "where the target's LEDs fell in the image (camera 0 for stereo)", "wide"),
         fig("fig-tilt", "target tilt of the accepted views (deg): frontal views alone cannot give the focal length")];
+    } else if (kind === "pivot" || kind === "pivot_unit") {
+      parts = [fig("fig-rates", "rotation about the tip (deg): spread = RMS about the least-turned axis; dashed: enough", "wide")];
     } else if (kind === "marker_body" && p.step === "motion") {
       parts = [fig("fig-rates", "RMS angular rate about each body axis (rad/s); dashed: brisk enough", "wide")];
     } else if (kind === "noise") {
@@ -395,6 +401,14 @@ function renderFeedback(doc) {
       stat("bias walk needs", `${num((fb.bias_walk_s || 0) / 60, 3)} min`, fb.bias_walk_ready ? "ok" : ""));
     setText("s-feedback-sub", "time at rest");
     drawBars($("fig-rest"), [fb.rest_s || 0, fb.white_noise_s || 0, fb.bias_walk_s || 0], ["at rest", "white noise", "bias walk"], { unit: "s", digits: 0 });
+  } else if (kind === "pivot" || kind === "pivot_unit") {
+    const spread = fb.spread_deg || 0;
+    stats.push(stat("body", String(fb.body ?? "")), stat("live poses", `${fb.live_poses ?? 0} of ${fb.live_tried ?? 0} exposures`),
+      stat("rotation spread", `${num(spread, 3)} deg / ${num(doc.options.target_spread_deg, 3)} deg`, spread < doc.options.min_spread_deg ? "bad" : "ok"),
+      stat("largest tilt", `${num(fb.max_angle_deg || 0, 3)} deg`),
+      stat("RMS residual", fb.rms_residual_mm == null ? "-" : `${num(fb.rms_residual_mm, 3)} mm`, (fb.rms_residual_mm || 0) > 5 ? "bad" : ""));
+    setText("s-feedback-sub", "rotation about the tip");
+    drawBars($("fig-rates"), [spread, fb.max_angle_deg || 0], ["spread", "largest tilt"], { target: doc.options.min_spread_deg, unit: "deg" });
   } else if (kind === "marker_body" && p.step === "motion") {
     const r = fb.rms_rate_B_rad_s || [0, 0, 0];
     stats.push(stat("motion", `${num(fb.motion_s, 3)} s`), stat("peak rate", `${num((fb.peak_rate_rad_s || 0) * RAD2DEG, 3)} deg/s`),

@@ -139,7 +139,7 @@ class CameraModel:
         uv0s = []
         for v in views:
             uv0, depth = self.project_markers(v.kin, v.markers_X_m)
-            uv = uv0 + (rng.standard_normal(uv0.shape) * opt.pixel_noise_px if opt.pixel_noise_px > 0 else 0.0)
+            uv = uv0 + (self._pixel_noise(uv0.shape) if opt.pixel_noise_px > 0 else 0.0)
             uv = np.round(uv / q) * q
             with np.errstate(invalid="ignore"):
                 inside = (depth > 0) & (uv[..., 0] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= H - 1)
@@ -176,6 +176,17 @@ class CameraModel:
                 row.append([(c[0], c[1], c[2]) for c in cand])
             out.append(row)
         return out, uv0s, sent
+
+    def _pixel_noise(self, shape) -> np.ndarray:
+        """Pixel noise of std ``pixel_noise_px`` drawn from ``pixel_noise_dist``."""
+        rng, s, kind = self._rng, self.opt.pixel_noise_px, self.opt.pixel_noise_dist
+        if kind == "laplace":
+            return rng.laplace(0.0, s / np.sqrt(2.0), shape)
+        if kind == "student3":  # variance of t(3) is 3
+            return rng.standard_t(3.0, shape) * (s / np.sqrt(3.0))
+        if kind == "uniform":
+            return rng.uniform(-np.sqrt(3.0) * s, np.sqrt(3.0) * s, shape)
+        return rng.standard_normal(shape) * s
 
     def _spurious(self, cam, blobs: Blobs):
         """One false blob: half the time a reflection 4-20 px from a real blob, else anywhere."""

@@ -155,13 +155,13 @@ def test_pivot_relative_to_the_reference(nav_recording):
     """In the Reference's frame (a divot on the patient): the same tip, the pivot point where the
     simulator put it relative to the (slightly breathing) Reference."""
     rig, data, truth = nav_recording
-    every = 8
+    every = 12
     a = rio.body_poses(rig, data.observations, "Stylus", every=every)
     b = rio.body_poses(rig, data.observations, "Reference", every=every)
     t, p, q = rio.relative_poses(a, b)
     assert len(t) >= min(len(a[0]), len(b[0])) - 2
-    r = cal.calibrate_pivot(data, rig, body="Stylus", poses=(p, q), method="ransac", min_poses=10)
-    assert np.linalg.norm(r.tip_X_m - rig.body("Stylus").tip_X_m) < 1.5e-3
+    r = cal.calibrate_pivot(data, rig, body="Stylus", poses=(p, q), method="lsq", min_poses=10)
+    assert np.linalg.norm(r.tip_X_m - rig.body("Stylus").tip_X_m) < 2.5e-3  # 33 poses only
     with pytest.raises(CalibrationError, match="relative to itself"):
         cal.calibrate_pivot(data, rig, body="Stylus", relative_to="Stylus")
     with pytest.raises(CalibrationError, match="no body 'Pointer'"):

@@ -106,3 +106,19 @@ def test_target_scenario_puts_the_held_poses_in_the_sidecar(tmp_path):
     assert len(holds) >= 3 and all(h["t1_s"] - h["t0_s"] > 0.9 for h in holds[:-1])
     assert np.isclose(np.linalg.norm(holds[0]["q_TC_wxyz"]), 1.0)
     assert len(sidecar["simulator"]["target"]["markers_T_m"]) == 4
+
+
+def test_navigation_writes_a_truth_csv_per_tool(tmp_path):
+    from importlib import resources
+
+    from sim.truth import BODY_COLUMNS, TIP_COLUMNS, TRUTH_COLUMNS
+    rig = resources.files("rig").joinpath("data/navigation-rig.json")
+    out, truth = tmp_path / "nav.bin", tmp_path / "truth.csv"
+    r = oitrack("--scenario", "navigation", "--rig", str(rig), "--duration", "1", "--out", str(out),
+                 "--truth", str(truth), "--occlude", "0.2:0.4:all:all:Reference")
+    assert r.returncode == 0, r.stderr
+    assert "truth.Reference.csv" in r.stdout and "truth.Stylus.csv" in r.stdout
+    assert truth.read_text().splitlines()[0] == ",".join(TRUTH_COLUMNS)
+    assert (tmp_path / "truth.Reference.csv").read_text().splitlines()[0] == ",".join(BODY_COLUMNS)
+    st = (tmp_path / "truth.Stylus.csv").read_text().splitlines()
+    assert st[0] == ",".join(BODY_COLUMNS + TIP_COLUMNS) and len(st) == 251

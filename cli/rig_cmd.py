@@ -97,6 +97,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"ok: {rig.name!r}: {len(rig.cameras)} cameras, IMU {rig.imu.rate_hz:g} Hz, "
               f"camera {rig.camera_rate_hz:g} Hz, {len(rig.sensor_units)} sensor unit(s), "
               f"{rig.unit.n_markers} markers")
+        if len(rig.bodies) > 1:
+            import itertools
+
+            from rig import separation as sep
+            thr = sep.alike_threshold_m(rig.cameras)
+            for b in rig.bodies:
+                print(f"  body {b.name!r}: {b.path}, {b.n_markers} markers, tip {'yes' if b.tip_X_m is not None else 'no'}"
+                      + (" (reference)" if b.name == rig.reference else ""))
+            for a, b in itertools.combinations(rig.bodies, 2):
+                s = sep.separation(a.name, a.markers_X_m, b.name, b.markers_X_m, thr)
+                print(f"  {a.name!r} vs {b.name!r}: whole body {s.rms_m * 1e3:.1f} mm, any 3 markers "
+                      f"{sep.subset_separation(a.markers_X_m, b.markers_X_m) * 1e3:.1f} mm (alike below "
+                      f"{thr * 1e3:.1f} mm)")
         return 0
     if act == "export":
         if not Path(args.out).resolve().parent.is_dir():

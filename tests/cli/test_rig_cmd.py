@@ -94,3 +94,16 @@ def test_clear_errors(tmp_path, capsys):
     (tmp_path / "other.json").write_text(json.dumps(doc))
     rc, _, se = _run(capsys, "rig", "import", tmp_path / "other.json", "--db", db)
     assert rc == 2 and "camera_rate_hz" in se
+
+
+def test_check_lists_the_bodies_and_how_far_apart_they_are(tmp_path, capsys):
+    from importlib import resources
+    nav = json.loads(resources.files("rig").joinpath("data/navigation-rig.json").read_text())
+    (tmp_path / "nav.json").write_text(json.dumps(nav))
+    rc, so, _ = _run(capsys, "rig", "check", tmp_path / "nav.json")
+    assert rc == 0 and "body 'Reference': tools[0], 4 markers, tip no (reference)" in so
+    assert "'Reference' vs 'Stylus': whole body" in so and "alike below 4.2 mm" in so
+    nav["tools"][1]["markers_T_m"] = nav["tools"][0]["markers_T_m"]  # a copy of the Reference
+    (tmp_path / "twin.json").write_text(json.dumps(nav))
+    rc, _, se = _run(capsys, "rig", "check", tmp_path / "twin.json")
+    assert rc == 2 and "too alike" in se and "'Reference'" in se and "'Stylus'" in se

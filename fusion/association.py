@@ -255,3 +255,32 @@ def associate_px(uv_blobs: np.ndarray, uv_pred: np.ndarray, *, gate_px: float = 
     if valid is not None and d2.size:
         d2[:, ~np.asarray(valid, dtype=bool)] = _INF
     return assign(d2, gate_px * gate_px, ambiguity_margin_d2=margin)
+
+
+def associate_bodies(uv_blobs: np.ndarray, predictions, *, gate_d2: float,
+                     ambiguity_margin_d2: float = 9.21) -> list[Association]:
+    """Associate one camera frame's blobs with the predicted markers of several bodies at once.
+
+    ``predictions`` is a sequence of ``(uv_pred (n_b, 2), S (n_b, 2, 2), valid (n_b,) or None)``,
+    one per body. The markers of all bodies form one assignment problem (each blob goes to at most
+    one marker of one body, and an ambiguity between two bodies' markers is refused like one
+    within a body); the result is split back: one :class:`Association` per body, ``marker_idx``
+    indexing that body's markers. With one body this is :func:`associate`."""
+    if len(predictions) == 1:
+        uv_pred, S, valid = predictions[0]
+        return [associate(uv_blobs, uv_pred, S, gate_d2=gate_d2, ambiguity_margin_d2=ambiguity_margin_d2,
+                          valid=valid)]
+    sizes = [len(np.asarray(p[0]).reshape(-1, 2)) for p in predictions]
+    uv_all = np.concatenate([np.asarray(p[0], dtype=float).reshape(-1, 2) for p in predictions])
+    S_all = np.concatenate([np.asarray(p[1], dtype=float).reshape(-1, 2, 2) for p in predictions])
+    valid_all = np.concatenate([np.ones(n, dtype=bool) if p[2] is None else np.asarray(p[2], dtype=bool)
+                                for n, p in zip(sizes, predictions)])
+    a = associate(uv_blobs, uv_all, S_all, gate_d2=gate_d2, ambiguity_margin_d2=ambiguity_margin_d2,
+                  valid=valid_all)
+    out = []
+    start = 0
+    for n in sizes:
+        sel = (a.marker_idx >= start) & (a.marker_idx < start + n)
+        out.append(Association(a.blob_idx[sel], a.marker_idx[sel] - start, a.rejected_blob_idx, a.d2[sel]))
+        start += n
+    return out

@@ -143,9 +143,19 @@ def log(R: np.ndarray) -> np.ndarray:
 
 
 def angle_between(q_a: np.ndarray, q_b: np.ndarray) -> float:
-    """Angle (rad) of the rotation ``q_a^-1 * q_b``, in ``[0, pi]``."""
-    d = abs(float(np.dot(q_a, q_b)) / (np.linalg.norm(q_a) * np.linalg.norm(q_b)))
-    return 2.0 * float(np.arccos(min(1.0, d)))
+    """Angle (rad) of the rotation ``q_a^-1 * q_b``, in ``[0, pi]``.
+
+    ``2 atan2(|vec(d)|, |w(d)|)`` of ``d = conj(q_a) * q_b``: accurate to rounding at every angle
+    (``2 arccos(q_a . q_b)`` cannot resolve angles below ~4e-8 rad: arccos is flat at 1)."""
+    a = np.asarray(q_a, dtype=float)
+    b = np.asarray(q_b, dtype=float)
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    w = abs(float(a @ b))
+    v = np.array([a[0] * b[1] - a[1] * b[0] - a[2] * b[3] + a[3] * b[2],
+                  a[0] * b[2] + a[1] * b[3] - a[2] * b[0] - a[3] * b[1],
+                  a[0] * b[3] - a[1] * b[2] + a[2] * b[1] - a[3] * b[0]])
+    return 2.0 * float(np.arctan2(np.linalg.norm(v), w))
 
 
 def is_rotation(R: np.ndarray, tol: float = 1e-6) -> bool:

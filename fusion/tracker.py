@@ -1,105 +1,68 @@
-"""The tracker: a filter plus association, initialisation, health and recovery (pure, no I/O).
+"""The tracker: filters plus association, initialisation, health and recovery (pure, no I/O).
 
-The thesis assumed labelled blobs and a start within 20 mm of the truth; a
-tracker must do without either. Per input, in device-time order:
+The thesis assumed labelled blobs and a start within 20 mm of the truth; a tracker must do
+without either. It is one :meth:`Tracker.step` per input, in device-time order, and each job
+lives in its own module:
 
-IMU sample (:meth:`Tracker.on_imu`)
-    While tracking, one prediction (:meth:`fusion.filter_base.InertialFilter.propagate`)
-    and one :class:`fusion.types.Estimate` at the IMU rate. Before the first
-    initialisation nothing is estimated (``None``); the latest samples are
-    kept for the static/gravity check of the initialisation.
+- :mod:`fusion.track` -- one body's track (filter, status machine, initialisation with back-off,
+  loss reasons);
+- :mod:`fusion.association` -- blobs to predicted markers (several bodies per frame possible);
+- :mod:`fusion.rollback` -- late camera frames applied in their place;
+- :mod:`fusion.pixel_noise` -- the pixel noise estimated from the data (one estimator for the
+  direct, indirect and optical paths);
+- :mod:`fusion.exposure` -- the frames of one instant gathered for the paths that need them.
 
-Camera frame (:meth:`Tracker.on_camera`)
-    Direct filters (``riekf``, ``liekf``, ``mekf``): propagate to the frame's
-    own time stamp, predict every marker and its innovation covariance,
-    associate the unlabelled blobs by Mahalanobis gating and optimal
-    assignment (:func:`fusion.association.associate`), correct with the
-    associated subset (one marker in one camera is a valid update). Cameras
-    are corrected one after the other (sequential update: equal to a joint
-    one for independent pixel noise, and available as soon as a frame is).
-    Indirect RIEKF: the frames of one exposure are collected, stereo-matched
-    and triangulated (:mod:`fusion.stereo`), the 3D points associated with the
-    predicted markers by a 3-dof Mahalanobis gate and corrected as points.
-    Optical: each exposure gives a pose (:class:`fusion.optical.OpticalTracker`),
-    one estimate per exposure.
+IMU sample
+    Every active track predicts (:meth:`fusion.filter_base.InertialFilter.propagate`) and yields
+    one :class:`fusion.types.Estimate` at the IMU rate (the first body's; ``None`` before the
+    first initialisation). The latest samples are kept for the initialisation.
 
-Out-of-sequence frames
-    A camera frame older than the filter time (its bytes arrived after IMU
-    samples that were taken later, e.g. camera readout latency) is not thrown
-    away: the filter is rolled back to the last snapshot before the frame
-    (one every ``snapshot_every`` IMU samples, kept for ``oosm_history_s``)
-    and every input applied since, IMU samples and camera frames alike, is
-    re-applied in device-time order with the late frame in its place, so no
-    correction made in between is lost. Estimates already emitted are not
-    revised; the next one carries the correction. Direct filters only (the
-    indirect filter drops a late exposure, counted).
+Camera frame
+    Direct filters (``riekf``, ``liekf``, ``mekf``): propagate to the frame's own time stamp,
+    predict every marker of every active body and its innovation covariance, associate the
+    unlabelled blobs by Mahalanobis gating and optimal assignment across the bodies
+    (:func:`fusion.association.associate_bodies`), correct each body with its associated subset
+    (one marker in one camera is a valid update). Cameras are corrected one after the other
+    (sequential update: equal to a joint one for independent pixel noise, and available as soon
+    as a frame is). Indirect RIEKF: the frames of one exposure are gathered, stereo-matched and
+    triangulated (:mod:`fusion.stereo`), the 3D points associated with the predicted markers by
+    a 3-dof Mahalanobis gate and corrected as points. Optical: each exposure gives a pose
+    (:class:`fusion.optical.OpticalTracker`), one estimate per exposure. A frame older than the
+    filter time is applied by roll-back (direct filters; the indirect filter drops it, counted).
 
-Status
-    ``initialising`` until an exposure yields a pose (:func:`fusion.init.initialise`:
-    stereo matching, triangulation, model correspondence, absolute orientation,
-    gravity check; monocular PnP fallback); ``tracking`` while corrections
-    arrive; ``coasting`` when no marker was used for ``coast_after_s`` (IMU
-    only, the covariance grows); ``lost`` when coasting lasts ``lost_after_s``,
-    the position uncertainty exceeds ``max_sigma_p_m``, the NIS over the last
-    corrections is implausible (divergence), or blobs are seen but none
-    associates for ``max_rejected_frames`` frames. A lost tracker tries to
-    re-initialise on every exposure with >= 3 blobs in a camera, keeping its
-    bias estimates; after ``init_retry_free`` failures in a row the attempts
-    back off (doubling up to ``init_retry_max_s``), so that blobs that never fit
-    the marker model (a calibration target, reflections) cannot starve the
-    IMU path of time.
+Pixel noise (``adaptive_pixel_noise``)
+    Starts from the rig's tuning and follows :class:`fusion.pixel_noise.PixelNoiseEstimator`
+    (from 0.3 s of tracking on; only associated blobs enter it). The filter's ``sigma_px`` is
+    replaced when the estimate moves; the optical tracker's covariance uses the estimate from its
+    own pose fits, and the indirect filter's triangulation the filter's.
 
-Pixel noise (better than the thesis's guess)
-    The thesis tuned the pixel noise by hand (``xi_y = 1.5 px/sqrt(Hz)``, i.e.
-    10.6 px at 50 Hz, 5.1.5.3) because the Wiimote sensor has no datasheet. A
-    tuning 25 times too large makes the filter lean on the IMU and costs
-    accuracy (2.0 mm instead of 0.4 mm on the shared sample) while its
-    covariance is far too pessimistic. With ``adaptive_pixel_noise`` the
-    tracker starts from the rig's tuning and estimates the pixel variance, not
-    from the innovations (covariance matching, ``E[y y^T] =
-    H P H^T + R`` would feed the filter's own, mis-tuned ``P`` back into the
-    estimate) but from the redundancy of each frame: the blobs of one camera
-    (k >= 4 markers) are fitted by a least-squares pose correction linearised
-    at the prediction, and the residual sum of squares over its ``2k - 6``
-    degrees of freedom estimates the pixel variance whatever the filter's
-    covariance; summed over a running window, from 0.3 s of tracking on
-    (the first value after ~40 frames, then one frame in three). The filter's
-    ``sigma_px`` follows,
-    bounded below by the quantisation noise of the blob coordinates (``q^2/12``
-    with ``q`` detected from the data: whole pixels or 1/16 px) plus a floor, and
-    above by the rig's tuning. Only associated (gated) blobs enter the estimate.
-    The optical tracker's covariance uses the same estimate from its own pose
-    fits, and the indirect filter's triangulation the filter's.
+Bodies
+    Tracks are keyed by body name (:attr:`Tracker.tracks`); today one body, the rig's sensor unit
+    ``unit_index``. Association and roll-back already handle several: a body added later needs
+    its own initialisation only.
 """
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
-from numba import njit
-from scipy.stats import chi2
 
-from fusion.association import Association, assign, associate, chi2_gate
+from fusion.association import assign, associate, associate_bodies, chi2_gate
+from fusion.exposure import ExposureGatherer
 from fusion.filter_base import InertialFilter
-from fusion.init import initialise
+from fusion.indirect import IndirectRIEKF
 from fusion.liekf import LIEKF
 from fusion.mekf import MEKF
 from fusion.optical import OpticalTracker
 from fusion.params import FilterParams
+from fusion.pixel_noise import NoiseSchedule, PixelNoiseEstimator, fit_rss
 from fusion.riekf import RIEKF
-from fusion.indirect import IndirectRIEKF
+from fusion.rollback import Rollback
 from fusion.stereo import match_pair, triangulate
-from fusion.types import (
-    IDX_BA,
-    IDX_BW,
-    CameraObservation,
-    CorrectionReport,
-    Estimate,
-    ImuSample,
-    TrackStatus,
-)
+from fusion.track import Track
+from fusion.types import CameraObservation, CorrectionReport, Estimate, ImuSample, TrackStatus
 
 FILTER_CLASSES: dict[str, type[InertialFilter]] = {
     "riekf": RIEKF,
@@ -118,7 +81,7 @@ class TrackerConfig:
     ambiguity_margin_d2: float = 9.21  # refuse ambiguous pairs (see fusion.association)
     coast_after_s: float = 0.1  # no marker used for this long -> coasting
     lost_after_s: float = 1.0  # coasting for this long -> lost
-    max_sigma_p_m: float = 0.05  # position 1-sigma (largest axis) above this -> lost
+    max_sigma_p_m: float = 0.05  # position uncertainty (root of the trace) above this -> lost
     nis_window: int = 20  # corrections in the divergence test
     nis_alpha: float = 1e-4  # false-alarm probability of the divergence test
     nis_divergence_ratio: float = 5.0  # ... and the NIS must exceed this many times its dof (a
@@ -132,7 +95,7 @@ class TrackerConfig:
     init_retry_s: float = 0.04  # ... doubling from this (device time) ...
     init_retry_max_s: float = 0.3  # ... up to this, until one succeeds (a few ms each: never starve the IMU)
     stereo_gate_px: float = 4.0  # epipolar gate of the indirect filter's stereo matching
-    # Pixel noise estimated from the redundancy of each frame (see the module docstring)
+    # Pixel noise estimated from the redundancy of each frame (fusion.pixel_noise)
     adaptive_pixel_noise: bool = True
     noise_settle_s: float = 0.3  # tracking time before frames enter the estimate (the fit is linearised
     # at the prediction: it needs a track within millimetres, not a converged filter)
@@ -143,50 +106,23 @@ class TrackerConfig:
     noise_subsample: int = 3  # one frame in this many enters the estimate (it needs no more)
     noise_floor_px: float = 0.05  # sensor noise floor added to the quantisation noise
 
-
-@dataclass
-class _Health:
-    n_imu: int = 0
-    n_frames: int = 0
-    n_corrections: int = 0
-    n_inits: int = 0
-    n_init_failures: int = 0
-    n_lost: int = 0
-    n_oosm: int = 0  # out-of-sequence frames applied by roll-back
-    n_too_late: int = 0  # out-of-sequence frames older than the history (dropped)
-    last_init_reason: str = ""
-    lost_reason: str = ""
-    last_nis: float = float("nan")
-    last_dof: int = 0
-    markers_used: dict = field(default_factory=dict)  # camera -> count at its last frame
-    rejected: dict = field(default_factory=dict)  # camera -> rejected blobs at its last frame
-    rejected_total: int = 0
-
-
-@njit(cache=True, nogil=True)
-def _fit_rss(Hp, y):  # pragma: no cover - compiled
-    """Residual sum of squares of the least-squares fit ``y ~ Hp d`` by the normal equations
-    (``|y|^2 - b^T (H^T H)^-1 b``; 6 unknowns, well conditioned for k >= 4 markers); nan if singular."""
-    b = Hp.T @ y
-    N = Hp.T @ Hp
-    L = np.linalg.cholesky(N) if np.all(np.isfinite(N)) else np.full((6, 6), np.nan)
-    z = np.linalg.solve(L, b)
-    r = float(y @ y - z @ z)
-    return max(r, 0.0) if np.isfinite(r) else np.nan
+    def noise_schedule(self) -> NoiseSchedule:
+        return NoiseSchedule(self.noise_min_dof, self.noise_window, self.noise_update_every_early,
+                             self.noise_update_every, self.noise_subsample, self.noise_floor_px)
 
 
 def warm_up() -> None:
     """Load (or compile, once per machine) every compiled kernel a tracker uses, so that the first
     frames are not slow and a timed section measures steady state."""
-    from fusion.filter_base import warm_up as warm_filters
+    from fusion.filter_base import warm_up as warm_filters  # the numba import happens here, on purpose
 
     warm_filters()
-    _fit_rss(np.eye(8, 6), np.ones(8))
+    fit_rss(np.eye(8, 6), np.ones(8))
     associate(np.zeros((1, 2)), np.zeros((1, 2)), np.eye(2)[None], gate_d2=1.0)
 
 
 class Tracker:
-    """One Sensor Unit: filter ``filter_name`` (one of :data:`FILTERS`) on the rig ``rig``."""
+    """Filter ``filter_name`` (one of :data:`FILTERS`) on the rig ``rig``, fed by :meth:`step`."""
 
     FILTERS = FILTERS
 
@@ -197,308 +133,239 @@ class Tracker:
         self.rig = rig
         self.filter_name = filter_name
         self.params = params if params is not None else FilterParams.from_rig(rig)
-        self.config = config or TrackerConfig()
+        self.config = cfg = config or TrackerConfig()
         self.unit_index = unit_index
-        self._gate2 = chi2_gate(self.config.gate_prob, 2)
-        self._gate3 = chi2_gate(self.config.gate_prob, 3)
-        self._nis_limits: dict[int, float] = {}
+        self._gate2 = chi2_gate(cfg.gate_prob, 2)
+        self._gate3 = chi2_gate(cfg.gate_prob, 3)
         self._n_cam = len(rig.cameras)
-        self._optical = OpticalTracker(rig, unit_index, sigma_px=self.params.sigma_px)
-        self.filter: InertialFilter | None = None
+        unit = rig.sensor_units[unit_index]
+        filt = None
         if filter_name != "optical":
-            self.filter = FILTER_CLASSES[filter_name](rig, self.params,
-                                                      markers_B_m=rig.sensor_units[unit_index].markers_B_m)
+            filt = FILTER_CLASSES[filter_name](rig, self.params, markers_B_m=unit.markers_B_m)
+        optical = OpticalTracker(rig, unit_index, sigma_px=self.params.sigma_px)
+        self.tracks: dict[str, Track] = {unit.name: Track(unit.name, rig, unit_index, filt, cfg, optical)}
+        self._primary = self.tracks[unit.name]
+        self.noise = PixelNoiseEstimator(self.params.sigma_px, cfg.noise_schedule())
+        self._exposures = ExposureGatherer(self._n_cam, cfg.exposure_tol_s)
+        self._rollback = Rollback(cfg.oosm_history_s, cfg.snapshot_every)
         self.reset()
 
     # ------------------------------------------------------------------ state
 
     def reset(self) -> None:
-        """Forget everything: back to ``initialising``."""
-        self.status = TrackStatus.INITIALISING
-        self.health_ = _Health()
+        """Forget everything: every track back to ``initialising``."""
+        for tr in self.tracks.values():
+            tr.reset()
+        self.noise.reset()
+        self._exposures.reset()
+        self._rollback.clear()
         self._imu_recent: deque[ImuSample] = deque(maxlen=64)
-        self._exposures: deque[list[CameraObservation]] = deque(maxlen=self.config.init_exposures)
-        self._pending: list[CameraObservation] = []  # frames of the exposure being collected
-        self._history: deque = deque()  # (seq, t_s, snapshot) every few IMU steps, for roll-back
-        self._log: deque = deque()  # (seq, t_s, input) of every input applied, for re-application
-        self._seq = 0  # inputs applied so far (orders the log against the snapshots)
-        self._imu_count = 0
-        self._last_used_t = -math.inf  # device time of the last correction that used a marker
-        self._rejected_run = 0
-        self._nis_window: deque[tuple[float, int]] = deque(maxlen=self.config.nis_window)
-        self._diverged = ""  # reason, set by _check_divergence
-        self._nis_sums = (0.0, 0)  # running sums over the window
         self._optical_prev = None
-        self._optical_new = False
-        self._optical.reset()
-        self._biases = None  # (a_b, w_b, P_ba, P_bw) kept across a loss of track
-        self._init_failures_run = 0
-        self._next_init_t = -math.inf
-        self._noise_sum = 0.0  # running sum of y_i^2 - (H P H^T)_ii (px^2)
-        self._noise_n = 0
-        self._noise_frames = 0
-        self._noise_calls = 0
-        self._coords_seen = 0
-        self._coords_integer = 0
-        self._tracking_since = math.inf
-        self.last_estimate: Estimate | None = None
-        self.initialized = False
+        self._last: Estimate | None = None
+        self.n_imu = 0
+        self.n_frames = 0
+        self.n_oosm = 0  # out-of-sequence frames applied by roll-back
+        self.n_too_late = 0  # out-of-sequence frames older than the history (dropped)
 
     def set_rig(self, rig) -> None:
         """Take a new calibration (e.g. newly activated in storage); the track restarts."""
         self.__init__(rig, self.filter_name, replace(self.params), self.config, self.unit_index)
 
+    @property
+    def status(self) -> TrackStatus:
+        """The status of the first body."""
+        return self._primary.status
+
+    @property
+    def initialized(self) -> bool:
+        return self._primary.initialized
+
+    @property
+    def filter(self) -> InertialFilter | None:
+        """The first body's filter (``None`` for the optical tracker); for tests and benchmarks."""
+        return self._primary.filter
+
     def health(self) -> dict:
-        h = self.health_
-        f = self.filter
+        tr = self._primary
+        h = tr.health
+        f = tr.filter
         out = {
             "filter": self.filter_name,
-            "status": self.status.value,
+            "status": tr.status.value,
             "nis": h.last_nis,
             "nis_dof": h.last_dof,
-            "nis_mean_window": self._nis_mean(),
+            "nis_mean_window": tr.nis_mean(),
             "markers_used": dict(h.markers_used),
             "rejected_blobs": dict(h.rejected),
             "rejected_blobs_total": h.rejected_total,
-            "imu_samples": h.n_imu,
-            "camera_frames": h.n_frames,
+            "imu_samples": self.n_imu,
+            "camera_frames": self.n_frames,
             "corrections": h.n_corrections,
             "initialisations": h.n_inits,
             "init_failures": h.n_init_failures,
-            "last_init_failure": h.last_init_reason,
+            "last_init_failure": h.last_init_failure,
             "losses": h.n_lost,
-            "lost_reason": h.lost_reason,
-            "out_of_sequence_applied": h.n_oosm,
-            "out_of_sequence_dropped": h.n_too_late,
+            "lost_reason": h.loss_detail,
+            "loss_reason": h.loss_reason.name.lower() if h.n_lost else "",
+            "out_of_sequence_applied": self.n_oosm,
+            "out_of_sequence_dropped": self.n_too_late,
         }
-        out["sigma_px"] = f.params.sigma_px if f is not None else self._optical.sigma_px
-        if f is not None and self.initialized:
+        out["sigma_px"] = f.params.sigma_px if f is not None else tr.optical.sigma_px
+        if f is not None and tr.initialized:
             out.update(filter_gaps=f.n_gaps, filter_out_of_order=f.n_out_of_order, filter_bad_updates=f.n_bad_update)
         return out
 
-    def _nis_mean(self) -> float:
-        nis, dof = self._nis_sums
-        return nis / dof if dof else float("nan")
-
-    # ------------------------------------------------------------------ inputs
+    # ------------------------------------------------------------------ the one entry point
 
     def step(self, inp) -> Estimate | None:
         """Feed one input; the estimate it produced (per IMU sample for inertial filters, per
         exposure for the optical tracker), or ``None``."""
         if isinstance(inp, ImuSample):
-            return self.on_imu(inp)
+            return self._on_imu(inp)
         if isinstance(inp, CameraObservation):
-            self.on_camera(inp)
-            if self.filter is None and self._optical_new:
-                return self.last_estimate
-            return None
+            return self._on_camera(inp)
         raise TypeError(f"not a tracker input: {type(inp).__name__}")
 
-    def on_imu(self, imu: ImuSample) -> Estimate | None:
-        self.health_.n_imu += 1
+    def _on_imu(self, imu: ImuSample) -> Estimate | None:
+        self.n_imu += 1
         self._imu_recent.append(imu)
-        f = self.filter
-        if f is None or not self.initialized:
+        tr = self._primary
+        f = tr.filter
+        if f is None or not tr.initialized:
             return None
         if not f.propagate(imu):
             if imu.t_s < f.t_s - f.params.time_tol_s:
                 return None  # out of order: ignored by the filter
-        self._remember(imu)
+        self._rollback.record(imu, f.t_s, self._snapshot)
         P_pose = f.pose_covariance()
-        self._update_status(imu.t_s, P_pose)
-        est = self._estimate(P_pose)
-        self.last_estimate = est
-        return est
+        tr.update_status(imu.t_s, P_pose)
+        return tr.estimate(P_pose, self._n_cam, self.filter_name)
 
-    def on_camera(self, obs: CameraObservation) -> CorrectionReport | None:
-        """Process one camera frame; the correction it made (direct filters), else ``None``."""
-        self.health_.n_frames += 1
-        self._optical_new = False
-        if self.filter is None:
+    def _on_camera(self, obs: CameraObservation) -> Estimate | None:
+        self.n_frames += 1
+        tr = self._primary
+        if tr.filter is None:
             return self._on_camera_optical(obs)
-        if not self.initialized or self.status == TrackStatus.LOST:
-            self._collect_for_init(obs)
+        if not tr.active:
+            exposure = self._exposures.add(obs)
+            if exposure is not None and tr.try_initialise(exposure, self._imu_recent):
+                self._rollback.start(tr.filter.t_s, self._snapshot())
             return None
-        if self.filter.measurement == "points":
-            return self._on_camera_indirect(obs)
-        return self._correct_direct(obs)
+        if tr.filter.measurement == "points":
+            exposure = self._exposures.add(obs)
+            if exposure is not None:
+                self._correct_indirect(tr, exposure)
+            return None
+        self._correct_direct(obs)
+        return None
 
     # ------------------------------------------------------------------ direct filters
 
-    def _correct_direct(self, obs: CameraObservation) -> CorrectionReport | None:
-        f = self.filter
-        if obs.t_s < f.t_s - f.params.time_tol_s:
-            return self._out_of_sequence(obs)
-        rep = self._associate_and_correct(obs)
-        self._remember(obs)
-        self._after_correction(obs, rep)
-        return rep
+    def _active(self) -> list[Track]:
+        return [t for t in self.tracks.values() if t.active]
 
-    def _associate_and_correct(self, obs: CameraObservation) -> CorrectionReport:
-        f = self.filter
+    def _snapshot(self):
+        return tuple((t.name, t.filter.snapshot()) for t in self.tracks.values() if t.active)
+
+    def _correct_direct(self, obs: CameraObservation) -> None:
+        f = self._primary.filter
+        if obs.t_s < f.t_s - f.params.time_tol_s:
+            self._out_of_sequence(obs)
+            return
+        reps = self._associate_and_correct(obs)
+        self._rollback.record(obs, f.t_s, self._snapshot)
+        self._book(obs, reps)
+
+    def _book(self, obs: CameraObservation, reps: dict[str, CorrectionReport]) -> None:
+        n_blobs = len(obs.uv_px)
+        for name, rep in reps.items():
+            self.tracks[name].after_correction(obs.camera, rep, n_blobs)
+
+    def _associate_and_correct(self, obs: CameraObservation) -> dict[str, CorrectionReport]:
+        """Associate one camera frame's blobs with every active body's markers and correct each."""
         cam = obs.camera
         uv = np.asarray(obs.uv_px, dtype=float).reshape(-1, 2)
-        if not 0 <= cam < len(self.rig.cameras):
-            return CorrectionReport(obs.t_s, cam, 0, len(uv), float("nan"), 0)
-        f.propagate_to(obs.t_s)
+        tracks = self._active()
+        none = {t.name: CorrectionReport(obs.t_s, cam, 0, len(uv), float("nan"), 0) for t in tracks}
+        if not 0 <= cam < self._n_cam or not tracks:
+            return none
+        gating = []
+        for t in tracks:
+            t.filter.propagate_to(obs.t_s)
+            gating.append(t.filter.gating(cam) if len(uv) else None)
         if len(uv) == 0:
-            return CorrectionReport(obs.t_s, cam, 0, 0, float("nan"), 0)
-        uv_pred, Hp, depth, S = f.gating(cam)
-        a = associate(uv, uv_pred, S, gate_d2=self._gate2, ambiguity_margin_d2=self.config.ambiguity_margin_d2,
-                      valid=depth > f.params.min_depth_m)
-        if len(a.blob_idx) == 0:
-            return CorrectionReport(obs.t_s, cam, 0, len(uv), float("nan"), 0)
+            return none
+        preds = [(uv_pred, S, depth > t.filter.params.min_depth_m)
+                 for t, (uv_pred, _, depth, S) in zip(tracks, gating)]
+        assocs = associate_bodies(uv, preds, gate_d2=self._gate2, ambiguity_margin_d2=self.config.ambiguity_margin_d2)
+        out = {}
         if self.config.adaptive_pixel_noise:
-            self._observe_noise(obs.t_s, uv, uv_pred, Hp, a)
-        rep = f.correct(obs.t_s, cam, uv[a.blob_idx], a.marker_idx)
-        return CorrectionReport(rep.t_s, rep.camera, rep.n_used, rep.n_rejected + len(a.rejected_blob_idx),
-                                rep.nis, rep.dof)
+            self.noise.quantisation.observe(uv)
+        for t, (uv_pred, Hp, _, _), a in zip(tracks, gating, assocs):
+            f = t.filter
+            if len(a.blob_idx) == 0:
+                out[t.name] = none[t.name]
+                continue
+            if self.config.adaptive_pixel_noise:
+                self._observe_noise(t, obs.t_s, uv, uv_pred, Hp, a.blob_idx, a.marker_idx)
+            rep = f.correct(obs.t_s, cam, uv[a.blob_idx], a.marker_idx)
+            out[t.name] = replace(rep, n_rejected=rep.n_rejected + len(a.rejected_blob_idx))
+        return out
 
-    def _observe_noise(self, t_s: float, uv, uv_pred, Hp, a) -> None:
-        """Accumulate the redundancy estimate of the pixel variance (see module docstring);
-        ``Hp (n, 2, 6)`` are the pose columns ``[dp | dtheta]`` of the measurement Jacobian."""
-        cfg = self.config
-        if self._coords_seen < 4000:  # quantisation of the blob coordinates: whole pixels or finer
-            self._coords_seen += uv.size
-            self._coords_integer += int(np.count_nonzero(uv == np.round(uv)))
-        k = len(a.blob_idx)
-        self._noise_calls += 1
-        steady = self._noise_n >= cfg.noise_window
-        # after the first estimate a fraction of the frames suffices (the window then fills in ~30 s)
-        thin = self._noise_n >= cfg.noise_min_dof
-        if (k < 4 or self.status != TrackStatus.TRACKING or t_s - self._tracking_since < cfg.noise_settle_s
-                or (thin and self._noise_calls % cfg.noise_subsample)):
+    def _observe_noise(self, track: Track, t_s: float, uv, uv_pred, Hp, blob_idx, marker_idx) -> None:
+        """Offer one camera's labelled blobs to the pixel-noise estimate (a settled track only) and
+        hand a moved estimate to the filters."""
+        wanted = self.noise.wants_frame()  # counts every labelled frame (the thinning is by frame count)
+        if (not wanted or len(blob_idx) < 4 or track.status != TrackStatus.TRACKING
+                or t_s - track.tracking_since < self.config.noise_settle_s):
             return
-        # least-squares pose fit of this frame alone, linearised at the prediction: the residual
-        # has 2k - 6 degrees of freedom whatever the filter's covariance (no feedback of R on R_hat)
-        Hk = Hp[a.marker_idx].reshape(2 * k, 6)
-        y = (uv[a.blob_idx] - uv_pred[a.marker_idx]).reshape(-1)
-        rss = _fit_rss(Hk, y)
-        if not rss >= 0.0:
-            return
-        self._noise_sum += rss
-        self._noise_n += 2 * k - 6
-        self._noise_frames += 1
-        every = max(1, cfg.noise_update_every // cfg.noise_subsample) if steady else cfg.noise_update_every_early
-        if thin and not steady:
-            every = max(1, every // cfg.noise_subsample)
-        if self._noise_frames % every == 0 and self._noise_n >= cfg.noise_min_dof:
-            est = self._noise_sum / self._noise_n
-            q = 1.0 if self._coords_integer >= 0.99 * self._coords_seen else 1.0 / 16.0
-            floor2 = q * q / 12.0 + cfg.noise_floor_px ** 2
-            ceil2 = self.params.sigma_px ** 2
-            sigma = math.sqrt(min(max(est, floor2), ceil2))
-            if abs(sigma - self.filter.params.sigma_px) > 0.002 * sigma:  # replacing params is not free
-                self.filter.params = self.filter.params.with_(sigma_px=sigma)
-            if self._noise_n > cfg.noise_window:  # forget slowly: a running window
-                scale = cfg.noise_window / self._noise_n
-                self._noise_sum *= scale
-                self._noise_n = int(self._noise_n * scale)
+        if self.noise.fit(uv, uv_pred, Hp, blob_idx, marker_idx):
+            self._apply_sigma(self.noise.sigma_px)
 
-    def _after_correction(self, obs: CameraObservation, rep: CorrectionReport | None) -> None:
-        h = self.health_
-        if rep is None:
-            return
-        h.markers_used[obs.camera] = rep.n_used
-        h.rejected[obs.camera] = rep.n_rejected
-        h.rejected_total += rep.n_rejected
-        if rep.n_used > 0:
-            h.n_corrections += 1
-            h.last_nis, h.last_dof = rep.nis, rep.dof
-            w = self._nis_window
-            nis, dof = self._nis_sums
-            if len(w) == w.maxlen:
-                n0, d0 = w[0]
-                nis, dof = nis - n0, dof - d0
-            w.append((rep.nis, rep.dof))
-            self._nis_sums = (nis + rep.nis, dof + rep.dof)
-            self._check_divergence()
-            self._last_used_t = max(self._last_used_t, rep.t_s)
-            self._rejected_run = 0
-        elif len(obs.uv_px) >= 3:
-            self._rejected_run += 1
-        self._update_status(self.filter.t_s)
+    def _apply_sigma(self, sigma: float) -> None:
+        for t in self.tracks.values():
+            f = t.filter
+            if f is not None and abs(sigma - f.params.sigma_px) > 0.002 * sigma:  # replacing params is not free
+                f.params = f.params.with_(sigma_px=sigma)
 
-    def _out_of_sequence(self, obs: CameraObservation) -> CorrectionReport | None:
-        """Roll back to the last snapshot at or before the frame, then re-apply, in device-time order,
-        every input processed since that snapshot (IMU samples and camera frames) with the late frame
-        in its place; the corrections made since are therefore kept, not lost."""
-        f = self.filter
-        tol = f.params.time_tol_s
-        k = len(self._history) - 1
-        while k >= 0 and self._history[k][1] > obs.t_s + tol:
-            k -= 1
-        if k < 0:
-            self.health_.n_too_late += 1
-            return None
-        self.health_.n_oosm += 1
-        seq0, t0, snap = self._history[k]
-        while len(self._history) > k + 1:  # the later snapshots lack the late frame
-            self._history.pop()
-        f.restore(snap)
-        self._seq += 1
-        self._log.append((self._seq, obs.t_s, obs))
-        redo = sorted((e for e in self._log if e[0] > seq0), key=lambda e: (e[1], isinstance(e[2], CameraObservation)))
-        rep = None
-        for _, _, inp in redo:
+    def _out_of_sequence(self, obs: CameraObservation) -> None:
+        """Roll back to the last snapshot at or before the frame, then re-apply every input since
+        (IMU samples and camera frames) with the late frame in its place (:mod:`fusion.rollback`)."""
+        tr = self._primary
+        back = self._rollback.rewind(obs, tr.filter.params.time_tol_s)
+        if back is None:
+            self.n_too_late += 1
+            return
+        self.n_oosm += 1
+        snap, redo = back
+        for name, s in snap:
+            self.tracks[name].filter.restore(s)
+        reps = None
+        for inp in redo:
             if isinstance(inp, ImuSample):
-                f.propagate(inp)
+                for t in self._active():
+                    t.filter.propagate(inp)
             elif inp is obs:
-                rep = self._associate_and_correct(inp)
+                reps = self._associate_and_correct(inp)
             else:
                 self._associate_and_correct(inp)
-        self._after_correction(obs, rep)
-        return rep
-
-    def _remember(self, inp) -> None:
-        """Log an applied input; every ``snapshot_every`` IMU samples, keep a snapshot."""
-        f = self.filter
-        self._seq += 1
-        self._log.append((self._seq, inp.t_s, inp))
-        if isinstance(inp, ImuSample):
-            self._imu_count += 1
-            if self._imu_count % self.config.snapshot_every == 0 or not self._history:
-                self._history.append((self._seq, f.t_s, f.snapshot()))
-                horizon = f.t_s - self.config.oosm_history_s
-                while len(self._history) > 1 and self._history[1][1] < horizon:
-                    self._history.popleft()
-                oldest = self._history[0][0]
-                while self._log and self._log[0][0] <= oldest:
-                    self._log.popleft()
+        if reps is not None:
+            self._book(obs, reps)
 
     # ------------------------------------------------------------------ indirect filter
 
-    def _on_camera_indirect(self, obs: CameraObservation) -> CorrectionReport | None:
-        exposure = self._gather(obs)
-        if exposure is None:
-            return None
-        return self._correct_indirect(exposure)
-
-    def _gather(self, obs: CameraObservation) -> list[CameraObservation] | None:
-        """Collect frames of one exposure; the complete exposure when it is complete (all cameras, or
-        a frame of a later exposure arrived), else ``None``."""
-        tol = self.config.exposure_tol_s
-        done = None
-        if self._pending and (abs(obs.t_s - self._pending[0].t_s) > tol
-                              or any(o.camera == obs.camera for o in self._pending)):
-            done, self._pending = self._pending, []
-        self._pending.append(obs)
-        # one exposure per call: if an older one was just closed, a complete new one waits a call
-        if done is None and len(self._pending) >= len(self.rig.cameras):
-            done, self._pending = self._pending, []
-        return done
-
-    def _correct_indirect(self, exposure: list[CameraObservation]) -> CorrectionReport | None:
-        f: IndirectRIEKF = self.filter  # type: ignore[assignment]
+    def _correct_indirect(self, tr: Track, exposure: list[CameraObservation]) -> None:
+        f: IndirectRIEKF = tr.filter  # type: ignore[assignment]
         t = exposure[0].t_s
         if t < f.t_s - f.params.time_tol_s:
-            self.health_.n_too_late += 1
-            return None
+            self.n_too_late += 1
+            return
         f.propagate_to(t)
         by_cam = {o.camera: np.asarray(o.uv_px, float).reshape(-1, 2) for o in exposure}
         n_blobs = sum(len(v) for v in by_cam.values())
         cams = self.rig.cameras
         rep = CorrectionReport(t, -1, 0, n_blobs, float("nan"), 0)
+        # stereo on cameras 0 and 1 (the indirect filter of the thesis is a stereo-pair method)
         if 0 in by_cam and 1 in by_cam and len(by_cam[0]) and len(by_cam[1]):
             pm = match_pair(cams[0], cams[1], by_cam[0], by_cam[1], gate_px=self.config.stereo_gate_px)
             if len(pm.idx_a):
@@ -518,166 +385,42 @@ class Tracker:
                     # the labelled blobs of each camera feed the same pixel-noise estimate as the direct
                     # filters (their redundancy, before this exposure's correction)
                     for c, idx in ((0, pm.idx_a), (1, pm.idx_b)):
+                        self.noise.quantisation.observe(by_cam[c])
                         uv_pred, Hc, _, _ = f.gating(c)
-                        lab = Association(idx[a.blob_idx], a.marker_idx, _EMPTY, _EMPTY_F)
-                        self._observe_noise(t, by_cam[c], uv_pred, Hc, lab)
+                        self._observe_noise(tr, t, by_cam[c], uv_pred, Hc, idx[a.blob_idx], a.marker_idx)
                 if len(a.blob_idx):
                     r = f.correct_points(t, X[a.blob_idx], C[a.blob_idx], a.marker_idx)
                     rep = replace(r, n_rejected=n_blobs - 2 * r.n_used)
         for o in exposure:
-            self.health_.markers_used[o.camera] = rep.n_used
-        self._after_correction(exposure[-1], rep)
-        return rep
+            tr.health.markers_used[o.camera] = rep.n_used
+        tr.after_correction(exposure[-1].camera, rep, len(exposure[-1].uv_px))
 
     # ------------------------------------------------------------------ optical tracker
 
-    def _on_camera_optical(self, obs: CameraObservation) -> None:
-        exposure = self._gather(obs)
+    def _on_camera_optical(self, obs: CameraObservation) -> Estimate | None:
+        exposure = self._exposures.add(obs)
         if exposure is None:
             return None
-        pose = self._optical.process(exposure)
-        if pose.ok and self.config.adaptive_pixel_noise and pose.n_blobs >= 4:
+        tr = self._primary
+        optical = tr.optical
+        pose = optical.process(exposure)
+        if pose.ok and self.config.adaptive_pixel_noise:
+            for o in exposure:
+                self.noise.quantisation.observe(o.uv_px)
             # the same redundancy estimate as the filters: the pose fit's residual over 2n - 6 dof
-            self._noise_sum += pose.residual_px ** 2 * pose.n_blobs
-            self._noise_n += 2 * pose.n_blobs - 6
-            if self._noise_n >= self.config.noise_min_dof:
-                q = 1.0 if all(np.all(o.uv_px == np.round(o.uv_px)) for o in exposure) else 1.0 / 16.0
-                floor2 = q * q / 12.0 + self.config.noise_floor_px ** 2
-                est = min(max(self._noise_sum / self._noise_n, floor2), self.params.sigma_px ** 2)
-                self._optical.sigma_px = math.sqrt(est)
-                if self._noise_n > self.config.noise_window:
-                    scale = self.config.noise_window / self._noise_n
-                    self._noise_sum *= scale
-                    self._noise_n = int(self._noise_n * scale)
-        est = self._optical.to_estimate(pose, self._optical_prev)
+            if pose.n_blobs >= 4 and self.noise.add(pose.residual_px ** 2 * pose.n_blobs, 2 * pose.n_blobs - 6):
+                optical.sigma_px = self.noise.sigma_px
+        est = optical.to_estimate(pose, self._optical_prev)
+        h = tr.health
         if pose.ok:
             self._optical_prev = pose
-            self.status = TrackStatus.TRACKING
-            self.initialized = True
-            self.health_.n_corrections += 1
-            self._last_used_t = pose.t_s
+            tr.status = TrackStatus.TRACKING
+            tr.initialized = True
+            h.n_corrections += 1
         else:
-            self.status = TrackStatus.LOST if self.initialized else TrackStatus.INITIALISING
-            self.health_.lost_reason = pose.reason
+            tr.status = TrackStatus.LOST if tr.initialized else TrackStatus.INITIALISING
+            h.loss_detail = pose.reason
         for cam, lab in enumerate(pose.labels):
-            self.health_.markers_used[cam] = len(lab[1])
-        self.last_estimate = est
-        self._optical_new = True
-        return None
-
-    # ------------------------------------------------------------------ initialisation and status
-
-    def _collect_for_init(self, obs: CameraObservation) -> None:
-        exposure = self._gather(obs)
-        if exposure is None:
-            return
-        self._exposures.append(exposure)
-        t = exposure[0].t_s
-        if max(len(o.uv_px) for o in exposure) < 3:  # nothing to try: not an attempt, no back-off
-            self.health_.last_init_reason = "fewer than 3 blobs in every camera"
-            return
-        if t < self._next_init_t:  # failed attempts cost milliseconds: back off while nothing fits
-            return
-        res = initialise(self.rig, list(self._exposures), list(self._imu_recent)[-25:], tracker=self._optical,
-                         unit_index=self.unit_index)
-        if not res.ok:
-            self.health_.n_init_failures += 1
-            self.health_.last_init_reason = res.reason
-            self._init_failures_run += 1
-            cfg = self.config
-            wait = min(cfg.init_retry_max_s, cfg.init_retry_s * 2 ** max(0, self._init_failures_run - cfg.init_retry_free))
-            self._next_init_t = t + wait if self._init_failures_run > cfg.init_retry_free else -math.inf
-            return
-        self._init_failures_run = 0
-        self._next_init_t = -math.inf
-        f = self.filter
-        state, P0 = res.state, res.P0.copy()
-        if self._biases is not None:  # a re-initialisation keeps what was learnt of the biases
-            ba, bw, Pba, Pbw = self._biases
-            state.a_b_B_m_s2, state.w_b_B_rad_s = ba, bw
-            P0[IDX_BA, IDX_BA], P0[IDX_BW, IDX_BW] = Pba, Pbw
-        f.initialize(res.t_s, state, P0)
-        last = [s for s in self._imu_recent if s.t_s <= res.t_s + f.params.time_tol_s]
-        if last:  # hold the latest sample (propagating to the filter's own time only holds it)
-            f.propagate(last[-1])
-        later = [s for s in self._imu_recent if s.t_s > res.t_s + f.params.time_tol_s]
-        for s in later:
-            f.propagate(s)
-        self._history.clear()
-        self._log.clear()
-        self._history.append((self._seq, f.t_s, f.snapshot()))
-        self._exposures.clear()
-        self._nis_window.clear()
-        self._nis_sums = (0.0, 0)
-        self._diverged = ""
-        self._rejected_run = 0
-        self._last_used_t = res.t_s
-        self.initialized = True
-        self.status = TrackStatus.TRACKING
-        self._tracking_since = res.t_s
-        self.health_.n_inits += 1
-        self.health_.last_init_reason = ""
-
-    def _check_divergence(self) -> None:
-        """NIS over the last ``nis_window`` corrections against its bound (on each new correction)."""
-        w = self._nis_window
-        if len(w) == w.maxlen:
-            nis, dof = self._nis_sums
-            if nis > self._nis_limit(dof):
-                self._diverged = f"divergence: NIS {nis:.0f} over {dof} dof"
-
-    def _nis_limit(self, dof: int) -> float:
-        lim = self._nis_limits.get(dof)
-        if lim is None:
-            lim = self._nis_limits[dof] = max(float(chi2.ppf(1.0 - self.config.nis_alpha, dof)),
-                                               self.config.nis_divergence_ratio * dof)
-        return lim
-
-    def _update_status(self, t_s: float, P_pose: np.ndarray | None = None) -> None:
-        if self.filter is None or not self.initialized or self.status == TrackStatus.LOST:
-            return
-        cfg = self.config
-        reason = ""
-        since = t_s - self._last_used_t
-        if P_pose is None:
-            P_pose = self.filter.pose_covariance()
-        # sqrt of the trace bounds the largest axis from above and is 20x cheaper than eigvalsh
-        sigma_max = math.sqrt(max(float(P_pose[0, 0] + P_pose[1, 1] + P_pose[2, 2]), 0.0))
-        if since > cfg.lost_after_s:
-            reason = f"no marker used for {since:.2f} s"
-        elif sigma_max > cfg.max_sigma_p_m:
-            reason = f"position uncertainty {sigma_max * 1e3:.0f} mm"
-        elif self._rejected_run >= cfg.max_rejected_frames:
-            reason = f"blobs seen but none associated in {self._rejected_run} frames"
-        elif self._diverged:
-            reason = self._diverged
-        if reason:
-            self._lose(reason)
-        elif since > cfg.coast_after_s:
-            self.status = TrackStatus.COASTING
-        else:
-            if self.status != TrackStatus.TRACKING:
-                self._tracking_since = t_s
-            self.status = TrackStatus.TRACKING
-
-    def _lose(self, reason: str) -> None:
-        f = self.filter
-        self.status = TrackStatus.LOST
-        self.health_.n_lost += 1
-        self.health_.lost_reason = reason
-        P = f.covariance_common()
-        x = f.state
-        if "divergence" not in reason:
-            self._biases = (x.a_b_B_m_s2, x.w_b_B_rad_s, P[IDX_BA, IDX_BA], P[IDX_BW, IDX_BW])
-        else:
-            self._biases = None
-        self._exposures.clear()
-        self._pending = []
-
-    def _estimate(self, P_pose: np.ndarray) -> Estimate:
-        f = self.filter
-        x = f.state
-        h = self.health_
-        mu = h.markers_used
-        return Estimate(f.t_s, x.p_C, x.q_BC, x.v_C, x.a_b_B_m_s2, x.w_b_B_rad_s,
-                        P_pose, self.status, h.last_nis, tuple(mu.get(c, 0) for c in range(self._n_cam)))
+            h.markers_used[cam] = len(lab[1])
+        mu = tuple(h.markers_used.get(c, 0) for c in range(self._n_cam))
+        return replace(est, status=tr.status, markers_used=mu, nis_dof=0, filter=self.filter_name, body=tr.name)

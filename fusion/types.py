@@ -30,6 +30,22 @@ class TrackStatus(str, Enum):
     LOST = "lost"
 
 
+class LossReason(str, Enum):
+    """Why a track was declared lost (the tracker decides from this, never from a message text)."""
+
+    NONE = ""
+    NO_MARKERS = "no marker used"  # coasting (IMU only) for longer than the lost timeout
+    UNCERTAINTY = "position uncertainty"  # the position covariance exceeded its limit
+    UNASSOCIATED = "blobs seen but none associated"  # frames with blobs, none fitting the prediction
+    DIVERGENCE = "divergence"  # the NIS over the last corrections is implausible
+
+    @property
+    def keeps_biases(self) -> bool:
+        """Whether the IMU bias estimates survive the loss: a diverged filter's biases are suspect;
+        after a timeout or an occlusion they are still the best knowledge there is."""
+        return self is not LossReason.DIVERGENCE
+
+
 @dataclass(frozen=True)
 class ImuSample:
     """One calibrated IMU sample at device time ``t_s`` (rig calibration applied)."""
@@ -87,9 +103,13 @@ class Estimate:
     w_b_B_rad_s: np.ndarray
     P_pose: np.ndarray  # (6, 6) [dp_C, dtheta_C]
     status: TrackStatus
-    nis: float = float("nan")
+    nis: float = float("nan")  # NIS of the last correction
     markers_used: tuple[int, ...] = ()  # per camera, at the last correction
     extra: dict = field(default_factory=dict)
+    nis_dof: int = 0  # degrees of freedom of ``nis`` (2 per marker used; 0: no correction yet)
+    loss_reason: LossReason = LossReason.NONE  # why the track was last lost (kept after a recovery)
+    filter: str = ""  # filter name (:data:`fusion.filters.FILTERS`)
+    body: str = ""  # tracked body (sensor unit name)
 
     @property
     def sigma_p_m(self) -> np.ndarray:

@@ -41,12 +41,11 @@ class SimulatorLike(Protocol):
 
 
 class TrackerLike(Protocol):
-    status: Any
+    """What the runtime uses of a tracker (:class:`fusion.tracker.Tracker`), and nothing more."""
 
-    def on_imu(self, imu) -> Any: ...
-    def on_camera(self, obs) -> Any: ...
+    def step(self, inp) -> Any: ...  # an ImuSample / CameraObservation -> fusion.types.Estimate | None
     def reset(self) -> None: ...
-    def health(self) -> dict: ...
+    def health(self) -> dict: ...  # JSON-able numbers; "status" is the track status value
 
 
 class StampingQueue(queue.Queue):

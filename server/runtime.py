@@ -7,7 +7,7 @@ Threads (all joined by :meth:`Runtime.stop`):
   real device, the built-in simulator's pseudo-terminal, or a replay's pty;
 - the simulator / replay writer (when used);
 - fusion (``oitrack-fusion``): frames -> :func:`pipeline.inputs.to_input` ->
-  ``Tracker.on_imu`` / ``on_camera`` -> estimates -> latest, history, publisher;
+  ``Tracker.step`` -> estimates -> latest, history, publisher;
 - calibration watcher (``oitrack-calib-watch``, with a database): polls the
   store's generation of the rig and hands a newly activated calibration to the
   fusion thread, which rebuilds the tracker at a safe point (between frames).
@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from fusion.types import CameraObservation, CorrectionReport, ImuSample
+from fusion.types import CameraObservation, ImuSample
 from rig.io import default_rig, load_rig, rig_to_dict
 from rig.model import Rig
 from server.components import Components, SourceLike, StampingQueue, default_components
@@ -58,11 +58,10 @@ TIME_BACKWARDS_S = 1.0  # device time this far behind the last input = a new str
 
 @dataclass
 class CameraView:
-    """The last observation of one camera (for the 3D view) and what its correction did."""
+    """The last observation of one camera (for the 3D view)."""
 
     t_s: float
     uv_px: np.ndarray
-    report: CorrectionReport | None
 
 
 @dataclass
@@ -118,12 +117,10 @@ class Runtime:
 
         self._latest: Published | None = None
         self._cameras: dict[int, CameraView] = {}
-        self._last_report: CorrectionReport | None = None
-        self._last_camera_est = None  # the optical tracker's last estimate (published once)
         self._last_input_t: float | None = None
         self._pub_seq = 0
         self._lags = deque(maxlen=2000)
-        self.counters = {"imu_inputs": 0, "camera_inputs": 0, "estimates": 0, "corrections": 0,
+        self.counters = {"imu_inputs": 0, "camera_inputs": 0, "estimates": 0,
                          "tracker_errors": 0, "tracker_resets": 0, "stale_frames": 0, "rig_reloads": 0,
                          "stream_restarts": 0}
         self.last_error: str | None = None
@@ -332,13 +329,11 @@ class Runtime:
             with self._tracker_lock:
                 self._tracker = tracker
                 self._filter_name = name
-                self._last_report = None
                 self.counters["tracker_resets"] += 1
 
     def reset_filter(self) -> None:
         with self._ctl, self._tracker_lock:
             self._tracker.reset()
-            self._last_report = None
             self.counters["tracker_resets"] += 1
 
     # ------------------------------------------------------------------------------ simulator
@@ -498,22 +493,12 @@ class Runtime:
                 try:
                     if isinstance(inp, ImuSample):
                         self.counters["imu_inputs"] += 1
-                        est = self._tracker.on_imu(inp)
-                        if est is not None:
-                            self._publish(est, t_read)
                     elif isinstance(inp, CameraObservation):
                         self.counters["camera_inputs"] += 1
-                        tr = self._tracker
-                        rep = tr.on_camera(inp)
-                        if rep is not None:
-                            self.counters["corrections"] += 1
-                            self._last_report = rep
-                        self._cameras[inp.camera] = CameraView(inp.t_s, inp.uv_px, rep)
-                        if getattr(tr, "filter", True) is None:  # the optical tracker: one estimate per exposure
-                            est = tr.last_estimate
-                            if est is not None and est is not self._last_camera_est:
-                                self._last_camera_est = est
-                                self._publish(est, t_read)
+                        self._cameras[inp.camera] = CameraView(inp.t_s, inp.uv_px)
+                    est = self._tracker.step(inp)  # per IMU sample (per exposure for the optical tracker)
+                    if est is not None:
+                        self._publish(est, t_read)
                 except Exception as e:  # noqa: BLE001 - a filter bug must not kill acquisition
                     self.counters["tracker_errors"] += 1
                     self.last_error = f"tracker: {type(e).__name__}: {e}"
@@ -522,10 +507,9 @@ class Runtime:
                     self._tracker.reset()
 
     def _publish(self, est, t_read: float) -> None:
-        rep = self._last_report
         self._pub_seq += 1
         pub = Published(est=est, filter=self._filter_name, t_read_host_s=t_read, t_pub_host_s=time.monotonic(),
-                        seq=self._pub_seq, nis_dof=int(rep.dof) if rep is not None else 0)
+                        seq=self._pub_seq, nis_dof=int(est.nis_dof))
         self._latest = pub
         self.history.append(est)
         self.counters["estimates"] += 1
@@ -537,11 +521,6 @@ class Runtime:
     @property
     def latest(self) -> Published | None:
         return self._latest
-
-    @property
-    def last_report(self) -> CorrectionReport | None:
-        """What the last camera correction did (NIS, blobs used/rejected)."""
-        return self._last_report
 
     def lag_stats_ms(self) -> dict[str, float | None]:
         lags = np.array(self._lags, dtype=float) * 1e3
@@ -562,8 +541,7 @@ class Runtime:
                 h = self._tracker.health()
             except Exception as e:  # noqa: BLE001
                 h = {"error": f"{type(e).__name__}: {e}"}
-            status = getattr(self._tracker, "status", None)
-        return {"health": h, "status": getattr(status, "value", str(status) if status is not None else None)}
+        return {"health": h, "status": h.get("status")}
 
     def source_status(self) -> dict[str, Any] | None:
         src = self._source
@@ -586,13 +564,12 @@ class Runtime:
 
     def snapshot(self) -> Snapshot:
         latest = self._latest
-        rep = self._last_report
         st = self.source_status() or {}
         lag = latest.lag_s * 1e3 if latest is not None else None
         return Snapshot(rig=self.rig, latest=latest, cameras=dict(self._cameras), filter=self._filter_name,
                         track_status=latest.est.status.value if latest is not None else "no estimate",
                         mode=self._mode, scenario=self.scenario,
-                        nis_bound=nis_bound(int(rep.dof)) if rep is not None else None, lag_ms=lag,
+                        nis_bound=nis_bound(int(latest.est.nis_dof)) if latest is not None else None, lag_ms=lag,
                         rates_hz=dict(st.get("rates_hz") or {}))
 
     @property

@@ -19,10 +19,9 @@ def build_status(runtime, settings) -> dict:
     health = th["health"] if isinstance(th["health"], dict) else {"value": th["health"]}
     pose_info = runtime.pose_channel.info()
     frame_info = runtime.frame_channel.info()
-    rep = runtime.last_report
     from server.encode import nis_bound
 
-    dof = int(rep.dof) if rep is not None else 0
+    dof = int(est.nis_dof) if est is not None else 0
     nis = float(est.nis) if est is not None else float("nan")
     return {
         "device": {

@@ -155,3 +155,32 @@ def test_empty_inputs():
     assert len(a.blob_idx) == 0 and len(a.rejected_blob_idx) == 0
     a = A.associate(np.ones((2, 2)), np.zeros((0, 2)), np.zeros((0, 2, 2)))
     assert a.rejected_blob_idx.tolist() == [0, 1]
+
+
+def test_several_bodies_share_one_frame_each_blob_to_one_marker_of_one_body():
+    rng, pred_a, S_a = _scene(5, n=4, sigma=1.5)
+    pred_b = pred_a + np.array([400.0, 30.0])  # a second body elsewhere in the image
+    S_b = S_a.copy()
+    y = np.concatenate([_draw(rng, pred_b[:3], S_b[:3]), _draw(rng, pred_a, S_a), [[5.0, 5.0]]])
+    g = A.chi2_gate(0.999)
+    a, b = A.associate_bodies(y, [(pred_a, S_a, None), (pred_b, S_b, None)], gate_d2=g)
+    assert list(a.blob_idx) == [3, 4, 5, 6] and list(a.marker_idx) == [0, 1, 2, 3]
+    assert list(b.blob_idx) == [0, 1, 2] and list(b.marker_idx) == [0, 1, 2]
+    assert set(a.blob_idx).isdisjoint(b.blob_idx) and list(a.rejected_blob_idx) == [7]
+    # one body: the same as associate()
+    (one,) = A.associate_bodies(y, [(pred_a, S_a, None)], gate_d2=g)
+    ref = A.associate(y, pred_a, S_a, gate_d2=g)
+    assert all(np.array_equal(u, v) for u, v in zip(one, ref))
+
+
+def test_a_blob_between_two_bodies_is_refused_not_guessed():
+    pred_a = np.array([[100.0, 100.0], [300.0, 100.0], [100.0, 300.0]])
+    pred_b = np.array([[104.0, 100.0], [700.0, 500.0], [900.0, 500.0]])  # marker 0 of b next to a's
+    S = np.repeat(np.eye(2)[None] * 9.0, 3, axis=0)
+    y = np.array([[102.0, 100.0], [300.0, 100.0], [700.0, 500.0]])
+    a, b = A.associate_bodies(y, [(pred_a, S, None), (pred_b, S, None)], gate_d2=A.chi2_gate(0.999))
+    assert 0 not in a.blob_idx and 0 not in b.blob_idx  # equally near a's marker 0 and b's marker 0
+    assert list(a.blob_idx) == [1] and list(b.blob_idx) == [2] and 0 in a.rejected_blob_idx
+    # with one body only the blob is unambiguous
+    (only_a,) = A.associate_bodies(y, [(pred_a, S, None)], gate_d2=A.chi2_gate(0.999))
+    assert list(only_a.blob_idx) == [0, 1]

@@ -1,5 +1,6 @@
 """SO(3) helpers against scipy and group axioms."""
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -55,3 +56,14 @@ def test_batch_matches_single():
     Rb = so3.quat_to_rot_batch(qs)
     for q, R in zip(qs, Rb):
         assert np.allclose(so3.quat_to_rot(q), R)
+
+
+def test_angle_between_resolves_tiny_angles_like_scipy():
+    rng = np.random.default_rng(5)
+    for ang in (1e-10, 3e-8, 1e-3, 3.0):
+        r1 = Rotation.random(random_state=int(rng.integers(1 << 30)))
+        ax = rng.normal(size=3)
+        r2 = r1 * Rotation.from_rotvec(ax / np.linalg.norm(ax) * ang)
+        q1, q2 = np.roll(r1.as_quat(), 1), np.roll(r2.as_quat(), 1)  # wxyz
+        assert so3.angle_between(q1, q2) == pytest.approx(ang, rel=1e-6)
+        assert so3.angle_between(q1, -q2) == pytest.approx(ang, rel=1e-6)  # q and -q: one rotation

@@ -1,0 +1,181 @@
+"""Pixel noise estimated from the redundancy of each frame (better than the thesis's guess; pure).
+
+The thesis tuned the pixel noise by hand (``xi_y = 1.5 px/sqrt(Hz)``, i.e. 10.6 px at 50 Hz,
+5.1.5.3) because the Wiimote sensor has no datasheet. A tuning 25 times too large makes a filter
+lean on the IMU and costs accuracy (2.0 mm instead of 0.4 mm on the shared sample) while its
+covariance is far too pessimistic. The estimate here is not taken from the innovations
+(covariance matching, ``E[y y^T] = H P H^T + R``, would feed the filter's own, mis-tuned ``P``
+back into the estimate) but from the redundancy of each frame: ``k >= 4`` labelled blobs of one
+camera are fitted by a least-squares pose correction (6 unknowns) linearised at the prediction,
+and the residual sum of squares over its ``2k - 6`` degrees of freedom estimates the pixel
+variance whatever the filter's covariance. The optical tracker's pose fit gives the same
+quantity directly (its residual over ``2n - 6`` dof). Summed over a running window of
+``window_dof`` degrees of freedom.
+
+The estimate is bounded below by the quantisation noise of the blob coordinates (``q^2 / 12``,
+``q`` detected from the data by :class:`QuantisationDetector`: whole pixels or the wire's
+1/16 px) plus a sensor floor, and above by the rig's tuning (``ceiling_px``).
+
+One implementation for every path (direct filters, indirect filter, optical tracker): the
+caller decides which frames are eligible (e.g. a settled track), :meth:`PixelNoiseEstimator.add`
+takes a residual sum of squares with its degrees of freedom, :meth:`PixelNoiseEstimator.fit`
+computes it from one camera's labelled blobs.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+#: blob quanta the detector distinguishes: whole pixels, and the wire's resolution (1/16 px)
+QUANTA_PX = (1.0, 1.0 / 16.0)
+
+
+@njit(cache=True, nogil=True)
+def fit_rss(Hp, y):  # pragma: no cover - compiled
+    """Residual sum of squares of the least-squares fit ``y ~ Hp d`` (``Hp (m, 6)``) by the normal
+    equations, ``|y|^2 - |L^-1 b|^2`` with ``L L^T = H^T H`` and ``b = H^T y`` (6 unknowns, well
+    conditioned for k >= 4 markers); nan when ``H^T H`` is not positive definite (a degenerate
+    geometry: there is no redundancy to measure). Cholesky by hand: numba's raises instead."""
+    b = Hp.T @ y
+    N = Hp.T @ Hp
+    n = N.shape[0]
+    L = np.zeros((n, n))
+    scale = 0.0
+    for i in range(n):
+        scale = max(scale, N[i, i])
+    if not (scale > 0.0 and np.isfinite(scale)):
+        return np.nan
+    for j in range(n):
+        d = N[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 1e-12 * scale:
+            return np.nan
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            s = N[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    zz = 0.0
+    z = np.zeros(n)
+    for i in range(n):  # forward substitution L z = b
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * z[k]
+        z[i] = s / L[i, i]
+        zz += z[i] * z[i]
+    r = float(y @ y - zz)
+    return max(r, 0.0) if np.isfinite(r) else np.nan
+
+
+class QuantisationDetector:
+    """Whether blob coordinates come in whole pixels or finer, from the first ``n_max`` of them:
+    whole pixels when at least 99 % are integers (a finer quantum makes ~1/16 of them integer)."""
+
+    def __init__(self, n_max: int = 4000):
+        self.n_max = int(n_max)
+        self.reset()
+
+    def reset(self) -> None:
+        self.n_seen = 0
+        self.n_integer = 0
+
+    def observe(self, uv_px: np.ndarray) -> None:
+        if self.n_seen < self.n_max:
+            uv = np.asarray(uv_px, dtype=float)
+            self.n_seen += uv.size
+            self.n_integer += int(np.count_nonzero(uv == np.round(uv)))
+
+    @property
+    def quantum_px(self) -> float:
+        """The detected quantum (whole pixels until something finer was seen)."""
+        return QUANTA_PX[0] if self.n_integer >= 0.99 * self.n_seen else QUANTA_PX[1]
+
+
+@dataclass(frozen=True)
+class NoiseSchedule:
+    """When the estimate is (re)computed; defaults from :class:`fusion.tracker.TrackerConfig`."""
+
+    min_dof: int = 80  # residual degrees of freedom before the first value (sigma^2 to ~16 %)
+    window_dof: int = 2000  # degrees of freedom in the running estimate (~5 s at 2 x 4 markers)
+    update_every_early: int = 5  # fits between updates until the window is full
+    update_every: int = 25  # fits between updates once it is (before thinning)
+    subsample: int = 3  # after the first value one frame in this many is fitted
+    floor_px: float = 0.05  # sensor noise floor added to the quantisation noise
+
+
+class PixelNoiseEstimator:
+    """Running redundancy estimate of the pixel standard deviation (see the module docstring).
+
+    ``ceiling_px`` is the rig's tuning (the estimate never exceeds it); ``sigma_px`` is ``None``
+    until ``min_dof`` degrees of freedom were seen."""
+
+    def __init__(self, ceiling_px: float, schedule: NoiseSchedule | None = None):
+        if not ceiling_px > 0.0:
+            raise ValueError(f"ceiling_px must be positive, got {ceiling_px}")
+        self.ceiling_px = float(ceiling_px)
+        self.schedule = schedule or NoiseSchedule()
+        self.quantisation = QuantisationDetector()
+        self.reset()
+
+    def reset(self) -> None:
+        self._sum = 0.0
+        self._dof = 0
+        self._fits = 0
+        self._offered = 0
+        self.sigma_px: float | None = None
+        self.quantisation.reset()
+
+    @property
+    def dof(self) -> int:
+        return self._dof
+
+    def wants_frame(self) -> bool:
+        """Whether the next eligible frame should be fitted (thinned once a first value exists:
+        the window then fills in ~30 s and the fit is not free)."""
+        self._offered += 1
+        return self._dof < self.schedule.min_dof or self._offered % self.schedule.subsample == 0
+
+    def fit(self, uv_px: np.ndarray, uv_pred_px: np.ndarray, Hp: np.ndarray, blob_idx, marker_idx) -> bool:
+        """Fit one camera's labelled blobs ``uv_px[blob_idx]`` against the predictions
+        ``uv_pred_px[marker_idx]`` with the pose columns ``Hp (n, 2, 6)`` of the measurement
+        Jacobian, and :meth:`add` the residual; ``False`` when fewer than 4 are labelled."""
+        k = len(blob_idx)
+        if k < 4:
+            return False
+        H = np.ascontiguousarray(Hp[marker_idx]).reshape(2 * k, 6)
+        y = (np.asarray(uv_px)[blob_idx] - np.asarray(uv_pred_px)[marker_idx]).reshape(-1)
+        rss = fit_rss(H, np.ascontiguousarray(y))
+        if not rss >= 0.0:
+            return False
+        return self.add(rss, 2 * k - 6)
+
+    def add(self, rss_px2: float, dof: int) -> bool:
+        """Add a residual sum of squares (px^2) with its degrees of freedom; whether
+        :attr:`sigma_px` was recomputed."""
+        if dof <= 0 or not rss_px2 >= 0.0:
+            return False
+        sch = self.schedule
+        thin = self._dof >= sch.min_dof
+        self._sum += float(rss_px2)
+        self._dof += int(dof)
+        self._fits += 1
+        steady = self._dof >= sch.window_dof
+        every = max(1, sch.update_every // sch.subsample) if steady else sch.update_every_early
+        if thin and not steady:
+            every = max(1, every // sch.subsample)
+        if self._fits % every != 0 or self._dof < sch.min_dof:
+            return False
+        q = self.quantisation.quantum_px
+        floor2 = q * q / 12.0 + sch.floor_px ** 2
+        est = self._sum / self._dof
+        self.sigma_px = math.sqrt(min(max(est, floor2), self.ceiling_px ** 2))
+        if self._dof > sch.window_dof:  # forget slowly: a running window
+            scale = sch.window_dof / self._dof
+            self._sum *= scale
+            self._dof = int(self._dof * scale)
+        return True

@@ -1,0 +1,77 @@
+"""Late-frame roll-back: snapshots and an input log so that an out-of-sequence frame is applied
+in its place (pure; the caller owns the filters).
+
+A camera frame older than the filter time (its bytes arrived after IMU samples taken later, e.g.
+camera readout latency) is not thrown away: the caller restores the last snapshot at or before the
+frame and re-applies, in device-time order, every input applied since that snapshot with the late
+frame in its place, so that no correction made in between is lost. Snapshots are taken every
+``snapshot_every`` IMU samples and kept for ``history_s`` of device time; the log holds every input
+applied after the oldest snapshot. Estimates already emitted are not revised.
+
+Ordering of the re-applied inputs: by device time, an IMU sample before a camera frame of the same
+instant (the wire order).
+"""
+from __future__ import annotations
+
+from collections import deque
+from typing import Any, Callable
+
+from fusion.types import CameraObservation, ImuSample
+
+
+class Rollback:
+    """Snapshots ``(seq, t_s, snapshot)`` and the log ``(seq, t_s, input)`` of applied inputs."""
+
+    def __init__(self, history_s: float = 0.3, snapshot_every: int = 5):
+        if not history_s > 0.0 or snapshot_every < 1:
+            raise ValueError(f"history_s must be > 0 and snapshot_every >= 1, got {history_s}, {snapshot_every}")
+        self.history_s = float(history_s)
+        self.snapshot_every = int(snapshot_every)
+        self.clear()
+
+    def clear(self) -> None:
+        self._snaps: deque = deque()
+        self._log: deque = deque()
+        self._seq = 0
+        self._n_imu = 0
+
+    def start(self, t_s: float, snapshot: Any) -> None:
+        """Forget everything; the state at ``t_s`` is ``snapshot`` (e.g. after an initialisation)."""
+        self.clear()
+        self._snaps.append((self._seq, t_s, snapshot))
+
+    def record(self, inp, t_filter_s: float, take_snapshot: Callable[[], Any]) -> None:
+        """Log an applied input; every ``snapshot_every`` IMU samples keep a snapshot (taken after
+        the input, at filter time ``t_filter_s``) and forget what is older than the history."""
+        self._seq += 1
+        self._log.append((self._seq, inp.t_s, inp))
+        if isinstance(inp, ImuSample):
+            self._n_imu += 1
+            if self._n_imu % self.snapshot_every == 0 or not self._snaps:
+                self._snaps.append((self._seq, t_filter_s, take_snapshot()))
+                horizon = t_filter_s - self.history_s
+                while len(self._snaps) > 1 and self._snaps[1][1] < horizon:
+                    self._snaps.popleft()
+                oldest = self._snaps[0][0]
+                while self._log and self._log[0][0] <= oldest:
+                    self._log.popleft()
+
+    def rewind(self, late: CameraObservation, tol_s: float) -> tuple[Any, list] | None:
+        """For a late frame: ``(snapshot, inputs)`` -- the snapshot to restore and every input to
+        re-apply after it, in order, the late frame among them -- or ``None`` when the frame is
+        older than every snapshot (too late). The late frame is logged in its place and the later
+        snapshots (which lack it) are dropped."""
+        snaps = self._snaps
+        k = len(snaps) - 1
+        while k >= 0 and snaps[k][1] > late.t_s + tol_s:
+            k -= 1
+        if k < 0:
+            return None
+        seq0, _, snap = snaps[k]
+        while len(snaps) > k + 1:
+            snaps.pop()
+        self._seq += 1
+        self._log.append((self._seq, late.t_s, late))
+        redo = sorted((e for e in self._log if e[0] > seq0),
+                      key=lambda e: (e[1], isinstance(e[2], CameraObservation)))
+        return snap, [e[2] for e in redo]

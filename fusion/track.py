@@ -1,0 +1,248 @@
+"""One body's track: its filter, the status machine, initialisation with back-off (pure).
+
+Status
+    ``initialising`` until an exposure yields a pose (:func:`fusion.init.initialise`: stereo
+    matching, triangulation, model correspondence, absolute orientation, gravity check;
+    monocular PnP fallback); ``tracking`` while corrections arrive; ``coasting`` when no marker
+    was used for the coast timeout (IMU only, the covariance grows); ``lost`` (with a
+    :class:`fusion.types.LossReason`) when coasting lasts the lost timeout, the position
+    uncertainty exceeds ``max_sigma_p_m``, the NIS over the last corrections is implausible
+    (divergence), or blobs are seen but none associates for ``max_rejected_frames`` frames.
+    The timeouts come from :class:`TrackTimeouts` (the tracker derives them from the camera
+    frame interval it measures).
+
+Initialisation and back-off
+    A lost (or new) track tries to initialise on every exposure with >= 3 blobs in a camera,
+    keeping its bias estimates when its loss reason allows (:attr:`LossReason.keeps_biases`).
+    After ``init_retry_free`` failures in a row the attempts back off (doubling from
+    ``init_retry_s`` up to ``init_retry_max_s``, device time), so that blobs that never fit
+    the marker model (a calibration target, reflections) cannot starve the IMU path of time.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+from scipy.stats import chi2
+
+from fusion.filter_base import InertialFilter
+from fusion.init import initialise
+from fusion.optical import OpticalTracker
+from fusion.types import (
+    IDX_BA,
+    IDX_BW,
+    CameraObservation,
+    CorrectionReport,
+    Estimate,
+    ImuSample,
+    LossReason,
+    TrackStatus,
+)
+
+
+@dataclass(frozen=True)
+class TrackTimeouts:
+    """Device-time limits of the status machine (s)."""
+
+    coast_after_s: float = 0.1  # no marker used for this long -> coasting
+    lost_after_s: float = 1.0  # no marker used for this long -> lost
+
+
+@dataclass
+class TrackHealth:
+    n_corrections: int = 0
+    n_inits: int = 0
+    n_init_failures: int = 0
+    n_lost: int = 0
+    last_init_failure: str = ""
+    loss_reason: LossReason = LossReason.NONE
+    loss_detail: str = ""  # the loss reason with its numbers, for people
+    last_nis: float = float("nan")
+    last_dof: int = 0
+    markers_used: dict = field(default_factory=dict)  # camera -> count at its last frame
+    rejected: dict = field(default_factory=dict)  # camera -> rejected blobs at its last frame
+    rejected_total: int = 0
+
+
+class Track:
+    """The track of body ``name`` (sensor unit ``unit_index`` of ``rig``) with ``filter`` (``None``:
+    the optical tracker gives the poses). ``config`` is a :class:`fusion.tracker.TrackerConfig`."""
+
+    def __init__(self, name: str, rig, unit_index: int, filter: InertialFilter | None, config,
+                 optical: OpticalTracker):
+        self.name = name
+        self.rig = rig
+        self.unit_index = unit_index
+        self.filter = filter
+        self.config = config
+        self.optical = optical  # pose from one exposure (initialisation, the optical path)
+        self.timeouts = TrackTimeouts(config.coast_after_s, config.lost_after_s)
+        self._nis_limits: dict[int, float] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to ``initialising``; forget the biases too."""
+        self.status = TrackStatus.INITIALISING
+        self.initialized = False
+        self.health = TrackHealth()
+        self._exposures: deque[list[CameraObservation]] = deque(maxlen=self.config.init_exposures)
+        self._biases = None  # (a_b, w_b, P_ba, P_bw) kept across a loss of track
+        self._init_failures_run = 0
+        self._next_init_t = -math.inf
+        self._restart_status()
+        self.optical.reset()
+
+    def _restart_status(self) -> None:
+        self._last_used_t = -math.inf  # device time of the last correction that used a marker
+        self._rejected_run = 0
+        self._nis_window: deque[tuple[float, int]] = deque(maxlen=self.config.nis_window)
+        self._nis_sums = (0.0, 0)
+        self._diverged = ""
+        self.tracking_since = math.inf
+
+    @property
+    def active(self) -> bool:
+        """Whether the filter runs (initialised and not lost)."""
+        return self.initialized and self.status != TrackStatus.LOST
+
+    # ------------------------------------------------------------------ initialisation
+
+    def try_initialise(self, exposure: list[CameraObservation], imu_recent: Sequence[ImuSample]) -> bool:
+        """Offer an exposure to the initialisation (with the back-off); whether the track started."""
+        h = self.health
+        self._exposures.append(exposure)
+        t = exposure[0].t_s
+        if max(len(o.uv_px) for o in exposure) < 3:  # nothing to try: not an attempt, no back-off
+            h.last_init_failure = "fewer than 3 blobs in every camera"
+            return False
+        if t < self._next_init_t:  # failed attempts cost milliseconds: back off while nothing fits
+            return False
+        res = initialise(self.rig, list(self._exposures), list(imu_recent)[-25:], tracker=self.optical,
+                         unit_index=self.unit_index)
+        cfg = self.config
+        if not res.ok:
+            h.n_init_failures += 1
+            h.last_init_failure = res.reason
+            self._init_failures_run += 1
+            n = self._init_failures_run
+            wait = min(cfg.init_retry_max_s, cfg.init_retry_s * 2 ** max(0, n - cfg.init_retry_free))
+            self._next_init_t = t + wait if n > cfg.init_retry_free else -math.inf
+            return False
+        self._init_failures_run = 0
+        self._next_init_t = -math.inf
+        f = self.filter
+        state, P0 = res.state, res.P0.copy()
+        if self._biases is not None:  # a re-initialisation keeps what was learnt of the biases
+            ba, bw, Pba, Pbw = self._biases
+            state.a_b_B_m_s2, state.w_b_B_rad_s = ba, bw
+            P0[IDX_BA, IDX_BA], P0[IDX_BW, IDX_BW] = Pba, Pbw
+        f.initialize(res.t_s, state, P0)
+        tol = f.params.time_tol_s
+        last = [s for s in imu_recent if s.t_s <= res.t_s + tol]
+        if last:  # hold the latest sample (propagating to the filter's own time only holds it)
+            f.propagate(last[-1])
+        for s in imu_recent:
+            if s.t_s > res.t_s + tol:
+                f.propagate(s)
+        self._exposures.clear()
+        self._restart_status()
+        self._last_used_t = res.t_s
+        self.tracking_since = res.t_s
+        self.initialized = True
+        self.status = TrackStatus.TRACKING
+        h.n_inits += 1
+        h.last_init_failure = ""
+        return True
+
+    # ------------------------------------------------------------------ corrections and status
+
+    def after_correction(self, camera: int, rep: CorrectionReport, n_blobs: int) -> None:
+        """Book one camera's correction (``n_used = 0``: nothing associated) and update the status."""
+        h = self.health
+        h.markers_used[camera] = rep.n_used
+        h.rejected[camera] = rep.n_rejected
+        h.rejected_total += rep.n_rejected
+        if rep.n_used > 0:
+            h.n_corrections += 1
+            h.last_nis, h.last_dof = rep.nis, rep.dof
+            w = self._nis_window
+            nis, dof = self._nis_sums
+            if len(w) == w.maxlen:
+                n0, d0 = w[0]
+                nis, dof = nis - n0, dof - d0
+            w.append((rep.nis, rep.dof))
+            self._nis_sums = (nis + rep.nis, dof + rep.dof)
+            if len(w) == w.maxlen and self._nis_sums[0] > self._nis_limit(self._nis_sums[1]):
+                self._diverged = f"divergence: NIS {self._nis_sums[0]:.0f} over {self._nis_sums[1]} dof"
+            self._last_used_t = max(self._last_used_t, rep.t_s)
+            self._rejected_run = 0
+        elif n_blobs >= 3:
+            self._rejected_run += 1
+        self.update_status(self.filter.t_s)
+
+    def nis_mean(self) -> float:
+        nis, dof = self._nis_sums
+        return nis / dof if dof else float("nan")
+
+    def _nis_limit(self, dof: int) -> float:
+        lim = self._nis_limits.get(dof)
+        if lim is None:
+            cfg = self.config
+            lim = self._nis_limits[dof] = max(float(chi2.ppf(1.0 - cfg.nis_alpha, dof)), cfg.nis_divergence_ratio * dof)
+        return lim
+
+    def update_status(self, t_s: float, P_pose: np.ndarray | None = None) -> None:
+        """The status machine at device time ``t_s`` (``P_pose`` if already at hand)."""
+        if not self.active:
+            return
+        cfg = self.config
+        since = t_s - self._last_used_t
+        if P_pose is None:
+            P_pose = self.filter.pose_covariance()
+        # sqrt of the trace bounds the largest axis from above and is 20x cheaper than eigvalsh
+        sigma_max = math.sqrt(max(float(P_pose[0, 0] + P_pose[1, 1] + P_pose[2, 2]), 0.0))
+        if since > self.timeouts.lost_after_s:
+            self.lose(LossReason.NO_MARKERS, f"no marker used for {since:.2f} s")
+        elif sigma_max > cfg.max_sigma_p_m:
+            self.lose(LossReason.UNCERTAINTY, f"position uncertainty {sigma_max * 1e3:.0f} mm")
+        elif self._rejected_run >= cfg.max_rejected_frames:
+            self.lose(LossReason.UNASSOCIATED, f"blobs seen but none associated in {self._rejected_run} frames")
+        elif self._diverged:
+            self.lose(LossReason.DIVERGENCE, self._diverged)
+        elif since > self.timeouts.coast_after_s:
+            self.status = TrackStatus.COASTING
+        else:
+            if self.status != TrackStatus.TRACKING:
+                self.tracking_since = t_s
+            self.status = TrackStatus.TRACKING
+
+    def lose(self, reason: LossReason, detail: str = "") -> None:
+        """Declare the track lost; its biases are kept when ``reason`` allows."""
+        f = self.filter
+        self.status = TrackStatus.LOST
+        h = self.health
+        h.n_lost += 1
+        h.loss_reason = reason
+        h.loss_detail = detail or reason.value
+        if reason.keeps_biases and f is not None:
+            P = f.covariance_common()
+            x = f.state
+            self._biases = (x.a_b_B_m_s2, x.w_b_B_rad_s, P[IDX_BA, IDX_BA], P[IDX_BW, IDX_BW])
+        else:
+            self._biases = None
+        self._exposures.clear()
+
+    # ------------------------------------------------------------------ output
+
+    def estimate(self, P_pose: np.ndarray, n_cameras: int, filter_name: str) -> Estimate:
+        """The filter's current estimate with everything a caller publishes."""
+        f = self.filter
+        x = f.state
+        h = self.health
+        mu = h.markers_used
+        return Estimate(f.t_s, x.p_C, x.q_BC, x.v_C, x.a_b_B_m_s2, x.w_b_B_rad_s, P_pose, self.status, h.last_nis,
+                        tuple(mu.get(c, 0) for c in range(n_cameras)), nis_dof=h.last_dof,
+                        loss_reason=h.loss_reason, filter=filter_name, body=self.name)

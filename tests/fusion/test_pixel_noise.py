@@ -1,0 +1,73 @@
+"""Pixel noise from the redundancy of each frame: the fit against least squares, the estimate
+against the noise that was drawn, the bounds, the quantisation detector."""
+import numpy as np
+import pytest
+
+from fusion.pixel_noise import NoiseSchedule, PixelNoiseEstimator, QuantisationDetector, fit_rss
+
+
+def _frame(rng, k, sigma):
+    Hp = rng.normal(size=(k, 2, 6)) * 300.0  # pixels per metre / radian, like a camera at ~1 m
+    d = rng.normal(size=6) * 1e-3  # the prediction is off by a small pose error
+    uv_pred = rng.uniform(100, 900, (k, 2))
+    uv = uv_pred + (Hp.reshape(2 * k, 6) @ d).reshape(k, 2) + rng.normal(size=(k, 2)) * sigma
+    return uv, uv_pred, Hp
+
+
+def test_fit_rss_is_the_least_squares_residual():
+    rng = np.random.default_rng(1)
+    for k in (4, 5, 8):
+        H = rng.normal(size=(2 * k, 6))
+        y = rng.normal(size=2 * k)
+        _, res, _, _ = np.linalg.lstsq(H, y, rcond=None)
+        assert fit_rss(H, y) == pytest.approx(float(res[0]), rel=1e-9)
+    assert np.isnan(fit_rss(np.zeros((8, 6)), np.ones(8)))  # singular: no value
+
+
+@pytest.mark.parametrize("sigma", [0.4, 0.9])
+def test_estimate_recovers_the_drawn_noise_whatever_the_pose_error(sigma):
+    rng = np.random.default_rng(2)
+    est = PixelNoiseEstimator(ceiling_px=10.0, schedule=NoiseSchedule(subsample=1, floor_px=0.0))
+    est.quantisation.observe(np.array([0.5, 0.25]))  # not whole pixels: the floor is (1/16)^2/12
+    idx = np.arange(4)
+    for _ in range(600):
+        uv, uv_pred, Hp = _frame(rng, 4, sigma)
+        est.fit(uv, uv_pred, Hp, idx, idx)
+    # 600 frames x 2 dof in a 2000-dof window: sigma to a few per cent
+    assert est.sigma_px == pytest.approx(sigma, rel=0.06)
+
+
+def test_estimate_is_bounded_by_quantisation_and_by_the_rig_tuning():
+    rng = np.random.default_rng(3)
+    idx = np.arange(5)
+    low = PixelNoiseEstimator(ceiling_px=10.0, schedule=NoiseSchedule(subsample=1))
+    high = PixelNoiseEstimator(ceiling_px=0.5, schedule=NoiseSchedule(subsample=1))
+    for _ in range(100):
+        uv, uv_pred, Hp = _frame(rng, 5, 1e-6)
+        low.fit(uv, uv_pred, Hp, idx, idx)
+        uv, uv_pred, Hp = _frame(rng, 5, 2.0)
+        high.fit(uv, uv_pred, Hp, idx, idx)
+    assert low.sigma_px == pytest.approx(np.sqrt(1.0 / 12.0 + 0.05 ** 2))  # whole pixels (nothing else seen)
+    assert high.sigma_px == pytest.approx(0.5)
+    assert not low.fit(uv, uv_pred, Hp, idx[:3], idx[:3])  # 3 blobs: no redundancy beyond 6 dof
+
+
+def test_no_value_before_enough_degrees_of_freedom():
+    est = PixelNoiseEstimator(ceiling_px=10.0, schedule=NoiseSchedule(min_dof=80, update_every_early=1))
+    for _ in range(39):
+        est.add(2.0 * 0.25, 2)
+    assert est.sigma_px is None and est.dof == 78
+    assert est.add(0.5, 2) and est.sigma_px == pytest.approx(0.5)
+    with pytest.raises(ValueError):
+        PixelNoiseEstimator(ceiling_px=0.0)
+
+
+def test_quantisation_detector():
+    rng = np.random.default_rng(4)
+    whole, fine = QuantisationDetector(), QuantisationDetector()
+    for _ in range(20):
+        whole.observe(np.round(rng.uniform(0, 1000, (4, 2))))
+        fine.observe(np.round(rng.uniform(0, 1000, (4, 2)) * 16) / 16)
+    assert whole.quantum_px == 1.0 and fine.quantum_px == 1.0 / 16.0
+    fine.reset()
+    assert fine.quantum_px == 1.0 and fine.n_seen == 0

@@ -13,10 +13,19 @@ biases to the filter, at zero with a prior variance:
   at least four (:func:`monocular_pose`: ``cv2.solvePnP`` over all
   labellings, checked by the residual margin between the best labelling and
   the next);
-- velocity ``v_C`` by a least-squares line through two or three successive
-  optical poses (eq. 4.15 by finite differences), with the variance of that
-  slope plus the unmodelled acceleration over the span; zero with a small
-  variance when the IMU is static, zero with ``v_sigma0_m_s`` otherwise;
+- velocity ``v_C`` from two successive optical poses and the IMU between them
+  (:func:`velocity_from_imu`: eq. 4.15 with the motion in between integrated
+  instead of assumed uniform; better than the thesis's finite difference, which
+  with 12.5 Hz cameras and a 7 Hz oscillation is off by the velocity's whole
+  amplitude), with its covariance and its correlation with the last pose; a
+  least-squares line through the poses when no IMU covers the span; zero with
+  a small variance when the IMU is static; when moving and only one pose is
+  there, no initialisation (``waiting``: a velocity ``v_sigma0_m_s`` unknown
+  makes the position uncertainty grow by ~0.9 m/s, 70 mm before a 12.5 Hz
+  camera's next frame);
+- the pixel noise behind the pose covariances from the fits themselves (an upper
+  95 % bound from their residuals, :func:`sigma_from_fits`), not the rig's tuning
+  (10.6 px at 50 Hz for the thesis rig: a covariance 600 times too large);
 - biases zero, standard deviations ``max(floor, walk density * sqrt(horizon))``
   from the rig's random-walk densities (the rig file gives no turn-on bias
   figure; the floors -- 0.1 m/s^2, 0.01 rad/s -- are conservative for a
@@ -156,6 +165,69 @@ def gravity_angle_deg(q_BC: np.ndarray, a_B_m_s2: np.ndarray, g_C_m_s2: np.ndarr
 
 
 # ----------------------------------------------------------------------------------------------
+# velocity and pixel noise from the initialisation's own data
+
+
+def sigma_from_fits(poses: Sequence[OpticalPose], *, floor_px: float, ceiling_px: float,
+                    confidence: float = 0.95) -> float:
+    """An upper ``confidence`` bound of the pixel standard deviation from the pose fits' residuals:
+    ``s^2 = sum(res_i^2 n_i) / sum(2 n_i - 6)`` (``residual_px`` is the RMS 2D residual over ``n_i``
+    labelled blobs), scaled by ``dof / chi2_dof(1 - confidence)``; within ``[floor_px, ceiling_px]``.
+    ``ceiling_px`` when there is no redundancy."""
+    from scipy.stats import chi2  # only on an initialisation (scipy is loaded by then anyway)
+
+    rss = sum(p.residual_px ** 2 * p.n_blobs for p in poses if p.n_blobs > 3 and p.residual_px == p.residual_px)
+    dof = sum(2 * p.n_blobs - 6 for p in poses if p.n_blobs > 3 and p.residual_px == p.residual_px)
+    if dof <= 0:
+        return float(ceiling_px)
+    s2 = rss / dof * dof / float(chi2.ppf(1.0 - confidence, dof))
+    return float(min(max(np.sqrt(s2), floor_px), ceiling_px))
+
+
+def velocity_from_imu(p0_C: np.ndarray, t0_s: float, p1_C: np.ndarray, R1_BC: np.ndarray, t1_s: float,
+                      imu: Sequence[ImuSample], g_C: np.ndarray, a_b_B: np.ndarray | None = None,
+                      w_b_B: np.ndarray | None = None) -> np.ndarray | None:
+    """Velocity at ``t1`` from the positions at ``t0`` and ``t1`` and the IMU between (eq. 4.15
+    with the model 2.17-2.19 integrated, not a uniform motion)::
+
+        p1 = p0 + v0 T + int_t0^t1 (t1 - s) f(s) ds,   v1 = v0 + int_t0^t1 f(s) ds
+        =>  v1 = (p1 - p0 + int_t0^t1 (s - t0) f(s) ds) / T,    f = R_BC(s) (a_m - a_b) + g_C
+
+    The attitude along the span is ``R1_BC`` integrated backwards with the gyro (``R(s - ds) =
+    R(s) Exp(-(w_m - w_b) ds)``); inputs linearly interpolated between the samples, the integral by
+    the trapezoidal rule. ``None`` when the samples do not cover ``[t0, t1]`` (to within one sample
+    interval at either end, where the nearest sample is held)."""
+    T = t1_s - t0_s
+    if not T > 0.0 or len(imu) < 2:
+        return None
+    ts = np.array([s.t_s for s in imu], dtype=float)
+    order = np.argsort(ts, kind="stable")
+    ts = ts[order]
+    w = np.array([imu[i].omega_B_rad_s for i in order], dtype=float).reshape(-1, 3)
+    a = np.array([imu[i].a_B_m_s2 for i in order], dtype=float).reshape(-1, 3)
+    if a_b_B is not None:
+        a = a - np.asarray(a_b_B, dtype=float)
+    if w_b_B is not None:
+        w = w - np.asarray(w_b_B, dtype=float)
+    dt_max = float(np.max(np.diff(ts))) if len(ts) > 1 else 0.0
+    if ts[0] > t0_s + dt_max + 1e-9 or ts[-1] < t1_s - dt_max - 1e-9:  # held at most one interval
+        return None
+    inner = ts[(ts > t0_s) & (ts < t1_s)]
+    grid = np.concatenate(([t0_s], inner, [t1_s]))
+    wg = np.stack([np.interp(grid, ts, w[:, k]) for k in range(3)], axis=1)
+    ag = np.stack([np.interp(grid, ts, a[:, k]) for k in range(3)], axis=1)
+    R = np.empty((len(grid), 3, 3))
+    R[-1] = R1_BC
+    for k in range(len(grid) - 2, -1, -1):
+        ds = grid[k + 1] - grid[k]
+        R[k] = R[k + 1] @ so3.exp(-0.5 * (wg[k] + wg[k + 1]) * ds)
+    f = np.einsum("kij,kj->ki", R, ag) + np.asarray(g_C, dtype=float)
+    h = (grid - t0_s)[:, None] * f
+    integral = np.sum(0.5 * (h[1:] + h[:-1]) * np.diff(grid)[:, None], axis=0)
+    return (np.asarray(p1_C, dtype=float) - np.asarray(p0_C, dtype=float) + integral) / T
+
+
+# ----------------------------------------------------------------------------------------------
 # initialisation
 
 
@@ -167,14 +239,22 @@ def initialise(rig: Rig, exposures: Sequence, imu: Sequence[ImuSample] | None = 
                tracker: OpticalTracker | None = None, monocular: bool = True, max_gravity_angle_deg: float = 10.0,
                v_sigma0_m_s: float = 0.5, v_sigma_static_m_s: float = 0.02, accel_scale_m_s2: float = 3.0,
                max_span_s: float = 0.2, bias_horizon_s: float = 600.0, accel_bias_floor_m_s2: float = 0.1,
-               gyro_bias_floor_rad_s: float = 0.01, unit_index: int = 0) -> InitResult:
+               gyro_bias_floor_rad_s: float = 0.01, unit_index: int = 0,
+               imu_span: Sequence[ImuSample] | None = None, require_velocity: bool = False,
+               sigma_floor_px: float | None = None, biases: tuple | None = None) -> InitResult:
     """State and covariance at the last exposure, from nothing.
 
     ``exposures`` is one exposure (a sequence of :class:`CameraObservation`
     with one ``t_s``, one per camera) or a time-ordered sequence of up to a few
     exposures; the last defines the pose, the earlier ones (within
     ``max_span_s``) the velocity. ``imu`` are calibrated samples around the
-    last exposure (for the static/gravity check), optional.
+    last exposure (for the static/gravity check), optional; ``imu_span`` the
+    samples since the earliest exposure (for :func:`velocity_from_imu`), with
+    ``biases = (a_b_B, w_b_B)`` known from an earlier track. With
+    ``require_velocity`` a moving tool with a single pose is not initialised
+    (``extra["waiting"]``). With ``sigma_floor_px`` the pose covariances use the
+    pixel noise of the fits (:func:`sigma_from_fits`, at least this floor)
+    instead of the optical tracker's ``sigma_px``.
     """
     if len(exposures) and _is_exposure(exposures):
         exposures = [exposures]
@@ -230,26 +310,59 @@ def initialise(rig: Rig, exposures: Sequence, imu: Sequence[ImuSample] | None = 
             pe = tr.process(e)
             if pe.ok:
                 poses.append(pe)
-    if len(poses) >= 2:
+    scale = 1.0  # of the pose covariances: pixel noise of the fits over the optical tracker's
+    if sigma_floor_px is not None and tr.sigma_px > 0.0:
+        sigma = sigma_from_fits(poses, floor_px=sigma_floor_px, ceiling_px=tr.sigma_px)
+        scale = (sigma / tr.sigma_px) ** 2
+    P_pose = pose.P_pose * scale
+    nz = rig.imu.noise
+    s_ba = max(accel_bias_floor_m_s2, nz.accel_bias_walk_m_s3_rtHz * np.sqrt(bias_horizon_s))
+    s_bw = max(gyro_bias_floor_rad_s, nz.gyro_bias_walk_rad_s2_rtHz * np.sqrt(bias_horizon_s))
+    P_pv = np.zeros((3, 3))  # cov(p, v)
+    P_thv = np.zeros((3, 3))  # cov(theta, v)
+    v = None
+    if len(poses) >= 2 and imu_span:
+        p0 = min(poses[1:], key=lambda p: p.t_s)  # the earliest: the longest baseline
+        T = pose.t_s - p0.t_s
+        ab, wb = (None, None) if biases is None else biases
+        v = velocity_from_imu(p0.p_C, p0.t_s, pose.p_C, so3.quat_to_rot(pose.q_BC), pose.t_s, imu_span, g_C,
+                              ab, wb)
+        if v is not None:
+            # v1 = (p1 - p0 + I) / T: the pose errors enter by 1/T; the integral's errors are the
+            # accelerometer bias and white noise and the attitude error on the specific force
+            a_mag = float(np.mean([np.linalg.norm(s.a_B_m_s2) for s in imu_span]))
+            var_th = float(np.trace(P_pose[3:, 3:])) / 3.0
+            extra_var = ((s_ba ** 2 + a_mag ** 2 * var_th) * (T / 2.0) ** 2
+                         + nz.accel_white_m_s2_rtHz ** 2 * T / 3.0)
+            Pv = (P_pose[:3, :3] + p0.P_pose[:3, :3] * scale) / T ** 2 + extra_var * np.eye(3)
+            P_pv = P_pose[:3, :3] / T
+            P_thv = P_pose[3:, :3] / T
+            v_src = f"two optical poses {T * 1e3:.0f} ms apart and the IMU between them"
+    if v is None and len(poses) >= 2:
         t = np.array([p.t_s for p in poses])
         tc = t - t.mean()
         c = tc / float(tc @ tc)
         v = sum(ci * p.p_C for ci, p in zip(c, poses))
         span = float(t.max() - t.min())
-        Pv = sum(ci * ci * p.P_pose[:3, :3] for ci, p in zip(c, poses)) + (accel_scale_m_s2 * span / 2.0) ** 2 * np.eye(3)
+        Pv = (sum(ci * ci * p.P_pose[:3, :3] for ci, p in zip(c, poses)) * scale
+              + (accel_scale_m_s2 * span / 2.0) ** 2 * np.eye(3))
         v_src = f"finite difference of {len(poses)} optical poses over {span * 1e3:.0f} ms"
-    elif static:
+    elif v is None and static:
         v, Pv, v_src = np.zeros(3), v_sigma_static_m_s ** 2 * np.eye(3), "zero (static IMU)"
-    else:
+    elif v is None and require_velocity:
+        return InitResult(False, "waiting for a second exposure (velocity)", t_last, extra={"waiting": True},
+                          **common)
+    elif v is None:
         v, Pv, v_src = np.zeros(3), v_sigma0_m_s ** 2 * np.eye(3), "zero (unknown)"
-    P0[IDX_P, IDX_P] = pose.P_pose[:3, :3]
-    P0[IDX_P, IDX_TH] = pose.P_pose[:3, 3:]
-    P0[IDX_TH, IDX_P] = pose.P_pose[3:, :3]
-    P0[IDX_TH, IDX_TH] = pose.P_pose[3:, 3:]
+    P0[IDX_P, IDX_P] = P_pose[:3, :3]
+    P0[IDX_P, IDX_TH] = P_pose[:3, 3:]
+    P0[IDX_TH, IDX_P] = P_pose[3:, :3]
+    P0[IDX_TH, IDX_TH] = P_pose[3:, 3:]
     P0[IDX_V, IDX_V] = Pv
-    nz = rig.imu.noise
-    s_ba = max(accel_bias_floor_m_s2, nz.accel_bias_walk_m_s3_rtHz * np.sqrt(bias_horizon_s))
-    s_bw = max(gyro_bias_floor_rad_s, nz.gyro_bias_walk_rad_s2_rtHz * np.sqrt(bias_horizon_s))
+    P0[IDX_P, IDX_V] = P_pv
+    P0[IDX_V, IDX_P] = P_pv.T
+    P0[IDX_TH, IDX_V] = P_thv
+    P0[IDX_V, IDX_TH] = P_thv.T
     P0[IDX_BA, IDX_BA] = s_ba ** 2 * np.eye(3)
     P0[IDX_BW, IDX_BW] = s_bw ** 2 * np.eye(3)
     state = NavState(pose.p_C.copy(), np.asarray(v, float), pose.q_BC.copy(), np.zeros(3), np.zeros(3))

@@ -8,8 +8,12 @@ Status
     :class:`fusion.types.LossReason`) when coasting lasts the lost timeout, the position
     uncertainty exceeds ``max_sigma_p_m``, the NIS over the last corrections is implausible
     (divergence), or blobs are seen but none associates for ``max_rejected_frames`` frames.
-    The timeouts come from :class:`TrackTimeouts` (the tracker derives them from the camera
-    frame interval it measures).
+    The timeouts come from :class:`TrackTimeouts`, derived from the camera frame interval the
+    tracker measures (:meth:`Track.set_frame_interval`): a track lives until the data that
+    could confirm it can arrive. In particular the uncertainty limit applies only once a frame
+    was due (``confirm_s``) and none confirmed the track: right after an initialisation the
+    position uncertainty grows fast, and with 12.5 Hz cameras it would pass any fixed limit
+    before the second frame (the thesis rig at 50 Hz hid that).
 
 Initialisation and back-off
     A lost (or new) track tries to initialise on every exposure with >= 3 blobs in a camera,
@@ -49,6 +53,17 @@ class TrackTimeouts:
 
     coast_after_s: float = 0.1  # no marker used for this long -> coasting
     lost_after_s: float = 1.0  # no marker used for this long -> lost
+    confirm_s: float = 0.03  # the uncertainty limit applies after this long without a marker used
+    init_span_s: float = 0.2  # exposures this far back enter an initialisation (velocity)
+
+    @classmethod
+    def from_interval(cls, config, interval_s: float | None) -> "TrackTimeouts":
+        """The limits for a camera frame interval (``None``: unknown yet; the configured floors)."""
+        dt = interval_s or 0.0
+        return cls(max(config.coast_after_s, config.coast_after_frames * dt),
+                   max(config.lost_after_s, config.lost_after_frames * dt),
+                   max(config.confirm_s, config.confirm_frames * dt),
+                   max(config.init_span_s, config.init_span_frames * dt))
 
 
 @dataclass
@@ -79,7 +94,7 @@ class Track:
         self.filter = filter
         self.config = config
         self.optical = optical  # pose from one exposure (initialisation, the optical path)
-        self.timeouts = TrackTimeouts(config.coast_after_s, config.lost_after_s)
+        self.timeouts = TrackTimeouts.from_interval(config, None)
         self._nis_limits: dict[int, float] = {}
         self.reset()
 
@@ -103,6 +118,10 @@ class Track:
         self._diverged = ""
         self.tracking_since = math.inf
 
+    def set_frame_interval(self, interval_s: float | None) -> None:
+        """The camera frame interval measured from the device time stamps (see :class:`TrackTimeouts`)."""
+        self.timeouts = TrackTimeouts.from_interval(self.config, interval_s)
+
     @property
     def active(self) -> bool:
         """Whether the filter runs (initialised and not lost)."""
@@ -110,8 +129,11 @@ class Track:
 
     # ------------------------------------------------------------------ initialisation
 
-    def try_initialise(self, exposure: list[CameraObservation], imu_recent: Sequence[ImuSample]) -> bool:
-        """Offer an exposure to the initialisation (with the back-off); whether the track started."""
+    def try_initialise(self, exposure: list[CameraObservation], imu_recent: Sequence[ImuSample],
+                       sigma_floor_px: float | None = None) -> bool:
+        """Offer an exposure to the initialisation (with the back-off); whether the track started.
+        ``imu_recent`` the samples since at least the oldest exposure of the span; ``sigma_floor_px``
+        the lowest pixel noise the data can have (quantisation), for the initial covariance."""
         h = self.health
         self._exposures.append(exposure)
         t = exposure[0].t_s
@@ -120,9 +142,15 @@ class Track:
             return False
         if t < self._next_init_t:  # failed attempts cost milliseconds: back off while nothing fits
             return False
-        res = initialise(self.rig, list(self._exposures), list(imu_recent)[-25:], tracker=self.optical,
-                         unit_index=self.unit_index)
+        imu = list(imu_recent)
+        biases = None if self._biases is None else self._biases[:2]
+        res = initialise(self.rig, list(self._exposures), imu[-25:], tracker=self.optical, unit_index=self.unit_index,
+                         imu_span=imu, require_velocity=True, sigma_floor_px=sigma_floor_px, biases=biases,
+                         max_span_s=self.timeouts.init_span_s)
         cfg = self.config
+        if not res.ok and res.extra.get("waiting"):  # moving, one pose: the next exposure gives the velocity
+            h.last_init_failure = res.reason
+            return False
         if not res.ok:
             h.n_init_failures += 1
             h.last_init_failure = res.reason
@@ -206,7 +234,7 @@ class Track:
         sigma_max = math.sqrt(max(float(P_pose[0, 0] + P_pose[1, 1] + P_pose[2, 2]), 0.0))
         if since > self.timeouts.lost_after_s:
             self.lose(LossReason.NO_MARKERS, f"no marker used for {since:.2f} s")
-        elif sigma_max > cfg.max_sigma_p_m:
+        elif sigma_max > cfg.max_sigma_p_m and since > self.timeouts.confirm_s:
             self.lose(LossReason.UNCERTAINTY, f"position uncertainty {sigma_max * 1e3:.0f} mm")
         elif self._rejected_run >= cfg.max_rejected_frames:
             self.lose(LossReason.UNASSOCIATED, f"blobs seen but none associated in {self._rejected_run} frames")

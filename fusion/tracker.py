@@ -52,6 +52,7 @@ import numpy as np
 from fusion.association import assign, associate, associate_bodies, chi2_gate
 from fusion.exposure import ExposureGatherer
 from fusion.filter_base import InertialFilter
+from fusion.frame_clock import FrameClock
 from fusion.indirect import IndirectRIEKF
 from fusion.liekf import LIEKF
 from fusion.mekf import MEKF
@@ -79,9 +80,17 @@ _EMPTY_F = np.zeros(0)
 class TrackerConfig:
     gate_prob: float = 0.999  # association gate (chi-square probability)
     ambiguity_margin_d2: float = 9.21  # refuse ambiguous pairs (see fusion.association)
+    # Limits of the status machine: the larger of a floor (s) and a number of camera frame intervals
+    # measured from the device time stamps (fusion.track.TrackTimeouts)
     coast_after_s: float = 0.1  # no marker used for this long -> coasting
-    lost_after_s: float = 1.0  # coasting for this long -> lost
-    max_sigma_p_m: float = 0.05  # position uncertainty (root of the trace) above this -> lost
+    coast_after_frames: float = 2.5
+    lost_after_s: float = 1.0  # no marker used for this long -> lost
+    lost_after_frames: float = 10.0
+    max_sigma_p_m: float = 0.05  # position uncertainty (root of the trace) above this -> lost ...
+    confirm_s: float = 0.03  # ... once no marker was used for this long ...
+    confirm_frames: float = 1.5  # ... or this many frame intervals (a frame was due and did not confirm)
+    init_span_s: float = 0.2  # exposures this far back enter an initialisation (velocity) ...
+    init_span_frames: float = 2.5  # ... or this many frame intervals
     nis_window: int = 20  # corrections in the divergence test
     nis_alpha: float = 1e-4  # false-alarm probability of the divergence test
     nis_divergence_ratio: float = 5.0  # ... and the NIS must exceed this many times its dof (a
@@ -147,6 +156,8 @@ class Tracker:
         self._primary = self.tracks[unit.name]
         self.noise = PixelNoiseEstimator(self.params.sigma_px, cfg.noise_schedule())
         self._exposures = ExposureGatherer(self._n_cam, cfg.exposure_tol_s)
+        self.camera_clock = FrameClock(rig.camera_rate_hz, tol_s=cfg.exposure_tol_s)
+        self.imu_clock = FrameClock(rig.imu.rate_hz, tol_s=self.params.time_tol_s)
         self._rollback = Rollback(cfg.oosm_history_s, cfg.snapshot_every)
         self.reset()
 
@@ -159,7 +170,9 @@ class Tracker:
         self.noise.reset()
         self._exposures.reset()
         self._rollback.clear()
-        self._imu_recent: deque[ImuSample] = deque(maxlen=64)
+        self._imu_recent: deque[ImuSample] = deque(maxlen=4096)  # pruned by device time (_on_imu)
+        self.camera_clock.reset()
+        self.imu_clock.reset()
         self._optical_prev = None
         self._last: Estimate | None = None
         self.n_imu = 0
@@ -209,6 +222,10 @@ class Tracker:
             "loss_reason": h.loss_reason.name.lower() if h.n_lost else "",
             "out_of_sequence_applied": self.n_oosm,
             "out_of_sequence_dropped": self.n_too_late,
+            # measured from the device time stamps; "mismatch": the rig's nominal rate differs by > 10 %
+            "rates": {"camera": self.camera_clock.report(), "imu": self.imu_clock.report()},
+            "timeouts_s": {"coast": tr.timeouts.coast_after_s, "lost": tr.timeouts.lost_after_s,
+                           "confirm": tr.timeouts.confirm_s},
         }
         out["sigma_px"] = f.params.sigma_px if f is not None else tr.optical.sigma_px
         if f is not None and tr.initialized:
@@ -228,7 +245,12 @@ class Tracker:
 
     def _on_imu(self, imu: ImuSample) -> Estimate | None:
         self.n_imu += 1
-        self._imu_recent.append(imu)
+        self.imu_clock.tick(imu.t_s)
+        recent = self._imu_recent
+        recent.append(imu)
+        keep = self._primary.timeouts.init_span_s + 0.1  # what an initialisation may integrate over
+        while recent[0].t_s < imu.t_s - keep:
+            recent.popleft()
         tr = self._primary
         f = tr.filter
         if f is None or not tr.initialized:
@@ -243,12 +265,18 @@ class Tracker:
 
     def _on_camera(self, obs: CameraObservation) -> Estimate | None:
         self.n_frames += 1
+        clock = self.camera_clock
+        before = clock.interval_s
+        clock.tick(obs.t_s)
+        if clock.interval_s != before:
+            for t in self.tracks.values():
+                t.set_frame_interval(clock.interval_s)
         tr = self._primary
         if tr.filter is None:
             return self._on_camera_optical(obs)
         if not tr.active:
             exposure = self._exposures.add(obs)
-            if exposure is not None and tr.try_initialise(exposure, self._imu_recent):
+            if exposure is not None and tr.try_initialise(exposure, self._imu_recent, self._sigma_floor()):
                 self._rollback.start(tr.filter.t_s, self._snapshot())
             return None
         if tr.filter.measurement == "points":
@@ -321,6 +349,11 @@ class Tracker:
             return
         if self.noise.fit(uv, uv_pred, Hp, blob_idx, marker_idx):
             self._apply_sigma(self.noise.sigma_px)
+
+    def _sigma_floor(self) -> float:
+        """The lowest pixel noise the blob coordinates can carry (their quantisation, plus the floor)."""
+        q = self.noise.quantisation.quantum_px
+        return math.sqrt(q * q / 12.0 + self.config.noise_floor_px ** 2)
 
     def _apply_sigma(self, sigma: float) -> None:
         for t in self.tracks.values():

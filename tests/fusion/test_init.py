@@ -148,3 +148,45 @@ def test_monocular_pose_matches_opencv_with_the_true_labels(thesis_rig):
     assert np.allclose(mp.p_C, R_C_Ci @ (tvec.ravel() - cam.t_Ci_C_m), atol=1e-6)
     assert so3.angle_between(mp.q_BC, so3.rot_to_quat(R_C_Ci @ R_B_Ci)) < 1e-6
     assert np.allclose(mp.p_C, p, atol=1e-8)
+
+
+def test_velocity_from_two_poses_and_the_imu_is_exact_for_a_known_motion():
+    """A tool oscillating at 7 Hz and turning: positions 80 ms apart plus the IMU between them give the
+    velocity at the second (an exact integral of the model, not a finite difference, which is off by
+    the velocity's whole amplitude here)."""
+    from fusion.init import velocity_from_imu
+    from fusion.types import ImuSample
+
+    g_C = np.array([0.0, 9.81, 0.0])
+    w = 2 * np.pi * 7.0
+    A = np.array([0.005, 0.002, -0.003])
+    omega_B = np.array([0.3, -0.5, 0.8])  # constant body rate
+    R0 = so3.exp(np.array([0.2, -0.1, 0.4]))
+
+    def p(t):
+        return A * np.sin(w * t)
+
+    def v(t):
+        return A * w * np.cos(w * t)
+
+    def acc(t):
+        return -A * w * w * np.sin(w * t)
+
+    def R(t):
+        return R0 @ so3.exp(omega_B * t)
+
+    t0, t1 = 0.012, 0.092
+
+    def err(dt):
+        imu = [ImuSample(t, omega_B, R(t).T @ (acc(t) - g_C)) for t in np.arange(0.0, 0.1 + 1e-9, dt)]
+        return np.linalg.norm(velocity_from_imu(p(t0), t0, p(t1), R(t1), t1, imu, g_C) - v(t1)), imu
+
+    fd = (p(t1) - p(t0)) / (t1 - t0)
+    assert np.linalg.norm(fd - v(t1)) > 0.05  # the finite difference is useless at this rate
+    e4, imu = err(0.004)
+    e2, _ = err(0.002)
+    # 250 Hz samples: under 1 mm/s (the pose noise alone gives ~10 mm/s); the trapezoidal rule and the
+    # linear interpolation of the inputs are second order: half the interval, a quarter of the error
+    assert e4 < 1e-3 and 3.0 < e4 / e2 < 5.0, (e4, e2)
+    # an IMU that does not cover the span gives no velocity
+    assert velocity_from_imu(p(t0), t0, p(t1), R(t1), t1, imu[10:], g_C) is None

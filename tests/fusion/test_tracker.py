@@ -164,3 +164,33 @@ def test_failed_initialisations_back_off(thesis_rig):
     exposures = sum(isinstance(i, CameraObservation) for i in inputs) // 2
     assert not tr.initialized and h["init_failures"] > 5
     assert h["init_failures"] < exposures / 5  # at most one attempt per ~0.1 s once backed off
+
+
+@pytest.mark.parametrize("rig_rate_hz", [50.0, 12.5])
+def test_cameras_at_12_5_hz_keep_one_track_whatever_the_rig_says(thesis_rig, rig_rate_hz):
+    """#13: a 1 cm, 7 Hz oscillation seen by 12.5 Hz cameras (thesis 5.3.3). The track must live until
+    the next frame can confirm it (80 ms: a fixed 50 mm limit on a track whose velocity is unknown
+    was passed after ~52 ms: 250 initialisations and losses in 20 s, 7.6 mm) and start with the
+    velocity that two frames and the IMU between them give. The rig's nominal rate is only a hint:
+    the same result whether it says 50 or 12.5 Hz, and the mismatch is reported."""
+    rig = replace(thesis_rig, camera_rate_hz=rig_rate_hz)
+    data, truth = SensorUnitSim(rig, "fast_oscillation", 1, SimOptions(cam_rate_hz=12.5)).generate(8.0)
+    inputs = to_inputs(decode_bytes(data)[0], rig)
+    tr, ests, _, _ = _run(rig, inputs=inputs)
+    h = tr.health()
+    assert h["initialisations"] == 1 and h["losses"] == 0, h["lost_reason"]
+    assert h["rates"]["camera"]["rate_hz"] == pytest.approx(12.5, rel=1e-3)
+    assert h["rates"]["camera"]["mismatch"] is (rig_rate_hz != 12.5)
+    assert h["timeouts_s"]["coast"] == pytest.approx(2.5 / 12.5)  # from the measured interval
+    t, ep, _ = _errors(ests, truth)
+    m = t > t[0] + 2.0
+    err_fused = rmse(ep[m])
+    # the optical tracker's pose held at the IMU rate (what a 250 Hz reader of it sees)
+    _, opt, _, _ = _run(rig, inputs=inputs, filter_name="optical")
+    t_opt = np.array([e.t_s for e in opt if e.status == TrackStatus.TRACKING])
+    p_opt = np.array([e.p_C for e in opt if e.status == TrackStatus.TRACKING])
+    k = np.searchsorted(t_opt, t[m] + 1e-9) - 1
+    ok = k >= 0
+    T = TruthSeries(truth.t_s, truth.p_C, truth.q_BC).at(t[m][ok])
+    err_optical = rmse(T.p_C - p_opt[k[ok]])
+    assert err_fused < 1.2e-3 and err_fused < 0.3 * err_optical, (err_fused, err_optical)

@@ -1,0 +1,62 @@
+"""The interval between a stream's samples, measured from the device time stamps that arrive (pure).
+
+Rates, timeouts and gates of the tracker come from what the device does, not from the rig's
+nominal rates (a camera running at 12.5 Hz on a rig file that says 50 Hz must not be declared
+lost between two frames). Device time only: a replay gives the same intervals whatever the load.
+
+The interval is the median of the last ``window`` positive differences between successive
+instants (stamps closer than ``tol_s`` are one instant: the cameras of one exposure); the median
+ignores a dropped frame (one double interval) and an occasional early one. Until two instants
+were seen the interval is unknown (``None``).
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+
+class FrameClock:
+    """Measured interval of one stream (camera exposures, IMU samples), with the nominal rate for
+    the mismatch report."""
+
+    def __init__(self, nominal_hz: float | None = None, *, tol_s: float = 0.002, window: int = 15,
+                 mismatch_ratio: float = 0.1):
+        self.nominal_hz = float(nominal_hz) if nominal_hz else None
+        self.tol_s = float(tol_s)
+        self.mismatch_ratio = float(mismatch_ratio)
+        self._dts: deque[float] = deque(maxlen=int(window))
+        self.reset()
+
+    def reset(self) -> None:
+        self._dts.clear()
+        self._last_t = None
+        self.interval_s: float | None = None
+
+    def tick(self, t_s: float) -> None:
+        """A sample (or exposure) at device time ``t_s``; going backwards restarts the measurement."""
+        last = self._last_t
+        if last is not None:
+            dt = t_s - last
+            if dt < -self.tol_s:
+                self.reset()
+            elif dt <= self.tol_s:
+                return  # the same instant (another camera of the exposure)
+            else:
+                self._dts.append(dt)
+                self.interval_s = float(np.median(self._dts)) if len(self._dts) > 2 else max(self._dts)
+        self._last_t = t_s
+
+    @property
+    def rate_hz(self) -> float | None:
+        return 1.0 / self.interval_s if self.interval_s else None
+
+    @property
+    def mismatch(self) -> bool:
+        """Whether the measured rate differs from the nominal one by more than ``mismatch_ratio``."""
+        r = self.rate_hz
+        return bool(r and self.nominal_hz and abs(r - self.nominal_hz) > self.mismatch_ratio * self.nominal_hz)
+
+    def report(self) -> dict:
+        return {"interval_s": self.interval_s, "rate_hz": self.rate_hz, "nominal_hz": self.nominal_hz,
+                "mismatch": self.mismatch}

@@ -11,7 +11,8 @@ $(VPY):
 
 $(STAMP): $(VPY) pyproject.toml
 	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet -e '.[test]'
+	$(VPY) -m pip install --quiet -e '.[test,bench]'
+	$(VPY) -c "from fusion.tracker import warm_up; warm_up()"  # compile the numba kernels into the cache now
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -12,7 +12,7 @@ import argparse
 import ast
 from pathlib import Path
 
-PACKAGES = ("bench", "calib_wizard", "cli", "fusion", "pipeline", "rig", "sensor", "server", "sim", "storage")
+PACKAGES = ("bench", "calib_wizard", "cli", "fusion", "pipeline", "rig", "rotations", "sensor", "server", "sim", "storage")
 
 
 def _imports(path: Path) -> tuple[set[str], set[str]]:

@@ -6,7 +6,7 @@ import sys
 
 HELP = "run a filter over a recording and write one CSV row per estimate"
 
-FILTER_NAMES = ("riekf", "liekf", "mekf", "riekf-indirect", "optical")
+from fusion.filters import FILTERS as FILTER_NAMES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

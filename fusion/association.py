@@ -49,6 +49,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 from scipy.optimize import linear_sum_assignment
+from scipy.special import chdtri
 
 _INF = np.inf
 _BIG = 1e12
@@ -73,8 +74,7 @@ def chi2_gate(prob: float = 0.999, dof: int = 2) -> float:
         raise ValueError(f"gate probability must be in (0, 1); got {prob}")
     if dof == 2:
         return float(-2.0 * np.log1p(-prob))
-    from scipy.stats import chi2
-    return float(chi2.ppf(prob, dof))
+    return float(chdtri(dof, 1.0 - prob))
 
 
 def mahalanobis_d2(uv_blobs: np.ndarray, uv_pred: np.ndarray, S: np.ndarray) -> np.ndarray:

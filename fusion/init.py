@@ -50,6 +50,7 @@ from typing import Sequence
 
 import cv2
 import numpy as np
+from scipy.special import chdtri
 
 from fusion import camera as cam_model
 from fusion import so3
@@ -174,13 +175,11 @@ def sigma_from_fits(poses: Sequence[OpticalPose], *, floor_px: float, ceiling_px
     ``s^2 = sum(res_i^2 n_i) / sum(2 n_i - 6)`` (``residual_px`` is the RMS 2D residual over ``n_i``
     labelled blobs), scaled by ``dof / chi2_dof(1 - confidence)``; within ``[floor_px, ceiling_px]``.
     ``ceiling_px`` when there is no redundancy."""
-    from scipy.stats import chi2  # only on an initialisation (scipy is loaded by then anyway)
-
     rss = sum(p.residual_px ** 2 * p.n_blobs for p in poses if p.n_blobs > 3 and p.residual_px == p.residual_px)
     dof = sum(2 * p.n_blobs - 6 for p in poses if p.n_blobs > 3 and p.residual_px == p.residual_px)
     if dof <= 0:
         return float(ceiling_px)
-    s2 = rss / dof * dof / float(chi2.ppf(1.0 - confidence, dof))
+    s2 = rss / float(chdtri(dof, confidence))  # chi2 quantile at 1 - confidence
     return float(min(max(np.sqrt(s2), floor_px), ceiling_px))
 
 

@@ -52,6 +52,7 @@ import numpy as np
 from fusion.association import assign, associate, associate_bodies, chi2_gate
 from fusion.exposure import ExposureGatherer
 from fusion.filter_base import InertialFilter
+from fusion.filters import FILTERS
 from fusion.frame_clock import FrameClock
 from fusion.indirect import IndirectRIEKF
 from fusion.liekf import LIEKF
@@ -71,7 +72,7 @@ FILTER_CLASSES: dict[str, type[InertialFilter]] = {
     "mekf": MEKF,
     "riekf-indirect": IndirectRIEKF,
 }
-FILTERS: tuple[str, ...] = (*FILTER_CLASSES, "optical")
+assert (*FILTER_CLASSES, "optical") == FILTERS, "fusion.filters.FILTERS and the classes disagree"
 _EMPTY = np.zeros(0, dtype=np.intp)
 _EMPTY_F = np.zeros(0)
 

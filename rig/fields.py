@@ -37,7 +37,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from fusion import so3
+from rotations import so3
 from rig.io import RigError, parse_rig
 
 _SEGMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from fusion import so3
+from rotations import so3
 from rig.model import (
     RIG_SCHEMA,
     TARGET_SCHEMA,

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from fusion import so3
+from rotations import so3
 
 RIG_SCHEMA = "oitrack.rig/1"
 TARGET_SCHEMA = "oitrack.target/1"

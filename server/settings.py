@@ -20,9 +20,7 @@ from pathlib import Path
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-# Filter names the tracker implements (``fusion.tracker.Tracker.FILTERS``); kept here so that
-# settings validate without importing the filters. A test checks the two agree.
-FILTER_NAMES: tuple[str, ...] = ("riekf", "liekf", "mekf", "riekf-indirect", "optical")
+from fusion.filters import FILTERS as FILTER_NAMES  # defined once; importing it loads no filter
 
 
 def default_recordings_dir() -> Path:

@@ -23,9 +23,10 @@ biases to the filter, at zero with a prior variance:
   there, no initialisation (``waiting``: a velocity ``v_sigma0_m_s`` unknown
   makes the position uncertainty grow by ~0.9 m/s, 70 mm before a 12.5 Hz
   camera's next frame);
-- the pixel noise behind the pose covariances from the fits themselves (an upper
-  95 % bound from their residuals, :func:`sigma_from_fits`), not the rig's tuning
-  (10.6 px at 50 Hz for the thesis rig: a covariance 600 times too large);
+- the pixel noise behind the pose covariances from the fits themselves (their
+  residuals, :func:`fit_residuals`, through the caller's ``sigma_for_fits``: the
+  tracker's running estimate seeded with them), not the rig's tuning (10.6 px at
+  50 Hz for the thesis rig: a covariance 600 times too large);
 - biases zero, standard deviations ``max(floor, walk density * sqrt(horizon))``
   from the rig's random-walk densities (the rig file gives no turn-on bias
   figure; the floors -- 0.1 m/s^2, 0.01 rad/s -- are conservative for a
@@ -50,7 +51,6 @@ from typing import Sequence
 
 import cv2
 import numpy as np
-from scipy.special import chdtri
 
 from fusion import camera as cam_model
 from fusion import so3
@@ -169,18 +169,12 @@ def gravity_angle_deg(q_BC: np.ndarray, a_B_m_s2: np.ndarray, g_C_m_s2: np.ndarr
 # velocity and pixel noise from the initialisation's own data
 
 
-def sigma_from_fits(poses: Sequence[OpticalPose], *, floor_px: float, ceiling_px: float,
-                    confidence: float = 0.95) -> float:
-    """An upper ``confidence`` bound of the pixel standard deviation from the pose fits' residuals:
-    ``s^2 = sum(res_i^2 n_i) / sum(2 n_i - 6)`` (``residual_px`` is the RMS 2D residual over ``n_i``
-    labelled blobs), scaled by ``dof / chi2_dof(1 - confidence)``; within ``[floor_px, ceiling_px]``.
-    ``ceiling_px`` when there is no redundancy."""
-    rss = sum(p.residual_px ** 2 * p.n_blobs for p in poses if p.n_blobs > 3 and p.residual_px == p.residual_px)
-    dof = sum(2 * p.n_blobs - 6 for p in poses if p.n_blobs > 3 and p.residual_px == p.residual_px)
-    if dof <= 0:
-        return float(ceiling_px)
-    s2 = rss / float(chdtri(dof, confidence))  # chi2 quantile at 1 - confidence
-    return float(min(max(np.sqrt(s2), floor_px), ceiling_px))
+def fit_residuals(poses: Sequence[OpticalPose]) -> tuple[float, int]:
+    """``(rss_px2, dof)`` of pose fits: the residual sum of squares (``residual_px`` is the RMS 2D
+    residual over ``n`` labelled blobs) and its ``2n - 6`` degrees of freedom per fit of >= 4 blobs,
+    the redundancy estimate of the pixel noise (:mod:`fusion.pixel_noise`)."""
+    fits = [p for p in poses if p.n_blobs >= 4 and np.isfinite(p.residual_px)]
+    return (float(sum(p.residual_px ** 2 * p.n_blobs for p in fits)), int(sum(2 * p.n_blobs - 6 for p in fits)))
 
 
 def velocity_from_imu(p0_C: np.ndarray, t0_s: float, p1_C: np.ndarray, R1_BC: np.ndarray, t1_s: float,
@@ -240,7 +234,7 @@ def initialise(rig: Rig, exposures: Sequence, imu: Sequence[ImuSample] | None = 
                max_span_s: float = 0.2, bias_horizon_s: float = 600.0, accel_bias_floor_m_s2: float = 0.1,
                gyro_bias_floor_rad_s: float = 0.01, unit_index: int = 0,
                imu_span: Sequence[ImuSample] | None = None, require_velocity: bool = False,
-               sigma_floor_px: float | None = None, biases: tuple | None = None) -> InitResult:
+               sigma_for_fits=None, biases: tuple | None = None) -> InitResult:
     """State and covariance at the last exposure, from nothing.
 
     ``exposures`` is one exposure (a sequence of :class:`CameraObservation`
@@ -251,9 +245,10 @@ def initialise(rig: Rig, exposures: Sequence, imu: Sequence[ImuSample] | None = 
     samples since the earliest exposure (for :func:`velocity_from_imu`), with
     ``biases = (a_b_B, w_b_B)`` known from an earlier track. With
     ``require_velocity`` a moving tool with a single pose is not initialised
-    (``extra["waiting"]``). With ``sigma_floor_px`` the pose covariances use the
-    pixel noise of the fits (:func:`sigma_from_fits`, at least this floor)
-    instead of the optical tracker's ``sigma_px``.
+    (``extra["waiting"]``). ``sigma_for_fits(rss_px2, dof) -> sigma_px`` gives the
+    pixel noise of the pose covariances from the fits' residuals
+    (:func:`fit_residuals`, also returned in ``extra``); default: the optical
+    tracker's ``sigma_px``.
     """
     if len(exposures) and _is_exposure(exposures):
         exposures = [exposures]
@@ -309,10 +304,10 @@ def initialise(rig: Rig, exposures: Sequence, imu: Sequence[ImuSample] | None = 
             pe = tr.process(e)
             if pe.ok:
                 poses.append(pe)
-    scale = 1.0  # of the pose covariances: pixel noise of the fits over the optical tracker's
-    if sigma_floor_px is not None and tr.sigma_px > 0.0:
-        sigma = sigma_from_fits(poses, floor_px=sigma_floor_px, ceiling_px=tr.sigma_px)
-        scale = (sigma / tr.sigma_px) ** 2
+    fit_rss, fit_dof = fit_residuals(poses)
+    scale = 1.0  # of the pose covariances ((J^T J)^-1 sigma^2): the fits' pixel noise over the optical tracker's
+    if sigma_for_fits is not None and tr.sigma_px > 0.0:
+        scale = (float(sigma_for_fits(fit_rss, fit_dof)) / tr.sigma_px) ** 2
     P_pose = pose.P_pose * scale
     nz = rig.imu.noise
     s_ba = max(accel_bias_floor_m_s2, nz.accel_bias_walk_m_s3_rtHz * np.sqrt(bias_horizon_s))
@@ -366,4 +361,5 @@ def initialise(rig: Rig, exposures: Sequence, imu: Sequence[ImuSample] | None = 
     P0[IDX_BW, IDX_BW] = s_bw ** 2 * np.eye(3)
     state = NavState(pose.p_C.copy(), np.asarray(v, float), pose.q_BC.copy(), np.zeros(3), np.zeros(3))
     return InitResult(True, "", t_last, state=state, P0=P0,
-                      extra={"velocity": v_src, "sigma_ba_m_s2": s_ba, "sigma_bw_rad_s": s_bw}, **common)
+                      extra={"velocity": v_src, "sigma_ba_m_s2": s_ba, "sigma_bw_rad_s": s_bw,
+                             "fit_rss_px2": fit_rss, "fit_dof": fit_dof}, **common)

@@ -154,6 +154,35 @@ class PixelNoiseEstimator:
             return False
         return self.add(rss, 2 * k - 6)
 
+    def bounded(self, var_px2: float) -> float:
+        """``sigma_px`` for an estimated pixel variance: at least the quantisation noise of the
+        coordinates (``q^2/12``, ``q`` detected from the data) plus the floor, at most the ceiling."""
+        q = self.quantisation.quantum_px
+        floor2 = q * q / 12.0 + self.schedule.floor_px ** 2
+        return math.sqrt(min(max(var_px2, floor2), self.ceiling_px ** 2))
+
+    def preview(self, rss_px2: float, dof: int) -> float:
+        """The value :meth:`seed` would give with these fits (nothing is changed)."""
+        if dof <= 0 or not math.isfinite(rss_px2):
+            return self.sigma_px if self.sigma_px is not None else self.ceiling_px
+        return self.bounded((self._sum + rss_px2) / (self._dof + dof))
+
+    def seed(self, rss_px2: float, dof: int) -> float | None:
+        """Take the fits of an initialisation now, whatever the schedule, so that a filter runs on the
+        data's noise from its first correction; the new :attr:`sigma_px` (``None``: nothing to seed).
+
+        Without the seed the filter ran on the rig's tuning (10.6 px for the thesis rig, 25 x the
+        data's noise) until the running estimate had ``noise_settle_s`` + ``min_dof``, about 0.7 s:
+        the first second leaned on the IMU, and the attitude and gyro-bias transient it left still
+        showed 5-10 s later (shared sample, attitude over 5-10 s: 0.096 deg against 0.091 deg with
+        the noise known; found with the plain EKF of bench/plain_ekf.py, which is told the noise)."""
+        if dof <= 0 or not math.isfinite(rss_px2):
+            return None
+        self._sum += float(rss_px2)
+        self._dof += int(dof)
+        self.sigma_px = self.bounded(self._sum / self._dof)
+        return self.sigma_px
+
     def add(self, rss_px2: float, dof: int) -> bool:
         """Add a residual sum of squares (px^2) with its degrees of freedom; whether
         :attr:`sigma_px` was recomputed."""
@@ -170,10 +199,7 @@ class PixelNoiseEstimator:
             every = max(1, every // sch.subsample)
         if self._fits % every != 0 or self._dof < sch.min_dof:
             return False
-        q = self.quantisation.quantum_px
-        floor2 = q * q / 12.0 + sch.floor_px ** 2
-        est = self._sum / self._dof
-        self.sigma_px = math.sqrt(min(max(est, floor2), self.ceiling_px ** 2))
+        self.sigma_px = self.bounded(self._sum / self._dof)
         if self._dof > sch.window_dof:  # forget slowly: a running window
             scale = sch.window_dof / self._dof
             self._sum *= scale

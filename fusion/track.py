@@ -130,27 +130,28 @@ class Track:
     # ------------------------------------------------------------------ initialisation
 
     def try_initialise(self, exposure: list[CameraObservation], imu_recent: Sequence[ImuSample],
-                       sigma_floor_px: float | None = None) -> bool:
-        """Offer an exposure to the initialisation (with the back-off); whether the track started.
-        ``imu_recent`` the samples since at least the oldest exposure of the span; ``sigma_floor_px``
-        the lowest pixel noise the data can have (quantisation), for the initial covariance."""
+                       sigma_for_fits=None):
+        """Offer an exposure to the initialisation (with the back-off); the
+        :class:`fusion.init.InitResult` when the track started, else ``None``. ``imu_recent`` the
+        samples since at least the oldest exposure of the span; ``sigma_for_fits`` see
+        :func:`fusion.init.initialise`."""
         h = self.health
         self._exposures.append(exposure)
         t = exposure[0].t_s
         if max(len(o.uv_px) for o in exposure) < 3:  # nothing to try: not an attempt, no back-off
             h.last_init_failure = "fewer than 3 blobs in every camera"
-            return False
+            return None
         if t < self._next_init_t:  # failed attempts cost milliseconds: back off while nothing fits
-            return False
+            return None
         imu = list(imu_recent)
         biases = None if self._biases is None else self._biases[:2]
         res = initialise(self.rig, list(self._exposures), imu[-25:], tracker=self.optical, unit_index=self.unit_index,
-                         imu_span=imu, require_velocity=True, sigma_floor_px=sigma_floor_px, biases=biases,
+                         imu_span=imu, require_velocity=True, sigma_for_fits=sigma_for_fits, biases=biases,
                          max_span_s=self.timeouts.init_span_s)
         cfg = self.config
         if not res.ok and res.extra.get("waiting"):  # moving, one pose: the next exposure gives the velocity
             h.last_init_failure = res.reason
-            return False
+            return None
         if not res.ok:
             h.n_init_failures += 1
             h.last_init_failure = res.reason
@@ -158,7 +159,7 @@ class Track:
             n = self._init_failures_run
             wait = min(cfg.init_retry_max_s, cfg.init_retry_s * 2 ** max(0, n - cfg.init_retry_free))
             self._next_init_t = t + wait if n > cfg.init_retry_free else -math.inf
-            return False
+            return None
         self._init_failures_run = 0
         self._next_init_t = -math.inf
         f = self.filter
@@ -183,7 +184,7 @@ class Track:
         self.status = TrackStatus.TRACKING
         h.n_inits += 1
         h.last_init_failure = ""
-        return True
+        return res
 
     # ------------------------------------------------------------------ corrections and status
 

@@ -31,8 +31,10 @@ Camera frame
     filter time is applied by roll-back (direct filters; the indirect filter drops it, counted).
 
 Pixel noise (``adaptive_pixel_noise``)
-    Starts from the rig's tuning and follows :class:`fusion.pixel_noise.PixelNoiseEstimator`
-    (from 0.3 s of tracking on; only associated blobs enter it). The filter's ``sigma_px`` is
+    Starts from the rig's tuning and follows :class:`fusion.pixel_noise.PixelNoiseEstimator`,
+    seeded at each initialisation by the initialisation's own pose fits (stereo: 10 dof per
+    exposure; the initial pose covariance uses the same value), then from 0.3 s of tracking on
+    the running estimate (only associated blobs enter it). The filter's ``sigma_px`` is
     replaced when the estimate moves; the optical tracker's covariance uses the estimate from its
     own pose fits, and the indirect filter's triangulation the filter's.
 
@@ -43,7 +45,6 @@ Bodies
 """
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, replace
 
@@ -277,7 +278,17 @@ class Tracker:
             return self._on_camera_optical(obs)
         if not tr.active:
             exposure = self._exposures.add(obs)
-            if exposure is not None and tr.try_initialise(exposure, self._imu_recent, self._sigma_floor()):
+            if exposure is None:
+                return None
+            adaptive = self.config.adaptive_pixel_noise
+            if adaptive:
+                self.noise.quantisation.observe(np.concatenate([np.asarray(o.uv_px, float).reshape(-1) for o in exposure]))
+            res = tr.try_initialise(exposure, self._imu_recent, self.noise.preview if adaptive else None)
+            if res is not None:
+                if adaptive:  # the initialisation's own pose fits seed the pixel-noise estimate
+                    sigma = self.noise.seed(res.extra["fit_rss_px2"], res.extra["fit_dof"])
+                    if sigma is not None:
+                        self._apply_sigma(sigma)
                 self._rollback.start(tr.filter.t_s, self._snapshot())
             return None
         if tr.filter.measurement == "points":
@@ -350,11 +361,6 @@ class Tracker:
             return
         if self.noise.fit(uv, uv_pred, Hp, blob_idx, marker_idx):
             self._apply_sigma(self.noise.sigma_px)
-
-    def _sigma_floor(self) -> float:
-        """The lowest pixel noise the blob coordinates can carry (their quantisation, plus the floor)."""
-        q = self.noise.quantisation.quantum_px
-        return math.sqrt(q * q / 12.0 + self.config.noise_floor_px ** 2)
 
     def _apply_sigma(self, sigma: float) -> None:
         for t in self.tracks.values():

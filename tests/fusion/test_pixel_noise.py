@@ -71,3 +71,13 @@ def test_quantisation_detector():
     assert whole.quantum_px == 1.0 and fine.quantum_px == 1.0 / 16.0
     fine.reset()
     assert fine.quantum_px == 1.0 and fine.n_seen == 0
+
+
+def test_an_initialisation_seeds_the_estimate_at_once_and_preview_agrees():
+    est = PixelNoiseEstimator(ceiling_px=10.6)
+    assert est.preview(0.0, 0) == 10.6 and est.seed(1.0, 0) is None  # nothing to seed from
+    rss, dof = 0.45 ** 2 * 20, 20  # two stereo exposures of 4 markers: 10 dof each
+    p = est.preview(rss, dof)
+    assert est.sigma_px is None and est.dof == 0  # preview changes nothing
+    assert est.seed(rss, dof) == pytest.approx(0.45) == p and est.sigma_px == pytest.approx(0.45)
+    assert est.dof == 20  # and the running window goes on from there

@@ -11,9 +11,8 @@ were seen the interval is unknown (``None``).
 """
 from __future__ import annotations
 
+from bisect import bisect_left, insort
 from collections import deque
-
-import numpy as np
 
 
 class FrameClock:
@@ -25,11 +24,16 @@ class FrameClock:
         self.nominal_hz = float(nominal_hz) if nominal_hz else None
         self.tol_s = float(tol_s)
         self.mismatch_ratio = float(mismatch_ratio)
-        self._dts: deque[float] = deque(maxlen=int(window))
+        if window < 1:
+            raise ValueError(f"window must be >= 1, got {window}")
+        self.window = int(window)
+        self._dts: deque[float] = deque()  # the last intervals, in arrival order ...
+        self._sorted: list[float] = []  # ... and sorted (the median per sample costs ~1 us, not numpy's 50)
         self.reset()
 
     def reset(self) -> None:
         self._dts.clear()
+        self._sorted.clear()
         self._last_t = None
         self.interval_s: float | None = None
 
@@ -43,8 +47,16 @@ class FrameClock:
             elif dt <= self.tol_s:
                 return  # the same instant (another camera of the exposure)
             else:
-                self._dts.append(dt)
-                self.interval_s = float(np.median(self._dts)) if len(self._dts) > 2 else max(self._dts)
+                dts, srt = self._dts, self._sorted
+                dts.append(dt)
+                insort(srt, dt)
+                if len(dts) > self.window:
+                    del srt[bisect_left(srt, dts.popleft())]
+                n = len(srt)
+                if n <= 2:
+                    self.interval_s = srt[-1]  # the longer one until there are three
+                else:
+                    self.interval_s = srt[n // 2] if n % 2 else 0.5 * (srt[n // 2 - 1] + srt[n // 2])
         self._last_t = t_s
 
     @property

@@ -27,3 +27,19 @@ def test_time_going_backwards_restarts_the_measurement():
     assert c.interval_s is None
     c.tick(0.54)
     assert c.interval_s == pytest.approx(0.04)  # the first interval alone until there are three
+
+
+def test_running_median_equals_numpy_over_a_jittery_stream():
+    import numpy as np
+
+    rng = np.random.default_rng(3)
+    c = FrameClock(window=7)
+    t, dts = 0.0, []
+    for _ in range(200):
+        dt = 0.02 * rng.choice([1.0, 1.0, 2.0, 0.5]) + rng.normal() * 1e-4
+        t += dt
+        c.tick(t)
+        dts.append(dt)
+    assert c.interval_s == pytest.approx(float(np.median(dts[-8:][1:])), rel=1e-12)
+    with pytest.raises(ValueError):
+        FrameClock(window=0)

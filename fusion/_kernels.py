@@ -38,32 +38,13 @@ _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
 RIEKF, LIEKF, MEKF = 0, 1, 2
 
-# buf layout
-B_P, B_V, B_Q, B_BA, B_BW = 0, 3, 6, 10, 13
-B_HELD, B_HT, B_HW, B_HA = 16, 17, 18, 21
-B_PM = 24
-N_BUF = B_PM + 225
-
-# cfg layout
-C_TOL, C_GAP, C_STEP, C_LINEAR, C_MIN_DEPTH, C_R, C_RESET, C_RESET_MIN2 = 0, 1, 2, 3, 4, 5, 6, 7
-C_G = 8  # 8:11 gravity in C
-C_QC = 11  # 11:26 diagonal of Qc
-N_CFG = 26
-
-N_CAM = 21
-
-# predict workspace: Ad, A2, A3, Phi, Qd, W (225 each), inputs u (12)
-W_AD, W_A2, W_A3, W_PHI, W_QD, W_W, W_U = 0, 225, 450, 675, 900, 1125, 1350
-N_WS_PRED = 1362
-N_MASK = 4 * 25  # masks of Ad, A2, A3, Phi
+from fusion._layout import (  # noqa: F401 - the layout, defined once (re-exported for callers)
+    B_BA, B_BW, B_HA, B_HELD, B_HT, B_HW, B_P, B_PM, B_Q, B_V, C_G, C_GAP, C_LINEAR, C_MIN_DEPTH, C_QC, C_R,
+    C_RESET, C_RESET_MIN2, C_STEP, C_TOL, N_BUF, N_CAM, N_CFG, N_MASK, N_WS_PRED, W_A2, W_A3, W_AD, W_PHI,
+    W_QD, W_U, W_W, update_ws_size)
 
 # columns of the error state a marker measurement depends on: dp (0:3), dtheta (6:9)
 _HC0, _HC1, _HC2, _HC3, _HC4, _HC5 = 0, 1, 2, 6, 7, 8
-
-
-def update_ws_size(m: int) -> int:
-    """Floats of update workspace for ``m`` measurement rows."""
-    return 15 * m + m * m + 16 * m + 15 * m + 225 + 225 + 15 + 45
 
 
 # --------------------------------------------------------------------------- small helpers

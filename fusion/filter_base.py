@@ -152,6 +152,19 @@ import numpy as np
 from scipy.linalg import lapack
 
 from fusion import so3
+from fusion._layout import B_BA as _B_BA
+from fusion._layout import B_BW as _B_BW
+from fusion._layout import B_HA as _B_HA
+from fusion._layout import B_HELD as _B_HELD
+from fusion._layout import B_HT as _B_HT
+from fusion._layout import B_HW as _B_HW
+from fusion._layout import B_P as _B_P
+from fusion._layout import B_PM as _B_PM
+from fusion._layout import B_Q as _B_Q
+from fusion._layout import B_V as _B_V
+from fusion._layout import B_X_END as _B_X_END
+from fusion._layout import N_BUF as _N_BUF
+from fusion._layout import N_MASK, N_WS_PRED, update_ws_size
 from fusion.params import FilterParams
 from fusion.types import N_ERR, CorrectionReport, ImuSample, NavState
 
@@ -159,13 +172,8 @@ from fusion.types import N_ERR, CorrectionReport, ImuSample, NavState
 H_COLS = np.array([0, 1, 2, 6, 7, 8])
 _POSE_IX = np.ix_(H_COLS, H_COLS)
 
-# Storage of the estimate, shared by both backends (the layout of fusion._kernels): one float
-# array ``_buf`` with x = [p (0:3), v (3:6), q (6:10), a_b (10:13), w_b (13:16)], the held IMU
-# sample (flag 16, time 17, rate 18:21, force 21:24) and P row-major (24:249); the time is ``_t``.
-_B_P, _B_V, _B_Q, _B_BA, _B_BW, _B_X_END = 0, 3, 6, 10, 13, 16
-_B_HELD, _B_HT, _B_HW, _B_HA, _B_PM = 16, 17, 18, 21, 24
-_N_BUF = _B_PM + N_ERR * N_ERR
-_N_CFG = 26
+# Storage of the estimate, shared by both backends: one float array ``_buf`` in the layout of
+# fusion._layout (state, held IMU sample, P row-major); the time is ``_t``.
 _ND = np.ndarray
 _F64 = np.dtype(np.float64)
 _S3 = (3,)
@@ -189,7 +197,6 @@ def _load_kernels():
             warnings.warn(f"fusion: numba backend unavailable ({e}); using the reference backend",
                           RuntimeWarning, stacklevel=3)
             return None
-        assert (k.N_BUF, k.B_PM, k.B_HELD, k.N_CFG) == (_N_BUF, _B_PM, _B_HELD, _N_CFG)
         k.warm_up()
         _kernels_module = k
     return _kernels_module
@@ -387,8 +394,8 @@ class InertialFilter(ABC):
         self._buf[_B_Q] = 1.0
         self._t = float("nan")
         # workspaces of the numba backend: prediction, and update rows (grown on demand)
-        self._ws_pred = np.zeros(1362)
-        self._wm_pred = np.zeros(100, dtype=bool)
+        self._ws_pred = np.zeros(N_WS_PRED)
+        self._wm_pred = np.zeros(N_MASK, dtype=bool)
         self._rows_cap = 0
         self._ensure_rows(max(2 * len(m) * len(self.cameras), 3 * len(m)))
         self.params = params if params is not None else FilterParams.from_rig(rig)  # sets _qc, _cfg, _nb
@@ -405,7 +412,7 @@ class InertialFilter(ABC):
         self._y_ws = np.zeros(cap)
         self._uvh_ws = np.zeros((cap, 2))
         self._depth_ws = np.zeros(cap)
-        self._ws_upd = np.zeros(15 * cap + cap * cap + 16 * cap + 15 * cap + 225 + 225 + 15 + 45)
+        self._ws_upd = np.zeros(update_ws_size(cap))
 
     def _reset_counters(self) -> None:
         self.n_predict = 0  # (sub-)steps integrated

@@ -12,6 +12,9 @@ disturbed). Reported:
   the numba cache, reading the rig, 125 IMU samples, writing the CSV);
 - **marginal throughput**: ``(T_long - T_20) / (T_long_wall - T_20_wall)`` in multiples of real
   time: what each further second of recording costs, process start not counted;
+- the same marginal throughput of the plain numpy error-state EKF (:mod:`bench.plain_ekf`,
+  told the pixel noise) replaying the same bytes in this process, in the same run, and the ratio
+  of the two (machine load cancels out to first order).
 
 Not a test: timings depend on the machine and its load (say "under load" when quoting them).
 """
@@ -60,6 +63,25 @@ def time_replay(rec: Path, filter_name: str, repeat: int) -> float:
     return best
 
 
+def time_plain_ekf(recs: dict[str, Path], repeat: int) -> dict[str, float]:
+    """Best wall time (s) of the plain numpy EKF replaying the short and the long recording in-process."""
+    from bench.plain_ekf import PlainConfig, replay_plain
+    from rig.io import parse_rig
+    from sensor.recording import read_recording
+
+    walls = {}
+    for name in ("short", "long"):
+        data, sidecar = read_recording(recs[name])
+        rig = parse_rig(sidecar["rig"])
+        best = float("inf")
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            replay_plain(data, rig, PlainConfig(sigma_px=0.42))
+            best = min(best, time.perf_counter() - t0)
+        walls[name] = best
+    return walls
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=240.0, help="length of the long recording (s)")
@@ -67,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--filter", default="riekf")
     ap.add_argument("--cache", type=Path, default=ROOT / "bench" / "out" / "recordings")
     ap.add_argument("--json", action="store_true", help="print the numbers as JSON")
+    ap.add_argument("--no-plain", action="store_true", help="skip the plain numpy EKF")
     args = ap.parse_args(argv)
     recs = make_recordings(args.cache, args.seconds)
     walls = {name: time_replay(p, args.filter, args.repeat) for name, p in recs.items()}
@@ -75,6 +98,10 @@ def main(argv: list[str] | None = None) -> int:
     res = {"filter": args.filter, "start_s": walls["start"], "wall_20s_s": walls["short"],
            f"wall_{args.seconds:g}s_s": walls["long"], "marginal_x_real_time": marginal,
            "whole_run_x_real_time": args.seconds / walls["long"]}
+    if not args.no_plain:
+        pw = time_plain_ekf(recs, max(1, args.repeat - 1))
+        res["plain_ekf_marginal_x_real_time"] = span / (pw["long"] - pw["short"])
+        res["ratio_to_plain_ekf"] = marginal / res["plain_ekf_marginal_x_real_time"]
     if args.json:
         print(json.dumps(res, indent=1))
     else:
@@ -83,6 +110,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  20 s recording: {walls['short']:.2f} s; {args.seconds:g} s recording: {walls['long']:.2f} s")
         print(f"  marginal throughput: {marginal:.0f}x real time; whole {args.seconds:g} s run: "
               f"{res['whole_run_x_real_time']:.0f}x")
+        if "ratio_to_plain_ekf" in res:
+            print(f"  plain numpy EKF (bench.plain_ekf, in-process, same bytes): "
+                  f"{res['plain_ekf_marginal_x_real_time']:.1f}x marginal; ratio {res['ratio_to_plain_ekf']:.1f}")
     return 0
 
 

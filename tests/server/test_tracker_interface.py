@@ -1,0 +1,49 @@
+"""The runtime drives the tracker through the TrackerLike protocol and nothing else."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+from server.components import TrackerLike, default_components
+from tests.server.conftest import LiveServer, make_settings, wait_for
+
+
+class OnlyTrackerLike:
+    """The real tracker behind exactly the members :class:`TrackerLike` names: any other attribute the
+    runtime reached for (``.filter``, ``.last_estimate``, ``.status``, ...) would raise."""
+
+    __slots__ = ("_tracker",)
+
+    def __init__(self, tracker):
+        self._tracker = tracker
+
+    def step(self, inp):
+        return self._tracker.step(inp)
+
+    def reset(self) -> None:
+        self._tracker.reset()
+
+    def health(self) -> dict:
+        return self._tracker.health()
+
+
+def test_protocol_lists_what_the_wrapper_offers():
+    members = {m for m in vars(TrackerLike) if not m.startswith("_")}
+    assert members == {"step", "reset", "health"}
+
+
+def test_runtime_publishes_through_step_only(tmp_path):
+    from fusion.tracker import Tracker
+
+    base = default_components()
+    comps = replace(base, make_tracker=lambda rig, name: OnlyTrackerLike(Tracker(rig, filter_name=name)))
+    srv = LiveServer(make_settings(tmp_path), comps).start()
+    try:
+        pose = wait_for(lambda: (lambda r: r.status_code == 200 and r.json()["status"] == "tracking" and r.json())(
+            srv.get("/api/pose")), 60, 0.05, "a tracking pose")
+        assert pose["nis_dof"] > 0 and sum(pose["markers_used"]) > 0  # carried by the estimate itself
+        st = srv.get("/api/status").json()
+        assert st["counters"]["tracker_errors"] == 0, st["last_error"]
+        assert st["filter"]["status"] == "tracking" and st["filter"]["nis_dof"] > 0
+        assert st["filter"]["health"]["rates"]["camera"]["rate_hz"] > 0  # measured, from device time
+    finally:
+        srv.stop()

@@ -37,13 +37,6 @@ def exposure(rig, p, R, rng, sigma=0.3, rounded=True, t_s=10.0, drop=None, extra
     return out
 
 
-def _angle_rad(q_a, q_b) -> float:
-    """Angle of ``q_a^-1 q_b`` from ``2 atan2(|vec|, |w|)``: exact to rounding near zero, where an
-    ``arccos`` of the dot product cannot resolve less than ~2e-8 rad (``arccos(1 - 2^-53)``)."""
-    d = so3.quat_mul(so3.quat_conj(np.asarray(q_a, float)), np.asarray(q_b, float))
-    return 2.0 * float(np.arctan2(np.linalg.norm(d[1:]), abs(d[0])))
-
-
 def _err(res, p, R):
     return np.linalg.norm(res.p_C - p), so3.angle_between(res.q_BC, so3.rot_to_quat(R))
 
@@ -164,12 +157,12 @@ def test_tracker_accuracy_on_synthetic_frames(thesis_rig):
     assert np.linalg.norm(u.d_B_m) > 0.01 and np.degrees(so3.angle_between(u.q_MB_wxyz, [1, 0, 0, 0])) > 5
 
 
-def test_angle_helper_resolves_small_angles():
-    """The helper resolves 1e-9 rad where the arccos of the dot product cannot (the flaky tolerance)."""
+def test_angle_between_resolves_small_angles():
+    """``so3.angle_between`` resolves 1e-9 rad (``2 atan2(|vec|, |w|)``; the arccos of the dot product it
+    used before could not resolve less than ~2e-8 rad: the flaky tolerance below)."""
     q = so3.rot_to_quat(so3.exp(np.array([0.3, -0.2, 0.1])))
     dq = so3.rot_to_quat(so3.exp(np.array([1e-9, 0.0, 0.0])))
-    assert abs(_angle_rad(q, so3.quat_mul(q, dq)) - 1e-9) < 1e-13
-    assert abs(so3.angle_between(q, so3.quat_mul(q, dq)) - 1e-9) > 5e-10  # why not angle_between
+    assert abs(so3.angle_between(q, so3.quat_mul(q, dq)) - 1e-9) < 1e-13
 
 
 def test_refinement_beats_triangulate_then_align_and_methods_agree(thesis_rig):
@@ -184,7 +177,7 @@ def test_refinement_beats_triangulate_then_align_and_methods_agree(thesis_rig):
         outs = {k: t.process(obs) for k, t in trs.items()}
         for o in outs.values():
             assert np.allclose(o.p_C, outs["umeyama"].p_C, atol=1e-9)
-            assert _angle_rad(o.q_BC, outs["umeyama"].q_BC) < 1e-8
+            assert so3.angle_between(o.q_BC, outs["umeyama"].q_BC) < 1e-8
         r = ref.process(obs)
         e_ao.append(_err(outs["umeyama"], p, R))
         e_gn.append(_err(r, p, R))

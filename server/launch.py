@@ -41,14 +41,19 @@ def uvicorn_server(app, *, log_level: str = "warning"):
     """A ``uvicorn.Server`` for ``app`` with the console's settings (run it with ``sockets=[sock]``).
 
     From the app's settings (when it has them): ``limit_concurrency`` (open connections and tasks
-    in all; 503 beyond) and ``ws_max_size`` (largest websocket message a client may send; the
-    connection closes with 1009 beyond)."""
+    in all; 503 beyond), ``ws_max_size`` (largest websocket message a client may send; the
+    connection closes with 1009 beyond) and TLS (``certfile``/``keyfile``: uvicorn's own
+    ``ssl_certfile``/``ssl_keyfile``). uvicorn's access log is off: :mod:`server.guard` writes one
+    with the principal."""
     import uvicorn
 
     s = getattr(getattr(app, "state", None), "settings", None)
     extra = {}
     if s is not None:
         extra = {"limit_concurrency": s.max_connections, "ws_max_size": s.ws_max_message_bytes}
+        if s.certfile is not None:
+            extra.update(ssl_certfile=str(s.certfile), ssl_keyfile=str(s.keyfile))
     config = uvicorn.Config(app, log_level=log_level, lifespan="on", ws_per_message_deflate=False,
-                            timeout_graceful_shutdown=3, h11_max_incomplete_event_size=16 * 1024, **extra)
+                            timeout_graceful_shutdown=3, h11_max_incomplete_event_size=16 * 1024, access_log=False,
+                            **extra)
     return uvicorn.Server(config)

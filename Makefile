@@ -11,11 +11,12 @@ $(VPY):
 
 $(STAMP): $(VPY) pyproject.toml
 	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet -e '.[test]'
+	$(VPY) -m pip install --quiet -e '.[test,bench]'
 	# test-only: the independent pivot calibration (tests/calib_wizard/test_pivot.py). --no-deps: it
 	# asks for opencv-contrib, which would shadow our opencv-python-headless; its pivot functions
 	# need only numpy and scipy.
 	$(VPY) -m pip install --quiet --no-deps 'scikit-surgerycalibration==1.2.6'
+	$(VPY) -c "from fusion.tracker import warm_up; warm_up()"  # compile the numba kernels into the cache now
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from fusion import so3
+from rotations import so3
 
 RIG_SCHEMA = "oitrack.rig/1"
 PROTOCOL_MAX_BLOBS = 16  # wire protocol v1: a camera frame carries at most 16 blobs

@@ -27,9 +27,7 @@ from typing import Annotated
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-# Filter names the tracker implements (``fusion.tracker.Tracker.FILTERS``); kept here so that
-# settings validate without importing the filters. A test checks the two agree.
-FILTER_NAMES: tuple[str, ...] = ("riekf", "liekf", "mekf", "riekf-indirect", "optical")
+from fusion.filters import FILTERS as FILTER_NAMES  # defined once; importing it loads no filter
 
 
 LOOPBACK_NAMES: tuple[str, ...] = ("127.0.0.1", "localhost", "::1")

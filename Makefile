@@ -4,7 +4,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test bench clean
+.PHONY: install run test bench clean browser
 
 $(VPY):
 	$(PY) -m venv $(VENV)
@@ -19,9 +19,17 @@ install: $(STAMP)
 run: install
 	$(VENV)/bin/oitrack serve
 
-test: install
+test: install browser
 	$(VPY) -c "from fusion.tracker import warm_up; warm_up()"  # compile the numba kernels once, outside any test
 	$(VPY) -m pytest -q
+
+# Debian's chromium for the browser tests (Playwright drives it; no browser is downloaded)
+browser:
+	@[ -x /usr/bin/chromium ] || { if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  echo "make: installing Debian's chromium for the browser tests"; \
+	  DEBIAN_FRONTEND=noninteractive apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null; \
+	else echo "make: /usr/bin/chromium is missing and this is not root: the browser tests will skip (CI fails them); sudo apt-get install chromium"; fi; }
 
 bench: install
 	$(VPY) -m bench.run

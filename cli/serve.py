@@ -69,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
     async def announce() -> None:  # after the lifespan started everything
         while not server.started:
             await asyncio.sleep(0.05)
-        src = settings.device or f"built-in simulator (scenario {runtime.scenario}, pty {runtime.source_status()['url']})"
+        pty = (runtime.source_status() or {}).get("url") or "opens after the kernels are loaded"
+        src = settings.device or f"built-in simulator (scenario {runtime.scenario}, pty {pty})"
         print(f"oitrack console on {src}, filter {runtime.filter_name}, rig {runtime.rig.name} ({runtime.rig_origin})")
         print(f"  console   http://{host}:{port}/")
         print(f"  API docs  http://{host}:{port}/docs")

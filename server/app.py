@@ -72,7 +72,9 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
             runtime.pose_channel.detach()
             runtime.frame_channel.detach()
 
-    app = FastAPI(title="oitrack console", version="1", description=API_DESCRIPTION, lifespan=lifespan)
+    # /docs and /redoc from local assets (server.routes.docs): FastAPI's own pages need a CDN
+    app = FastAPI(title="oitrack console", version="1", description=API_DESCRIPTION, lifespan=lifespan,
+                  docs_url=None, redoc_url=None)
     app.state.settings = settings
     app.state.runtime = runtime
     app.state.view3d = None
@@ -93,13 +95,14 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
             return JSONResponse({"detail": detail}, status_code=422)
         return JSONResponse({"detail": message}, status_code=exc.status_code)
 
-    from server.routes import calibrations, control, pages, pose, recordings, status, ws
+    from server.routes import calibrations, control, docs, pages, pose, recordings, status, ws
     from server.routes import wizards
     from server.routes.pages import WEB_DIR
 
     for r in (pose.router, status.router, control.router, recordings.router, calibrations.router, ws.router,
-              pages.router):
+              pages.router, docs.router):
         app.include_router(r)
     app.include_router(wizards.router)  # the calibration wizards (their own lifespan: sessions)
     app.mount("/web", StaticFiles(directory=WEB_DIR), name="web")
+    app.mount(docs.ASSETS_URL, docs.assets(), name="docs-assets")
     return app

@@ -70,11 +70,12 @@ class Components:
     filters: tuple[str, ...]
     to_input: Callable[[Any, Rig], Any]
     open_store: Callable[[Path], Any] | None = None
+    warm_up: Callable[[], None] | None = None  # load / compile every filter kernel (before the device opens)
 
 
 def default_components() -> Components:
     """The real acquisition, simulator, tracker and storage."""
-    from fusion.tracker import Tracker
+    from fusion.tracker import Tracker, warm_up
     from pipeline.inputs import to_input
     from sensor.serial_source import SerialSource
 
@@ -102,4 +103,5 @@ def default_components() -> Components:
         filters=tuple(Tracker.FILTERS),
         to_input=to_input,
         open_store=open_store,
+        warm_up=warm_up,
     )

@@ -4,9 +4,9 @@ A pose is reported as ``tracking`` only while the data behind it is current. The
 tracker decides on device time alone (a replay is deterministic); this module judges,
 on the host's ``CLOCK_MONOTONIC``, whether what the tracker said last still holds now:
 
-- ``lost`` / ``device_stopped``: no device, simulator or replay is running;
 - ``stale`` / ``warming_up``: the filter kernels are being loaded (compiled on a first run)
   before the device is opened;
+- ``lost`` / ``device_stopped``: no device, simulator or replay is running;
 - ``lost`` / ``fusion_stopped``: the fusion thread is not running (it failed and waits
   for its restart, or it was never started);
 - ``lost`` / ``device_disconnected``: the serial source is not connected;
@@ -137,10 +137,10 @@ def judge(o: Observed, to: Timeouts) -> Verdict:
     def v(state: str, code: str | None, reason: str | None) -> Verdict:
         return Verdict(state, code, reason, imu_age, cam_age, pose_age, imu_to)
 
-    if not o.source_running:
-        return v("lost", "device_stopped", "no device is running")
     if o.warming_up:
         return v("stale", "warming_up", "starting: loading the filter kernels (compiling them on a first run)")
+    if not o.source_running:
+        return v("lost", "device_stopped", "no device is running")
     if not o.fusion_alive:
         why = f": {o.fusion_error}" if o.fusion_error else ""
         return v("lost", "fusion_stopped", f"fusion stopped{why}")

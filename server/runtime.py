@@ -56,6 +56,7 @@ from server.settings import Settings
 from server.supervision import Supervised, utc_iso
 
 TIME_BACKWARDS_S = 1.0  # device time this far behind the last input = a new stream (reboot, loop)
+_WARM = [False]  # the filter kernels were loaded in this process (numba keeps them for the process)
 
 
 @dataclass
@@ -151,6 +152,7 @@ class Runtime:
         self._acq = {"restarts": 0, "last_error": None, "last_error_utc": None, "next_restart_host_s": 0.0,
                      "backoff_s": 0.1}
         self._warming_up = False
+        self.warm_up_s: float | None = None
 
     # ------------------------------------------------------------------------------ rig
 
@@ -224,11 +226,46 @@ class Runtime:
                 self._watcher.start()
             self._watchdog.start()
             self.running = True
+            if self._needs_warm_up():
+                self._warming_up = True
+                threading.Thread(target=self._warm_up_then_start, name="oitrack-warmup", daemon=True).start()
+                return
             try:
                 self._start_live()
             except Exception:
                 self.stop()
                 raise
+
+    # ------------------------------------------------------------------------------ warm-up (cold start)
+
+    def _needs_warm_up(self) -> bool:
+        return bool(self.settings.warm_up and self.c.warm_up is not None and not _WARM[0])
+
+    def _warm_up_then_start(self) -> None:
+        """Load every filter kernel (compile them on a first run: ~20 s), then open the device: a
+        kernel compiled on the fusion thread after tracking began stalled the pose stream for
+        seconds (issue #13, cold start). Meanwhile the console says so (status ``warming_up``)."""
+        t0 = time.monotonic()
+        print("oitrack: loading the filter kernels (compiling them on the first run on this machine) ...",
+              flush=True)
+        try:
+            self.c.warm_up()
+            _WARM[0] = True
+        except Exception as e:  # noqa: BLE001 - the kernels then compile when first used; say so
+            self.last_error = f"warm-up failed: {type(e).__name__}: {e}"
+        self.warm_up_s = time.monotonic() - t0
+        print(f"oitrack: filter kernels ready in {self.warm_up_s:.1f} s", flush=True)
+        with self._ctl:
+            self._warming_up = False
+            if self.running and not self._stop.is_set() and self._mode is None:
+                try:
+                    self._start_live()
+                except Exception as e:  # noqa: BLE001 - shown in /api/status; the device can be started again
+                    self.last_error = f"device start failed: {type(e).__name__}: {e}"
+
+    @property
+    def warming_up(self) -> bool:
+        return self._warming_up
 
     def stop(self) -> None:
         """Stop everything; joins every thread and closes every port (idempotent)."""
@@ -310,6 +347,8 @@ class Runtime:
         """Start the live source (simulator or device); 409 when one is already running."""
         with self._ctl:
             self._need_running()
+            if self._warming_up:
+                raise ControlError(409, "starting: the filter kernels are loading; the device opens when they are ready")
             if self._mode is not None:
                 raise ControlError(409, f"the {self._mode} is already running (stop it first, or restart)")
             self._start_live()
@@ -581,7 +620,8 @@ class Runtime:
         now_s = time.monotonic() if now_s is None else now_s
         src = self._source
         if src is None or self._mode is None:
-            obs = freshness.Observed(now_s, fusion_alive=self._fusion.alive, connected=False, source_running=False)
+            obs = freshness.Observed(now_s, fusion_alive=self._fusion.alive, connected=False, source_running=False,
+                                     warming_up=self._warming_up)
             return freshness.judge(obs, freshness.timeouts(None))
         act = self._activity(src)
         last = act.get("last_host_s") or {}

@@ -251,6 +251,8 @@ class StatusPublic(BaseModel):
     counters: dict[str, int]
     view3d_port: int | None = Field(description="port of the viser 3D view (null: disabled)")
     uptime_s: float
+    startup: dict[str, Any] | None = Field(None, description="warming_up: the filter kernels are loading (the "
+                                                             "device opens after); warm_up_s: how long it took")
     last_error: str | None
 
 

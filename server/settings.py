@@ -54,6 +54,8 @@ class Settings(BaseSettings):
     storage_poll_s: float = Field(1.0, gt=0, le=60, description="how often the active calibration is checked")
     view_rate_hz: float = Field(30.0, gt=0, le=120, description="3D view update rate")
     source_queue_len: int = Field(4096, ge=16, le=1_000_000, description="decoded frames buffered between acquisition and fusion")
+    warm_up: bool = Field(True, description="load (on a first run: compile) every filter kernel before the device "
+                                            "is opened, so that tracking never stalls on a compilation")
     # input hardening (server.hardening, server.launch)
     max_body_bytes: int = Field(1 << 20, ge=1024, le=1 << 30, description="largest request body (413 beyond)")
     max_connections: int = Field(512, ge=8, le=100_000, description="open HTTP connections and tasks in all "

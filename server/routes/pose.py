@@ -17,6 +17,9 @@ router = APIRouter(prefix="/api/pose", tags=["pose"])
 
 
 def _no_estimate_reason(runtime) -> str:
+    if runtime.warming_up:
+        return ("no estimate yet: starting, the filter kernels are loading (compiled on the first run on this "
+                "machine, about 20 s); the device opens when they are ready")
     if runtime.mode is None:
         return "no estimate: no device is running (POST /api/control/device {\"action\": \"start\"})"
     st = runtime.source_status() or {}

@@ -60,6 +60,7 @@ def build_status(runtime, settings, limits=None) -> dict:
         "counters": dict(runtime.counters),
         "view3d_port": getattr(runtime, "view3d_port", None),
         "uptime_s": runtime.uptime_s,
+        "startup": {"warming_up": runtime.warming_up, "warm_up_s": runtime.warm_up_s},
         "last_error": runtime.last_error,
     }
 

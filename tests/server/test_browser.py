@@ -56,3 +56,35 @@ def test_console_page_shows_live_numbers(browser, tmp_path):
         assert not errors, errors
     finally:
         srv.stop()
+
+
+def test_api_docs_render_offline(browser, shared_server):
+    """/docs and /redoc from local assets: every request outside the console is refused (offline)."""
+    srv = shared_server
+    ctx = browser.new_context()
+    outside: list[str] = []
+    origin = srv.url
+
+    def route(r):
+        if r.request.url.startswith(origin):
+            r.continue_()
+        else:
+            outside.append(r.request.url)
+            r.abort()
+
+    ctx.route("**/*", route)
+    page = ctx.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    try:
+        page.goto(srv.url + "/docs")
+        page.wait_for_selector(".opblock", timeout=30000)  # Swagger UI drew the operations
+        n_ops = page.locator(".opblock").count()
+        assert n_ops >= 20, n_ops
+        assert page.locator("text=Latest pose estimate").count() >= 1
+        page.goto(srv.url + "/redoc")
+        page.wait_for_selector("h2:has-text('Latest pose estimate')", timeout=30000)  # ReDoc drew them too
+        assert not outside, outside
+        assert not errors, errors
+    finally:
+        ctx.close()

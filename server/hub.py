@@ -23,6 +23,12 @@ system call, the client's wake-up) is paid once.
 :meth:`Channel.broadcast` hands a ready JSON text (a freshness ``status``
 message) to every websocket subscriber in order with the items, whatever its
 rate or item filter.
+
+Encode once, frame once: the drain encodes an item to JSON once and, for every
+client with nothing queued whose transport takes data, writes one shared
+websocket frame of it directly (:mod:`server.ws_direct`: no per-client framing,
+no sender-task wake-up); only clients that are behind (or paused by TCP flow
+control) go through their queue and sender task.
 """
 from __future__ import annotations
 
@@ -34,8 +40,26 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from server.ws_direct import text_frame
+
 _ids = itertools.count(1)
 MAX_BATCH = 50  # messages in one websocket message at most (~60 kB of poses)
+
+
+class _Frame:
+    """The websocket frame of one message, built on first use and shared by every client."""
+
+    __slots__ = ("text", "_frame")
+
+    def __init__(self, text: str):
+        self.text = text
+        self._frame: bytes | None = None
+
+    def __call__(self) -> bytes:
+        f = self._frame
+        if f is None:
+            f = self._frame = text_frame(self.text.encode())
+        return f
 
 
 class _Broadcast:
@@ -60,6 +84,10 @@ class Subscriber:
     connected_host_s: float = field(default_factory=time.monotonic)
     want: Callable[[Any], bool] | None = None  # item filter (e.g. frame types)
     control: bool = True  # receives broadcasts (a websocket client; not an in-process tap)
+    max_batch: int = MAX_BATCH  # items in one websocket message at most (1: never batch)
+    writer: Callable[[bytes], bool] | None = None  # direct frame writer (server.ws_direct); None: sender task only
+    sending: bool = False  # the sender task holds messages it has not written yet (keeps the order)
+    direct: int = 0  # messages written by the drain itself
     messages: int = 0  # websocket messages sent (``sent`` counts the items in them)
     _next_due: float | None = None
     _last_t: float | None = None
@@ -114,15 +142,27 @@ class Subscriber:
     async def next_text(self) -> tuple[str, int]:
         """The next websocket message and how many items it holds: one JSON object, or a JSON array
         of the objects queued (oldest first, at most ``MAX_BATCH``) when the client fell behind."""
-        msgs = await self.next_messages(MAX_BATCH)
+        msgs = await self.next_messages(self.max_batch)
         if len(msgs) == 1:
             return msgs[0], 1
         return "[" + ",".join(msgs) + "]", len(msgs)
 
+    def offer(self, msg: str, frame: Callable[[], bytes]) -> bool:
+        """Deliver ``msg``: written at once as the shared ``frame()`` when this client has a direct
+        writer, nothing queued or in hand, and a transport that takes data; else queued (False when
+        the oldest queued message had to go)."""
+        w = self.writer
+        if w is not None and not self.queue and not self.sending and w(frame()):
+            self.sent += 1
+            self.messages += 1
+            self.direct += 1
+            return True
+        return self.put(msg)
+
     def info(self) -> dict[str, Any]:
         return {"id": self.id, "peer": self.peer, "rate_hz": self.rate_hz, "sent": self.sent,
-                "messages": self.messages, "dropped": self.dropped, "queued": len(self.queue),
-                "connected_s": round(time.monotonic() - self.connected_host_s, 3)}
+                "messages": self.messages, "direct": self.direct, "dropped": self.dropped,
+                "queued": len(self.queue), "connected_s": round(time.monotonic() - self.connected_host_s, 3)}
 
 
 class Channel:
@@ -203,22 +243,24 @@ class Channel:
             if not subs:
                 continue
             if type(item) is _Broadcast:
+                frame = _Frame(item.text)
                 for s in subs:
-                    if s.control and not s.put(item.text):
+                    if s.control and not s.offer(item.text, frame):
                         self.dropped_total += 1
                 continue
             t = self._t_of(item)
-            msg = None
+            msg = frame = None
             for s in subs:
                 if (s.want is not None and not s.want(item)) or not s.due(t):
                     continue
                 if msg is None:
                     try:
-                        msg = self._encode(item)
+                        msg = self._encode(item)  # once per item, for every client
                     except Exception:  # noqa: BLE001 - a bad item must not stop the stream
                         self.encode_errors += 1
                         break
-                if not s.put(msg):
+                    frame = _Frame(msg)  # and framed once, when a client takes it directly
+                if not s.offer(msg, frame):
                     self.dropped_total += 1
 
     def info(self) -> dict[str, Any]:

@@ -171,6 +171,7 @@ class ClientPublic(BaseModel):
     rate_hz: float | None
     sent: int = Field(description="items (poses, frames, status messages) sent")
     messages: int = Field(0, description="websocket messages they travelled in (fewer when batched)")
+    direct: int = Field(0, description="messages framed once and written straight to this client (not behind)")
     dropped: int = Field(description="messages this client lost (its queue was full)")
     queued: int
     connected_s: float

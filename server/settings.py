@@ -49,6 +49,10 @@ class Settings(BaseSettings):
     scenario: str = Field("freehand", min_length=1, description="simulator scenario at start")
     sim_seed: int = Field(1, ge=0, description="simulator seed")
     history_s: float = Field(60.0, gt=0, le=3600, description="seconds of pose history kept in memory")
+    ws_max_batch: int = Field(50, ge=1, le=1000, description="items one websocket message may carry when a client "
+                                                            "fell behind (1: one message per item, never batched)")
+    ws_direct: bool = Field(True, description="write each message's websocket frame, built once, straight to every "
+                                              "client that is not behind (server.ws_direct)")
     ws_queue_len: int = Field(500, ge=1, le=100_000, description="messages buffered per websocket client before it loses some")
     recordings_dir: Path = Field(default_factory=default_recordings_dir, description="where recordings are written")
     storage_poll_s: float = Field(1.0, gt=0, le=60, description="how often the active calibration is checked")

@@ -37,6 +37,7 @@ from server.encode import status_json
 from server.hardening import JsonInputError, strict_json_loads
 from sensor.decoder import TYPE_NAMES
 from server.hub import Channel, Subscriber
+from server.ws_direct import direct_writer
 
 router = APIRouter(tags=["websockets"])
 
@@ -80,9 +81,20 @@ async def _deny(ws: WebSocket, status: int, message: str) -> None:
 async def _pump(ws: WebSocket, sub: Subscriber) -> None:
     while True:
         text, n = await sub.next_text()  # one object, or an array of them when the client fell behind
-        await ws.send_text(text)
+        sub.sending = True  # the hub's direct path waits until these are written (order)
+        try:
+            await ws.send_text(text)
+        finally:
+            sub.sending = False
         sub.sent += n
         sub.messages += 1
+
+
+def _subscribed(ws: WebSocket, runtime, sub: Subscriber) -> Subscriber:
+    s = runtime.settings
+    sub.max_batch = s.ws_max_batch
+    sub.writer = direct_writer(ws) if s.ws_direct else None
+    return sub
 
 
 def _peer(ws: WebSocket) -> str:
@@ -130,7 +142,7 @@ async def ws_pose(ws: WebSocket, runtime: RuntimeDep):
         return
     await ws.accept()
     channel = runtime.pose_channel
-    sub = channel.subscribe(rate, _peer(ws), control=True)
+    sub = _subscribed(ws, runtime, channel.subscribe(rate, _peer(ws), control=True))
     sub.put(status_json(runtime.status_message()))  # where things stand, before the first pose
 
     def on_text(text: str):
@@ -174,5 +186,5 @@ async def ws_frames(ws: WebSocket, runtime: RuntimeDep):
         return
     await ws.accept()
     channel = runtime.frame_channel
-    sub = channel.subscribe(rate, _peer(ws), want=want, control=True)
+    sub = _subscribed(ws, runtime, channel.subscribe(rate, _peer(ws), want=want, control=True))
     await _serve(ws, channel, sub)

@@ -124,6 +124,35 @@ def calibrated_imu(imu: Imu, gyro_raw_rad_s: np.ndarray, accel_raw_m_s2: np.ndar
     return w, a
 
 
+class _Rows:
+    """A growable float64 table (``n`` rows of ``width``), capacity doubling: 8 bytes per value
+    instead of a Python list of small arrays (about 300 bytes per IMU sample)."""
+
+    def __init__(self, width: int, capacity: int = 1024):
+        self._a = np.empty((capacity, width))
+        self.n = 0
+
+    def append(self, t: float, g, a) -> None:
+        if self.n == len(self._a):
+            grown = np.empty((2 * len(self._a), self._a.shape[1]))
+            grown[:self.n] = self._a[:self.n]
+            self._a = grown
+        row = self._a[self.n]
+        row[0] = t
+        row[1:4] = g
+        row[4:7] = a
+        self.n += 1
+
+    def view(self) -> np.ndarray:
+        return self._a[:self.n]
+
+    def drop_front(self, k: int) -> None:
+        k = max(0, min(int(k), self.n))
+        if k:
+            self._a[:self.n - k] = self._a[k:self.n]
+            self.n -= k
+
+
 class SensorBuffer:
     """Accumulates a live stream into :class:`SensorData` (what the wizard steps feed).
 
@@ -131,7 +160,9 @@ class SensorBuffer:
     :class:`sensor.frames.CameraFrame`), pipeline inputs (:class:`ImuSample`,
     calibrated by ``rig``: un-applied; :class:`CameraObservation`) and tracker
     :class:`Estimate`; status/hello frames and ``None`` are ignored. Give one
-    IMU form per stream, not both (each sample would count twice).
+    IMU form per stream, not both (each sample would count twice). IMU samples are
+    held as rows ``[t, gyro(3), accel(3)]`` of one float table (56 bytes each): a
+    session open for long holds a bounded, small amount per sample.
     """
 
     def __init__(self, rig: Rig):
@@ -139,9 +170,7 @@ class SensorBuffer:
         self.clear()
 
     def clear(self) -> None:
-        self._t: list[float] = []
-        self._g: list[np.ndarray] = []
-        self._a: list[np.ndarray] = []
+        self._imu = _Rows(7)
         self.observations: list[CameraObservation] = []
         self.estimates: list[Estimate] = []
         self._cache: SensorData | None = None
@@ -152,15 +181,13 @@ class SensorBuffer:
 
         imu = self.rig.imu
         if isinstance(item, ImuFrame):
-            self._t.append(float(item.t_s))
-            self._g.append(np.asarray(item.gyro, dtype=float) * imu.gyro_lsb_rad_s)
-            self._a.append(np.asarray(item.accel, dtype=float) * imu.accel_lsb_m_s2)
+            g, a = item.gyro, item.accel
+            lg, la = imu.gyro_lsb_rad_s, imu.accel_lsb_m_s2
+            self._imu.append(float(item.t_s), (g[0] * lg, g[1] * lg, g[2] * lg), (a[0] * la, a[1] * la, a[2] * la))
             kind = "imu"
         elif isinstance(item, ImuSample):
             w, a = uncalibrate(imu, item.omega_B_rad_s, item.a_B_m_s2)
-            self._t.append(float(item.t_s))
-            self._g.append(w)
-            self._a.append(a)
+            self._imu.append(float(item.t_s), w, a)
             kind = "imu"
         elif isinstance(item, CameraFrame):
             self.observations.append(CameraObservation(item.t_s, item.camera, item.xy()))
@@ -178,23 +205,22 @@ class SensorBuffer:
 
     @property
     def n_imu(self) -> int:
-        return len(self._t)
+        return self._imu.n
 
     def keep_from(self, k: int) -> None:
         """Forget the IMU samples before index ``k`` and everything else older than sample ``k``."""
-        k = max(0, min(int(k), len(self._t)))
-        t0 = self._t[k] if k < len(self._t) else float("inf")
-        del self._t[:k], self._g[:k], self._a[:k]
+        rows = self._imu.view()
+        k = max(0, min(int(k), len(rows)))
+        t0 = float(rows[k, 0]) if k < len(rows) else float("inf")
+        self._imu.drop_front(k)
         self.observations = [o for o in self.observations if o.t_s >= t0]
         self.estimates = [e for e in self.estimates if e.t_s >= t0]
         self._cache = None
 
     def data(self) -> SensorData:
         if self._cache is None:
-            n = len(self._t)
-            self._cache = SensorData(np.array(self._t, dtype=float).reshape(n),
-                                     np.array(self._g, dtype=float).reshape(n, 3),
-                                     np.array(self._a, dtype=float).reshape(n, 3),
+            rows = self._imu.view()
+            self._cache = SensorData(rows[:, 0].copy(), rows[:, 1:4].copy(), rows[:, 4:7].copy(),
                                      list(self.observations), list(self.estimates))
         return self._cache
 

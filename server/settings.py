@@ -60,6 +60,15 @@ class Settings(BaseSettings):
     source_queue_len: int = Field(4096, ge=16, le=1_000_000, description="decoded frames buffered between acquisition and fusion")
     warm_up: bool = Field(True, description="load (on a first run: compile) every filter kernel before the device "
                                             "is opened, so that tracking never stalls on a compilation")
+    # wizard sessions (server.wizards.session): bounded in memory and in time
+    wizard_max_data_s: float = Field(1200.0, ge=10.0, le=36000.0, description="device-time seconds of data a "
+                                     "wizard session holds at most (it stops collecting, compute or cancel)")
+    wizard_max_items: int = Field(600_000, ge=1000, le=50_000_000, description="frames a wizard session holds at "
+                                  "most (the same bound for a device with higher rates)")
+    wizard_idle_s: float = Field(900.0, ge=1.0, le=86400.0, description="a session nobody looked at (REST or "
+                                 "websocket) for this long is cancelled")
+    wizard_max_age_s: float = Field(7200.0, ge=1.0, le=7 * 86400.0, description="a session open this long is "
+                                    "cancelled")
     # input hardening (server.hardening, server.launch)
     max_body_bytes: int = Field(1 << 20, ge=1024, le=1 << 30, description="largest request body (413 beyond)")
     max_connections: int = Field(512, ge=8, le=100_000, description="open HTTP connections and tasks in all "

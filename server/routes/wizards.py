@@ -213,13 +213,14 @@ async def ws_session(ws: WebSocket, session_id: str):
         if not math.isfinite(rate) or not 0 < rate <= WS_MAX_RATE_HZ:
             raise ValueError
     except ValueError:
-        await _deny(ws, 422, f"rate_hz must be a number in (0, {WS_MAX_RATE_HZ:g}], got {raw!r}")
+        await _deny(ws, 422, f"rate_hz must be a number in (0, {WS_MAX_RATE_HZ:g}], got {raw[:40]!r}")
         return
     await ws.accept()
     receiver = asyncio.create_task(ws.receive())  # tells us when the client goes away
     last = None
     try:
         while True:
+            s.touch()  # a page watching the session keeps it alive
             snap = s.snapshot()
             if snap.get("version") != last:
                 last = snap.get("version")

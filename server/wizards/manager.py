@@ -28,9 +28,14 @@ from typing import Any
 from calib_wizard.algorithms import CalibrationError
 from server.errors import ControlError
 from server.wizards.catalog import WIZARD_INFO, WizardInfo, check_options
-from server.wizards.session import WizardSession, json_clean
+from server.wizards.session import SessionLimits, WizardSession, json_clean
 
 KEEP_ENDED = 20  # ended sessions kept for GET (the newest)
+
+
+def _is_duration(option: str) -> bool:
+    """Options in seconds of data (``min_duration_s``, ``target_static_s``), not rates (``min_rate_rad_s``)."""
+    return option.endswith("_s") and not option.endswith(("_rad_s", "_m_s", "_per_s"))
 
 
 class WizardManager:
@@ -110,9 +115,24 @@ class WizardManager:
     def get(self, session_id: str) -> WizardSession:
         s = self.sessions.get(session_id)
         if s is None:
-            raise ControlError(404, f"no wizard session {session_id!r} (sessions end with accept, reject or cancel; "
+            shown = session_id if len(session_id) <= 40 else session_id[:40] + "..."
+            raise ControlError(404, f"no wizard session {shown!r} (sessions end with accept, reject or cancel; "
                                     "only the newest ended ones are kept)")
+        s.touch()
         return s
+
+    def limits(self) -> SessionLimits:
+        st = self.settings
+        return SessionLimits(max_data_s=st.wizard_max_data_s, max_items=st.wizard_max_items,
+                             idle_s=st.wizard_idle_s, max_age_s=st.wizard_max_age_s)
+
+    def _expire(self, session: WizardSession, why: str) -> None:
+        """Called by a session's feeder when it is idle or too old: cancel it like ``cancel`` would."""
+        with self._lock:
+            if session.ended:
+                return
+            session.finish("cancelled")
+            self._restore(session)
 
     def list(self) -> list[dict]:
         return [s.snapshot() for s in reversed(self.sessions.values())]
@@ -136,6 +156,11 @@ class WizardManager:
         except ValueError as e:
             name, msg = e.args if len(e.args) == 2 else ("options", str(e))
             raise ControlError(422, f"option {name}: {msg}", ("body", "options", name)) from None
+        cap = self.settings.wizard_max_data_s
+        for name, v in opts.items():  # a duration the session could never hold
+            if _is_duration(name) and isinstance(v, (int, float)) and v > cap:
+                raise ControlError(422, f"option {name}: {v:g} s is more data than a session holds "
+                                        f"(wizard_max_data_s = {cap:g} s)", ("body", "options", name))
         wiz_opts = dict(opts)
         if info.index_name is not None:
             wiz_opts[info.index_name] = index
@@ -159,7 +184,8 @@ class WizardManager:
             session = WizardSession(sid, info, wizard, index=index if info.index_name else None, options=opts,
                                     frame_channel=rt.frame_channel,
                                     pose_channel=rt.pose_channel if kind == "gravity" else None,
-                                    active_doc=self.active_rig_doc, on_step=self._on_step)
+                                    active_doc=self.active_rig_doc, on_step=self._on_step,
+                                    limits=self.limits(), on_expire=self._expire)
             session.source = self._use_scenario(session, scenario)
             self._use_filter(session)
             session.refresh()

@@ -24,6 +24,11 @@ the actions need another state), so requests are answered while it runs.
 Device time that goes backwards by more than a second means the stream restarted
 (device reboot, a looping replay): the wizard starts again from its first step and
 says so in ``notes``.
+
+Bounds (:class:`SessionLimits`, from the settings ``wizard_*``): a session holds at
+most ``max_data_s`` of device time and ``max_items`` frames (then it stops collecting
+and says so: compute now, or cancel); nobody looking at it (REST, websocket) for
+``idle_s``, or being open for ``max_age_s``, cancels it; an ended session frees its data.
 """
 from __future__ import annotations
 
@@ -32,6 +37,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import Any
 
@@ -47,6 +53,20 @@ RESIDUAL_MIN_PERIOD_S = 1.0
 STALL_S = 2.0  # no frame for this long while collecting: say so
 TIME_BACKWARDS_S = 1.0
 ENDED = ("accepted", "rejected", "cancelled")
+
+
+@dataclass(frozen=True)
+class SessionLimits:
+    """Bounds of one session (from the console's settings ``wizard_*``)."""
+
+    max_data_s: float = 1200.0  # device time of data held
+    max_items: int = 600_000  # frames held
+    idle_s: float = 900.0  # nobody looked at it
+    max_age_s: float = 7200.0  # open at all
+
+    def to_dict(self) -> dict:
+        return {"max_data_s": self.max_data_s, "max_items": self.max_items, "idle_s": self.idle_s,
+                "max_age_s": self.max_age_s}
 
 
 def json_clean(x: Any) -> Any:
@@ -84,7 +104,8 @@ class WizardSession:
     def __init__(self, session_id: str, info: WizardInfo, wizard, *, index: int | None, options: dict,
                  frame_channel, pose_channel=None, source: dict | None = None,
                  active_doc: Callable[[], dict], on_step: Callable[["WizardSession", int], None] | None = None,
-                 settle_s: float = 0.0):
+                 settle_s: float = 0.0, limits: "SessionLimits | None" = None,
+                 on_expire: Callable[["WizardSession", str], None] | None = None):
         self.id = session_id
         self.info = info
         self.kind = info.kind
@@ -114,6 +135,13 @@ class WizardSession:
         self.items_fed = 0
         self.items_skipped = 0  # settling after a simulator switch
         self.restarts = 0
+
+        self.limits = limits if limits is not None else SessionLimits()
+        self._on_expire = on_expire
+        self._created_host_s = time.monotonic()
+        self._last_access_host_s = self._created_host_s
+        self._first_t: float | None = None  # device time of the first item held (data span)
+        self.full: str | None = None  # why the session stopped collecting (its data limit), else None
 
         self._snapshot: dict = {}
         self._version = 0
@@ -156,9 +184,32 @@ class WizardSession:
             self._settle_until = None
 
     # ------------------------------------------------------------------------------ feeder
+    def touch(self) -> None:
+        """Someone looked at the session (a request, the websocket): it is not idle."""
+        self._last_access_host_s = time.monotonic()
+
+    def _expiry(self, now: float) -> str | None:
+        lim = self.limits
+        if self.ended or self.state == "computing":
+            return None
+        if now - self._created_host_s > lim.max_age_s:
+            return f"open for more than {lim.max_age_s:g} s (wizard_max_age_s): cancelled"
+        if now - self._last_access_host_s > lim.idle_s:
+            return f"nobody looked at it for {lim.idle_s:g} s (wizard_idle_s): cancelled"
+        return None
+
     def _feed_loop(self) -> None:
         last_snap = -math.inf
         while not self._stop.wait(FEED_PERIOD_S):  # batches: the per-batch cost (lock, caches) stays small
+            why = self._expiry(time.monotonic())
+            if why is not None:
+                with self._lock:
+                    self._note(why)
+                if self._on_expire is not None:
+                    self._on_expire(self, why)  # the manager ends it (and restores the simulator)
+                else:
+                    self.finish("cancelled")
+                return
             items = []
             for t in self._taps:
                 items.extend(t.take())
@@ -200,14 +251,42 @@ class WizardSession:
                     self._settle_s = 0.0
                 keep.append(it)
             self._last_item_host_s = time.monotonic()
+            keep = self._within_limits(keep)
             if keep:
                 self.wizard.feed(keep)
                 self.items_fed += len(keep)
+
+    def _within_limits(self, keep: list) -> list:
+        """What may still be held of ``keep`` (memory bound: items and device-time span); at the limit
+        the session stops collecting and says so (compute now, or cancel)."""
+        if self.full is not None or not keep:
+            return [] if self.full is not None else keep
+        lim = self.limits
+        if self._first_t is None:
+            self._first_t = float(keep[0].t_s)
+        room = lim.max_items - self.items_fed
+        cut = len(keep)
+        for i, it in enumerate(keep):
+            if i >= room or float(it.t_s) - self._first_t > lim.max_data_s:
+                cut = i
+                break
+        if cut < len(keep):
+            self.full = (f"holds its limit of data ({self.items_fed + cut} frames, "
+                         f"{float(keep[cut - 1].t_s) - self._first_t if cut else 0.0:.0f} s; wizard_max_data_s "
+                         f"{lim.max_data_s:g}, wizard_max_items {lim.max_items}): it collects no more; compute "
+                         "now, or cancel and start again")
+            self._note(f"the session {self.full}")
+            for t in self._taps:
+                t.stop()
+                t.clear()
+        return keep[:cut]
 
     def _restart_stream(self, t: float) -> None:
         self.restarts += 1
         self.wizard.reset()
         self._last_t = None
+        self._first_t = None
+        self.items_fed = 0
         self._note(f"the device stream restarted (device time went back to {t:.1f} s): the wizard started again "
                    "from its first step")
 
@@ -250,7 +329,9 @@ class WizardSession:
                 "received": sum(t.received for t in self._taps), "dropped": sum(t.dropped for t in self._taps),
                 "seconds_since_last_frame": stalled,
                 "stalled": bool(self.state == "collecting" and (stalled is None or stalled > STALL_S)),
-                "settling": bool(self._settle_s > 0), "stream_restarts": self.restarts}
+                "settling": bool(self._settle_s > 0), "stream_restarts": self.restarts,
+                "full": self.full, "limits": self.limits.to_dict(),
+                "idle_s": now - self._last_access_host_s, "age_s": now - self._created_host_s}
         return json_clean({
             "id": self.id, "kind": self.kind, "title": self.info.title, "description": self.info.description,
             "index": self.index, "options": self.options, "state": self.state, "created_utc": self.created_utc,
@@ -356,6 +437,9 @@ class WizardSession:
         self._stop.set()
         self._stop_taps()
         self._rebuild(analyse=False)
+        if self.job["status"] != "running":  # the collected data is not needed any more: free it
+            with self._lock:
+                self.wizard.reset()
 
 
-__all__ = ["WizardSession", "json_clean", "ENDED"]
+__all__ = ["WizardSession", "SessionLimits", "json_clean", "ENDED"]

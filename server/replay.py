@@ -3,10 +3,16 @@ recording's own pace (device time ``t_s``, times ``speed``) through the simulato
 :class:`sim.pty_stream.PtyStreamer`, and the console reads the pty with the same
 :class:`sensor.serial_source.SerialSource` as a real device.
 
+Streaming: the file is read block by block by the streamer's thread while it plays (never
+whole, never under the console's control lock); memory stays bounded whatever its size.
+Starting a replay only looks at the file's size and at its first and last blocks (duration).
+
 Pacing: the byte stream is cut after every ``0x00`` (one wire frame each); each
 frame is due at its decoded device time ``t_s`` (bytes that decode to nothing,
-garbage or padding, go with the neighbouring frame); frames of one instant form
-one chunk (one ``write``).
+garbage or padding, go with the neighbouring frame: before the first decodable
+frame with it, later ones with the previous one); times never go backwards (a
+recording's device clock is monotonic up to small camera/IMU reordering); frames
+of one instant form one chunk (one ``write``).
 
 With ``loop=True`` the recording starts over at its end: the pacing times go on
 (``+ duration + one frame period`` per pass) while the bytes, and so the device
@@ -15,90 +21,126 @@ reboot (a new stream).
 """
 from __future__ import annotations
 
-from collections.abc import Iterator
+import os
+from collections.abc import Iterable, Iterator
+from pathlib import Path
 
 import numpy as np
 
 from sensor.decoder import Decoder
 
+BLOCK_BYTES = 1 << 16
+DEFAULT_PERIOD_S = 0.004
 
-def frame_schedule(data: bytes) -> tuple[np.ndarray, np.ndarray]:
-    """``(ends, t_s)``: byte offset after each frame's ``0x00`` and the device time it is due.
 
-    Bytes after the last ``0x00`` form a final chunk due with the last frame.
-    """
+def _pieces(blocks: Iterable[bytes]) -> Iterator[bytes]:
+    """The byte stream cut after every ``0x00`` (the last piece may lack it)."""
+    carry = b""
+    for blk in blocks:
+        data = carry + blk if carry else blk
+        start = 0
+        while True:
+            z = data.find(b"\x00", start)
+            if z < 0:
+                carry = data[start:]
+                break
+            yield data[start:z + 1]
+            start = z + 1
+    if carry:
+        yield carry
+
+
+def instants(blocks: Iterable[bytes]) -> Iterator[tuple[float, bytes]]:
+    """``(t_s, bytes)`` per device instant of a byte stream given as blocks (see module doc)."""
     dec = Decoder()
-    ends: list[int] = []
-    times: list[float] = []
-    start = 0
-    last_t = float("nan")
-    n = len(data)
-    while start < n:
-        z = data.find(b"\x00", start)
-        end = n if z < 0 else z + 1
-        frames = dec.feed(data[start:end])
-        if frames:
-            last_t = frames[-1].t_s
-        ends.append(end)
-        times.append(last_t)
-        start = end
-    t = np.array(times, dtype=float)
-    # chunks before the first decodable frame are due with it
-    finite = np.isfinite(t)
-    if finite.any():
-        first = int(np.argmax(finite))
-        t[:first] = t[first]
-        # carry the last good time forward over undecodable chunks (kept in order)
-        for i in range(first + 1, len(t)):
-            if not np.isfinite(t[i]):
-                t[i] = t[i - 1]
-    else:
-        t[:] = 0.0
-    # a recording's device clock is monotonic up to small camera/IMU reordering: never schedule backwards
-    t = np.maximum.accumulate(t) if len(t) else t
-    return np.array(ends, dtype=np.int64), t
+    cur = bytearray()
+    cur_t: float | None = None
+    for piece in _pieces(blocks):
+        frames = dec.feed(piece)
+        if not frames:  # garbage, padding, a partial frame: with the current instant
+            cur += piece
+            continue
+        t = float(frames[-1].t_s)
+        if cur_t is None:
+            cur_t = t
+            cur += piece
+            continue
+        t = max(t, cur_t)
+        if t == cur_t:
+            cur += piece
+        else:
+            yield cur_t, bytes(cur)
+            cur, cur_t = bytearray(piece), t
+    if cur:
+        yield (cur_t if cur_t is not None else 0.0), bytes(cur)
 
 
-def replay_chunks(data: bytes, *, loop: bool = False) -> Iterator[tuple[float, bytes]]:
-    """``(t_s, bytes)`` per device instant of a recording, for :class:`sim.pty_stream.PtyStreamer`."""
-    ends, t = frame_schedule(data)
-    if not len(ends):
-        return
-    starts = np.r_[0, ends[:-1]]
-    # group the frames of one instant
-    cut = np.flatnonzero(np.diff(t) > 0) + 1
-    groups = np.split(np.arange(len(ends)), cut)
-    period = float(np.median(np.diff(t[cut - 1]))) if len(cut) > 1 else 0.004
-    duration = float(t[-1] - t[0]) + period
-    k = 0
+def file_blocks(path: str | os.PathLike, block: int = BLOCK_BYTES) -> Iterator[bytes]:
+    with open(path, "rb") as f:
+        while True:
+            b = f.read(block)
+            if not b:
+                return
+            yield b
+
+
+def replay_chunks(blocks_of_pass, *, loop: bool = False) -> Iterator[tuple[float, bytes]]:
+    """``(t_s, bytes)`` chunks for :class:`sim.pty_stream.PtyStreamer`; ``blocks_of_pass()`` gives the
+    recording's blocks anew for every pass (a file is read again, from the start)."""
+    k, offset = 0, 0.0
+    period = DEFAULT_PERIOD_S
     while True:
-        off = k * duration
-        for g in groups:
-            yield float(t[g[0]]) + off, data[int(starts[g[0]]):int(ends[g[-1]])]
-        if not loop:
+        first = last = None
+        steps: list[float] = []
+        for t, data in instants(blocks_of_pass()):
+            if first is None:
+                first = t
+            elif len(steps) < 10_000:
+                steps.append(t - last)
+            last = t
+            yield t + offset, data
+        if not loop or first is None:
             return
+        if steps:
+            period = float(np.median(steps))
+        offset += (last - first) + period
         k += 1
 
 
-class Replay:
-    """One replay: a :class:`sim.pty_stream.PtyStreamer` playing a recording, and what it did."""
+def time_span(path: str | os.PathLike, probe: int = BLOCK_BYTES) -> tuple[float | None, float | None]:
+    """Device times of the first and last frame, from the first and the last ``probe`` bytes only."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        head = f.read(probe)
+        f.seek(max(0, size - probe))
+        tail = f.read(probe)
+    first = next((float(fr.t_s) for fr in Decoder().feed(head)), None)
+    frames = Decoder().feed(tail)  # a partial first frame fails its CRC and is dropped
+    last = float(frames[-1].t_s) if frames else None
+    return first, last
 
-    def __init__(self, data: bytes, *, rec_id: str, speed: float = 1.0, loop: bool = False):
+
+class Replay:
+    """One replay of the recording at ``path``: a :class:`sim.pty_stream.PtyStreamer`, and what it did."""
+
+    def __init__(self, path: str | os.PathLike, *, rec_id: str, speed: float = 1.0, loop: bool = False):
         from sim.pty_stream import PtyStreamer
 
-        if not data:
+        self.path = Path(path)
+        self.size = self.path.stat().st_size
+        if not self.size:
             raise ValueError("nothing to replay: the recording is empty")
         if not (np.isfinite(speed) and speed > 0):
             raise ValueError(f"replay speed must be a positive number, got {speed}")
         self.id = rec_id
-        self.size = len(data)
         self.speed = float(speed)
         self.loop = bool(loop)
-        _, t = frame_schedule(data)
-        self.duration_s = float(t[-1] - t[0]) if len(t) else 0.0
-        # realtime with a backlog as large as the recording: a replay never loses bytes
-        self.streamer = PtyStreamer(replay_chunks(data, loop=loop), realtime=True, speed=speed,
-                                    max_backlog_bytes=max(len(data), 1 << 16))
+        first, last = time_span(self.path)
+        self.duration_s = float(last - first) if first is not None and last is not None and last >= first else 0.0
+        # realtime with a backlog as large as the recording: a replay loses no bytes to a reader that
+        # stalls (the backlog only fills while the reader does not read)
+        self.streamer = PtyStreamer(replay_chunks(lambda: file_blocks(self.path), loop=loop), realtime=True,
+                                    speed=speed, max_backlog_bytes=max(self.size, 1 << 16))
         self.port = self.streamer.port
 
     def start(self) -> None:

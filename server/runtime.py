@@ -50,6 +50,7 @@ from server.encode import Published, estimate_json, frame_json, frame_t, nis_bou
 from server.errors import ControlError
 from server.history import PoseHistory
 from server.hub import Channel
+from server import recording_files
 from server.recording_files import RecordingFiles
 from server.replay import Replay
 from server.settings import Settings
@@ -128,7 +129,8 @@ class Runtime:
         self._lags = deque(maxlen=2000)
         self.counters = {"imu_inputs": 0, "camera_inputs": 0, "estimates": 0, "corrections": 0,
                          "tracker_errors": 0, "tracker_resets": 0, "stale_frames": 0, "rig_reloads": 0,
-                         "stream_restarts": 0, "stale_transitions": 0, "recoveries": 0}
+                         "stream_restarts": 0, "stale_transitions": 0, "recoveries": 0,
+                         "recordings_deleted": 0}
         self.last_error: str | None = None
         self.view3d_port: int | None = None  # set by the app when the 3D view runs
 
@@ -226,6 +228,7 @@ class Runtime:
                 self._watcher.start()
             self._watchdog.start()
             self.running = True
+            self.apply_retention()
             if self._needs_warm_up():
                 self._warming_up = True
                 threading.Thread(target=self._warm_up_then_start, name="oitrack-warmup", daemon=True).start()
@@ -429,6 +432,13 @@ class Runtime:
             path = self.files.path(rec_id, ("body", "name"))
             if path.exists():
                 raise ControlError(409, f"a recording named {rec_id!r} exists already")
+            self.apply_retention()
+            need = self.settings.recordings_min_free_bytes
+            free = recording_files.free_bytes(self.files.folder)
+            if free < need:
+                raise ControlError(409, f"not enough free disk space for a recording: {free / 2**20:.0f} MiB free in "
+                                        f"{self.files.folder}, at least {need / 2**20:.0f} MiB needed "
+                                        "(recordings_min_free_bytes); delete recordings or free space")
             try:
                 self.files.folder.mkdir(parents=True, exist_ok=True)
                 extra = {"mode": self._mode, "filter": self._filter_name, "rig_origin": self.rig_origin}
@@ -440,7 +450,7 @@ class Runtime:
                 raise ControlError(503, f"cannot create the recording {path}: {e.strerror or e}") from None
             self._recording = {"id": rec_id, "path": str(path), "started_host_s": time.monotonic(),
                                "started_t_s": self._last_input_t}
-            return dict(self._recording)
+            return {k: v for k, v in self._recording.items() if not k.startswith("_")}
 
     def stop_recording(self) -> dict[str, Any]:
         with self._ctl:
@@ -448,13 +458,74 @@ class Runtime:
                 raise ControlError(409, "not recording")
             return self._finish_recording(self._source)
 
-    def _finish_recording(self, src: SourceLike) -> dict[str, Any]:
-        rec, self._recording = self._recording, None
-        sidecar = src.stop_recording() or {}
-        out = {**rec, "sidecar": sidecar}
+    def _finish_recording(self, src: SourceLike, because: str | None = None) -> dict[str, Any]:
+        rec = self._recording
+        sidecar = src.stop_recording() or {}  # active until its sidecar is final (status stays consistent)
+        out = {**{k: v for k, v in rec.items() if not k.startswith("_")}, "sidecar": sidecar,
+               "stopped_because": because}
         self._last_recording = out
+        self._recording = None
         self._index_recording(Path(rec["path"]), sidecar)
+        self.apply_retention()
         return out
+
+    def _check_recording_limits(self) -> None:
+        """A recording stops itself at its size or duration limit, or when free space runs low (the
+        watchdog calls this about twice a second)."""
+        rec, src = self._recording, self._source
+        if rec is None or src is None:
+            return
+        s = self.settings
+        now = time.monotonic()
+        if now < rec.get("_next_check", 0.0):
+            return
+        rec["_next_check"] = now + 0.5
+        r = (src.status().get("recording") or {})
+        n = int(r.get("bytes_offered", 0))
+        why = None
+        if n >= s.recording_max_bytes:
+            why = f"size limit: {n} bytes (recording_max_bytes {s.recording_max_bytes})"
+        elif now - rec["started_host_s"] >= s.recording_max_s:
+            why = f"duration limit: {now - rec['started_host_s']:.0f} s (recording_max_s {s.recording_max_s:g})"
+        else:
+            free = recording_files.free_bytes(self.files.folder)
+            if free < s.recordings_min_free_bytes / 2:
+                why = f"low disk space: {free / 2**20:.0f} MiB free (recordings_min_free_bytes / 2)"
+        if why is None or rec.get("_stopping"):
+            return
+        rec["_stopping"] = True
+
+        def finish() -> None:  # not on the watchdog: the recorder's writer is joined (disk I/O)
+            with self._ctl:
+                if self._recording is rec and self._source is src:
+                    self._finish_recording(src, because=why)
+        threading.Thread(target=finish, name="oitrack-recording-limit", daemon=True).start()
+
+    def delete_recording(self, rec_id: str) -> list[str]:
+        """Delete a finished recording (404 none, 409 being recorded or replayed); the files removed."""
+        with self._ctl:
+            path, info = self.recording(rec_id)
+            if info["active"]:
+                raise ControlError(409, f"{rec_id!r} is being recorded; stop the recording first")
+            rep = self._replayer
+            if rep is not None and Path(rep.path) == path:
+                raise ControlError(409, f"{rec_id!r} is being replayed; stop the replay first")
+            return recording_files.delete(self.files, rec_id)
+
+    def apply_retention(self) -> list[str]:
+        """Delete the recordings the retention settings do not keep (never the one being written or
+        replayed); the ids deleted (said in ``last_error`` when deletion itself fails)."""
+        s = self.settings
+        protect = {p for p in (self._active_recording_path(),
+                               str(self._replayer.path) if self._replayer is not None else None) if p}
+        try:
+            gone = recording_files.apply_retention(self.files, s.recordings_keep_days, s.recordings_max_total_bytes,
+                                                   protect)
+        except OSError as e:
+            self.last_error = f"recordings retention: {e}"
+            return []
+        self.counters["recordings_deleted"] = self.counters.get("recordings_deleted", 0) + len(gone)
+        return gone
 
     def _index_recording(self, path: Path, sidecar: dict) -> None:
         """Add a finished recording to the store's index (when there is a store that keeps one)."""
@@ -487,10 +558,10 @@ class Runtime:
                 raise ControlError(409, f"{rec_id!r} is being recorded; stop the recording first")
             if self._recording is not None:
                 raise ControlError(409, "a recording is running; stop it before replaying")
-            data = path.read_bytes()
-            if not data:
+            if path.stat().st_size == 0:
                 raise ControlError(422, f"recording {rec_id!r} is empty")
-            rep = Replay(data, rec_id=rec_id, speed=speed, loop=loop)
+            # streamed by the replay's own thread (server.replay): nothing is read whole, nor under this lock
+            rep = Replay(path, rec_id=rec_id, speed=speed, loop=loop)
             self._stop_source()
             self._replayer = rep
             try:
@@ -664,6 +735,7 @@ class Runtime:
         stop = self._stop
         while not stop.wait(freshness.TICK_S):
             self._supervise_source()
+            self._check_recording_limits()
             v = self.freshness()
             old = self._verdict
             if old is not None and (old.state, old.reason_code) == (v.state, v.reason_code):
@@ -802,14 +874,27 @@ class Runtime:
         src = self._source
         return src.status() if src is not None else None
 
+    def recording_limits(self) -> dict[str, Any]:
+        s = self.settings
+        try:
+            free = recording_files.free_bytes(self.files.folder)
+        except OSError:
+            free = None
+        return {"max_bytes": s.recording_max_bytes, "max_s": s.recording_max_s,
+                "min_free_bytes": s.recordings_min_free_bytes, "free_bytes": free,
+                "keep_days": s.recordings_keep_days, "max_total_bytes": s.recordings_max_total_bytes}
+
     def recording_state(self) -> dict[str, Any]:
         rec = self._recording
+        limits = self.recording_limits()
         if rec is None:
-            return {"active": False, "id": None, "path": None, "bytes": 0, "last": self._last_recording}
+            return {"active": False, "id": None, "path": None, "bytes": 0, "last": self._last_recording,
+                    "limits": limits}
         st = self.source_status() or {}
         r = st.get("recording") or {}
         return {"active": True, "id": rec["id"], "path": rec["path"], "bytes": int(r.get("bytes_offered", 0)),
-                "lost_bytes": int(r.get("lost_bytes", 0)), "error": r.get("error"), "last": self._last_recording}
+                "lost_bytes": int(r.get("lost_bytes", 0)), "error": r.get("error"), "last": self._last_recording,
+                "limits": limits}
 
     def replay_state(self) -> dict[str, Any] | None:
         rep = self._replayer

@@ -191,7 +191,10 @@ class RecordingStatePublic(BaseModel):
     bytes: int
     lost_bytes: int = 0
     error: str | None = None
-    last: dict[str, Any] | None = Field(None, description="the last finished recording")
+    last: dict[str, Any] | None = Field(None, description="the last finished recording (stopped_because: the "
+                                                          "limit that stopped it, if any)")
+    limits: dict[str, Any] | None = Field(None, description="max_bytes, max_s, min_free_bytes, free_bytes, "
+                                                            "keep_days, max_total_bytes")
 
 
 class ReplayPublic(BaseModel):
@@ -306,6 +309,11 @@ class RecordingPublic(BaseModel):
     sha256: str | None
     scenario: str | None
     has_sidecar: bool
+
+
+class RecordingDeletedPublic(BaseModel):
+    id: str
+    deleted: list[str] = Field(description="files removed (bytes, sidecar)")
 
 
 class RecordingStartedPublic(BaseModel):

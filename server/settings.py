@@ -60,6 +60,17 @@ class Settings(BaseSettings):
     source_queue_len: int = Field(4096, ge=16, le=1_000_000, description="decoded frames buffered between acquisition and fusion")
     warm_up: bool = Field(True, description="load (on a first run: compile) every filter kernel before the device "
                                             "is opened, so that tracking never stalls on a compilation")
+    # recordings: bounded (a recording stops itself at a limit), a free-space check, retention
+    recording_max_bytes: int = Field(4 << 30, ge=16 * 1024, le=1 << 42, description="a recording stops itself at "
+                                     "this many bytes")
+    recording_max_s: float = Field(4 * 3600.0, ge=1.0, le=7 * 86400.0, description="a recording stops itself after "
+                                   "this many seconds")
+    recordings_min_free_bytes: int = Field(512 << 20, ge=0, le=1 << 50, description="free disk space a recording "
+                                           "needs to start, and keeps (it stops below half of it)")
+    recordings_keep_days: float = Field(0.0, ge=0.0, le=36500.0, description="retention: recordings older than this "
+                                        "are deleted (0: kept)")
+    recordings_max_total_bytes: int = Field(0, ge=0, le=1 << 50, description="retention: the oldest recordings are "
+                                            "deleted while all of them take more (0: no limit)")
     # wizard sessions (server.wizards.session): bounded in memory and in time
     wizard_max_data_s: float = Field(1200.0, ge=10.0, le=36000.0, description="device-time seconds of data a "
                                      "wizard session holds at most (it stops collecting, compute or cancel)")

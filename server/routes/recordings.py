@@ -1,4 +1,9 @@
-"""``/api/recordings``: start/stop a recording of the raw wire bytes, list and download them."""
+"""``/api/recordings``: start/stop a recording of the raw wire bytes, list, download and delete them.
+
+A recording stops itself at ``recording_max_bytes`` / ``recording_max_s`` or when free space
+falls below half of ``recordings_min_free_bytes`` (its sidecar is complete; ``/api/status``
+``recording.last.stopped_because`` says why); it does not start with less free space than that.
+"""
 from __future__ import annotations
 
 import json
@@ -10,6 +15,7 @@ from fastapi.responses import FileResponse
 from server.deps import RuntimeDep, errors
 from server.errors import ControlError
 from server.schemas import (
+    RecordingDeletedPublic,
     RecordingId,
     RecordingPublic,
     RecordingStartedPublic,
@@ -48,6 +54,15 @@ def stop_recording(runtime: RuntimeDep) -> RecordingStoppedPublic:
 def get_recording(rec_id: IdPath, runtime: RuntimeDep) -> RecordingPublic:
     _, info = runtime.recording(rec_id)
     return RecordingPublic.model_validate(info)
+
+
+@router.delete("/{rec_id}", response_model=RecordingDeletedPublic, summary="Delete a recording",
+               responses=errors(404, 409),
+               description="Remove the recording's bytes and sidecar. 409 while it is being recorded or replayed. "
+                           "Retention (settings recordings_keep_days, recordings_max_total_bytes) deletes old "
+                           "recordings by itself when a recording starts or stops.")
+def delete_recording(rec_id: IdPath, runtime: RuntimeDep) -> RecordingDeletedPublic:
+    return RecordingDeletedPublic(id=rec_id, deleted=runtime.delete_recording(rec_id))
 
 
 @router.get("/{rec_id}/download", summary="Download a recording's bytes", response_class=FileResponse,

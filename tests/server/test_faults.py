@@ -195,3 +195,24 @@ def test_fusion_stopped_is_reported_as_lost(tmp_path, device):
         wait_for(lambda: _tracking(srv), 30, what="tracking after the restart")
     finally:
         srv.stop()
+
+
+def test_rates_and_timeouts_follow_the_device_not_the_rig(live_server):
+    # cameras at 12.5 Hz (the hello and the frames say so) on a console whose rig says 50 Hz
+    from sim.options import SimOptions
+
+    dev = SocketStreamer(SensorUnitSim(None, "freehand", seed=3, options=SimOptions(cam_rate_hz=12.5))).start()
+    try:
+        srv = live_server(device=dev.url)
+        wait_for(lambda: srv.get("/api/status").json()["rates"]["device_camera_hz"] == 12, 30,
+                 what="the device's hello")  # a u16 on the wire: 12.5 Hz is announced as 12
+        wait_for(lambda: srv.get("/api/status").json()["rates"]["camera_hz_by_index"].get("0", 0)
+                 == pytest.approx(12.5, rel=0.02), 30, what="the measured camera rate")
+        st = srv.get("/api/status").json()
+        assert st["rates"]["rig_camera_hz"] == 50.0
+        assert any(m.startswith("camera: the device says 12") and "rig says 50" in m for m in st["rates"]["mismatch"])
+        to = st["freshness"]["timeouts_ms"]
+        assert to["camera"] == pytest.approx(5 * 80.0, rel=0.05)  # 5 measured exposure intervals, not 5 x 20 ms
+        assert to["imu"] == pytest.approx(25 * 4.0, rel=0.05)
+    finally:
+        dev.stop()

@@ -83,7 +83,7 @@ class Subscriber:
     dropped: int = 0
     connected_host_s: float = field(default_factory=time.monotonic)
     want: Callable[[Any], bool] | None = None  # item filter (e.g. frame types)
-    control: bool = True  # receives broadcasts (a websocket client; not an in-process tap)
+    control: bool = False  # receives broadcasts (a websocket client; not an in-process tap)
     max_batch: int = MAX_BATCH  # items in one websocket message at most (1: never batch)
     writer: Callable[[bytes], bool] | None = None  # direct frame writer (server.ws_direct); None: sender task only
     sending: bool = False  # the sender task holds messages it has not written yet (keeps the order)
@@ -224,10 +224,10 @@ class Channel:
         self._pending.clear()
 
     def subscribe(self, rate_hz: float | None = None, peer: str = "",
-                  want: Callable[[Any], bool] | None = None, control: bool | None = None) -> Subscriber:
-        """A new subscriber; ``control`` (broadcasts) defaults to True without an item filter."""
-        sub = Subscriber(queue_len=self.queue_len, rate_hz=rate_hz, peer=peer, want=want,
-                         control=(want is None) if control is None else control)
+                  want: Callable[[Any], bool] | None = None, control: bool = False) -> Subscriber:
+        """A new subscriber; ``control``: it also gets the broadcasts (the websocket routes ask for them;
+        an in-process subscriber such as a wizard tap or the OpenIGTLink server gets items only)."""
+        sub = Subscriber(queue_len=self.queue_len, rate_hz=rate_hz, peer=peer, want=want, control=control)
         self._subs = [*self._subs, sub]  # copy-on-write: the drain iterates a snapshot
         return sub
 

@@ -45,11 +45,14 @@ host arrival time) *before* :meth:`start`; the reader only calls ``put_nowait`` 
 from __future__ import annotations
 
 import collections
+import itertools
 import os
 import queue
 import threading
 import time
 from typing import Any
+
+import numpy as np
 
 from sensor.clock import DeviceClock
 from sensor.decoder import TYPE_NAMES, Decoder
@@ -57,6 +60,7 @@ from sensor.frames import CameraFrame, Frame, HelloFrame
 from sensor.recording import RecordingWriter
 
 _STOP = object()
+INTERVAL_SAMPLES = 512  # frames the measured interval is the median over
 
 
 class _Recorder:
@@ -164,6 +168,7 @@ class _Rates:
         self.grace_s = grace_s
         self._t: dict[str, collections.deque] = {}
         self._host: dict[str, float] = {}
+        self._iv: dict[str, tuple[float, float | None]] = {}  # key -> (host time computed, interval)
 
     def add(self, key: str, t_s: float, host_s: float | None = None) -> None:
         dq = self._t.get(key)
@@ -180,6 +185,7 @@ class _Rates:
     def clear(self) -> None:
         self._t.clear()
         self._host.clear()
+        self._iv.clear()
 
     @staticmethod
     def _span(dq) -> tuple[float, int]:
@@ -192,13 +198,24 @@ class _Rates:
         return t0, n0
 
     def interval_s(self, key: str) -> float | None:
-        """Mean device-time interval between the frames of ``key`` in the window (None: too few)."""
+        """Median device-time interval between successive distinct stamps of ``key`` over the newest
+        ``INTERVAL_SAMPLES`` frames of the window (None: too few). The median, not the mean: a gap in
+        the window (the device was silent) must not stretch the interval a timeout is made of.
+        Recomputed at most every 0.25 s of host time (a watchdog asks ~100 times a second)."""
         dq = self._t.get(key)
-        if not dq:
+        if not dq or len(dq) < 3:
             return None
-        t0, n0 = self._span(dq)
-        span = dq[-1] - t0
-        return span / (len(dq) - n0) if span > 0 else None
+        now = time.monotonic()
+        cached = self._iv.get(key)
+        if cached is not None and now - cached[0] < 0.25:
+            return cached[1]
+        n = min(len(dq), INTERVAL_SAMPLES)
+        t = np.fromiter(itertools.islice(dq, len(dq) - n, None), dtype=float, count=n)
+        d = np.diff(t)
+        d = d[d > 0]  # frames of one exposure share a stamp
+        iv = float(np.median(d)) if len(d) else None
+        self._iv[key] = (now, iv)
+        return iv
 
     def last_host_s(self) -> dict[str, float]:
         return dict(self._host)
@@ -362,12 +379,17 @@ class SerialSource:
         """A JSON-ready snapshot: ``url, running, connected, last_error, reconnects, bytes,
         frames{type}, frames_total, dropped{reason}, dropped_total, seq_gaps{type}, padding,
         dropped_slow_consumer, delivered, queued, queue_max, rates_hz{type},
-        camera_rates_hz{index}, last_t_s, recording`` (``None`` or
+        camera_rates_hz{index}`` (device time, the window ending now: they fall to 0 when the
+        stream stops), ``stream_rates_hz{type}, stream_camera_rates_hz{index}`` (the window ending
+        at the newest frame: the stream's own rates, also for a replay sent faster than real
+        time), ``last_t_s, recording`` (``None`` or
         ``{active, path, bytes_offered, bytes_written, lost_bytes, error}``)."""
         with self._lock:
             st = self._decoder.stats.to_dict()
             now = time.monotonic()
-            rates = self._rates.rates_hz(now)
+            span_rates = self._rates.rates_hz()  # over the window ending at the newest frame
+            span_cam_rates = self._camera_rates.rates_hz()
+            rates = self._rates.rates_hz(now)  # the window ends now: a silent stream falls to 0
             cam_rates = self._camera_rates.rates_hz(now)
             intervals = {name: self._rates.interval_s(name) for name in TYPE_NAMES.values()}
             ages = {k: now - h for k, h in self._rates.last_host_s().items()}
@@ -391,6 +413,8 @@ class SerialSource:
                 "queue_max": self.queue.maxsize,
                 "rates_hz": {name: rates.get(name, 0.0) for name in TYPE_NAMES.values()},
                 "camera_rates_hz": {k: v for k, v in sorted(cam_rates.items())},
+                "stream_rates_hz": {name: span_rates.get(name, 0.0) for name in TYPE_NAMES.values()},
+                "stream_camera_rates_hz": {k: v for k, v in sorted(span_cam_rates.items())},
                 "last_t_s": self.last_t_s,
                 "interval_s": intervals,
                 "age_s": ages,

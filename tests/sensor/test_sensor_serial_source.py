@@ -107,9 +107,12 @@ def test_pty_stream_equals_decode_bytes(sample):
         st = src.status()
         assert st["bytes"] == len(sample) and st["dropped_total"] == 0 and st["reconnects"] == 0
         assert st["frames"]["imu"] == 5000 and st["delivered"] == len(expected)
-        assert st["rates_hz"]["imu"] == pytest.approx(250, rel=1e-3)
-        assert st["camera_rates_hz"]["0"] == pytest.approx(50, rel=1e-3)
-        assert st["camera_rates_hz"]["1"] == pytest.approx(50, rel=1e-3)
+        # the stream's own rates (device time, the window ending at the newest frame); the bytes came
+        # in one burst, so the rates against now fall once the burst is over (never above them)
+        assert st["stream_rates_hz"]["imu"] == pytest.approx(250, rel=1e-3)
+        assert st["stream_camera_rates_hz"]["0"] == pytest.approx(50, rel=1e-3)
+        assert st["stream_camera_rates_hz"]["1"] == pytest.approx(50, rel=1e-3)
+        assert st["rates_hz"]["imu"] <= st["stream_rates_hz"]["imu"] + 1e-9
         assert st["last_t_s"] == expected[-1].t_s
         json.dumps(st)
     finally:

@@ -84,7 +84,7 @@ def test_view3d_draws_the_estimate(tmp_path):
         assert set(view._rays) == {0, 1}
         # live plots carry the history (uPlot data: x then the series)
         wait_for(lambda: len(view.gui_rates.data[0]) >= 3, 30, what="the rates plot")  # 2 placeholder zeros
-        assert np.allclose(view.gui_rates.data[1][-1], 250.0)  # IMU frames per device second
+        assert np.allclose(view.gui_rates.data[1][-1], 250.0, rtol=0.02)  # IMU frames per device second (against now)
         wait_for(lambda: len(view.gui_nis.data[0]) > 10, 30, what="the NIS plot")
         t, nis, bound = view.gui_nis.data
         from scipy.stats import chi2

@@ -184,8 +184,16 @@ def run_variant(args, ns: list[int], env_extra: dict[str, str], cwd: str | None 
     streamer = PtyStreamer(_stamped(chunks, writes), realtime=True).start()
     env = dict(os.environ, PYTHONUNBUFFERED="1", **env_extra)
     tmp = tempfile.mkdtemp(prefix="oitrack-bench-")
+    db_args, token = [], None
+    if cwd is None:  # this checkout's console: credentials, a viewer token made by the CLI
+        db = os.path.join(tmp, "bench.db")
+        token = subprocess.run([sys.executable, "-m", "cli.main", "token", "create", "--db", db, "--role", "viewer",
+                                "--name", "bench"], capture_output=True, text=True, check=True,
+                               env=env).stdout.strip()
+        db_args = ["--db", db]
+    # (--before-dir: an older console, from before access control: no credentials)
     proc = subprocess.Popen([sys.executable, "-m", "cli.main", "serve", "--device", streamer.port,
-                             "--http-port", "0", "--viser-port", "off", "--filter", args.filter,
+                             "--http-port", "0", "--viser-port", "off", "--filter", args.filter, *db_args,
                              "--recordings-dir", tmp], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=env, cwd=cwd)
     results: dict = {"phases": [], "loadavg_start": os.getloadavg(), "env": env_extra, "cwd": cwd}
@@ -204,8 +212,9 @@ def run_variant(args, ns: list[int], env_extra: dict[str, str], cwd: str | None 
         if port is None:
             raise SystemExit("console did not start:\n" + "".join(lines))
         base = f"http://127.0.0.1:{port}"
-        http = httpx.Client(base_url=base, timeout=10)
-        t_end = time.monotonic() + 120
+        http = httpx.Client(base_url=base, timeout=10,
+                            headers={"Authorization": f"Bearer {token}"} if token else {})
+        t_end = time.monotonic() + 300
         while time.monotonic() < t_end and http.get("/api/pose").status_code != 200:
             time.sleep(0.1)
         time.sleep(3.0)  # warm-up: filter initialisation, first corrections (and any JIT compilation)
@@ -217,7 +226,8 @@ def run_variant(args, ns: list[int], env_extra: dict[str, str], cwd: str | None 
                                   "console_cpu": (_cpu_s(proc.pid) - c0) / (time.monotonic() - w0)})
         for n in ns:
             c0, w0 = _cpu_s(proc.pid), time.monotonic()
-            r = asyncio.run(_clients_phase(f"ws://127.0.0.1:{port}", n, args.seconds, writes))
+            ws_base = f"ws://bench:{token}@127.0.0.1:{port}" if token else f"ws://127.0.0.1:{port}"
+            r = asyncio.run(_clients_phase(ws_base, n, args.seconds, writes))
             r["console_cpu"] = (_cpu_s(proc.pid) - c0) / (time.monotonic() - w0)
             st = http.get("/api/status").json()
             r["dropped_by_console"] = st["clients"]["pose_dropped_total"]

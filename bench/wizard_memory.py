@@ -48,7 +48,7 @@ def session_memory(kind: str = "gyro", minutes: float = 10.0, limits: SessionLim
     base = tracemalloc.get_traced_memory()[0]
     wizard = make_wizard(kind, rig, **dict(info.defaults))
     s = WizardSession(f"{kind}-000000", info, wizard, index=None, options=dict(info.defaults), frame_channel=channel,
-                      active_doc=lambda: {}, limits=limits)
+                      active_state=lambda: ({}, None), limits=limits)
     n = 0
     gen = sim_frames(minutes * 60.0)
     for frames in gen:

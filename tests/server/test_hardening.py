@@ -132,7 +132,8 @@ def test_http_requests_per_client_are_capped(live_server, tmp_path):
     raw = socket.create_connection(("127.0.0.1", srv.port))
     raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     try:
-        raw.sendall(b"GET /api/recordings/big/download HTTP/1.1\r\nhost: x\r\n\r\n")
+        raw.sendall(b"GET /api/recordings/big/download HTTP/1.1\r\nhost: 127.0.0.1\r\n"
+                    + f"authorization: Bearer {srv.token}\r\n\r\n".encode())
         wait_for(lambda: srv.app.state.input_limits.info()["requests_in_flight"] == 1, 10, what="in flight")
         r = srv.get("/api/status")
         assert r.status_code == 429 and "at most 1" in r.json()["detail"]

@@ -20,7 +20,7 @@ def _session(kind: str, limits: SessionLimits) -> WizardSession:
     wizard = make_wizard(kind, default_rig(), **dict(info.defaults))
     channel = Channel("frames", lambda f: "", lambda f: f.t_s)  # not attached to a loop: a plain object
     return WizardSession(f"{kind}-000000", info, wizard, index=None, options=dict(info.defaults),
-                         frame_channel=channel, active_doc=lambda: {}, limits=limits)
+                         frame_channel=channel, active_state=lambda: ({}, None), limits=limits)
 
 
 def test_a_session_stops_collecting_at_its_data_limit_and_says_so():

@@ -105,6 +105,8 @@ def test_api_docs_render_offline(browser, shared_server):
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     try:
+        page.goto(srv.login_link("browser-docs", "viewer"))  # the docs need the viewer role, like every page
+        page.wait_for_url(srv.url + "/")
         page.goto(srv.url + "/docs")
         page.wait_for_selector(".opblock", timeout=30000)  # Swagger UI drew the operations
         n_ops = page.locator(".opblock").count()

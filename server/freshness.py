@@ -25,8 +25,9 @@ interval measured in device time over the source's rate window (else the interva
 device's hello announces), times ``IMU_INTERVALS`` (25: 100 ms at 250 Hz), at least
 ``IMU_TIMEOUT_MIN_S`` (host jitter) and at most the contract (200 ms from the last IMU
 sample) less the watchdog's tick and a margin for the websocket, so that the status
-changes within the contract. Cameras: ``CAMERA_INTERVALS`` frame intervals (100 ms at
-50 Hz, 400 ms at 12.5 Hz), within ``[CAMERA_TIMEOUT_MIN_S, CAMERA_TIMEOUT_MAX_S]``.
+changes within the contract. Cameras: ``CAMERA_INTERVALS`` frame intervals, and at least the
+IMU timeout plus two frame intervals (140 ms at 50 Hz, 400 ms at 12.5 Hz), within
+``[CAMERA_TIMEOUT_MIN_S, CAMERA_TIMEOUT_MAX_S]``.
 Estimates: the IMU timeout, or two estimate intervals for a filter that publishes per
 exposure (the optical tracker), whichever is longer.
 """
@@ -78,8 +79,11 @@ def timeouts(imu_interval_s: float | None, camera_interval_s: float | None = Non
     if not (camera_interval_s and camera_interval_s > 0):
         camera_interval_s = 1.0 / hello_camera_hz if hello_camera_hz else None
     imu_s = cap if imu_interval_s is None else _clamp(IMU_INTERVALS * imu_interval_s, IMU_TIMEOUT_MIN_S, cap)
+    # cameras: at least two frame intervals beyond the IMU timeout, so that a device that stops
+    # altogether is reported as "no IMU data" (its last camera frame is up to an interval older)
     cam_s = (CAMERA_TIMEOUT_MAX_S if camera_interval_s is None else
-             _clamp(CAMERA_INTERVALS * camera_interval_s, CAMERA_TIMEOUT_MIN_S, CAMERA_TIMEOUT_MAX_S))
+             _clamp(max(CAMERA_INTERVALS * camera_interval_s, imu_s + 2.0 * camera_interval_s),
+                    CAMERA_TIMEOUT_MIN_S, CAMERA_TIMEOUT_MAX_S))
     est_s = imu_s
     if estimate_interval_s and estimate_interval_s > 0:
         est_s = max(imu_s, min(ESTIMATE_INTERVALS * estimate_interval_s, CAMERA_TIMEOUT_MAX_S))

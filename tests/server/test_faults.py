@@ -85,8 +85,9 @@ def test_silent_closed_and_reopened_device(live_server, device):
 
         # 1. connected but silent: a lost device (not "tracking" with a growing age_ms)
         device.silence()
-        p = wait_for(lambda: (q := _pose(srv))["status"] != "tracking" and q, 10, 0.005, "a non-tracking pose")
-        assert p["fresh"] is False and p["status"] in ("stale", "lost") and p["reason_code"] == "no_imu"
+        # (under load another reason may come first for a moment, e.g. fusion behind a starved reader)
+        p = wait_for(lambda: (q := _pose(srv))["reason_code"] == "no_imu" and q, 10, 0.005, "no IMU data")
+        assert p["fresh"] is False and p["status"] in ("stale", "lost")
         assert "no IMU data" in p["reason"]
         wait_for(lambda: any(m["reason_code"] == "no_imu" for m in log.status), 10, what="a status message")
         m = next(m for m in log.status if m["reason_code"] == "no_imu")

@@ -77,7 +77,8 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
             runtime.frame_channel.detach()
             auth.close()
 
-    # the documentation routes are ours (behind the viewer role), not FastAPI's open ones
+    # the documentation routes are ours (behind the viewer role, from local assets: server.routes.docs),
+    # not FastAPI's open ones that need a CDN
     app = FastAPI(title="oitrack console", version="1", description=API_DESCRIPTION, lifespan=lifespan,
                   docs_url=None, redoc_url=None, openapi_url=None)
     app.state.settings = settings
@@ -125,4 +126,5 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
         app.include_router(r)
     app.include_router(wizards.router)  # the calibration wizards (their own lifespan: sessions)
     app.mount("/web", pages.web_assets(), name="web")
+    app.mount(docs.ASSETS_URL, docs.assets(), name="docs-assets")
     return app

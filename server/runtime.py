@@ -50,12 +50,14 @@ from server.encode import Published, estimate_json, frame_json, frame_t, nis_bou
 from server.errors import ControlError
 from server.history import PoseHistory
 from server.hub import Channel
+from server import recording_files
 from server.recording_files import RecordingFiles
 from server.replay import Replay
 from server.settings import Settings
 from server.supervision import Supervised, utc_iso
 
 TIME_BACKWARDS_S = 1.0  # device time this far behind the last input = a new stream (reboot, loop)
+_WARM = [False]  # the filter kernels were loaded in this process (numba keeps them for the process)
 
 
 @dataclass
@@ -124,7 +126,8 @@ class Runtime:
         self._lags = deque(maxlen=2000)
         self.counters = {"imu_inputs": 0, "camera_inputs": 0, "estimates": 0,
                          "tracker_errors": 0, "tracker_resets": 0, "stale_frames": 0, "rig_reloads": 0,
-                         "stream_restarts": 0, "stale_transitions": 0, "recoveries": 0}
+                         "stream_restarts": 0, "stale_transitions": 0, "recoveries": 0,
+                         "recordings_deleted": 0}
         self.last_error: str | None = None
         self.view3d_port: int | None = None  # set by the app when the 3D view runs
 
@@ -148,6 +151,7 @@ class Runtime:
         self._acq = {"restarts": 0, "last_error": None, "last_error_utc": None, "next_restart_host_s": 0.0,
                      "backoff_s": 0.1}
         self._warming_up = False
+        self.warm_up_s: float | None = None
 
     # ------------------------------------------------------------------------------ rig
 
@@ -221,11 +225,47 @@ class Runtime:
                 self._watcher.start()
             self._watchdog.start()
             self.running = True
+            self.apply_retention()
+            if self._needs_warm_up():
+                self._warming_up = True
+                threading.Thread(target=self._warm_up_then_start, name="oitrack-warmup", daemon=True).start()
+                return
             try:
                 self._start_live()
             except Exception:
                 self.stop()
                 raise
+
+    # ------------------------------------------------------------------------------ warm-up (cold start)
+
+    def _needs_warm_up(self) -> bool:
+        return bool(self.settings.warm_up and self.c.warm_up is not None and not _WARM[0])
+
+    def _warm_up_then_start(self) -> None:
+        """Load every filter kernel (compile them on a first run: ~20 s), then open the device: a
+        kernel compiled on the fusion thread after tracking began stalled the pose stream for
+        seconds (issue #13, cold start). Meanwhile the console says so (status ``warming_up``)."""
+        t0 = time.monotonic()
+        print("oitrack: loading the filter kernels (compiling them on the first run on this machine) ...",
+              flush=True)
+        try:
+            self.c.warm_up()
+            _WARM[0] = True
+        except Exception as e:  # noqa: BLE001 - the kernels then compile when first used; say so
+            self.last_error = f"warm-up failed: {type(e).__name__}: {e}"
+        self.warm_up_s = time.monotonic() - t0
+        print(f"oitrack: filter kernels ready in {self.warm_up_s:.1f} s", flush=True)
+        with self._ctl:
+            self._warming_up = False
+            if self.running and not self._stop.is_set() and self._mode is None:
+                try:
+                    self._start_live()
+                except Exception as e:  # noqa: BLE001 - shown in /api/status; the device can be started again
+                    self.last_error = f"device start failed: {type(e).__name__}: {e}"
+
+    @property
+    def warming_up(self) -> bool:
+        return self._warming_up
 
     def stop(self) -> None:
         """Stop everything; joins every thread and closes every port (idempotent)."""
@@ -307,6 +347,8 @@ class Runtime:
         """Start the live source (simulator or device); 409 when one is already running."""
         with self._ctl:
             self._need_running()
+            if self._warming_up:
+                raise ControlError(409, "starting: the filter kernels are loading; the device opens when they are ready")
             if self._mode is not None:
                 raise ControlError(409, f"the {self._mode} is already running (stop it first, or restart)")
             self._start_live()
@@ -385,6 +427,13 @@ class Runtime:
             path = self.files.path(rec_id, ("body", "name"))
             if path.exists():
                 raise ControlError(409, f"a recording named {rec_id!r} exists already")
+            self.apply_retention()
+            need = self.settings.recordings_min_free_bytes
+            free = recording_files.free_bytes(self.files.folder)
+            if free < need:
+                raise ControlError(409, f"not enough free disk space for a recording: {free / 2**20:.0f} MiB free in "
+                                        f"{self.files.folder}, at least {need / 2**20:.0f} MiB needed "
+                                        "(recordings_min_free_bytes); delete recordings or free space")
             try:
                 self.files.folder.mkdir(parents=True, exist_ok=True)
                 extra = {"mode": self._mode, "filter": self._filter_name, "rig_origin": self.rig_origin}
@@ -396,7 +445,7 @@ class Runtime:
                 raise ControlError(503, f"cannot create the recording {path}: {e.strerror or e}") from None
             self._recording = {"id": rec_id, "path": str(path), "started_host_s": time.monotonic(),
                                "started_t_s": self._last_input_t}
-            return dict(self._recording)
+            return {k: v for k, v in self._recording.items() if not k.startswith("_")}
 
     def stop_recording(self) -> dict[str, Any]:
         with self._ctl:
@@ -404,13 +453,74 @@ class Runtime:
                 raise ControlError(409, "not recording")
             return self._finish_recording(self._source)
 
-    def _finish_recording(self, src: SourceLike) -> dict[str, Any]:
-        rec, self._recording = self._recording, None
-        sidecar = src.stop_recording() or {}
-        out = {**rec, "sidecar": sidecar}
+    def _finish_recording(self, src: SourceLike, because: str | None = None) -> dict[str, Any]:
+        rec = self._recording
+        sidecar = src.stop_recording() or {}  # active until its sidecar is final (status stays consistent)
+        out = {**{k: v for k, v in rec.items() if not k.startswith("_")}, "sidecar": sidecar,
+               "stopped_because": because}
         self._last_recording = out
+        self._recording = None
         self._index_recording(Path(rec["path"]), sidecar)
+        self.apply_retention()
         return out
+
+    def _check_recording_limits(self) -> None:
+        """A recording stops itself at its size or duration limit, or when free space runs low (the
+        watchdog calls this about twice a second)."""
+        rec, src = self._recording, self._source
+        if rec is None or src is None:
+            return
+        s = self.settings
+        now = time.monotonic()
+        if now < rec.get("_next_check", 0.0):
+            return
+        rec["_next_check"] = now + 0.5
+        r = (src.status().get("recording") or {})
+        n = int(r.get("bytes_offered", 0))
+        why = None
+        if n >= s.recording_max_bytes:
+            why = f"size limit: {n} bytes (recording_max_bytes {s.recording_max_bytes})"
+        elif now - rec["started_host_s"] >= s.recording_max_s:
+            why = f"duration limit: {now - rec['started_host_s']:.0f} s (recording_max_s {s.recording_max_s:g})"
+        else:
+            free = recording_files.free_bytes(self.files.folder)
+            if free < s.recordings_min_free_bytes / 2:
+                why = f"low disk space: {free / 2**20:.0f} MiB free (recordings_min_free_bytes / 2)"
+        if why is None or rec.get("_stopping"):
+            return
+        rec["_stopping"] = True
+
+        def finish() -> None:  # not on the watchdog: the recorder's writer is joined (disk I/O)
+            with self._ctl:
+                if self._recording is rec and self._source is src:
+                    self._finish_recording(src, because=why)
+        threading.Thread(target=finish, name="oitrack-recording-limit", daemon=True).start()
+
+    def delete_recording(self, rec_id: str) -> list[str]:
+        """Delete a finished recording (404 none, 409 being recorded or replayed); the files removed."""
+        with self._ctl:
+            path, info = self.recording(rec_id)
+            if info["active"]:
+                raise ControlError(409, f"{rec_id!r} is being recorded; stop the recording first")
+            rep = self._replayer
+            if rep is not None and Path(rep.path) == path:
+                raise ControlError(409, f"{rec_id!r} is being replayed; stop the replay first")
+            return recording_files.delete(self.files, rec_id)
+
+    def apply_retention(self) -> list[str]:
+        """Delete the recordings the retention settings do not keep (never the one being written or
+        replayed); the ids deleted (said in ``last_error`` when deletion itself fails)."""
+        s = self.settings
+        protect = {p for p in (self._active_recording_path(),
+                               str(self._replayer.path) if self._replayer is not None else None) if p}
+        try:
+            gone = recording_files.apply_retention(self.files, s.recordings_keep_days, s.recordings_max_total_bytes,
+                                                   protect)
+        except OSError as e:
+            self.last_error = f"recordings retention: {e}"
+            return []
+        self.counters["recordings_deleted"] = self.counters.get("recordings_deleted", 0) + len(gone)
+        return gone
 
     def _index_recording(self, path: Path, sidecar: dict) -> None:
         """Add a finished recording to the store's index (when there is a store that keeps one)."""
@@ -443,10 +553,10 @@ class Runtime:
                 raise ControlError(409, f"{rec_id!r} is being recorded; stop the recording first")
             if self._recording is not None:
                 raise ControlError(409, "a recording is running; stop it before replaying")
-            data = path.read_bytes()
-            if not data:
+            if path.stat().st_size == 0:
                 raise ControlError(422, f"recording {rec_id!r} is empty")
-            rep = Replay(data, rec_id=rec_id, speed=speed, loop=loop)
+            # streamed by the replay's own thread (server.replay): nothing is read whole, nor under this lock
+            rep = Replay(path, rec_id=rec_id, speed=speed, loop=loop)
             self._stop_source()
             self._replayer = rep
             try:
@@ -565,7 +675,8 @@ class Runtime:
         now_s = time.monotonic() if now_s is None else now_s
         src = self._source
         if src is None or self._mode is None:
-            obs = freshness.Observed(now_s, fusion_alive=self._fusion.alive, connected=False, source_running=False)
+            obs = freshness.Observed(now_s, fusion_alive=self._fusion.alive, connected=False, source_running=False,
+                                     warming_up=self._warming_up)
             return freshness.judge(obs, freshness.timeouts(None))
         act = self._activity(src)
         last = act.get("last_host_s") or {}
@@ -608,6 +719,7 @@ class Runtime:
         stop = self._stop
         while not stop.wait(freshness.TICK_S):
             self._supervise_source()
+            self._check_recording_limits()
             v = self.freshness()
             old = self._verdict
             if old is not None and (old.state, old.reason_code) == (v.state, v.reason_code):
@@ -740,14 +852,27 @@ class Runtime:
         src = self._source
         return src.status() if src is not None else None
 
+    def recording_limits(self) -> dict[str, Any]:
+        s = self.settings
+        try:
+            free = recording_files.free_bytes(self.files.folder)
+        except OSError:
+            free = None
+        return {"max_bytes": s.recording_max_bytes, "max_s": s.recording_max_s,
+                "min_free_bytes": s.recordings_min_free_bytes, "free_bytes": free,
+                "keep_days": s.recordings_keep_days, "max_total_bytes": s.recordings_max_total_bytes}
+
     def recording_state(self) -> dict[str, Any]:
         rec = self._recording
+        limits = self.recording_limits()
         if rec is None:
-            return {"active": False, "id": None, "path": None, "bytes": 0, "last": self._last_recording}
+            return {"active": False, "id": None, "path": None, "bytes": 0, "last": self._last_recording,
+                    "limits": limits}
         st = self.source_status() or {}
         r = st.get("recording") or {}
         return {"active": True, "id": rec["id"], "path": rec["path"], "bytes": int(r.get("bytes_offered", 0)),
-                "lost_bytes": int(r.get("lost_bytes", 0)), "error": r.get("error"), "last": self._last_recording}
+                "lost_bytes": int(r.get("lost_bytes", 0)), "error": r.get("error"), "last": self._last_recording,
+                "limits": limits}
 
     def replay_state(self) -> dict[str, Any] | None:
         rep = self._replayer

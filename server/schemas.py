@@ -171,6 +171,7 @@ class ClientPublic(BaseModel):
     rate_hz: float | None
     sent: int = Field(description="items (poses, frames, status messages) sent")
     messages: int = Field(0, description="websocket messages they travelled in (fewer when batched)")
+    direct: int = Field(0, description="messages framed once and written straight to this client (not behind)")
     dropped: int = Field(description="messages this client lost (its queue was full)")
     queued: int
     connected_s: float
@@ -190,7 +191,10 @@ class RecordingStatePublic(BaseModel):
     bytes: int
     lost_bytes: int = 0
     error: str | None = None
-    last: dict[str, Any] | None = Field(None, description="the last finished recording")
+    last: dict[str, Any] | None = Field(None, description="the last finished recording (stopped_because: the "
+                                                          "limit that stopped it, if any)")
+    limits: dict[str, Any] | None = Field(None, description="max_bytes, max_s, min_free_bytes, free_bytes, "
+                                                            "keep_days, max_total_bytes")
 
 
 class ReplayPublic(BaseModel):
@@ -251,6 +255,8 @@ class StatusPublic(BaseModel):
     counters: dict[str, int]
     view3d_port: int | None = Field(description="port of the viser 3D view (null: disabled)")
     uptime_s: float
+    startup: dict[str, Any] | None = Field(None, description="warming_up: the filter kernels are loading (the "
+                                                             "device opens after); warm_up_s: how long it took")
     last_error: str | None
 
 
@@ -303,6 +309,11 @@ class RecordingPublic(BaseModel):
     sha256: str | None
     scenario: str | None
     has_sidecar: bool
+
+
+class RecordingDeletedPublic(BaseModel):
+    id: str
+    deleted: list[str] = Field(description="files removed (bytes, sidecar)")
 
 
 class RecordingStartedPublic(BaseModel):

@@ -68,11 +68,37 @@ class Settings(BaseSettings):
     scenario: str = Field("freehand", min_length=1, description="simulator scenario at start")
     sim_seed: int = Field(1, ge=0, description="simulator seed")
     history_s: float = Field(60.0, gt=0, le=3600, description="seconds of pose history kept in memory")
+    ws_max_batch: int = Field(50, ge=1, le=1000, description="items one websocket message may carry when a client "
+                                                            "fell behind (1: one message per item, never batched)")
+    ws_direct: bool = Field(True, description="write each message's websocket frame, built once, straight to every "
+                                              "client that is not behind (server.ws_direct)")
     ws_queue_len: int = Field(500, ge=1, le=100_000, description="messages buffered per websocket client before it loses some")
     recordings_dir: Path = Field(default_factory=default_recordings_dir, description="where recordings are written")
     storage_poll_s: float = Field(1.0, gt=0, le=60, description="how often the active calibration is checked")
     view_rate_hz: float = Field(30.0, gt=0, le=120, description="3D view update rate")
     source_queue_len: int = Field(4096, ge=16, le=1_000_000, description="decoded frames buffered between acquisition and fusion")
+    warm_up: bool = Field(True, description="load (on a first run: compile) every filter kernel before the device "
+                                            "is opened, so that tracking never stalls on a compilation")
+    # recordings: bounded (a recording stops itself at a limit), a free-space check, retention
+    recording_max_bytes: int = Field(4 << 30, ge=16 * 1024, le=1 << 42, description="a recording stops itself at "
+                                     "this many bytes")
+    recording_max_s: float = Field(4 * 3600.0, ge=1.0, le=7 * 86400.0, description="a recording stops itself after "
+                                   "this many seconds")
+    recordings_min_free_bytes: int = Field(512 << 20, ge=0, le=1 << 50, description="free disk space a recording "
+                                           "needs to start, and keeps (it stops below half of it)")
+    recordings_keep_days: float = Field(0.0, ge=0.0, le=36500.0, description="retention: recordings older than this "
+                                        "are deleted (0: kept)")
+    recordings_max_total_bytes: int = Field(0, ge=0, le=1 << 50, description="retention: the oldest recordings are "
+                                            "deleted while all of them take more (0: no limit)")
+    # wizard sessions (server.wizards.session): bounded in memory and in time
+    wizard_max_data_s: float = Field(1200.0, ge=10.0, le=36000.0, description="device-time seconds of data a "
+                                     "wizard session holds at most (it stops collecting, compute or cancel)")
+    wizard_max_items: int = Field(600_000, ge=1000, le=50_000_000, description="frames a wizard session holds at "
+                                  "most (the same bound for a device with higher rates)")
+    wizard_idle_s: float = Field(900.0, ge=1.0, le=86400.0, description="a session nobody looked at (REST or "
+                                 "websocket) for this long is cancelled")
+    wizard_max_age_s: float = Field(7200.0, ge=1.0, le=7 * 86400.0, description="a session open this long is "
+                                    "cancelled")
     no_auth: bool = Field(False, description="development only: no credential needed (refused on a non-loopback host)")
     allowed_hosts: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="Host names answered besides loopback and --host (env: comma-separated)")

@@ -7,7 +7,7 @@ Threads (all joined by :meth:`Runtime.stop`):
   real device, the built-in simulator's pseudo-terminal, or a replay's pty;
 - the simulator / replay writer (when used);
 - fusion (``oitrack-fusion``): frames -> :func:`pipeline.inputs.to_input` ->
-  ``Tracker.on_imu`` / ``on_camera`` -> estimates -> latest, history, publisher;
+  ``Tracker.step`` -> estimates -> latest, history, publisher;
 - calibration watcher (``oitrack-calib-watch``, with a database): a
   :class:`storage.watch.RigWatcher` woken by PostgreSQL ``NOTIFY`` (SQLite: polls
   the rig's generation every ``storage_poll_s``) hands a newly activated calibration
@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from fusion.types import CameraObservation, CorrectionReport, ImuSample
+from fusion.types import CameraObservation, ImuSample
 from rig.io import default_rig, load_rig, rig_to_dict
 from rig.model import Rig
 from server.components import Components, SourceLike, StampingQueue, default_components
@@ -53,21 +53,22 @@ from server.encode import Published, estimate_json, frame_json, frame_t, nis_bou
 from server.errors import ControlError
 from server.history import PoseHistory
 from server.hub import Channel
+from server import recording_files
 from server.recording_files import RecordingFiles
 from server.replay import Replay
 from server.settings import Settings
 from server.supervision import Supervised, utc_iso
 
 TIME_BACKWARDS_S = 1.0  # device time this far behind the last input = a new stream (reboot, loop)
+_WARM = [False]  # the filter kernels were loaded in this process (numba keeps them for the process)
 
 
 @dataclass
 class CameraView:
-    """The last observation of one camera (for the 3D view) and what its correction did."""
+    """The last observation of one camera (for the 3D view)."""
 
     t_s: float
     uv_px: np.ndarray
-    report: CorrectionReport | None
 
 
 @dataclass
@@ -125,14 +126,13 @@ class Runtime:
 
         self._latest: Published | None = None
         self._cameras: dict[int, CameraView] = {}
-        self._last_report: CorrectionReport | None = None
-        self._last_camera_est = None  # the optical tracker's last estimate (published once)
         self._last_input_t: float | None = None
         self._pub_seq = 0
         self._lags = deque(maxlen=2000)
-        self.counters = {"imu_inputs": 0, "camera_inputs": 0, "estimates": 0, "corrections": 0,
+        self.counters = {"imu_inputs": 0, "camera_inputs": 0, "estimates": 0,
                          "tracker_errors": 0, "tracker_resets": 0, "stale_frames": 0, "rig_reloads": 0,
-                         "stream_restarts": 0, "stale_transitions": 0, "recoveries": 0}
+                         "stream_restarts": 0, "stale_transitions": 0, "recoveries": 0,
+                         "recordings_deleted": 0}
         self.last_error: str | None = None
         self.view3d_port: int | None = None  # set by the app when the 3D view runs
 
@@ -156,6 +156,7 @@ class Runtime:
         self._acq = {"restarts": 0, "last_error": None, "last_error_utc": None, "next_restart_host_s": 0.0,
                      "backoff_s": 0.1}
         self._warming_up = False
+        self.warm_up_s: float | None = None
 
     # ------------------------------------------------------------------------------ rig
 
@@ -252,11 +253,47 @@ class Runtime:
                 self._watcher.start()
             self._watchdog.start()
             self.running = True
+            self.apply_retention()
+            if self._needs_warm_up():
+                self._warming_up = True
+                threading.Thread(target=self._warm_up_then_start, name="oitrack-warmup", daemon=True).start()
+                return
             try:
                 self._start_live()
             except Exception:
                 self.stop()
                 raise
+
+    # ------------------------------------------------------------------------------ warm-up (cold start)
+
+    def _needs_warm_up(self) -> bool:
+        return bool(self.settings.warm_up and self.c.warm_up is not None and not _WARM[0])
+
+    def _warm_up_then_start(self) -> None:
+        """Load every filter kernel (compile them on a first run: ~20 s), then open the device: a
+        kernel compiled on the fusion thread after tracking began stalled the pose stream for
+        seconds (issue #13, cold start). Meanwhile the console says so (status ``warming_up``)."""
+        t0 = time.monotonic()
+        print("oitrack: loading the filter kernels (compiling them on the first run on this machine) ...",
+              flush=True)
+        try:
+            self.c.warm_up()
+            _WARM[0] = True
+        except Exception as e:  # noqa: BLE001 - the kernels then compile when first used; say so
+            self.last_error = f"warm-up failed: {type(e).__name__}: {e}"
+        self.warm_up_s = time.monotonic() - t0
+        print(f"oitrack: filter kernels ready in {self.warm_up_s:.1f} s", flush=True)
+        with self._ctl:
+            self._warming_up = False
+            if self.running and not self._stop.is_set() and self._mode is None:
+                try:
+                    self._start_live()
+                except Exception as e:  # noqa: BLE001 - shown in /api/status; the device can be started again
+                    self.last_error = f"device start failed: {type(e).__name__}: {e}"
+
+    @property
+    def warming_up(self) -> bool:
+        return self._warming_up
 
     def stop(self) -> None:
         """Stop everything; joins every thread and closes every port (idempotent)."""
@@ -340,6 +377,8 @@ class Runtime:
         """Start the live source (simulator or device); 409 when one is already running."""
         with self._ctl:
             self._need_running()
+            if self._warming_up:
+                raise ControlError(409, "starting: the filter kernels are loading; the device opens when they are ready")
             if self._mode is not None:
                 raise ControlError(409, f"the {self._mode} is already running (stop it first, or restart)")
             self._start_live()
@@ -377,13 +416,11 @@ class Runtime:
             with self._tracker_lock:
                 self._tracker = tracker
                 self._filter_name = name
-                self._last_report = None
                 self.counters["tracker_resets"] += 1
 
     def reset_filter(self) -> None:
         with self._ctl, self._tracker_lock:
             self._tracker.reset()
-            self._last_report = None
             self.counters["tracker_resets"] += 1
 
     # ------------------------------------------------------------------------------ simulator
@@ -420,6 +457,13 @@ class Runtime:
             path = self.files.path(rec_id, ("body", "name"))
             if path.exists():
                 raise ControlError(409, f"a recording named {rec_id!r} exists already")
+            self.apply_retention()
+            need = self.settings.recordings_min_free_bytes
+            free = recording_files.free_bytes(self.files.folder)
+            if free < need:
+                raise ControlError(409, f"not enough free disk space for a recording: {free / 2**20:.0f} MiB free in "
+                                        f"{self.files.folder}, at least {need / 2**20:.0f} MiB needed "
+                                        "(recordings_min_free_bytes); delete recordings or free space")
             try:
                 self.files.folder.mkdir(parents=True, exist_ok=True)
                 extra = {"mode": self._mode, "filter": self._filter_name, "rig_origin": self.rig_origin}
@@ -431,7 +475,7 @@ class Runtime:
                 raise ControlError(503, f"cannot create the recording {path}: {e.strerror or e}") from None
             self._recording = {"id": rec_id, "path": str(path), "started_host_s": time.monotonic(),
                                "started_t_s": self._last_input_t}
-            return dict(self._recording)
+            return {k: v for k, v in self._recording.items() if not k.startswith("_")}
 
     def stop_recording(self) -> dict[str, Any]:
         with self._ctl:
@@ -439,13 +483,74 @@ class Runtime:
                 raise ControlError(409, "not recording")
             return self._finish_recording(self._source)
 
-    def _finish_recording(self, src: SourceLike) -> dict[str, Any]:
-        rec, self._recording = self._recording, None
-        sidecar = src.stop_recording() or {}
-        out = {**rec, "sidecar": sidecar}
+    def _finish_recording(self, src: SourceLike, because: str | None = None) -> dict[str, Any]:
+        rec = self._recording
+        sidecar = src.stop_recording() or {}  # active until its sidecar is final (status stays consistent)
+        out = {**{k: v for k, v in rec.items() if not k.startswith("_")}, "sidecar": sidecar,
+               "stopped_because": because}
         self._last_recording = out
+        self._recording = None
         self._index_recording(Path(rec["path"]), sidecar)
+        self.apply_retention()
         return out
+
+    def _check_recording_limits(self) -> None:
+        """A recording stops itself at its size or duration limit, or when free space runs low (the
+        watchdog calls this about twice a second)."""
+        rec, src = self._recording, self._source
+        if rec is None or src is None:
+            return
+        s = self.settings
+        now = time.monotonic()
+        if now < rec.get("_next_check", 0.0):
+            return
+        rec["_next_check"] = now + 0.5
+        r = (src.status().get("recording") or {})
+        n = int(r.get("bytes_offered", 0))
+        why = None
+        if n >= s.recording_max_bytes:
+            why = f"size limit: {n} bytes (recording_max_bytes {s.recording_max_bytes})"
+        elif now - rec["started_host_s"] >= s.recording_max_s:
+            why = f"duration limit: {now - rec['started_host_s']:.0f} s (recording_max_s {s.recording_max_s:g})"
+        else:
+            free = recording_files.free_bytes(self.files.folder)
+            if free < s.recordings_min_free_bytes / 2:
+                why = f"low disk space: {free / 2**20:.0f} MiB free (recordings_min_free_bytes / 2)"
+        if why is None or rec.get("_stopping"):
+            return
+        rec["_stopping"] = True
+
+        def finish() -> None:  # not on the watchdog: the recorder's writer is joined (disk I/O)
+            with self._ctl:
+                if self._recording is rec and self._source is src:
+                    self._finish_recording(src, because=why)
+        threading.Thread(target=finish, name="oitrack-recording-limit", daemon=True).start()
+
+    def delete_recording(self, rec_id: str) -> list[str]:
+        """Delete a finished recording (404 none, 409 being recorded or replayed); the files removed."""
+        with self._ctl:
+            path, info = self.recording(rec_id)
+            if info["active"]:
+                raise ControlError(409, f"{rec_id!r} is being recorded; stop the recording first")
+            rep = self._replayer
+            if rep is not None and Path(rep.path) == path:
+                raise ControlError(409, f"{rec_id!r} is being replayed; stop the replay first")
+            return recording_files.delete(self.files, rec_id)
+
+    def apply_retention(self) -> list[str]:
+        """Delete the recordings the retention settings do not keep (never the one being written or
+        replayed); the ids deleted (said in ``last_error`` when deletion itself fails)."""
+        s = self.settings
+        protect = {p for p in (self._active_recording_path(),
+                               str(self._replayer.path) if self._replayer is not None else None) if p}
+        try:
+            gone = recording_files.apply_retention(self.files, s.recordings_keep_days, s.recordings_max_total_bytes,
+                                                   protect)
+        except OSError as e:
+            self.last_error = f"recordings retention: {e}"
+            return []
+        self.counters["recordings_deleted"] = self.counters.get("recordings_deleted", 0) + len(gone)
+        return gone
 
     def _index_recording(self, path: Path, sidecar: dict) -> None:
         """Add a finished recording to the store's index (when there is a store that keeps one)."""
@@ -478,10 +583,10 @@ class Runtime:
                 raise ControlError(409, f"{rec_id!r} is being recorded; stop the recording first")
             if self._recording is not None:
                 raise ControlError(409, "a recording is running; stop it before replaying")
-            data = path.read_bytes()
-            if not data:
+            if path.stat().st_size == 0:
                 raise ControlError(422, f"recording {rec_id!r} is empty")
-            rep = Replay(data, rec_id=rec_id, speed=speed, loop=loop)
+            # streamed by the replay's own thread (server.replay): nothing is read whole, nor under this lock
+            rep = Replay(path, rec_id=rec_id, speed=speed, loop=loop)
             self._stop_source()
             self._replayer = rep
             try:
@@ -546,22 +651,12 @@ class Runtime:
                 try:
                     if isinstance(inp, ImuSample):
                         self.counters["imu_inputs"] += 1
-                        est = self._tracker.on_imu(inp)
-                        if est is not None:
-                            self._publish(est, t_read)
                     elif isinstance(inp, CameraObservation):
                         self.counters["camera_inputs"] += 1
-                        tr = self._tracker
-                        rep = tr.on_camera(inp)
-                        if rep is not None:
-                            self.counters["corrections"] += 1
-                            self._last_report = rep
-                        self._cameras[inp.camera] = CameraView(inp.t_s, inp.uv_px, rep)
-                        if getattr(tr, "filter", True) is None:  # the optical tracker: one estimate per exposure
-                            est = tr.last_estimate
-                            if est is not None and est is not self._last_camera_est:
-                                self._last_camera_est = est
-                                self._publish(est, t_read)
+                        self._cameras[inp.camera] = CameraView(inp.t_s, inp.uv_px)
+                    est = self._tracker.step(inp)  # per IMU sample (per exposure for the optical tracker)
+                    if est is not None:
+                        self._publish(est, t_read)
                 except Exception as e:  # noqa: BLE001 - a filter bug must not kill acquisition
                     self.counters["tracker_errors"] += 1
                     self.last_error = f"tracker: {type(e).__name__}: {e}"
@@ -570,7 +665,6 @@ class Runtime:
                     self._tracker.reset()
 
     def _publish(self, est, t_read: float) -> None:
-        rep = self._last_report
         self._pub_seq += 1
         t_pub = time.monotonic()
         last_t, self._last_pub_t_s = self._last_pub_t_s, est.t_s
@@ -579,7 +673,7 @@ class Runtime:
             self._est_interval_s = iv if self._est_interval_s is None else 0.98 * self._est_interval_s + 0.02 * iv
         status, code, reason = self._publish_freshness(t_read, t_pub)
         pub = Published(est=est, filter=self._filter_name, t_read_host_s=t_read, t_pub_host_s=t_pub,
-                        seq=self._pub_seq, nis_dof=int(rep.dof) if rep is not None else 0, status=status,
+                        seq=self._pub_seq, nis_dof=int(est.nis_dof), status=status,
                         reason_code=code, reason=reason)
         self._latest = pub
         self.history.append(est)
@@ -611,7 +705,8 @@ class Runtime:
         now_s = time.monotonic() if now_s is None else now_s
         src = self._source
         if src is None or self._mode is None:
-            obs = freshness.Observed(now_s, fusion_alive=self._fusion.alive, connected=False, source_running=False)
+            obs = freshness.Observed(now_s, fusion_alive=self._fusion.alive, connected=False, source_running=False,
+                                     warming_up=self._warming_up)
             return freshness.judge(obs, freshness.timeouts(None))
         act = self._activity(src)
         last = act.get("last_host_s") or {}
@@ -654,6 +749,7 @@ class Runtime:
         stop = self._stop
         while not stop.wait(freshness.TICK_S):
             self._supervise_source()
+            self._check_recording_limits()
             v = self.freshness()
             old = self._verdict
             if old is not None and (old.state, old.reason_code) == (v.state, v.reason_code):
@@ -750,11 +846,6 @@ class Runtime:
     def latest(self) -> Published | None:
         return self._latest
 
-    @property
-    def last_report(self) -> CorrectionReport | None:
-        """What the last camera correction did (NIS, blobs used/rejected)."""
-        return self._last_report
-
     def lag_stats_ms(self) -> dict[str, float | None]:
         lags = np.array(self._lags, dtype=float) * 1e3
         if not len(lags):
@@ -785,21 +876,33 @@ class Runtime:
                 h = self._tracker.health()
             except Exception as e:  # noqa: BLE001
                 h = {"error": f"{type(e).__name__}: {e}"}
-            status = getattr(self._tracker, "status", None)
-        return {"health": h, "status": getattr(status, "value", str(status) if status is not None else None)}
+        return {"health": h, "status": h.get("status")}
 
     def source_status(self) -> dict[str, Any] | None:
         src = self._source
         return src.status() if src is not None else None
 
+    def recording_limits(self) -> dict[str, Any]:
+        s = self.settings
+        try:
+            free = recording_files.free_bytes(self.files.folder)
+        except OSError:
+            free = None
+        return {"max_bytes": s.recording_max_bytes, "max_s": s.recording_max_s,
+                "min_free_bytes": s.recordings_min_free_bytes, "free_bytes": free,
+                "keep_days": s.recordings_keep_days, "max_total_bytes": s.recordings_max_total_bytes}
+
     def recording_state(self) -> dict[str, Any]:
         rec = self._recording
+        limits = self.recording_limits()
         if rec is None:
-            return {"active": False, "id": None, "path": None, "bytes": 0, "last": self._last_recording}
+            return {"active": False, "id": None, "path": None, "bytes": 0, "last": self._last_recording,
+                    "limits": limits}
         st = self.source_status() or {}
         r = st.get("recording") or {}
         return {"active": True, "id": rec["id"], "path": rec["path"], "bytes": int(r.get("bytes_offered", 0)),
-                "lost_bytes": int(r.get("lost_bytes", 0)), "error": r.get("error"), "last": self._last_recording}
+                "lost_bytes": int(r.get("lost_bytes", 0)), "error": r.get("error"), "last": self._last_recording,
+                "limits": limits}
 
     def replay_state(self) -> dict[str, Any] | None:
         rep = self._replayer
@@ -809,7 +912,6 @@ class Runtime:
 
     def snapshot(self) -> Snapshot:
         latest = self._latest
-        rep = self._last_report
         st = self.source_status() or {}
         lag = latest.lag_s * 1e3 if latest is not None else None
         verdict = self.freshness() if latest is not None else None
@@ -817,7 +919,7 @@ class Runtime:
         return Snapshot(rig=self.rig, latest=latest, cameras=dict(self._cameras), filter=self._filter_name,
                         track_status=track,
                         mode=self._mode, scenario=self.scenario,
-                        nis_bound=nis_bound(int(rep.dof)) if rep is not None else None, lag_ms=lag,
+                        nis_bound=nis_bound(int(latest.est.nis_dof)) if latest is not None else None, lag_ms=lag,
                         rates_hz=dict(st.get("rates_hz") or {}))
 
     @property

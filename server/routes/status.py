@@ -20,10 +20,9 @@ def build_status(runtime, settings, limits=None) -> dict:
     health = th["health"] if isinstance(th["health"], dict) else {"value": th["health"]}
     pose_info = runtime.pose_channel.info()
     frame_info = runtime.frame_channel.info()
-    rep = runtime.last_report
     from server.encode import nis_bound
 
-    dof = int(rep.dof) if rep is not None else 0
+    dof = int(est.nis_dof) if est is not None else 0
     nis = float(est.nis) if est is not None else float("nan")
     return {
         "device": {
@@ -61,6 +60,7 @@ def build_status(runtime, settings, limits=None) -> dict:
         "counters": dict(runtime.counters),
         "view3d_port": getattr(runtime, "view3d_port", None),
         "uptime_s": runtime.uptime_s,
+        "startup": {"warming_up": runtime.warming_up, "warm_up_s": runtime.warm_up_s},
         "last_error": runtime.last_error,
         "storage": runtime.storage_status(),
     }

@@ -94,6 +94,7 @@ class Track:
         self.filter = filter
         self.config = config
         self.optical = optical  # pose from one exposure (initialisation, the optical path)
+        self.report_sink = None  # callable receiving every correction's report (Tracker(report_sink=))
         self.timeouts = TrackTimeouts.from_interval(config, None)
         self._nis_limits: dict[int, float] = {}
         self.reset()
@@ -190,6 +191,8 @@ class Track:
 
     def after_correction(self, camera: int, rep: CorrectionReport, n_blobs: int) -> None:
         """Book one camera's correction (``n_used = 0``: nothing associated) and update the status."""
+        if self.report_sink is not None:
+            self.report_sink(rep)
         h = self.health
         h.markers_used[camera] = rep.n_used
         h.rejected[camera] = rep.n_rejected

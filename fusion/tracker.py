@@ -46,6 +46,7 @@ Bodies
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -138,7 +139,10 @@ class Tracker:
     FILTERS = FILTERS
 
     def __init__(self, rig, filter_name: str = "riekf", params: FilterParams | None = None,
-                 config: TrackerConfig | None = None, unit_index: int = 0):
+                 config: TrackerConfig | None = None, unit_index: int = 0,
+                 report_sink: Callable[[CorrectionReport], None] | None = None):
+        """``report_sink``, when given, receives every camera correction's report (NIS and its dof,
+        blobs used and rejected), e.g. for NIS statistics over a replay; it must not raise."""
         if filter_name not in FILTERS:
             raise ValueError(f"unknown filter {filter_name!r}; choose one of {', '.join(FILTERS)}")
         self.rig = rig
@@ -156,6 +160,8 @@ class Tracker:
         optical = OpticalTracker(rig, unit_index, sigma_px=self.params.sigma_px)
         self.tracks: dict[str, Track] = {unit.name: Track(unit.name, rig, unit_index, filt, cfg, optical)}
         self._primary = self.tracks[unit.name]
+        for tr in self.tracks.values():
+            tr.report_sink = report_sink
         self.noise = PixelNoiseEstimator(self.params.sigma_px, cfg.noise_schedule())
         self._exposures = ExposureGatherer(self._n_cam, cfg.exposure_tol_s)
         self.camera_clock = FrameClock(rig.camera_rate_hz, tol_s=cfg.exposure_tol_s)

@@ -66,9 +66,8 @@ def replay_bytes(data: bytes, rig, filter_name: str = "riekf", params: FilterPar
     try:
         frames, stats = decode_bytes(data)
         inputs = to_inputs(frames, rig)
-        tracker = Tracker(rig, filter_name, params, config)
-        if reports is not None:
-            tracker.on_camera = _keeping_reports(tracker.on_camera, reports)  # step() calls self.on_camera
+        tracker = Tracker(rig, filter_name, params, config,
+                          report_sink=reports.append if reports is not None else None)
         n = len(inputs)
         prog = (lambda k: progress(k, n)) if progress is not None else None
         ests = list(run_tracker(inputs, tracker, prog))
@@ -79,14 +78,6 @@ def replay_bytes(data: bytes, rig, filter_name: str = "riekf", params: FilterPar
         progress(n, n)
     return ReplayResult(ests, stats.to_dict(), tracker.health(), n)
 
-
-def _keeping_reports(inner, reports: list):
-    def on_camera(obs):
-        rep = inner(obs)
-        if rep is not None:
-            reports.append(rep)
-        return rep
-    return on_camera
 
 
 def _fmt(x: float) -> str:

@@ -53,8 +53,10 @@ def run_tracker(inputs: Iterable, tracker: Tracker,
 
 def replay_bytes(data: bytes, rig, filter_name: str = "riekf", params: FilterParams | None = None,
                  config: TrackerConfig | None = None,
-                 progress: Callable[[int, int], None] | None = None) -> ReplayResult:
-    """Decode ``data`` and run the tracker over it; every estimate in memory.
+                 progress: Callable[[int, int], None] | None = None,
+                 reports: list | None = None) -> ReplayResult:
+    """Decode ``data`` and run the tracker over it; every estimate in memory. ``reports``, when
+    given, receives every camera correction's :class:`fusion.types.CorrectionReport` (NIS, dof).
 
     The cyclic garbage collector is paused meanwhile: the replay allocates some 10^5 small,
     acyclic objects (frames, inputs, estimates) and the collector's generation scans over them
@@ -64,7 +66,8 @@ def replay_bytes(data: bytes, rig, filter_name: str = "riekf", params: FilterPar
     try:
         frames, stats = decode_bytes(data)
         inputs = to_inputs(frames, rig)
-        tracker = Tracker(rig, filter_name, params, config)
+        tracker = Tracker(rig, filter_name, params, config,
+                          report_sink=reports.append if reports is not None else None)
         n = len(inputs)
         prog = (lambda k: progress(k, n)) if progress is not None else None
         ests = list(run_tracker(inputs, tracker, prog))
@@ -74,6 +77,7 @@ def replay_bytes(data: bytes, rig, filter_name: str = "riekf", params: FilterPar
     if progress is not None:
         progress(n, n)
     return ReplayResult(ests, stats.to_dict(), tracker.health(), n)
+
 
 
 def _fmt(x: float) -> str:

@@ -11,7 +11,8 @@ Errors: request validation is FastAPI's 422 (``detail`` is a list of
 NaN, Infinity and out-of-range numbers are refused when the JSON is parsed (422),
 a body over ``max_body_bytes`` is a 413, too many connections a 429 / 503; a control request that cannot be done now is a 404 / 409
 / 503 with ``{"detail": "one sentence"}`` (a 422 from the runtime, like an
-unknown filter name, has FastAPI's list form).
+unknown filter name, has FastAPI's list form); a calibration database that cannot be
+reached is a 503 with ``Retry-After``.
 """
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ from server.errors import ControlError
 from server.guard import Guard
 from server.runtime import Runtime
 from server.settings import Settings
+from storage.errors import UnavailableError
 
 API_DESCRIPTION = """
 Optical-inertial tracking console (direct right-invariant EKF, Claasen 2012).
@@ -116,6 +118,11 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
             detail = [{"loc": list(exc.loc) or ["body"], "msg": message, "type": "value_error"}]
             return JSONResponse({"detail": detail}, status_code=422)
         return JSONResponse({"detail": message}, status_code=exc.status_code)
+
+    @app.exception_handler(UnavailableError)
+    async def _database_unavailable(request: Request, exc: UnavailableError) -> JSONResponse:
+        # the calibration database is away (the console keeps tracking): retry later
+        return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": "2"})
 
     from server.routes import auth as auth_routes
     from server.routes import calibrations, control, docs, pages, pose, recordings, status, view3d, ws

@@ -19,7 +19,7 @@ router = APIRouter(prefix="/api/calibrations", tags=["calibrations"])
             dependencies=[require(Role.viewer)])
 def list_calibrations(runtime: RuntimeDep, settings: SettingsDep) -> CalibrationListPublic:
     items, gen = runtime.calibration_versions()
-    return CalibrationListPublic(database=str(settings.db) if settings.db else None, rig=runtime.rig_name,
+    return CalibrationListPublic(database=settings.db_display, rig=runtime.rig_name,
                                  active_generation=gen, items=items)
 
 

@@ -1,16 +1,20 @@
-"""``oitrack serve``: the console (REST + websockets + web page + viser 3D view).
+"""``oitrack serve``: the console (REST + websockets + web page + viser 3D view + OpenIGTLink).
 
 With no ``--device`` it starts the built-in simulator on a pseudo-terminal at
 real-time pace and reads it through the same serial path as a device. Every
 option also reads ``OITRACK_<NAME>`` from the environment (``OITRACK_DEVICE``,
 ``OITRACK_HTTP_PORT``, ...); a command-line option wins. Ctrl-C stops the
 server, the threads and the ports cleanly.
+
+``--igtl-port PORT`` adds the OpenIGTLink server (:mod:`server.igtl.server`) on
+``--igtl-host`` (loopback by default; another address prints a warning, since
+OpenIGTLink has no authentication).
 """
 from __future__ import annotations
 
 import argparse
 
-HELP = "run the tracking console (web page, REST/websocket API, 3D view)"
+HELP = "run the tracking console (web page, REST/websocket API, 3D view, OpenIGTLink)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,10 +32,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", metavar="N", type=int, dest="sim_seed", help="simulator seed (default 1)")
     p.add_argument("--recordings-dir", metavar="DIR", help="where recordings are written "
                    "(default ~/.local/share/oitrack/recordings)")
+    p.add_argument("--igtl-port", metavar="PORT", help="serve OpenIGTLink on this port (conventionally 18944; "
+                   "0 = any free port; default: off)")
+    p.add_argument("--igtl-host", metavar="ADDR", help="address of the OpenIGTLink server (default 127.0.0.1: "
+                   "OpenIGTLink has no authentication)")
+    p.add_argument("--igtl-send-invalid", action="store_const", const=False, dest="igtl_send_valid_only",
+                   help="also send transforms that are not valid (marked INVALID in version-2 metadata; "
+                   "default: only valid ones, as PLUS's SendValidTransformsOnly)")
 
 
 _FIELDS = ("device", "rig", "db", "rig_name", "host", "http_port", "viser_port", "filter", "scenario", "sim_seed",
-           "recordings_dir")
+           "recordings_dir", "igtl_port", "igtl_host", "igtl_send_valid_only")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,13 +61,26 @@ def run(args: argparse.Namespace) -> int:
         settings = Settings(**given)
     except ValidationError as e:
         raise CliError(settings_error_message(e)) from None
-    app = create_app(settings)
 
     # bind ourselves: a busy port is one clear line, and port 0 tells us the real port
     try:
         sock = bind_socket(settings.host, settings.http_port)
     except OSError as e:
         raise CliError(f"cannot listen on {settings.host}:{settings.http_port}: {e.strerror}") from None
+    igtl_sock = None
+    if settings.igtl_port is not None:
+        from server.igtl.server import is_loopback
+
+        try:
+            igtl_sock = bind_socket(settings.igtl_host, settings.igtl_port)
+        except OSError as e:
+            sock.close()
+            raise CliError(f"cannot listen for OpenIGTLink on {settings.igtl_host}:{settings.igtl_port}: "
+                           f"{e.strerror}") from None
+        if not is_loopback(settings.igtl_host):
+            print(f"warning: OpenIGTLink has no authentication: anyone who can reach {settings.igtl_host}:"
+                  f"{igtl_sock.getsockname()[1]} receives the poses", file=sys.stderr, flush=True)
+    app = create_app(settings, igtl_socket=igtl_sock)
     port = sock.getsockname()[1]
     host = f"[{settings.host}]" if ":" in settings.host else settings.host
     server = uvicorn_server(app)
@@ -75,6 +99,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"  API docs  http://{host}:{port}/docs")
         if runtime.view3d_port:
             print(f"  3D view   http://{host}:{runtime.view3d_port}/")
+        if runtime.igtl is not None:
+            ih = f"[{settings.igtl_host}]" if ":" in settings.igtl_host else settings.igtl_host
+            print(f"  OpenIGTLink {ih}:{runtime.igtl.port} (3D Slicer: OpenIGTLinkIF, type client, "
+                  f"host {settings.igtl_host}, port {runtime.igtl.port})")
         print("Ctrl-C to stop.", flush=True)
 
     async def main() -> None:
@@ -92,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
         pass
     finally:
         sock.close()
+        if igtl_sock is not None:
+            igtl_sock.close()
     if not server.started:
         raise CliError("the console did not start (see the messages above)")
     print("oitrack console stopped.")

@@ -34,8 +34,12 @@ reference camera frame C. Live data: `WS /ws/pose` (every estimate, 250 Hz, or
 """
 
 
-def create_app(settings: Settings | None = None, *, components: Components | None = None) -> FastAPI:
-    """The console app for ``settings`` (default: from ``OITRACK_*`` env vars)."""
+def create_app(settings: Settings | None = None, *, components: Components | None = None,
+               igtl_socket=None) -> FastAPI:
+    """The console app for ``settings`` (default: from ``OITRACK_*`` env vars).
+
+    ``igtl_socket``: a socket already bound for the OpenIGTLink server (the CLI binds it to
+    report a busy port in one line); otherwise the server binds ``igtl_host:igtl_port``."""
     settings = settings if settings is not None else Settings()
     runtime = Runtime(settings, components)
 
@@ -47,8 +51,19 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
         runtime.pose_channel.attach(loop)
         runtime.frame_channel.attach(loop)
         view = None
+        igtl = None
         runtime.start()
         try:
+            if settings.igtl_port is not None:
+                from server.igtl.server import IgtlOptions, IgtlServer
+
+                opts = IgtlOptions(host=settings.igtl_host, port=settings.igtl_port, queue_len=settings.igtl_queue_len,
+                                   send_valid_only=settings.igtl_send_valid_only,
+                                   coast_max_sigma_m=settings.igtl_coast_max_sigma_mm * 1e-3)
+                igtl = IgtlServer(runtime, opts, sock=igtl_socket).start()
+                runtime.add_estimate_sink(igtl.channel)
+                runtime.igtl = igtl
+                app.state.igtl = igtl
             if settings.viser_port is not None:
                 from server.view3d import View3D
 
@@ -59,6 +74,11 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
                 runtime.view3d_port = view.port
             yield
         finally:
+            if igtl is not None:
+                runtime.remove_estimate_sink(igtl.channel)
+                igtl.stop()
+                runtime.igtl = None
+                app.state.igtl = None
             if view is not None:
                 view.stop()
                 app.state.view3d = None
@@ -71,6 +91,7 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
     app.state.settings = settings
     app.state.runtime = runtime
     app.state.view3d = None
+    app.state.igtl = None
 
     @app.exception_handler(ControlError)
     async def _control_error(request: Request, exc: ControlError) -> JSONResponse:

@@ -99,6 +99,8 @@ class Runtime:
         self.history = PoseHistory(cap)
         self.pose_channel = Channel("pose", estimate_json, lambda p: p.est.t_s, settings.ws_queue_len)
         self.frame_channel = Channel("frames", frame_json, frame_t, settings.ws_queue_len)
+        self._sinks: tuple[Channel, ...] = ()  # more estimate channels (the OpenIGTLink server's)
+        self.igtl = None  # the OpenIGTLink server, when the app runs one (for /api/status)
 
         self._ctl = threading.RLock()  # control operations
         self._tracker_lock = threading.Lock()  # one fusion step vs. switch / reset / rig swap
@@ -530,7 +532,16 @@ class Runtime:
         self.history.append(est)
         self.counters["estimates"] += 1
         self.pose_channel.publish(pub)
+        for ch in self._sinks:
+            ch.publish(pub)
         self._lags.append(pub.lag_s)
+
+    def add_estimate_sink(self, channel: Channel) -> None:
+        """Publish every estimate to ``channel`` too (a :class:`server.hub.Channel`: never blocks the filter)."""
+        self._sinks = (*self._sinks, channel)
+
+    def remove_estimate_sink(self, channel: Channel) -> None:
+        self._sinks = tuple(c for c in self._sinks if c is not channel)
 
     # ------------------------------------------------------------------------------ reading
 

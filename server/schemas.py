@@ -177,6 +177,60 @@ class RigPublic(BaseModel):
     markers: int
 
 
+class IgtlTdataPublic(BaseModel):
+    active: bool
+    resolution_ms: int | None = Field(description="requested by STT_TDATA (0: every estimate)")
+
+
+class IgtlClientPublic(BaseModel):
+    id: int
+    peer: str
+    header_version: int = Field(description="1 until the client sent a version-2 message, then 2 (with metadata)")
+    connected_s: float
+    sent: int = Field(description="messages sent to this client")
+    bytes_sent: int
+    dropped: int = Field(description="estimates this client lost (its queue was full: it reads too slowly)")
+    queued: int
+    rate_hz: float = Field(description="messages per second sent to it (last ~2 s)")
+    transform_rate_hz: float = Field(description="TRANSFORM messages per second sent to it (last ~2 s)")
+    tdata: IgtlTdataPublic
+    sent_by_type: dict[str, int]
+    received_by_type: dict[str, int]
+    answered_by_type: dict[str, int]
+    bad_messages: int
+
+
+class IgtlStatePublic(BaseModel):
+    code: int = Field(description="OpenIGTLink STATUS code (1 OK, 4 not found, 7 time-out, 13 not ready, 15 disabled, ...)")
+    name: str
+    text: str
+
+
+class IgtlPublic(BaseModel):
+    enabled: bool
+    host: str
+    port: int | None
+    running: bool
+    send_valid_transforms_only: bool
+    queue_len: int
+    coast_max_sigma_mm: float
+    clients: list[IgtlClientPublic]
+    clients_total: int = Field(description="connections since the start")
+    dropped_total: int = Field(description="estimates lost over all clients, also those that left")
+    encode_errors: int
+    watchdog_errors: int
+    last_error: str | None
+    sent_by_type: dict[str, int]
+    received_by_type: dict[str, int]
+    answered_by_type: dict[str, int]
+    bad_messages: int
+    transforms: list[str] = Field(description="transform names of the rig's bodies (PLUS style)")
+    device_status: IgtlStatePublic | None
+    bodies: dict[str, IgtlStatePublic]
+    clock_skew_ppm: float | None = Field(description="device clock rate minus host clock rate (ppm)")
+    stale_after_s: float = Field(description="no estimate for this long (host time) = TIME_OUT")
+
+
 class StatusPublic(BaseModel):
     device: DevicePublic
     rates: RatesPublic
@@ -189,6 +243,7 @@ class StatusPublic(BaseModel):
     rig: RigPublic
     counters: dict[str, int]
     view3d_port: int | None = Field(description="port of the viser 3D view (null: disabled)")
+    igtl: IgtlPublic | None = Field(None, description="the OpenIGTLink server (null: not running)")
     uptime_s: float
     last_error: str | None
 

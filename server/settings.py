@@ -11,6 +11,9 @@ Built per run by the caller (the CLI, a test) and handed to
   with neither, the built-in thesis rig.
 - ``viser_port``: port of the 3D view; ``None`` (env ``OITRACK_VISER_PORT=``
   empty or ``off``) disables it.
+- ``igtl_port``: the OpenIGTLink server (:mod:`server.igtl.server`), off by default;
+  ``igtl_host`` is loopback unless set (it is separate from ``host``: OpenIGTLink has no
+  authentication, the HTTP API will).
 """
 from __future__ import annotations
 
@@ -54,8 +57,18 @@ class Settings(BaseSettings):
     storage_poll_s: float = Field(1.0, gt=0, le=60, description="how often the active calibration is checked")
     view_rate_hz: float = Field(30.0, gt=0, le=120, description="3D view update rate")
     source_queue_len: int = Field(4096, ge=16, le=1_000_000, description="decoded frames buffered between acquisition and fusion")
+    igtl_port: int | None = Field(None, ge=0, le=65535, description="OpenIGTLink server port (conventionally 18944; "
+                                  "0 = any free port); none = no OpenIGTLink server")
+    igtl_host: str = Field("127.0.0.1", min_length=1, description="address the OpenIGTLink server binds to "
+                           "(loopback by default: OpenIGTLink has no authentication)")
+    igtl_queue_len: int = Field(250, ge=1, le=100_000, description="estimates buffered per OpenIGTLink client before "
+                                "it loses the oldest")
+    igtl_send_valid_only: bool = Field(True, description="send only valid transforms (PLUS's SendValidTransformsOnly); "
+                                       "false: invalid ones too, marked INVALID in version-2 metadata")
+    igtl_coast_max_sigma_mm: float = Field(1.0, ge=0, le=1000, description="a coasting (IMU-only) pose stays valid "
+                                           "while its RMS position uncertainty is at most this (mm)")
 
-    @field_validator("viser_port", mode="before")
+    @field_validator("viser_port", "igtl_port", mode="before")
     @classmethod
     def _off(cls, v):
         if isinstance(v, str) and v.strip().lower() in ("", "off", "none", "no", "false"):
@@ -96,6 +109,10 @@ class Settings(BaseSettings):
     def _ports_differ(self) -> "Settings":
         if self.viser_port is not None and self.viser_port != 0 and self.viser_port == self.http_port:
             raise ValueError(f"http_port and viser_port must differ (both {self.http_port})")
+        if self.igtl_port:
+            for other, name in ((self.http_port, "http_port"), (self.viser_port, "viser_port")):
+                if other == self.igtl_port:
+                    raise ValueError(f"igtl_port and {name} must differ (both {other})")
         return self
 
     @property

@@ -54,6 +54,7 @@ def build_status(runtime, settings) -> dict:
                 "markers": runtime.rig.unit.n_markers},
         "counters": dict(runtime.counters),
         "view3d_port": getattr(runtime, "view3d_port", None),
+        "igtl": igtl.info() if (igtl := getattr(runtime, "igtl", None)) is not None else None,
         "uptime_s": runtime.uptime_s,
         "last_error": runtime.last_error,
     }
@@ -85,6 +86,7 @@ def _jsonable(v):
 @router.get("/status", response_model=StatusPublic, summary="Console status",
             description="Device connection and URL, measured IMU/camera rates (device time), dropped "
                         "frames by reason, sequence gaps, reconnects, filter name/status/NIS, processing "
-                        "lag, websocket clients with their drop counts, recording and replay state.")
+                        "lag, websocket clients with their drop counts, recording and replay state, "
+                        "OpenIGTLink clients with their rates, drops and message types.")
 def get_status(runtime: RuntimeDep, settings: SettingsDep) -> StatusPublic:
     return StatusPublic.model_validate(build_status(runtime, settings))

@@ -65,7 +65,7 @@ class Settings(BaseSettings):
                                 "it loses the oldest")
     igtl_send_valid_only: bool = Field(True, description="send only valid transforms (PLUS's SendValidTransformsOnly); "
                                        "false: invalid ones too, marked INVALID in version-2 metadata")
-    igtl_coast_max_sigma_mm: float = Field(1.0, ge=0, le=1000, description="a coasting (IMU-only) pose stays valid "
+    igtl_coast_max_sigma_mm: float = Field(2.0, ge=0, le=1000, description="a coasting (IMU-only) pose stays valid "
                                            "while its RMS position uncertainty is at most this (mm)")
 
     @field_validator("viser_port", "igtl_port", mode="before")

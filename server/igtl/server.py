@@ -81,7 +81,7 @@ class IgtlOptions:
     port: int = DEFAULT_PORT
     queue_len: int = 250
     send_valid_only: bool = True
-    coast_max_sigma_m: float = 1e-3
+    coast_max_sigma_m: float = 2e-3
 
 
 def is_loopback(host: str) -> bool:

@@ -21,8 +21,12 @@ while it is ``tracking``, and while ``coasting`` (no marker seen, IMU only) as l
 position uncertainty ``sqrt(trace P_pp)`` stays within ``coast_max_sigma_m``; never when lost,
 initialising or not finite. The tracker itself calls a body coasting after 0.1 s without a
 marker and lost after 1 s of coasting; a second of IMU-only dead reckoning is centimetres, which
-PLUS would never call ``OK``, so the bound here is on the covariance, not on a time. A relative
-transform is valid when both of its bodies are.
+PLUS would never call ``OK``, so the bound here is on the covariance, not on a time. The default,
+2 mm (the usual accuracy asked of surgical navigation), keeps an occlusion of about 0.15 s valid
+with the thesis rig's accelerometer (its position bound passes 5 mm after 0.26 s without markers,
+``bench/README.md``). While tracking, the tracker's word is taken: its covariance right after
+initialisation is large but the optical tracker's is 25x too large throughout (same README), so
+a bound on it would reject good poses. A relative transform is valid when both bodies are.
 """
 from __future__ import annotations
 
@@ -114,7 +118,7 @@ def _finite_P(P):
 
 
 def named_transforms(bodies: list[BodyEstimate], reference: str | None = None,
-                     coast_max_sigma_m: float = 1e-3) -> list[NamedTransform]:
+                     coast_max_sigma_m: float = 2e-3) -> list[NamedTransform]:
     """The transforms of one estimate (module doc); ``reference``: the rig's reference body name."""
     out: list[NamedTransform] = []
     valid = {b.name: body_valid(b, coast_max_sigma_m) for b in bodies}

@@ -4,6 +4,7 @@ queries, TDATA, STATUS, slow and reconnecting clients."""
 from __future__ import annotations
 
 import dataclasses
+import re
 import socket
 import subprocess
 import sys
@@ -18,23 +19,8 @@ from server.igtl import messages as m
 from server.igtl.server import IgtlItem
 from server.igtl.transforms import BodyEstimate, named_transforms
 from tests.server.conftest import LiveServer, make_settings, wait_for
+from tests.server.igtl.conftest import NAME, estimates_matching, tracking as _tracking
 from tests.server.igtl.igtl_client import RawClient
-
-NAME = "ToolToTracker"  # the thesis rig's Sensor Unit is called "tool"
-
-
-def _tracking(srv) -> bool:
-    r = srv.get("/api/pose")
-    return r.status_code == 200 and r.json()["status"] == "tracking"
-
-
-@pytest.fixture(scope="module")
-def igtl_srv(tmp_path_factory):
-    s = LiveServer(make_settings(tmp_path_factory.mktemp("igtl"), igtl_port=0)).start()
-    wait_for(lambda: _tracking(s), 60, 0.1, "tracking")
-    s.igtl_port = s.runtime.igtl.port
-    yield s
-    s.stop()
 
 
 def _history_at(srv, t_s: float):
@@ -68,10 +54,7 @@ def test_pyigtl_client_receives_version_1_transforms_of_the_estimates(igtl_srv):
         M = np.asarray(msg.matrix, dtype=float)
         assert so3.is_rotation(M[:3, :3], tol=1e-5)
         # the very pose of one estimate of the console, in mm: search the history for it
-        h = igtl_srv.runtime.history.last(30.0)
-        R = np.stack([so3.quat_to_rot(q) for q in h["q_BC"]])
-        hit = np.where(np.all(np.abs(h["p_C"] * 1e3 - M[:3, 3]) < 0.01, axis=1)
-                       & np.all(np.abs(R - M[:3, :3]).reshape(len(R), -1) < 2e-6, axis=1))[0]
+        hit = estimates_matching(igtl_srv, M)
         assert len(hit) == 1, f"{len(hit)} estimates match the received transform"
         assert abs(msg.timestamp - time.time()) < 30.0  # UTC seconds, as PLUS sends them
     finally:
@@ -259,15 +242,20 @@ def test_data_that_stops_is_a_time_out_not_a_pose(tmp_path):
     try:
         c = RawClient(srv.runtime.igtl.port)
         wait_for(lambda: c.messages("TRANSFORM"), 30, what="a TRANSFORM")
-        st = wait_for(lambda: [x for x in c.messages("STATUS", "Tracker") if x.code == m.Code.TIME_OUT], 30,
-                      what="Tracker TIME_OUT")
-        assert "no estimate for" in st[0].status_string
-        wait_for(lambda: [x for x in c.messages("STATUS", "Tool") if x.code == m.Code.TIME_OUT], 10, what="Tool")
+
+        def silent_for(seconds):  # a TIME_OUT that says the estimates stopped that long ago
+            return [x for x in c.messages("STATUS", "Tracker") if x.code == m.Code.TIME_OUT
+                    and float(re.search(r"no estimate for ([0-9.]+) s", x.status_string).group(1)) >= seconds]
+        # (a loaded machine can stall the fusion thread for a fraction of a second: that is a TIME_OUT
+        # too, then OK again; the end of the stream is the one that lasts)
+        wait_for(lambda: silent_for(2.0), 40, what="Tracker TIME_OUT for 2 s")
+        tool = c.messages("STATUS", "Tool")
+        assert tool[-1].code == m.Code.TIME_OUT and tool[-1].error_name == "NO_DATA"
+        n_tr = len(c.messages("TRANSFORM"))
         c.send(m.HeaderOnlyMessage("GET_TRANS"))
-        ans = wait_for(lambda: c.messages("STATUS", "Tracker")[-1:] if any(
-            x.code == m.Code.TIME_OUT and "no current pose" in x.status_string for x in c.messages("STATUS", "Tracker"))
-            else None, 10, what="the answer")
-        assert ans
+        ans = wait_for(lambda: [x for x in c.messages("STATUS", "Tracker") if "no current pose" in x.status_string],
+                       10, what="the answer")
+        assert ans[0].code == m.Code.TIME_OUT and len(c.messages("TRANSFORM")) == n_tr
         n = len(c.messages("STATUS", "Tracker"))
         wait_for(lambda: len(c.messages("STATUS", "Tracker")) >= n + 2, 10, what="keep-alive STATUS")
         assert srv.get("/api/status").json()["device"]["connected"]  # connected all along

@@ -22,7 +22,9 @@ looping replay) starts the estimate afresh. A skew beyond ``max_skew`` (1000 ppm
 crystal is that bad) means the fit saw a change of delay, not a clock: the line falls
 back to the newest block's minimum.
 
-Pure (no clock is read here): the caller passes host times, e.g. ``time.monotonic()``.
+Pure (no clock is read here): the caller passes host times, e.g. ``time.monotonic()``. One
+thread adds, others may read (:meth:`to_host` reads only attributes that :meth:`add` replaces
+whole).
 """
 from __future__ import annotations
 
@@ -100,7 +102,7 @@ class DeviceHostClock:
         if self._line is None:
             if cur is None and not self._blocks:
                 return None
-            cands = [b[1] for b in self._blocks] + ([cur[1]] if cur is not None else [])
+            cands = [b[1] for b in list(self._blocks)] + ([cur[1]] if cur is not None else [])
             return min(cands)
         t0, a, b = self._line
         off = a + b * (float(t_s) - t0)

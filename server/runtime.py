@@ -44,6 +44,7 @@ import numpy as np
 from fusion.types import CameraObservation, CorrectionReport, ImuSample
 from rig.io import default_rig, load_rig, rig_to_dict
 from rig.model import Rig
+from sensor.clock_map import DeviceHostClock
 from server.components import Components, SourceLike, StampingQueue, default_components
 from server.encode import Published, estimate_json, frame_json, frame_t, nis_bound
 from server.errors import ControlError
@@ -99,6 +100,8 @@ class Runtime:
         self.history = PoseHistory(cap)
         self.pose_channel = Channel("pose", estimate_json, lambda p: p.est.t_s, settings.ws_queue_len)
         self.frame_channel = Channel("frames", frame_json, frame_t, settings.ws_queue_len)
+        # device time -> host time (time stamps for OpenIGTLink), fed with every estimate's read time
+        self.host_clock = DeviceHostClock()
         self._sinks: tuple[Channel, ...] = ()  # more estimate channels (the OpenIGTLink server's)
         self.igtl = None  # the OpenIGTLink server, when the app runs one (for /api/status)
 
@@ -249,6 +252,7 @@ class Runtime:
             self._cameras.clear()
             self._latest = None
             self.history.clear()
+            self.host_clock.reset()
             self._source = src
             self._mode = mode
         src.start()
@@ -530,6 +534,7 @@ class Runtime:
                         seq=self._pub_seq, nis_dof=int(rep.dof) if rep is not None else 0)
         self._latest = pub
         self.history.append(est)
+        self.host_clock.add(est.t_s, t_read)
         self.counters["estimates"] += 1
         self.pose_channel.publish(pub)
         for ch in self._sinks:

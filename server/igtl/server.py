@@ -18,7 +18,8 @@ What a client receives (all names PLUS-style, :mod:`server.igtl.transforms`):
 
 - ``TRANSFORM`` per transform for every estimate (the IMU rate, 250 Hz on the thesis rig),
   translations in mm, time stamp = the device instant on the host clock (UTC, as PLUS), from
-  the device clock mapped by :class:`sensor.clock_map.DeviceHostClock`;
+  the device clock mapped by the runtime's :class:`sensor.clock_map.DeviceHostClock` (fed with
+  every estimate, clients or not);
 - header version 1 until the client sends any message with header version 2 (PLUS does the
   same: the C++ 1.11 library reads version-2 bodies as garbage); from then on version 2 with
   metadata ``TransformStatus`` (``OK`` / ``INVALID``), ``TransformValid`` (1 / 0),
@@ -59,7 +60,6 @@ from typing import Any
 
 import numpy as np
 
-from sensor.clock_map import DeviceHostClock
 from server.hub import Channel, Subscriber
 from server.igtl import messages as m
 from server.igtl.transforms import (NamedTransform, bodies_of, frame_name, named_transforms, position_sigma_m,
@@ -323,7 +323,6 @@ class IgtlServer:
         self.runtime = runtime
         self.opt = options
         self.channel = Channel("igtl", self._encode, lambda p: p.est.t_s, options.queue_len)
-        self.clock = DeviceHostClock()
         self._sock = sock
         self.port: int | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -545,13 +544,12 @@ class IgtlServer:
         rig = self.runtime.rig
         bodies = bodies_of(est, rig)
         tfs = named_transforms(bodies, getattr(rig, "reference", None), self.opt.coast_max_sigma_m)
-        self.clock.add(est.t_s, pub.t_read_host_s)
-        t_host = self.clock.to_host(est.t_s)
+        t_host = self.runtime.host_clock.to_host(est.t_s)
         t_host = pub.t_read_host_s if t_host is None else min(t_host, pub.t_read_host_s)
         t_unix = t_host + self._mono_to_unix
         statuses = []
         for tf in tfs:
-            if tf.name.endswith("ToTracker") and not tf.name.endswith("TipToTracker"):
+            if tf.name == f"{tf.body}ToTracker":
                 st = self._body_status(tf, bodies, t_unix)
                 old = self._bodies.get(tf.body)
                 if old is None or old.key() != st.key():
@@ -601,10 +599,19 @@ class IgtlServer:
         return StatusInfo(DEVICE_NAME, m.Code.OK, "STREAMING", f"{mode} {url}", now_unix)
 
     def _current_statuses(self) -> list[StatusInfo]:
+        """The device's and every body's state now (for a client that just connected)."""
         dev = self._device_status_now()
         out = [dev]
-        if dev.code == m.Code.OK:
-            out += list(self._bodies.values())
+        latest = self.runtime.latest
+        if dev.code == m.Code.OK and latest is not None:
+            rig = self.runtime.rig
+            bodies = bodies_of(latest.est, rig)
+            tfs = named_transforms(bodies, getattr(rig, "reference", None), self.opt.coast_max_sigma_m)
+            for tf in tfs:
+                if tf.name == f"{tf.body}ToTracker":
+                    st = self._body_status(tf, bodies, dev.t_unix)
+                    self._bodies[tf.body] = st
+                    out.append(st)
         else:
             out += [self._body_no_data(name, dev) for name in self._body_frame_names()]
         return out
@@ -686,4 +693,4 @@ class IgtlServer:
                 "device_status": None if dev is None else {"code": dev.code, "name": dev.error_name, "text": dev.text},
                 "bodies": {k: {"code": v.code, "name": v.error_name, "text": v.text} for k, v in
                            dict(self._bodies).items()},
-                "clock_skew_ppm": self.clock.skew_ppm, "stale_after_s": self._stale_s}
+                "clock_skew_ppm": self.runtime.host_clock.skew_ppm, "stale_after_s": self._stale_s}

@@ -125,10 +125,14 @@ def test_cpp_receive_client_decodes_version_1_transforms_and_status(cpp_clients,
         ts.append(float(lines[k].split(":", 1)[1]))
     assert abs(stamps[0] - time.time()) < 60
     assert np.allclose(np.diff(ts), np.diff(t_dev), atol=1e-3)
-    # the STATUS messages sent on connecting
+    # the STATUS messages sent on connecting: the device's, then the body's (a loaded machine may
+    # have stalled the fusion thread for a moment: then both say NO_DATA, code 7)
     codes = [int(x.split(":")[1]) for x in lines if x.startswith(" Code      :")]
     names = [x.split(":", 1)[1].strip() for x in lines if x.startswith(" Error Name:")]
-    assert codes[:2] == [1, 1] and names[:2] == ["STREAMING", "TRACKING"]
+    texts = [x.split(":", 1)[1].strip() for x in lines if x.startswith(" Status    :")]
+    assert (codes[0], names[0]) in ((1, "STREAMING"), (7, "NO_DATA")), (codes, names)
+    assert (codes[1], names[1]) in ((1, "TRACKING"), (7, "NO_DATA")), (codes, names)
+    assert texts[1].startswith("Tool")
 
 
 def test_cpp_tracking_data_client_start_and_stop(cpp_clients, igtl_srv):

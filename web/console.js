@@ -160,6 +160,7 @@ async function pollStatus() {
       : s.replay ? `replaying ${s.replay.id} at ${s.replay.speed}x: ${(100 * s.replay.progress).toFixed(0)} %`
         + (s.replay.finished ? " (finished)" : "") : "not recording");
     $("btn-replay-stop").hidden = !s.replay;
+    showIgtl(s.igtl);
     if (!lastPose) {
       const badge = $("track");
       badge.textContent = `${s.filter.name}: no estimate`;
@@ -168,6 +169,40 @@ async function pollStatus() {
     const conn = $("conn");
     conn.textContent = "console unreachable";
     conn.className = "badge bad";
+  }
+}
+
+function showIgtl(g) {
+  const table = $("igtl-table");
+  if (!g) {
+    setText("igtl-addr", "off");
+    table.hidden = true;
+    return;
+  }
+  setText("igtl-addr", `${g.host}:${g.port}`);
+  const dev = g.device_status;
+  setText("igtl-state", `${dev ? `${dev.name} (${dev.text})` : "starting"}; `
+    + `${g.send_valid_transforms_only ? "valid transforms only" : "invalid transforms too (marked INVALID)"}`);
+  setText("igtl-transforms", g.transforms.map((n) => {
+    const b = Object.entries(g.bodies).sort((x, y) => y[0].length - x[0].length).find(([k]) => n.startsWith(k));
+    return b ? `${n} (${b[1].name.toLowerCase()})` : n;
+  }).join(", ") || "-");
+  setText("igtl-count", `${g.clients.length} connected (${g.clients_total} since start); `
+    + `lost ${g.dropped_total} estimates; sent ${kvList(g.sent_by_type)}; answered ${kvList(g.answered_by_type)}`);
+  table.hidden = g.clients.length === 0;
+  const tb = $("igtl-clients");
+  tb.innerHTML = "";
+  for (const c of g.clients) {
+    const tr = document.createElement("tr");
+    const cells = [c.peer, `v${c.header_version}`, fmt(c.rate_hz, 1), fmt(c.transform_rate_hz, 1),
+      c.tdata.active ? `every ${c.tdata.resolution_ms} ms` : "-", String(c.sent), String(c.dropped), String(c.queued),
+      `${fmt(c.connected_s, 0)} s`];
+    for (const text of cells) {
+      const td = document.createElement("td");
+      td.textContent = text;
+      tr.appendChild(td);
+    }
+    tb.appendChild(tr);
   }
 }
 

@@ -1,12 +1,13 @@
 """The C++ reference implementation as the client: Debian's OpenIGTLink 1.11 example programs
 ``ReceiveClient`` and ``TrackingDataClient``, built here with the system compiler from the sources
-the ``openigtlink-examples`` package ships, against ``libopenigtlink-dev``, connect to a running
-console. They check the CRC (``Unpack(1)``) and print what the C++ library decoded.
+the ``openigtlink-examples`` package ships, against ``libopenigtlink-dev`` (once per machine:
+cached under ``~/.cache/oitrack/igtl-cpp``), connect to a running console. They check the CRC (``Unpack(1)``) and print what the C++ library decoded.
 
 Without the two packages the tests skip on a developer machine and fail under CI (``.ci/run``
 and ``make test`` as root install them)."""
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 import shutil
@@ -43,13 +44,27 @@ def cpp_clients(tmp_path_factory) -> dict[str, Path]:
         if os.environ.get("CI"):
             pytest.fail(why + "; .ci/run installs them")
         pytest.skip(why + " (apt-get install libopenigtlink-dev openigtlink-examples)")
-    out = tmp_path_factory.mktemp("igtl-cpp")
+    cmd = [cxx, "-O1", "-w", f"-I{INCLUDE}"]
+    # built once per machine and library version (like the numba cache): keyed by the sources, the
+    # compiler, the command and the installed library
+    key = hashlib.sha256(repr(cmd).encode())
+    for p in (*SOURCES.values(), Path(os.path.realpath("/usr/lib/libOpenIGTLink.so")), Path(os.path.realpath(cxx))):
+        key.update(p.read_bytes() if p.stat().st_size < 50_000_000 else str(p.stat().st_mtime).encode())
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "oitrack" / "igtl-cpp" / key.hexdigest()[:16]
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        cache = tmp_path_factory.mktemp("igtl-cpp")
 
     def build(name: str) -> Path:
-        exe = out / name
-        p = subprocess.run([cxx, "-O1", "-w", f"-I{INCLUDE}", str(SOURCES[name]), "-o", str(exe), "-lOpenIGTLink"],
+        exe = cache / name
+        if exe.exists():
+            return exe
+        tmp = cache / f".{name}.{os.getpid()}"
+        p = subprocess.run([*cmd, str(SOURCES[name]), "-o", str(tmp), "-lOpenIGTLink"],
                            capture_output=True, text=True, timeout=300)
         assert p.returncode == 0, f"building {name} failed:\n{p.stderr[-3000:]}"
+        os.replace(tmp, exe)  # whole or not at all
         return exe
 
     with ThreadPoolExecutor(2) as ex:
@@ -117,12 +132,13 @@ def test_cpp_receive_client_decodes_version_1_transforms_and_status(cpp_clients,
     mats = _matrices_after(lines, "Receiving TRANSFORM data type.")
     t_dev = [_check_pose(igtl_srv, M) for M in mats[:40]]
     # the header time stamps, as the C++ library decoded them: the device instants on the host clock
-    stamps = [float(x.split(":", 1)[1]) for x in lines if x.startswith("Time stamp:")]
+    stamp = re.compile(r"^Time stamp: (\d+\.\d{9})$")  # (the last line may be cut by the kill)
+    stamps = [float(mt.group(1)) for x in lines if (mt := stamp.match(x))]
     i_tr = [i for i, x in enumerate(lines) if x == "Receiving TRANSFORM data type."]
     ts = []
     for i in i_tr[:40]:
-        k = max(j for j in range(i) if lines[j].startswith("Time stamp:"))
-        ts.append(float(lines[k].split(":", 1)[1]))
+        k = max(j for j in range(i) if stamp.match(lines[j]))
+        ts.append(float(stamp.match(lines[k]).group(1)))
     assert abs(stamps[0] - time.time()) < 60
     assert np.allclose(np.diff(ts), np.diff(t_dev), atol=1e-3)
     # the STATUS messages sent on connecting: the device's, then the body's (a loaded machine may

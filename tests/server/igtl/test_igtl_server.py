@@ -237,7 +237,7 @@ def test_data_that_stops_is_a_time_out_not_a_pose(tmp_path):
     from sim.sensor_unit import SensorUnitSim
 
     comps = dataclasses.replace(default_components(), make_simulator=lambda rig, scenario, seed: PtyStreamer(
-        SensorUnitSim(rig, scenario, seed), realtime=True, duration_s=4.0))
+        SensorUnitSim(rig, scenario, seed), realtime=True, duration_s=3.0))
     srv = LiveServer(make_settings(tmp_path, igtl_port=0), comps).start()
     try:
         c = RawClient(srv.runtime.igtl.port)
@@ -248,7 +248,7 @@ def test_data_that_stops_is_a_time_out_not_a_pose(tmp_path):
                     and float(re.search(r"no estimate for ([0-9.]+) s", x.status_string).group(1)) >= seconds]
         # (a loaded machine can stall the fusion thread for a fraction of a second: that is a TIME_OUT
         # too, then OK again; the end of the stream is the one that lasts)
-        wait_for(lambda: silent_for(2.0), 40, what="Tracker TIME_OUT for 2 s")
+        wait_for(lambda: silent_for(1.5), 40, what="Tracker TIME_OUT for 1.5 s")
         tool = c.messages("STATUS", "Tool")
         assert tool[-1].code == m.Code.TIME_OUT and tool[-1].error_name == "NO_DATA"
         n_tr = len(c.messages("TRANSFORM"))

@@ -39,10 +39,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--igtl-send-invalid", action="store_const", const=False, dest="igtl_send_valid_only",
                    help="also send transforms that are not valid (marked INVALID in version-2 metadata; "
                    "default: only valid ones, as PLUS's SendValidTransformsOnly)")
+    p.add_argument("--igtl-coast-max-sigma-mm", metavar="MM", type=float, help="an IMU-only (coasting) pose stays "
+                   "valid while its RMS position uncertainty is at most this (default 2 mm)")
 
 
 _FIELDS = ("device", "rig", "db", "rig_name", "host", "http_port", "viser_port", "filter", "scenario", "sim_seed",
-           "recordings_dir", "igtl_port", "igtl_host", "igtl_send_valid_only")
+           "recordings_dir", "igtl_port", "igtl_host", "igtl_send_valid_only", "igtl_coast_max_sigma_mm")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -101,8 +103,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"  3D view   http://{host}:{runtime.view3d_port}/")
         if runtime.igtl is not None:
             ih = f"[{settings.igtl_host}]" if ":" in settings.igtl_host else settings.igtl_host
+            shost = settings.igtl_host if settings.igtl_host not in ("0.0.0.0", "::") else "this machine's address"
             print(f"  OpenIGTLink {ih}:{runtime.igtl.port} (3D Slicer: OpenIGTLinkIF, type client, "
-                  f"host {settings.igtl_host}, port {runtime.igtl.port})")
+                  f"host {shost}, port {runtime.igtl.port})")
         print("Ctrl-C to stop.", flush=True)
 
     async def main() -> None:

@@ -47,6 +47,28 @@ _FIELDS = ("device", "rig", "db", "rig_name", "host", "http_port", "viser_port",
            "recordings_dir", "igtl_port", "igtl_host", "igtl_send_valid_only", "igtl_coast_max_sigma_mm")
 
 
+def open_igtl_socket(settings):
+    """The OpenIGTLink server's socket, bound (``None`` without ``igtl_port``); CliError if busy.
+    A non-loopback address prints one warning on stderr: OpenIGTLink has no authentication."""
+    import sys
+
+    from cli.main import CliError
+    from server.igtl.server import is_loopback
+    from server.launch import bind_socket
+
+    if settings.igtl_port is None:
+        return None
+    try:
+        sock = bind_socket(settings.igtl_host, settings.igtl_port)
+    except OSError as e:
+        raise CliError(f"cannot listen for OpenIGTLink on {settings.igtl_host}:{settings.igtl_port}: "
+                       f"{e.strerror}") from None
+    if not is_loopback(settings.igtl_host):
+        print(f"warning: OpenIGTLink has no authentication: anyone who can reach {settings.igtl_host}:"
+              f"{sock.getsockname()[1]} receives the poses", file=sys.stderr, flush=True)
+    return sock
+
+
 def run(args: argparse.Namespace) -> int:
     import asyncio
     import sys
@@ -69,19 +91,11 @@ def run(args: argparse.Namespace) -> int:
         sock = bind_socket(settings.host, settings.http_port)
     except OSError as e:
         raise CliError(f"cannot listen on {settings.host}:{settings.http_port}: {e.strerror}") from None
-    igtl_sock = None
-    if settings.igtl_port is not None:
-        from server.igtl.server import is_loopback
-
-        try:
-            igtl_sock = bind_socket(settings.igtl_host, settings.igtl_port)
-        except OSError as e:
-            sock.close()
-            raise CliError(f"cannot listen for OpenIGTLink on {settings.igtl_host}:{settings.igtl_port}: "
-                           f"{e.strerror}") from None
-        if not is_loopback(settings.igtl_host):
-            print(f"warning: OpenIGTLink has no authentication: anyone who can reach {settings.igtl_host}:"
-                  f"{igtl_sock.getsockname()[1]} receives the poses", file=sys.stderr, flush=True)
+    try:
+        igtl_sock = open_igtl_socket(settings)
+    except CliError:
+        sock.close()
+        raise
     app = create_app(settings, igtl_socket=igtl_sock)
     port = sock.getsockname()[1]
     host = f"[{settings.host}]" if ":" in settings.host else settings.host

@@ -420,11 +420,11 @@ class IgtlServer:
                     c.writer.write(bye.pack(c.header_version))
                 except Exception:  # noqa: BLE001 - best effort
                     pass
-            for c in list(self._clients):
-                try:
-                    await asyncio.wait_for(c.writer.drain(), 0.5)
-                except Exception:  # noqa: BLE001
-                    pass
+            drains = [asyncio.ensure_future(c.writer.drain()) for c in list(self._clients)]
+            if drains:  # all at once, bounded: a client that does not read must not hold up the stop
+                _, pending = await asyncio.wait(drains, timeout=0.5)
+                for d in pending:
+                    d.cancel()
             for t in list(self._tasks):
                 t.cancel()
             if self._tasks:
@@ -540,6 +540,13 @@ class IgtlServer:
 
     def _encode(self, pub) -> IgtlItem:
         """Channel encoder (on the loop, once per estimate while a client is connected)."""
+        try:
+            return self._encode_item(pub)
+        except Exception as e:  # noqa: BLE001 - the channel counts it and skips the estimate; say why here
+            self.last_error = f"encode: {type(e).__name__}: {e}"
+            raise
+
+    def _encode_item(self, pub) -> IgtlItem:
         est = pub.est
         rig = self.runtime.rig
         bodies = bodies_of(est, rig)

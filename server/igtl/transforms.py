@@ -170,7 +170,8 @@ def _status_value(s) -> str:
 def bodies_of(est, rig) -> list[BodyEstimate]:
     """The bodies of one published estimate.
 
-    Today an :class:`fusion.types.Estimate` is the pose of the rig's first Sensor Unit. An
+    Today an :class:`fusion.types.Estimate` is the pose of one Sensor Unit (``est.body``, else the
+    rig's first). An
     estimate that carries ``bodies`` (a sequence of objects with ``name``, ``p_C``, ``q_XC``
     (wxyz) or ``R_XC``, ``P_pose``, ``status``), as the navigation work adds for optical tools,
     gives one body each; tips come from the rig (``sensor_units[k].tip_B_m``, ``tools[k].tip_T_m``).
@@ -186,9 +187,9 @@ def bodies_of(est, rig) -> list[BodyEstimate]:
             out.append(BodyEstimate(str(b.name), np.asarray(b.p_C, dtype=float), np.asarray(R, dtype=float),
                                     getattr(b, "P_pose", None), _status_value(b.status), tips.get(str(b.name))))
         return out
-    unit = rig.unit
-    return [BodyEstimate(unit.name, np.asarray(est.p_C, dtype=float), so3.quat_to_rot(np.asarray(est.q_BC, float)),
-                         est.P_pose, _status_value(est.status), tips.get(unit.name))]
+    name = getattr(est, "body", "") or rig.unit.name
+    return [BodyEstimate(name, np.asarray(est.p_C, dtype=float), so3.quat_to_rot(np.asarray(est.q_BC, float)),
+                         est.P_pose, _status_value(est.status), tips.get(name))]
 
 
 def _rig_tips(rig) -> dict[str, np.ndarray]:

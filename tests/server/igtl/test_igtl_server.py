@@ -315,3 +315,22 @@ def test_serve_refuses_a_busy_igtl_port_in_one_line(tmp_path):
     assert p.returncode != 0
     lines = [x for x in p.stderr.strip().splitlines() if x.strip()]
     assert len(lines) == 1 and f"cannot listen for OpenIGTLink on 127.0.0.1:{port}" in lines[0], p.stderr
+
+
+def test_a_non_loopback_openigtlink_address_warns_once(tmp_path, capsys):
+    from cli.serve import open_igtl_socket
+    from server.igtl.server import is_loopback
+
+    assert is_loopback("127.0.0.1") and is_loopback("localhost") and is_loopback("::1") and is_loopback("127.0.0.2")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.10") and not is_loopback("tracker.local")
+    sock = open_igtl_socket(make_settings(tmp_path, igtl_port=0))
+    sock.close()
+    assert capsys.readouterr().err == ""
+    sock = open_igtl_socket(make_settings(tmp_path, igtl_port=0, igtl_host="0.0.0.0"))
+    try:
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("warning: OpenIGTLink has no authentication")
+        assert f"0.0.0.0:{sock.getsockname()[1]}" in err[0]
+    finally:
+        sock.close()
+    assert open_igtl_socket(make_settings(tmp_path)) is None

@@ -50,6 +50,7 @@ OpenIGTLink has no authentication: the server binds to loopback unless told othe
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import socket
 import threading
@@ -73,6 +74,11 @@ WATCHDOG_S = 0.05
 KEEPALIVE_S = 1.0
 RATE_WINDOW_S = 2.0
 DEVICE_NAME = "Tracker"
+# the runtime's freshness reasons (server.freshness, when the runtime has it) -> STATUS codes
+FRESHNESS_CODES = {"device_stopped": m.Code.DISABLED, "warming_up": m.Code.NOT_READY,
+                   "fusion_stopped": m.Code.UNKNOWN_ERROR, "device_disconnected": m.Code.NOT_PRESENT,
+                   "no_imu": m.Code.TIME_OUT, "fusion_behind": m.Code.TIME_OUT, "no_estimate": m.Code.TIME_OUT,
+                   "no_camera": m.Code.TIME_OUT}
 
 
 @dataclass(frozen=True)
@@ -245,6 +251,8 @@ class IgtlClient:
             sub.queue.clear()
             v = self.header_version
             for it in items:
+                if type(it) is not IgtlItem:  # a channel broadcast meant for websockets (JSON text)
+                    continue
                 data, c = it.stream(v)
                 parts.append(data)
                 for k, n in c.items():
@@ -333,6 +341,7 @@ class IgtlServer:
         self._clients: list[IgtlClient] = []  # copy-on-write (read from other threads)
         self._tasks: set[asyncio.Task] = set()
         self._latest: IgtlItem | None = None
+        self._last_item_host = -math.inf  # host time the last estimate was encoded
         self._device: StatusInfo | None = None
         self._bodies: dict[str, StatusInfo] = {}
         self._mono_to_unix = time.time() - time.monotonic()
@@ -550,6 +559,10 @@ class IgtlServer:
         est = pub.est
         rig = self.runtime.rig
         bodies = bodies_of(est, rig)
+        override = getattr(pub, "status", None)  # the runtime's freshness verdict on this estimate ("stale")
+        if override:
+            why = getattr(pub, "reason", None) or override
+            bodies = [dataclasses.replace(b, status=f"{override}: {why}") for b in bodies]
         tfs = named_transforms(bodies, getattr(rig, "reference", None), self.opt.coast_max_sigma_m)
         t_host = self.runtime.host_clock.to_host(est.t_s)
         t_host = pub.t_read_host_s if t_host is None else min(t_host, pub.t_read_host_s)
@@ -564,6 +577,7 @@ class IgtlServer:
                 self._bodies[tf.body] = st
         item = IgtlItem(float(est.t_s), t_unix, tfs, statuses, self.opt.send_valid_only)
         self._latest = item
+        self._last_item_host = time.monotonic()
         return item
 
     def _body_status(self, tf: NamedTransform, bodies, t_unix: float) -> StatusInfo:
@@ -576,6 +590,8 @@ class IgtlServer:
             code, name = m.Code.NOT_READY, "INITIALISING"
         elif s in ("lost", "coasting"):
             code, name = m.Code.NOT_FOUND, s.upper()
+        elif s.startswith("stale"):
+            code, name = m.Code.TIME_OUT, "STALE"
         else:
             code, name = m.Code.UNKNOWN_ERROR, s.upper()[:20]
         sig = f", position sigma {sigma_mm:.2f} mm" if math.isfinite(sigma_mm) else ""
@@ -588,6 +604,14 @@ class IgtlServer:
         if self._stopping:
             return StatusInfo(DEVICE_NAME, m.Code.SHUT_DOWN, "SHUT_DOWN", "the console is shutting down", now_unix)
         rt = self.runtime
+        judge = getattr(rt, "freshness", None)
+        if callable(judge):  # the runtime's own freshness verdict (server.freshness), when it has one
+            v = judge()
+            if getattr(v, "fresh", False):
+                return StatusInfo(DEVICE_NAME, m.Code.OK, "STREAMING", f"{rt.mode} streaming", now_unix)
+            code = getattr(v, "reason_code", None) or "unknown"
+            return StatusInfo(DEVICE_NAME, FRESHNESS_CODES.get(code, m.Code.UNKNOWN_ERROR), code.upper()[:20],
+                              str(getattr(v, "reason", None) or code), now_unix)
         mode = rt.mode
         if mode is None:
             return StatusInfo(DEVICE_NAME, m.Code.DISABLED, "STOPPED", "no device is running", now_unix)
@@ -665,7 +689,9 @@ class IgtlServer:
                     out.append(dev)  # keep-alive while nothing flows
                     self._last_keepalive = now
                 self._device = dev
-                if dev.code != m.Code.OK:
+                # bodies have no current pose when the device is not OK and no estimate flows (a stale
+                # estimate that still flows says so itself, per body, as it passes: no flapping)
+                if dev.code != m.Code.OK and now - self._last_item_host > self._stale_s:
                     for body in self._body_frame_names():
                         st = self._body_no_data(body, dev)
                         old = self._bodies.get(body)

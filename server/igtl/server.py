@@ -39,11 +39,14 @@ What a client receives (all names PLUS-style, :mod:`server.igtl.transforms`):
 is not sent at all (a version-1 client could not tell it from a valid one). Off: it is sent with
 ``TransformStatus INVALID`` (version 2 only can see that; ``STATUS`` tells every client).
 
-Freshness: the device status is ``OK`` only while estimates arrive: no estimate for
-``max(0.25 s, 10 estimate periods)`` of host time (the period measured from what arrives) is
-``TIME_OUT``, and every body goes to ``TIME_OUT`` with it; a query is then answered with that
-status, never with the last pose. This is the output edge, the one place where host time
-decides: the tracker's own decisions use device time only.
+Freshness: the device status is ``OK`` only while the data is current. When the runtime judges
+freshness itself (``runtime.freshness()``, :mod:`server.freshness`), its verdict is the device
+status (reason -> code: stopped 15, disconnected 16, warming up 13, no IMU / no estimate / fusion
+behind / no camera 7) and an estimate it publishes as ``stale`` is ``INVALID`` here; otherwise no
+estimate for ``max(0.25 s, 10 estimate periods)`` of host time (the period measured from what
+arrives) is ``TIME_OUT``. Every body goes to ``TIME_OUT`` (``NO_DATA``) when no estimate flows; a
+query is then answered with that status, never with the last pose. This is the output edge,
+where host time decides; the tracker's own decisions use device time only.
 
 OpenIGTLink has no authentication: the server binds to loopback unless told otherwise.
 """

@@ -23,7 +23,7 @@ import pytest
 from fusion import so3
 from server.igtl import messages as m
 from tests.server.conftest import wait_for
-from tests.server.igtl.conftest import NAME, estimates_matching
+from tests.server.igtl.conftest import NAME, estimates_matching, time_stamps_follow_device_time
 from tests.server.igtl.igtl_client import RawClient
 
 EXAMPLES = Path("/usr/share/doc/openigtlink-examples/examples")
@@ -140,7 +140,7 @@ def test_cpp_receive_client_decodes_version_1_transforms_and_status(cpp_clients,
         k = max(j for j in range(i) if stamp.match(lines[j]))
         ts.append(float(stamp.match(lines[k]).group(1)))
     assert abs(stamps[0] - time.time()) < 60
-    assert np.allclose(np.diff(ts), np.diff(t_dev), atol=1e-3)
+    time_stamps_follow_device_time(ts, t_dev)
     # the STATUS messages sent on connecting: the device's, then the body's (a loaded machine may
     # have stalled the fusion thread for a moment: then both say NO_DATA, code 7)
     codes = [int(x.split(":")[1]) for x in lines if x.startswith(" Code      :")]
@@ -151,9 +151,10 @@ def test_cpp_receive_client_decodes_version_1_transforms_and_status(cpp_clients,
     assert texts[1].startswith("Tool")
 
 
-def test_cpp_tracking_data_client_start_and_stop(cpp_clients, igtl_srv):
-    # fps 1000 -> STT_TDATA resolution 1 ms; the example sends STP_TDATA after every 10 messages it reads
-    prog = Program(cpp_clients["TrackingDataClient"], "127.0.0.1", igtl_srv.igtl_port, 1000)
+def _tracking_data_run(exe, port) -> list[str]:
+    # fps 1000 -> STT_TDATA resolution 1 ms; the example sends STP_TDATA after every 10 messages it
+    # reads (of any type), so its TDATA window is its first 10 messages
+    prog = Program(exe, "127.0.0.1", port, 1000)
     try:
         def enough():
             ln = prog.lines
@@ -165,8 +166,24 @@ def test_cpp_tracking_data_client_start_and_stop(cpp_clients, igtl_srv):
     finally:
         lines = prog.stop()
     assert lines[0] == "Sending STT_TDATA message....."
+    # after the answer to the first STP_TDATA no TDATA came any more
+    k = lines.index("Sending STP_TDATA message.....")
+    rts = [i for i, x in enumerate(lines) if x == "Receiving : RTS_TDATA" and i > k]
     td = [i for i, x in enumerate(lines) if x == "Receiving TDATA data type."]
-    assert td, "no TDATA"
+    assert rts and not [i for i in td if i > rts[0]]
+    return lines
+
+
+def test_cpp_tracking_data_client_start_and_stop(cpp_clients, igtl_srv):
+    # On a loaded machine the console may send the example's 10 messages (estimates that waited
+    # for the CPU go out together) before it reads the STT_TDATA that came right after connecting:
+    # then that run sees no TDATA at all. The stop is checked in every run, the TDATA in one.
+    for _ in range(5):
+        lines = _tracking_data_run(cpp_clients["TrackingDataClient"], igtl_srv.igtl_port)
+        td = [i for i, x in enumerate(lines) if x == "Receiving TDATA data type."]
+        if td:
+            break
+    assert td, "no TDATA in 5 runs"
     names = [x.split(":", 1)[1].strip() for x in lines if x.startswith(" Name       :")]
     types = [x.split(":", 1)[1].strip() for x in lines if x.startswith(" Type       :")]
     assert set(names) == {NAME} and set(types) == {"2"}
@@ -174,7 +191,3 @@ def test_cpp_tracking_data_client_start_and_stop(cpp_clients, igtl_srv):
     assert len(mats) == len(td)
     for M in mats:
         _check_pose(igtl_srv, M)
-    # after the answer to the first STP_TDATA no TDATA came any more
-    k = lines.index("Sending STP_TDATA message.....")
-    rts = [i for i, x in enumerate(lines) if x == "Receiving : RTS_TDATA" and i > k]
-    assert rts and not [i for i in td if i > rts[0]]

@@ -1,10 +1,12 @@
 """The OpenIGTLink server of a running console (real app under uvicorn, simulator on a pty, real
 sockets): pyigtl's client and a plain-socket client receive the estimates; versions, metadata,
-queries, TDATA, STATUS, slow and reconnecting clients."""
+queries, TDATA, STATUS, slow and reconnecting clients; the console page's OpenIGTLink card."""
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
+import shutil
 import socket
 import subprocess
 import sys
@@ -19,7 +21,7 @@ from server.igtl import messages as m
 from server.igtl.server import IgtlItem
 from server.igtl.transforms import BodyEstimate, named_transforms
 from tests.server.conftest import LiveServer, make_settings, wait_for
-from tests.server.igtl.conftest import NAME, estimates_matching, tracking as _tracking
+from tests.server.igtl.conftest import NAME, estimates_matching, time_stamps_follow_device_time, tracking as _tracking
 from tests.server.igtl.igtl_client import RawClient
 
 
@@ -89,7 +91,7 @@ def test_version_2_with_metadata_after_the_client_speaks_version_2(igtl_srv):
         t_dev = np.array([float(x.metadata["DeviceTime_s"]) for x in v2])
         t_ts = np.array([x.timestamp for x in v2])
         assert np.all(np.diff(t_dev) > 0)
-        assert np.allclose(np.diff(t_ts) - np.diff(t_dev), 0.0, atol=1e-3)
+        time_stamps_follow_device_time(t_ts, t_dev)
         st = wait_for(lambda: [x for x in c.messages("STATUS") if x.header_version == 2], 10, what="the STATUS answer")
         assert st[0].device_name == "Tracker" and st[0].code == m.Code.OK
     finally:
@@ -200,6 +202,40 @@ def test_status_page_fields(igtl_srv):
         assert 150 < cl["transform_rate_hz"] < 350  # the IMU rate of the thesis rig (250 Hz), every estimate
     finally:
         c.stop()
+
+
+@pytest.mark.browser
+def test_console_page_lists_openigtlink_clients(browser, igtl_srv, tmp_path):
+    stalled = RawClient(igtl_srv.igtl_port, read=False, rcvbuf=4096)
+    reader = RawClient(igtl_srv.igtl_port)
+    try:
+        page = browser.new_page(viewport={"width": 1440, "height": 1400})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(igtl_srv.url + "/")
+        page.wait_for_function(f"document.getElementById('igtl-addr').textContent === '127.0.0.1:{igtl_srv.igtl_port}'",
+                               timeout=15000)
+        page.wait_for_function("document.querySelectorAll('#igtl-clients tr').length >= 2", timeout=15000)
+        assert "ToolToTracker" in page.text_content("#igtl-transforms")
+        assert page.text_content("#igtl-state").startswith("STREAMING")
+        # the reader's row: version 1, a measured rate near the IMU rate; the stalled one loses messages
+        rp, sp = reader.sock.getsockname()[1], stalled.sock.getsockname()[1]
+        row = f"Array.from(document.querySelectorAll('#igtl-clients tr')).find(r => r.cells[0].textContent.endsWith(':{{p}}'))"
+        page.wait_for_function(f"(() => {{ const r = {row.format(p=rp)}; return r && parseFloat(r.cells[3].textContent) > 150; }})()",
+                               timeout=30000)
+        page.wait_for_function(f"(() => {{ const r = {row.format(p=sp)}; return r && parseInt(r.cells[6].textContent) > 0; }})()",
+                               timeout=90000)
+        assert page.evaluate(f"{row.format(p=rp)}.cells[1].textContent") == "v1"
+        assert page.evaluate(f"{row.format(p=rp)}.cells[6].textContent") == "0"
+        shot = tmp_path / "console-igtl.png"
+        page.locator("#card-igtl").screenshot(path=str(shot))
+        assert shot.stat().st_size > 5_000
+        if os.environ.get("OITRACK_SCREENSHOT_DIR"):
+            shutil.copy(shot, os.environ["OITRACK_SCREENSHOT_DIR"])
+        assert not errors, errors
+    finally:
+        stalled.close()
+        reader.close()
 
 
 # ---------------------------------------------------------------------------- device state

@@ -1,7 +1,7 @@
 """``/api/status``: device, rates, drops, filter health, lag, websocket clients, recording."""
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
 from server.deps import RuntimeDep, SettingsDep
 from server.schemas import StatusPublic
@@ -9,7 +9,7 @@ from server.schemas import StatusPublic
 router = APIRouter(prefix="/api", tags=["status"])
 
 
-def build_status(runtime, settings) -> dict:
+def build_status(runtime, settings, limits=None) -> dict:
     st = runtime.source_status() or {}
     rates = st.get("rates_hz") or {}
     cam_rates = st.get("camera_rates_hz") or {}
@@ -37,7 +37,11 @@ def build_status(runtime, settings) -> dict:
         },
         "rates": {"imu_hz": float(rates.get("imu", 0.0)), "camera_hz": float(rates.get("camera", 0.0)),
                   "camera_hz_by_index": {str(k): float(v) for k, v in cam_rates.items()},
-                  "estimate_hz": runtime.estimate_rate_hz()},
+                  "estimate_hz": runtime.estimate_rate_hz(),
+                  **runtime.rate_info({"imu": float(rates.get("imu", 0.0)),
+                                       "camera_exposure": max(cam_rates.values(), default=0.0)})},
+        "freshness": runtime.freshness_info(),
+        "threads": runtime.threads_info(),
         "filter": {"name": runtime.filter_name, "available": list(runtime.c.filters), "status": th["status"],
                    "nis": nis if nis == nis else None, "nis_dof": dof, "nis_bound": nis_bound(dof),
                    "markers_used": [int(n) for n in est.markers_used] if est is not None else [],
@@ -52,6 +56,7 @@ def build_status(runtime, settings) -> dict:
                       "scenarios": list(runtime.c.scenarios) if settings.simulated else []},
         "rig": {"name": runtime.rig.name, "origin": runtime.rig_origin, "cameras": len(runtime.rig.cameras),
                 "markers": runtime.rig.unit.n_markers},
+        "connections": limits.info() if limits is not None else None,
         "counters": dict(runtime.counters),
         "view3d_port": getattr(runtime, "view3d_port", None),
         "igtl": igtl.info() if (igtl := getattr(runtime, "igtl", None)) is not None else None,
@@ -88,5 +93,6 @@ def _jsonable(v):
                         "frames by reason, sequence gaps, reconnects, filter name/status/NIS, processing "
                         "lag, websocket clients with their drop counts, recording and replay state, "
                         "OpenIGTLink clients with their rates, drops and message types.")
-def get_status(runtime: RuntimeDep, settings: SettingsDep) -> StatusPublic:
-    return StatusPublic.model_validate(build_status(runtime, settings))
+def get_status(request: Request, runtime: RuntimeDep, settings: SettingsDep) -> StatusPublic:
+    limits = getattr(request.app.state, "input_limits", None)
+    return StatusPublic.model_validate(build_status(runtime, settings, limits))

@@ -2,10 +2,19 @@
 
 ``/ws/pose?rate_hz=R`` or a message ``{"rate_hz": R}`` (``null`` or 0 = every
 estimate, 250 Hz on the reference rig) lowers the rate on the device-time
-schedule. Messages are JSON objects with a ``type``: ``pose`` (fields as
-``GET /api/pose`` without ``age_ms``), ``ack`` (a rate change), ``error`` (a bad
-message; the connection stays open). A bad query parameter refuses the
-handshake with HTTP 422 and a JSON ``detail``.
+schedule. Messages are JSON objects with a ``type``, or, when the client fell
+behind, a JSON array of such objects (oldest first; the rate is kept, several
+objects travel in one websocket message):
+
+- ``pose``: fields as ``GET /api/pose`` without ``age_ms``; ``status`` is the
+  tracker's while the data is fresh, ``stale`` with a ``reason`` otherwise;
+- ``status``: the freshness verdict (:mod:`server.freshness`): the first message
+  of every connection, then one at every change (``state`` fresh / stale / lost,
+  ``reason_code``, ``reason``; a recovery carries ``recovered_after_ms``). When
+  the device goes silent no pose comes: this message says so at once;
+- ``ack`` (a rate change), ``error`` (a bad message; the connection stays open).
+
+A bad query parameter refuses the handshake with HTTP 422 and a JSON ``detail``.
 
 ``/ws/frames?types=imu,camera`` streams frames (``type`` imu, camera, status,
 hello) for tools, optionally only some types.
@@ -24,12 +33,15 @@ from fastapi.responses import JSONResponse
 from starlette.websockets import WebSocketDisconnect
 
 from server.deps import RuntimeDep
+from server.encode import status_json
+from server.hardening import JsonInputError, strict_json_loads
 from sensor.decoder import TYPE_NAMES
 from server.hub import Channel, Subscriber
 
 router = APIRouter(tags=["websockets"])
 
 MAX_RATE_HZ = 1000.0
+MAX_MESSAGE_CHARS = 1024  # a client's message (the only one is {"rate_hz": R})
 FRAME_TYPES = tuple(TYPE_NAMES.values())  # imu, camera, status, hello
 _TYPE_CODES = {name: code for code, name in TYPE_NAMES.items()}
 
@@ -40,13 +52,22 @@ def parse_rate(value) -> float | None:
         return None
     if isinstance(value, bool):
         raise ValueError("rate_hz must be a number, not a boolean")
+    shown = _shown(value)
     try:
         r = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"rate_hz must be a number, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an integer too large for a float
+        raise ValueError(f"rate_hz must be a number in (0, {MAX_RATE_HZ:g}], got {shown}") from None
     if not math.isfinite(r) or r < 0 or r > MAX_RATE_HZ:
-        raise ValueError(f"rate_hz must be in (0, {MAX_RATE_HZ:g}] (or 0 for every estimate), got {value!r}")
+        raise ValueError(f"rate_hz must be in (0, {MAX_RATE_HZ:g}] (or 0 for every estimate), got {shown}")
     return r or None
+
+
+def _shown(value, limit: int = 40) -> str:
+    """``repr`` of a client's value, cut: error messages never echo large input."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10 ** 30:
+        return f"an integer of {len(str(abs(value)))} digits"
+    r = repr(value)
+    return r if len(r) <= limit else r[:limit] + "..."
 
 
 async def _deny(ws: WebSocket, status: int, message: str) -> None:
@@ -58,9 +79,10 @@ async def _deny(ws: WebSocket, status: int, message: str) -> None:
 
 async def _pump(ws: WebSocket, sub: Subscriber) -> None:
     while True:
-        for msg in await sub.next_messages():
-            await ws.send_text(msg)
-            sub.sent += 1
+        text, n = await sub.next_text()  # one object, or an array of them when the client fell behind
+        await ws.send_text(text)
+        sub.sent += n
+        sub.messages += 1
 
 
 def _peer(ws: WebSocket) -> str:
@@ -108,13 +130,17 @@ async def ws_pose(ws: WebSocket, runtime: RuntimeDep):
         return
     await ws.accept()
     channel = runtime.pose_channel
-    sub = channel.subscribe(rate, _peer(ws))
+    sub = channel.subscribe(rate, _peer(ws), control=True)
+    sub.put(status_json(runtime.status_message()))  # where things stand, before the first pose
 
     def on_text(text: str):
+        if len(text) > MAX_MESSAGE_CHARS:
+            return {"type": "error", "detail": f"messages are at most {MAX_MESSAGE_CHARS} characters "
+                                               f"(got {len(text)})"}
         try:
-            doc = json.loads(text)
-        except ValueError:
-            return {"type": "error", "detail": "messages must be JSON objects like {\"rate_hz\": 30}"}
+            doc = strict_json_loads(text)
+        except JsonInputError as e:
+            return {"type": "error", "detail": f"messages must be JSON objects like {{\"rate_hz\": 30}}: {e}"}
         if not isinstance(doc, dict) or set(doc) - {"rate_hz"} or "rate_hz" not in doc:
             return {"type": "error", "detail": "the only message is {\"rate_hz\": R} (R in (0, 1000], or null)"}
         try:
@@ -148,5 +174,5 @@ async def ws_frames(ws: WebSocket, runtime: RuntimeDep):
         return
     await ws.accept()
     channel = runtime.frame_channel
-    sub = channel.subscribe(rate, _peer(ws), want=want)
+    sub = channel.subscribe(rate, _peer(ws), want=want, control=True)
     await _serve(ws, channel, sub)

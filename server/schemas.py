@@ -272,7 +272,7 @@ class IgtlPublic(BaseModel):
     device_status: IgtlStatePublic | None
     bodies: dict[str, IgtlStatePublic]
     clock_skew_ppm: float | None = Field(description="device clock rate minus host clock rate (ppm)")
-    stale_after_s: float = Field(description="no estimate for this long (host time) = TIME_OUT")
+    stale_after_s: float = Field(description="no estimate for this long (the runtime's IMU timeout, host time): the bodies have no current pose")
 
 
 class ConnectionsPublic(BaseModel):

@@ -39,14 +39,13 @@ What a client receives (all names PLUS-style, :mod:`server.igtl.transforms`):
 is not sent at all (a version-1 client could not tell it from a valid one). Off: it is sent with
 ``TransformStatus INVALID`` (version 2 only can see that; ``STATUS`` tells every client).
 
-Freshness: the device status is ``OK`` only while the data is current. When the runtime judges
-freshness itself (``runtime.freshness()``, :mod:`server.freshness`), its verdict is the device
-status (reason -> code: stopped 15, disconnected 16, warming up 13, no IMU / no estimate / fusion
-behind / no camera 7) and an estimate it publishes as ``stale`` is ``INVALID`` here; otherwise no
-estimate for ``max(0.25 s, 10 estimate periods)`` of host time (the period measured from what
-arrives) is ``TIME_OUT``. Every body goes to ``TIME_OUT`` (``NO_DATA``) when no estimate flows; a
-query is then answered with that status, never with the last pose. This is the output edge,
-where host time decides; the tracker's own decisions use device time only.
+Freshness: the device status is ``OK`` only while the data is current, as the runtime judges it
+(``runtime.freshness()``, :mod:`server.freshness`: host clock, timeouts from the measured IMU and
+camera intervals): its reason is the STATUS name and sets the code (stopped 15, disconnected 16,
+warming up 13, no IMU / no estimate / fusion behind / no camera 7), and an estimate the runtime
+publishes as ``stale`` is ``INVALID`` here. Every body goes to ``TIME_OUT`` (``NO_DATA``) when no
+estimate flows (none for the freshness IMU timeout); a query is then answered with the device's
+status, never with the last pose.
 
 OpenIGTLink has no authentication: the server binds to loopback unless told otherwise.
 """
@@ -348,7 +347,7 @@ class IgtlServer:
         self._device: StatusInfo | None = None
         self._bodies: dict[str, StatusInfo] = {}
         self._mono_to_unix = time.time() - time.monotonic()
-        self._stale_s = 0.25
+        self._stale_s = 0.25  # no estimate encoded for this long = none flows (the freshness IMU timeout)
         self._last_keepalive = 0.0
         self._stopping = False
         self.clients_total = 0
@@ -603,34 +602,20 @@ class IgtlServer:
     # ------------------------------------------------------------------ device state, watchdog
 
     def _device_status_now(self) -> StatusInfo:
+        """The device's state: the runtime's freshness verdict (:mod:`server.freshness`) as a STATUS."""
         now_unix = time.time()
         if self._stopping:
             return StatusInfo(DEVICE_NAME, m.Code.SHUT_DOWN, "SHUT_DOWN", "the console is shutting down", now_unix)
         rt = self.runtime
-        judge = getattr(rt, "freshness", None)
-        if callable(judge):  # the runtime's own freshness verdict (server.freshness), when it has one
-            v = judge()
-            if getattr(v, "fresh", False):
-                return StatusInfo(DEVICE_NAME, m.Code.OK, "STREAMING", f"{rt.mode} streaming", now_unix)
-            code = getattr(v, "reason_code", None) or "unknown"
-            return StatusInfo(DEVICE_NAME, FRESHNESS_CODES.get(code, m.Code.UNKNOWN_ERROR), code.upper()[:20],
-                              str(getattr(v, "reason", None) or code), now_unix)
-        mode = rt.mode
-        if mode is None:
-            return StatusInfo(DEVICE_NAME, m.Code.DISABLED, "STOPPED", "no device is running", now_unix)
-        st = rt.source_status() or {}
-        url = st.get("url") or ""
-        if not st.get("connected"):
-            return StatusInfo(DEVICE_NAME, m.Code.NOT_PRESENT, "DISCONNECTED", f"{mode} {url} is not connected",
+        v = rt.freshness()
+        self._stale_s = max(v.imu_timeout_ms * 1e-3, WATCHDOG_S) if v.imu_timeout_ms else self._stale_s
+        if v.fresh:
+            src = rt.source_status() or {}
+            return StatusInfo(DEVICE_NAME, m.Code.OK, "STREAMING", f"{rt.mode} {src.get('url') or ''}".strip(),
                               now_unix)
-        latest = rt.latest
-        if latest is None:
-            return StatusInfo(DEVICE_NAME, m.Code.NOT_READY, "STARTING", f"{mode} {url}: no estimate yet", now_unix)
-        age = time.monotonic() - latest.t_pub_host_s
-        if age > self._stale_s:
-            return StatusInfo(DEVICE_NAME, m.Code.TIME_OUT, "NO_DATA", f"{mode} {url}: no estimate for {age:.2f} s",
-                              now_unix)
-        return StatusInfo(DEVICE_NAME, m.Code.OK, "STREAMING", f"{mode} {url}", now_unix)
+        code = v.reason_code or "unknown"
+        return StatusInfo(DEVICE_NAME, FRESHNESS_CODES.get(code, m.Code.UNKNOWN_ERROR), code.upper()[:20],
+                          f"{v.state}: {v.reason or code}", now_unix)
 
     def _current_statuses(self) -> list[StatusInfo]:
         """The device's and every body's state now (for a client that just connected)."""
@@ -676,8 +661,6 @@ class IgtlServer:
                 if now - last_rate >= 1.0:
                     last_rate = now
                     self._mono_to_unix = time.time() - time.monotonic()
-                    rate = float(self.runtime.estimate_rate_hz())
-                    self._stale_s = max(0.25, 10.0 / rate) if rate > 0 else 0.25
                 if now - last_sample >= 0.5:
                     last_sample = now
                     for c in self._clients:

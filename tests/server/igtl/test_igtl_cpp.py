@@ -22,6 +22,7 @@ import pytest
 
 from fusion import so3
 from server.igtl import messages as m
+from server.igtl.server import FRESHNESS_CODES
 from tests.server.conftest import wait_for
 from tests.server.igtl.conftest import NAME, estimates_matching, time_stamps_follow_device_time
 from tests.server.igtl.igtl_client import RawClient
@@ -141,13 +142,15 @@ def test_cpp_receive_client_decodes_version_1_transforms_and_status(cpp_clients,
         ts.append(float(stamp.match(lines[k]).group(1)))
     assert abs(stamps[0] - time.time()) < 60
     time_stamps_follow_device_time(ts, t_dev)
-    # the STATUS messages sent on connecting: the device's, then the body's (a loaded machine may
-    # have stalled the fusion thread for a moment: then both say NO_DATA, code 7)
+    # the STATUS messages sent on connecting: the device's, then the body's, each name with its code
+    # (a loaded machine may have stalled the fusion thread for a moment: then not OK, code 7)
     codes = [int(x.split(":")[1]) for x in lines if x.startswith(" Code      :")]
     names = [x.split(":", 1)[1].strip() for x in lines if x.startswith(" Error Name:")]
     texts = [x.split(":", 1)[1].strip() for x in lines if x.startswith(" Status    :")]
-    assert (codes[0], names[0]) in ((1, "STREAMING"), (7, "NO_DATA")), (codes, names)
-    assert (codes[1], names[1]) in ((1, "TRACKING"), (7, "NO_DATA")), (codes, names)
+    device = {"STREAMING": 1, **{k.upper(): int(c) for k, c in FRESHNESS_CODES.items()}}
+    body = {"TRACKING": 1, "COASTING": 1, "NO_DATA": 7, "STALE": 7}
+    assert device.get(names[0]) == codes[0], (codes, names)
+    assert body.get(names[1]) == codes[1], (codes, names)
     assert texts[1].startswith("Tool")
 
 

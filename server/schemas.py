@@ -245,7 +245,8 @@ class IgtlClientPublic(BaseModel):
 
 
 class IgtlStatePublic(BaseModel):
-    code: int = Field(description="OpenIGTLink STATUS code (1 OK, 4 not found, 7 time-out, 13 not ready, 15 disabled, ...)")
+    code: int = Field(description="OpenIGTLink STATUS code (1 OK, 4 not found, 7 time-out, 13 not ready, "
+                                  "15 disabled, ...)")
     name: str
     text: str
 
@@ -272,7 +273,8 @@ class IgtlPublic(BaseModel):
     device_status: IgtlStatePublic | None
     bodies: dict[str, IgtlStatePublic]
     clock_skew_ppm: float | None = Field(description="device clock rate minus host clock rate (ppm)")
-    stale_after_s: float = Field(description="no estimate for this long (the runtime's IMU timeout, host time): the bodies have no current pose")
+    stale_after_s: float = Field(description="no estimate for this long (the runtime's IMU timeout, host time): "
+                                             "the bodies have no current pose")
 
 
 class ConnectionsPublic(BaseModel):

@@ -516,7 +516,8 @@ class IgtlServer:
             client.reply(self._rts(0, v), "RTS_TDATA")
         elif t.startswith(("GET_", "STT_", "STP_")):
             client.reply(self.status_reply(name, m.Code.ILLEGAL_INSTRUCTION, "NOT_SUPPORTED",
-                                           f"{t} is not supported here (GET_TRANS, GET_STATUS, STT_TDATA, STP_TDATA are)",
+                                           f"{t} is not supported here "
+                                           "(GET_TRANS, GET_STATUS, STT_TDATA, STP_TDATA are)",
                                            v), "STATUS")
         else:
             return  # data pushed by the client (CLIENTINFO, STRING, TRANSFORM, ...): noted, not acted on
@@ -705,7 +706,8 @@ class IgtlServer:
                 "coast_max_sigma_mm": self.opt.coast_max_sigma_m * 1e3,
                 "clients": clients, "clients_total": self.clients_total,
                 "dropped_total": self.channel.dropped_total, "encode_errors": self.channel.encode_errors,
-                "watchdog_errors": self.watchdog_errors, "last_error": self.last_error, "sent_by_type": tot["sent_by_type"], "received_by_type": tot["received_by_type"],
+                "watchdog_errors": self.watchdog_errors, "last_error": self.last_error,
+                "sent_by_type": tot["sent_by_type"], "received_by_type": tot["received_by_type"],
                 "answered_by_type": tot["answered_by_type"],
                 "bad_messages": self._closed["bad_messages"] + sum(c["bad_messages"] for c in clients),
                 "transforms": transform_names(names, ref, tips),

@@ -14,7 +14,7 @@ Body names become PLUS frame names: CamelCase letters and digits (``"tool"`` -> 
 ``"patient reference"`` -> ``PatientReference``), so that ``XToY`` parses in PLUS and Slicer.
 Translations are in **millimetres** (Slicer's unit); the 6x6 covariance that goes with a
 transform is ``[dp (mm), dtheta (rad)]`` in the transform's "To" frame with the attitude error
-as a left perturbation ``R_true = Exp(dtheta) R`` (``fusion/types.py``, ``fusion/relative_pose.py``).
+as a left perturbation ``R_true = Exp(dtheta) R`` (``fusion/types.py``, ``fusion/relative.py``).
 
 Validity (OpenIGTLink ``TransformStatus`` ``OK`` / ``INVALID``, as PLUS): a body's pose is valid
 while it is ``tracking``, and while ``coasting`` (no marker seen, IMU only) as long as its own
@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion import so3
-from fusion.relative_pose import relative_pose, tip_pose
+from fusion.relative import relative_pose, tip_pose
 
 M_TO_MM = 1000.0
 _SCALE = np.array([M_TO_MM] * 3 + [1.0] * 3)
@@ -117,6 +117,17 @@ def _finite_P(P):
     return P if P is not None and np.all(np.isfinite(P)) else None
 
 
+def _relative(b: BodyEstimate, ref: BodyEstimate, P_b, P_ref):
+    """``(p_X_R, R_XR, P or None)`` by :func:`fusion.relative.relative_pose` (which wants finite covariances)."""
+    if not (np.all(np.isfinite(b.p_C_m)) and np.all(np.isfinite(b.R_XC)) and np.all(np.isfinite(ref.p_C_m))
+            and np.all(np.isfinite(ref.R_XC))):
+        return np.full(3, np.nan), np.full((3, 3), np.nan), None
+    have_P = P_b is not None and P_ref is not None
+    rel = relative_pose(b.p_C_m, so3.rot_to_quat(b.R_XC), P_b if have_P else np.zeros((6, 6)),
+                        ref.p_C_m, so3.rot_to_quat(ref.R_XC), P_ref if have_P else np.zeros((6, 6)))
+    return rel.p_R, rel.R_XR, rel.P_pose if have_P else None
+
+
 def named_transforms(bodies: list[BodyEstimate], reference: str | None = None,
                      coast_max_sigma_m: float = 2e-3) -> list[NamedTransform]:
     """The transforms of one estimate (module doc); ``reference``: the rig's reference body name."""
@@ -129,16 +140,16 @@ def named_transforms(bodies: list[BodyEstimate], reference: str | None = None,
         out.append(NamedTransform(f"{fn}To{TRACKER}", _matrix_mm(b.p_C_m, b.R_XC), _cov_mm(P), valid[b.name],
                                   b.status, fn))
         if ref is not None and b is not ref:
-            p_R, R_R, P_R = relative_pose(b.p_C_m, b.R_XC, ref.p_C_m, ref.R_XC, P, _finite_P(ref.P_pose))
             ok = valid[b.name] and valid[ref.name]
             why = b.status if valid[ref.name] else f"reference {ref.status}"
+            p_R, R_R, P_R = _relative(b, ref, P, _finite_P(ref.P_pose))
             out.append(NamedTransform(f"{fn}To{REFERENCE}", _matrix_mm(p_R, R_R), _cov_mm(P_R), ok, why, fn))
             if b.tip_X_m is not None:
-                p_t, R_t, P_t = tip_pose(p_R, R_R, b.tip_X_m, P_R)
-                out.append(NamedTransform(f"{fn}TipTo{REFERENCE}", _matrix_mm(p_t, R_t), _cov_mm(P_t), ok, why, fn))
+                p_t, P_t = tip_pose(p_R, R_R, b.tip_X_m, P_R)
+                out.append(NamedTransform(f"{fn}TipTo{REFERENCE}", _matrix_mm(p_t, R_R), _cov_mm(P_t), ok, why, fn))
         elif ref is None and b.tip_X_m is not None:
-            p_t, R_t, P_t = tip_pose(b.p_C_m, b.R_XC, b.tip_X_m, P)
-            out.append(NamedTransform(f"{fn}TipTo{TRACKER}", _matrix_mm(p_t, R_t), _cov_mm(P_t), valid[b.name],
+            p_t, P_t = tip_pose(b.p_C_m, b.R_XC, b.tip_X_m, P)
+            out.append(NamedTransform(f"{fn}TipTo{TRACKER}", _matrix_mm(p_t, b.R_XC), _cov_mm(P_t), valid[b.name],
                                       b.status, fn))
     return out
 

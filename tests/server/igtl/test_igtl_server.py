@@ -215,7 +215,8 @@ def test_console_page_lists_openigtlink_clients(browser, igtl_srv, tmp_path):
         page = browser.new_page(viewport={"width": 1440, "height": 1400})
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
-        page.goto(igtl_srv.url + "/")
+        page.goto(igtl_srv.login_link("browser-viewer", "viewer"))  # signs in, then the console
+        page.wait_for_url(igtl_srv.url + "/")
         page.wait_for_function(f"document.getElementById('igtl-addr').textContent === '127.0.0.1:{igtl_srv.igtl_port}'",
                                timeout=15000)
         page.wait_for_function("document.querySelectorAll('#igtl-clients tr').length >= 2", timeout=15000)

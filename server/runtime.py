@@ -47,6 +47,7 @@ import numpy as np
 from fusion.types import CameraObservation, ImuSample
 from rig.io import default_rig, load_rig, rig_to_dict
 from rig.model import Rig
+from sensor.clock_map import DeviceHostClock
 from server.components import Components, SourceLike, StampingQueue, default_components
 from server import freshness
 from server.encode import Published, estimate_json, frame_json, frame_t, nis_bound, status_json
@@ -107,6 +108,10 @@ class Runtime:
         self.history = PoseHistory(cap)
         self.pose_channel = Channel("pose", estimate_json, lambda p: p.est.t_s, settings.ws_queue_len)
         self.frame_channel = Channel("frames", frame_json, frame_t, settings.ws_queue_len)
+        # device time -> host time (time stamps for OpenIGTLink), fed with every estimate's read time
+        self.host_clock = DeviceHostClock()
+        self._sinks: tuple[Channel, ...] = ()  # more estimate channels (the OpenIGTLink server's)
+        self.igtl = None  # the OpenIGTLink server, when the app runs one (for /api/status)
 
         self._ctl = threading.RLock()  # control operations
         self._tracker_lock = threading.Lock()  # one fusion step vs. switch / reset / rig swap
@@ -327,6 +332,7 @@ class Runtime:
             self._cameras.clear()
             self._latest = None
             self.history.clear()
+            self.host_clock.reset()
             self._source = src
             self._mode = mode
             self._fresh_once = False
@@ -677,9 +683,19 @@ class Runtime:
                         reason_code=code, reason=reason)
         self._latest = pub
         self.history.append(est)
+        self.host_clock.add(est.t_s, t_read)
         self.counters["estimates"] += 1
         self.pose_channel.publish(pub)
+        for ch in self._sinks:
+            ch.publish(pub)
         self._lags.append(pub.lag_s)
+
+    def add_estimate_sink(self, channel: Channel) -> None:
+        """Publish every estimate to ``channel`` too (a :class:`server.hub.Channel`: never blocks the filter)."""
+        self._sinks = (*self._sinks, channel)
+
+    def remove_estimate_sink(self, channel: Channel) -> None:
+        self._sinks = tuple(c for c in self._sinks if c is not channel)
 
     # ------------------------------------------------------------------------------ supervision, freshness
 

@@ -59,6 +59,7 @@ def build_status(runtime, settings, limits=None) -> dict:
         "connections": limits.info() if limits is not None else None,
         "counters": dict(runtime.counters),
         "view3d_port": getattr(runtime, "view3d_port", None),
+        "igtl": igtl.info() if (igtl := getattr(runtime, "igtl", None)) is not None else None,
         "uptime_s": runtime.uptime_s,
         "startup": {"warming_up": runtime.warming_up, "warm_up_s": runtime.warm_up_s},
         "last_error": runtime.last_error,
@@ -92,8 +93,9 @@ def _jsonable(v):
 @router.get("/status", response_model=StatusPublic, summary="Console status",
             description="Device connection and URL, measured IMU/camera rates (device time), dropped "
                         "frames by reason, sequence gaps, reconnects, filter name/status/NIS, processing "
-                        "lag, websocket clients with their drop counts, recording and replay state, and "
-                        "the calibration database (connected or not, how activations are picked up).")
+                        "lag, websocket clients with their drop counts, recording and replay state, "
+                        "OpenIGTLink clients with their rates, drops and message types, and the "
+                        "calibration database (connected or not, how activations are picked up).")
 def get_status(request: Request, runtime: RuntimeDep, settings: SettingsDep) -> StatusPublic:
     limits = getattr(request.app.state, "input_limits", None)
     return StatusPublic.model_validate(build_status(runtime, settings, limits))

@@ -29,10 +29,15 @@ import numpy as np
 
 
 def _start_console(args: list[str], env: dict | None = None, timeout_s: float = 600.0):
+    """Start ``oitrack serve`` on a fresh store; returns (process, port, viewer token)."""
+    tmp = tempfile.mkdtemp(prefix="oitrack-bench-")
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
+    db = os.path.join(tmp, "bench.db")
+    token = subprocess.run([sys.executable, "-m", "cli.main", "token", "create", "--db", db, "--role", "viewer",
+                            "--name", "bench"], capture_output=True, text=True, check=True, env=env).stdout.strip()
     proc = subprocess.Popen([sys.executable, "-m", "cli.main", "serve", "--http-port", "0", "--viser-port", "off",
-                             "--recordings-dir", tempfile.mkdtemp(prefix="oitrack-bench-"), *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})))
+                             "--db", db, "--recordings-dir", tmp, *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     t_end = time.monotonic() + timeout_s
     lines = []
     while time.monotonic() < t_end:
@@ -42,7 +47,7 @@ def _start_console(args: list[str], env: dict | None = None, timeout_s: float = 
         lines.append(line)
         m = re.search(r"console\s+http://[^:]+:(\d+)/", line)
         if m:
-            return proc, int(m.group(1))
+            return proc, int(m.group(1)), token
     proc.kill()
     raise SystemExit("console did not start:\n" + "".join(lines))
 
@@ -59,15 +64,16 @@ def _pct(a, q):
     return float(np.percentile(a, q)) if len(a) else None
 
 
-async def _silence_trials(port: int, dev, trials: int) -> dict:
+async def _silence_trials(port: int, token: str, dev, trials: int) -> dict:
     import httpx
     from websockets.asyncio.client import connect
 
     ws_ms, rest_ms, recover_ms = [], [], []
     state = {"fresh": None, "t_unfresh": None}
 
-    async with connect(f"ws://127.0.0.1:{port}/ws/pose?rate_hz=50", max_queue=None) as ws, \
-            httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=10) as http:
+    auth = {"Authorization": f"Bearer {token}"}
+    async with connect(f"ws://127.0.0.1:{port}/ws/pose?rate_hz=50", max_queue=None, additional_headers=auth) as ws, \
+            httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=10, headers=auth) as http:
         async def reader():
             async for text in ws:
                 doc = json.loads(text)
@@ -118,15 +124,15 @@ def silence(trials: int) -> dict:
     from sim.socket_stream import SocketStreamer
 
     dev = SocketStreamer(SensorUnitSim(None, "freehand", seed=1)).start()
-    proc, port = _start_console(["--device", dev.url])
+    proc, port, token = _start_console(["--device", dev.url])
     try:
-        return asyncio.run(_silence_trials(port, dev, trials))
+        return asyncio.run(_silence_trials(port, token, dev, trials))
     finally:
         _stop(proc)
         dev.stop()
 
 
-async def _pose_times(port: int, seconds: float) -> tuple[float | None, list[float], float]:
+async def _pose_times(port: int, token: str, seconds: float) -> tuple[float | None, list[float], float]:
     """Host arrival times of tracked poses for ``seconds`` after the first one."""
     from websockets.asyncio.client import connect
 
@@ -134,7 +140,8 @@ async def _pose_times(port: int, seconds: float) -> tuple[float | None, list[flo
     t_first, times = None, []
     while True:
         try:
-            ws = await connect(f"ws://127.0.0.1:{port}/ws/pose", max_queue=None)
+            ws = await connect(f"ws://127.0.0.1:{port}/ws/pose", max_queue=None,
+                               additional_headers={"Authorization": f"Bearer {token}"})
             break
         except OSError:
             await asyncio.sleep(0.05)
@@ -161,9 +168,9 @@ async def _pose_times(port: int, seconds: float) -> tuple[float | None, list[flo
 def cold_start(seconds: float, warm_up: bool) -> dict:
     cache = tempfile.mkdtemp(prefix="oitrack-numba-cold-")
     t0 = time.monotonic()
-    proc, port = _start_console([], env={"NUMBA_CACHE_DIR": cache, "OITRACK_WARM_UP": "true" if warm_up else "false"})
+    proc, port, token = _start_console([], env={"NUMBA_CACHE_DIR": cache, "OITRACK_WARM_UP": "true" if warm_up else "false"})
     try:
-        first, times, t_ws = asyncio.run(_pose_times(port, seconds))
+        first, times, t_ws = asyncio.run(_pose_times(port, token, seconds))
     finally:
         _stop(proc)
     gaps = np.diff(times) * 1e3 if len(times) > 1 else np.zeros(0)

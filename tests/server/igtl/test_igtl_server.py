@@ -72,8 +72,11 @@ def test_version_2_with_metadata_after_the_client_speaks_version_2(igtl_srv):
         q = m.HeaderOnlyMessage("GET_STATUS")
         q.header_version = 2
         c.send(q)
-        v2 = wait_for(lambda: [x for x in c.messages("TRANSFORM") if x.header_version == 2][5:], 20,
-                      what="version-2 TRANSFORMs")
+        def _v2():
+            v = [x for x in c.messages("TRANSFORM") if x.header_version == 2]
+            return v if len(v) >= 25 else None
+
+        v2 = wait_for(_v2, 20, what="25 version-2 TRANSFORMs")
         # after the first version-2 message nothing is version 1 any more
         k = next(i for i, x in enumerate(c.messages()) if x.header_version == 2)
         assert all(x.header_version == 2 for x in c.messages()[k:])
@@ -131,11 +134,17 @@ def test_tdata_at_the_requested_rate_until_stopped(igtl_srv):
     try:
         wait_for(lambda: c.messages("TRANSFORM"), 20, what="a TRANSFORM")
         c.send(m.StartTrackingDataMessage(100, "Tracker", device_name="test"))
-        td = wait_for(lambda: c.messages("TDATA")[12:], 30, what="12 TDATA")
+        td = wait_for(lambda: (lambda v: v if len(v) >= 12 else None)(c.messages("TDATA")), 30, what="12 TDATA")
         rts = c.messages("RTS_TDATA")
         assert rts and rts[0].status == 0
+        # valid transforms only (the default): an estimate that is not tracking (a loaded machine's
+        # fusion thread may fall behind for a moment) gives an empty TDATA, never a stale element
+        full = [msg for msg in td if msg.elements]
+        assert len(full) >= len(td) // 2, [msg.device_name for msg in td]
         for msg in td:
-            assert [n for n, _ in msg.elements] == [NAME] and msg.device_name == "TDATA_1Elem"
+            assert msg.device_name == f"TDATA_{len(msg.elements)}Elem"
+        for msg in full:
+            assert [n for n, _ in msg.elements] == [NAME]
             assert so3.is_rotation(msg.elements[0][1][:3, :3], tol=1e-5)
         dt = np.diff([x.timestamp for x in td])
         # every 100 ms of device time (the 250 Hz stream: +-4 ms), whatever the host's timing

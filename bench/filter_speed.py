@@ -1,6 +1,10 @@
-"""Speed of the filters: microseconds per operation, and filter-only replay speed, per backend.
+"""Speed of the filters: microseconds per operation, and filter-only replay speed.
 
-Run: ``.venv/bin/python -m bench.filter_speed [--seconds 20] [--repeat 3] [--backend numba python]``.
+Run: ``.venv/bin/python -m bench.filter_speed [--seconds 20] [--repeat 3] [--reference-seconds 1]``.
+
+The filters have one implementation, the compiled kernels of ``fusion._kernels``; with
+``--reference-seconds S > 0`` the same script also runs in a subprocess with ``NUMBA_DISABLE_JIT=1``
+on an ``S``-second recording (the kernels interpreted: the readable reference), rows "python".
 
 A synthetic hand-held trajectory on the default (thesis) rig is simulated once
 (250 Hz IMU, two cameras at 50 Hz seeing all 4 markers; 20 s = 5000 samples and
@@ -23,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -101,48 +106,64 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--backend", nargs="+", default=["numba", "python"], choices=["numba", "python"])
+    ap.add_argument("--reference-seconds", type=float, default=1.0,
+                    help="seconds of recording for the interpreted kernels (NUMBA_DISABLE_JIT=1); 0: skip")
+    ap.add_argument("--rows-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    interpreted = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
+    backend = "python" if interpreted else "numba"
     from fusion import filter_base
-    from fusion.liekf import LIEKF
-    from fusion.mekf import MEKF
-    from fusion.params import FilterParams
-    from fusion.riekf import RIEKF
     from rig.io import default_rig
 
     rig = default_rig()
     data = _simulate(rig, args.seconds)
-    if "numba" in args.backend:
-        t0 = time.perf_counter()
-        ok = filter_base.warm_up()
-        import llvmlite
-        import numba
+    t0 = time.perf_counter()
+    filter_base.warm_up()
+    cols = ("propagate", "reads", "gating/cam", "correct", "frame")
+    if args.rows_only:
+        _rows(args, rig, data, backend)
+        return 0
+    import llvmlite
+    import numba
 
-        print(f"numba {numba.__version__}, llvmlite {llvmlite.__version__}: kernels ready in "
-              f"{time.perf_counter() - t0:.2f} s (import + cache load, or compile on a cold cache)"
-              + ("" if ok else " -- UNAVAILABLE, numba rows are the reference backend"))
+    print(f"numba {numba.__version__}, llvmlite {llvmlite.__version__}: kernels ready in "
+          f"{time.perf_counter() - t0:.2f} s (import + cache load, or compile on a cold cache)")
     print(f"numpy {np.__version__}; OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     n_imu = int(sum(1 for ev in data.events if not isinstance(ev, tuple)))
     n_cam = len(data.events) - n_imu
     print(f"{args.seconds:.0f} s synthetic recording: {n_imu} IMU samples (250 Hz), {n_cam} camera frames "
           f"(2 cameras x 4 markers, 50 Hz); best of {args.repeat} replays; median / p99 in microseconds")
-    cols = ("propagate", "reads", "gating/cam", "correct", "frame")
     print(f"{'filter':7s} {'backend':7s} {'mode':5s} " + " ".join(f"{c:>13s}" for c in cols)
           + f" {'x core':>8s} {'x calls':>8s}")
-    for cls in (RIEKF, LIEKF, MEKF):
-        for backend in args.backend:
-            params = FilterParams.from_rig(rig, sigma_px=0.5, backend=backend)
-            for joint in (False, True):
-                r = time_filter(cls, rig, data, params, args.repeat, joint)
-                cells = [r["pred"], r["reads"], r["gate"], r["corr"], r["frame"]]
-                print(f"{cls.name:7s} {backend:7s} {'joint' if joint else '2x1':5s} "
-                      + " ".join(f"{m:6.1f} {p:6.1f}" for m, p in cells)
-                      + f" {args.seconds / r['core_s']:8.0f} {args.seconds / r['calls_s']:8.0f}")
+    _rows(args, rig, data, backend)
+    if args.reference_seconds > 0:
+        sys.stdout.flush()
+        env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+        subprocess.run([sys.executable, "-m", "bench.filter_speed", "--rows-only", "--repeat", "1",
+                        "--seconds", str(args.reference_seconds)], check=True, env=env,
+                       cwd=str(Path(__file__).resolve().parents[1]))
+        print(f"python: the same kernels interpreted (NUMBA_DISABLE_JIT=1), {args.reference_seconds:g} s recording")
     print("reads: pose_covariance + state + snapshot per IMU sample; gating: predict_markers + innovation_cov;\n"
           "2x1: one correct() per camera (frame = both); joint: one correct_frame() per exposure;\n"
           "x core: real time / (propagate + corrections); x calls: real time / every call timed.")
     return 0
+
+
+def _rows(args, rig, data, backend: str) -> None:
+    from fusion.liekf import LIEKF
+    from fusion.mekf import MEKF
+    from fusion.params import FilterParams
+    from fusion.riekf import RIEKF
+
+    for cls in (RIEKF, LIEKF, MEKF):
+        params = FilterParams.from_rig(rig, sigma_px=0.5)
+        for joint in (False, True):
+            r = time_filter(cls, rig, data, params, args.repeat, joint)
+            cells = [r["pred"], r["reads"], r["gate"], r["corr"], r["frame"]]
+            print(f"{cls.name:7s} {backend:7s} {'joint' if joint else '2x1':5s} "
+                  + " ".join(f"{m:6.1f} {p:6.1f}" for m, p in cells)
+                  + f" {args.seconds / r['core_s']:8.3g} {args.seconds / r['calls_s']:8.3g}", flush=True)
 
 
 if __name__ == "__main__":

@@ -1,31 +1,34 @@
-"""Numba kernels of the filters' hot path (the ``backend="numba"`` of :class:`fusion.params.FilterParams`).
+"""The one implementation of the filters' hot path and of the camera projection (scalar loops,
+compiled by numba; run them with ``NUMBA_DISABLE_JIT=1`` for the readable reference).
 
-The math is exactly that of the reference implementation in :mod:`fusion.filter_base`,
-:mod:`fusion.riekf`, :mod:`fusion.liekf` and :mod:`fusion.mekf` (pure Python floats and numpy),
-written as scalar loops and compiled: the same nominal integration (coning term, trapezoidal
-specific force, renormalised quaternion), the same ``A`` (mean of the step's ends), the same
-third-order ``Phi`` and ``Qd``, the same Joseph-form update factored by Cholesky on the ``(m, 6)``
-non-zero columns of ``H``, the same retractions and reset Jacobians. The two backends agree to
-rounding (``tests/fusion/test_filter_backends.py``); only the order of the sums in the matrix
-products differs. The filter to run is an integer ``kind`` (``RIEKF``, ``LIEKF``, ``MEKF``): one
-compiled kernel serves the three (and the indirect RIEKF, which is ``RIEKF`` here).
+What each filter is (its error definition and its ``A``) is *data* handed in as ``spec``
+(:mod:`fusion._layout`, built by :class:`fusion.filter_base.ErrorFrames` and the class's
+``A_BLOCKS``): the kernels know no filter class. From the frames of the error blocks follow the
+retraction, the reset Jacobian, the marker Jacobian and the map to the common covariance
+convention; ``A`` is written block by block from the table. The readable definitions are the
+filter modules' docstrings and their numpy specification methods (``boxplus``, ``_H_pixels``,
+``_T_common``, ``_reset_jacobian``), which the tests compare with these kernels; first-principles
+tests (finite differences, Van Loan, invariance, NEES) run on the kernels themselves.
+
+The math (see :mod:`fusion.filter_base`): nominal integration with the coning term, trapezoidal
+specific force and a renormalised quaternion; ``A`` at the mean of the step's ends; third-order
+``Phi`` and ``Qd``; a Joseph-form update factored by Cholesky on the non-zero columns of ``H``
+(``[dp, dtheta]``, ``(m, 6)``); the retraction and the reset Jacobian of the error definition.
 
 Block sparsity: ``A`` has 6 or 7 non-zero 3x3 blocks out of 25 and ``Phi`` is block upper
 triangular (13 blocks); the products skip the blocks that are exactly zero (found at run time
 from the numbers, so that skipping changes no result), and ``Phi P Phi^T`` is computed as
 ``Phi (Phi P)^T`` (``P`` is exactly symmetric: it is symmetrised after every step and update),
-two products of a block-sparse left factor with a dense right one, row-wise.
+two products of a block-sparse left factor with a dense right one, row-wise. Error states beyond
+the navigation 15 are static (no dynamics: identity rows of ``Phi``).
+
+Camera projection (OpenCV model with distortion, :mod:`fusion.camera`): :func:`_project` is the
+one implementation, used by the filters' pixel rows and by :func:`project_points` (which
+``fusion.camera.project`` / ``project_with_jacobian`` call).
 
 No allocation in a step: the filter owns preallocated arrays that the kernels work in.
-
-``buf`` (float64, ``N_BUF``) holds everything that defines the estimate except the time:
-``x = [p (0:3), v (3:6), q wxyz (6:10), a_b (10:13), w_b (13:16)]``, the held IMU sample
-(flag 16, time 17, rate 18:21, specific force 21:24) and ``P`` row-major (24:249).
-``cfg`` (float64, ``N_CFG``) holds the parameters: see ``C_*``. ``cams`` (n_cam, 21):
-``R_Ci_C`` row-major (0:9), ``t_Ci_C`` (9:12), ``fx, fy, cx, cy`` (12:16), ``dist`` (16:21).
-
 Compiled on first use (``cache=True``: once per machine, then loaded from ``__pycache__``);
-importing this module compiles nothing.
+importing this module compiles nothing. Layout: :mod:`fusion._layout`.
 """
 from __future__ import annotations
 
@@ -34,14 +37,14 @@ import math
 import numpy as np
 from numba import njit
 
+from fusion._layout import (A_I, A_NEG_I, A_NEG_R, A_NEG_R_SKEW_A_B, A_NEG_SKEW_A_B, A_NEG_SKEW_F_C,
+                            A_NEG_SKEW_W_B, A_SKEW_W_C, B_BA, B_BW, B_HA, B_HELD, B_HT, B_HW, B_P, B_PM, B_Q, B_V,
+                            BLK_BA, BLK_BW, BLK_P, BLK_TH, BLK_V, C_G, C_GAP, C_LINEAR, C_MIN_DEPTH, C_N, C_QC, C_R,
+                            C_RESET, C_RESET_MIN2, C_STEP, C_TOL, N_CAM, N_CFG, N_ERR, N_MASK, N_SPEC, N_WS_PRED,
+                            S_A, S_BIAS_CAM, S_NA, S_P_BODY, S_TH_RIGHT, S_V_BODY, W_A2, W_A3, W_AD, W_PHI, W_QD,
+                            W_T, W_U, W_W, n_buf, update_ws_size)
+
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
-
-RIEKF, LIEKF, MEKF = 0, 1, 2
-
-from fusion._layout import (  # noqa: F401 - the layout, defined once (re-exported for callers)
-    B_BA, B_BW, B_HA, B_HELD, B_HT, B_HW, B_P, B_PM, B_Q, B_V, C_G, C_GAP, C_LINEAR, C_MIN_DEPTH, C_QC, C_R,
-    C_RESET, C_RESET_MIN2, C_STEP, C_TOL, N_BUF, N_CAM, N_CFG, N_MASK, N_WS_PRED, W_A2, W_A3, W_AD, W_PHI,
-    W_QD, W_U, W_W, update_ws_size)
 
 # columns of the error state a marker measurement depends on: dp (0:3), dtheta (6:9)
 _HC0, _HC1, _HC2, _HC3, _HC4, _HC5 = 0, 1, 2, 6, 7, 8
@@ -52,6 +55,7 @@ _HC0, _HC1, _HC2, _HC3, _HC4, _HC5 = 0, 1, 2, 6, 7, 8
 
 @njit(**_JIT)
 def _rot9(w, x, y, z):
+    """Row-major 3x3 rotation of the unit quaternion ``wxyz``."""
     return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
             2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
             2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
@@ -59,6 +63,7 @@ def _rot9(w, x, y, z):
 
 @njit(**_JIT)
 def _qexp(x, y, z):
+    """``Exp(phi)`` as a quaternion (Taylor series below 1e-5 rad)."""
     a2 = x * x + y * y + z * z
     if a2 < 1e-10:
         w = 1.0 - a2 / 8.0
@@ -72,7 +77,7 @@ def _qexp(x, y, z):
 
 @njit(**_JIT)
 def _qmul(w0, x0, y0, z0, w1, x1, y1, z1):
-    """Hamilton product, renormalised (as filter_base._qmul)."""
+    """Hamilton product ``q0 * q1``, renormalised."""
     w = w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1
     x = w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1
     y = w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1
@@ -83,7 +88,8 @@ def _qmul(w0, x0, y0, z0, w1, x1, y1, z1):
 
 @njit(**_JIT)
 def _exp_jl(x, y, z):
-    """``(Exp(phi), J_l(phi))`` row-major 9-tuples (as filter_base._exp_jl)."""
+    """``(Exp(phi), J_l(phi))`` row-major 9-tuples (Rodrigues; ``J_r(phi) = J_l(-phi)``):
+    ``Exp = I + s1 K + c1 K^2``, ``J_l = I + c1 K + c2 K^2`` with ``K = [phi]x``."""
     a2 = x * x + y * y + z * z
     if a2 < 1e-10:
         s1 = 1.0 - a2 / 6.0
@@ -95,6 +101,7 @@ def _exp_jl(x, y, z):
         s1 = sa / a
         c1 = (1.0 - math.cos(a)) / a2
         c2 = (a - sa) / (a2 * a)
+    # K^2 = phi phi^T - |phi|^2 I
     xx, yy, zz, xy, xz, yz = x * x - a2, y * y - a2, z * z - a2, x * y, x * z, y * z
     E = (1.0 + c1 * xx, -s1 * z + c1 * xy, s1 * y + c1 * xz,
          s1 * z + c1 * xy, 1.0 + c1 * yy, -s1 * x + c1 * yz,
@@ -107,18 +114,26 @@ def _exp_jl(x, y, z):
 
 @njit(**_JIT)
 def _set_skew(A, r0, c0, x, y, z):
-    """Off-diagonal entries of ``[v]x`` into the 3x3 block at ``(r0, c0)`` (the diagonal is kept)."""
+    """``[v]x`` into the 3x3 block at ``(r0, c0)``."""
+    A[r0, c0] = 0.0
     A[r0, c0 + 1] = -z
     A[r0, c0 + 2] = y
     A[r0 + 1, c0] = z
+    A[r0 + 1, c0 + 1] = 0.0
     A[r0 + 1, c0 + 2] = -x
     A[r0 + 2, c0] = -y
     A[r0 + 2, c0 + 1] = x
+    A[r0 + 2, c0 + 2] = 0.0
 
 
 @njit(**_JIT)
-def _mat(buf, off):
-    return buf[off:off + 225].reshape((15, 15))
+def _mat(buf, off, n):
+    return buf[off:off + n * n].reshape((n, n))
+
+
+@njit(**_JIT)
+def _n_err(cfg):
+    return int(cfg[C_N])
 
 
 # --------------------------------------------------------------------------- block-sparse products
@@ -137,11 +152,12 @@ def _block_mask(M, mask):
 
 
 @njit(**_JIT)
-def _sparse_left_mul(L, mL, B, out):
-    """``out = L @ B`` (15x15), ``L`` block-sparse with mask ``mL``, ``B`` dense; row-wise."""
+def _sparse_left_mul(L, mL, B, out, n):
+    """``out = diag(L, I) @ B`` (``n x n``), ``L`` (15 x 15) block-sparse with mask ``mL``, ``B``
+    dense; row-wise. Rows beyond 15 (static states) are copied."""
     for bi in range(5):
         for r in range(3 * bi, 3 * bi + 3):
-            for c in range(15):
+            for c in range(n):
                 out[r, c] = 0.0
         for bk in range(5):
             if not mL[bi, bk]:
@@ -149,8 +165,11 @@ def _sparse_left_mul(L, mL, B, out):
             for r in range(3 * bi, 3 * bi + 3):
                 for k in range(3 * bk, 3 * bk + 3):
                     a = L[r, k]
-                    for c in range(15):
+                    for c in range(n):
                         out[r, c] += a * B[k, c]
+    for r in range(N_ERR, n):
+        for c in range(n):
+            out[r, c] = B[r, c]
 
 
 @njit(**_JIT)
@@ -177,45 +196,55 @@ def _sparse_mul(L, mL, Rt, mR, out, mOut):
 
 
 @njit(**_JIT)
-def _fill_A(kind, A, R0, R1, o0x, o0y, o0z, o1x, o1y, o1z, ah0, ah1, f0, f1):
-    """The varying entries of ``A`` (riekf/liekf/mekf ``_fill_A``); constant ones are set once."""
-    if kind == RIEKF:
-        fx = 0.5 * (f0[0] + f1[0])
-        fy = 0.5 * (f0[1] + f1[1])
-        fz = 0.5 * (f0[2] + f1[2])
-        wx = 0.5 * (R0[0] * o0x + R0[1] * o0y + R0[2] * o0z + R1[0] * o1x + R1[1] * o1y + R1[2] * o1z)
-        wy = 0.5 * (R0[3] * o0x + R0[4] * o0y + R0[5] * o0z + R1[3] * o1x + R1[4] * o1y + R1[5] * o1z)
-        wz = 0.5 * (R0[6] * o0x + R0[7] * o0y + R0[8] * o0z + R1[6] * o1x + R1[7] * o1y + R1[8] * o1z)
-        _set_skew(A, 3, 6, -fx, -fy, -fz)
-        _set_skew(A, 9, 9, wx, wy, wz)
-        _set_skew(A, 12, 12, wx, wy, wz)
-    elif kind == LIEKF:
-        mx = -0.5 * (o0x + o1x)
-        my = -0.5 * (o0y + o1y)
-        mz = -0.5 * (o0z + o1z)
-        _set_skew(A, 0, 0, mx, my, mz)
-        _set_skew(A, 3, 3, mx, my, mz)
-        _set_skew(A, 6, 6, mx, my, mz)
-        _set_skew(A, 3, 6, -0.5 * (ah0[0] + ah1[0]), -0.5 * (ah0[1] + ah1[1]), -0.5 * (ah0[2] + ah1[2]))
-    else:  # MEKF: -R [a]x at (v, theta), -R at (v, a), -[w]x at (theta, theta)
-        for r in range(3):
-            i = 3 * r
-            A[3 + r, 6] = -0.5 * (R0[i + 1] * ah0[2] - R0[i + 2] * ah0[1] + R1[i + 1] * ah1[2] - R1[i + 2] * ah1[1])
-            A[3 + r, 7] = -0.5 * (R0[i + 2] * ah0[0] - R0[i] * ah0[2] + R1[i + 2] * ah1[0] - R1[i] * ah1[2])
-            A[3 + r, 8] = -0.5 * (R0[i] * ah0[1] - R0[i + 1] * ah0[0] + R1[i] * ah1[1] - R1[i + 1] * ah1[0])
-            for c in range(3):
-                A[3 + r, 9 + c] = -0.5 * (R0[i + c] + R1[i + c])
-        _set_skew(A, 6, 6, -0.5 * (o0x + o1x), -0.5 * (o0y + o1y), -0.5 * (o0z + o1z))
+def _fill_A(spec, A, R0, R1, o0x, o0y, o0z, o1x, o1y, o1z, ah0, ah1, f0, f1):
+    """Write the blocks of ``A`` that ``spec`` lists (the others stay zero). ``R0, R1`` rotations
+    at the step's ends (row-major 9-tuples), ``o*`` body rates and ``ah*`` specific forces (biases
+    removed), ``f*`` specific forces in ``C`` (``R ah``)."""
+    for e in range(spec[S_NA]):
+        r0 = 3 * spec[S_A + 3 * e]
+        c0 = 3 * spec[S_A + 3 * e + 1]
+        term = spec[S_A + 3 * e + 2]
+        if term == A_I or term == A_NEG_I:
+            s = 1.0 if term == A_I else -1.0
+            for i in range(3):
+                for j in range(3):
+                    A[r0 + i, c0 + j] = s if i == j else 0.0
+        elif term == A_NEG_SKEW_F_C:
+            _set_skew(A, r0, c0, -(0.5 * (f0[0] + f1[0])), -(0.5 * (f0[1] + f1[1])), -(0.5 * (f0[2] + f1[2])))
+        elif term == A_SKEW_W_C:  # w_C = R w_B at both ends, averaged
+            wx = 0.5 * (R0[0] * o0x + R0[1] * o0y + R0[2] * o0z + R1[0] * o1x + R1[1] * o1y + R1[2] * o1z)
+            wy = 0.5 * (R0[3] * o0x + R0[4] * o0y + R0[5] * o0z + R1[3] * o1x + R1[4] * o1y + R1[5] * o1z)
+            wz = 0.5 * (R0[6] * o0x + R0[7] * o0y + R0[8] * o0z + R1[6] * o1x + R1[7] * o1y + R1[8] * o1z)
+            _set_skew(A, r0, c0, wx, wy, wz)
+        elif term == A_NEG_SKEW_W_B:
+            _set_skew(A, r0, c0, -0.5 * (o0x + o1x), -0.5 * (o0y + o1y), -0.5 * (o0z + o1z))
+        elif term == A_NEG_SKEW_A_B:
+            _set_skew(A, r0, c0, -0.5 * (ah0[0] + ah1[0]), -0.5 * (ah0[1] + ah1[1]), -0.5 * (ah0[2] + ah1[2]))
+        elif term == A_NEG_R_SKEW_A_B:
+            # row i of R [a]x is (R_i1 az - R_i2 ay, R_i2 ax - R_i0 az, R_i0 ay - R_i1 ax)
+            for r in range(3):
+                i = 3 * r
+                A[r0 + r, c0] = -0.5 * (R0[i + 1] * ah0[2] - R0[i + 2] * ah0[1] + R1[i + 1] * ah1[2]
+                                        - R1[i + 2] * ah1[1])
+                A[r0 + r, c0 + 1] = -0.5 * (R0[i + 2] * ah0[0] - R0[i] * ah0[2] + R1[i + 2] * ah1[0]
+                                            - R1[i] * ah1[2])
+                A[r0 + r, c0 + 2] = -0.5 * (R0[i] * ah0[1] - R0[i + 1] * ah0[0] + R1[i] * ah1[1]
+                                            - R1[i + 1] * ah1[0])
+        elif term == A_NEG_R:
+            for r in range(3):
+                for c in range(3):
+                    A[r0 + r, c0 + c] = -0.5 * (R0[3 * r + c] + R1[3 * r + c])
 
 
 @njit(**_JIT)
 def _discretise(A, cfg, dt, ws, wm):
-    """``Phi`` (ws W_PHI) and ``Qd`` (ws W_QD) of ``A`` over ``dt`` (filter_base._discretise)."""
-    Ad = _mat(ws, W_AD)
-    A2 = _mat(ws, W_A2)
-    A3 = _mat(ws, W_A3)
-    Phi = _mat(ws, W_PHI)
-    Qd = _mat(ws, W_QD)
+    """``Phi = I + A dt + (A dt)^2/2 + (A dt)^3/6`` (ws W_PHI) and ``Qd = Qc dt + (A Qc + Qc A^T)
+    dt^2/2 + (A^2 Qc + 2 A Qc A^T + Qc A^T^2) dt^3/6`` (ws W_QD) of ``A`` over ``dt``."""
+    Ad = _mat(ws, W_AD, N_ERR)
+    A2 = _mat(ws, W_A2, N_ERR)
+    A3 = _mat(ws, W_A3, N_ERR)
+    Phi = _mat(ws, W_PHI, N_ERR)
+    Qd = _mat(ws, W_QD, N_ERR)
     mA = wm[0:25].reshape((5, 5))
     m2 = wm[25:50].reshape((5, 5))
     m3 = wm[50:75].reshape((5, 5))
@@ -234,7 +263,7 @@ def _discretise(A, cfg, dt, ws, wm):
         for bj in range(5):
             mP[bi, bj] = mA[bi, bj] or m2[bi, bj] or m3[bi, bj] or bi == bj
     # X = A Qc A^T dt^2 (Qc diagonal), into W as scratch; then Y = (X + A2 Qc) / 6 + A Qc / 2
-    X = _mat(ws, W_W)
+    X = _mat(ws, W_W, N_ERR)
     for bi in range(5):
         for bj in range(5):
             for i in range(3 * bi, 3 * bi + 3):
@@ -263,32 +292,41 @@ def _discretise(A, cfg, dt, ws, wm):
 
 @njit(**_JIT)
 def _propagate_cov(A, cfg, dt, P, ws, wm):
-    """``P <- Phi P Phi^T + Qd``, symmetrised (filter_base._propagate_cov)."""
+    """``P <- Phi P Phi^T + Qd``, symmetrised (static states beyond 15: identity rows of ``Phi``,
+    no process noise)."""
+    n = P.shape[0]
     _discretise(A, cfg, dt, ws, wm)
-    Phi = _mat(ws, W_PHI)
-    Qd = _mat(ws, W_QD)
-    W = _mat(ws, W_W)
-    T = _mat(ws, W_A2)  # A2, A3 are free now
+    Phi = _mat(ws, W_PHI, N_ERR)
+    Qd = _mat(ws, W_QD, N_ERR)
+    W = _mat(ws, W_W, n)
+    T = _mat(ws, W_T, n)
     mP = wm[75:100].reshape((5, 5))
-    _sparse_left_mul(Phi, mP, P, W)  # W = Phi P
-    for i in range(15):
-        for j in range(15):
+    _sparse_left_mul(Phi, mP, P, W, n)  # W = Phi P
+    for i in range(n):
+        for j in range(n):
             T[i, j] = W[j, i]  # T = (Phi P)^T = P Phi^T (P symmetric)
-    _sparse_left_mul(Phi, mP, T, W)  # W = Phi P Phi^T
-    for i in range(15):
-        for j in range(i, 15):
+    _sparse_left_mul(Phi, mP, T, W, n)  # W = Phi P Phi^T
+    for i in range(N_ERR):
+        for j in range(i, N_ERR):
             v = 0.5 * ((W[i, j] + Qd[i, j]) + (W[j, i] + Qd[j, i]))
+            P[i, j] = v
+            P[j, i] = v
+    for i in range(n):
+        for j in range(max(i, N_ERR), n):
+            v = 0.5 * (W[i, j] + W[j, i])
             P[i, j] = v
             P[j, i] = v
 
 
 @njit(**_JIT)
-def _step(kind, buf, A, cfg, u, dt, ws, wm):
-    """One step (filter_base._step): nominal state, ``A``, covariance. ``u = [w0, a0, w1, a1]``."""
+def _step(spec, buf, A, cfg, u, dt, ws, wm):
+    """One step: nominal state, ``A``, covariance. ``u = [w0, a0, w1, a1]`` (the inputs at the
+    step's ends, biases not yet removed)."""
     bw0, bw1, bw2 = buf[B_BW], buf[B_BW + 1], buf[B_BW + 2]
     ba0, ba1, ba2 = buf[B_BA], buf[B_BA + 1], buf[B_BA + 2]
     o0x, o0y, o0z = u[0] - bw0, u[1] - bw1, u[2] - bw2
     o1x, o1y, o1z = u[6] - bw0, u[7] - bw1, u[8] - bw2
+    # attitude: q1 = q0 Exp(phi), phi = (w0 + w1)/2 dt + (w0 x w1) dt^2/12 (coning)
     h = 0.5 * dt
     c = dt * dt / 12.0
     px = h * (o0x + o1x) + c * (o0y * o1z - o0z * o1y)
@@ -312,6 +350,7 @@ def _step(kind, buf, A, cfg, u, dt, ws, wm):
     q1w, q1x, q1y, q1z = nw * inv, nx * inv, ny * inv, nz * inv
     R0 = _rot9(qw, qx, qy, qz)
     R1 = _rot9(q1w, q1x, q1y, q1z)
+    # specific force in C at both ends; trapezoidal v, exact p for a force linear over the step
     ah0 = (u[3] - ba0, u[4] - ba1, u[5] - ba2)
     ah1 = (u[9] - ba0, u[10] - ba1, u[11] - ba2)
     f0 = (R0[0] * ah0[0] + R0[1] * ah0[1] + R0[2] * ah0[2], R0[3] * ah0[0] + R0[4] * ah0[1] + R0[5] * ah0[2],
@@ -329,18 +368,18 @@ def _step(kind, buf, A, cfg, u, dt, ws, wm):
     buf[B_Q + 1] = q1x
     buf[B_Q + 2] = q1y
     buf[B_Q + 3] = q1z
-    _fill_A(kind, A, R0, R1, o0x, o0y, o0z, o1x, o1y, o1z, ah0, ah1, f0, f1)
-    _propagate_cov(A, cfg, dt, _mat(buf, B_PM), ws, wm)
+    _fill_A(spec, A, R0, R1, o0x, o0y, o0z, o1x, o1y, o1z, ah0, ah1, f0, f1)
+    _propagate_cov(A, cfg, dt, _mat(buf, B_PM, _n_err(cfg)), ws, wm)
 
 
 @njit(**_JIT)
-def _integrate(kind, buf, A, cfg, ws, wm, dt):
-    """``dt`` split into sub-steps of at most ``max_step`` (filter_base._integrate); the end inputs
-    are in ``ws[W_U:W_U + 12]``. Returns the number of steps."""
+def _integrate(spec, buf, A, cfg, ws, wm, dt):
+    """``dt`` split into sub-steps of at most ``max_step``, the inputs interpolated linearly between
+    the end inputs in ``ws[W_U:W_U + 12]``. Returns the number of steps."""
     n = max(1, int(math.ceil(dt / cfg[C_STEP] - 1e-9)))
     u = ws[W_U:W_U + 12]
     if n == 1:
-        _step(kind, buf, A, cfg, u, dt, ws, wm)
+        _step(spec, buf, A, cfg, u, dt, ws, wm)
         return 1
     w0x, w0y, w0z, a0x, a0y, a0z = u[0], u[1], u[2], u[3], u[4], u[5]
     w1x, w1y, w1z, a1x, a1y, a1z = u[6], u[7], u[8], u[9], u[10], u[11]
@@ -360,7 +399,7 @@ def _integrate(kind, buf, A, cfg, ws, wm, dt):
         u[9] = a0x + s1 * (a1x - a0x)
         u[10] = a0y + s1 * (a1y - a0y)
         u[11] = a0z + s1 * (a1z - a0z)
-        _step(kind, buf, A, cfg, u, h, ws, wm)
+        _step(spec, buf, A, cfg, u, h, ws, wm)
     return n
 
 
@@ -374,11 +413,12 @@ def _hold(buf, t1, w, a):
 
 
 @njit(**_JIT)
-def propagate(kind, buf, A, cfg, ws, wm, w, a, t0, t1):
-    """:meth:`InertialFilter.propagate` for the common cases. Returns the number of steps (> 0,
-    moved, sample held), 0 (interval within the time tolerance: held only), -1 (out of order:
-    nothing done), -2 (gap: nothing done), -3 (non-finite input: nothing done), -4 (no held
-    sample: nothing done)."""
+def propagate(spec, buf, A, cfg, ws, wm, w, a, t0, t1):
+    """Advance from ``t0`` to the new sample's time ``t1`` with the held input (interpolated towards
+    ``(w, a)`` with the linear hold), then hold the sample. Returns the number of steps (> 0, moved,
+    sample held), 0 (interval within the time tolerance: held only), -1 (out of order: nothing
+    done), -2 (gap: nothing done), -3 (non-finite input: nothing done), -4 (no held sample:
+    nothing done)."""
     for i in range(3):
         if not (math.isfinite(w[i]) and math.isfinite(a[i])):
             return -3
@@ -397,7 +437,7 @@ def propagate(kind, buf, A, cfg, ws, wm, w, a, t0, t1):
     u = ws[W_U:W_U + 12]
     if cfg[C_LINEAR] != 0.0:
         th = buf[B_HT]
-        s = (t0 - th) / (t1 - th)
+        s = (t0 - th) / (t1 - th)  # where the filter time lies between the samples
         for i in range(3):
             wh = buf[B_HW + i]
             ah = buf[B_HA + i]
@@ -409,13 +449,13 @@ def propagate(kind, buf, A, cfg, ws, wm, w, a, t0, t1):
         for i in range(3):
             u[i] = u[6 + i] = buf[B_HW + i]
             u[3 + i] = u[9 + i] = buf[B_HA + i]
-    n = _integrate(kind, buf, A, cfg, ws, wm, dt)
+    n = _integrate(spec, buf, A, cfg, ws, wm, dt)
     _hold(buf, t1, w, a)
     return n
 
 
 @njit(**_JIT)
-def integrate(kind, buf, A, cfg, ws, wm, w0, a0, w1, a1, dt):
+def integrate(spec, buf, A, cfg, ws, wm, w0, a0, w1, a1, dt):
     """Integrate ``dt`` with the end inputs given (no time checks); the number of steps."""
     u = ws[W_U:W_U + 12]
     for i in range(3):
@@ -423,79 +463,127 @@ def integrate(kind, buf, A, cfg, ws, wm, w0, a0, w1, a1, dt):
         u[3 + i] = a0[i]
         u[6 + i] = w1[i]
         u[9 + i] = a1[i]
-    return _integrate(kind, buf, A, cfg, ws, wm, dt)
+    return _integrate(spec, buf, A, cfg, ws, wm, dt)
 
 
 @njit(**_JIT)
-def integrate_held(kind, buf, A, cfg, ws, wm, dt):
+def integrate_held(spec, buf, A, cfg, ws, wm, dt):
     """Integrate ``dt`` holding the held sample (zero-order hold); the number of steps."""
     u = ws[W_U:W_U + 12]
     for i in range(3):
         u[i] = u[6 + i] = buf[B_HW + i]
         u[3 + i] = u[9 + i] = buf[B_HA + i]
-    return _integrate(kind, buf, A, cfg, ws, wm, dt)
+    return _integrate(spec, buf, A, cfg, ws, wm, dt)
 
 
 @njit(**_JIT)
-def discretise(A, cfg, dt):
-    """``(Phi, Qd)`` copies (for tests)."""
-    ws = np.zeros(N_WS_PRED)
-    wm = np.zeros(N_MASK, dtype=np.bool_)
+def discretise(A, cfg, dt, ws, wm, Phi, Qd):
+    """``(Phi, Qd)`` of ``A`` over ``dt`` into the caller's ``Phi``, ``Qd`` (for tests)."""
     _discretise(A, cfg, dt, ws, wm)
-    return _mat(ws, W_PHI).copy(), _mat(ws, W_QD).copy()
+    Phi[:, :] = _mat(ws, W_PHI, N_ERR)
+    Qd[:, :] = _mat(ws, W_QD, N_ERR)
 
 
-# --------------------------------------------------------------------------- pixel model
+# --------------------------------------------------------------------------- camera projection
 
 
 @njit(**_JIT)
-def _pixel_rows(kind, buf, cams, cam, mB, idx, k, Hs, uvh, depth, row0):
-    """Marker positions, projection and ``H`` (as filter_base._pixel_model) of markers ``idx[:k]``
-    in camera ``cam``: ``uvh[row0 + i]``, ``Hs[2 (row0 + i) : 2 (row0 + i) + 2]``, ``depth[row0 + i]``."""
-    C = cams[cam]
-    t0, t1, t2 = C[9], C[10], C[11]
+def _to_camera(C, a, b, c):
+    """``X_Ci = R_Ci_C X_C + t_Ci_C`` for the camera row ``C``."""
+    return (C[0] * a + C[1] * b + C[2] * c + C[9], C[3] * a + C[4] * b + C[5] * c + C[10],
+            C[6] * a + C[7] * b + C[8] * c + C[11])
+
+
+@njit(**_JIT)
+def _project(C, X0, X1, X2):
+    """Pixel ``(u, v)`` of the point ``X_Ci`` and ``D = d(u, v) / d X_Ci`` (row-major 2x3) for the
+    camera row ``C`` (OpenCV model, :mod:`fusion.camera`)::
+
+        x, y = X0 / X2, X1 / X2,  r2 = x^2 + y^2,  rad = 1 + k1 r2 + k2 r2^2 + k3 r2^3
+        xd = x rad + 2 p1 x y + p2 (r2 + 2 x^2),  yd = y rad + p1 (r2 + 2 y^2) + 2 p2 x y
+        u = fx xd + cx,  v = fy yd + cy
+        D = diag(fx, fy) d(xd, yd)/d(x, y) (1/X2) [[1, 0, -x], [0, 1, -y]]
+    """
     fx, fy, cx, cy = C[12], C[13], C[14], C[15]
     k1, k2, p1, p2, k3 = C[16], C[17], C[18], C[19], C[20]
+    iz = 1.0 / X2 if X2 != 0.0 else np.inf
+    x = X0 * iz
+    y = X1 * iz
+    xx, yy, xy = x * x, y * y, x * y
+    r2 = xx + yy
+    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    xd = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)
+    yd = y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy
+    off = 2.0 * xy * dr + 2.0 * p1 * x + 2.0 * p2 * y
+    d00 = fx * (rad + 2.0 * xx * dr + 2.0 * p1 * y + 6.0 * p2 * x) * iz
+    d01 = fx * off * iz
+    d10 = fy * off * iz
+    d11 = fy * (rad + 2.0 * yy * dr + 6.0 * p1 * y + 2.0 * p2 * x) * iz
+    d02 = -(d00 * x + d01 * y)
+    d12 = -(d10 * x + d11 * y)
+    return fx * xd + cx, fy * yd + cy, d00, d01, d02, d10, d11, d12
+
+
+@njit(**_JIT)
+def project_points(C, X, in_C, uv, J, depth):
+    """Pixels ``uv (n, 2)`` and depths of the points ``X (n, 3)``, given in ``C`` (``in_C``) or in
+    the camera's own frame; ``J (n, 2, 3)`` = ``d uv / d X`` in the same frame, unless ``J`` has no
+    rows (projection only)."""
+    jac = J.shape[0] > 0
+    for i in range(X.shape[0]):
+        if in_C:
+            X0, X1, X2 = _to_camera(C, X[i, 0], X[i, 1], X[i, 2])
+        else:
+            X0, X1, X2 = X[i, 0], X[i, 1], X[i, 2]
+        u, v, d00, d01, d02, d10, d11, d12 = _project(C, X0, X1, X2)
+        uv[i, 0] = u
+        uv[i, 1] = v
+        depth[i] = X2
+        if jac:
+            if in_C:  # D R_Ci_C
+                for c in range(3):
+                    J[i, 0, c] = d00 * C[c] + d01 * C[3 + c] + d02 * C[6 + c]
+                    J[i, 1, c] = d10 * C[c] + d11 * C[3 + c] + d12 * C[6 + c]
+            else:
+                J[i, 0, 0], J[i, 0, 1], J[i, 0, 2] = d00, d01, d02
+                J[i, 1, 0], J[i, 1, 1], J[i, 1, 2] = d10, d11, d12
+
+
+# --------------------------------------------------------------------------- marker measurement
+
+
+@njit(**_JIT)
+def _pixel_rows(spec, buf, cams, cam, mB, idx, k, Hs, uvh, depth, row0):
+    """Marker positions ``m_C = p + R m_B``, their projection and ``H`` of markers ``idx[:k]`` in
+    camera ``cam``: ``uvh[row0 + i]``, ``Hs[2 (row0 + i) : 2 (row0 + i) + 2]`` (the ``[dp, dtheta]``
+    columns), ``depth[row0 + i]``. ``H = J [H_p, H_th]`` with ``J = d uv / d m_C`` and the marker
+    Jacobian of the error frames: ``H_p = J`` (C) or ``J R`` (B), ``H_th = -J [R m_B]x`` (left,
+    rows ``(R m_B) x j``) or ``-J R [m_B]x`` (right, rows ``m_B x j`` of ``J R``)."""
+    C = cams[cam]
     R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])
     px, py, pz = buf[B_P], buf[B_P + 1], buf[B_P + 2]
-    body_p = kind == LIEKF
-    body_th = kind == LIEKF or kind == MEKF
+    body_p = spec[S_P_BODY] != 0
+    body_th = spec[S_TH_RIGHT] != 0
     M = (C[0] * R[0] + C[1] * R[3] + C[2] * R[6], C[0] * R[1] + C[1] * R[4] + C[2] * R[7],
          C[0] * R[2] + C[1] * R[5] + C[2] * R[8],
          C[3] * R[0] + C[4] * R[3] + C[5] * R[6], C[3] * R[1] + C[4] * R[4] + C[5] * R[7],
          C[3] * R[2] + C[4] * R[5] + C[5] * R[8],
          C[6] * R[0] + C[7] * R[3] + C[8] * R[6], C[6] * R[1] + C[7] * R[4] + C[8] * R[7],
-         C[6] * R[2] + C[7] * R[5] + C[8] * R[8])
+         C[6] * R[2] + C[7] * R[5] + C[8] * R[8])  # R_Ci_C R (camera from body)
     for n in range(k):
         i = idx[n]
         a, b, d = mB[i, 0], mB[i, 1], mB[i, 2]
         rx = R[0] * a + R[1] * b + R[2] * d
         ry = R[3] * a + R[4] * b + R[5] * d
         rz = R[6] * a + R[7] * b + R[8] * d
-        mx, my, mz = px + rx, py + ry, pz + rz
-        X0 = C[0] * mx + C[1] * my + C[2] * mz + t0
-        X1 = C[3] * mx + C[4] * my + C[5] * mz + t1
-        X2 = C[6] * mx + C[7] * my + C[8] * mz + t2
-        iz = 1.0 / X2 if X2 != 0.0 else np.inf
-        x = X0 * iz
-        y = X1 * iz
-        xx, yy, xy = x * x, y * y, x * y
-        r2 = xx + yy
-        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-        xd = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)
-        yd = y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy
-        off = 2.0 * xy * dr + 2.0 * p1 * x + 2.0 * p2 * y
-        d00 = fx * (rad + 2.0 * xx * dr + 2.0 * p1 * y + 6.0 * p2 * x) * iz
-        d01 = fx * off * iz
-        d10 = fy * off * iz
-        d11 = fy * (rad + 2.0 * yy * dr + 6.0 * p1 * y + 2.0 * p2 * x) * iz
-        d02 = -(d00 * x + d01 * y)
-        d12 = -(d10 * x + d11 * y)
+        X0, X1, X2 = _to_camera(C, px + rx, py + ry, pz + rz)
+        u, v, d00, d01, d02, d10, d11, d12 = _project(C, X0, X1, X2)
         r = row0 + n
-        uvh[r, 0] = fx * xd + cx
-        uvh[r, 1] = fy * yd + cy
+        uvh[r, 0] = u
+        uvh[r, 1] = v
         depth[r] = X2
+        # J = D R_Ci_C (d uv / d m_C), JR = D M (d uv / d m_B rotated: J R)
         J = (d00 * C[0] + d01 * C[3] + d02 * C[6], d00 * C[1] + d01 * C[4] + d02 * C[7],
              d00 * C[2] + d01 * C[5] + d02 * C[8],
              d10 * C[0] + d11 * C[3] + d12 * C[6], d10 * C[1] + d11 * C[4] + d12 * C[7],
@@ -526,23 +614,44 @@ def _pixel_rows(kind, buf, cams, cam, mB, idx, k, Hs, uvh, depth, row0):
 
 
 @njit(**_JIT)
-def pixel_model(kind, buf, cams, cam, mB, idx):
-    """``(uv_hat (k, 2), Hs (k, 2, 6), depth (k,))`` of markers ``idx`` (filter_base._pixel_model)."""
-    k = len(idx)
-    uvh = np.empty((k, 2))
-    Hs = np.empty((2 * k, 6))
-    depth = np.empty(k)
-    _pixel_rows(kind, buf, cams, cam, mB, idx, k, Hs, uvh, depth, 0)
-    return uvh, Hs.reshape((k, 2, 6)), depth
+def _point_rows(spec, buf, mB, idx, k, Hs, mh, row0):
+    """Marker positions ``m_C = p + R m_B`` (``mh[row0 + i]``) and their Jacobian
+    ``[H_p, H_th]`` (``Hs[3 (row0 + i) : 3 (row0 + i) + 3]``): ``H_p = I`` (C) or ``R`` (B),
+    ``H_th = -[R m_B]x`` (left) or ``-R [m_B]x`` (right)."""
+    R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])
+    body_p = spec[S_P_BODY] != 0
+    body_th = spec[S_TH_RIGHT] != 0
+    for n in range(k):
+        i = idx[n]
+        a, b, d = mB[i, 0], mB[i, 1], mB[i, 2]
+        rx = R[0] * a + R[1] * b + R[2] * d
+        ry = R[3] * a + R[4] * b + R[5] * d
+        rz = R[6] * a + R[7] * b + R[8] * d
+        r = row0 + n
+        mh[r, 0] = buf[B_P] + rx
+        mh[r, 1] = buf[B_P + 1] + ry
+        mh[r, 2] = buf[B_P + 2] + rz
+        for e in range(3):
+            h = 3 * r + e
+            for c in range(3):
+                Hs[h, c] = R[3 * e + c] if body_p else (1.0 if e == c else 0.0)
+            if body_th:  # -R [m]x: row e is m x (row e of R)
+                Hs[h, 3] = b * R[3 * e + 2] - d * R[3 * e + 1]
+                Hs[h, 4] = d * R[3 * e] - a * R[3 * e + 2]
+                Hs[h, 5] = a * R[3 * e + 1] - b * R[3 * e]
+            else:  # -[r]x
+                Hs[h, 3] = (0.0, -rz, ry)[e]
+                Hs[h, 4] = (rz, 0.0, -rx)[e]
+                Hs[h, 5] = (-ry, rx, 0.0)[e]
 
 
 @njit(**_JIT)
-def predict_markers(kind, buf, cams, cam, mB, idx, Hs, uv, H, depth):
-    """``uv (n, 2)``, ``H (n, 2, 15)`` (zero on entry) and ``depth (n,)`` of every marker
-    (InertialFilter.predict_markers; the outputs are allocated by the caller: numba's boxing of a
-    returned array costs more than the allocation). ``idx = arange(n)``, ``Hs (>= 2 n, 6)`` scratch."""
+def predict_markers(spec, buf, cams, cam, mB, idx, Hs, uv, H, depth):
+    """``uv (n, 2)``, ``H (n, 2, n_err)`` (zero on entry) and ``depth (n,)`` of every marker (the
+    outputs are allocated by the caller: numba's boxing of a returned array costs more than the
+    allocation). ``idx = arange(n)``, ``Hs (>= 2 n, 6)`` scratch."""
     n = mB.shape[0]
-    _pixel_rows(kind, buf, cams, cam, mB, idx, n, Hs, uv, depth, 0)
+    _pixel_rows(spec, buf, cams, cam, mB, idx, n, Hs, uv, depth, 0)
     for i in range(n):
         for r in range(2):
             for c in range(3):
@@ -551,12 +660,30 @@ def predict_markers(kind, buf, cams, cam, mB, idx, Hs, uv, H, depth):
 
 
 @njit(**_JIT)
-def innovation_cov(kind, buf, cfg, cams, cam, mB, idx, Hs, uvh, depth, S):
-    """``S (n, 2, 2) = H_i P H_i^T + sigma_px^2 I`` of every marker (InertialFilter.innovation_cov)
-    into the caller's ``S``; ``Hs``, ``uvh``, ``depth`` scratch, ``idx = arange(n)``."""
+def pixel_model(spec, buf, cams, cam, mB, idx, Hs, uvh, depth):
+    """The pixel rows of markers ``idx`` into the caller's ``Hs (>= 2 k, 6)``, ``uvh``, ``depth``."""
+    _pixel_rows(spec, buf, cams, cam, mB, idx, len(idx), Hs, uvh, depth, 0)
+
+
+@njit(**_JIT)
+def predict_points(spec, buf, mB, idx, Hs, mh, H):
+    """``m_C (n, 3)`` (into ``mh``) and ``H (n, 3, n_err)`` (zero on entry) of every marker."""
     n = mB.shape[0]
-    _pixel_rows(kind, buf, cams, cam, mB, idx, n, Hs, uvh, depth, 0)
-    P = _mat(buf, B_PM)
+    _point_rows(spec, buf, mB, idx, n, Hs, mh, 0)
+    for i in range(n):
+        for r in range(3):
+            for c in range(3):
+                H[i, r, c] = Hs[3 * i + r, c]
+                H[i, r, 6 + c] = Hs[3 * i + r, 3 + c]
+
+
+@njit(**_JIT)
+def innovation_cov(spec, buf, cfg, cams, cam, mB, idx, Hs, uvh, depth, S):
+    """``S (n, 2, 2) = H_i P H_i^T + sigma_px^2 I`` of every marker into the caller's ``S``; the
+    pixel rows are left in ``Hs``, ``uvh``, ``depth``; ``idx = arange(n)``."""
+    n = mB.shape[0]
+    _pixel_rows(spec, buf, cams, cam, mB, idx, n, Hs, uvh, depth, 0)
+    P = _mat(buf, B_PM, _n_err(cfg))
     cols = (_HC0, _HC1, _HC2, _HC3, _HC4, _HC5)
     Pp = np.empty((6, 6))
     for a in range(6):
@@ -592,12 +719,12 @@ def check_idx(idx, n_markers):
 
 
 @njit(**_JIT)
-def stack_pixels(kind, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, row0):
+def stack_pixels(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, row0):
     """Append the usable markers of one camera (depth above ``min_depth``, finite blob) to the
     stacked update rows ``Hs (2 m, 6)``, ``y (2 m,)`` from marker row ``row0``; the new row count.
     ``uvh``, ``depth`` (at least ``row0 + k`` rows) are scratch."""
     k = len(idx)
-    _pixel_rows(kind, buf, cams, cam, mB, idx, k, Hs, uvh, depth, row0)
+    _pixel_rows(spec, buf, cams, cam, mB, idx, k, Hs, uvh, depth, row0)
     m = row0
     for n in range(k):
         r = row0 + n
@@ -612,33 +739,82 @@ def stack_pixels(kind, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, row0
     return m
 
 
+@njit(**_JIT)
+def stack_points(spec, buf, mB, idx, X, cov, Hs, y, mh, Rm):
+    """Update rows of 3D marker positions ``X (k, 3)`` with covariances ``cov (k, 3, 3)``: the
+    usable (finite) ones into ``Hs (3 m, 6)``, ``y (3 m,)`` and the block-diagonal ``Rm`` (zeroed
+    here, symmetrised blocks); the number used. ``mh`` scratch."""
+    k = len(idx)
+    _point_rows(spec, buf, mB, idx, k, Hs, mh, 0)
+    m = 0
+    for n in range(k):
+        ok = True
+        for a in range(3):
+            if not math.isfinite(X[n, a]):
+                ok = False
+            for b in range(3):
+                if not math.isfinite(cov[n, a, b]):
+                    ok = False
+        if not ok:
+            continue
+        if m != n:
+            for e in range(3):
+                for c in range(6):
+                    Hs[3 * m + e, c] = Hs[3 * n + e, c]
+        for e in range(3):
+            y[3 * m + e] = X[n, e] - mh[n, e]
+        m += 1
+    M = 3 * m
+    for i in range(M):
+        for j in range(M):
+            Rm[i, j] = 0.0
+    q = 0
+    for n in range(k):
+        ok = True
+        for a in range(3):
+            if not math.isfinite(X[n, a]):
+                ok = False
+            for b in range(3):
+                if not math.isfinite(cov[n, a, b]):
+                    ok = False
+        if not ok:
+            continue
+        for a in range(3):
+            for b in range(3):
+                Rm[3 * q + a, 3 * q + b] = 0.5 * (cov[n, a, b] + cov[n, b, a])
+        q += 1
+    return m
+
+
 # --------------------------------------------------------------------------- correction
 
 
 @njit(**_JIT)
-def _retract(kind, buf, d):
-    """``x <- x (+) dx`` (the subclasses' ``_retract``), prior attitude for the rotated parts."""
+def _retract(spec, buf, d):
+    """``x <- x (+) dx`` with the prior attitude ``R`` for the rotated parts: ``p += dx_p`` (C) or
+    ``R dx_p`` (B), same for ``v``; ``q <- Exp(dx_th) q`` (left) or ``q Exp(dx_th)`` (right);
+    ``b += dx_b`` (B) or ``R^T dx_b`` (bias errors in C); static states additive."""
     qw, qx, qy, qz = buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3]
     R = _rot9(qw, qx, qy, qz)
     ew, ex, ey, ez = _qexp(d[6], d[7], d[8])
-    if kind == RIEKF:
-        for i in range(3):
-            buf[B_P + i] += d[i]
-            buf[B_V + i] += d[3 + i]
+    for blk in range(2):
+        o = 3 * blk
+        off = B_P if blk == 0 else B_V
+        if spec[S_P_BODY + blk] != 0:  # R d
+            for i in range(3):
+                buf[off + i] += R[3 * i] * d[o] + R[3 * i + 1] * d[o + 1] + R[3 * i + 2] * d[o + 2]
+        else:
+            for i in range(3):
+                buf[off + i] += d[o + i]
+    if spec[S_TH_RIGHT] != 0:
+        nq = _qmul(qw, qx, qy, qz, ew, ex, ey, ez)
+    else:
         nq = _qmul(ew, ex, ey, ez, qw, qx, qy, qz)
+    if spec[S_BIAS_CAM] != 0:
         for i in range(3):  # R^T d
             buf[B_BA + i] += R[i] * d[9] + R[3 + i] * d[10] + R[6 + i] * d[11]
             buf[B_BW + i] += R[i] * d[12] + R[3 + i] * d[13] + R[6 + i] * d[14]
     else:
-        if kind == LIEKF:
-            for i in range(3):  # R d
-                buf[B_P + i] += R[3 * i] * d[0] + R[3 * i + 1] * d[1] + R[3 * i + 2] * d[2]
-                buf[B_V + i] += R[3 * i] * d[3] + R[3 * i + 1] * d[4] + R[3 * i + 2] * d[5]
-        else:
-            for i in range(3):
-                buf[B_P + i] += d[i]
-                buf[B_V + i] += d[3 + i]
-        nq = _qmul(qw, qx, qy, qz, ew, ex, ey, ez)
         for i in range(3):
             buf[B_BA + i] += d[9 + i]
             buf[B_BW + i] += d[12 + i]
@@ -649,86 +825,100 @@ def _retract(kind, buf, d):
 
 
 @njit(**_JIT)
-def retract(kind, buf, dx):
-    _retract(kind, buf, dx)
+def retract(spec, buf, dx):
+    _retract(spec, buf, dx)
 
 
 @njit(**_JIT)
 def _rows_times(P, r0, J, tmp):
     """``P[r0:r0+3, :] <- J P[r0:r0+3, :]`` (J row-major 9-tuple)."""
+    n = P.shape[1]
     for i in range(3):
-        for c in range(15):
+        for c in range(n):
             tmp[i, c] = J[3 * i] * P[r0, c] + J[3 * i + 1] * P[r0 + 1, c] + J[3 * i + 2] * P[r0 + 2, c]
     for i in range(3):
-        for c in range(15):
+        for c in range(n):
             P[r0 + i, c] = tmp[i, c]
 
 
 @njit(**_JIT)
 def _cols_times(P, c0, J, tmp):
     """``P[:, c0:c0+3] <- P[:, c0:c0+3] J^T``."""
-    for r in range(15):
+    n = P.shape[0]
+    for r in range(n):
         for j in range(3):
             tmp[j, r] = P[r, c0] * J[3 * j] + P[r, c0 + 1] * J[3 * j + 1] + P[r, c0 + 2] * J[3 * j + 2]
-    for r in range(15):
+    for r in range(n):
         for j in range(3):
             P[r, c0 + j] = tmp[j, r]
 
 
 @njit(**_JIT)
-def _reset(kind, Pn, d, tmp):
+def _reset(spec, Pn, d, R, tmp):
     """``Pn <- J Pn J^T`` with the block-diagonal reset Jacobian of the retraction (the
-    subclasses' ``_reset_jacobian``)."""
-    if kind == RIEKF:
-        E, Jl = _exp_jl(d[6], d[7], d[8])
-        blocks = (6, 9, 12)
-        for b in blocks:
-            J = Jl if b == 6 else E
-            _rows_times(Pn, b, J, tmp)
-        for b in blocks:
-            J = Jl if b == 6 else E
-            _cols_times(Pn, b, J, tmp)
-    elif kind == LIEKF:
-        Et, Jr = _exp_jl(-d[6], -d[7], -d[8])
-        blocks = (0, 3, 6)
-        for b in blocks:
-            J = Jr if b == 6 else Et
-            _rows_times(Pn, b, J, tmp)
-        for b in blocks:
-            J = Jr if b == 6 else Et
-            _cols_times(Pn, b, J, tmp)
+    correction ``d`` moved the point the error is defined at; ``R`` the prior attitude):
+    ``xi_th+ = J_l(d_th) (xi_th - d_th)`` (left) or ``J_r(d_th) (...)`` (right); a block expressed
+    with ``R_hat`` is re-expressed with the new attitude: in B (``R_hat^T``-rotated, e.g. the LIEKF's
+    ``p``, ``v``) by ``Exp(-d_th)`` (right) or ``Exp(-R^T d_th)`` (left), in C (the RIEKF's bias
+    errors) by ``Exp(d_th)`` (left) or ``Exp(R d_th)`` (right); additive blocks are unchanged."""
+    right = spec[S_TH_RIGHT] != 0
+    if right:
+        Eb, Jth = _exp_jl(-d[6], -d[7], -d[8])  # Exp(-d), J_r(d) = J_l(-d)
+        # C-expressed blocks: Exp(R d)
+        Ec, _ = _exp_jl(R[0] * d[6] + R[1] * d[7] + R[2] * d[8], R[3] * d[6] + R[4] * d[7] + R[5] * d[8],
+                        R[6] * d[6] + R[7] * d[7] + R[8] * d[8])
     else:
-        _, Jr = _exp_jl(-d[6], -d[7], -d[8])
-        _rows_times(Pn, 6, Jr, tmp)
-        _cols_times(Pn, 6, Jr, tmp)
+        Ec, Jth = _exp_jl(d[6], d[7], d[8])
+        # B-expressed blocks: Exp(-R^T d)
+        Eb, _ = _exp_jl(-(R[0] * d[6] + R[3] * d[7] + R[6] * d[8]), -(R[1] * d[6] + R[4] * d[7] + R[7] * d[8]),
+                        -(R[2] * d[6] + R[5] * d[7] + R[8] * d[8]))
+    for side in range(2):
+        for blk in range(5):
+            if blk == BLK_TH:
+                J = Jth
+            elif blk == BLK_P or blk == BLK_V:
+                if spec[S_P_BODY + blk] == 0:
+                    continue
+                J = Eb
+            else:
+                if spec[S_BIAS_CAM] == 0:
+                    continue
+                J = Ec
+            if side == 0:
+                _rows_times(Pn, 3 * blk, J, tmp)
+            else:
+                _cols_times(Pn, 3 * blk, J, tmp)
 
 
 @njit(**_JIT)
-def update(kind, buf, cfg, Hs, y, m, r_px, Rm, use_Rm, ws):
-    """Kalman update (filter_base._update) with ``H`` given by its ``(m, 6)`` columns ``[dp, dtheta]``
-    (``Hs[:m]``), innovation ``y[:m]`` and noise ``r_px I`` or ``Rm (m, m)`` when
-    ``use_Rm``. Returns the NIS, or NaN when refused (``S`` not positive definite or a non-finite
-    result; the state is left unchanged)."""
-    P = _mat(buf, B_PM)
+def update(spec, buf, cfg, Hs, y, m, r_px, Rm, use_Rm, ws):
+    """Kalman update with ``H`` given by its ``(m, 6)`` columns ``[dp, dtheta]`` (``Hs[:m]``),
+    innovation ``y[:m]`` and noise ``r_px I`` or ``Rm (m, m)`` when ``use_Rm``: ``S = H P H^T + R``
+    by Cholesky, ``K = P H^T S^-1``, ``dx = K y`` retracted, Joseph form ``P = (I - K H) P (I - K
+    H)^T + K R K^T``, then the reset Jacobian when ``covariance_reset`` and the attitude correction
+    exceeds ``reset_min_angle_rad``. Returns the NIS, or NaN when refused (``S`` not positive
+    definite or a non-finite result; the state is left unchanged)."""
+    n = _n_err(cfg)
+    P = _mat(buf, B_PM, n)
     cols = (_HC0, _HC1, _HC2, _HC3, _HC4, _HC5)
     o = 0
-    PHt = ws[o:o + 15 * m].reshape((15, m))
-    o += 15 * m
+    PHt = ws[o:o + n * m].reshape((n, m))
+    o += n * m
     L = ws[o:o + m * m].reshape((m, m))
     o += m * m
-    X = ws[o:o + 16 * m].reshape((m, 16))
-    o += 16 * m
-    MHt = ws[o:o + 15 * m].reshape((15, m))
-    o += 15 * m
-    M = ws[o:o + 225].reshape((15, 15))
-    o += 225
-    Pn = ws[o:o + 225].reshape((15, 15))
-    o += 225
-    dx = ws[o:o + 15]
-    o += 15
-    tmp = ws[o:o + 45].reshape((3, 15))
-    # P H^T (15, m)
-    for i in range(15):
+    X = ws[o:o + (n + 1) * m].reshape((m, n + 1))
+    o += (n + 1) * m
+    MHt = ws[o:o + n * m].reshape((n, m))
+    o += n * m
+    M = ws[o:o + n * n].reshape((n, n))
+    o += n * n
+    Pn = ws[o:o + n * n].reshape((n, n))
+    o += n * n
+    dx = ws[o:o + n]
+    o += n
+    tmp = ws[o:o + 3 * n].reshape((3, n))
+    # P H^T (n, m)
+    for i in range(n):
         for r in range(m):
             s = 0.0
             for c in range(6):
@@ -754,47 +944,47 @@ def update(kind, buf, cfg, Hs, y, m, r_px, Rm, use_Rm, ws):
             for k in range(j):
                 s -= L[i, k] * L[j, k]
             L[i, j] = s / d
-    # X = S^-1 [H P | y] (m, 16): forward then backward substitution
+    # X = S^-1 [H P | y] (m, n + 1): forward then backward substitution
     for r in range(m):
-        for c in range(15):
+        for c in range(n):
             X[r, c] = PHt[c, r]
-        X[r, 15] = y[r]
+        X[r, n] = y[r]
     for r in range(m):
         lrr = L[r, r]
         for k in range(r):
             lrk = L[r, k]
-            for c in range(16):
+            for c in range(n + 1):
                 X[r, c] -= lrk * X[k, c]
-        for c in range(16):
+        for c in range(n + 1):
             X[r, c] /= lrr
     for r in range(m - 1, -1, -1):
         lrr = L[r, r]
         for k in range(r + 1, m):
             lkr = L[k, r]
-            for c in range(16):
+            for c in range(n + 1):
                 X[r, c] -= lkr * X[k, c]
-        for c in range(16):
+        for c in range(n + 1):
             X[r, c] /= lrr
     nis = 0.0
     for r in range(m):
-        nis += y[r] * X[r, 15]
+        nis += y[r] * X[r, n]
     dd = 0.0
-    for i in range(15):
+    for i in range(n):
         s = 0.0
         for r in range(m):
-            s += PHt[i, r] * X[r, 15]
+            s += PHt[i, r] * X[r, n]
         dx[i] = s
         dd += s * s
     if not (math.isfinite(nis) and math.isfinite(dd)):
         return np.nan
-    # Joseph form: M = P - K (H P);  P+ = M - (M H^T - K R) K^T, K^T = X[:, :15]
-    for i in range(15):
-        for j in range(15):
+    # Joseph form: M = P - K (H P);  P+ = M - (M H^T - K R) K^T, K^T = X[:, :n]
+    for i in range(n):
+        for j in range(n):
             s = P[i, j]
             for r in range(m):
                 s -= X[r, i] * PHt[j, r]
             M[i, j] = s
-    for i in range(15):
+    for i in range(n):
         for r in range(m):
             s = 0.0
             for c in range(6):
@@ -805,17 +995,18 @@ def update(kind, buf, cfg, Hs, y, m, r_px, Rm, use_Rm, ws):
             else:
                 s -= r_px * X[r, i]
             MHt[i, r] = s
-    for i in range(15):
-        for j in range(15):
+    for i in range(n):
+        for j in range(n):
             s = M[i, j]
             for r in range(m):
                 s -= MHt[i, r] * X[r, j]
             Pn[i, j] = s
-    _retract(kind, buf, dx)
+    R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])  # prior attitude (for the reset)
+    _retract(spec, buf, dx)
     if cfg[C_RESET] != 0.0 and dx[6] * dx[6] + dx[7] * dx[7] + dx[8] * dx[8] > cfg[C_RESET_MIN2]:
-        _reset(kind, Pn, dx, tmp)
-    for i in range(15):
-        for j in range(i, 15):
+        _reset(spec, Pn, dx, R, tmp)
+    for i in range(n):
+        for j in range(i, n):
             v = 0.5 * (Pn[i, j] + Pn[j, i])
             P[i, j] = v
             P[j, i] = v
@@ -826,54 +1017,96 @@ def update(kind, buf, cfg, Hs, y, m, r_px, Rm, use_Rm, ws):
 
 
 @njit(**_JIT)
-def pose_cov(kind, buf, out):
-    """(6, 6) covariance of ``[dp_C, dtheta_C]`` (InertialFilter.pose_covariance) into ``out``:
-    ``T P[pose] T^T`` with ``T = diag(R or I, R)`` for the rotated errors of the LIEKF / MEKF."""
-    P = _mat(buf, B_PM)
+def _block_rotation(spec, blk):
+    """How block ``blk`` of this filter's error maps to the common convention ``[dp_C, dv_C,
+    dtheta_C (left), dba_B, dbw_B]``: 0 identity, 1 ``R`` (errors in B, right attitude error),
+    2 ``R^T`` (bias errors in C)."""
+    if blk == BLK_P or blk == BLK_V:
+        return 1 if spec[S_P_BODY + blk] != 0 else 0
+    if blk == BLK_TH:
+        return 1 if spec[S_TH_RIGHT] != 0 else 0
+    return 2 if spec[S_BIAS_CAM] != 0 else 0
+
+
+@njit(**_JIT)
+def _rotate_blocks(P, nb, rots, R, inverse, out, W):
+    """``out = T P T^T`` for ``P`` whose first ``nb`` 3-row blocks are rotated by ``rots[b]`` (0: I,
+    1: R, 2: R^T; transposed when ``inverse``), the rest (static states) not. ``W`` scratch of
+    ``P``'s shape."""
+    n = P.shape[0]
+    for side in range(2):
+        src = P if side == 0 else W
+        for i in range(n):
+            for j in range(n):
+                a = i if side == 0 else j  # W = T P: row blocks; out = W T^T: column blocks
+                bi = a // 3
+                rot = rots[bi] if bi < nb else 0
+                if rot == 0:
+                    v = src[i, j]
+                else:
+                    e = a - 3 * bi
+                    tr = (rot == 2) != inverse  # the matrix applied is R^T
+                    v = 0.0
+                    for k in range(3):
+                        c = R[3 * k + e] if tr else R[3 * e + k]
+                        if side == 0:
+                            v += c * src[3 * bi + k, j]
+                        else:
+                            v += src[i, 3 * bi + k] * c
+                if side == 0:
+                    W[i, j] = v
+                else:
+                    out[i, j] = v
+
+
+@njit(**_JIT)
+def common_cov(spec, buf, cfg, Pin, inverse, out):
+    """``T P T^T`` (``inverse``: ``T^-1 P T^-T``) of the full ``P`` given as ``Pin`` (n x n) at the
+    estimate's attitude, ``T`` this filter's map to the common convention."""
+    n = Pin.shape[0]
+    R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])
+    rots = np.empty(5, np.int64)
+    for b in range(5):
+        rots[b] = _block_rotation(spec, b)
+    W = np.empty((n, n))
+    _rotate_blocks(Pin, 5, rots, R, inverse, out, W)
+
+
+@njit(**_JIT)
+def pose_cov(spec, buf, cfg, out):
+    """(6, 6) covariance of ``[dp_C, dtheta_C]`` (left C-frame attitude error) into ``out``."""
+    P = _mat(buf, B_PM, _n_err(cfg))
     cols = (_HC0, _HC1, _HC2, _HC3, _HC4, _HC5)
-    if kind == RIEKF:
+    Pp = np.empty((6, 6))
+    for a in range(6):
+        for b in range(6):
+            Pp[a, b] = P[cols[a], cols[b]]
+    rp = _block_rotation(spec, BLK_P)
+    rt = _block_rotation(spec, BLK_TH)
+    if rp == 0 and rt == 0:
         for a in range(6):
             for b in range(6):
-                out[a, b] = P[cols[a], cols[b]]
+                out[a, b] = Pp[a, b]
         return
     R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])
-    rot_p = kind == LIEKF
-    # W = T Pp (row blocks rotated), then out = W T^T (column blocks rotated)
+    rots = np.empty(2, np.int64)
+    rots[0] = rp
+    rots[1] = rt
     W = np.empty((6, 6))
-    for a in range(6):
-        rb = a // 3
-        i = a - 3 * rb
-        for b in range(6):
-            if rb == 0 and not rot_p:
-                W[a, b] = P[cols[a], cols[b]]
-            else:
-                s = 0.0
-                for k in range(3):
-                    s += R[3 * i + k] * P[cols[3 * rb + k], cols[b]]
-                W[a, b] = s
-    for a in range(6):
-        for b in range(6):
-            cb = b // 3
-            j = b - 3 * cb
-            if cb == 0 and not rot_p:
-                out[a, b] = W[a, b]
-            else:
-                s = 0.0
-                for k in range(3):
-                    s += W[a, 3 * cb + k] * R[3 * j + k]
-                out[a, b] = s
+    _rotate_blocks(Pp, 2, rots, R, False, out, W)
 
 
 # --------------------------------------------------------------------------- warm-up
 
 
 def warm_up() -> None:
-    """Call every kernel of the product's path once on dummy data of the filters' argument types,
-    so that they are compiled (first time on a machine) or loaded from the cache now rather than
-    inside the first IMU sample or camera frame. The test-only kernels (``discretise``,
-    ``pixel_model``) compile on their first use."""
-    kind = RIEKF
-    buf = np.zeros(N_BUF)
+    """Call every kernel once on dummy data of the filters' argument types, so that they are
+    compiled (first time on a machine) or loaded from the cache now rather than inside the first
+    IMU sample or camera frame."""
+    spec = np.zeros(N_SPEC, dtype=np.int64)
+    spec[S_NA] = 1
+    spec[S_A:S_A + 3] = (BLK_P, BLK_V, A_I)
+    buf = np.zeros(n_buf(N_ERR))
     buf[B_Q] = 1.0
     P = buf[B_PM:].reshape((15, 15))
     for i in range(15):
@@ -881,12 +1114,14 @@ def warm_up() -> None:
     A = np.zeros((15, 15))
     cfg = np.zeros(N_CFG)
     cfg[C_TOL], cfg[C_GAP], cfg[C_STEP], cfg[C_MIN_DEPTH], cfg[C_R] = 1e-7, 0.5, 0.005, 0.05, 0.25
+    cfg[C_N] = N_ERR
     ws, wm = np.zeros(N_WS_PRED), np.zeros(N_MASK, dtype=np.bool_)
     w, a = np.zeros(3), np.array([0.0, -9.81, 0.0])
-    propagate(kind, buf, A, cfg, ws, wm, w, a, 0.0, 0.0)  # holds
-    propagate(kind, buf, A, cfg, ws, wm, w, a, 0.0, 0.004)
-    integrate(kind, buf, A, cfg, ws, wm, w, a, w, a, 0.004)
-    integrate_held(kind, buf, A, cfg, ws, wm, 0.004)
+    propagate(spec, buf, A, cfg, ws, wm, w, a, 0.0, 0.0)  # holds
+    propagate(spec, buf, A, cfg, ws, wm, w, a, 0.0, 0.004)
+    integrate(spec, buf, A, cfg, ws, wm, w, a, w, a, 0.004)
+    integrate_held(spec, buf, A, cfg, ws, wm, 0.004)
+    discretise(A, cfg, 0.004, ws, wm, np.empty((15, 15)), np.empty((15, 15)))
     cams = np.zeros((1, N_CAM))
     cams[0, 0] = cams[0, 4] = cams[0, 8] = 1.0
     cams[0, 11] = 1.0
@@ -895,13 +1130,22 @@ def warm_up() -> None:
     idx = np.arange(2)
     cap = 8
     Hs, y, uvh, depth = np.zeros((cap, 6)), np.zeros(cap), np.zeros((cap, 2)), np.zeros(cap)
-    predict_markers(kind, buf, cams, 0, mB, idx, Hs, np.empty((2, 2)), np.zeros((2, 2, 15)), np.empty(2))
-    innovation_cov(kind, buf, cfg, cams, 0, mB, idx, Hs, uvh, depth, np.empty((2, 2, 2)))
+    predict_markers(spec, buf, cams, 0, mB, idx, Hs, np.empty((2, 2)), np.zeros((2, 2, 15)), np.empty(2))
+    pixel_model(spec, buf, cams, 0, mB, idx, Hs, uvh, depth)
+    innovation_cov(spec, buf, cfg, cams, 0, mB, idx, Hs, uvh, depth, np.empty((2, 2, 2)))
     check_idx(idx, 2)
     uv = np.zeros((2, 2))
-    n = stack_pixels(kind, buf, cfg, cams, 0, mB, idx, uv, Hs, y, uvh, depth, 0)
+    n = stack_pixels(spec, buf, cfg, cams, 0, mB, idx, uv, Hs, y, uvh, depth, 0)
     wsu = np.zeros(update_ws_size(cap))
-    update(kind, buf, cfg, Hs, y, 2 * n, 0.25, np.zeros((0, 0)), False, wsu)
-    update(kind, buf, cfg, Hs, y, 3, 0.0, np.eye(3) * 1e-6, True, wsu)
-    retract(kind, buf, np.zeros(15))
-    pose_cov(kind, buf, np.empty((6, 6)))
+    update(spec, buf, cfg, Hs, y, 2 * n, 0.25, np.zeros((0, 0)), False, wsu)
+    update(spec, buf, cfg, Hs, y, 3, 0.0, np.eye(3) * 1e-6, True, wsu)
+    Hp, yp, mh, Rm = np.zeros((cap, 6)), np.zeros(cap), np.zeros((cap, 3)), np.zeros((cap, cap))
+    stack_points(spec, buf, mB, idx, np.zeros((2, 3)), np.zeros((2, 3, 3)), Hp, yp, mh, Rm)
+    predict_points(spec, buf, mB, idx, Hp, mh, np.zeros((2, 3, 15)))
+    retract(spec, buf, np.zeros(15))
+    pose_cov(spec, buf, cfg, np.empty((6, 6)))
+    common_cov(spec, buf, cfg, np.eye(15), False, np.empty((15, 15)))
+    common_cov(spec, buf, cfg, np.eye(15), True, np.empty((15, 15)))
+    X = np.array([[0.0, 0.0, 1.0]])
+    project_points(cams[0], X, True, np.empty((1, 2)), np.empty((1, 2, 3)), np.empty(1))
+    project_points(cams[0], X, False, np.empty((1, 2)), np.empty((0, 2, 3)), np.empty(1))

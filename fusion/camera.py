@@ -16,13 +16,29 @@ and lens distortion (OpenCV has no skew; the rig reader rejects one), which the 
 analytic Jacobian ``d(u, v) / d X_C`` (chain rule through the distortion),
 tested against finite differences and ``cv2.projectPoints``.
 
-Pure numpy, vectorised over points.
+One implementation: the scalar kernel ``fusion._kernels._project``, which the filters' pixel rows
+use as well (``project``, ``project_Ci`` and ``project_with_jacobian`` loop over the points in
+compiled code); the formulas above are its specification, ``cv2.projectPoints`` its independent
+check (``tests/fusion/test_camera.py``).
 """
 from __future__ import annotations
 
 import numpy as np
 
+from fusion._jit import kernels
 from rig.model import Camera
+
+_NO_J = np.empty((0, 2, 3))  # "no Jacobian" for the projection kernel
+
+
+def camera_row(cam: Camera) -> np.ndarray:
+    """The camera as one row of the kernels' ``cams`` array (:mod:`fusion._layout`: ``R_Ci_C``
+    row-major, ``t_Ci_C``, ``fx, fy, cx, cy``, ``dist``)."""
+    if cam.K[0, 1] != 0.0:
+        raise ValueError(f"camera {cam.name!r}: skew is not supported (OpenCV model)")
+    K = cam.K
+    return np.concatenate((np.asarray(cam.R_Ci_C, dtype=float).ravel(), np.asarray(cam.t_Ci_C_m, dtype=float),
+                           [K[0, 0], K[1, 1], K[0, 2], K[1, 2]], np.asarray(cam.dist, dtype=float)))
 
 
 def to_camera(cam: Camera, X_C: np.ndarray) -> np.ndarray:
@@ -30,28 +46,24 @@ def to_camera(cam: Camera, X_C: np.ndarray) -> np.ndarray:
     return np.asarray(X_C, dtype=float).reshape(-1, 3) @ cam.R_Ci_C.T + cam.t_Ci_C_m
 
 
+def _points(X) -> np.ndarray:
+    return np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 3)
+
+
 def project(cam: Camera, X_C: np.ndarray) -> np.ndarray:
     """Pixel coordinates ``(n, 2)`` of points ``(n, 3)`` given in ``C``."""
-    return project_Ci(cam, to_camera(cam, X_C))
+    X = _points(X_C)
+    uv = np.empty((len(X), 2))
+    kernels().project_points(camera_row(cam), X, True, uv, _NO_J, np.empty(len(X)))
+    return uv
 
 
 def project_Ci(cam: Camera, X_Ci: np.ndarray) -> np.ndarray:
     """Pixel coordinates ``(n, 2)`` of points ``(n, 3)`` given in the camera's own frame."""
-    X = np.asarray(X_Ci, dtype=float).reshape(-1, 3)
-    x = X[:, 0] / X[:, 2]
-    y = X[:, 1] / X[:, 2]
-    xd, yd = _distort(cam.dist, x, y)
-    K = cam.K
-    return np.stack([K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=1)
-
-
-def _distort(dist: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    k1, k2, p1, p2, k3 = dist
-    r2 = x * x + y * y
-    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    return xd, yd
+    X = _points(X_Ci)
+    uv = np.empty((len(X), 2))
+    kernels().project_points(camera_row(cam), X, False, uv, _NO_J, np.empty(len(X)))
+    return uv
 
 
 def project_with_jacobian(cam: Camera, X_C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -60,39 +72,10 @@ def project_with_jacobian(cam: Camera, X_C: np.ndarray) -> tuple[np.ndarray, np.
     ``depth`` is ``z`` in the camera frame (a point with ``depth <= 0`` is
     behind the camera and its projection is meaningless).
     """
-    X = to_camera(cam, X_C)
-    n = X.shape[0]
-    z = X[:, 2]
-    iz = 1.0 / z
-    x = X[:, 0] * iz
-    y = X[:, 1] * iz
-    k1, k2, p1, p2, k3 = cam.dist
-    r2 = x * x + y * y
-    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    drad_dr2 = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-    xd = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    # d(xd, yd) / d(x, y)
-    dxd_dx = rad + 2.0 * x * x * drad_dr2 + 2.0 * p1 * y + 6.0 * p2 * x
-    dxd_dy = 2.0 * x * y * drad_dr2 + 2.0 * p1 * x + 2.0 * p2 * y
-    dyd_dx = 2.0 * x * y * drad_dr2 + 2.0 * p1 * x + 2.0 * p2 * y
-    dyd_dy = rad + 2.0 * y * y * drad_dr2 + 6.0 * p1 * y + 2.0 * p2 * x
-    K = cam.K
-    fx, fy = K[0, 0], K[1, 1]
-    uv = np.stack([fx * xd + K[0, 2], fy * yd + K[1, 2]], axis=1)
-    # d(u, v) / d(x, y)
-    A = np.empty((n, 2, 2))
-    A[:, 0, 0] = fx * dxd_dx
-    A[:, 0, 1] = fx * dxd_dy
-    A[:, 1, 0] = fy * dyd_dx
-    A[:, 1, 1] = fy * dyd_dy
-    # d(x, y) / d X_Ci = 1/z [[1, 0, -x], [0, 1, -y]]
-    B = np.zeros((n, 2, 3))
-    B[:, 0, 0] = iz
-    B[:, 0, 2] = -x * iz
-    B[:, 1, 1] = iz
-    B[:, 1, 2] = -y * iz
-    J = (A @ B) @ cam.R_Ci_C
+    X = _points(X_C)
+    n = len(X)
+    uv, J, z = np.empty((n, 2)), np.empty((n, 2, 3)), np.empty(n)
+    kernels().project_points(camera_row(cam), X, True, uv, J, z)
     return uv, J, z
 
 

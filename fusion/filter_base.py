@@ -9,8 +9,12 @@ Every filter here (:mod:`fusion.riekf`, :mod:`fusion.liekf`, :mod:`fusion.mekf`,
 and differs only in its error definition ``x = x_hat (+) xi`` (tangent order
 ``[dp, dv, dtheta, dba, dbw]``, :mod:`fusion.types`), i.e. in the matrices
 ``A`` (error dynamics), ``H`` (measurement Jacobian in that error) and in
-the retraction that applies a correction. Each subclass supplies exactly
-those; everything else is here, once:
+the retraction that applies a correction. Each subclass states exactly those, as data: its
+:class:`ErrorFrames` (in which axes each error block lives; the retraction, the reset Jacobian,
+``H`` and the map to the common covariance convention follow from them) and ``A_BLOCKS`` (the
+non-zero blocks of ``A``), beside a short numpy specification (``boxplus``/``boxminus``,
+``_H_pixels``, ``_T_common``, ``_reset_jacobian``) that the tests compare with the kernels.
+Everything else is here, once:
 
 Time (thesis 4.3.6, multi-rate)
     One prediction per IMU sample, one correction per camera frame at that
@@ -112,31 +116,24 @@ Equivalence of the direct filters (found while testing; not in the thesis)
     Bonnabel (``p - Exp(xi_th) p_hat``), which is not the thesis's RIEKF.
     The invariance properties (tests) hold all the same.
 
-Backends (``FilterParams.backend``)
-    ``"numba"`` (default): the hot path -- the whole prediction step, the
-    pixel model, the update, the gating predictions, the pose covariance -- runs
-    in compiled kernels (:mod:`fusion._kernels`) on preallocated arrays (a step
-    allocates nothing); ``A``, ``Phi`` and ``Qd`` are products of block-sparse
-    matrices there. ``"python"``: the reference written here and in the
-    subclasses (Python floats, faster than numpy for 3-vectors, and numpy/LAPACK
-    for the matrices). Same math; they agree to rounding (~1e-15 relative over a
-    run, tested in ``tests/fusion/test_filter_backends.py``). The estimate is
-    stored once for both (``_buf``: state, held sample, ``P``), so the backend
-    can be switched by replacing ``params`` while running. numba is imported,
-    and its kernels loaded from the cache (compiled the first time on a
-    machine), by the first filter constructed with the numba backend, or
-    earlier by :func:`warm_up`; importing this module does neither. A
-    subclass without kernels (``_KIND = -1``) runs the reference.
-    Speed on the 2-core development machine (``bench/filter_speed.py``, RIEKF,
-    median): predict 4.7 us (reference 40 us), one camera's correction with 4
-    markers 8 us (66 us), a joint stereo correction 15 us (100 us), gating
-    predictions of one camera 4 us (43 us).
+Implementation (one)
+    Every numeric operation of a step -- the prediction, the pixel model, the update, the
+    retraction and reset, the gating predictions, the covariance views -- is a compiled scalar
+    kernel of :mod:`fusion._kernels` working on preallocated arrays (a step allocates nothing);
+    ``A``, ``Phi`` and ``Qd`` are products of block-sparse matrices there. The readable reference
+    is the same kernels run as Python (``NUMBA_DISABLE_JIT=1``;
+    ``tests/fusion/test_kernels_nojit.py`` checks that both agree). numba is imported and the
+    kernels loaded from its cache (compiled the first time on a machine) by the first filter
+    constructed, or earlier by :func:`warm_up`; importing this module does neither.
+    Speed on the 2-core development machine (``bench/filter_speed.py``, RIEKF, median): predict
+    4.7 us, one camera's correction with 4 markers 8 us, a joint stereo correction 15 us, gating
+    predictions of one camera 4 us.
 
 Public API (the tracker swaps filters through it)
     ``F(rig, params=None, *, markers_B_m=None)``; :meth:`initialize`,
     :meth:`propagate`, :meth:`propagate_to`, :meth:`correct`,
     :meth:`correct_frame` (joint update of several cameras at one time stamp),
-    :meth:`predict_markers`, :meth:`innovation_cov`, :attr:`state`,
+    :meth:`predict_markers`, :meth:`innovation_cov`, :meth:`gating`, :attr:`state`,
     :attr:`P`, :attr:`t_s`, :meth:`pose_covariance`,
     :meth:`covariance_common`, :attr:`name`, :attr:`measurement`,
     :attr:`params` (replaceable at run time), :meth:`snapshot` /
@@ -146,74 +143,35 @@ Public API (the tracker swaps filters through it)
 from __future__ import annotations
 
 import math
-from abc import ABC, abstractmethod
+from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lapack
 
 from fusion import so3
-from fusion._layout import B_BA as _B_BA
-from fusion._layout import B_BW as _B_BW
-from fusion._layout import B_HA as _B_HA
-from fusion._layout import B_HELD as _B_HELD
-from fusion._layout import B_HT as _B_HT
-from fusion._layout import B_HW as _B_HW
-from fusion._layout import B_P as _B_P
-from fusion._layout import B_PM as _B_PM
-from fusion._layout import B_Q as _B_Q
-from fusion._layout import B_V as _B_V
-from fusion._layout import B_X_END as _B_X_END
-from fusion._layout import N_BUF as _N_BUF
-from fusion._layout import N_MASK, N_WS_PRED, update_ws_size
+from fusion._jit import kernels
+from fusion._jit import warm_up as _warm_up
+from fusion._layout import B_BA, B_BW, B_HA, B_HELD, B_HT, B_HW, B_P, B_PM, B_Q, B_V, B_X_END, C_N, N_CFG, N_MASK
+from fusion._layout import N_SPEC, N_WS_PRED, S_A, S_BIAS_CAM, S_NA, S_P_BODY, S_TH_RIGHT, S_V_BODY, n_buf
+from fusion._layout import update_ws_size
+from fusion.camera import camera_row, project
 from fusion.params import FilterParams
 from fusion.types import N_ERR, CorrectionReport, ImuSample, NavState
 
 # error-state columns a marker measurement depends on: dp (0:3) and dtheta (6:9)
 H_COLS = np.array([0, 1, 2, 6, 7, 8])
-_POSE_IX = np.ix_(H_COLS, H_COLS)
 
-# Storage of the estimate, shared by both backends: one float array ``_buf`` in the layout of
-# fusion._layout (state, held IMU sample, P row-major); the time is ``_t``.
 _ND = np.ndarray
 _F64 = np.dtype(np.float64)
 _S3 = (3,)
 _EMPTY_RM = np.zeros((0, 0))
 
-_kernels_module = None
-_kernels_failed = False
-
-
-def _load_kernels():
-    """The numba kernels (:mod:`fusion._kernels`), imported on first use; ``None`` (with one
-    warning) if numba cannot be imported, in which case the filters run the reference backend."""
-    global _kernels_module, _kernels_failed
-    if _kernels_module is None and not _kernels_failed:
-        try:
-            from fusion import _kernels as k
-        except ImportError as e:  # pragma: no cover - numba is a dependency
-            import warnings
-
-            _kernels_failed = True
-            warnings.warn(f"fusion: numba backend unavailable ({e}); using the reference backend",
-                          RuntimeWarning, stacklevel=3)
-            return None
-        k.warm_up()
-        _kernels_module = k
-    return _kernels_module
-
 
 def warm_up() -> bool:
-    """Make the numba backend ready now: import numba and load the compiled kernels from the cache
+    """Make the kernels ready now: import numba and load the compiled kernels from the cache
     (compile them the first time on a machine: ~10-20 s; loading: ~0.3 s). Done once per process,
-    by the first filter constructed with ``backend="numba"`` at the latest; call it earlier to
-    keep that cost out of a timed section. Returns whether the backend is available."""
-    return _load_kernels() is not None
-
-
-kernels_available = warm_up
-
-
-# --------------------------------------------------------------------------- small float helpers
+    by the first filter constructed at the latest; call it earlier to keep that cost out of a
+    timed section."""
+    return _warm_up()
 
 
 def _vec3(x, what: str) -> list[float]:
@@ -234,141 +192,63 @@ def _arr3(x, what: str) -> np.ndarray:
     return v
 
 
-def _rot(q) -> tuple:
-    """Row-major 3x3 rotation of the unit quaternion ``q`` (floats)."""
-    w, x, y, z = q
-    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+@dataclass(frozen=True)
+class ErrorFrames:
+    """In which axes each block of a filter's error ``xi`` lives (``x = x_hat (+) xi``)::
+
+        p   = p_hat + xi_p          or  p_hat + R_hat xi_p         (p_body: the error in B)
+        v   = v_hat + xi_v          or  v_hat + R_hat xi_v         (v_body)
+        R   = Exp(xi_th) R_hat      or  R_hat Exp(xi_th)           (theta_right: the error in B)
+        b   = b_hat + xi_b          or  b_hat + R_hat^T xi_b       (bias_camera: the error in C)
+
+    Everything that depends on the error definition follows from these four flags (in the
+    kernels): the retraction, the reset Jacobian, the marker Jacobian ``d m_C / d[xi_p, xi_th]``
+    (``I`` or ``R``; ``-[R m_B]x`` or ``-R [m_B]x``) and the map ``T`` to the common convention
+    ``[dp_C, dv_C, dtheta_C (left), dba_B, dbw_B]`` (block ``I``, ``R`` or ``R^T``)."""
+
+    p_body: bool = False
+    v_body: bool = False
+    theta_right: bool = False
+    bias_camera: bool = False
 
 
-def _mv(R, a, b, c) -> tuple[float, float, float]:
-    return (R[0] * a + R[1] * b + R[2] * c, R[3] * a + R[4] * b + R[5] * c, R[6] * a + R[7] * b + R[8] * c)
-
-
-def skew_flat_index(r0: int, c0: int, n: int = 15) -> list[int]:
-    """Flat indices into an ``(n, n)`` matrix of the off-diagonal entries of the 3x3 block at
-    ``(r0, c0)``, in the order of :func:`skew_values`."""
-    return [(r0 + i) * n + c0 + j for i, j in ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))]
-
-
-def skew_values(x: float, y: float, z: float) -> list[float]:
-    """The off-diagonal entries of ``[v]x`` in the order of :func:`skew_flat_index`."""
-    return [-z, y, z, -x, -y, x]
-
-
-def block_flat_index(r0: int, c0: int, n: int = 15) -> list[int]:
-    """Flat indices of the 3x3 block at ``(r0, c0)``, row-major."""
-    return [(r0 + i) * n + c0 + j for i in range(3) for j in range(3)]
-
-
-def _qexp(x: float, y: float, z: float) -> tuple[float, float, float, float]:
-    a2 = x * x + y * y + z * z
-    if a2 < 1e-10:
-        w, s = 1.0 - a2 / 8.0, 0.5 - a2 / 48.0
-    else:
-        a = math.sqrt(a2)
-        w, s = math.cos(0.5 * a), math.sin(0.5 * a) / a
-    return w, s * x, s * y, s * z
-
-
-def _qmul(q, p) -> list[float]:
-    """Hamilton product ``q * p``, renormalised (floats)."""
-    w0, x0, y0, z0 = q
-    w1, x1, y1, z1 = p
-    w = w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1
-    x = w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1
-    y = w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1
-    z = w0 * z1 + x0 * y1 - y0 * x1 + z0 * w1
-    inv = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-    return [w * inv, x * inv, y * inv, z * inv]
-
-
-def _mtv(R, a: float, b: float, c: float) -> tuple[float, float, float]:
-    """``R^T v`` for a row-major float 9-tuple ``R``."""
-    return (R[0] * a + R[3] * b + R[6] * c, R[1] * a + R[4] * b + R[7] * c, R[2] * a + R[5] * b + R[8] * c)
-
-
-def _exp_jl(x: float, y: float, z: float) -> tuple[tuple, tuple]:
-    """``(Exp(phi), J_l(phi))`` as nested 3x3 float tuples (Rodrigues; ``J_r(phi) = J_l(-phi)``):
-    ``Exp = I + s1 K + c1 K^2``, ``J_l = I + c1 K + c2 K^2`` with ``K = [phi]x``."""
-    a2 = x * x + y * y + z * z
-    if a2 < 1e-10:
-        s1, c1, c2 = 1.0 - a2 / 6.0, 0.5 - a2 / 24.0, 1.0 / 6.0 - a2 / 120.0
-    else:
-        a = math.sqrt(a2)
-        sa = math.sin(a)
-        s1 = sa / a
-        c1 = (1.0 - math.cos(a)) / a2
-        c2 = (a - sa) / (a2 * a)
-    # K^2 = phi phi^T - |phi|^2 I
-    xx, yy, zz, xy, xz, yz = x * x - a2, y * y - a2, z * z - a2, x * y, x * z, y * z
-    E = ((1.0 + c1 * xx, -s1 * z + c1 * xy, s1 * y + c1 * xz),
-         (s1 * z + c1 * xy, 1.0 + c1 * yy, -s1 * x + c1 * yz),
-         (-s1 * y + c1 * xz, s1 * x + c1 * yz, 1.0 + c1 * zz))
-    Jl = ((1.0 + c2 * xx, -c1 * z + c2 * xy, c1 * y + c2 * xz),
-          (c1 * z + c2 * xy, 1.0 + c2 * yy, -c1 * x + c2 * yz),
-          (-c1 * y + c2 * xz, c1 * x + c2 * yz, 1.0 + c2 * zz))
-    return E, Jl
-
-
-def neg_skew_batch(r: np.ndarray) -> np.ndarray:
-    """``-[r_i]x`` for ``r (k, 3)`` -> ``(k, 3, 3)``; ``J @ -[r]x`` gives the rows ``r x j``."""
-    k = len(r)
-    S = np.zeros((k, 3, 3))
-    S[:, 0, 1] = r[:, 2]
-    S[:, 0, 2] = -r[:, 1]
-    S[:, 1, 0] = -r[:, 2]
-    S[:, 1, 2] = r[:, 0]
-    S[:, 2, 0] = r[:, 1]
-    S[:, 2, 1] = -r[:, 0]
-    return S
-
-
-class _CamFast:
-    """Float copy of one camera for :meth:`InertialFilter._pixel_model`."""
-
-    __slots__ = ("R", "t", "fx", "fy", "cx", "cy", "dist")
-
-    def __init__(self, cam):
-        if cam.K[0, 1] != 0.0:
-            raise ValueError("camera skew is not supported (OpenCV model)")
-        self.R = np.asarray(cam.R_Ci_C, dtype=float).ravel().tolist()
-        self.t = np.asarray(cam.t_Ci_C_m, dtype=float).tolist()
-        self.fx, self.fy = float(cam.K[0, 0]), float(cam.K[1, 1])
-        self.cx, self.cy = float(cam.K[0, 2]), float(cam.K[1, 2])
-        self.dist = np.asarray(cam.dist, dtype=float).tolist()
-
-    def row(self) -> list[float]:
-        """The camera as one row of the kernels' ``cams`` array (see :mod:`fusion._kernels`)."""
-        return self.R + self.t + [self.fx, self.fy, self.cx, self.cy] + self.dist
+def filter_spec(frames: ErrorFrames, a_blocks) -> np.ndarray:
+    """The ``spec`` array of :mod:`fusion._layout` for the kernels."""
+    if len(a_blocks) > (N_SPEC - S_A) // 3:
+        raise ValueError(f"at most {(N_SPEC - S_A) // 3} blocks of A")
+    spec = np.zeros(N_SPEC, dtype=np.int64)
+    spec[S_P_BODY], spec[S_V_BODY] = frames.p_body, frames.v_body
+    spec[S_TH_RIGHT], spec[S_BIAS_CAM] = frames.theta_right, frames.bias_camera
+    spec[S_NA] = len(a_blocks)
+    for e, (r, c, term) in enumerate(a_blocks):
+        spec[S_A + 3 * e:S_A + 3 * e + 3] = (r, c, term)
+    return spec
 
 
 # --------------------------------------------------------------------------- the filter
 
 
-class InertialFilter(ABC):
+class InertialFilter:
     """Common interface and machinery; see the module docstring.
 
-    Subclasses supply ``_fill_A_constant``/``_fill_A`` (A), ``_H_pixels`` and the
-    ``_H_BODY_*`` flags (H), ``boxplus``/``boxminus``/``_retract`` (error definition and
-    retraction), ``_T_common`` and ``_reset_jacobian``. Public API: module docstring.
+    Subclasses state ``ERROR`` (:class:`ErrorFrames`) and ``A_BLOCKS`` (``(row block, column
+    block, term)`` with the blocks and terms of :mod:`fusion._layout`); the numpy specification
+    methods (``boxplus``, ``boxminus``, ``_H_pixels``, ``_T_common``, ``_reset_jacobian``) define
+    the same error for the tests. Public API: module docstring.
     """
 
     name = "base"
     measurement = "pixels"  # what correct() takes: "pixels" (direct) or "points" (indirect)
-    # Form of the marker Jacobian (for the fused float path of the corrections, which must equal
-    # the subclass's _H_pixels; tested): H_p = J (False) or J R (True); H_th rows = (R m_B) x j
-    # with j the rows of J (False) or m_B x j with j the rows of J R (True).
-    _H_BODY_P = False
-    _H_BODY_TH = False
-    # whether dp / dtheta of this filter are the common ones rotated by R_hat (must match _T_common)
-    _POSE_ROTATED = (False, False)
+    ERROR = ErrorFrames()
+    A_BLOCKS: tuple[tuple[int, int, int], ...] = ()
 
-    # which compiled filter of fusion._kernels this class is (-1: none, reference backend only)
-    _KIND = -1
+    def __init_subclass__(cls, **kw):
+        super().__init_subclass__(**kw)
+        cls._spec = filter_spec(cls.ERROR, cls.A_BLOCKS)
 
     def __init__(self, rig, params: FilterParams | None = None, *, markers_B_m: np.ndarray | None = None):
+        if not self.A_BLOCKS:
+            raise TypeError(f"{type(self).__name__} defines no A_BLOCKS: not a filter")
         self.rig = rig
         self.cameras = tuple(rig.cameras)
         m = rig.unit.markers_B_m if markers_B_m is None else markers_B_m
@@ -376,29 +256,24 @@ class InertialFilter(ABC):
         if m.ndim != 2 or m.shape[1] != 3 or len(m) == 0 or not np.all(np.isfinite(m)):
             raise ValueError(f"markers_B_m must be (n, 3) finite, got shape {m.shape}")
         self.markers_B_m = m
-        self._m_B_neg_skew = neg_skew_batch(m)  # -[m_B,i]x, constant
-        self._m_B_list = m.tolist()
-        self._all_markers = list(range(len(m)))
         self._idx_all = np.arange(len(m), dtype=np.int64)
-        self._cam_fast = tuple(_CamFast(c) for c in self.cameras)
-        self._cams = np.array([c.row() for c in self._cam_fast], dtype=float).reshape(len(self.cameras), 21)
+        self._cams = np.array([camera_row(c) for c in self.cameras], dtype=float).reshape(len(self.cameras), -1)
         self.gravity_C_m_s2 = np.array(rig.gravity_C_m_s2, dtype=float)
-        self._g = self.gravity_C_m_s2.tolist()
+        self._n = N_ERR
         self._A = np.zeros((N_ERR, N_ERR))
-        self._fill_A_constant(self._A)
-        self._I = np.eye(N_ERR)
-        # the estimate (see _B_*): preallocated, written in place by both backends
-        self._buf = np.zeros(_N_BUF)
-        self._Pv = self._buf[_B_PM:].reshape(N_ERR, N_ERR)
-        self._Pv[...] = self._I
-        self._buf[_B_Q] = 1.0
+        # the estimate (fusion._layout): preallocated, written in place by the kernels
+        self._buf = np.zeros(n_buf(self._n))
+        self._Pv = self._buf[B_PM:].reshape(self._n, self._n)
+        self._Pv[...] = np.eye(self._n)
+        self._buf[B_Q] = 1.0
         self._t = float("nan")
-        # workspaces of the numba backend: prediction, and update rows (grown on demand)
+        # workspaces: prediction, and update rows (grown on demand)
         self._ws_pred = np.zeros(N_WS_PRED)
         self._wm_pred = np.zeros(N_MASK, dtype=bool)
         self._rows_cap = 0
         self._ensure_rows(max(2 * len(m) * len(self.cameras), 3 * len(m)))
-        self.params = params if params is not None else FilterParams.from_rig(rig)  # sets _qc, _cfg, _nb
+        self._k = kernels()
+        self.params = params if params is not None else FilterParams.from_rig(rig)  # sets _cfg
         self.initialized = False
         self._reset_counters()
 
@@ -411,8 +286,10 @@ class InertialFilter(ABC):
         self._Hs_ws = np.zeros((cap, 6))
         self._y_ws = np.zeros(cap)
         self._uvh_ws = np.zeros((cap, 2))
+        self._mh_ws = np.zeros((cap, 3))
         self._depth_ws = np.zeros(cap)
-        self._ws_upd = np.zeros(update_ws_size(cap))
+        self._rm_ws = np.zeros((cap, cap))
+        self._ws_upd = np.zeros(update_ws_size(cap, self._n))
 
     def _reset_counters(self) -> None:
         self.n_predict = 0  # (sub-)steps integrated
@@ -423,43 +300,28 @@ class InertialFilter(ABC):
         self.n_no_input = 0  # propagations without any held IMU sample
         self.n_bad_update = 0  # updates refused (S not positive definite, non-finite)
 
-    # ------------------------------------------------------------------ subclass hooks
+    # ------------------------------------------------------------------ the specification (numpy)
 
-    @abstractmethod
-    def _fill_A_constant(self, A: np.ndarray) -> None:
-        """Write the constant blocks (identities) of ``A`` once."""
-
-    @abstractmethod
-    def _fill_A(self, A: np.ndarray, R0, R1, om0, om1, ah0, ah1, f0, f1) -> None:
-        """Write the state/input dependent blocks of ``A`` for one step. ``R0, R1`` row-major
-        float 9-tuples of ``R(q)`` at the step ends; ``om*`` body rates and ``ah*`` specific forces
-        (biases removed, body axes); ``f*`` specific forces in ``C`` (``R ah``)."""
-
-    @abstractmethod
-    def _H_pixels(self, J: np.ndarray, r_C: np.ndarray, mS: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """The readable (vectorised numpy) definition of this filter's marker Jacobian; the
-        corrections use the fused float path :meth:`_pixel_model`, which the tests check
-        against it and against finite differences.
-
-        ``(k, 2, 6)`` non-zero columns ``[dp | dtheta]`` of ``d uv / d xi`` from the camera
-        Jacobian ``J (k, 2, 3) = d uv / d m_C``, ``r_C = R m_B (k, 3)``, ``mS = -[m_B]x (k, 3, 3)``,
-        ``R (3, 3)``."""
-
-    @abstractmethod
     def boxplus(self, x: NavState, xi: np.ndarray) -> NavState:
         """``x (+) xi``: the state that the error ``xi`` (15,) around ``x`` denotes."""
+        raise NotImplementedError
 
-    @abstractmethod
     def boxminus(self, x_true: NavState, x_hat: NavState) -> np.ndarray:
         """The error ``xi`` with ``x_true = x_hat (+) xi`` (inverse of :meth:`boxplus`)."""
+        raise NotImplementedError
 
-    @abstractmethod
+    def _H_pixels(self, J: np.ndarray, r_C: np.ndarray, m_B: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """``(k, 2, 6)`` non-zero columns ``[dp | dtheta]`` of ``d uv / d xi`` from the camera Jacobian
+        ``J (k, 2, 3) = d uv / d m_C``, ``r_C = R m_B (k, 3)``, ``m_B (k, 3)``, ``R (3, 3)``."""
+        raise NotImplementedError
+
     def _T_common(self, R: np.ndarray) -> np.ndarray:
         """``T (15, 15)`` with ``xi_common = T xi_filter`` at the estimate with attitude ``R``."""
+        raise NotImplementedError
 
-    @abstractmethod
-    def _reset_jacobian(self, dx: np.ndarray) -> np.ndarray | None:
-        """``J`` with ``xi_after = J (xi_before - dx)`` to first order, or ``None`` for identity."""
+    def _reset_jacobian(self, dx: np.ndarray) -> np.ndarray:
+        """``J`` with ``xi_after = J (xi_before - dx)`` to first order."""
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ state access
 
@@ -469,23 +331,18 @@ class InertialFilter(ABC):
 
     @params.setter
     def params(self, params: FilterParams) -> None:
-        """Parameters may be replaced at run time (e.g. a tracker re-estimating ``sigma_px``, or
-        switching the backend); the next step or update uses them."""
+        """Parameters may be replaced at run time (e.g. a tracker re-estimating ``sigma_px``); the
+        next step or update uses them."""
         if not isinstance(params, FilterParams):
             raise TypeError(f"params must be FilterParams, got {type(params).__name__}")
-        self._params = params
-        self._qc = params.qc_diag
-        pr = params
-        self._cfg = np.array([pr.time_tol_s, pr.max_gap_s, pr.max_step_s, 1.0 if pr.input_hold == "linear" else 0.0,
-                              pr.min_depth_m, pr.sigma_px ** 2, 1.0 if pr.covariance_reset else 0.0,
-                              pr.reset_min_angle_rad ** 2, *self._g, *self._qc.tolist()], dtype=float)
+        self._params = pr = params
+        cfg = np.zeros(N_CFG)
+        cfg[:C_N] = [pr.time_tol_s, pr.max_gap_s, pr.max_step_s, 1.0 if pr.input_hold == "linear" else 0.0,
+                     pr.min_depth_m, pr.sigma_px ** 2, 1.0 if pr.covariance_reset else 0.0,
+                     pr.reset_min_angle_rad ** 2, *self.gravity_C_m_s2.tolist(), *pr.qc_diag.tolist()]
+        cfg[C_N] = self._n
+        self._cfg = cfg
         self._r_px = pr.sigma_px ** 2
-        self._nb = _load_kernels() if (pr.backend == "numba" and self._KIND >= 0) else None
-
-    @property
-    def backend(self) -> str:
-        """The backend in use: ``"numba"`` (compiled kernels) or ``"python"`` (the reference)."""
-        return "python" if self._nb is None else "numba"
 
     def snapshot(self):
         """An opaque copy of everything that defines the estimate (time, state, held IMU sample,
@@ -500,76 +357,6 @@ class InertialFilter(ABC):
         self._t = t
         self.initialized = True
 
-    # the reference backend's view of the state: Python floats (faster than numpy for 3-vectors)
-
-    @property
-    def _p(self) -> list[float]:
-        return self._buf[_B_P:_B_V].tolist()
-
-    @_p.setter
-    def _p(self, v) -> None:
-        self._buf[_B_P:_B_V] = v
-
-    @property
-    def _v(self) -> list[float]:
-        return self._buf[_B_V:_B_Q].tolist()
-
-    @_v.setter
-    def _v(self, v) -> None:
-        self._buf[_B_V:_B_Q] = v
-
-    @property
-    def _q(self) -> list[float]:
-        return self._buf[_B_Q:_B_BA].tolist()
-
-    @_q.setter
-    def _q(self, v) -> None:
-        self._buf[_B_Q:_B_BA] = v
-
-    @property
-    def _ba(self) -> list[float]:
-        return self._buf[_B_BA:_B_BW].tolist()
-
-    @_ba.setter
-    def _ba(self, v) -> None:
-        self._buf[_B_BA:_B_BW] = v
-
-    @property
-    def _bw(self) -> list[float]:
-        return self._buf[_B_BW:_B_X_END].tolist()
-
-    @_bw.setter
-    def _bw(self, v) -> None:
-        self._buf[_B_BW:_B_X_END] = v
-
-    @property
-    def _held(self):
-        """``(t_s, w (3 floats), a (3 floats))`` of the held IMU sample, or None."""
-        b = self._buf
-        if b[_B_HELD] == 0.0:
-            return None
-        return float(b[_B_HT]), b[_B_HW:_B_HA].tolist(), b[_B_HA:_B_PM].tolist()
-
-    @_held.setter
-    def _held(self, h) -> None:
-        b = self._buf
-        if h is None:
-            b[_B_HELD] = 0.0
-            return
-        b[_B_HELD] = 1.0
-        b[_B_HT] = h[0]
-        b[_B_HW:_B_HA] = h[1]
-        b[_B_HA:_B_PM] = h[2]
-
-    @property
-    def _P(self) -> np.ndarray:
-        """``P`` in place (a view of the storage)."""
-        return self._Pv
-
-    @_P.setter
-    def _P(self, P) -> None:
-        self._Pv[...] = P
-
     @property
     def t_s(self) -> float:
         return self._t
@@ -582,43 +369,35 @@ class InertialFilter(ABC):
     @property
     def state(self) -> NavState:
         """The current estimate (a copy)."""
-        x = self._buf[:_B_X_END].copy()
-        return NavState(x[_B_P:_B_V], x[_B_V:_B_Q], x[_B_Q:_B_BA], x[_B_BA:_B_BW], x[_B_BW:_B_X_END])
+        x = self._buf[:B_X_END].copy()
+        return NavState(x[B_P:B_V], x[B_V:B_Q], x[B_Q:B_BA], x[B_BA:B_BW], x[B_BW:B_X_END])
 
     def _set_state(self, x: NavState) -> None:
-        self._p = _vec3(np.asarray(x.p_C, dtype=float), "p_C")
-        self._v = _vec3(np.asarray(x.v_C, dtype=float), "v_C")
-        self._q = so3.quat_normalize(np.asarray(x.q_BC, dtype=float)).tolist()
-        self._ba = _vec3(np.asarray(x.a_b_B_m_s2, dtype=float), "a_b_B_m_s2")
-        self._bw = _vec3(np.asarray(x.w_b_B_rad_s, dtype=float), "w_b_B_rad_s")
+        b = self._buf
+        b[B_P:B_V] = _vec3(np.asarray(x.p_C, dtype=float), "p_C")
+        b[B_V:B_Q] = _vec3(np.asarray(x.v_C, dtype=float), "v_C")
+        b[B_Q:B_BA] = so3.quat_normalize(np.asarray(x.q_BC, dtype=float))
+        b[B_BA:B_BW] = _vec3(np.asarray(x.a_b_B_m_s2, dtype=float), "a_b_B_m_s2")
+        b[B_BW:B_X_END] = _vec3(np.asarray(x.w_b_B_rad_s, dtype=float), "w_b_B_rad_s")
 
     def R_BC(self) -> np.ndarray:
         """``R(q_BC)`` of the estimate (3, 3)."""
-        return np.array(_rot(self._q)).reshape(3, 3)
+        return so3.quat_to_rot(self._buf[B_Q:B_BA])
+
+    def _to_common(self, P: np.ndarray, inverse: bool = False) -> np.ndarray:
+        out = np.empty_like(P)
+        self._k.common_cov(self._spec, self._buf, self._cfg, np.ascontiguousarray(P), inverse, out)
+        return out
 
     def covariance_common(self) -> np.ndarray:
         """``P`` (15, 15) in the common convention ``[dp_C, dv_C, dtheta_C (left), dba_B, dbw_B]``."""
-        T = self._T_common(self.R_BC())
-        return T @ self._P @ T.T
+        return self._to_common(self._Pv)
 
     def pose_covariance(self) -> np.ndarray:
         """(6, 6) covariance of ``[dp_C, dtheta_C]`` (left C-frame attitude error), :mod:`fusion.types`."""
-        nb = self._nb
-        if nb is not None:
-            out = np.empty((6, 6))
-            nb.pose_cov(self._KIND, self._buf, out)
-            return out
-        Pp = self._P[_POSE_IX]
-        rp, rt = self._POSE_ROTATED
-        if not (rp or rt):
-            return Pp
-        R = self.R_BC()
-        T = np.eye(6)  # the [p, theta] block of the block-diagonal T
-        if rp:
-            T[:3, :3] = R
-        if rt:
-            T[3:, 3:] = R
-        return T @ Pp @ T.T
+        out = np.empty((6, 6))
+        self._k.pose_cov(self._spec, self._buf, self._cfg, out)
+        return out
 
     def initialize(self, t_s: float, state: NavState, P0: np.ndarray | None = None) -> None:
         """Start at device time ``t_s`` from ``state``; ``P0`` (15, 15) in the *common* convention
@@ -627,20 +406,19 @@ class InertialFilter(ABC):
         t = float(t_s)
         if not math.isfinite(t):
             raise ValueError(f"t_s must be finite, got {t_s}")
-        self._set_state(state)
         if P0 is None:
             P0 = self.params.P0_common()
         P0 = np.array(P0, dtype=float)
-        if P0.shape != (N_ERR, N_ERR) or not np.all(np.isfinite(P0)):
-            raise ValueError(f"P0 must be a finite (15, 15) matrix, got shape {P0.shape}")
+        if P0.shape != (self._n, self._n) or not np.all(np.isfinite(P0)):
+            raise ValueError(f"P0 must be a finite ({self._n}, {self._n}) matrix, got shape {P0.shape}")
         P0 = 0.5 * (P0 + P0.T)
         ev = np.linalg.eigvalsh(P0)
         if ev[0] < -1e-12 * max(ev[-1], 1e-300):
             raise ValueError(f"P0 must be symmetric positive semi-definite (smallest eigenvalue {ev[0]:.3g})")
-        Ti = np.linalg.inv(self._T_common(self.R_BC()))  # block rotations: exact inverse
-        self._P = Ti @ P0 @ Ti.T
+        self._set_state(state)
+        self._Pv[...] = self._to_common(P0, inverse=True)
         self._t = t
-        self._held = None
+        self._buf[B_HELD] = 0.0
         self.initialized = True
         self._reset_counters()
 
@@ -654,9 +432,6 @@ class InertialFilter(ABC):
         """Advance to ``imu.t_s`` with the held input (interpolated towards ``imu`` with
         ``input_hold="linear"``), then hold ``imu``. Returns whether the state moved.
         A sample older than the filter time is ignored (``n_out_of_order``)."""
-        nb = self._nb
-        if nb is None:
-            return self._propagate_py(imu)
         if not self.initialized:
             self._require_init()
         w = imu.omega_B_rad_s
@@ -665,8 +440,9 @@ class InertialFilter(ABC):
         a = imu.a_B_m_s2
         if type(a) is not _ND or a.dtype is not _F64 or a.shape != _S3 or not a.flags.c_contiguous:
             a = _arr3(a, "a_B_m_s2")
+        k = self._k
         t0, t1 = self._t, float(imu.t_s)
-        r = nb.propagate(self._KIND, self._buf, self._A, self._cfg, self._ws_pred, self._wm_pred, w, a, t0, t1)
+        r = k.propagate(self._spec, self._buf, self._A, self._cfg, self._ws_pred, self._wm_pred, w, a, t0, t1)
         if r > 0:
             self.n_predict += r
             self._t = t1
@@ -676,7 +452,7 @@ class InertialFilter(ABC):
         if r == -1:
             self.n_out_of_order += 1
             return False
-        if r == -3:  # the same errors as the reference
+        if r == -3:
             _vec3(w, "omega_B_rad_s")
             _vec3(a, "a_B_m_s2")
             raise ValueError(f"imu.t_s must be finite, got {imu.t_s}")
@@ -684,46 +460,18 @@ class InertialFilter(ABC):
             self._coast_gap(t1 - t0)
         else:  # nothing held yet: the new sample is the best guess for the interval
             self.n_no_input += 1
-            self.n_predict += nb.integrate(self._KIND, self._buf, self._A, self._cfg, self._ws_pred, self._wm_pred,
-                                           w, a, w, a, t1 - t0)
+            self.n_predict += k.integrate(self._spec, self._buf, self._A, self._cfg, self._ws_pred, self._wm_pred,
+                                          w, a, w, a, t1 - t0)
         self._t = t1
-        self._held = (t1, w, a)
+        self._hold(t1, w, a)
         return True
 
-    def _propagate_py(self, imu: ImuSample) -> bool:
-        self._require_init()
-        t1 = float(imu.t_s)
-        wn = _vec3(np.asarray(imu.omega_B_rad_s, dtype=float), "omega_B_rad_s")
-        an = _vec3(np.asarray(imu.a_B_m_s2, dtype=float), "a_B_m_s2")
-        if not math.isfinite(t1):
-            raise ValueError(f"imu.t_s must be finite, got {imu.t_s}")
-        pr = self.params
-        dt = t1 - self._t
-        if dt < -pr.time_tol_s:
-            self.n_out_of_order += 1
-            return False
-        moved = False
-        if dt > pr.max_gap_s:
-            self._coast_gap(dt)
-            moved = True
-        elif dt > pr.time_tol_s:
-            if self._held is None:
-                # nothing held yet: the new sample is the best guess for the interval
-                self.n_no_input += 1
-                self._integrate(wn, an, wn, an, dt)
-            elif pr.input_hold == "linear":
-                th, wh, ah = self._held
-                s = (self._t - th) / (t1 - th)  # where the filter time lies between the samples
-                w0 = [wh[i] + s * (wn[i] - wh[i]) for i in range(3)]
-                a0 = [ah[i] + s * (an[i] - ah[i]) for i in range(3)]
-                self._integrate(w0, a0, wn, an, dt)
-            else:
-                _, wh, ah = self._held
-                self._integrate(wh, ah, wh, ah, dt)
-            moved = True
-        self._t = t1 if moved else self._t
-        self._held = (t1, wn, an)
-        return moved
+    def _hold(self, t_s: float, w: np.ndarray, a: np.ndarray) -> None:
+        b = self._buf
+        b[B_HELD] = 1.0
+        b[B_HT] = t_s
+        b[B_HW:B_HA] = w
+        b[B_HA:B_PM] = a
 
     def propagate_to(self, t_s: float) -> bool:
         """Advance to ``t_s`` holding the last IMU sample (zero-order hold: the next sample is not
@@ -741,15 +489,12 @@ class InertialFilter(ABC):
             return False
         if dt > pr.max_gap_s:
             self._coast_gap(dt)
-        elif self._buf[_B_HELD] == 0.0:
+        elif self._buf[B_HELD] == 0.0:
             self.n_no_input += 1
             self._coast_gap(dt)
-        elif self._nb is not None:
-            self.n_predict += self._nb.integrate_held(self._KIND, self._buf, self._A, self._cfg, self._ws_pred,
-                                                      self._wm_pred, dt)
         else:
-            _, w0, a0 = self._held
-            self._integrate(w0, a0, w0, a0, dt)
+            self.n_predict += self._k.integrate_held(self._spec, self._buf, self._A, self._cfg, self._ws_pred,
+                                                     self._wm_pred, dt)
         self._t = t1
         return True
 
@@ -763,101 +508,16 @@ class InertialFilter(ABC):
         Pc[0:3, 0:3] += (sv * dt) ** 2 * np.eye(3)
         Pc[3:6, 3:6] += sv ** 2 * np.eye(3)
         Pc[6:9, 6:9] += (sw * dt) ** 2 * np.eye(3)
-        Pc[9:, 9:] += np.diag(self._qc[9:]) * dt
-        Ti = np.linalg.inv(self._T_common(self.R_BC()))
-        self._P = Ti @ Pc @ Ti.T
-        self._P = 0.5 * (self._P + self._P.T)
-
-    def _integrate(self, w0, a0, w1, a1, dt: float) -> None:
-        n = max(1, math.ceil(dt / self.params.max_step_s - 1e-9))
-        if n == 1:
-            self._step(w0, a0, w1, a1, dt)
-            return
-        h = dt / n
-        for i in range(n):
-            s0, s1 = i / n, (i + 1) / n
-            wa = [w0[j] + s0 * (w1[j] - w0[j]) for j in range(3)]
-            aa = [a0[j] + s0 * (a1[j] - a0[j]) for j in range(3)]
-            wb = [w0[j] + s1 * (w1[j] - w0[j]) for j in range(3)]
-            ab = [a0[j] + s1 * (a1[j] - a0[j]) for j in range(3)]
-            self._step(wa, aa, wb, ab, h)
-
-    def _step(self, w0, a0, w1, a1, dt: float) -> None:
-        """One step: nominal state (floats) then covariance."""
-        bw, ba = self._bw, self._ba
-        o0x, o0y, o0z = w0[0] - bw[0], w0[1] - bw[1], w0[2] - bw[2]
-        o1x, o1y, o1z = w1[0] - bw[0], w1[1] - bw[1], w1[2] - bw[2]
-        h = 0.5 * dt
-        c = dt * dt / 12.0
-        px = h * (o0x + o1x) + c * (o0y * o1z - o0z * o1y)
-        py = h * (o0y + o1y) + c * (o0z * o1x - o0x * o1z)
-        pz = h * (o0z + o1z) + c * (o0x * o1y - o0y * o1x)
-        ang2 = px * px + py * py + pz * pz
-        if ang2 < 1e-10:
-            dw, s = 1.0 - ang2 / 8.0, 0.5 - ang2 / 48.0
-        else:
-            ang = math.sqrt(ang2)
-            dw, s = math.cos(0.5 * ang), math.sin(0.5 * ang) / ang
-        dx, dy, dz = s * px, s * py, s * pz
-        qw, qx, qy, qz = self._q
-        nw = qw * dw - qx * dx - qy * dy - qz * dz
-        nx = qw * dx + qx * dw + qy * dz - qz * dy
-        ny = qw * dy - qx * dz + qy * dw + qz * dx
-        nz = qw * dz + qx * dy - qy * dx + qz * dw
-        inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        q1 = [nw * inv, nx * inv, ny * inv, nz * inv]
-        R0 = _rot(self._q)
-        R1 = _rot(q1)
-        ah0 = (a0[0] - ba[0], a0[1] - ba[1], a0[2] - ba[2])
-        ah1 = (a1[0] - ba[0], a1[1] - ba[1], a1[2] - ba[2])
-        f0 = _mv(R0, *ah0)
-        f1 = _mv(R1, *ah1)
-        g = self._g
-        p, v = self._p, self._v
-        dt2 = dt * dt
-        self._p = [p[i] + v[i] * dt + (0.5 * g[i] + (2.0 * f0[i] + f1[i]) / 6.0) * dt2 for i in range(3)]
-        self._v = [v[i] + (g[i] + 0.5 * (f0[i] + f1[i])) * dt for i in range(3)]
-        self._q = q1
-        self._fill_A(self._A, R0, R1, (o0x, o0y, o0z), (o1x, o1y, o1z), ah0, ah1, f0, f1)
-        self._propagate_cov(dt)
-        self.n_predict += 1
-
-    def _propagate_cov(self, dt: float) -> None:
-        Phi, Qd = self._discretise(dt)
-        P = Phi @ self._P @ Phi.T
-        P += Qd
-        P += P.T
-        P *= 0.5
-        self._P = P
-
-    def _discretise(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """``Phi = I + A dt + (A dt)^2 / 2 + (A dt)^3 / 6`` and ``Qd = Qc dt + (A Qc + Qc A^T) dt^2 / 2
-        + (A^2 Qc + 2 A Qc A^T + Qc A^T^2) dt^3 / 6`` of the current ``A``."""
-        Ad = self._A * dt
-        A2 = Ad @ Ad
-        Phi = A2 @ Ad
-        Phi *= 1.0 / 6.0
-        Phi += 0.5 * A2
-        Phi += Ad
-        Phi.flat[:: N_ERR + 1] += 1.0
-        q = self._qc
-        AQ = Ad * q  # A Qc dt (Qc diagonal: scale the columns)
-        # X = A Qc dt/2 + (A^2 Qc + A Qc A^T) dt^2/6, then Qd = (Qc dt + X + X^T) dt
-        Qd = AQ @ Ad.T  # A Qc A^T dt^2
-        Qd += A2 * q
-        Qd *= 1.0 / 6.0
-        Qd += 0.5 * AQ
-        Qd += Qd.T
-        Qd.flat[:: N_ERR + 1] += q
-        Qd *= dt
-        return Phi, Qd
+        Pc[9:15, 9:15] += np.diag(pr.qc_diag[9:]) * dt
+        P = self._to_common(Pc, inverse=True)
+        self._Pv[...] = 0.5 * (P + P.T)
 
     def discretise(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """``(Phi, Qd)`` of the current ``A`` (the last step's) over ``dt``, as used by the
         propagation (exposed for tests)."""
-        if self._nb is not None:
-            return self._nb.discretise(self._A, self._cfg, float(dt))
-        return self._discretise(dt)
+        Phi, Qd = np.empty((N_ERR, N_ERR)), np.empty((N_ERR, N_ERR))
+        self._k.discretise(self._A, self._cfg, float(dt), np.zeros(N_WS_PRED), np.zeros(N_MASK, dtype=bool), Phi, Qd)
+        return Phi, Qd
 
     def A_matrix(self) -> np.ndarray:
         """The error-dynamics matrix of the last step (a copy; for tests)."""
@@ -884,101 +544,16 @@ class InertialFilter(ABC):
             raise ValueError(f"camera index {camera} out of range 0..{len(self.cameras) - 1}")
         return c
 
-    def _check_idx(self, marker_idx, k: int) -> np.ndarray:
-        idx = np.asarray(marker_idx, dtype=int).reshape(-1)
+    def _idx_array(self, marker_idx, k: int) -> np.ndarray:
+        """Marker indices as a contiguous int64 array of length ``k``, each in range and used once."""
+        idx = np.ascontiguousarray(marker_idx, dtype=np.int64).reshape(-1)
         if len(idx) != k:
             raise ValueError(f"{k} measurements but {len(idx)} marker indices")
-        il = idx.tolist()
-        if k and (min(il) < 0 or max(il) >= len(self.markers_B_m)):
-            raise ValueError(f"marker index out of range 0..{len(self.markers_B_m) - 1}: {il}")
-        if len(set(il)) != k:
+        if k and self._k.check_idx(idx, len(self.markers_B_m)):
+            il = idx.tolist()
+            if min(il) < 0 or max(il) >= len(self.markers_B_m):
+                raise ValueError(f"marker index out of range 0..{len(self.markers_B_m) - 1}: {il}")
             raise ValueError(f"a marker may be used once per update, got {il}")
-        return idx
-
-    def _markers(self, idx=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(R, -[m_B]x (k, 3, 3), r_C = R m_B (k, 3), m_C = p + r_C)`` for markers ``idx`` (all if None)."""
-        R = np.array(_rot(self._q)).reshape(3, 3)
-        if idx is None:
-            m_B, mS = self.markers_B_m, self._m_B_neg_skew
-        else:
-            m_B, mS = self.markers_B_m[idx], self._m_B_neg_skew[idx]
-        r_C = m_B @ R.T
-        return R, mS, r_C, r_C + self._p
-
-    def _pixel_model(self, cam: int, idx: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(uv_hat (k, 2), Hs (k, 2, 6), depth (k,))`` of markers ``idx`` in camera ``cam`` at the
-        current state, in one float loop (marker position, projection of :mod:`fusion.camera`,
-        ``d uv / d m_C``, and ``H`` in the form given by ``_H_BODY_P`` / ``_H_BODY_TH``). A few
-        markers per frame: several times faster than the vectorised numpy path
-        (:meth:`_H_pixels` with :func:`fusion.camera.project_with_jacobian`), which it equals."""
-        if self._nb is not None:
-            return self._nb.pixel_model(self._KIND, self._buf, self._cams, int(cam), self.markers_B_m,
-                                        np.ascontiguousarray(idx, dtype=np.int64).reshape(-1))
-        c = self._cam_fast[cam]
-        C = c.R
-        t0, t1, t2 = c.t
-        fx, fy, cx, cy = c.fx, c.fy, c.cx, c.cy
-        k1, k2, p1, p2, k3 = c.dist
-        R = _rot(self._q)
-        px, py, pz = self._p
-        body_p, body_th = self._H_BODY_P, self._H_BODY_TH
-        if body_p or body_th:  # M = R_Ci_C R (camera from body)
-            M = [C[3 * i] * R[j] + C[3 * i + 1] * R[3 + j] + C[3 * i + 2] * R[6 + j] for i in range(3) for j in range(3)]
-        uvs, Hs, zs = [], [], []
-        mBl = self._m_B_list
-        for i in idx:
-            a, b, d = mBl[i]
-            rx = R[0] * a + R[1] * b + R[2] * d
-            ry = R[3] * a + R[4] * b + R[5] * d
-            rz = R[6] * a + R[7] * b + R[8] * d
-            mx, my, mz = px + rx, py + ry, pz + rz
-            X0 = C[0] * mx + C[1] * my + C[2] * mz + t0
-            X1 = C[3] * mx + C[4] * my + C[5] * mz + t1
-            X2 = C[6] * mx + C[7] * my + C[8] * mz + t2
-            iz = 1.0 / X2 if X2 != 0.0 else float("inf")
-            x = X0 * iz
-            y = X1 * iz
-            xx, yy, xy = x * x, y * y, x * y
-            r2 = xx + yy
-            rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-            xd = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)
-            yd = y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy
-            off = 2.0 * xy * dr + 2.0 * p1 * x + 2.0 * p2 * y
-            # D = d(u, v) / d X_Ci = diag(fx, fy) d(xd, yd)/d(x, y) (1/z) [[1, 0, -x], [0, 1, -y]]
-            d00 = fx * (rad + 2.0 * xx * dr + 2.0 * p1 * y + 6.0 * p2 * x) * iz
-            d01 = fx * off * iz
-            d10 = fy * off * iz
-            d11 = fy * (rad + 2.0 * yy * dr + 6.0 * p1 * y + 2.0 * p2 * x) * iz
-            d02 = -(d00 * x + d01 * y)
-            d12 = -(d10 * x + d11 * y)
-            uvs.append((fx * xd + cx, fy * yd + cy))
-            zs.append(X2)
-            # J = D R_Ci_C (d uv / d m_C), JR = D M (d uv / d m_B rotated: J R)
-            J = (d00 * C[0] + d01 * C[3] + d02 * C[6], d00 * C[1] + d01 * C[4] + d02 * C[7],
-                 d00 * C[2] + d01 * C[5] + d02 * C[8],
-                 d10 * C[0] + d11 * C[3] + d12 * C[6], d10 * C[1] + d11 * C[4] + d12 * C[7],
-                 d10 * C[2] + d11 * C[5] + d12 * C[8])
-            if body_p or body_th:
-                JR = (d00 * M[0] + d01 * M[3] + d02 * M[6], d00 * M[1] + d01 * M[4] + d02 * M[7],
-                      d00 * M[2] + d01 * M[5] + d02 * M[8],
-                      d10 * M[0] + d11 * M[3] + d12 * M[6], d10 * M[1] + d11 * M[4] + d12 * M[7],
-                      d10 * M[2] + d11 * M[5] + d12 * M[8])
-            hp = JR if body_p else J
-            if body_th:
-                j, (lx, ly, lz) = JR, (a, b, d)
-            else:
-                j, (lx, ly, lz) = J, (rx, ry, rz)
-            Hs.append(((hp[0], hp[1], hp[2], ly * j[2] - lz * j[1], lz * j[0] - lx * j[2], lx * j[1] - ly * j[0]),
-                       (hp[3], hp[4], hp[5], ly * j[5] - lz * j[4], lz * j[3] - lx * j[5], lx * j[4] - ly * j[3])))
-        return np.array(uvs).reshape(-1, 2), np.array(Hs).reshape(-1, 2, 6), np.array(zs)
-
-    def _idx_array(self, marker_idx, k: int) -> np.ndarray:
-        """:meth:`_check_idx` for the numba backend: a contiguous int64 array, checked by a kernel
-        (the reference check raises the error)."""
-        idx = np.ascontiguousarray(marker_idx, dtype=np.int64).reshape(-1)
-        if len(idx) != k or (k and self._nb.check_idx(idx, len(self.markers_B_m))):
-            return self._check_idx(marker_idx, k)  # raises
         return idx
 
     def correct(self, t_s: float, camera: int, uv_px: np.ndarray, marker_idx: np.ndarray) -> CorrectionReport:
@@ -986,55 +561,7 @@ class InertialFilter(ABC):
         markers ``marker_idx (k,)``. Propagates to ``t_s`` first (held input) if needed; a frame
         before the filter time is refused (``n_late``). Markers behind the camera (depth below
         ``min_depth_m``) or non-finite blobs are not used and reported as rejected."""
-        nb = self._nb
-        if nb is None:
-            return self._correct_py(t_s, camera, uv_px, marker_idx)
-        self._require_init()
-        cam = self._check_camera(camera)
-        uv = np.ascontiguousarray(uv_px, dtype=np.float64).reshape(-1, 2)
-        k = len(uv)
-        idx = self._idx_array(marker_idx, k)
-        if not self._sync(t_s):
-            return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
-        if k == 0:
-            return CorrectionReport(float(t_s), cam, 0, 0, float("nan"), 0)
-        if 2 * k > self._rows_cap:
-            self._ensure_rows(2 * k)
-        n = nb.stack_pixels(self._KIND, self._buf, self._cfg, self._cams, cam, self.markers_B_m, idx, uv,
-                            self._Hs_ws, self._y_ws, self._uvh_ws, self._depth_ws, 0)
-        if n == 0:
-            return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
-        nis = nb.update(self._KIND, self._buf, self._cfg, self._Hs_ws, self._y_ws, 2 * n, self._r_px, _EMPTY_RM,
-                        False, self._ws_upd)
-        if nis != nis:
-            self.n_bad_update += 1
-            return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
-        self.n_correct += 1
-        return CorrectionReport(float(t_s), cam, n, k - n, nis, 2 * n)
-
-    def _correct_py(self, t_s, camera, uv_px, marker_idx) -> CorrectionReport:
-        self._require_init()
-        cam = self._check_camera(camera)
-        uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
-        idx = self._check_idx(marker_idx, len(uv))
-        k = len(idx)
-        if not self._sync(t_s):
-            return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
-        if k == 0:
-            return CorrectionReport(float(t_s), cam, 0, 0, float("nan"), 0)
-        uv_hat, Hs, depth = self._pixel_model(cam, idx.tolist())
-        ok = (depth > self.params.min_depth_m) & np.isfinite(uv).all(axis=1)
-        if not ok.all():
-            uv, uv_hat, Hs = uv[ok], uv_hat[ok], Hs[ok]
-        n = len(uv)
-        if n == 0:
-            return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
-        Hs = Hs.reshape(2 * n, 6)
-        y = (uv - uv_hat).reshape(-1)
-        nis = self._update(Hs, y, self.params.sigma_px ** 2)
-        if nis is None:
-            return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
-        return CorrectionReport(float(t_s), cam, n, k - n, nis, 2 * n)
+        return self.correct_frame(t_s, ((camera, uv_px, marker_idx),))
 
     def correct_frame(self, t_s: float, observations) -> CorrectionReport:
         """One joint update with the associated blobs of several cameras taken at ``t_s``:
@@ -1042,9 +569,6 @@ class InertialFilter(ABC):
         successive :meth:`correct` calls for a linear model (independent pixel noise), cheaper by
         one factorisation and retraction per camera, and linearised once. The report has
         ``camera = -1`` when more than one camera contributed."""
-        nb = self._nb
-        if nb is None:
-            return self._correct_frame_py(t_s, observations)
         self._require_init()
         obs = [(self._check_camera(c), np.ascontiguousarray(uv, dtype=np.float64).reshape(-1, 2), idx)
                for c, uv, idx in observations]
@@ -1056,123 +580,45 @@ class InertialFilter(ABC):
         if 2 * k > self._rows_cap:
             self._ensure_rows(2 * k)
         n = 0
-        kind, buf, cfg, cams, mB = self._KIND, self._buf, self._cfg, self._cams, self.markers_B_m
+        kn, spec, buf, cfg, cams, mB = self._k, self._spec, self._buf, self._cfg, self._cams, self.markers_B_m
         for cam, uv, idx in obs:
             if len(idx):
-                n = nb.stack_pixels(kind, buf, cfg, cams, cam, mB, idx, uv, self._Hs_ws, self._y_ws, self._uvh_ws,
+                n = kn.stack_pixels(spec, buf, cfg, cams, cam, mB, idx, uv, self._Hs_ws, self._y_ws, self._uvh_ws,
                                     self._depth_ws, n)
         if n == 0:
             return CorrectionReport(float(t_s), label, 0, k, float("nan"), 0)
-        nis = nb.update(kind, buf, cfg, self._Hs_ws, self._y_ws, 2 * n, self._r_px, _EMPTY_RM, False, self._ws_upd)
-        if nis != nis:
-            self.n_bad_update += 1
-            return CorrectionReport(float(t_s), label, 0, k, float("nan"), 0)
-        self.n_correct += 1
-        return CorrectionReport(float(t_s), label, n, k - n, nis, 2 * n)
-
-    def _correct_frame_py(self, t_s, observations) -> CorrectionReport:
-        self._require_init()
-        obs = [(self._check_camera(c), np.asarray(uv, dtype=float).reshape(-1, 2), idx)
-               for c, uv, idx in observations]
-        obs = [(c, uv, self._check_idx(idx, len(uv))) for c, uv, idx in obs]
-        k = sum(len(uv) for _, uv, _ in obs)
-        label = obs[0][0] if len(obs) == 1 else -1
-        if not self._sync(t_s):
-            return CorrectionReport(float(t_s), label, 0, k, float("nan"), 0)
-        Hs_all, y_all = [], []
-        for cam, uv, idx in obs:
-            if len(idx) == 0:
-                continue
-            uv_hat, Hs, depth = self._pixel_model(cam, idx.tolist())
-            ok = (depth > self.params.min_depth_m) & np.isfinite(uv).all(axis=1)
-            if not ok.all():
-                uv, uv_hat, Hs = uv[ok], uv_hat[ok], Hs[ok]
-            if len(uv):
-                Hs_all.append(Hs.reshape(-1, 6))
-                y_all.append((uv - uv_hat).reshape(-1))
-        if not Hs_all:
-            return CorrectionReport(float(t_s), label, 0, k, float("nan"), 0)
-        Hs = np.concatenate(Hs_all) if len(Hs_all) > 1 else Hs_all[0]
-        y = np.concatenate(y_all) if len(y_all) > 1 else y_all[0]
-        n = len(y) // 2
-        nis = self._update(Hs, y, self.params.sigma_px ** 2)
+        nis = self._apply(2 * n, self._r_px, _EMPTY_RM, False)
         if nis is None:
             return CorrectionReport(float(t_s), label, 0, k, float("nan"), 0)
         return CorrectionReport(float(t_s), label, n, k - n, nis, 2 * n)
+
+    def _apply(self, m: int, r_px: float, Rm: np.ndarray, use_Rm: bool) -> float | None:
+        """The update with the first ``m`` rows of the workspaces; the NIS, or ``None`` (refused)."""
+        nis = self._k.update(self._spec, self._buf, self._cfg, self._Hs_ws, self._y_ws, m, r_px, Rm, use_Rm,
+                             self._ws_upd)
+        if nis != nis:
+            self.n_bad_update += 1
+            return None
+        self.n_correct += 1
+        return nis
 
     def _update(self, Hs: np.ndarray, y: np.ndarray, Rm) -> float | None:
         """Kalman update with ``H`` given by its ``(m, 6)`` columns ``H_COLS``, innovation ``y (m,)``
         and noise ``Rm`` (scalar variance or (m, m)). Returns the NIS, or None if refused
         (``S`` not positive definite or a non-finite result: the state is left unchanged)."""
-        nb = self._nb
-        if nb is not None:
-            m = len(y)
-            if m > self._rows_cap:
-                self._ensure_rows(m)
-            self._Hs_ws[:m] = Hs
-            self._y_ws[:m] = y
-            if isinstance(Rm, np.ndarray):
-                nis = nb.update(self._KIND, self._buf, self._cfg, self._Hs_ws, self._y_ws, m, 0.0,
-                                np.ascontiguousarray(Rm, dtype=np.float64), True, self._ws_upd)
-            else:
-                nis = nb.update(self._KIND, self._buf, self._cfg, self._Hs_ws, self._y_ws, m, float(Rm), _EMPTY_RM,
-                                False, self._ws_upd)
-            if nis != nis:
-                self.n_bad_update += 1
-                return None
-            self.n_correct += 1
-            return nis
-        P = self._P
-        Pc = P[:, H_COLS]
-        PHt = Pc @ Hs.T  # P H^T (15, m)
-        S = Hs @ PHt[H_COLS]
-        scalar_R = not isinstance(Rm, np.ndarray)
-        if scalar_R:
-            S.flat[:: len(y) + 1] += Rm
-        else:
-            S += Rm
-        # Cholesky factor of S (LAPACK potrf/potrs, i.e. scipy.linalg.cho_factor/cho_solve without
-        # their per-call checks), then S^-1 [H P, y] in one solve
-        cf, info = lapack.dpotrf(S, lower=1, clean=0)
-        if info != 0:
-            self.n_bad_update += 1
-            return None
-        X, info = lapack.dpotrs(cf, np.column_stack((PHt.T, y)), lower=1)
-        Kt = X[:, :-1]  # K^T = S^-1 H P
-        Siy = X[:, -1]
-        nis = float(y @ Siy)
-        dx = PHt @ Siy  # K y
-        if info != 0 or not (math.isfinite(nis) and math.isfinite(float(dx @ dx))):
-            self.n_bad_update += 1
-            return None
-        K = Kt.T
-        # Joseph form: M = (I - K H) P;  P+ = M (I - K H)^T + K R K^T = M - (M H^T - K R) K^T
-        M = P - K @ PHt.T
-        MHt = M[:, H_COLS] @ Hs.T
-        MHt -= Rm * K if scalar_R else K @ Rm
-        Pn = M - MHt @ Kt
-        self._retract(dx)
-        pr = self.params
-        if pr.covariance_reset and float(dx[6:9] @ dx[6:9]) > pr.reset_min_angle_rad ** 2:
-            Jr = self._reset_jacobian(dx)
-            if Jr is not None:
-                Pn = Jr @ Pn @ Jr.T
-        Pn += Pn.T
-        Pn *= 0.5
-        self._P = Pn
-        self.n_correct += 1
-        return nis
+        m = len(y)
+        if m > self._rows_cap:
+            self._ensure_rows(m)
+        self._Hs_ws[:m] = Hs
+        self._y_ws[:m] = y
+        if isinstance(Rm, np.ndarray):
+            return self._apply(m, 0.0, np.ascontiguousarray(Rm, dtype=np.float64), True)
+        return self._apply(m, float(Rm), _EMPTY_RM, False)
 
     def _retract(self, dx: np.ndarray) -> None:
-        """Apply a correction to the estimate, ``x <- x (+) dx`` (subclasses do it in floats,
-        ``_retract_py``; must equal :meth:`boxplus`, tested)."""
-        if self._nb is not None:
-            self._nb.retract(self._KIND, self._buf, np.ascontiguousarray(dx, dtype=np.float64).reshape(N_ERR))
-        else:
-            self._retract_py(dx)
-
-    def _retract_py(self, dx: np.ndarray) -> None:
-        self._set_state(self.boxplus(self.state, dx))
+        """Apply a correction to the estimate, ``x <- x (+) dx`` (the kernel; equals :meth:`boxplus`,
+        tested)."""
+        self._k.retract(self._spec, self._buf, np.ascontiguousarray(dx, dtype=np.float64).reshape(self._n))
 
     # ------------------------------------------------------------------ predictions for gating
 
@@ -1181,31 +627,15 @@ class InertialFilter(ABC):
         state (``H`` in this filter's error coordinates)."""
         self._require_init()
         cam = self._check_camera(camera)
-        if self._nb is not None:
-            n = len(self._all_markers)
-            uv, H, depth = np.empty((n, 2)), np.zeros((n, 2, N_ERR)), np.empty(n)
-            self._nb.predict_markers(self._KIND, self._buf, self._cams, cam, self.markers_B_m, self._idx_all,
-                                     self._Hs_ws, uv, H, depth)
-            return uv, H, depth
-        uv, Hs, depth = self._pixel_model(cam, self._all_markers)
-        H = np.zeros((len(uv), 2, N_ERR))
-        H[:, :, H_COLS] = Hs
+        n = len(self.markers_B_m)
+        uv, H, depth = np.empty((n, 2)), np.zeros((n, 2, self._n)), np.empty(n)
+        self._k.predict_markers(self._spec, self._buf, self._cams, cam, self.markers_B_m, self._idx_all,
+                                self._Hs_ws, uv, H, depth)
         return uv, H, depth
 
     def innovation_cov(self, camera: int) -> np.ndarray:
         """``S (n, 2, 2) = H_i P H_i^T + sigma_px^2 I`` of every marker in ``camera``."""
-        self._require_init()
-        cam = self._check_camera(camera)
-        if self._nb is not None:
-            S = np.empty((len(self._all_markers), 2, 2))
-            self._nb.innovation_cov(self._KIND, self._buf, self._cfg, self._cams, cam, self.markers_B_m,
-                                    self._idx_all, self._Hs_ws, self._uvh_ws, self._depth_ws, S)
-            return S
-        _, Hs, _ = self._pixel_model(cam, self._all_markers)
-        S = Hs @ self._P[_POSE_IX] @ Hs.transpose(0, 2, 1)
-        S[:, 0, 0] += self.params.sigma_px ** 2
-        S[:, 1, 1] += self.params.sigma_px ** 2
-        return S
+        return self.gating(camera)[3]
 
     def gating(self, camera: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Everything a tracker needs to associate one camera's blobs, from one pass of the pixel
@@ -1214,24 +644,25 @@ class InertialFilter(ABC):
         :meth:`innovation_cov`."""
         self._require_init()
         cam = self._check_camera(camera)
-        n = len(self._all_markers)
-        if self._nb is not None:
-            S = np.empty((n, 2, 2))
-            self._nb.innovation_cov(self._KIND, self._buf, self._cfg, self._cams, cam, self.markers_B_m,
-                                    self._idx_all, self._Hs_ws, self._uvh_ws, self._depth_ws, S)
-            return (self._uvh_ws[:n].copy(), self._Hs_ws[:2 * n].reshape(n, 2, 6).copy(),
-                    self._depth_ws[:n].copy(), S)
-        uv, Hs, depth = self._pixel_model(cam, self._all_markers)
-        S = Hs @ self._P[_POSE_IX] @ Hs.transpose(0, 2, 1)
-        S[:, 0, 0] += self.params.sigma_px ** 2
-        S[:, 1, 1] += self.params.sigma_px ** 2
-        return uv, Hs, depth, S
+        n = len(self.markers_B_m)
+        S = np.empty((n, 2, 2))
+        self._k.innovation_cov(self._spec, self._buf, self._cfg, self._cams, cam, self.markers_B_m, self._idx_all,
+                               self._Hs_ws, self._uvh_ws, self._depth_ws, S)
+        return (self._uvh_ws[:n].copy(), self._Hs_ws[:2 * n].reshape(n, 2, 6).copy(),
+                self._depth_ws[:n].copy(), S)
+
+    def _pixel_model(self, cam: int, idx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(uv_hat (k, 2), Hs (k, 2, 6), depth (k,))`` of markers ``idx`` in camera ``cam`` at the
+        current state (the kernel's pixel rows; for tests)."""
+        idx = np.ascontiguousarray(idx, dtype=np.int64).reshape(-1)
+        k = len(idx)
+        Hs, uvh, depth = np.empty((2 * k, 6)), np.empty((k, 2)), np.empty(k)
+        self._k.pixel_model(self._spec, self._buf, self._cams, int(cam), self.markers_B_m, idx, Hs, uvh, depth)
+        return uvh, Hs.reshape(k, 2, 6), depth
 
     def measure(self, x: NavState, camera: int) -> np.ndarray:
         """Pixel coordinates ``(n, 2)`` of every marker in ``camera`` for a state ``x`` (the
         measurement function ``y(x)``; for tests and simulation)."""
-        from fusion.camera import project
-
         R = so3.quat_to_rot(so3.quat_normalize(x.q_BC))
         return project(self.cameras[self._check_camera(camera)], np.asarray(x.p_C) + self.markers_B_m @ R.T)
 

@@ -23,22 +23,12 @@ from __future__ import annotations
 import numpy as np
 
 from fusion.riekf import RIEKF
-from fusion.types import N_ERR, CorrectionReport
+from fusion.types import CorrectionReport
 
 
 class IndirectRIEKF(RIEKF):
     name = "riekf-indirect"
     measurement = "points"
-
-    def _H_points(self, r_C: np.ndarray) -> np.ndarray:
-        k = len(r_C)
-        Hs = np.zeros((k, 3, 6))
-        Hs[:, 0, 0] = Hs[:, 1, 1] = Hs[:, 2, 2] = 1.0
-        # -[r]x
-        Hs[:, 0, 4], Hs[:, 0, 5] = r_C[:, 2], -r_C[:, 1]
-        Hs[:, 1, 3], Hs[:, 1, 5] = -r_C[:, 2], r_C[:, 0]
-        Hs[:, 2, 3], Hs[:, 2, 4] = r_C[:, 1], -r_C[:, 0]
-        return Hs
 
     def correct_points(self, t_s: float, m_C: np.ndarray, cov: np.ndarray, marker_idx: np.ndarray,
                        camera: int = -1) -> CorrectionReport:
@@ -46,25 +36,21 @@ class IndirectRIEKF(RIEKF):
         with covariances ``cov (k, 3, 3)`` (m^2). Time handling as :meth:`correct`; ``camera`` only
         labels the report (-1: stereo). Non-finite points are not used (rejected)."""
         self._require_init()
-        X = np.asarray(m_C, dtype=float).reshape(-1, 3)
-        idx = self._check_idx(marker_idx, len(X))
-        C = np.asarray(cov, dtype=float).reshape(-1, 3, 3)
+        X = np.ascontiguousarray(m_C, dtype=np.float64).reshape(-1, 3)
+        idx = self._idx_array(marker_idx, len(X))
+        C = np.ascontiguousarray(cov, dtype=np.float64).reshape(-1, 3, 3)
         if len(C) != len(X):
             raise ValueError(f"{len(X)} points but {len(C)} covariances")
         k = len(X)
         if not self._sync(t_s):
             return CorrectionReport(float(t_s), camera, 0, k, float("nan"), 0)
-        ok = np.isfinite(X).all(axis=1) & np.isfinite(C).all(axis=(1, 2))
-        X, C, idx = X[ok], C[ok], idx[ok]
-        n = len(X)
+        if 3 * k > self._rows_cap:
+            self._ensure_rows(3 * k)
+        n = self._k.stack_points(self._spec, self._buf, self.markers_B_m, idx, X, C, self._Hs_ws, self._y_ws,
+                                 self._mh_ws, self._rm_ws) if k else 0
         if n == 0:
             return CorrectionReport(float(t_s), camera, 0, k, float("nan"), 0)
-        _, _, r_C, m_hat = self._markers(idx)
-        Hs = self._H_points(r_C).reshape(3 * n, 6)
-        Rm = np.zeros((3 * n, 3 * n))
-        for i in range(n):
-            Rm[3 * i:3 * i + 3, 3 * i:3 * i + 3] = 0.5 * (C[i] + C[i].T)
-        nis = self._update(Hs, (X - m_hat).reshape(-1), Rm)
+        nis = self._apply(3 * n, 0.0, self._rm_ws, True)  # the kernel reads its leading (3n, 3n) block
         if nis is None:
             return CorrectionReport(float(t_s), camera, 0, k, float("nan"), 0)
         return CorrectionReport(float(t_s), camera, n, k - n, nis, 3 * n)
@@ -72,7 +58,9 @@ class IndirectRIEKF(RIEKF):
     def predict_points(self) -> tuple[np.ndarray, np.ndarray]:
         """``(m_C (n, 3), H (n, 3, 15))`` of every marker at the current state."""
         self._require_init()
-        _, _, r_C, m_C = self._markers()
-        H = np.zeros((len(m_C), 3, N_ERR))
-        H[:, :, [0, 1, 2, 6, 7, 8]] = self._H_points(r_C)
-        return m_C, H
+        n = len(self.markers_B_m)
+        if 3 * n > self._rows_cap:
+            self._ensure_rows(3 * n)
+        H = np.zeros((n, 3, self._n))
+        self._k.predict_points(self._spec, self._buf, self.markers_B_m, self._idx_all, self._Hs_ws, self._mh_ws, H)
+        return self._mh_ws[:n].copy(), H

@@ -42,49 +42,26 @@ from __future__ import annotations
 import numpy as np
 
 from fusion import so3
-from fusion.filter_base import InertialFilter, _exp_jl, _mv, _qexp, _qmul, _rot, skew_flat_index, skew_values
+from fusion._layout import A_I, A_NEG_I, A_NEG_SKEW_A_B, A_NEG_SKEW_W_B, BLK_BA, BLK_BW, BLK_P, BLK_TH, BLK_V
+from fusion.filter_base import ErrorFrames, InertialFilter
 from fusion.types import IDX_BA, IDX_BW, IDX_P, IDX_TH, IDX_V, N_ERR, NavState
-
-_I3 = np.eye(3)
 
 
 class LIEKF(InertialFilter):
     """Direct left-invariant EKF on pixel measurements (thesis 4.3.4.4)."""
 
     name = "liekf"
-    _KIND = 1  # fusion._kernels.LIEKF
-    _H_BODY_P = True
-    _H_BODY_TH = True
-    _POSE_ROTATED = (True, True)
+    ERROR = ErrorFrames(p_body=True, v_body=True, theta_right=True)  # every error in B
+    A_BLOCKS = ((BLK_P, BLK_P, A_NEG_SKEW_W_B), (BLK_P, BLK_V, A_I), (BLK_V, BLK_V, A_NEG_SKEW_W_B),
+                (BLK_V, BLK_TH, A_NEG_SKEW_A_B), (BLK_V, BLK_BA, A_NEG_I), (BLK_TH, BLK_TH, A_NEG_SKEW_W_B),
+                (BLK_TH, BLK_BW, A_NEG_I))
 
-    def _fill_A_constant(self, A: np.ndarray) -> None:
-        A[IDX_P, IDX_V] = _I3
-        A[IDX_V, IDX_BA] = -_I3
-        A[IDX_TH, IDX_BW] = -_I3
+    # the specification (numpy), compared with the kernels by the tests
 
-    # varying entries of A: -[w]x at (p, p), (v, v), (theta, theta); -[a]x at (v, theta)
-    _A_IDX = np.array(skew_flat_index(0, 0) + skew_flat_index(3, 3) + skew_flat_index(6, 6) + skew_flat_index(3, 6))
-
-    def _fill_A(self, A, R0, R1, om0, om1, ah0, ah1, f0, f1) -> None:
-        mW = skew_values(-0.5 * (om0[0] + om1[0]), -0.5 * (om0[1] + om1[1]), -0.5 * (om0[2] + om1[2]))
-        A.flat[self._A_IDX] = mW + mW + mW + skew_values(-0.5 * (ah0[0] + ah1[0]), -0.5 * (ah0[1] + ah1[1]),
-                                                         -0.5 * (ah0[2] + ah1[2]))
-
-    def _H_pixels(self, J, r_C, mS, R):
+    def _H_pixels(self, J, r_C, m_B, R):
         JR = J @ R
+        mS = -np.stack([so3.skew(m) for m in m_B])
         return np.concatenate((JR, JR @ mS), axis=2)  # [J R, -J R [m_B]x]
-
-    def _retract_py(self, dx: np.ndarray) -> None:
-        d = dx.tolist()
-        R = _rot(self._q)  # prior attitude, as in boxplus
-        p, v, ba, bw = self._p, self._v, self._ba, self._bw
-        dp = _mv(R, d[0], d[1], d[2])
-        dv = _mv(R, d[3], d[4], d[5])
-        self._p = [p[0] + dp[0], p[1] + dp[1], p[2] + dp[2]]
-        self._v = [v[0] + dv[0], v[1] + dv[1], v[2] + dv[2]]
-        self._q = _qmul(self._q, _qexp(d[6], d[7], d[8]))
-        self._ba = [ba[0] + d[9], ba[1] + d[10], ba[2] + d[11]]
-        self._bw = [bw[0] + d[12], bw[1] + d[13], bw[2] + d[14]]
 
     def boxplus(self, x: NavState, xi: np.ndarray) -> NavState:
         xi = np.asarray(xi, dtype=float)
@@ -107,9 +84,10 @@ class LIEKF(InertialFilter):
         return T
 
     def _reset_jacobian(self, dx: np.ndarray) -> np.ndarray:
-        Et, Jr = _exp_jl(*(-dx[IDX_TH]).tolist())  # Exp(-dth), J_r(dth) = J_l(-dth)
+        th = np.asarray(dx, dtype=float)[IDX_TH]
+        Et = so3.exp(-th)
         J = np.eye(N_ERR)
         J[IDX_P, IDX_P] = Et
         J[IDX_V, IDX_V] = Et
-        J[IDX_TH, IDX_TH] = Jr
+        J[IDX_TH, IDX_TH] = so3.left_jacobian(-th)  # J_r(dth) = J_l(-dth)
         return J

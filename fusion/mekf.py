@@ -31,51 +31,25 @@ from __future__ import annotations
 import numpy as np
 
 from fusion import so3
-from fusion.filter_base import InertialFilter, _exp_jl, _qexp, _qmul, block_flat_index, skew_flat_index, skew_values
+from fusion._layout import A_I, A_NEG_I, A_NEG_R, A_NEG_R_SKEW_A_B, A_NEG_SKEW_W_B, BLK_BA, BLK_BW, BLK_P, BLK_TH
+from fusion._layout import BLK_V
+from fusion.filter_base import ErrorFrames, InertialFilter
 from fusion.types import IDX_BA, IDX_BW, IDX_P, IDX_TH, IDX_V, N_ERR, NavState
-
-_I3 = np.eye(3)
 
 
 class MEKF(InertialFilter):
     """Direct multiplicative EKF on pixel measurements (thesis 4.3.3)."""
 
     name = "mekf"
-    _KIND = 2  # fusion._kernels.MEKF
-    _H_BODY_P = False
-    _H_BODY_TH = True
-    _POSE_ROTATED = (False, True)
+    ERROR = ErrorFrames(theta_right=True)  # additive p, v (C) and biases (B); attitude error in B
+    A_BLOCKS = ((BLK_P, BLK_V, A_I), (BLK_V, BLK_TH, A_NEG_R_SKEW_A_B), (BLK_V, BLK_BA, A_NEG_R),
+                (BLK_TH, BLK_TH, A_NEG_SKEW_W_B), (BLK_TH, BLK_BW, A_NEG_I))
 
-    def _fill_A_constant(self, A: np.ndarray) -> None:
-        A[IDX_P, IDX_V] = _I3
-        A[IDX_TH, IDX_BW] = -_I3
+    # the specification (numpy), compared with the kernels by the tests
 
-    # varying entries of A: -R [a]x at (v, theta), -R at (v, a), -[w]x at (theta, theta)
-    _A_IDX = np.array(block_flat_index(3, 6) + block_flat_index(3, 9) + skew_flat_index(6, 6))
-
-    def _fill_A(self, A, R0, R1, om0, om1, ah0, ah1, f0, f1) -> None:
-        # -R [a]x averaged over the step: row i of R [a]x is (R_i1 az - R_i2 ay, R_i2 ax - R_i0 az,
-        # R_i0 ay - R_i1 ax)
-        vals = []
-        for i in (0, 3, 6):
-            vals += [-0.5 * (R0[i + 1] * ah0[2] - R0[i + 2] * ah0[1] + R1[i + 1] * ah1[2] - R1[i + 2] * ah1[1]),
-                     -0.5 * (R0[i + 2] * ah0[0] - R0[i] * ah0[2] + R1[i + 2] * ah1[0] - R1[i] * ah1[2]),
-                     -0.5 * (R0[i] * ah0[1] - R0[i + 1] * ah0[0] + R1[i] * ah1[1] - R1[i + 1] * ah1[0])]
-        vals += [-0.5 * (R0[i] + R1[i]) for i in range(9)]
-        vals += skew_values(-0.5 * (om0[0] + om1[0]), -0.5 * (om0[1] + om1[1]), -0.5 * (om0[2] + om1[2]))
-        A.flat[self._A_IDX] = vals
-
-    def _H_pixels(self, J, r_C, mS, R):
+    def _H_pixels(self, J, r_C, m_B, R):
+        mS = -np.stack([so3.skew(m) for m in m_B])
         return np.concatenate((J, (J @ R) @ mS), axis=2)  # [J, -J R [m_B]x]
-
-    def _retract_py(self, dx: np.ndarray) -> None:
-        d = dx.tolist()
-        p, v, ba, bw = self._p, self._v, self._ba, self._bw
-        self._p = [p[0] + d[0], p[1] + d[1], p[2] + d[2]]
-        self._v = [v[0] + d[3], v[1] + d[4], v[2] + d[5]]
-        self._q = _qmul(self._q, _qexp(d[6], d[7], d[8]))
-        self._ba = [ba[0] + d[9], ba[1] + d[10], ba[2] + d[11]]
-        self._bw = [bw[0] + d[12], bw[1] + d[13], bw[2] + d[14]]
 
     def boxplus(self, x: NavState, xi: np.ndarray) -> NavState:
         xi = np.asarray(xi, dtype=float)
@@ -94,7 +68,6 @@ class MEKF(InertialFilter):
         return T
 
     def _reset_jacobian(self, dx: np.ndarray) -> np.ndarray:
-        _, Jr = _exp_jl(*(-dx[IDX_TH]).tolist())  # J_r(dth) = J_l(-dth)
         J = np.eye(N_ERR)
-        J[IDX_TH, IDX_TH] = Jr
+        J[IDX_TH, IDX_TH] = so3.left_jacobian(-np.asarray(dx, dtype=float)[IDX_TH])  # J_r(dth) = J_l(-dth)
         return J

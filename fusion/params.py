@@ -75,9 +75,6 @@ class FilterParams:
     reset_min_angle_rad: float = 1e-3
     # markers closer to a camera than this (along its optical axis) are not used
     min_depth_m: float = 0.05
-    # implementation of the filters' hot path: "numba" (compiled kernels, fusion._kernels) or
-    # "python" (the reference: Python floats and numpy); same math, agreeing to rounding
-    backend: str = "numba"
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -93,8 +90,6 @@ class FilterParams:
                 raise ValueError(f"FilterParams.{name} must be positive, got {getattr(self, name)}")
         if self.input_hold not in ("linear", "zoh"):
             raise ValueError(f"FilterParams.input_hold must be 'linear' or 'zoh', got {self.input_hold!r}")
-        if self.backend not in ("numba", "python"):
-            raise ValueError(f"FilterParams.backend must be 'numba' or 'python', got {self.backend!r}")
 
     @classmethod
     def from_rig(cls, rig: Any, *, imu_noise_scale: float = 1.0, bias_walk_scale: float = 1.0,

@@ -50,52 +50,28 @@ from __future__ import annotations
 import numpy as np
 
 from fusion import so3
-from fusion.filter_base import (InertialFilter, _exp_jl, _mtv, _qexp, _qmul, _rot, neg_skew_batch, skew_flat_index,
-                                skew_values)
+from fusion._layout import A_I, A_NEG_I, A_NEG_SKEW_F_C, A_SKEW_W_C, BLK_BA, BLK_BW, BLK_P, BLK_TH, BLK_V
+from fusion.filter_base import ErrorFrames, InertialFilter
 from fusion.types import IDX_BA, IDX_BW, IDX_P, IDX_TH, IDX_V, N_ERR, NavState
 
-_I3 = np.eye(3)
+
+def neg_skew_batch(r: np.ndarray) -> np.ndarray:
+    """``-[r_i]x`` for ``r (k, 3)`` -> ``(k, 3, 3)``."""
+    return -np.stack([so3.skew(v) for v in np.asarray(r, dtype=float).reshape(-1, 3)])
 
 
 class RIEKF(InertialFilter):
     """Direct right-invariant EKF on pixel measurements (the product's filter)."""
 
     name = "riekf"
-    _KIND = 0  # fusion._kernels.RIEKF
+    ERROR = ErrorFrames(bias_camera=True)  # p, v additive in C; left attitude error; bias errors in C
+    A_BLOCKS = ((BLK_P, BLK_V, A_I), (BLK_V, BLK_TH, A_NEG_SKEW_F_C), (BLK_V, BLK_BA, A_NEG_I),
+                (BLK_TH, BLK_BW, A_NEG_I), (BLK_BA, BLK_BA, A_SKEW_W_C), (BLK_BW, BLK_BW, A_SKEW_W_C))
 
-    def _fill_A_constant(self, A: np.ndarray) -> None:
-        A[IDX_P, IDX_V] = _I3
-        A[IDX_V, IDX_BA] = -_I3
-        A[IDX_TH, IDX_BW] = -_I3
+    # the specification (numpy), compared with the kernels by the tests
 
-    # varying entries of A: -[f_C]x at (v, theta), [w_C]x at (a, a) and (w, w)
-    _A_IDX = np.array(skew_flat_index(3, 6) + skew_flat_index(9, 9) + skew_flat_index(12, 12))
-
-    def _fill_A(self, A, R0, R1, om0, om1, ah0, ah1, f0, f1) -> None:
-        fx, fy, fz = 0.5 * (f0[0] + f1[0]), 0.5 * (f0[1] + f1[1]), 0.5 * (f0[2] + f1[2])
-        # w_C = R w_B at both ends, averaged
-        a, b, c = om0
-        d, e, g = om1
-        wx = 0.5 * (R0[0] * a + R0[1] * b + R0[2] * c + R1[0] * d + R1[1] * e + R1[2] * g)
-        wy = 0.5 * (R0[3] * a + R0[4] * b + R0[5] * c + R1[3] * d + R1[4] * e + R1[5] * g)
-        wz = 0.5 * (R0[6] * a + R0[7] * b + R0[8] * c + R1[6] * d + R1[7] * e + R1[8] * g)
-        W = skew_values(wx, wy, wz)
-        A.flat[self._A_IDX] = skew_values(-fx, -fy, -fz) + W + W
-
-    def _H_pixels(self, J, r_C, mS, R):
+    def _H_pixels(self, J, r_C, m_B, R):
         return np.concatenate((J, J @ neg_skew_batch(r_C)), axis=2)  # [J, -J [R m_B]x]
-
-    def _retract_py(self, dx: np.ndarray) -> None:
-        d = dx.tolist()
-        R = _rot(self._q)  # prior attitude, as in boxplus
-        p, v, ba, bw = self._p, self._v, self._ba, self._bw
-        self._p = [p[0] + d[0], p[1] + d[1], p[2] + d[2]]
-        self._v = [v[0] + d[3], v[1] + d[4], v[2] + d[5]]
-        self._q = _qmul(_qexp(d[6], d[7], d[8]), self._q)
-        a = _mtv(R, d[9], d[10], d[11])
-        w = _mtv(R, d[12], d[13], d[14])
-        self._ba = [ba[0] + a[0], ba[1] + a[1], ba[2] + a[2]]
-        self._bw = [bw[0] + w[0], bw[1] + w[1], bw[2] + w[2]]
 
     def boxplus(self, x: NavState, xi: np.ndarray) -> NavState:
         xi = np.asarray(xi, dtype=float)
@@ -117,9 +93,10 @@ class RIEKF(InertialFilter):
         return T
 
     def _reset_jacobian(self, dx: np.ndarray) -> np.ndarray:
-        E, Jl = _exp_jl(*dx[IDX_TH].tolist())
+        th = np.asarray(dx, dtype=float)[IDX_TH]
+        E = so3.exp(th)
         J = np.eye(N_ERR)
-        J[IDX_TH, IDX_TH] = Jl
+        J[IDX_TH, IDX_TH] = so3.left_jacobian(th)
         J[IDX_BA, IDX_BA] = E
         J[IDX_BW, IDX_BW] = E
         return J

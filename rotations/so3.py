@@ -137,6 +137,19 @@ def exp(phi: np.ndarray) -> np.ndarray:
     return np.eye(3) + (np.sin(a) / a) * K + ((1.0 - np.cos(a)) / a2) * (K @ K)
 
 
+def left_jacobian(phi: np.ndarray) -> np.ndarray:
+    """Left Jacobian of SO(3): ``Exp(phi + d) = Exp(J_l(phi) d) Exp(phi)`` to first order in ``d``;
+    ``J_l = I + (1 - cos a)/a^2 K + (a - sin a)/a^3 K^2`` with ``K = [phi]x``, ``a = |phi|``. The
+    right Jacobian is ``J_r(phi) = J_l(-phi)`` (``Exp(phi + d) = Exp(phi) Exp(J_r(phi) d)``)."""
+    phi = np.asarray(phi, dtype=float)
+    a2 = float(phi @ phi)
+    K = skew(phi)
+    if a2 < 1e-12:
+        return np.eye(3) + 0.5 * K + (K @ K) / 6.0
+    a = np.sqrt(a2)
+    return np.eye(3) + ((1.0 - np.cos(a)) / a2) * K + ((a - np.sin(a)) / (a2 * a)) * (K @ K)
+
+
 def log(R: np.ndarray) -> np.ndarray:
     """SO(3) logarithm: rotation vector of ``R`` (via the quaternion, robust near pi)."""
     return quat_log(rot_to_quat(R))

@@ -8,21 +8,23 @@
 - the error definition: ``boxminus`` inverts ``boxplus``, the in-place
   retraction equals ``boxplus``, the map to the common covariance convention
   equals the Jacobian of the common error;
-- the fused float measurement model equals :func:`fusion.camera.project_with_jacobian`
-  with the filter's vectorised ``_H_pixels``;
+- the kernels equal the filters' numpy specification: pixel rows against ``_H_pixels`` on
+  OpenCV's projection and Jacobian, covariance views against ``_T_common``, the reset against
+  ``_reset_jacobian`` (itself checked by finite differences of ``boxplus``/``boxminus``);
 - time handling: reordered samples, gaps, late frames, propagate_to.
 """
 from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 from _fusion_traj import Trajectory, run, simulate
 from scipy.linalg import expm
 
-from fusion import so3
-from fusion.camera import project_with_jacobian
+from fusion import camera, so3
+from fusion._jit import kernels
 from fusion.filter_base import H_COLS
 from fusion.indirect import IndirectRIEKF
 from fusion.liekf import LIEKF
@@ -357,31 +359,85 @@ def test_run_helper_and_counters(thesis_rig):
     assert f.n_gaps == f.n_late == f.n_out_of_order == f.n_bad_update == 0
 
 
+def _cv2_pixels_and_jacobian(cam, m_C):
+    """``(uv (k, 2), d uv / d m_C (k, 2, 3))`` from OpenCV (independent of fusion.camera): its
+    Jacobian w.r.t. the translation is ``d uv / d X_Ci``, times ``R_Ci_C``."""
+    U, _, Vt = np.linalg.svd(cam.R_Ci_C)
+    R = U @ Vt  # exactly orthonormal: cv2.Rodrigues is lossless (the rig rounds to a few digits)
+    rvec, _ = cv2.Rodrigues(R)
+    uv, jac = cv2.projectPoints(m_C.reshape(-1, 1, 3), rvec, cam.t_Ci_C_m, cam.K, cam.dist)
+    d_t = jac[:, 3:6].reshape(-1, 2, 3)
+    return uv.reshape(-1, 2), d_t @ R, R
+
+
 @pytest.mark.parametrize("F", (RIEKF, LIEKF, MEKF))
-def test_fused_pixel_model_equals_numpy_path(F, rig_dist):
-    """The float loop used by the corrections equals camera.project_with_jacobian + _H_pixels."""
-    f = F(rig_dist, FilterParams.from_rig(rig_dist, sigma_px=0.5))
-    f.initialize(0.0, _state())
+def test_kernel_pixel_rows_equal_the_spec_with_opencv_projection(F, rig_dist):
+    """The kernel's pixel rows (``uv``, ``H``, depth) equal the filter's numpy specification
+    ``_H_pixels`` applied to OpenCV's projection and Jacobian, with distortion, off the image
+    centre too."""
     rng = np.random.default_rng(0)
     idx = [3, 0, 2]
     for cam in (0, 1):
-        # random poses too, so that the distortion terms are exercised off the image centre
-        for _ in range(3):
+        c = rig_dist.cameras[cam]
+        U, _, Vt = np.linalg.svd(c.R_Ci_C)
+        c = dataclasses.replace(c, R_Ci_C=U @ Vt)
+        rig = dataclasses.replace(rig_dist, cameras=tuple(c if i == cam else o for i, o in enumerate(rig_dist.cameras)))
+        f = F(rig, FilterParams.from_rig(rig, sigma_px=0.5))
+        for _ in range(4):
             x = _state()
             x.p_C = x.p_C + rng.uniform(-0.2, 0.2, 3)
             f.initialize(0.0, x)
             uv, Hs, depth = f._pixel_model(cam, idx)
-            R, mS, r_C, m_C = f._markers(np.array(idx))
-            uv_ref, J, depth_ref = project_with_jacobian(rig_dist.cameras[cam], m_C)
-            np.testing.assert_allclose(uv, uv_ref, rtol=1e-12)
-            np.testing.assert_allclose(Hs, f._H_pixels(J, r_C, mS, R), rtol=1e-9, atol=1e-6)
-        uv, Hs, depth = f._pixel_model(cam, idx)
-        R, mS, r_C, m_C = f._markers(np.array(idx))
-        uv_ref, J, depth_ref = project_with_jacobian(rig_dist.cameras[cam], m_C)
-        Hs_ref = f._H_pixels(J, r_C, mS, R)
-        np.testing.assert_allclose(uv, uv_ref, rtol=1e-12)
-        np.testing.assert_allclose(depth, depth_ref, rtol=1e-12)
-        np.testing.assert_allclose(Hs, Hs_ref, rtol=1e-9, atol=1e-9 * np.abs(Hs_ref).max())
+            R = so3.quat_to_rot(f.state.q_BC)
+            m_B = f.markers_B_m[idx]
+            r_C = m_B @ R.T
+            uv_cv, J_cv, _ = _cv2_pixels_and_jacobian(c, r_C + f.state.p_C)
+            np.testing.assert_allclose(uv, uv_cv, atol=1e-9)
+            np.testing.assert_allclose(depth, camera.to_camera(c, r_C + f.state.p_C)[:, 2], rtol=1e-12)
+            Hs_ref = f._H_pixels(J_cv, r_C, m_B, R)
+            np.testing.assert_allclose(Hs, Hs_ref, rtol=1e-7, atol=1e-7 * np.abs(Hs_ref).max())
+
+
+@pytest.mark.parametrize("F", FILTERS)
+def test_kernel_covariance_views_equal_the_spec(F, thesis_rig):
+    """``covariance_common`` / ``pose_covariance`` (kernels) equal ``T P T^T`` with the numpy
+    ``_T_common``; ``initialize`` applies its inverse."""
+    f = F(thesis_rig, FilterParams.from_rig(thesis_rig, sigma_px=0.5))
+    rng = np.random.default_rng(8)
+    L = rng.normal(0, 1, (15, 15))
+    Pc = L @ L.T * 1e-4
+    f.initialize(0.0, _state(), Pc)
+    T = f._T_common(f.R_BC())
+    np.testing.assert_allclose(T @ f.P @ T.T, Pc, atol=1e-15)
+    np.testing.assert_allclose(f.covariance_common(), Pc, atol=1e-15)
+    np.testing.assert_allclose(f.pose_covariance(), Pc[np.ix_(H_COLS, H_COLS)], atol=1e-15)
+
+
+@pytest.mark.parametrize("F", (RIEKF, LIEKF, MEKF))
+def test_reset_jacobian_against_finite_differences_and_the_kernel(F, thesis_rig):
+    """The spec ``_reset_jacobian``: ``xi_after = boxminus(x, x_hat (+) dx) = J (xi - dx)`` to first
+    order in ``xi - dx`` (finite differences); the kernel's reset of ``P`` equals ``J P J^T``."""
+    f = F(thesis_rig, FilterParams.from_rig(thesis_rig, sigma_px=0.5))
+    x_hat = _state()
+    dx = np.r_[0.003, -0.002, 0.001, 0.02, 0.01, -0.03, 0.05, -0.08, 0.06, 0.01, 0.02, -0.01, 0.003, -0.002, 0.001]
+    x_new = f.boxplus(x_hat, dx)
+    J = f._reset_jacobian(dx)
+    eps = 1e-6
+    J_fd = np.empty((15, 15))
+    for i in range(15):
+        e = np.zeros(15)
+        e[i] = eps
+        J_fd[:, i] = (f.boxminus(f.boxplus(x_hat, dx + e), x_new) - f.boxminus(f.boxplus(x_hat, dx - e), x_new)) / (2 * eps)
+    np.testing.assert_allclose(J, J_fd, atol=1e-7)
+    # the kernel: P <- J P J^T (it needs the prior attitude for the rotated blocks)
+    rng = np.random.default_rng(2)
+    L = rng.normal(0, 1, (15, 15))
+    P = L @ L.T
+    Pk = P.copy()
+    k = kernels()
+    R9 = tuple(so3.quat_to_rot(x_hat.q_BC).ravel())
+    k._reset(f._spec, Pk, dx, R9, np.zeros((3, 15)))
+    np.testing.assert_allclose(Pk, J @ P @ J.T, rtol=1e-12, atol=1e-12)
 
 
 def test_snapshot_restore_and_params_swap(filt):

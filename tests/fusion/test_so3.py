@@ -67,3 +67,21 @@ def test_angle_between_resolves_tiny_angles_like_scipy():
         q1, q2 = np.roll(r1.as_quat(), 1), np.roll(r2.as_quat(), 1)  # wxyz
         assert so3.angle_between(q1, q2) == pytest.approx(ang, rel=1e-6)
         assert so3.angle_between(q1, -q2) == pytest.approx(ang, rel=1e-6)  # q and -q: one rotation
+
+
+@pytest.mark.parametrize("phi", [np.array([0.3, -1.2, 0.5]), np.array([1e-7, 2e-7, -1e-7]), np.array([2.5, 0.4, -0.9])])
+def test_left_jacobian_by_finite_differences(phi):
+    """``Exp(phi + d) = Exp(J_l(phi) d) Exp(phi)`` to first order; ``J_r(phi) = J_l(-phi)``."""
+    eps = 1e-6
+    J = np.empty((3, 3))
+    for i in range(3):
+        d = np.zeros(3)
+        d[i] = eps
+        J[:, i] = (so3.log(so3.exp(phi + d) @ so3.exp(phi).T) - so3.log(so3.exp(phi - d) @ so3.exp(phi).T)) / (2 * eps)
+    np.testing.assert_allclose(so3.left_jacobian(phi), J, atol=1e-8)
+    Jr = np.empty((3, 3))
+    for i in range(3):
+        d = np.zeros(3)
+        d[i] = eps
+        Jr[:, i] = (so3.log(so3.exp(phi).T @ so3.exp(phi + d)) - so3.log(so3.exp(phi).T @ so3.exp(phi - d))) / (2 * eps)
+    np.testing.assert_allclose(so3.left_jacobian(-phi), Jr, atol=1e-8)

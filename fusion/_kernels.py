@@ -660,9 +660,28 @@ def predict_markers(spec, buf, cams, cam, mB, idx, Hs, uv, H, depth):
 
 
 @njit(**_JIT)
-def pixel_model(spec, buf, cams, cam, mB, idx, Hs, uvh, depth):
+def pixel_rows(spec, buf, cams, cam, mB, idx, Hs, uvh, depth):
     """The pixel rows of markers ``idx`` into the caller's ``Hs (>= 2 k, 6)``, ``uvh``, ``depth``."""
     _pixel_rows(spec, buf, cams, cam, mB, idx, len(idx), Hs, uvh, depth, 0)
+
+
+# The error frames of the right-invariant form (position in C, rotation error on the left): the
+# ``spec`` to hand to :func:`pixel_model` for a pose whose ``H`` is ``[J, -J [R m_B]x]`` (the body
+# filter's kernels use it; only the frame flags are read by the pixel rows).
+RIEKF = np.zeros(N_SPEC, dtype=np.int64)
+
+
+@njit(**_JIT)
+def pixel_model(spec, buf, cams, cam, mB, idx):
+    """``(uv_hat (k, 2), Hs (k, 2, 6), depth (k,))`` of markers ``idx`` (allocating; the filters use
+    :func:`pixel_rows` on their own workspaces). Name and signature are kept for the callers in
+    other compiled modules (``fusion._nav_kernels``): ``spec`` is a filter's spec (:data:`RIEKF`)."""
+    k = len(idx)
+    uvh = np.empty((k, 2))
+    Hs = np.empty((2 * k, 6))
+    depth = np.empty(k)
+    _pixel_rows(spec, buf, cams, cam, mB, idx, k, Hs, uvh, depth, 0)
+    return uvh, Hs.reshape((k, 2, 6)), depth
 
 
 @njit(**_JIT)
@@ -1131,7 +1150,8 @@ def warm_up() -> None:
     cap = 8
     Hs, y, uvh, depth = np.zeros((cap, 6)), np.zeros(cap), np.zeros((cap, 2)), np.zeros(cap)
     predict_markers(spec, buf, cams, 0, mB, idx, Hs, np.empty((2, 2)), np.zeros((2, 2, 15)), np.empty(2))
-    pixel_model(spec, buf, cams, 0, mB, idx, Hs, uvh, depth)
+    pixel_rows(spec, buf, cams, 0, mB, idx, Hs, uvh, depth)
+    pixel_model(spec, buf, cams, 0, mB, idx)
     innovation_cov(spec, buf, cfg, cams, 0, mB, idx, Hs, uvh, depth, np.empty((2, 2, 2)))
     check_idx(idx, 2)
     uv = np.zeros((2, 2))

@@ -657,7 +657,7 @@ class InertialFilter:
         idx = np.ascontiguousarray(idx, dtype=np.int64).reshape(-1)
         k = len(idx)
         Hs, uvh, depth = np.empty((2 * k, 6)), np.empty((k, 2)), np.empty(k)
-        self._k.pixel_model(self._spec, self._buf, self._cams, int(cam), self.markers_B_m, idx, Hs, uvh, depth)
+        self._k.pixel_rows(self._spec, self._buf, self._cams, int(cam), self.markers_B_m, idx, Hs, uvh, depth)
         return uvh, Hs.reshape(k, 2, 6), depth
 
     def measure(self, x: NavState, camera: int) -> np.ndarray:

@@ -398,6 +398,25 @@ def test_kernel_pixel_rows_equal_the_spec_with_opencv_projection(F, rig_dist):
             np.testing.assert_allclose(Hs, Hs_ref, rtol=1e-7, atol=1e-7 * np.abs(Hs_ref).max())
 
 
+def test_allocating_pixel_model_with_the_riekf_spec_equals_the_riekf(rig_dist):
+    """``_kernels.pixel_model(_kernels.RIEKF, ...)`` (the compiled body filter's entry point) gives
+    the RIEKF's own pixel rows: ``RIEKF`` has the RIEKF's error frames."""
+    from fusion._jit import kernels
+    from fusion._layout import S_P_BODY, S_TH_RIGHT
+
+    k = kernels()
+    assert k.RIEKF[S_P_BODY] == RIEKF._spec[S_P_BODY] and k.RIEKF[S_TH_RIGHT] == RIEKF._spec[S_TH_RIGHT]
+    f = RIEKF(rig_dist, FilterParams.from_rig(rig_dist, sigma_px=0.5))
+    f.initialize(0.0, _state())
+    idx = np.array([2, 0, 3], dtype=np.int64)
+    for cam in (0, 1):
+        uv, Hs, depth = k.pixel_model(k.RIEKF, f._buf, f._cams, cam, f.markers_B_m, idx)
+        uv_f, Hs_f, depth_f = f._pixel_model(cam, idx)
+        np.testing.assert_array_equal(uv, uv_f)
+        np.testing.assert_array_equal(Hs, Hs_f)
+        np.testing.assert_array_equal(depth, depth_f)
+
+
 @pytest.mark.parametrize("F", FILTERS)
 def test_kernel_covariance_views_equal_the_spec(F, thesis_rig):
     """``covariance_common`` / ``pose_covariance`` (kernels) equal ``T P T^T`` with the numpy

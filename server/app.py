@@ -11,7 +11,8 @@ Errors: request validation is FastAPI's 422 (``detail`` is a list of
 NaN, Infinity and out-of-range numbers are refused when the JSON is parsed (422),
 a body over ``max_body_bytes`` is a 413, too many connections a 429 / 503; a control request that cannot be done now is a 404 / 409
 / 503 with ``{"detail": "one sentence"}`` (a 422 from the runtime, like an
-unknown filter name, has FastAPI's list form).
+unknown filter name, has FastAPI's list form); a calibration database that cannot be
+reached is a 503 with ``Retry-After``.
 """
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ from server.errors import ControlError
 from server.guard import Guard
 from server.runtime import Runtime
 from server.settings import Settings
+from storage.errors import UnavailableError
 
 API_DESCRIPTION = """
 Optical-inertial tracking console (direct right-invariant EKF, Claasen 2012).
@@ -41,8 +43,12 @@ reference camera frame C. Live data: `WS /ws/pose` (every estimate, 250 Hz, or
 """
 
 
-def create_app(settings: Settings | None = None, *, components: Components | None = None) -> FastAPI:
-    """The console app for ``settings`` (default: from ``OITRACK_*`` env vars)."""
+def create_app(settings: Settings | None = None, *, components: Components | None = None,
+               igtl_socket=None) -> FastAPI:
+    """The console app for ``settings`` (default: from ``OITRACK_*`` env vars).
+
+    ``igtl_socket``: a socket already bound for the OpenIGTLink server (the CLI binds it to
+    report a busy port in one line); otherwise the server binds ``igtl_host:igtl_port``."""
     settings = settings if settings is not None else Settings()
     runtime = Runtime(settings, components)
     auth = AuthService(settings)
@@ -55,8 +61,19 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
         runtime.pose_channel.attach(loop)
         runtime.frame_channel.attach(loop)
         view = None
+        igtl = None
         runtime.start()
         try:
+            if settings.igtl_port is not None:
+                from server.igtl.server import IgtlOptions, IgtlServer
+
+                opts = IgtlOptions(host=settings.igtl_host, port=settings.igtl_port, queue_len=settings.igtl_queue_len,
+                                   send_valid_only=settings.igtl_send_valid_only,
+                                   coast_max_sigma_m=settings.igtl_coast_max_sigma_mm * 1e-3)
+                igtl = IgtlServer(runtime, opts, sock=igtl_socket).start()
+                runtime.add_estimate_sink(igtl.channel)
+                runtime.igtl = igtl
+                app.state.igtl = igtl
             if settings.viser_port is not None:
                 from server.view3d import View3D
 
@@ -68,6 +85,11 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
                 runtime.view3d_port = view.port
             yield
         finally:
+            if igtl is not None:
+                runtime.remove_estimate_sink(igtl.channel)
+                igtl.stop()
+                runtime.igtl = None
+                app.state.igtl = None
             if view is not None:
                 view.stop()
                 app.state.view3d = None
@@ -85,6 +107,7 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
     app.state.runtime = runtime
     app.state.auth = auth
     app.state.view3d = None
+    app.state.igtl = None
 
     @app.exception_handler(AuthError)
     async def _auth_error(conn, exc: AuthError):
@@ -116,6 +139,11 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
             detail = [{"loc": list(exc.loc) or ["body"], "msg": message, "type": "value_error"}]
             return JSONResponse({"detail": detail}, status_code=422)
         return JSONResponse({"detail": message}, status_code=exc.status_code)
+
+    @app.exception_handler(UnavailableError)
+    async def _database_unavailable(request: Request, exc: UnavailableError) -> JSONResponse:
+        # the calibration database is away (the console keeps tracking): retry later
+        return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": "2"})
 
     from server.routes import auth as auth_routes
     from server.routes import calibrations, control, docs, pages, pose, recordings, status, view3d, ws

@@ -61,6 +61,7 @@ from typing import Sequence
 import numpy as np
 from scipy.linalg import expm
 
+from fusion import _nav_kernels as _k
 from fusion import camera as cam_model
 from fusion import so3
 from rig.model import Camera
@@ -188,7 +189,8 @@ def transition(model: MotionModel, w_C: np.ndarray, dt: float) -> tuple[np.ndarr
         Qd_tt / q_alpha^2 = dt^3/3 u u^T + 2 (a dt - sin(a dt))/a^3 P_perp
         Qd_ww / q_alpha^2 = dt I,   Qd_pp, Qd_pv, Qd_vv = q_a^2 (dt^3/3, dt^2/2, dt) I
 
-    (series for small ``a dt``), equal to Van Loan's ``expm`` (tested).
+    (series for small ``a dt``), equal to Van Loan's ``expm`` (tested). Compiled
+    (:func:`fusion._nav_kernels.cv_transition`, the one implementation).
     """
     n = model.n
     if dt == 0.0:
@@ -196,45 +198,7 @@ def transition(model: MotionModel, w_C: np.ndarray, dt: float) -> tuple[np.ndarr
     if model.kind == "static":
         Qd = np.diag([model.q_p ** 2] * 3 + [model.q_theta ** 2] * 3) * dt
         return np.eye(6), Qd
-    w = np.asarray(w_C, dtype=float)
-    a = float(np.sqrt(w @ w))
-    x = a * dt
-    I3 = np.eye(3)
-    if x < 1e-3:  # series to O(x^4) relative
-        u = w / a if a > 0 else np.zeros(3)
-        K = so3.skew(u)
-        uu = np.outer(u, u)
-        Pp = I3 - uu
-        c_sin = dt * (1 - x * x / 6)  # sin(x)/a
-        c_cos = a * dt * dt * (0.5 - x * x / 24)  # (1 - cos x)/a
-        q_cos = dt * dt * (0.5 - x * x / 24)  # (1 - cos x)/a^2
-        q_k = a * dt ** 3 * (1.0 / 6 - x * x / 120)  # (x - sin x)/a^2
-        q_tt = dt ** 3 * (1.0 / 3 - x * x / 60)  # 2 (x - sin x)/a^3
-        if a == 0.0:
-            uu, Pp = np.zeros((3, 3)), I3  # isotropic: the split does not matter at a = 0
-    else:
-        u = w / a
-        K = so3.skew(u)
-        uu = np.outer(u, u)
-        Pp = I3 - uu
-        sx, cx = np.sin(x), np.cos(x)
-        c_sin, c_cos = sx / a, (1 - cx) / a
-        q_cos, q_k, q_tt = (1 - cx) / a ** 2, (x - sx) / a ** 2, 2 * (x - sx) / a ** 3
-    Phi = np.eye(12)
-    Phi[IDX_P, IDX_V] = I3 * dt
-    Phi[IDX_TH, IDX_TH] = so3.exp(w * dt)
-    Phi[IDX_TH, IDX_W] = dt * uu + c_sin * Pp + c_cos * K
-    qa2, qw2 = model.q_a ** 2, model.q_alpha ** 2
-    Qd = np.zeros((12, 12))
-    Qd[IDX_P, IDX_P] = I3 * qa2 * dt ** 3 / 3
-    Qd[IDX_P, IDX_V] = Qd[IDX_V, IDX_P] = I3 * qa2 * dt ** 2 / 2
-    Qd[IDX_V, IDX_V] = I3 * qa2 * dt
-    Qd[IDX_TH, IDX_TH] = qw2 * (dt ** 3 / 3 * uu + q_tt * Pp)
-    Qtw = qw2 * (dt ** 2 / 2 * uu + q_cos * Pp + q_k * K)
-    Qd[IDX_TH, IDX_W] = Qtw
-    Qd[IDX_W, IDX_TH] = Qtw.T
-    Qd[IDX_W, IDX_W] = I3 * qw2 * dt
-    return Phi, Qd
+    return _k.cv_transition(np.asarray(w_C, dtype=float), float(dt), model.q_a, model.q_alpha)
 
 
 def transition_van_loan(model: MotionModel, w_C: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -260,13 +224,14 @@ def transition_van_loan(model: MotionModel, w_C: np.ndarray, dt: float) -> tuple
 
 def measurement(cam: Camera, markers_X: np.ndarray, p_C: np.ndarray, R_XC: np.ndarray, n: int
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(uv (k, 2), H (2k, n), depth (k,))`` of markers ``markers_X (k, 3)`` (module docstring)."""
-    m_C = np.asarray(markers_X, dtype=float).reshape(-1, 3) @ R_XC.T
-    uv, J, z = cam_model.project_with_jacobian(cam, m_C + p_C)
-    k = len(m_C)
+    """``(uv (k, 2), H (2k, n), depth (k,))`` of markers ``markers_X (k, 3)`` (module docstring), by
+    the compiled pixel model (:func:`fusion._nav_kernels.project_body`)."""
+    mX = np.ascontiguousarray(markers_X, dtype=float).reshape(-1, 3)
+    k = len(mX)
+    uv, Hp, z = _k.project_body(_k.camera_rows([cam]), 0, mX, np.arange(k), np.asarray(p_C, dtype=float),
+                                np.ascontiguousarray(R_XC, dtype=float))
     H = np.zeros((k, 2, n))
-    H[:, :, 0:3] = J
-    H[:, :, 3:6] = -np.einsum("kab,kbc->kac", J, np.array([so3.skew(m) for m in m_C]).reshape(k, 3, 3))
+    H[:, :, :6] = Hp
     return uv, H.reshape(2 * k, n), z
 
 
@@ -302,6 +267,7 @@ class BodyFilter:
         self.sigma_px = float(sigma_px)
         self.iterations = int(iterations)
         self.max_dt_s = float(max_dt_s)
+        self._cams = _k.camera_rows(self.cameras)  # the compiled camera model's rows
         self._s: _State | None = None
         self._last = Correction(0, float("nan"), 0, float("nan"), float("nan"))
 
@@ -316,6 +282,23 @@ class BodyFilter:
 
     def reset(self) -> None:
         self._s = None
+
+    def snapshot(self):
+        """The filter's state (for a roll-back; the arrays of a state are never written in place)."""
+        s = self._s
+        return None if s is None else (_State(s.t_s, s.p, s.R, s.v, s.w, s.P), self._last)
+
+    def restore(self, snap) -> None:
+        if snap is None:
+            self._s = None
+            return
+        s, self._last = snap
+        self._s = _State(s.t_s, s.p, s.R, s.v, s.w, s.P)
+
+    def state_arrays(self):
+        """``(t_s, p_C, R_XC, v_C, w_C, P)`` of the current state (read-only: never written in place)."""
+        s = self._need()
+        return s.t_s, s.p, s.R, s.v, s.w, s.P
 
     def init(self, t_s: float, p_C, q_XC, P_pose, v_C=None, w_C=None, *, sigma_v: float = 0.2,
              sigma_w: float = 1.0) -> None:
@@ -355,9 +338,13 @@ class BodyFilter:
         if dt > self.max_dt_s:
             raise ValueError(f"prediction over {dt:.3f} s > max_dt_s = {self.max_dt_s:g} s: re-initialise")
         dt = max(dt, 0.0)
-        Phi, Qd = transition(self.model, s.w, dt)
+        m = self.model
+        if m.kind == "cv":  # compiled: a prediction per IMU sample and body (fusion._nav_kernels)
+            p, R, P = _k.cv_predict(s.p, s.R, s.v, s.w, s.P, dt, m.q_a, m.q_alpha)
+            return _State(float(t_s), p, R, s.v, s.w, P)
+        Phi, Qd = transition(m, s.w, dt)
         P = Phi @ s.P @ Phi.T + Qd
-        return _State(float(t_s), s.p + s.v * dt, so3.exp(s.w * dt) @ s.R, s.v.copy(), s.w.copy(), 0.5 * (P + P.T))
+        return _State(float(t_s), s.p + s.v * dt, so3.exp(s.w * dt) @ s.R, s.v, s.w, 0.5 * (P + P.T))
 
     def predict(self, t_s: float) -> None:
         """Move the filter to ``t_s`` (module docstring)."""
@@ -382,11 +369,8 @@ class BodyFilter:
         (default: the filter's time): the predicted pixels and their innovation covariances
         ``H_j P H_j^T + sigma_px^2 I`` (``fusion.association.associate`` takes them)."""
         s = self._need() if t_s is None else self._advanced(t_s)
-        uv, H, z = measurement(self.cameras[camera], self.markers_X, s.p, s.R, self.model.n)
-        k = len(uv)
-        Hk = H.reshape(k, 2, -1)
-        S = np.einsum("kai,ij,kbj->kab", Hk, s.P, Hk) + np.eye(2) * self.sigma_px ** 2
-        return uv, S, z
+        return _k.body_gating(self._cams, int(camera), self.markers_X, s.p, s.R, np.ascontiguousarray(s.P[:6, :6]),
+                              self.sigma_px)
 
     def correct(self, t_s: float, observations: Sequence[tuple[int, np.ndarray, np.ndarray]]) -> Correction:
         """Predict to ``t_s`` and correct with associated blobs ``[(camera, uv (k, 2), marker_idx (k,))]``
@@ -407,55 +391,13 @@ class BodyFilter:
         if n_used == 0:
             self._last = Correction(0, float("nan"), 0, float("nan"), float("nan"))
             return self._last
-        n = self.model.n
         z = np.concatenate([u.reshape(-1) for _, u, _ in obs])
-        R = np.eye(2 * n_used) * self.sigma_px ** 2
-        P0 = s.P
-        x0 = (s.p, s.R, s.v, s.w)
-        xi = x0
-        dx = np.zeros(n)
-        for it in range(self.iterations):
-            h, H = self._h(obs, xi[0], xi[1])
-            # IEKF: innovation about the iterate, e = x_i minus the prior (first order)
-            e = np.zeros(n) if it == 0 else dx
-            y = z - h + H @ e
-            if it == 0:
-                y0, H0, rms0 = z - h, H, float(np.sqrt(np.mean(np.sum((z - h).reshape(-1, 2) ** 2, axis=1))))
-            S = H @ P0 @ H.T + R
-            K = np.linalg.solve(S, H @ P0).T  # P H^T S^-1 (S symmetric)
-            dx = K @ y
-            xi = _inject(x0, dx, n)
-        S0 = H0 @ P0 @ H0.T + R
-        nis = float(y0 @ np.linalg.solve(S0, y0))
-        I_KH = np.eye(n) - K @ H
-        P = I_KH @ P0 @ I_KH.T + K @ R @ K.T  # Joseph form
-        G = np.eye(n)
-        G[IDX_TH, IDX_TH] = np.eye(3) + 0.5 * so3.skew(dx[IDX_TH])
-        P = G @ P @ G.T
-        s.p, s.R, s.v, s.w = xi
-        s.P = 0.5 * (P + P.T)
-        h1, _ = self._h(obs, s.p, s.R)
-        rms1 = float(np.sqrt(np.mean(np.sum((z - h1).reshape(-1, 2) ** 2, axis=1))))
+        cam_of = np.concatenate([np.full(len(j), c, dtype=np.int64) for c, _, j in obs])
+        idx = np.concatenate([j for _, _, j in obs]).astype(np.int64)
+        s.p, s.R, s.v, s.w, s.P, nis, rms0, rms1 = _k.body_update(
+            self._cams, self.markers_X, s.p, s.R, s.v, s.w, s.P, cam_of, z, idx, self.sigma_px, self.iterations)
         self._last = Correction(n_used, nis, 2 * n_used, rms0, rms1)
         return self._last
-
-    def _h(self, obs, p, R):
-        hs, Hs = [], []
-        for c, _, j in obs:
-            uv, H, _ = measurement(self.cameras[c], self.markers_X[j], p, R, self.model.n)
-            hs.append(uv.reshape(-1))
-            Hs.append(H)
-        return np.concatenate(hs), np.vstack(Hs)
-
-
-def _inject(x0, dx: np.ndarray, n: int):
-    p, R, v, w = x0
-    p = p + dx[IDX_P]
-    R = so3.exp(dx[IDX_TH]) @ R
-    if n == 12:
-        v = v + dx[IDX_V]
-        w = w + dx[IDX_W]
-    return p, R, v, w
 
 
 def pose_error(p_true, q_true, p_hat, q_hat) -> np.ndarray:

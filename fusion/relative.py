@@ -34,7 +34,9 @@ ellipsoid, ``sqrt(chi2_3(0.95) lambda_max(P_tip)) = 2.796 sqrt(lambda_max)``: th
 radius contains the ellipsoid, so the tip is inside it with at least 95 % probability (checked
 by Monte Carlo). The ellipsoid itself (``P_tip``) is returned too.
 
-Pure numpy, no I/O.
+The arithmetic is compiled (:mod:`fusion._nav_kernels`: a navigation rig composes every body
+with the reference at every IMU sample); these functions check their input and call it.
+Pure, no I/O.
 """
 from __future__ import annotations
 
@@ -42,10 +44,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fusion import _nav_kernels as _k
 from fusion import so3
 
 CHI2_3_95 = 7.814727903251178  # scipy.stats.chi2.ppf(0.95, 3)
 R95_FACTOR = float(np.sqrt(CHI2_3_95))  # 2.7955
+_Z6 = np.zeros((6, 6))
+_Z3 = np.zeros((3, 3))
 
 
 @dataclass(frozen=True)
@@ -77,7 +82,7 @@ class Tip:
 def _check_pose(p, q, P, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     p = np.asarray(p, dtype=float).reshape(3)
     q = np.asarray(q, dtype=float).reshape(4)
-    P = np.asarray(P, dtype=float)
+    P = np.ascontiguousarray(P, dtype=float)
     if P.shape != (6, 6):
         raise ValueError(f"{what}: the pose covariance must be 6x6 [dp, dtheta], got {P.shape}")
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q)) and np.all(np.isfinite(P))):
@@ -106,14 +111,10 @@ def relative_pose(p_X_C, q_XC, P_X, p_Ref_C, q_RC, P_Ref, P_X_Ref=None) -> Relat
     (default 0: separate filters)."""
     p_X, R_X, P_X = _check_pose(p_X_C, q_XC, P_X, "body")
     p_R, R_R, P_R = _check_pose(p_Ref_C, q_RC, P_Ref, "reference")
-    R_XR = R_R.T @ R_X
-    p_rel = R_R.T @ (p_X - p_R)
-    J_X, J_R = relative_jacobians(p_X, R_X, p_R, R_R)
-    P = J_X @ P_X @ J_X.T + J_R @ P_R @ J_R.T
-    if P_X_Ref is not None:
-        C = J_X @ np.asarray(P_X_Ref, dtype=float).reshape(6, 6) @ J_R.T
-        P = P + C + C.T
-    return RelativePose(p_rel, so3.rot_to_quat(R_XR), 0.5 * (P + P.T))
+    cross = P_X_Ref is not None
+    C = np.ascontiguousarray(P_X_Ref, dtype=float).reshape(6, 6) if cross else _Z6
+    p_rel, R_XR, P = _k.relative(p_X, R_X, P_X, p_R, R_R, P_R, C, cross)
+    return RelativePose(p_rel, _k.rot_to_quat(R_XR), P)
 
 
 def tip(p_F, q_XF, P_pose, tip_X_m, Sigma_tip=None) -> Tip:
@@ -121,16 +122,10 @@ def tip(p_F, q_XF, P_pose, tip_X_m, Sigma_tip=None) -> Tip:
     covariance and 95 % radius (module docstring). ``Sigma_tip``: 3x3 covariance of the tip in ``X``."""
     p, R, P = _check_pose(p_F, q_XF, P_pose, "pose")
     t = np.asarray(tip_X_m, dtype=float).reshape(3)
-    Rt = R @ t
-    J = np.zeros((3, 6))
-    J[:, :3] = np.eye(3)
-    J[:, 3:] = -so3.skew(Rt)
-    Pt = J @ P @ J.T
-    if Sigma_tip is not None:
-        Pt = Pt + R @ np.asarray(Sigma_tip, dtype=float).reshape(3, 3) @ R.T
-    Pt = 0.5 * (Pt + Pt.T)
-    lam = float(max(np.linalg.eigvalsh(Pt)[-1], 0.0))
-    return Tip(p + Rt, Pt, R95_FACTOR * float(np.sqrt(lam)))
+    has = Sigma_tip is not None
+    Sig = np.ascontiguousarray(Sigma_tip, dtype=float).reshape(3, 3) if has else _Z3
+    p_tip, Pt, r95 = _k.tip(p, R, P, t, Sig, has)
+    return Tip(p_tip, Pt, float(r95))
 
 
 def tip_in_reference(p_X_C, q_XC, P_X, p_Ref_C, q_RC, P_Ref, tip_X_m, Sigma_tip=None, P_X_Ref=None) -> Tip:

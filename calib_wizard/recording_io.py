@@ -360,7 +360,7 @@ def body_rig(rig: Rig, name: str) -> Rig:
     marker-body transform, without the other bodies: the optical tracker's "body pose" is then the
     pose of that body's own frame ``X`` (``T`` of a tool, ``B`` of a Sensor Unit). KeyError for an
     unknown name. The other bodies' blobs stay in the frames: the tracker takes them for spurious."""
-    return replace(rig, sensor_units=(rig.body(name).as_unit(),), tools=(), reference=None)
+    return rig.single_body(name)
 
 
 def body_poses(rig: Rig, observations: Sequence[CameraObservation], name: str, *, every: int = 1,

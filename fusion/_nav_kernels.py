@@ -233,6 +233,57 @@ def tip(p, R, P, t, Sig, has_sig):  # pragma: no cover - compiled
     return p_tip, Pt, R95_FACTOR * math.sqrt(lam)
 
 
+@njit(**_JIT)
+def tip_q(p, q, P, t):  # pragma: no cover - compiled
+    """:func:`tip` of a pose given by its quaternion, no tip covariance."""
+    return tip(p, quat_to_rot(q), P, t, np.zeros((3, 3)), False)
+
+
+@njit(**_JIT)
+def cv_pose(p, R, v, w, P, dt, q_a, q_alpha, t, has_tip):  # pragma: no cover - compiled
+    """The constant-velocity body predicted over ``dt`` as a tracker publishes it, in one call:
+    ``(p_C, q_XC, P_pose (6x6), tip_C, P_tip, r95_m)`` (the tip NaN without ``has_tip``)."""
+    p1, R1, Pn = cv_predict(p, R, v, w, P, dt, q_a, q_alpha)
+    P6 = np.ascontiguousarray(Pn[:6, :6])
+    if has_tip:
+        tp, tP, r95 = tip(p1, R1, P6, t, np.zeros((3, 3)), False)
+    else:
+        tp, tP, r95 = np.full(3, np.nan), np.full((3, 3), np.nan), math.nan
+    return p1, rot_to_quat(R1), P6, tp, tP, r95
+
+
+@njit(**_JIT)
+def relative_q(pX, qX, PX, pR, qR, PR, t, has_tip):  # pragma: no cover - compiled
+    """:func:`relative` of two poses given by quaternions and the tip in the reference's frame, in one
+    call: ``(p_R, q_XR, P_rel, tip_R, P_tip, r95_m)`` (the tip NaN without ``has_tip``)."""
+    p, R, P = relative(pX, quat_to_rot(qX), PX, pR, quat_to_rot(qR), PR, np.zeros((6, 6)), False)
+    if has_tip:
+        tp, tP, r95 = tip(p, R, P, t, np.zeros((3, 3)), False)
+    else:
+        tp, tP, r95 = np.full(3, np.nan), np.full((3, 3), np.nan), math.nan
+    return p, rot_to_quat(R), P, tp, tP, r95
+
+
+@njit(**_JIT)
+def residual_ss(uv, uv_pred, idx, depth, mm_per_px_per_m):  # pragma: no cover - compiled
+    """``(sum |uv_i - uv_pred[idx_i]|^2 (px^2), the same with each term scaled by (depth * mm_per_px_per_m)^2
+    (mm^2: the residual as a lateral distance at the marker), count)`` over the finite residuals."""
+    ss = 0.0
+    ss_mm = 0.0
+    n = 0
+    for i in range(len(idx)):
+        j = idx[i]
+        dx = uv[i, 0] - uv_pred[j, 0]
+        dy = uv[i, 1] - uv_pred[j, 1]
+        r2 = dx * dx + dy * dy
+        if math.isfinite(r2):
+            s = depth[j] * mm_per_px_per_m
+            ss += r2
+            ss_mm += r2 * s * s
+            n += 1
+    return ss, ss_mm, n
+
+
 # ------------------------------------------------------------------------- body filter measurements
 
 
@@ -399,6 +450,12 @@ def warm_up() -> None:
     cv_predict(z3, R, z3, np.array([0.1, 0.2, 0.3]), P12, 0.004, 0.3, 1.0)
     relative(z3, R, P6, z3, R, P6, P6, True)
     tip(z3, R, P6, z3, np.eye(3), True)
+    q1 = np.array([1.0, 0, 0, 0])
+    residual_ss(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros(1, np.int64), np.ones(1), 1.0)
+    tip_q(z3, q1, P6, z3)
+    for has in (True, False):
+        cv_pose(z3, R, z3, z3, P12, 0.004, 0.3, 1.0, z3, has)
+        relative_q(z3, q1, P6, z3, q1, P6, z3, has)
     cams = np.zeros((1, N_CAM))
     cams[0, [0, 4, 8]] = 1.0
     cams[0, 12:16] = [500.0, 500.0, 320.0, 240.0]
@@ -411,4 +468,4 @@ def warm_up() -> None:
 
 
 __all__ = ["quat_to_rot", "rot_to_quat", "exp_so3", "cv_transition", "cv_predict", "relative", "tip", "warm_up",
-           "R95_FACTOR", "camera_rows", "project_body", "body_gating", "body_update"]
+           "R95_FACTOR", "tip_q", "cv_pose", "relative_q", "camera_rows", "project_body", "body_gating", "body_update"]

@@ -257,6 +257,26 @@ def associate_px(uv_blobs: np.ndarray, uv_pred: np.ndarray, *, gate_px: float = 
     return assign(d2, gate_px * gate_px, ambiguity_margin_d2=margin)
 
 
+def explained_blobs(uv_blobs: np.ndarray, predictions, associations, gate_d2: float) -> np.ndarray:
+    """``(m,)`` bool: the blobs some body explains -- assigned to one of its markers, or inside the gate
+    of one (refused as ambiguous, or a near miss) -- for the ``predictions`` and ``associations`` of
+    :func:`associate_bodies`. What is left may start another body (it steals nothing)."""
+    y = np.asarray(uv_blobs, dtype=float).reshape(-1, 2)
+    mask = np.zeros(len(y), dtype=bool)
+    if not len(y):
+        return mask
+    for a in associations:
+        mask[a.blob_idx] = True
+    for uv_pred, S, valid in predictions:
+        if len(uv_pred) == 0:
+            continue
+        d2 = mahalanobis_d2(y, uv_pred, S)
+        if valid is not None:
+            d2[:, ~np.asarray(valid, dtype=bool)] = np.inf
+        mask |= np.any(d2 <= gate_d2, axis=1)
+    return mask
+
+
 def associate_bodies(uv_blobs: np.ndarray, predictions, *, gate_d2: float,
                      ambiguity_margin_d2: float = 9.21) -> list[Association]:
     """Associate one camera frame's blobs with the predicted markers of several bodies at once.

@@ -67,6 +67,9 @@ from fusion import so3
 from rig.model import Camera
 
 MODELS = ("cv", "static")
+_Z3V = np.zeros(3)
+_NAN3 = np.full(3, np.nan)
+_NAN33 = np.full((3, 3), np.nan)
 IDX_P = slice(0, 3)
 IDX_TH = slice(3, 6)
 IDX_V = slice(6, 9)
@@ -356,6 +359,27 @@ class BodyFilter:
 
     def estimate(self) -> BodyEstimate:
         return self._estimate(self._need())
+
+    def pose_covariance(self) -> np.ndarray:
+        """``[dp_C, dtheta_C]`` 6x6 at the filter's time."""
+        return np.ascontiguousarray(self._need().P[:6, :6])
+
+    def pose_at(self, t_s: float, tip_X_m: np.ndarray | None = None):
+        """``(p_C, q_XC, P_pose, tip_C, P_tip, r95_m)`` predicted to ``t_s`` (>= the filter's time),
+        the filter unchanged: the lean form of :meth:`predicted` for a tracker's every IMU sample,
+        with the tip in ``C`` (``fusion.relative.tip``; NaN without ``tip_X_m``)."""
+        s = self._need()
+        dt = float(t_s) - s.t_s
+        m = self.model
+        if m.kind == "cv" and 0.0 <= dt <= self.max_dt_s:
+            has = tip_X_m is not None
+            return _k.cv_pose(s.p, s.R, s.v, s.w, s.P, dt, m.q_a, m.q_alpha, tip_X_m if has else _Z3V, has)
+        a = self._advanced(t_s)
+        P6 = np.ascontiguousarray(a.P[:6, :6])
+        if tip_X_m is None:
+            return a.p, so3.rot_to_quat(a.R), P6, _NAN3, _NAN33, float("nan")
+        tp, tP, r95 = _k.tip(a.p, a.R, P6, tip_X_m, _NAN33, False)
+        return a.p, so3.rot_to_quat(a.R), P6, tp, tP, r95
 
     def _estimate(self, s: _State) -> BodyEstimate:
         c = self._last

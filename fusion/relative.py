@@ -46,11 +46,13 @@ import numpy as np
 
 from fusion import _nav_kernels as _k
 from fusion import so3
+from fusion.types import NAN3, NAN4, NAN66, STATUS_RANK, BodyState, RelativeState, Tip, TrackStatus
 
 CHI2_3_95 = 7.814727903251178  # scipy.stats.chi2.ppf(0.95, 3)
 R95_FACTOR = float(np.sqrt(CHI2_3_95))  # 2.7955
 _Z6 = np.zeros((6, 6))
 _Z3 = np.zeros((3, 3))
+_Z3V = np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -64,19 +66,6 @@ class RelativePose:
     @property
     def R_XR(self) -> np.ndarray:
         return so3.quat_to_rot(self.q_XR)
-
-
-@dataclass(frozen=True)
-class Tip:
-    """A tool tip in some frame ``F`` with its covariance and 95 % radius."""
-
-    p_F: np.ndarray  # (3,) m
-    P: np.ndarray  # (3, 3) m^2
-    r95_m: float  # largest semi-axis of the 95 % ellipsoid (module docstring)
-
-    @property
-    def r95_mm(self) -> float:
-        return 1e3 * self.r95_m
 
 
 def _check_pose(p, q, P, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -134,5 +123,41 @@ def tip_in_reference(p_X_C, q_XC, P_X, p_Ref_C, q_RC, P_Ref, tip_X_m, Sigma_tip=
     return tip(rel.p_R, rel.q_XR, rel.P_pose, tip_X_m, Sigma_tip)
 
 
-__all__ = ["RelativePose", "Tip", "relative_pose", "relative_jacobians", "tip", "tip_in_reference", "CHI2_3_95",
+# ----------------------------------------------------------------------------------- tracked bodies
+
+_HAS_POSE = (TrackStatus.TRACKING, TrackStatus.COASTING)
+
+
+def body_tip(p_C: np.ndarray, R_XC: np.ndarray, P_pose: np.ndarray, tip_X_m: np.ndarray,
+             Sigma_tip: np.ndarray | None = None) -> Tip:
+    """:func:`tip` without the input checks, for a tracker's own (finite, well-formed) poses."""
+    has = Sigma_tip is not None
+    p, P, r95 = _k.tip(p_C, R_XC, P_pose, tip_X_m, Sigma_tip if has else _Z3, has)
+    return Tip(p, P, float(r95))
+
+
+def relative_state(body: BodyState, ref: BodyState, tip_X_m: np.ndarray | None = None) -> RelativeState:
+    """``body`` in the frame of ``ref`` (:func:`relative_pose`, separate filters: no cross term) with
+    the tip in that frame. The status is the worse of the two (``fusion.types.STATUS_RANK``): a
+    coasting reference makes the relative pose coasting, a lost or missing one makes it lost with a
+    NaN pose (a pose in a frame nobody tracks is no pose), and ``reason`` says which body it was."""
+    sb, sr = body.status, ref.status
+    status = sb if STATUS_RANK[sb] >= STATUS_RANK[sr] else sr
+    if status == TrackStatus.TRACKING:
+        reason = ""
+    elif STATUS_RANK[sr] >= STATUS_RANK[sb]:
+        reason = f"reference {ref.name} {sr.value}"
+    else:
+        reason = f"{body.name} {sb.value}"
+    if sb not in _HAS_POSE or sr not in _HAS_POSE:
+        return RelativeState(body.name, ref.name, body.t_s, NAN3, NAN4, NAN66,
+                             TrackStatus.LOST if status != TrackStatus.INITIALISING else status, reason)
+    has = tip_X_m is not None
+    p, q, P, tp, tP, r95 = _k.relative_q(body.p_C, body.q_XC, body.P_pose, ref.p_C, ref.q_XC, ref.P_pose,
+                                         tip_X_m if has else _Z3V, has)
+    t = Tip(tp, tP, float(r95)) if has else None
+    return RelativeState(body.name, ref.name, body.t_s, p, q, P, status, reason, t)
+
+
+__all__ = ["RelativePose", "relative_state", "body_tip", "Tip", "relative_pose", "relative_jacobians", "tip", "tip_in_reference", "CHI2_3_95",
            "R95_FACTOR"]

@@ -32,17 +32,21 @@ from typing import Sequence
 import numpy as np
 from scipy.special import chdtri  # the chi-square quantile without importing scipy.stats (~0.5 s)
 
+from fusion import _nav_kernels as _k
 from fusion.filter_base import InertialFilter
 from fusion.init import initialise
 from fusion.optical import OpticalTracker
 from fusion.types import (
     IDX_BA,
     IDX_BW,
+    BodyState,
     CameraObservation,
     CorrectionReport,
     Estimate,
     ImuSample,
     LossReason,
+    NavState,
+    Tip,
     TrackStatus,
 )
 
@@ -80,11 +84,33 @@ class TrackHealth:
     markers_used: dict = field(default_factory=dict)  # camera -> count at its last frame
     rejected: dict = field(default_factory=dict)  # camera -> rejected blobs at its last frame
     rejected_total: int = 0
+    # quality of the last correction of each camera: camera -> (sum of squared post-fit pixel residuals,
+    # the same in mm at the markers' depths, blobs); its RMS over the cameras
+    quality: dict = field(default_factory=dict)
+    rms_px: float = float("nan")
+    rms_mm: float = float("nan")
+
+    def set_quality(self, camera: int, ss_px2: float, ss_mm2: float, n: int) -> None:
+        q = self.quality
+        q[camera] = (ss_px2, ss_mm2, n)
+        n_all = sum(v[2] for v in q.values())
+        if n_all:
+            self.rms_px = math.sqrt(sum(v[0] for v in q.values()) / n_all)
+            self.rms_mm = math.sqrt(sum(v[1] for v in q.values()) / n_all)
+        else:
+            self.rms_px = self.rms_mm = float("nan")
 
 
 class Track:
     """The track of body ``name`` (sensor unit ``unit_index`` of ``rig``) with ``filter`` (``None``:
-    the optical tracker gives the poses). ``config`` is a :class:`fusion.tracker.TrackerConfig`."""
+    the optical tracker gives the poses). ``config`` is a :class:`fusion.tracker.TrackerConfig`.
+
+    What the tracker's camera path asks of every track (:class:`fusion.tool_track.ToolTrack` has the
+    same): :meth:`prepare` (move to a frame's time), :meth:`gating` (predicted markers and ``S``),
+    :meth:`correct` (one camera's labelled blobs), :meth:`redo_imu` (a roll-back's re-application),
+    :meth:`snapshot` / :meth:`restore`, then :meth:`after_correction` (status)."""
+
+    kind = "sensor_unit"
 
     def __init__(self, name: str, rig, unit_index: int, filter: InertialFilter | None, config,
                  optical: OpticalTracker):
@@ -126,6 +152,50 @@ class Track:
     def active(self) -> bool:
         """Whether the filter runs (initialised and not lost)."""
         return self.initialized and self.status != TrackStatus.LOST
+
+    @property
+    def n_markers(self) -> int:
+        return self.optical.unit.n_markers
+
+    # ------------------------------------------------------------------ the camera path
+
+    def prepare(self, t_s: float) -> bool:
+        """Move the filter to a frame at ``t_s`` (IMU held past the last sample); whether it can take it."""
+        self.filter.propagate_to(t_s)
+        return True
+
+    def gating(self, camera: int):
+        """``(uv (n, 2), Hp (n, 2, 6), depth (n,), S (n, 2, 2))`` of every marker (the filter's)."""
+        return self.filter.gating(camera)
+
+    @property
+    def min_depth_m(self) -> float:
+        return self.filter.params.min_depth_m
+
+    def correct(self, t_s: float, camera: int, uv_px: np.ndarray, marker_idx: np.ndarray) -> CorrectionReport:
+        """Correct with one camera's labelled blobs and keep the post-fit residual (quality)."""
+        f = self.filter
+        rep = f.correct(t_s, camera, uv_px, marker_idx)
+        if rep.n_used > 0:
+            uv_post, _, depth = f.predict_markers(camera)
+            self._book_quality(camera, uv_px, marker_idx, uv_post, depth)
+        return rep
+
+    def _book_quality(self, camera: int, uv_px, marker_idx, uv_post, depth_m) -> None:
+        ss, ss_mm, n = _k.residual_ss(np.asarray(uv_px, dtype=float).reshape(-1, 2), uv_post,
+                                      np.asarray(marker_idx, dtype=np.int64), depth_m,
+                                      1e3 / self.rig.cameras[camera].fx)
+        self.health.set_quality(camera, ss, ss_mm, n)
+
+    def redo_imu(self, imu: ImuSample) -> None:
+        """An IMU sample re-applied after a roll-back."""
+        self.filter.propagate(imu)
+
+    def snapshot(self):
+        return self.filter.snapshot()
+
+    def restore(self, snap) -> None:
+        self.filter.restore(snap)
 
     # ------------------------------------------------------------------ initialisation
 
@@ -192,6 +262,8 @@ class Track:
         """Book one camera's correction (``n_used = 0``: nothing associated) and update the status."""
         h = self.health
         h.markers_used[camera] = rep.n_used
+        if rep.n_used == 0 and h.quality.get(camera, (0, 0, 0))[2]:
+            h.set_quality(camera, 0.0, 0.0, 0)
         h.rejected[camera] = rep.n_rejected
         h.rejected_total += rep.n_rejected
         if rep.n_used > 0:
@@ -266,12 +338,28 @@ class Track:
 
     # ------------------------------------------------------------------ output
 
-    def estimate(self, P_pose: np.ndarray, n_cameras: int, filter_name: str) -> Estimate:
-        """The filter's current estimate with everything a caller publishes."""
+    def body_state(self, x: NavState, P_pose: np.ndarray, n_cameras: int,
+                   tip_X_m: np.ndarray | None = None) -> BodyState:
+        """This body at the filter's time from its state ``x`` (``filter.state``) and ``P_pose``."""
         f = self.filter
-        x = f.state
         h = self.health
         mu = h.markers_used
+        tip = None
+        if tip_X_m is not None:
+            tip = Tip(*_k.tip_q(x.p_C, x.q_BC, np.ascontiguousarray(P_pose), tip_X_m))
+        return BodyState(self.name, self.kind, f.t_s, x.p_C, x.q_BC, P_pose, self.status, self.n_markers,
+                         tuple(mu.get(c, 0) for c in range(n_cameras)), h.rms_px, h.rms_mm, h.last_nis,
+                         h.last_dof, f.t_s - self._last_used_t, h.loss_reason, tip)
+
+    def estimate(self, P_pose: np.ndarray, n_cameras: int, filter_name: str, x: NavState | None = None,
+                 bodies: tuple = (), relative: tuple = (), reference: str | None = None) -> Estimate:
+        """The filter's current estimate with everything a caller publishes (``x``: its state, if
+        already at hand; ``bodies`` / ``relative`` / ``reference``: see :class:`fusion.types.Estimate`)."""
+        f = self.filter
+        if x is None:
+            x = f.state
+        h = self.health
+        mu = bodies[0].markers_used if bodies else tuple(h.markers_used.get(c, 0) for c in range(n_cameras))
         return Estimate(f.t_s, x.p_C, x.q_BC, x.v_C, x.a_b_B_m_s2, x.w_b_B_rad_s, P_pose, self.status, h.last_nis,
-                        tuple(mu.get(c, 0) for c in range(n_cameras)), nis_dof=h.last_dof,
-                        loss_reason=h.loss_reason, filter=filter_name, body=self.name)
+                        mu, nis_dof=h.last_dof, loss_reason=h.loss_reason, filter=filter_name, body=self.name,
+                        bodies=bodies, relative=relative, reference=reference)

@@ -38,10 +38,35 @@ Pixel noise (``adaptive_pixel_noise``)
     replaced when the estimate moves; the optical tracker's covariance uses the estimate from its
     own pose fits, and the indirect filter's triangulation the filter's.
 
-Bodies
-    Tracks are keyed by body name (:attr:`Tracker.tracks`); today one body, the rig's sensor unit
-    ``unit_index``. Association and roll-back already handle several: a body added later needs
-    its own initialisation only.
+Bodies (navigation)
+    Tracks are keyed by body name (:attr:`Tracker.tracks`): the rig's Sensor Unit ``unit_index``
+    (the inertial filter above) and every optical-only tool of the rig
+    (:class:`fusion.tool_track.ToolTrack`: a body filter on the raw blobs, constant velocity;
+    ``TrackerConfig.reference_motion`` for the rig's reference, ``tool_motion`` for the others).
+    All from the same unlabelled blobs:
+
+    - one association per camera frame across every active body (each blob to at most one marker
+      of one body, or to nothing; an ambiguity between two bodies is refused like one within a
+      body), gated by each body's own prediction (the inertial filter's, the body filter's);
+    - the blobs no active body explains (neither assigned nor inside an active body's gate) are
+      gathered into exposures, and only they are offered to the initialisation of the bodies that
+      are not tracked (the Sensor Unit first, then the tools in rig order, each one's labelled
+      blobs removed before the next tries): a body may enter, leave and return, and its start never
+      steals blobs another body explains. The per-exposure optical pose (~20 ms with 12 blobs)
+      runs only for bodies that are not tracked, on those blobs;
+    - "blobs seen but none associated" (a loss reason) counts only blobs no body took, so a hidden
+      Sensor Unit coasts while the tools' blobs are in view;
+    - at every IMU sample each tool is predicted to that instant (its status machine runs there),
+      and the estimate carries every body (:class:`fusion.types.BodyState`) and, with a rig
+      ``reference``, every other body in its frame with tips (:class:`fusion.types.RelativeState`);
+      once a tool was tracked the estimates flow even while the Sensor Unit is not (its pose NaN).
+    - Optical filter: per exposure, the tools are associated and corrected first, the Sensor Unit's
+      optical pose is computed on the blobs left. Indirect filter: the tools take their blobs by
+      the same joint pixel association (with the Sensor Unit's predicted markers in it), the
+      Sensor Unit's triangulation gets the rest.
+
+    A rig's further Sensor Units (``sensor_units[1:]``) are not tracked: the wire carries one IMU.
+    With no tools the tracker does exactly what it did with one body (same estimates).
 """
 from __future__ import annotations
 
@@ -50,7 +75,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fusion.association import assign, associate, associate_bodies, chi2_gate
+from fusion.association import assign, associate, associate_bodies, chi2_gate, explained_blobs
+from fusion.body_filter import MotionModel
 from fusion.exposure import ExposureGatherer
 from fusion.filter_base import InertialFilter
 from fusion.filters import FILTERS
@@ -62,10 +88,22 @@ from fusion.optical import OpticalTracker
 from fusion.params import FilterParams
 from fusion.pixel_noise import NoiseSchedule, PixelNoiseEstimator, fit_rss
 from fusion.riekf import RIEKF
+from fusion.relative import body_tip, relative_state
 from fusion.rollback import Rollback
 from fusion.stereo import match_pair, triangulate
+from fusion.tool_track import ToolTrack
 from fusion.track import Track
-from fusion.types import CameraObservation, CorrectionReport, Estimate, ImuSample, TrackStatus
+from fusion.types import (
+    NAN3,
+    NAN4,
+    NAN66,
+    BodyState,
+    CameraObservation,
+    CorrectionReport,
+    Estimate,
+    ImuSample,
+    TrackStatus,
+)
 
 FILTER_CLASSES: dict[str, type[InertialFilter]] = {
     "riekf": RIEKF,
@@ -116,6 +154,11 @@ class TrackerConfig:
     noise_update_every: int = 25  # frames between updates of the filter's sigma_px
     noise_subsample: int = 3  # one frame in this many enters the estimate (it needs no more)
     noise_floor_px: float = 0.05  # sensor noise floor added to the quantisation noise
+    # Optical-only tools (fusion.tool_track): motion models (fusion.body_filter.MotionModel.named)
+    reference_motion: str = "reference"  # the rig's reference body (a breathing patient)
+    tool_motion: str = "hand"  # every other tool
+    tool_sigma_v_m_s: float = 0.2  # velocity uncertainty at a tool's start (per axis)
+    tool_sigma_w_rad_s: float = 1.0  # angular rate uncertainty at a tool's start (per axis)
 
     def noise_schedule(self) -> NoiseSchedule:
         return NoiseSchedule(self.noise_min_dof, self.noise_window, self.noise_update_every_early,
@@ -130,6 +173,9 @@ def warm_up() -> None:
     warm_filters()
     fit_rss(np.eye(8, 6), np.ones(8))
     associate(np.zeros((1, 2)), np.zeros((1, 2)), np.eye(2)[None], gate_d2=1.0)
+    from fusion import _nav_kernels
+
+    _nav_kernels.warm_up()
 
 
 class Tracker:
@@ -156,8 +202,24 @@ class Tracker:
         optical = OpticalTracker(rig, unit_index, sigma_px=self.params.sigma_px)
         self.tracks: dict[str, Track] = {unit.name: Track(unit.name, rig, unit_index, filt, cfg, optical)}
         self._primary = self.tracks[unit.name]
+        self.reference: str | None = rig.reference
+        self._unit_tip = None if unit.tip_B_m is None else np.ascontiguousarray(unit.tip_B_m, dtype=float)
+        self._tools: list[ToolTrack] = []
+        for b in rig.bodies:
+            if b.inertial:
+                continue
+            model = MotionModel.named(cfg.reference_motion if b.name == rig.reference else cfg.tool_motion)
+            t = ToolTrack(b, rig, cfg, model, sigma_px=self.params.sigma_px, tuning_sigma_px=self.params.sigma_px,
+                          min_depth_m=self.params.min_depth_m, time_tol_s=self.params.time_tol_s)
+            self.tracks[b.name] = t
+            self._tools.append(t)
+        self._tips = {b.name: (None if b.tip_X_m is None else np.ascontiguousarray(b.tip_X_m, dtype=float))
+                      for b in rig.bodies}
+        #: optional hook for benchmarks: ``(obs, {body: Association})`` after each camera frame's association
+        self.on_association = None
         self.noise = PixelNoiseEstimator(self.params.sigma_px, cfg.noise_schedule())
         self._exposures = ExposureGatherer(self._n_cam, cfg.exposure_tol_s)
+        self._free = ExposureGatherer(self._n_cam, cfg.exposure_tol_s)  # free blobs while the unit tracks
         self.camera_clock = FrameClock(rig.camera_rate_hz, tol_s=cfg.exposure_tol_s)
         self.imu_clock = FrameClock(rig.imu.rate_hz, tol_s=self.params.time_tol_s)
         self._rollback = Rollback(cfg.oosm_history_s, cfg.snapshot_every)
@@ -171,6 +233,7 @@ class Tracker:
             tr.reset()
         self.noise.reset()
         self._exposures.reset()
+        self._free.reset()
         self._rollback.clear()
         self._imu_recent: deque[ImuSample] = deque(maxlen=4096)  # pruned by device time (_on_imu)
         self.camera_clock.reset()
@@ -181,6 +244,8 @@ class Tracker:
         self.n_frames = 0
         self.n_oosm = 0  # out-of-sequence frames applied by roll-back
         self.n_too_late = 0  # out-of-sequence frames older than the history (dropped)
+        self.n_tool_late = 0  # frames older than a tool's filter (not applied to it)
+        self._tools_seen = False  # a tool was tracked since the reset (estimates flow without the unit)
 
     def set_rig(self, rig) -> None:
         """Take a new calibration (e.g. newly activated in storage); the track restarts."""
@@ -232,6 +297,11 @@ class Tracker:
         out["sigma_px"] = f.params.sigma_px if f is not None else tr.optical.sigma_px
         if f is not None and tr.initialized:
             out.update(filter_gaps=f.n_gaps, filter_out_of_order=f.n_out_of_order, filter_bad_updates=f.n_bad_update)
+        out["rms_px"], out["rms_mm"] = h.rms_px, h.rms_mm
+        if self._tools:  # the optical-only bodies (fusion.tool_track), by name
+            out["bodies"] = {t.name: t.health_dict() for t in self._tools}
+            out["reference"] = self.reference
+            out["tool_frames_skipped"] = self.n_tool_late
         return out
 
     # ------------------------------------------------------------------ the one entry point
@@ -255,15 +325,43 @@ class Tracker:
             recent.popleft()
         tr = self._primary
         f = tr.filter
-        if f is None or not tr.initialized:
+        if f is None:
             return None
+        if not tr.initialized:  # no unit yet: estimates only once a tool is tracked (the tools at the IMU rate)
+            return self._estimate_without_unit(imu.t_s) if self._tools_seen else None
         if not f.propagate(imu):
             if imu.t_s < f.t_s - f.params.time_tol_s:
                 return None  # out of order: ignored by the filter
         self._rollback.record(imu, f.t_s, self._snapshot)
         P_pose = f.pose_covariance()
         tr.update_status(imu.t_s, P_pose)
-        return tr.estimate(P_pose, self._n_cam, self.filter_name)
+        x = f.state
+        unit = tr.body_state(x, P_pose, self._n_cam, self._unit_tip)
+        if not self._tools:
+            return tr.estimate(P_pose, self._n_cam, self.filter_name, x, (unit,))
+        bodies = (unit, *[t.state_at(f.t_s, self._n_cam) for t in self._tools])
+        return tr.estimate(P_pose, self._n_cam, self.filter_name, x, bodies, self._relative(bodies), self.reference)
+
+    def _relative(self, bodies: tuple) -> tuple:
+        """Every body but the reference in the reference's frame, with its tip (``()`` without one)."""
+        if self.reference is None:
+            return ()
+        ref = next((b for b in bodies if b.name == self.reference), None)
+        if ref is None:
+            return ()
+        return tuple(relative_state(b, ref, self._tips[b.name]) for b in bodies if b is not ref)
+
+    def _estimate_without_unit(self, t_s: float) -> Estimate:
+        """The tools at ``t_s`` while the Sensor Unit was never initialised (its pose NaN)."""
+        tr = self._primary
+        h = tr.health
+        mu = tuple(h.markers_used.get(c, 0) for c in range(self._n_cam))
+        unit = BodyState(tr.name, tr.kind, t_s, NAN3, NAN4, NAN66, tr.status, tr.n_markers, mu,
+                         loss_reason=h.loss_reason)
+        bodies = (unit, *[t.state_at(t_s, self._n_cam) for t in self._tools])
+        return Estimate(t_s, NAN3, NAN4, NAN3, NAN3, NAN3, NAN66, tr.status, markers_used=mu,
+                        loss_reason=h.loss_reason, filter=self.filter_name, body=tr.name, bodies=bodies,
+                        relative=self._relative(bodies), reference=self.reference)
 
     def _on_camera(self, obs: CameraObservation) -> Estimate | None:
         self.n_frames += 1
@@ -276,13 +374,38 @@ class Tracker:
         tr = self._primary
         if tr.filter is None:
             return self._on_camera_optical(obs)
+        tools_active = any(t.active for t in self._tools)
+        if not tr.active and not tools_active:  # nothing tracked: every blob goes to the initialisations
+            self._initialise_from(obs, self._exposures, observe=True)
+            return None
+        if tr.filter.measurement == "points":
+            free = self._camera_points(tr, obs)
+        elif tr.active:
+            free = self._correct_direct(obs)
+        else:  # tools only
+            reps, free, _ = self._associate_and_correct(obs, want_free=True)
+            self._book(obs, reps)
+        if free is not None and self._any_inactive():
+            self._initialise_from(free, self._free if tr.active else self._exposures, observe=False)
+        return None
+
+    def _any_inactive(self) -> bool:
+        return not self._primary.active or any(not t.active for t in self._tools)
+
+    # ------------------------------------------------------------------ initialisation
+
+    def _initialise_from(self, obs: CameraObservation, gatherer: ExposureGatherer, *, observe: bool) -> None:
+        """Gather ``obs`` (a frame, or the blobs of a frame no active body explains) into an exposure and
+        offer a complete one to every body that is not tracked: the Sensor Unit first, then each tool,
+        each successful start's labelled blobs taken out before the next body tries."""
+        exposure = gatherer.add(obs)
+        if exposure is None:
+            return
+        adaptive = self.config.adaptive_pixel_noise
+        if observe and adaptive:
+            self.noise.quantisation.observe(np.concatenate([np.asarray(o.uv_px, float).reshape(-1) for o in exposure]))
+        tr = self._primary
         if not tr.active:
-            exposure = self._exposures.add(obs)
-            if exposure is None:
-                return None
-            adaptive = self.config.adaptive_pixel_noise
-            if adaptive:
-                self.noise.quantisation.observe(np.concatenate([np.asarray(o.uv_px, float).reshape(-1) for o in exposure]))
             res = tr.try_initialise(exposure, self._imu_recent, self.noise.preview if adaptive else None)
             if res is not None:
                 if adaptive:  # the initialisation's own pose fits seed the pixel-noise estimate
@@ -290,67 +413,96 @@ class Tracker:
                     if sigma is not None:
                         self._apply_sigma(sigma)
                 self._rollback.start(tr.filter.t_s, self._snapshot())
-            return None
-        if tr.filter.measurement == "points":
-            exposure = self._exposures.add(obs)
-            if exposure is not None:
-                self._correct_indirect(tr, exposure)
-            return None
-        self._correct_direct(obs)
-        return None
+                if self._tools and res.pose is not None:
+                    exposure = _without(exposure, res.pose.labels)
+        for t in self._tools:
+            if t.active:
+                continue
+            pose = t.try_initialise(exposure, self._tool_sigma)
+            if pose is not None:
+                self._tools_seen = True
+                exposure = _without(exposure, pose.labels)
+
+    def _tool_sigma(self, rss_px2: float, dof: int) -> float:
+        """The pixel noise for a tool's start: the running estimate, else what its fit would seed."""
+        if not self.config.adaptive_pixel_noise:
+            return self.params.sigma_px
+        return self.noise.sigma_px if self.noise.sigma_px is not None else self.noise.preview(rss_px2, dof)
 
     # ------------------------------------------------------------------ direct filters
 
     def _active(self) -> list[Track]:
-        return [t for t in self.tracks.values() if t.active]
+        """The tracks whose filters take camera frames (the optical tracker's unit has none)."""
+        return [t for t in self.tracks.values() if t.active and t.filter is not None]
 
     def _snapshot(self):
-        return tuple((t.name, t.filter.snapshot()) for t in self.tracks.values() if t.active)
+        return tuple((t.name, t.snapshot()) for t in self.tracks.values() if t.active and t.filter is not None)
 
-    def _correct_direct(self, obs: CameraObservation) -> None:
+    def _correct_direct(self, obs: CameraObservation) -> CameraObservation | None:
+        """One frame while the unit tracks; the frame of the blobs no body explains when a body is
+        not tracked (``None`` otherwise, and for a late frame)."""
         f = self._primary.filter
         if obs.t_s < f.t_s - f.params.time_tol_s:
             self._out_of_sequence(obs)
-            return
-        reps = self._associate_and_correct(obs)
+            return None
+        reps, free, _ = self._associate_and_correct(obs, want_free=self._any_inactive())
         self._rollback.record(obs, f.t_s, self._snapshot)
         self._book(obs, reps)
+        return free
 
     def _book(self, obs: CameraObservation, reps: dict[str, CorrectionReport]) -> None:
+        # a body that took nothing counts only the blobs no body took (n_rejected) towards "blobs seen
+        # but none associated": the other bodies' blobs are explained (with one body: every blob)
         n_blobs = len(obs.uv_px)
         for name, rep in reps.items():
-            self.tracks[name].after_correction(obs.camera, rep, n_blobs)
+            self.tracks[name].after_correction(obs.camera, rep, rep.n_rejected if rep.n_used == 0 else n_blobs)
 
-    def _associate_and_correct(self, obs: CameraObservation) -> dict[str, CorrectionReport]:
-        """Associate one camera frame's blobs with every active body's markers and correct each."""
+    def _associate_and_correct(self, obs: CameraObservation, *, want_free: bool = False, skip_unit: bool = False):
+        """Associate one camera frame's blobs with every active body's markers and correct each (the
+        unit not, with ``skip_unit``: the indirect filter corrects by points). Returns the reports,
+        with ``want_free`` the frame of the blobs no active body explains (neither assigned nor in a
+        gate; else ``None``), and the associations by body."""
         cam = obs.camera
         uv = np.asarray(obs.uv_px, dtype=float).reshape(-1, 2)
         tracks = self._active()
         none = {t.name: CorrectionReport(obs.t_s, cam, 0, len(uv), float("nan"), 0) for t in tracks}
         if not 0 <= cam < self._n_cam or not tracks:
-            return none
-        gating = []
+            return none, (obs if want_free else None), {}
+        ready = []
         for t in tracks:
-            t.filter.propagate_to(obs.t_s)
-            gating.append(t.filter.gating(cam) if len(uv) else None)
-        if len(uv) == 0:
-            return none
-        preds = [(uv_pred, S, depth > t.filter.params.min_depth_m)
-                 for t, (uv_pred, _, depth, S) in zip(tracks, gating)]
+            if t.prepare(obs.t_s):
+                ready.append(t)
+            else:  # a tool whose filter is past this frame (or timed out): not this frame's
+                del none[t.name]
+                self.n_tool_late += 1
+        tracks = ready
+        if len(uv) == 0 or not tracks:
+            return none, (obs if want_free else None), {}
+        gating = [t.gating(cam) for t in tracks]
+        preds = [(uv_pred, S, depth > t.min_depth_m) for t, (uv_pred, _, depth, S) in zip(tracks, gating)]
         assocs = associate_bodies(uv, preds, gate_d2=self._gate2, ambiguity_margin_d2=self.config.ambiguity_margin_d2)
+        by_name = {t.name: a for t, a in zip(tracks, assocs)}
+        if self.on_association is not None:
+            self.on_association(obs, by_name)
         out = {}
         if self.config.adaptive_pixel_noise:
             self.noise.quantisation.observe(uv)
+        n_free = len(uv) - sum(len(a.blob_idx) for a in assocs)
         for t, (uv_pred, Hp, _, _), a in zip(tracks, gating, assocs):
-            f = t.filter
             if len(a.blob_idx) == 0:
-                out[t.name] = none[t.name]
+                r = none[t.name]
+                out[t.name] = r if n_free == r.n_rejected else replace(r, n_rejected=n_free)
                 continue
-            if self.config.adaptive_pixel_noise:
+            if skip_unit and t is self._primary:
+                continue
+            if self.config.adaptive_pixel_noise and Hp is not None:
                 self._observe_noise(t, obs.t_s, uv, uv_pred, Hp, a.blob_idx, a.marker_idx)
-            rep = f.correct(obs.t_s, cam, uv[a.blob_idx], a.marker_idx)
+            rep = t.correct(obs.t_s, cam, uv[a.blob_idx], a.marker_idx)
             out[t.name] = replace(rep, n_rejected=rep.n_rejected + len(a.rejected_blob_idx))
-        return out
+        free = None
+        if want_free:
+            free = CameraObservation(obs.t_s, cam, uv[~explained_blobs(uv, preds, assocs, self._gate2)])
+        return out, free, by_name
 
     def _observe_noise(self, track: Track, t_s: float, uv, uv_pred, Hp, blob_idx, marker_idx) -> None:
         """Offer one camera's labelled blobs to the pixel-noise estimate (a settled track only) and
@@ -365,12 +517,16 @@ class Tracker:
     def _apply_sigma(self, sigma: float) -> None:
         for t in self.tracks.values():
             f = t.filter
-            if f is not None and abs(sigma - f.params.sigma_px) > 0.002 * sigma:  # replacing params is not free
+            if t.kind == "tool":
+                f.sigma_px = sigma
+            elif f is not None and abs(sigma - f.params.sigma_px) > 0.002 * sigma:  # replacing params is not free
                 f.params = f.params.with_(sigma_px=sigma)
 
     def _out_of_sequence(self, obs: CameraObservation) -> None:
         """Roll back to the last snapshot at or before the frame, then re-apply every input since
-        (IMU samples and camera frames) with the late frame in its place (:mod:`fusion.rollback`)."""
+        (IMU samples and camera frames) with the late frame in its place (:mod:`fusion.rollback`).
+        Every body tracked then and now goes back (a tool started since keeps its state and skips the
+        older frames)."""
         tr = self._primary
         back = self._rollback.rewind(obs, tr.filter.params.time_tol_s)
         if back is None:
@@ -379,20 +535,42 @@ class Tracker:
         self.n_oosm += 1
         snap, redo = back
         for name, s in snap:
-            self.tracks[name].filter.restore(s)
+            t = self.tracks[name]
+            if t.active:
+                t.restore(s)
         reps = None
         for inp in redo:
             if isinstance(inp, ImuSample):
                 for t in self._active():
-                    t.filter.propagate(inp)
+                    t.redo_imu(inp)
             elif inp is obs:
-                reps = self._associate_and_correct(inp)
+                reps = self._associate_and_correct(inp)[0]
             else:
                 self._associate_and_correct(inp)
         if reps is not None:
             self._book(obs, reps)
 
     # ------------------------------------------------------------------ indirect filter
+
+    def _camera_points(self, tr: Track, obs: CameraObservation) -> CameraObservation | None:
+        """One frame for the indirect filter: with tools, one pixel association of every active body
+        (the unit's predicted markers in it) gives the tools their blobs and corrects them; the unit
+        triangulates the others (its own and the unexplained ones). The free blobs, or ``None``."""
+        free = None
+        unit_obs = obs
+        if self._tools:
+            reps, free, assocs = self._associate_and_correct(obs, want_free=self._any_inactive(), skip_unit=True)
+            self._book(obs, {k: v for k, v in reps.items() if k != tr.name})
+            taken = [a.blob_idx for k, a in assocs.items() if k != tr.name]
+            if taken:
+                keep = np.ones(len(obs.uv_px), dtype=bool)
+                keep[np.concatenate(taken)] = False
+                unit_obs = CameraObservation(obs.t_s, obs.camera, np.asarray(obs.uv_px, float).reshape(-1, 2)[keep])
+        if tr.active:
+            exposure = self._exposures.add(unit_obs)
+            if exposure is not None:
+                self._correct_indirect(tr, exposure)
+        return free
 
     def _correct_indirect(self, tr: Track, exposure: list[CameraObservation]) -> None:
         f: IndirectRIEKF = tr.filter  # type: ignore[assignment]
@@ -442,6 +620,13 @@ class Tracker:
         if exposure is None:
             return None
         tr = self._primary
+        if self._tools:  # the tools take their blobs first (joint association, corrected), the unit the rest
+            free = []
+            for o in exposure:
+                reps, fr, _ = self._associate_and_correct(o, want_free=True)
+                self._book(o, reps)
+                free.append(fr)
+            exposure = free
         optical = tr.optical
         pose = optical.process(exposure)
         if pose.ok and self.config.adaptive_pixel_noise:
@@ -450,6 +635,8 @@ class Tracker:
             # the same redundancy estimate as the filters: the pose fit's residual over 2n - 6 dof
             if pose.n_blobs >= 4 and self.noise.add(pose.residual_px ** 2 * pose.n_blobs, 2 * pose.n_blobs - 6):
                 optical.sigma_px = self.noise.sigma_px
+                if self._tools:
+                    self._apply_sigma(self.noise.sigma_px)
         est = optical.to_estimate(pose, self._optical_prev)
         h = tr.health
         if pose.ok:
@@ -463,4 +650,41 @@ class Tracker:
         for cam, lab in enumerate(pose.labels):
             h.markers_used[cam] = len(lab[1])
         mu = tuple(h.markers_used.get(c, 0) for c in range(self._n_cam))
-        return replace(est, status=tr.status, markers_used=mu, nis_dof=0, filter=self.filter_name, body=tr.name)
+        unit = self._optical_state(pose, est, mu)
+        if not self._tools:
+            return replace(est, status=tr.status, markers_used=mu, nis_dof=0, filter=self.filter_name, body=tr.name,
+                           bodies=(unit,))
+        rest = _without(exposure, pose.labels) if pose.ok else exposure
+        for t in self._tools:
+            if not t.active:
+                p = t.try_initialise(rest, self._tool_sigma)
+                if p is not None:
+                    self._tools_seen = True
+                    rest = _without(rest, p.labels)
+        bodies = (unit, *[t.state_at(est.t_s, self._n_cam) for t in self._tools])
+        return replace(est, status=tr.status, markers_used=mu, nis_dof=0, filter=self.filter_name, body=tr.name,
+                       bodies=bodies, relative=self._relative(bodies), reference=self.reference)
+
+    def _optical_state(self, pose, est: Estimate, mu: tuple) -> BodyState:
+        """The unit's :class:`BodyState` from its per-exposure optical pose."""
+        tr = self._primary
+        tip = rms_mm = None
+        if pose.ok:
+            rms_mm = pose.residual_px * 1e3 * float(pose.p_C[2]) / self.rig.cameras[0].fx
+            if self._unit_tip is not None:
+                tip = body_tip(pose.p_C, pose.R_BC, np.ascontiguousarray(est.P_pose), self._unit_tip)
+        return BodyState(tr.name, tr.kind, est.t_s, est.p_C, est.q_BC, est.P_pose, tr.status, tr.n_markers, mu,
+                         pose.residual_px, float("nan") if rms_mm is None else rms_mm, age_s=0.0 if pose.ok else
+                         float("nan"), tip_C=tip)
+
+
+def _without(exposure: list[CameraObservation], labels) -> list[CameraObservation]:
+    """The exposure without the blobs an optical pose labelled (``labels[camera] = (blob_idx, marker_idx)``)."""
+    out = []
+    for o in exposure:
+        if o.camera < len(labels) and len(labels[o.camera][0]):
+            keep = np.ones(len(o.uv_px), dtype=bool)
+            keep[np.asarray(labels[o.camera][0], dtype=np.intp)] = False
+            o = CameraObservation(o.t_s, o.camera, np.asarray(o.uv_px, float).reshape(-1, 2)[keep])
+        out.append(o)
+    return out

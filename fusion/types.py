@@ -6,11 +6,18 @@ The pose covariance handed to callers is the 6x6 block ``[dp, dtheta]`` with
 ``dp`` in metres in ``C`` and ``dtheta`` in radians as a left (``C``-frame)
 perturbation ``R_true = Exp(dtheta) R_hat``, whatever the filter's own error
 definition (each filter converts).
+
+Several bodies (navigation): an :class:`Estimate` carries every tracked body of the rig at its
+instant (:class:`BodyState`: the Sensor Unit first, then the optical-only tools, each with its pose
+in ``C``, status, quality and tip) and, when the rig names a ``reference`` body, every other body's
+pose in the reference's frame ``R`` (:class:`RelativeState`, ``XToReference``). A relative pose is
+only as current as both poses: it is ``tracking`` only while the body and the reference are.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -91,6 +98,93 @@ class CorrectionReport:
     dof: int  # 2 * n_used
 
 
+#: how far from tracking a status is (a relative pose takes the worse of its two bodies)
+STATUS_RANK = {TrackStatus.TRACKING: 0, TrackStatus.COASTING: 1, TrackStatus.INITIALISING: 2, TrackStatus.LOST: 2}
+NAN3 = np.full(3, np.nan)
+NAN4 = np.full(4, np.nan)
+NAN66 = np.full((6, 6), np.nan)
+for _a in (NAN3, NAN4, NAN66):
+    _a.flags.writeable = False
+
+
+class Tip(NamedTuple):
+    """A tool tip in some frame ``F`` (``C``, or the reference body's ``R``) with its covariance and
+    95 % radius (``fusion.relative``: the largest semi-axis of the 95 % ellipsoid)."""
+
+    p_F: np.ndarray  # (3,) m
+    P: np.ndarray  # (3, 3) m^2
+    r95_m: float
+
+    @property
+    def r95_mm(self) -> float:
+        return 1e3 * self.r95_m
+
+
+class BodyState(NamedTuple):
+    """One tracked body at one instant: pose of its frame ``X`` in ``C`` (``B`` of the Sensor Unit,
+    ``T`` of a tool), status and quality. A body that is not tracked (``lost`` / ``initialising``)
+    of a tool has a NaN pose; the Sensor Unit keeps its filter's (IMU-only) pose, as its estimate.
+
+    Quality at the body's last correction of each camera: ``markers_used`` per camera,
+    ``rms_px`` the RMS post-fit pixel residual of the blobs used (all cameras' latest frames),
+    ``rms_mm`` the same scaled by each marker's depth over the focal length (the residual as a
+    lateral distance at the body), ``nis`` / ``nis_dof`` of its last correction. ``age_s``: device
+    time since a marker of the body was last used.
+
+    Immutable (a ``NamedTuple``: built at every IMU sample for every body, it must cost next to
+    nothing; a frozen dataclass costs five times more to build)."""
+
+    name: str
+    kind: str  # "sensor_unit" | "tool"
+    t_s: float
+    p_C: np.ndarray  # (3,) m
+    q_XC: np.ndarray  # (4,) wxyz: v_C = R(q_XC) v_X
+    P_pose: np.ndarray  # (6, 6) [dp_C, dtheta_C]
+    status: TrackStatus
+    n_markers: int = 0
+    markers_used: tuple[int, ...] = ()
+    rms_px: float = float("nan")
+    rms_mm: float = float("nan")
+    nis: float = float("nan")
+    nis_dof: int = 0
+    age_s: float = float("nan")
+    loss_reason: LossReason = LossReason.NONE
+    tip_C: Tip | None = None  # the tool tip in C, when the rig gives one and the body has a pose
+
+    @property
+    def partly_hidden(self) -> bool:
+        """Tracked, but some camera's last frame used fewer than all of its markers."""
+        return self.status == TrackStatus.TRACKING and any(n < self.n_markers for n in self.markers_used)
+
+    @property
+    def state(self) -> str:
+        """For people: ``tracking``, ``partly hidden`` (some markers out of view), ``coasting`` (none
+        seen: predicted) or ``missing`` (not tracked)."""
+        if self.status == TrackStatus.TRACKING:
+            return "partly hidden" if self.partly_hidden else "tracking"
+        return "coasting" if self.status == TrackStatus.COASTING else "missing"
+
+
+class RelativeState(NamedTuple):
+    """Pose of ``body`` in the ``reference`` body's frame ``R`` (``<body>ToReference``), first-order
+    covariance from both (``fusion.relative``); ``status`` the worse of the two (``STATUS_RANK``),
+    ``reason`` why it is not tracking. NaN pose when either body has none."""
+
+    body: str
+    reference: str
+    t_s: float
+    p_R: np.ndarray  # (3,) origin of the body in R, m
+    q_XR: np.ndarray  # (4,) wxyz: v_R = R(q_XR) v_X
+    P_pose: np.ndarray  # (6, 6) [dp_R, dtheta_R]
+    status: TrackStatus
+    reason: str = ""
+    tip_R: Tip | None = None
+
+    @property
+    def name(self) -> str:
+        return f"{self.body}ToReference"
+
+
 @dataclass(frozen=True)
 class Estimate:
     """One output of a tracker (per IMU sample, or per frame for the optical tracker)."""
@@ -110,6 +204,23 @@ class Estimate:
     loss_reason: LossReason = LossReason.NONE  # why the track was last lost (kept after a recovery)
     filter: str = ""  # filter name (:data:`fusion.filters.FILTERS`)
     body: str = ""  # tracked body (sensor unit name)
+    bodies: tuple[BodyState, ...] = ()  # every body of the rig at t_s (the Sensor Unit first)
+    relative: tuple[RelativeState, ...] = ()  # every other body in the reference's frame
+    reference: str | None = None  # the rig's reference body
+
+    def body_state(self, name: str) -> BodyState:
+        """The body called ``name``; KeyError naming the bodies there are."""
+        for b in self.bodies:
+            if b.name == name:
+                return b
+        raise KeyError(f"no body {name!r} in this estimate (bodies: {', '.join(b.name for b in self.bodies)})")
+
+    def relative_state(self, name: str) -> RelativeState | None:
+        """``name`` in the reference's frame (``None``: no reference, or ``name`` is the reference)."""
+        for r in self.relative:
+            if r.body == name:
+                return r
+        return None
 
     @property
     def sigma_p_m(self) -> np.ndarray:

@@ -14,7 +14,7 @@ Frames (see ``shared/rigs/README.md``):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -212,6 +212,13 @@ class Rig:
     @property
     def reference_body(self) -> Body | None:
         return None if self.reference is None else self.body(self.reference)
+
+    def single_body(self, name: str) -> "Rig":
+        """This rig with body ``name`` as its only Sensor Unit (identity marker-body transform,
+        :meth:`Body.as_unit`) and no tools: the optical pose code on it gives the pose of that
+        body's own frame ``X``; the other bodies' blobs are spurious to it. KeyError for an unknown
+        name."""
+        return replace(self, sensor_units=(self.body(name).as_unit(),), tools=(), reference=None)
 
     @property
     def n_markers_total(self) -> int:

@@ -4,14 +4,14 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test bench clean browser
+.PHONY: install run test bench clean browser pg-server test-deps
 
 $(VPY):
 	$(PY) -m venv $(VENV)
 
 $(STAMP): $(VPY) pyproject.toml
 	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet -e '.[test,bench]'
+	$(VPY) -m pip install --quiet -e '.[test,bench,fleet]'
 	# test-only: the independent pivot calibration (tests/calib_wizard/test_pivot.py). --no-deps: it
 	# asks for opencv-contrib, which would shadow our opencv-python-headless; its pivot functions
 	# need only numpy and scipy.
@@ -24,7 +24,18 @@ install: $(STAMP)
 run: install
 	$(VENV)/bin/oitrack serve
 
-test: install browser
+# Debian packages the tests use beyond Python: installed when missing and we are root, else one line
+IGTL_DEPS := /usr/include/openigtlink/igtlTransformMessage.h /usr/share/doc/openigtlink-examples/examples/Receiver/ReceiveClient.cxx
+test-deps:
+	@for f in $(IGTL_DEPS); do [ -e $$f ] || missing=1; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ]; then echo "make: installing libopenigtlink-dev openigtlink-examples"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+	      libopenigtlink-dev openigtlink-examples g++ >/dev/null; \
+	  else echo "make: OpenIGTLink C++ client tests will skip (as root: apt-get install libopenigtlink-dev openigtlink-examples)"; fi; \
+	fi
+
+test: install browser pg-server test-deps
 	$(VPY) -c "from fusion.tracker import warm_up; warm_up()"  # compile the numba kernels once, outside any test
 	$(VPY) -m pytest -q
 
@@ -35,6 +46,16 @@ browser:
 	  DEBIAN_FRONTEND=noninteractive apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null; \
 	else echo "make: /usr/bin/chromium is missing and this is not root: the browser tests will skip (CI fails them); sudo apt-get install chromium"; fi; }
+
+# PostgreSQL server binaries for the two-backend storage tests (Debian's postgresql; tests skip
+# without it on a developer machine and fail under CI)
+pg-server:
+	@$(VPY) -c "import sys; from storage.pgcluster import find_bindir; sys.exit(find_bindir() is None)" 2>/dev/null || \
+	  { if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	      echo "make: installing Debian's postgresql (for the PostgreSQL tests)"; \
+	      DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends postgresql >/dev/null || \
+	      { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends postgresql >/dev/null; }; \
+	    else echo "make: PostgreSQL server not found (apt-get install postgresql as root); its tests will skip"; fi; }
 
 bench: install
 	$(VPY) -m bench.run

@@ -71,6 +71,7 @@ Bodies (navigation)
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -184,7 +185,10 @@ class Tracker:
     FILTERS = FILTERS
 
     def __init__(self, rig, filter_name: str = "riekf", params: FilterParams | None = None,
-                 config: TrackerConfig | None = None, unit_index: int = 0):
+                 config: TrackerConfig | None = None, unit_index: int = 0,
+                 report_sink: Callable[[CorrectionReport], None] | None = None):
+        """``report_sink``, when given, receives every camera correction's report (NIS and its dof,
+        blobs used and rejected), e.g. for NIS statistics over a replay; it must not raise."""
         if filter_name not in FILTERS:
             raise ValueError(f"unknown filter {filter_name!r}; choose one of {', '.join(FILTERS)}")
         self.rig = rig
@@ -217,6 +221,10 @@ class Tracker:
                       for b in rig.bodies}
         #: optional hook for benchmarks: ``(obs, {body: Association})`` after each camera frame's association
         self.on_association = None
+        # the Sensor Unit's corrections only: the batch's NIS statistics are the inertial filter's
+        # (the tools' body filters have their own NIS in BodyState / health()["bodies"])
+        self._report_sink = report_sink
+        self._primary.report_sink = report_sink
         self.noise = PixelNoiseEstimator(self.params.sigma_px, cfg.noise_schedule())
         self._exposures = ExposureGatherer(self._n_cam, cfg.exposure_tol_s)
         self._free = ExposureGatherer(self._n_cam, cfg.exposure_tol_s)  # free blobs while the unit tracks
@@ -249,7 +257,7 @@ class Tracker:
 
     def set_rig(self, rig) -> None:
         """Take a new calibration (e.g. newly activated in storage); the track restarts."""
-        self.__init__(rig, self.filter_name, replace(self.params), self.config, self.unit_index)
+        self.__init__(rig, self.filter_name, replace(self.params), self.config, self.unit_index, self._report_sink)
 
     @property
     def status(self) -> TrackStatus:

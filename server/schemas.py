@@ -225,6 +225,81 @@ class RigPublic(BaseModel):
     markers: int
 
 
+class StorageChangePublic(BaseModel):
+    generation: int = Field(description="rig generation of the calibration now in use")
+    received_host_s: float | None = Field(description="host CLOCK_MONOTONIC when the watcher read it")
+    applied_host_s: float = Field(description="host CLOCK_MONOTONIC when the filter switched to it")
+
+
+class StoragePublic(BaseModel):
+    database: str = Field(description="the --db location (password hidden)")
+    backend: str = Field(description="sqlite | postgresql")
+    mode: str = Field(description="how activations are picked up: notify (PostgreSQL LISTEN) | poll (SQLite)")
+    connected: bool = Field(description="false while the database cannot be reached (tracking goes on "
+                                        "with the calibration in use)")
+    last_error: str | None
+    outages: int = Field(description="times the database was lost")
+    reconnects: int = Field(description="times the listener connected again after a loss")
+    notifications: int = Field(description="NOTIFY messages received (PostgreSQL)")
+    rig: str | None = Field(description="rig of the database in use (null with --rig FILE)")
+    generation: int | None = Field(description="latest generation the watcher read")
+    applied: StorageChangePublic | None = Field(description="the last calibration change applied to the filter")
+class IgtlTdataPublic(BaseModel):
+    active: bool
+    resolution_ms: int | None = Field(description="requested by STT_TDATA (0: every estimate)")
+
+
+class IgtlClientPublic(BaseModel):
+    id: int
+    peer: str
+    header_version: int = Field(description="1 until the client sent a version-2 message, then 2 (with metadata)")
+    connected_s: float
+    sent: int = Field(description="messages sent to this client")
+    bytes_sent: int
+    dropped: int = Field(description="estimates this client lost (its queue was full: it reads too slowly)")
+    queued: int
+    rate_hz: float = Field(description="messages per second sent to it (last ~2 s)")
+    transform_rate_hz: float = Field(description="TRANSFORM messages per second sent to it (last ~2 s)")
+    tdata: IgtlTdataPublic
+    sent_by_type: dict[str, int]
+    received_by_type: dict[str, int]
+    answered_by_type: dict[str, int]
+    bad_messages: int
+
+
+class IgtlStatePublic(BaseModel):
+    code: int = Field(description="OpenIGTLink STATUS code (1 OK, 4 not found, 7 time-out, 13 not ready, "
+                                  "15 disabled, ...)")
+    name: str
+    text: str
+
+
+class IgtlPublic(BaseModel):
+    enabled: bool
+    host: str
+    port: int | None
+    running: bool
+    send_valid_transforms_only: bool
+    queue_len: int
+    coast_max_sigma_mm: float
+    clients: list[IgtlClientPublic]
+    clients_total: int = Field(description="connections since the start")
+    dropped_total: int = Field(description="estimates lost over all clients, also those that left")
+    encode_errors: int
+    watchdog_errors: int
+    last_error: str | None
+    sent_by_type: dict[str, int]
+    received_by_type: dict[str, int]
+    answered_by_type: dict[str, int]
+    bad_messages: int
+    transforms: list[str] = Field(description="transform names of the rig's bodies (PLUS style)")
+    device_status: IgtlStatePublic | None
+    bodies: dict[str, IgtlStatePublic]
+    clock_skew_ppm: float | None = Field(description="device clock rate minus host clock rate (ppm)")
+    stale_after_s: float = Field(description="no estimate for this long (the runtime's IMU timeout, host time): "
+                                             "the bodies have no current pose")
+
+
 class ConnectionsPublic(BaseModel):
     """Input limits (server.hardening): what is open now, the caps, and what was refused."""
 
@@ -254,10 +329,12 @@ class StatusPublic(BaseModel):
     connections: ConnectionsPublic | None = None
     counters: dict[str, int]
     view3d_port: int | None = Field(description="port of the viser 3D view (null: disabled)")
+    igtl: IgtlPublic | None = Field(None, description="the OpenIGTLink server (null: not running)")
     uptime_s: float
     startup: dict[str, Any] | None = Field(None, description="warming_up: the filter kernels are loading (the "
                                                              "device opens after); warm_up_s: how long it took")
     last_error: str | None
+    storage: StoragePublic | None = Field(None, description="the calibration database (null without --db)")
 
 
 # ---------------------------------------------------------------------------------- control

@@ -14,6 +14,11 @@ class SchemaTooNewError(StoreError):
     """The database was written by a newer oitrack (its schema version is unknown here)."""
 
 
+class UnavailableError(StoreError):
+    """The database cannot be reached now (server down, network, connection dropped, file locked);
+    nothing was changed unless the message says the outcome of a commit is unknown. Retry later."""
+
+
 class StaleActiveError(StoreError):
     """A new version was to replace the active version a review saw, but another one is active now."""
 

@@ -184,3 +184,23 @@ def test_a_blob_between_two_bodies_is_refused_not_guessed():
     # with one body only the blob is unambiguous
     (only_a,) = A.associate_bodies(y, [(pred_a, S, None)], gate_d2=A.chi2_gate(0.999))
     assert list(only_a.blob_idx) == [0, 1]
+
+
+def test_explained_blobs_are_assigned_or_inside_a_gate():
+    """What may start another body: neither assigned to an active body nor inside one of its gates."""
+    S = np.tile(np.eye(2), (2, 1, 1))
+    pred_a = np.array([[100.0, 100.0], [200.0, 100.0]])
+    pred_b = np.array([[100.0, 300.0], [200.0, 300.0]])
+    y = np.array([[100.5, 100.0],  # marker 0 of a
+                  [200.0, 300.4],  # marker 1 of b
+                  [201.0, 101.0],  # near a's marker 1, but a's marker 1 is refused below (not valid)
+                  [100.0, 299.0],  # two blobs at b's marker 0: refused as ambiguous, yet explained
+                  [100.0, 301.0],
+                  [500.0, 500.0]])  # nobody's
+    preds = [(pred_a, S, np.array([True, False])), (pred_b, S, None)]
+    gate = A.chi2_gate(0.999, 2)
+    assocs = A.associate_bodies(y, preds, gate_d2=gate)
+    mask = A.explained_blobs(y, preds, assocs, gate)
+    assert list(assocs[0].blob_idx) == [0] and list(assocs[1].blob_idx) == [1]
+    assert mask.tolist() == [True, True, False, True, True, False]
+    assert A.explained_blobs(np.zeros((0, 2)), preds, assocs, gate).shape == (0,)

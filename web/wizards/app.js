@@ -118,6 +118,9 @@ async function showList() {
   show("view-session", false);
   show("view-list", true);
   document.title = "oitrack calibration wizards";
+  // the cards of an earlier visit go first: a choice made on them (index, options) while the
+  // catalog reloads would be lost when the fresh cards replace them
+  $("kind-cards").replaceChildren();
   try {
     await loadCatalog();
   } catch (e) { message(`cannot read the wizards: ${e.message}`, true); return; }

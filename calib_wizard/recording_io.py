@@ -11,7 +11,9 @@ the benchmark) and for a live stream (the wizard steps feed a
   exact; from calibrated :class:`fusion.types.ImuSample` (the pipeline's
   inputs, :mod:`pipeline.inputs`) the rig's calibration is un-applied
   (:func:`uncalibrate`, exact inverse of :func:`rig.imu.counts_to_physical`).
-- Cameras: :class:`fusion.types.CameraObservation` per frame; still periods of
+- Cameras: :class:`fusion.types.CameraObservation` per frame at its EXPOSURE time, the stamp
+  minus the rig's ``cameras[i].time_offset_s`` (:func:`pipeline.inputs.camera_observation`,
+  the pipeline's own conversion: a calibration sees the instants the filter sees); still periods of
   the target (:func:`still_views`), pairs of views seen by two cameras at once
   (:func:`stereo_pairs`).
 - Optical poses of the MARKER frame (``r_C``, ``q_MC``) from the optical tracker
@@ -34,6 +36,7 @@ import numpy as np
 
 from fusion import so3
 from fusion.types import CameraObservation, Estimate, ImuSample
+from pipeline.inputs import camera_observation
 from rig.model import Imu, Rig
 
 Progress = Callable[[str, float], None]
@@ -163,7 +166,7 @@ class SensorBuffer:
             self._a.append(a)
             kind = "imu"
         elif isinstance(item, CameraFrame):
-            self.observations.append(CameraObservation(item.t_s, item.camera, item.xy()))
+            self.observations.append(camera_observation(item, self.rig))
             kind = "camera"
         elif isinstance(item, CameraObservation):
             self.observations.append(item)
@@ -209,7 +212,7 @@ def sensor_data(frames: Iterable, rig: Rig) -> SensorData:
     t = np.array([f.t_s for f in imf], dtype=float).reshape(n)
     g = np.array([f.gyro for f in imf], dtype=float).reshape(n, 3) * rig.imu.gyro_lsb_rad_s
     a = np.array([f.accel for f in imf], dtype=float).reshape(n, 3) * rig.imu.accel_lsb_m_s2
-    obs = [CameraObservation(f.t_s, f.camera, f.xy()) for f in frames if isinstance(f, CameraFrame)]
+    obs = [camera_observation(f, rig) for f in frames if isinstance(f, CameraFrame)]
     return SensorData(t, g, a, obs)
 
 

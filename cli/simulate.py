@@ -6,6 +6,15 @@ import argparse
 HELP = "simulate a Sensor Unit (wire protocol v1) and write a recording with its truth"
 
 
+def _offsets(text: str):
+    """``S`` or ``S0,S1,...`` (seconds) for ``--cam-time-offset``."""
+    try:
+        vals = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds or a comma-separated list") from None
+    return vals[0] if len(vals) == 1 else tuple(vals)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True, metavar="NAME",
                    help="static, slow_linear, fast_oscillation, freehand, static_orientations, tumbling "
@@ -24,8 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(s since the start); repeatable")
     p.add_argument("--spurious", type=float, default=0.0, metavar="P", help="probability of a false blob per camera frame")
     p.add_argument("--drop", type=float, default=0.0, metavar="P", help="probability that a frame is lost on the link")
-    p.add_argument("--cam-time-offset", type=float, default=0.0, metavar="S",
-                   help="camera frames show the pose at stamp + S (for time-offset calibration)")
+    p.add_argument("--cam-time-offset", type=_offsets, default=0.0, metavar="S[,S1,...]",
+                   help="camera latency: a frame stamped t shows the scene at t - S (one value for all "
+                        "cameras or one per camera, comma-separated; the rig's cameras[i].time_offset_s)")
     p.add_argument("--start-near-wrap", action="store_true", help="first stamp 3 s before the 32-bit us clock wraps")
     p.add_argument("--no-imu-noise", action="store_true", help="no IMU white noise")
     p.add_argument("--no-bias", action="store_true", help="no in-run IMU biases")

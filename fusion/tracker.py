@@ -31,8 +31,12 @@ Out-of-sequence frames
     and every input applied since, IMU samples and camera frames alike, is
     re-applied in device-time order with the late frame in its place, so no
     correction made in between is lost. Estimates already emitted are not
-    revised; the next one carries the correction. Direct filters only (the
-    indirect filter drops a late exposure, counted).
+    revised; the next one carries the correction. The indirect filter rolls
+    back the same way for a late exposure (all its frames at once). Re-applied
+    frames do not enter the pixel-noise estimate a second time. This is also
+    how a camera latency is compensated: :mod:`pipeline.inputs` stamps each
+    frame at its exposure, ``t - cameras[i].time_offset_s``, so with a latency
+    every frame arrives out of sequence (``oosm_history_s`` bounds the offset).
 
 Status
     ``initialising`` until an exposure yields a pose (:func:`fusion.init.initialise`:
@@ -110,6 +114,14 @@ FILTER_CLASSES: dict[str, type[InertialFilter]] = {
 FILTERS: tuple[str, ...] = (*FILTER_CLASSES, "optical")
 _EMPTY = np.zeros(0, dtype=np.intp)
 _EMPTY_F = np.zeros(0)
+
+
+@dataclass(frozen=True)
+class _Exposure:
+    """The frames of one exposure as one input of the indirect filter (logged for roll-back)."""
+
+    t_s: float
+    frames: tuple
 
 
 @dataclass(frozen=True)
@@ -222,6 +234,7 @@ class Tracker:
         self._history: deque = deque()  # (seq, t_s, snapshot) every few IMU steps, for roll-back
         self._log: deque = deque()  # (seq, t_s, input) of every input applied, for re-application
         self._seq = 0  # inputs applied so far (orders the log against the snapshots)
+        self._redoing = False  # re-applying the log after a roll-back
         self._imu_count = 0
         self._last_used_t = -math.inf  # device time of the last correction that used a marker
         self._rejected_run = 0
@@ -241,6 +254,8 @@ class Tracker:
         self._coords_seen = 0
         self._coords_integer = 0
         self._tracking_since = math.inf
+        self._first_fix_pending = False  # initialised, fewer than two exposures corrected since
+        self._first_fix_t = math.nan
         self.last_estimate: Estimate | None = None
         self.initialized = False
 
@@ -328,7 +343,9 @@ class Tracker:
     def _correct_direct(self, obs: CameraObservation) -> CorrectionReport | None:
         f = self.filter
         if obs.t_s < f.t_s - f.params.time_tol_s:
-            return self._out_of_sequence(obs)
+            rep = self._out_of_sequence(obs)
+            self._after_correction(obs, rep)
+            return rep
         rep = self._associate_and_correct(obs)
         self._remember(obs)
         self._after_correction(obs, rep)
@@ -358,6 +375,8 @@ class Tracker:
         """Accumulate the redundancy estimate of the pixel variance (see module docstring);
         ``Hp (n, 2, 6)`` are the pose columns ``[dp | dtheta]`` of the measurement Jacobian."""
         cfg = self.config
+        if self._redoing:  # a frame re-applied after a roll-back was counted when first applied
+            return
         if self._coords_seen < 4000:  # quantisation of the blob coordinates: whole pixels or finer
             self._coords_seen += uv.size
             self._coords_integer += int(np.count_nonzero(uv == np.round(uv)))
@@ -414,15 +433,21 @@ class Tracker:
             self._nis_sums = (nis + rep.nis, dof + rep.dof)
             self._check_divergence()
             self._last_used_t = max(self._last_used_t, rep.t_s)
+            if self._first_fix_pending:  # the velocity is known once two exposures were corrected
+                if not abs(rep.t_s - self._first_fix_t) <= self.config.exposure_tol_s:
+                    self._first_fix_pending = math.isnan(self._first_fix_t)
+                    self._first_fix_t = rep.t_s
             self._rejected_run = 0
         elif len(obs.uv_px) >= 3:
             self._rejected_run += 1
         self._update_status(self.filter.t_s)
 
-    def _out_of_sequence(self, obs: CameraObservation) -> CorrectionReport | None:
-        """Roll back to the last snapshot at or before the frame, then re-apply, in device-time order,
-        every input processed since that snapshot (IMU samples and camera frames) with the late frame
-        in its place; the corrections made since are therefore kept, not lost."""
+    def _out_of_sequence(self, obs) -> CorrectionReport | None:
+        """Roll back to the last snapshot at or before the frame (a ``CameraObservation``, or an
+        ``_Exposure`` of the indirect filter), then re-apply, in device-time order, every input
+        processed since that snapshot (IMU samples and camera frames) with the late frame in its
+        place; the corrections made since are therefore kept, not lost. ``None`` when the frame is
+        older than the history (counted); the caller does the status bookkeeping."""
         f = self.filter
         tol = f.params.time_tol_s
         k = len(self._history) - 1
@@ -438,16 +463,24 @@ class Tracker:
         f.restore(snap)
         self._seq += 1
         self._log.append((self._seq, obs.t_s, obs))
-        redo = sorted((e for e in self._log if e[0] > seq0), key=lambda e: (e[1], isinstance(e[2], CameraObservation)))
+        redo = sorted((e for e in self._log if e[0] > seq0), key=lambda e: (e[1], not isinstance(e[2], ImuSample)))
         rep = None
         for _, _, inp in redo:
             if isinstance(inp, ImuSample):
                 f.propagate(inp)
-            elif inp is obs:
-                rep = self._associate_and_correct(inp)
-            else:
-                self._associate_and_correct(inp)
-        self._after_correction(obs, rep)
+                continue
+            self._redoing = inp is not obs
+            try:
+                r = self._points_correction(inp.frames) if isinstance(inp, _Exposure) else self._associate_and_correct(inp)
+            finally:
+                self._redoing = False
+            if inp is obs:
+                rep = r
+        # the state now holds every input applied so far: keep it as a snapshot. Without it the
+        # roll-back points alias with a camera latency: the snapshot every 5th IMU sample falls on
+        # the stamp of each 50 Hz frame, whose exposure precedes it, so each late frame removed the
+        # only snapshot after the previous one and the re-application grew to the whole history.
+        self._history.append((self._seq, f.t_s, f.snapshot()))
         return rep
 
     def _remember(self, inp) -> None:
@@ -474,10 +507,10 @@ class Tracker:
             return None
         return self._correct_indirect(exposure)
 
-    def _gather(self, obs: CameraObservation) -> list[CameraObservation] | None:
+    def _gather(self, obs: CameraObservation, tol: float | None = None) -> list[CameraObservation] | None:
         """Collect frames of one exposure; the complete exposure when it is complete (all cameras, or
         a frame of a later exposure arrived), else ``None``."""
-        tol = self.config.exposure_tol_s
+        tol = self.config.exposure_tol_s if tol is None else tol
         done = None
         if self._pending and (abs(obs.t_s - self._pending[0].t_s) > tol
                               or any(o.camera == obs.camera for o in self._pending)):
@@ -491,9 +524,22 @@ class Tracker:
     def _correct_indirect(self, exposure: list[CameraObservation]) -> CorrectionReport | None:
         f: IndirectRIEKF = self.filter  # type: ignore[assignment]
         t = exposure[0].t_s
-        if t < f.t_s - f.params.time_tol_s:
-            self.health_.n_too_late += 1
-            return None
+        if t < f.t_s - f.params.time_tol_s:  # late (e.g. a camera latency): roll back like a direct filter
+            rep = self._out_of_sequence(_Exposure(t, tuple(exposure)))
+            if rep is None:
+                return None
+        else:
+            rep = self._points_correction(exposure)
+            self._remember(_Exposure(t, tuple(exposure)))
+        for o in exposure:
+            self.health_.markers_used[o.camera] = rep.n_used
+        self._after_correction(exposure[-1], rep)
+        return rep
+
+    def _points_correction(self, exposure) -> CorrectionReport:
+        """Stereo-match, triangulate, associate and correct one exposure (no status bookkeeping)."""
+        f: IndirectRIEKF = self.filter  # type: ignore[assignment]
+        t = exposure[0].t_s
         f.propagate_to(t)
         by_cam = {o.camera: np.asarray(o.uv_px, float).reshape(-1, 2) for o in exposure}
         n_blobs = sum(len(v) for v in by_cam.values())
@@ -524,9 +570,6 @@ class Tracker:
                 if len(a.blob_idx):
                     r = f.correct_points(t, X[a.blob_idx], C[a.blob_idx], a.marker_idx)
                     rep = replace(r, n_rejected=n_blobs - 2 * r.n_used)
-        for o in exposure:
-            self.health_.markers_used[o.camera] = rep.n_used
-        self._after_correction(exposure[-1], rep)
         return rep
 
     # ------------------------------------------------------------------ optical tracker
@@ -568,7 +611,11 @@ class Tracker:
     # ------------------------------------------------------------------ initialisation and status
 
     def _collect_for_init(self, obs: CameraObservation) -> None:
-        exposure = self._gather(obs)
+        # Cameras with different latencies (rig cameras[i].time_offset_s) are exposed that far apart:
+        # the initialisation still pairs the frames of one trigger (a pose off by the motion in that
+        # time, which the filter corrects), or there would be no stereo start at all.
+        offsets = [c.time_offset_s for c in self.rig.cameras]
+        exposure = self._gather(obs, self.config.exposure_tol_s + max(offsets) - min(offsets))
         if exposure is None:
             return
         self._exposures.append(exposure)
@@ -601,11 +648,14 @@ class Tracker:
         if last:  # hold the latest sample (propagating to the filter's own time only holds it)
             f.propagate(last[-1])
         later = [s for s in self._imu_recent if s.t_s > res.t_s + f.params.time_tol_s]
-        for s in later:
-            f.propagate(s)
+        # the roll-back starts at the exposure the track starts from, and the samples taken since are
+        # logged: with a camera latency the next frame is exposed before the latest of them
         self._history.clear()
         self._log.clear()
         self._history.append((self._seq, f.t_s, f.snapshot()))
+        for s in later:
+            f.propagate(s)
+            self._remember(s)
         self._exposures.clear()
         self._nis_window.clear()
         self._nis_sums = (0.0, 0)
@@ -615,6 +665,7 @@ class Tracker:
         self.initialized = True
         self.status = TrackStatus.TRACKING
         self._tracking_since = res.t_s
+        self._first_fix_pending, self._first_fix_t = True, math.nan
         self.health_.n_inits += 1
         self.health_.last_init_reason = ""
 
@@ -645,7 +696,11 @@ class Tracker:
         sigma_max = math.sqrt(max(float(P_pose[0, 0] + P_pose[1, 1] + P_pose[2, 2]), 0.0))
         if since > cfg.lost_after_s:
             reason = f"no marker used for {since:.2f} s"
-        elif sigma_max > cfg.max_sigma_p_m:
+        elif sigma_max > cfg.max_sigma_p_m and not self._first_fix_pending:
+            # (not before two exposures were corrected after an initialisation: its velocity may be
+            # unknown, 0.5 m/s, and with a camera latency of 30 ms or more that alone passes the bound
+            # before the next frames, exposed td before their stamps, can correct it: the track was
+            # re-started for ever)
             reason = f"position uncertainty {sigma_max * 1e3:.0f} mm"
         elif self._rejected_run >= cfg.max_rejected_frames:
             reason = f"blobs seen but none associated in {self._rejected_run} frames"

@@ -48,7 +48,9 @@ class KindSpec:
     """One calibration kind: the field templates it determines (``{i}`` = target index).
 
     ``collection`` is the list the index refers to (``cameras``, ``sensor_units``) or
-    ``None`` for a kind with a single target (its index is always 0).
+    ``None`` for a kind with a single target (its index is always 0). ``optional``: the
+    fields are optional rig fields (``cameras[i].time_offset_s``): a document may lack them,
+    and :func:`extract_fields` leaves absent ones out rather than inventing a value.
     """
 
     name: str
@@ -56,6 +58,7 @@ class KindSpec:
     collection: str | None
     min_index: int
     description: str
+    optional: bool = False
 
     @property
     def indexed(self) -> bool:
@@ -79,6 +82,9 @@ KINDS: dict[str, KindSpec] = {k.name: k for k in (
     KindSpec("noise", tuple(f"imu.noise.{n}" for n in NOISE_FIELDS), None, 0,
              "IMU white-noise and bias random-walk densities (thesis 2.2.5, 5.1.5.3)"),
     KindSpec("gravity", ("gravity_C_m_s2",), None, 0, "gravity in the reference camera frame C"),
+    KindSpec("time_offset", ("cameras[{i}].time_offset_s",), "cameras", 0,
+             "exposure-to-stamp latency of camera i: a frame stamped t shows the scene at t - offset",
+             optional=True),
 )}
 
 
@@ -230,10 +236,22 @@ def apply_fields(doc: Mapping[str, Any], fields: Mapping[str, Any]) -> dict:
 
 
 def extract_fields(doc: Mapping[str, Any], kind: str, index: int | None = None) -> dict[str, Any]:
-    """``{path: value}`` of the fields ``kind`` determines for target ``index`` in ``doc``."""
+    """``{path: value}`` of the fields ``kind`` determines for target ``index`` in ``doc`` (the
+    optional fields of an optional kind only where the document has them)."""
     paths = kind_fields(kind, index)
     _check_target(doc, kind, normalize_index(kind, index), paths[0])
+    if kind_spec(kind).optional:
+        paths = [p for p in paths if has_field(doc, p)]
     return {p: get_field(doc, p) for p in paths}
+
+
+def has_field(doc: Mapping[str, Any], path: str) -> bool:
+    """Whether ``doc`` has a value at ``path``."""
+    try:
+        get_field(doc, path)
+    except RigError:
+        return False
+    return True
 
 
 def targets(doc: Mapping[str, Any]) -> list[tuple[str, int]]:
@@ -311,5 +329,6 @@ def diff_fields(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[dict[str, An
 
 
 __all__ = ["KINDS", "KindSpec", "kind_spec", "NOISE_FIELDS", "normalize_index", "kind_fields", "classify", "get_field",
+           "has_field",
            "set_field", "apply_fields", "extract_fields", "targets", "diff_fields", "to_json_value",
            "rotation_angle_rad", "quat_angle_rad"]

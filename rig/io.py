@@ -32,6 +32,9 @@ from rig.model import (
 
 UNIT_QUAT_TOL = 1e-5
 ORTHO_TOL = 1e-5
+# |cameras[i].time_offset_s| above this is not a latency but a wrong clock (the filter's
+# out-of-sequence history reaches back 0.3 s; a frame later than that could never be used)
+MAX_TIME_OFFSET_S = 0.25
 
 
 class RigError(ValueError):
@@ -115,7 +118,14 @@ def parse_camera(d: Any, path: str) -> Camera:
     R = _rotation(_get(d, "R_Ci_C", path), f"{path}.R_Ci_C")
     t = _array(_get(d, "t_Ci_C_m", path), (3,), f"{path}.t_Ci_C_m")
     name = _string(d.get("name", path), f"{path}.name")
-    return Camera(name=name, width=int(width), height=int(height), K=K, dist=dist, R_Ci_C=R, t_Ci_C_m=t)
+    offset = 0.0
+    if "time_offset_s" in d:  # optional (shared/rigs/README.md): stamp minus exposure time
+        offset = _number(d["time_offset_s"], f"{path}.time_offset_s")
+        if abs(offset) > MAX_TIME_OFFSET_S:
+            raise RigError(f"{path}.time_offset_s", f"is {offset:g} s; an exposure-to-stamp latency must be within "
+                                                    f"+-{MAX_TIME_OFFSET_S:g} s (a clock error is not a latency)")
+    return Camera(name=name, width=int(width), height=int(height), K=K, dist=dist, R_Ci_C=R, t_Ci_C_m=t,
+                  time_offset_s=offset)
 
 
 def parse_rig(doc: Any) -> Rig:
@@ -226,6 +236,8 @@ def camera_to_dict(c: Camera, base: dict | None = None) -> dict:
     d = copy.deepcopy(base) if isinstance(base, dict) else {}
     d.update(name=c.name, width=c.width, height=c.height, K=_list(c.K), dist=_list(c.dist),
              R_Ci_C=_list(c.R_Ci_C), t_Ci_C_m=_list(c.t_Ci_C_m))
+    if c.time_offset_s != 0.0 or "time_offset_s" in d:  # optional: a rig without latency stays as it was
+        d["time_offset_s"] = float(c.time_offset_s)
     return d
 
 

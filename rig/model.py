@@ -32,6 +32,9 @@ class Camera:
     dist: np.ndarray  # (5,)
     R_Ci_C: np.ndarray  # (3, 3)
     t_Ci_C_m: np.ndarray  # (3,)
+    # Exposure-to-stamp latency (optional rig field, default 0): a frame stamped ``t`` shows the
+    # scene at ``t - time_offset_s`` (pipeline.inputs corrects every frame to that instant).
+    time_offset_s: float = 0.0
 
     @property
     def fx(self) -> float:

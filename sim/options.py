@@ -72,8 +72,10 @@ class SimOptions:
     ``pixel_quantum_px`` (1.0 = whole pixels like the Wiimote sensor, 1/16 = the wire
     resolution); ``occlusions``; ``spurious_prob`` (per camera frame, one extra blob:
     uniformly placed or a reflection near a real marker); ``max_blobs`` (a sensor that
-    reports at most n blobs keeps n of them); ``cam_time_offset_s`` (a frame stamped
-    ``t`` shows the pose at ``t + offset``, i.e. ``t_true = t_stamp + td`` as in VINS).
+    reports at most n blobs keeps n of them); ``cam_time_offset_s`` (exposure-to-stamp
+    latency, the rig field's convention ``shared/rigs/README.md``: a frame stamped ``t`` shows the
+    scene at ``t - offset``; one number for every camera or one per camera; the cameras are
+    still stamped together, so different offsets mean exposures at different instants).
 
     Link: ``drop_prob`` (IMU and camera frames lost in transmission; the seq counter still
     advances so the receiver sees the gap; the firmware does not know, status ``dropped``
@@ -93,7 +95,7 @@ class SimOptions:
     occlusions: tuple[Occlusion, ...] = ()
     spurious_prob: float = 0.0
     max_blobs: int = MAX_BLOBS
-    cam_time_offset_s: float = 0.0
+    cam_time_offset_s: float | tuple[float, ...] = 0.0
     blob_size_k_m: float = 5.5  # blob size = k / depth (m), clipped to 0..15 (Wiimote: about 6 at 0.93 m)
     drop_prob: float = 0.0
     start_t_us: int = DEFAULT_START_T_US
@@ -115,7 +117,16 @@ class SimOptions:
         fin("pixel_quantum_px", 1.0 / BLOB_SCALE)
         fin("spurious_prob", 0.0, 1.0)
         fin("drop_prob", 0.0, 1.0)
-        fin("cam_time_offset_s", -1.0, 1.0)
+        td = self.cam_time_offset_s
+        if isinstance(td, (list, tuple)):
+            if not td:
+                raise ValueError("cam_time_offset_s: give one offset, or one per camera")
+            if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                       and -1.0 <= x <= 1.0 for x in td):
+                raise ValueError(f"cam_time_offset_s must be finite numbers in [-1, 1] s, got {td!r}")
+            object.__setattr__(self, "cam_time_offset_s", tuple(float(x) for x in td))
+        else:
+            fin("cam_time_offset_s", -1.0, 1.0)
         fin("blob_size_k_m", 0.0)
         fin("status_period_s", 0.0, lo_open=True)
         fin("hello_period_s", 0.0, lo_open=True)
@@ -137,6 +148,16 @@ class SimOptions:
         if not all(isinstance(o, Occlusion) for o in occ):
             raise ValueError("occlusions must be Occlusion windows")
         object.__setattr__(self, "occlusions", occ)
+
+    def camera_offsets_s(self, n_cameras: int) -> tuple[float, ...]:
+        """The time offset of each of ``n_cameras`` cameras (ValueError if a per-camera list has
+        another length)."""
+        td = self.cam_time_offset_s
+        if isinstance(td, tuple):
+            if len(td) != n_cameras:
+                raise ValueError(f"cam_time_offset_s has {len(td)} offsets for {n_cameras} cameras")
+            return td
+        return (float(td),) * n_cameras
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly (for the recording sidecar)."""

@@ -294,11 +294,41 @@ class _Run:
         imu_truth = dict(t_s=(start + offs) / 1_000_000, p_C=kin.p_C, q_BC=kin.q_BC, v_C=kin.v_C, a_C=kin.a_C,
                          omega_B=kin.omega_B, b_a=m["b_a"], b_w=m["b_w"], f_B=m["f_B"],
                          gyro_counts=m["gyro_counts"], accel_counts=m["accel_counts"], imu_sent=sent)
-        # -- cameras (one exposure for all cameras)
+        # -- cameras (one trigger for all; frame stamped t shows the scene at t - offset of its camera)
         _, coffs = _grid(lo, hi, self.sim.cam_rate_hz)
-        ct_rel = coffs / 1e6 + opt.cam_time_offset_s
-        ckin = self.schedule(ct_rel)
         nc = len(rig.cameras)
+        offsets = opt.camera_offsets_s(nc)
+        blobs = [[None] * nc for _ in coffs]
+        parts = []
+        for d in sorted(set(offsets)):  # one pass per distinct offset (one pass when all are equal)
+            cams = [i for i in range(nc) if offsets[i] == d]
+            b, u, v = self._observe(coffs / 1e6 - d)
+            for j in range(len(coffs)):
+                for i in cams:
+                    blobs[j][i] = b[j][i]
+            parts.append((cams, u, v))
+        nm = max(u.shape[2] for _, u, _ in parts)
+        uv0 = np.full((len(coffs), nc, nm, 2), np.nan)
+        vis = np.zeros((len(coffs), nc, nm), bool)
+        for cams, u, v in parts:
+            uv0[:, cams] = _pad(u, nm, np.nan)[:, cams]
+            vis[:, cams] = _pad(v, nm, False)[:, cams]
+        csent = ~self._drops(len(coffs) * nc).reshape(len(coffs), nc)
+        for j, off in enumerate(coffs):
+            t_us = (start + int(off)) & 0xFFFFFFFF
+            for i in range(nc):
+                s = self.seq["cam"] & 0xFF
+                self.seq["cam"] += 1
+                f = CameraFrame(s, t_us, i, tuple(Blob(x, y, sz) for x, y, sz in blobs[j][i])) if csent[j, i] else None
+                events.append((int(off), _ORDER_CAM + i, f, -1))
+        cam_truth = dict(cam_t_s=(start + coffs) / 1_000_000, cam_uv_px=uv0, cam_visible=vis, cam_sent=csent)
+        events.sort(key=lambda e: (e[0], e[1]))
+        return _Block(events, imu_truth, cam_truth, offs, coffs)
+
+    def _observe(self, ct_rel: np.ndarray) -> tuple[list, np.ndarray, np.ndarray]:
+        """Blobs, noise-free ``uv`` and visibility of exposures at elapsed times ``ct_rel``."""
+        nc = len(self.rig.cameras)
+        ckin = self.schedule(ct_rel)
         blobs, uv0, vis = [], [], []
         owners = self.schedule.owners(ct_rel)
         j = 0
@@ -316,17 +346,7 @@ class _Run:
         nm = max([u.shape[2] for u in uv0], default=len(self.markers_B))
         uv0 = np.concatenate([_pad(u, nm, np.nan) for u in uv0]) if uv0 else np.zeros((0, nc, nm, 2))
         vis = np.concatenate([_pad(v, nm, False) for v in vis]) if vis else np.zeros((0, nc, nm), bool)
-        csent = ~self._drops(len(coffs) * nc).reshape(len(coffs), nc)
-        for j, off in enumerate(coffs):
-            t_us = (start + int(off)) & 0xFFFFFFFF
-            for i in range(nc):
-                s = self.seq["cam"] & 0xFF
-                self.seq["cam"] += 1
-                f = CameraFrame(s, t_us, i, tuple(Blob(x, y, sz) for x, y, sz in blobs[j][i])) if csent[j, i] else None
-                events.append((int(off), _ORDER_CAM + i, f, -1))
-        cam_truth = dict(cam_t_s=(start + coffs) / 1_000_000, cam_uv_px=uv0, cam_visible=vis, cam_sent=csent)
-        events.sort(key=lambda e: (e[0], e[1]))
-        return _Block(events, imu_truth, cam_truth, offs, coffs)
+        return blobs, uv0, vis
 
 
 __all__ = ["SensorUnitSim", "PROTOCOL_VERSION", "FIRMWARE_VERSION"]

@@ -26,10 +26,33 @@ def test_kind_field_sets_are_disjoint_and_classify_back(doc):
             assert path not in seen, f"{path} in {kind} and {seen[path]}"
             seen[path] = kind
             assert rf.classify(path) == (kind, index)
-            rf.get_field(doc, path)  # every field of every target exists in a full rig
+            if not rf.kind_spec(kind).optional:
+                rf.get_field(doc, path)  # every required field of every target exists in a full rig
     # the thesis rig: 2 cameras, 1 stereo pair, 1 sensor unit, 4 single-target kinds
     assert sorted(rf.targets(doc)) == sorted([("camera", 0), ("camera", 1), ("stereo", 1), ("accel", 0),
-                                              ("gyro", 0), ("marker_body", 0), ("noise", 0), ("gravity", 0)])
+                                              ("gyro", 0), ("marker_body", 0), ("noise", 0), ("gravity", 0),
+                                              ("time_offset", 0), ("time_offset", 1)])
+
+
+def test_optional_time_offset_field(doc):
+    """cameras[i].time_offset_s is optional: absent -> not extracted (no invented 0); set -> applied,
+    validated, extracted and exported; the reader refuses a non-number or a clock-sized offset."""
+    from rig.io import rig_to_dict
+
+    assert "time_offset_s" not in doc["cameras"][1]
+    assert rf.extract_fields(doc, "time_offset", 1) == {}
+    assert parse_rig(doc).cameras[1].time_offset_s == 0.0
+    assert "time_offset_s" not in rig_to_dict(parse_rig(doc))["cameras"][1]  # a rig without latency unchanged
+    out = rf.apply_fields(doc, {"cameras[1].time_offset_s": 0.0087})
+    assert rf.extract_fields(out, "time_offset", 1) == {"cameras[1].time_offset_s": 0.0087}
+    rig = parse_rig(out)
+    assert rig.cameras[1].time_offset_s == 0.0087 and rig.cameras[0].time_offset_s == 0.0
+    assert rig_to_dict(rig)["cameras"][1]["time_offset_s"] == 0.0087
+    assert rf.classify("cameras[1].time_offset_s") == ("time_offset", 1)
+    for bad, words in [("9 ms", "must be a number"), (True, "must be a number"), (0.5, "within")]:
+        with pytest.raises(RigError, match=words) as ei:
+            rf.apply_fields(doc, {"cameras[0].time_offset_s": bad})
+        assert ei.value.field == "cameras[0].time_offset_s"
     assert set(rf.kind_fields("noise")) == {f"imu.noise.{k}" for k in doc["imu"]["noise"]}
 
 

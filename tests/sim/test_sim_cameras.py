@@ -121,17 +121,66 @@ def test_max_blobs_and_cam_rate(thesis_rig):
     assert len(t) == 50 and np.allclose(np.diff(t), 0.08)
 
 
-def test_camera_time_offset(thesis_rig):
-    """A frame stamped t shows the pose at t + offset."""
+def _match_px(frame, cam, p_C, q_BC, markers_B):
+    """Largest distance (px) between a frame's blobs and the markers of pose ``(p_C, q_BC)``
+    projected by OpenCV (optimal assignment)."""
+    m_C = p_C + markers_B @ so3.quat_to_rot(q_BC).T
+    rvec, _ = cv2.Rodrigues(cam.R_Ci_C)
+    ref, _ = cv2.projectPoints(m_C.reshape(-1, 1, 3), rvec, cam.t_Ci_C_m, cam.K, cam.dist)
+    d = np.linalg.norm(frame.xy()[:, None] - ref.reshape(-1, 2)[None], axis=2)
+    r, c = linear_sum_assignment(d)
+    return float(d[r, c].max())
+
+
+@pytest.mark.parametrize("offsets", [0.008, (0.0, 0.012), (-0.004, 0.02)])
+def test_camera_time_offset_first_principles(thesis_rig, offsets):
+    """The rig contract (shared/rigs/README.md): a frame stamped t shows the scene at t - offset.
+    Offsets that are whole IMU periods (4 ms) put the exposure on an IMU truth row, so the TRUE
+    pose there (not the trajectory code) projected by OpenCV must give the frame's blobs to the
+    wire's 1/16 px; the pose at t + offset (the opposite sign) and at t must not."""
+    td = offsets if isinstance(offsets, tuple) else (offsets, offsets)
+    data, truth = SensorUnitSim(thesis_rig, "fast_oscillation", 6,
+                                SimOptions.ideal(cam_time_offset_s=offsets)).generate(3.0)
+    frames, _ = decode_bytes(data)
+    row = {int(round(t * 1e6)): i for i, t in enumerate(truth.t_s)}
+    mB = thesis_rig.unit.markers_B_m
+    n, wrong = 0, []
+    for f in _cams(frames):
+        d = td[f.camera]
+        i = row.get(int(round((f.t_s - d) * 1e6)))
+        if i is None:  # exposure before the first IMU sample
+            continue
+        cam = thesis_rig.cameras[f.camera]
+        assert _match_px(f, cam, truth.p_C[i], truth.q_BC[i], mB) <= np.sqrt(2) / 32 + 1e-9
+        if d != 0 and f.t_s - truth.t_s[0] > 1.0:  # the oscillation at full amplitude
+            for k in (row.get(int(round((f.t_s + d) * 1e6))), row[int(round(f.t_s * 1e6))]):
+                if k is not None:
+                    wrong.append(_match_px(f, cam, truth.p_C[k], truth.q_BC[k], mB))
+        n += 1
+    assert n >= 2 * 145
+    assert np.median(wrong) > 1.0  # 1 cm at 7.1 Hz, 4-20 ms apart: pixels off, not 1/16 px
+
+
+def test_camera_time_offset_between_imu_samples(thesis_rig):
+    """An offset that is no multiple of the IMU period: the scenario's own trajectory at t - td."""
     td = 0.013
     data, truth = SensorUnitSim(thesis_rig, "fast_oscillation", 6, SimOptions.ideal(cam_time_offset_s=td)).generate(4.0)
     _, ref = SensorUnitSim(thesis_rig, "fast_oscillation", 6, SimOptions.ideal()).generate(4.0)
     from sim.trajectories import make_scenario
     traj = make_scenario("fast_oscillation", thesis_rig, None)
-    k = traj(truth.cam_t_s - truth.t_s[0] + td)
+    k = traj(truth.cam_t_s - truth.t_s[0] - td)
     m_C = k.p_C[:, None] + np.einsum("nij,mj->nmi", so3.quat_to_rot_batch(k.q_BC), thesis_rig.unit.markers_B_m)
     from fusion.camera import project
     for i, cam in enumerate(thesis_rig.cameras):
         uv = project(cam, m_C.reshape(-1, 3)).reshape(truth.cam_uv_px[:, i].shape)
         assert np.allclose(uv, truth.cam_uv_px[:, i], atol=1e-9)
     assert np.abs(truth.cam_uv_px - ref.cam_uv_px).max() > 2.0  # the offset matters here (~4 px)
+
+
+def test_camera_time_offset_option_errors():
+    with pytest.raises(ValueError, match="cam_time_offset_s"):
+        SimOptions(cam_time_offset_s=(0.01, float("nan")))
+    with pytest.raises(ValueError, match="cam_time_offset_s"):
+        SimOptions(cam_time_offset_s=())
+    with pytest.raises(ValueError, match="3 offsets for 2 cameras"):
+        SimOptions(cam_time_offset_s=(0.0, 0.01, 0.02)).camera_offsets_s(2)

@@ -2,9 +2,10 @@
 
 Usage::
 
-    oitrack calibrate {camera,stereo,accel,gyro,marker-body,noise,gravity} REC.bin [REC2.bin ...]
+    oitrack calibrate {camera,stereo,accel,gyro,marker-body,noise,gravity,time-offset} REC.bin [REC2.bin ...]
         [--rig FILE] [--target FILE] [--camera I] [--unit I] [--distortion none|radial|full]
-        [--part full|rotation] [--out RESULT.json] [--print]
+        [--part full|rotation] [--per-camera] [--max-lag-ms MS] [--max-sigma-ms MS] [--coarse-only]
+        [--out RESULT.json] [--print]
         [--db FILE [--name RIG] [--activate] [--author NAME] [--note TEXT]]
 
 The rig given (``--rig``; else, with ``--db`` and ``--name``, that rig's active
@@ -14,7 +15,10 @@ rig's current accelerometer/gyro calibration is not in the raw values; it only
 seeds the quasi-static selection and calibrates the inputs of the gyro,
 marker-body and gravity fits), camera calibrations start from the rig's
 intrinsics. Several recordings are allowed for ``camera`` and ``stereo`` (their
-views are pooled).
+views are pooled). ``time-offset`` (camera latency, ``cameras[i].time_offset_s``) needs a
+recording of the Sensor Unit waved briskly in view; it sets every camera (one offset for all, the
+cameras being triggered together; ``--per-camera`` for one each) and, with ``--db``, stores one
+version per camera in one transaction.
 
 ``RESULT.json`` (``oitrack.calibration/1``)::
 
@@ -38,9 +42,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-HELP = "calibrate the rig from a recording (camera, stereo, accel, gyro, marker-body, noise, gravity)"
+HELP = "calibrate the rig from a recording (camera, stereo, accel, gyro, marker-body, noise, gravity, time-offset)"
 
-KINDS = ("camera", "stereo", "accel", "gyro", "marker-body", "noise", "gravity")
+KINDS = ("camera", "stereo", "accel", "gyro", "marker-body", "noise", "gravity", "time-offset")
 SCHEMA = "oitrack.calibration/1"
 EXIT_REFUSED = 3
 
@@ -58,6 +62,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="marker-body: rotation and translation from the motion (default), or the rotation only "
                         "from static orientations")
     p.add_argument("--min-views", type=int, metavar="N", help="camera/stereo: fewest usable views (default 15/10)")
+    p.add_argument("--per-camera", action="store_true",
+                   help="time-offset: one offset per camera (default: one for all, triggered together)")
+    p.add_argument("--max-lag-ms", type=float, default=100.0, metavar="MS",
+                   help="time-offset: search the offset within +-MS of the rig's (default 100)")
+    p.add_argument("--max-sigma-ms", type=float, default=0.5, metavar="MS",
+                   help="time-offset: refuse a result less precise than this standard deviation (default 0.5)")
+    p.add_argument("--coarse-only", action="store_true",
+                   help="time-offset: the gyro/optical rate match only, without the filter-likelihood refinement")
     p.add_argument("--out", metavar="RESULT.json", help="where to write the result")
     p.add_argument("--print", dest="show", action="store_true",
                    help="print the result and the difference from the rig's current value")
@@ -86,6 +98,8 @@ def print_result(doc: dict, out=None) -> None:
     """Human-readable result: every field (current -> new, largest change) and the quality."""
     out = out or sys.stdout
     idx = f"[{doc['index']}]" if doc["kind"] in ("camera", "stereo", "marker_body") else ""
+    if doc["kind"] == "time_offset":
+        idx = "[" + ",".join(str(i) for i in doc.get("indices", [doc["index"]])) + "]"
     out.write(f"{doc['kind']}{idx} calibration of rig {doc['rig_name']!r} from {doc['source_recording']}\n")
     for d in doc["diff"]:
         extra = ""
@@ -166,6 +180,18 @@ def run(args: argparse.Namespace) -> int:
         index = args.unit
     if kind == "marker_body":
         options["part"] = args.part
+    tof_flags = args.per_camera or args.coarse_only or args.max_lag_ms != 100.0 or args.max_sigma_ms != 0.5
+    if kind == "time_offset":
+        import math
+
+        for name, v in (("--max-lag-ms", args.max_lag_ms), ("--max-sigma-ms", args.max_sigma_ms)):
+            if not (math.isfinite(v) and v > 0):
+                raise CliError(f"{name} must be a positive number of milliseconds, got {v:g}")
+        options.update(per_camera=args.per_camera, max_lag_s=args.max_lag_ms / 1e3,
+                       max_sigma_s=args.max_sigma_ms / 1e3, fine=not args.coarse_only)
+    elif tof_flags:
+        raise CliError(f"--per-camera, --max-lag-ms, --max-sigma-ms and --coarse-only apply to time-offset, "
+                       f"not {args.kind}")
     try:
         result = cal.run(kind, data, rig, target=target, index=index, progress=say, **options)
     except CalibrationError as e:
@@ -183,9 +209,16 @@ def run(args: argparse.Namespace) -> int:
         print_result(doc)
     if store is not None:
         name = args.name or rig.name
-        v = store.add_version(name, kind, i, fields, doc["quality"], ";".join(str(Path(r).resolve()) for r in src),
-                              args.author, args.note, activate=args.activate)
-        print(f"saved version {v.id} of rig {name!r}: {kind}[{i}] #{v.number}" + (" (active)" if v.active else
-                                                                                 " (not active)"))
+        by_index = cal.fields_by_index(kind, fields)
+        source = ";".join(str(Path(r).resolve()) for r in src)
+        if len(by_index) == 1:
+            saved = [store.add_version(name, kind, i, fields, doc["quality"], source, args.author, args.note,
+                                       activate=args.activate)]
+        else:  # one version per target, in one transaction (the time offsets of all cameras)
+            saved = store.add_versions(name, kind, by_index, doc["quality"], source, args.author, args.note,
+                                       activate=args.activate)
+        for v in saved:
+            print(f"saved version {v.id} of rig {name!r}: {kind}[{v.index}] #{v.number}" + (
+                " (active)" if v.active else " (not active)"))
         store.close()
     return 0

@@ -276,6 +276,24 @@ class CalibrationStore:
                                         author, note, activate)
             return self._version_by_id(conn, v_id)
 
+    def add_versions(self, rig: RigRef, kind: str, params_by_index: Mapping[int, Mapping[str, Any]],
+                     quality: Mapping[str, Any] | None = None, source_recording: str | None = None,
+                     author: str = "", note: str = "", activate: bool = False) -> list[CalibrationVersion]:
+        """:meth:`add_version` for several targets of one kind in ONE transaction (all or nothing; a
+        watcher sees them together): e.g. the time offsets of all cameras of a rig, which are
+        triggered together and calibrated as one. Same checks, same numbering per target."""
+        if not isinstance(params_by_index, Mapping) or not params_by_index:
+            raise StoreError("add_versions needs a non-empty mapping of target index to params")
+        checked = [self._check_params(kind, index, params) for index, params in sorted(params_by_index.items())]
+        q = _json(dict(quality or {}), "quality")
+        if source_recording is not None and not isinstance(source_recording, str):
+            raise StoreError("source_recording must be a string (recording path or id) or None")
+        with self._write() as (conn, events):
+            rig_row = self._rig_row(conn, rig, lock=True)
+            ids = [self._add_version_tx(conn, events, rig_row, kind, i, p, q, source_recording, author, note,
+                                        activate) for i, p in checked]
+            return [self._version_by_id(conn, v) for v in ids]
+
     def _add_version_tx(self, conn: Connection, events: list[Event], rig_row, kind: str, index: int,
                         params: dict, quality: dict, source_recording: str | None, author: str, note: str,
                         activate: bool) -> int:

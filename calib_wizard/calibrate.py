@@ -278,25 +278,35 @@ def calibrate_gravity(data: rio.SensorData, rig: Rig, *, unit_index: int = 0, in
     return estimate_gravity(q_BC, f, g_C_initial=rig.gravity_C_m_s2)
 
 
-def time_offset_rates(data: rio.SensorData, rig: Rig, *, max_lag_s: float = 0.1, window_s: float | None = 20.0,
+def excited_window(data: rio.SensorData, rig: Rig, window_s: float | None) -> rio.SensorData:
+    """The ``window_s`` seconds of ``data`` with the most angular acceleration (what the time offset feeds
+    on), or all of it (``None``, or a shorter recording)."""
+    from calib_wizard.algorithms import time_offset as tof
+
+    if window_s is None or data.duration_s <= window_s + 1.0 or data.n_imu < 2:
+        return data
+    w, _ = rio.calibrated_imu(rig.imu, data.gyro_raw_rad_s, data.accel_raw_m_s2)
+    t_imu = data.t_imu_s
+    t0s = np.arange(t_imu[0], t_imu[-1] - window_s, 1.0)
+    score = [tof.angular_acceleration_rms(t_imu[(t_imu >= a) & (t_imu <= a + window_s)],
+                                          w[(t_imu >= a) & (t_imu <= a + window_s)]) for a in t0s]
+    a = float(t0s[int(np.argmax(score))])
+    return data.imu_slice(a, a + window_s)
+
+
+def time_offset_rates(data: rio.SensorData, rig: Rig, *, max_lag_s: float = 0.1, window_s: float | None = None,
                       unit_index: int = 0, progress=None):
-    """The coarse residual time offset (:func:`time_offset.match_rates`): optical marker poses of the
-    most excited ``window_s`` of the recording (optical poses cost ~10 ms an exposure) against the
+    """The coarse residual time offset (:func:`time_offset.match_rates_poses`): optical marker poses of
+    the most excited ``window_s`` of the recording (:func:`excited_window`; all by default) against the
     calibrated gyro."""
     from calib_wizard.algorithms import time_offset as tof
 
+    data = excited_window(data, rig, window_s)
     if data.n_imu < 2 or not data.observations:
         raise CalibrationError("the recording needs IMU samples and camera frames of the moving Sensor Unit")
     w, _ = rio.calibrated_imu(rig.imu, data.gyro_raw_rad_s, data.accel_raw_m_s2)
     t_imu = data.t_imu_s
     obs = data.observations
-    if window_s is not None and data.duration_s > window_s + 1.0:
-        # the window with the most angular acceleration (what the rate match feeds on)
-        t0s = np.arange(t_imu[0], t_imu[-1] - window_s, 1.0)
-        score = [tof.angular_acceleration_rms(t_imu[(t_imu >= a) & (t_imu <= a + window_s)],
-                                              w[(t_imu >= a) & (t_imu <= a + window_s)]) for a in t0s]
-        a = float(t0s[int(np.argmax(score))])
-        obs = [o for o in obs if a <= o.t_s <= a + window_s]
     spread = max(c.time_offset_s for c in rig.cameras) - min(c.time_offset_s for c in rig.cameras)
     _say(progress, f"time offset: optical poses of {len(obs)} camera frames", 0.05)
     t_p, _, q_p = rio.tracked_marker_poses(rig, obs, unit_index=unit_index, progress=progress, tol_s=0.002 + spread)
@@ -393,21 +403,22 @@ class LikelihoodReplay:
 
 def calibrate_time_offset(data: rio.SensorData, rig: Rig, *, per_camera: bool = False, max_lag_s: float = 0.1,
                           max_sigma_s: float = 0.5e-3, coarse_max_sigma_s: float = 3e-3, fine: bool = True,
-                          settle_s: float = 1.0, window_s: float | None = 20.0, unit_index: int = 0,
+                          settle_s: float = 1.0, window_s: float | None = None, unit_index: int = 0,
                           coarse=None, progress=None):
     """``cameras[i].time_offset_s`` of every camera (module doc, :mod:`calib_wizard.algorithms.time_offset`).
 
     One offset for all cameras by default (they are triggered together; their current differences
     are kept), ``per_camera`` for one each. ``fine=False`` stops after the rate match. Refused
     (:class:`CalibrationError`, saying what motion is needed) when the result is less precise than
-    ``max_sigma_s``."""
+    ``max_sigma_s``. ``window_s``: only the most excited ``window_s`` seconds (each likelihood replay
+    costs about a tenth of the recording's duration)."""
     from calib_wizard.algorithms import time_offset as tof
 
+    data = excited_window(data, rig, window_s)
     m = len(rig.cameras)
     previous = np.array([c.time_offset_s for c in rig.cameras], dtype=float)
     if coarse is None:
-        coarse = time_offset_rates(data, rig, max_lag_s=max_lag_s, window_s=window_s, unit_index=unit_index,
-                                   progress=progress)
+        coarse = time_offset_rates(data, rig, max_lag_s=max_lag_s, unit_index=unit_index, progress=progress)
     dt = 1.0 / rig.camera_rate_hz
     _say(progress, f"time offset: rate match {1e3 * (coarse.delta_s + previous.mean()):+.2f} ms "
                    f"+- {1e3 * coarse.sigma_s:.2f} ms", 0.3)

@@ -333,61 +333,82 @@ def marker_poses(rig: Rig, observations: Sequence[CameraObservation], *, windows
     return np.array(t, dtype=float), np.array(r, dtype=float).reshape(m, 3), np.array(q, dtype=float).reshape(m, 4)
 
 
-def tracked_marker_poses(rig: Rig, observations: Sequence[CameraObservation], *, unit_index: int = 0,
-                         tol_s: float = 0.002, gate_px: float = 6.0, max_rms_px: float = 2.0,
-                         progress: Progress | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Like :func:`marker_poses`, five to ten times cheaper on a continuous recording: each exposure is
-    labelled by projecting the previous exposure's pose (at most 0.1 s old; a hand moves the markers
-    a few pixels in a camera period, the gate is ``gate_px``) and refined by Gauss-Newton on the
-    reprojection error (:func:`fusion.optical.refine_pose`, the optical tracker's own refinement);
-    the full optical tracker (stereo, model correspondence) only when that fails (start, occlusion,
-    residual above ``max_rms_px``). Every pose is still fitted to its own exposure alone."""
-    from fusion import association
-    from fusion import camera as cam_model
-    from fusion.optical import OpticalTracker, group_exposures, refine_pose
+class MarkerPoseTracker:
+    """Marker-frame poses exposure by exposure, five to ten times cheaper than the optical tracker
+    alone on a continuous stream: each exposure is labelled by projecting the previous exposure's
+    pose (at most ``max_age_s`` old; a hand moves the markers a few pixels in a camera period, the
+    gate is ``gate_px``) and refined by Gauss-Newton on the reprojection error
+    (:func:`fusion.optical.refine_pose`, the optical tracker's own refinement); the full optical
+    tracker (stereo, model correspondence) only when that fails (start, occlusion, residual above
+    ``max_rms_px``). Every pose is still fitted to its own exposure alone. Pure (no I/O)."""
 
-    mrig = marker_rig(rig, unit_index)
-    tracker = OpticalTracker(mrig, unit_index, use_prior=False)
-    markers = mrig.sensor_units[unit_index].markers_B_m
-    cams = mrig.cameras
-    groups = group_exposures(list(observations), tol_s)
-    t, r, q = [], [], []
-    prev = None  # (t_s, p_C, R)
-    n = len(groups)
-    for k, gr in enumerate(groups):
-        if progress is not None and k % 1000 == 0 and n > 2000:
-            progress(f"optical poses {k}/{n}", k / n)
-        t_s = float(np.median([o.t_s for o in gr]))
+    def __init__(self, rig: Rig, unit_index: int = 0, *, gate_px: float = 6.0, max_rms_px: float = 2.0,
+                 max_age_s: float = 0.1):
+        from fusion.optical import OpticalTracker
+
+        mrig = marker_rig(rig, unit_index)
+        self.tracker = OpticalTracker(mrig, unit_index, use_prior=False)
+        self.markers = mrig.sensor_units[unit_index].markers_B_m
+        self.cams = mrig.cameras
+        self.gate_px, self.max_rms_px, self.max_age_s = gate_px, max_rms_px, max_age_s
+        self.prev = None  # (t_s, r_C, R_MC)
+
+    def process(self, exposure: Sequence[CameraObservation]) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """``(t_s, r_C, R_MC)`` of one exposure (its frames), or ``None``."""
+        from fusion import association
+        from fusion import camera as cam_model
+        from fusion.optical import refine_pose
+
+        t_s = float(np.median([o.t_s for o in exposure]))
         fit = None
-        if prev is not None and 0.0 < t_s - prev[0] <= 0.1:
+        prev = self.prev
+        if prev is not None and 0.0 < t_s - prev[0] <= self.max_age_s:
             uv_l, mk_l = [], []
-            for i, cam in enumerate(cams):
-                u = next((np.asarray(o.uv_px, float).reshape(-1, 2) for o in gr if o.camera == i), np.zeros((0, 2)))
-                X = markers @ prev[2].T + prev[1]
+            X = self.markers @ prev[2].T + prev[1]
+            for i, cam in enumerate(self.cams):
+                u = next((np.asarray(o.uv_px, float).reshape(-1, 2) for o in exposure if o.camera == i),
+                         np.zeros((0, 2)))
                 z = cam_model.to_camera(cam, X)[:, 2]
                 if len(u) == 0 or not np.all(z > 0):
                     uv_l.append(np.zeros((0, 2)))
                     mk_l.append(np.zeros(0, int))
                     continue
-                a = association.associate_px(u, cam_model.project(cam, X), gate_px=gate_px)
+                a = association.associate_px(u, cam_model.project(cam, X), gate_px=self.gate_px)
                 uv_l.append(u[a.blob_idx])
                 mk_l.append(a.marker_idx)
-            used = set(np.concatenate(mk_l).tolist()) if mk_l else set()
-            if sum(len(m) for m in mk_l) >= 4 and len(used) >= 3:
-                f = refine_pose(cams, uv_l, mk_l, markers, prev[1], prev[2], steps=2)
-                if f.rms_px <= max_rms_px:
+            if sum(len(m) for m in mk_l) >= 4 and len(set(np.concatenate(mk_l).tolist())) >= 3:
+                f = refine_pose(self.cams, uv_l, mk_l, self.markers, prev[1], prev[2], steps=2)
+                if f.rms_px <= self.max_rms_px:
                     fit = (f.p_C, f.R_BC)
         if fit is None:
-            p = tracker.process(gr)
+            p = self.tracker.process(exposure)
             if p.ok:
                 fit = (p.p_C, so3.quat_to_rot(p.q_BC))
         if fit is None:
-            prev = None
-            continue
-        prev = (t_s, fit[0], fit[1])
-        t.append(t_s)
-        r.append(fit[0])
-        q.append(so3.rot_to_quat(fit[1]))
+            self.prev = None
+            return None
+        self.prev = (t_s, fit[0], fit[1])
+        return self.prev
+
+
+def tracked_marker_poses(rig: Rig, observations: Sequence[CameraObservation], *, unit_index: int = 0,
+                         tol_s: float = 0.002, progress: Progress | None = None, **kw
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Like :func:`marker_poses` (same output), by :class:`MarkerPoseTracker`."""
+    from fusion.optical import group_exposures
+
+    mt = MarkerPoseTracker(rig, unit_index, **kw)
+    groups = group_exposures(list(observations), tol_s)
+    t, r, q = [], [], []
+    n = len(groups)
+    for k, gr in enumerate(groups):
+        if progress is not None and k % 1000 == 0 and n > 2000:
+            progress(f"optical poses {k}/{n}", k / n)
+        res = mt.process(gr)
+        if res is not None:
+            t.append(res[0])
+            r.append(res[1])
+            q.append(so3.rot_to_quat(res[2]))
     m = len(t)
     return np.array(t, dtype=float), np.array(r, dtype=float).reshape(m, 3), np.array(q, dtype=float).reshape(m, 4)
 
@@ -424,4 +445,4 @@ def interval_orientations(t_pose: np.ndarray, q_pose: np.ndarray, intervals: Seq
 
 __all__ = ["SensorData", "SensorBuffer", "LoadedRecording", "load_recording", "sensor_data", "calibrated_imu",
            "uncalibrate", "camera_stream", "still_views", "stereo_pairs", "static_intervals", "marker_rig",
-           "marker_poses", "tracked_marker_poses", "body_to_marker", "mean_quaternion", "interval_orientations"]
+           "marker_poses", "tracked_marker_poses", "MarkerPoseTracker", "body_to_marker", "mean_quaternion", "interval_orientations"]

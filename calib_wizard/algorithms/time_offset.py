@@ -15,7 +15,7 @@ Coarse: angular rates (as Kalibr and PLUS's ``vtkPlusTemporalCalibrationAlgo``)
         theta_k = |Log(R_k^T R_k+1)|  ~  |int_{t_k - delta}^{t_k+1 - delta} omega_B dt|
 
     (first order in the angle; over one camera period the second-order term is below
-    1e-4 of it). ``match_rates`` scans ``delta`` on a 1 ms grid over ``+-max_lag_s``
+    1e-4 of it). ``match_rates`` scans ``delta`` on a 2 ms grid over ``+-max_lag_s``
     (PLUS scans a lag range with a sum of squared differences too, on signals it
     normalises by their amplitude; rates in rad/s need no normalisation), checks that
     the minimum is unique (a periodic motion leaves look-alike minima one half period
@@ -145,6 +145,7 @@ class RateMatch:
     angular_accel_rms_rad_s2: float  # rms d|omega|/dt over the pairs (gyro)
     second_minimum_ratio: float  # SSD of the best other local minimum / SSD at the best (>1: unique)
     baseline: int  # poses between the two of a pair
+    n_outliers: int  # pairs dropped (a wrongly labelled optical pose)
     lags_s: np.ndarray = field(repr=False)
     ssd: np.ndarray = field(repr=False)  # mean squared residual per lag (rad/s)^2
 
@@ -155,9 +156,19 @@ def _residuals(t0, t1, theta, gyro: GyroIntegral, delta: float) -> np.ndarray:
     return r - r.mean()
 
 
+def _ssd_grid(t0, t1, theta, gyro: GyroIntegral, lags: np.ndarray) -> np.ndarray:
+    """Mean squared residual (after the intercept) at every lag, all lags at once."""
+    dt = t1 - t0
+    L = lags[:, None]
+    r = theta / dt - gyro.angle(t0 - L, t1 - L) / dt  # (lags, pairs)
+    r = r - r.mean(axis=1, keepdims=True)
+    return np.mean(r * r, axis=1)
+
+
 def match_rates(t0: np.ndarray, t1: np.ndarray, theta_rad: np.ndarray, t_imu_s: np.ndarray,
-                omega_B_rad_s: np.ndarray, *, max_lag_s: float = 0.1, step_s: float = 0.001,
-                min_pairs: int = 50, max_ratio_ambiguous: float = 1.5, baseline: int = 1) -> RateMatch:
+                omega_B_rad_s: np.ndarray, *, max_lag_s: float = 0.1, step_s: float = 0.002,
+                min_pairs: int = 50, max_ratio_ambiguous: float = 1.5, baseline: int = 1,
+                outlier_k: float = 6.0) -> RateMatch:
     """Coarse residual offset from optical rotation angles ``theta (t0 -> t1)`` and the gyro (module doc).
 
     Refuses (:class:`CalibrationError`) too few pairs, a recording shorter than the lag range,
@@ -175,8 +186,20 @@ def match_rates(t0: np.ndarray, t1: np.ndarray, theta_rad: np.ndarray, t_imu_s: 
         raise CalibrationError(f"only {len(t0)} pairs of consecutive optical poses inside the IMU data (need "
                                f"{min_pairs}): keep the markers in view of both cameras while moving")
     lags = np.arange(-max_lag_s, max_lag_s + step_s / 2, step_s)
-    ssd = np.array([np.mean(_residuals(t0, t1, theta, gyro, d) ** 2) for d in lags])
+    ssd = _ssd_grid(t0, t1, theta, gyro, lags)
     b = int(np.argmin(ssd))
+    # Outliers: an optical pose labelled wrongly (a near-symmetric marker subset) makes an angle of tenths
+    # of a radian in one camera period; one of them outweighs hundreds of good pairs. Pairs more than
+    # ``outlier_k`` robust standard deviations (MAD) from the match at the grid's best lag are dropped
+    # and the scan repeated.
+    r0 = _residuals(t0, t1, theta, gyro, float(lags[b]))
+    s_rob = 1.4826 * float(np.median(np.abs(r0 - np.median(r0))))
+    good = np.abs(r0 - np.median(r0)) <= outlier_k * max(s_rob, 1e-12)
+    n_outliers = int(np.count_nonzero(~good))
+    if n_outliers:
+        t0, t1, theta = t0[good], t1[good], theta[good]
+        ssd = _ssd_grid(t0, t1, theta, gyro, lags)
+        b = int(np.argmin(ssd))
     # the best other local minimum (a periodic motion repeats the match every half period of |omega|)
     loc = [i for i in range(1, len(ssd) - 1) if ssd[i] <= ssd[i - 1] and ssd[i] <= ssd[i + 1] and abs(i - b) > 3]
     second = min((ssd[i] for i in loc), default=np.inf)
@@ -211,7 +234,16 @@ def match_rates(t0: np.ndarray, t1: np.ndarray, theta_rad: np.ndarray, t_imu_s: 
     o = np.argsort(mid)
     acc = np.gradient(rate[o], mid[o]) if n > 2 else np.zeros(n)
     res = RateMatch(d, sigma, float(np.sqrt(gam[0])), n, float(t1.max() - t0.min()),
-                    float(np.sqrt(np.mean(acc ** 2))), ratio, baseline, lags, ssd)
+                    float(np.sqrt(np.mean(acc ** 2))), ratio, baseline, n_outliers, lags, ssd)
+    # No motion to match (at rest, or turning slowly): the mean squared residual hardly changes with
+    # the lag. n (SSD(lag) - SSD_min) / SSD_min is the chi-square of the shift's effect; below 25 over
+    # the whole range nothing determines the offset.
+    contrast = n * float(np.median(ssd) - ssd.min()) / max(float(ssd.min()), 1e-300)
+    if contrast < 25.0:
+        raise CalibrationError(
+            f"the gyro and the optical poses show no motion to match (angular acceleration RMS "
+            f"{res.angular_accel_rms_rad_s2:.1f} rad/s^2): wave the tool, turning it briskly back and forth "
+            "(+-20 deg at 1-3 Hz) about different axes, in view of both cameras")
     if ratio < max_ratio_ambiguous:
         raise CalibrationError(
             f"the rate match is ambiguous (another lag {float(lags[loc[int(np.argmin([ssd[i] for i in loc]))]]) * 1e3:.0f}"
@@ -428,6 +460,7 @@ class TimeOffsetCalibration:
         if c is not None:
             q.update(coarse_ms=1e3 * (c.delta_s + float(np.mean(self.previous_s))), coarse_sigma_ms=1e3 * c.sigma_s,
                      rate_residual_rad_s=c.residual_rad_s, rate_pairs=c.n_pairs, rate_baseline_frames=c.baseline,
+                     rate_outliers=c.n_outliers,
                      angular_accel_rms_rad_s2=c.angular_accel_rms_rad_s2,
                      second_minimum_ratio=c.second_minimum_ratio)
         if f is not None:
@@ -449,10 +482,10 @@ def check_precision(result_sigma_s: float, max_sigma_s: float, coarse: RateMatch
     if coarse is not None and coarse.residual_rad_s > 0:
         k = needed_excitation(coarse.residual_rad_s, dt_s, max_sigma_s)
         have = coarse.angular_accel_rms_rad_s2 * math.sqrt(max(coarse.duration_s, 1e-9))
+        more = (k / max(coarse.angular_accel_rms_rad_s2, 1e-9)) ** 2
         need = (f" (angular acceleration RMS {coarse.angular_accel_rms_rad_s2:.1f} rad/s^2 over "
-                f"{coarse.duration_s:.0f} s gives {have:.0f} rad/s^2*sqrt(s); about {k:.0f} are needed, e.g. "
-                f"{(k / max(coarse.angular_accel_rms_rad_s2, 1e-9)) ** 2:.0f} s of this motion or "
-                f"{(k / 40.0) ** 2:.0f} s of waving at 40 rad/s^2)")
+                f"{coarse.duration_s:.0f} s gives {have:.0f} rad/s^2*sqrt(s) against the rate noise, about {k:.0f} "
+                f"would do: {more:.0f} s of this motion, or briskier motion)")
     raise CalibrationError(f"the time offset is only determined to +-{result_sigma_s * 1e3:.2f} ms (want "
                            f"+-{max_sigma_s * 1e3:.2f} ms): wave the tool, turning it briskly back and forth "
                            f"(+-20 deg at 1-3 Hz) about different axes{need}")

@@ -11,15 +11,17 @@ from calib_wizard.steps._base import Step, Wizard
 from calib_wizard.steps.camera import CameraWizard, StereoWizard
 from calib_wizard.steps.imu import AccelWizard, GyroWizard, NoiseWizard
 from calib_wizard.steps.pose import GravityWizard, MarkerBodyWizard
+from calib_wizard.steps.time_offset import TimeOffsetWizard
 
 WIZARDS: dict[str, type[Wizard]] = {
     "camera": CameraWizard, "stereo": StereoWizard, "accel": AccelWizard, "gyro": GyroWizard,
     "marker_body": MarkerBodyWizard, "noise": NoiseWizard, "gravity": GravityWizard,
+    "time_offset": TimeOffsetWizard,
 }
 
 
 def make_wizard(kind: str, rig, target=None, **options) -> Wizard:
-    """The wizard of ``kind`` (``marker-body`` or ``marker_body``); ValueError for an unknown kind."""
+    """The wizard of ``kind`` (``marker-body`` or ``marker_body``, ``time-offset``); ValueError for an unknown kind."""
     k = kind.replace("-", "_")
     if k not in WIZARDS:
         raise ValueError(f"unknown calibration kind {kind!r}; known: {', '.join(WIZARDS)}")
@@ -27,4 +29,4 @@ def make_wizard(kind: str, rig, target=None, **options) -> Wizard:
 
 
 __all__ = ["WIZARDS", "make_wizard", "Wizard", "Step", "CameraWizard", "StereoWizard", "AccelWizard", "GyroWizard",
-           "NoiseWizard", "MarkerBodyWizard", "GravityWizard"]
+           "NoiseWizard", "MarkerBodyWizard", "GravityWizard", "TimeOffsetWizard"]

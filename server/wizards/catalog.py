@@ -6,7 +6,8 @@ console needs around them:
 - ``scenarios``: the built-in simulator scenario for each step (``sim.trajectories``):
   the LED target for the cameras, tumbling for the accelerometer, static
   orientations for the gyroscope, gravity and the marker-body rotation, the brisk
-  ``calibration_motion`` for the marker-body translation, rest for the noise.
+  ``calibration_motion`` for the marker-body translation and the camera time offset
+  ("wave the tool"), rest for the noise.
 - ``settle_s``: device time skipped after the simulator was switched for this
   wizard. The switch brings the running motion to rest (0.6 s) and moves the new
   object to its start pose; until then the blobs may still be the Sensor Unit's
@@ -127,6 +128,14 @@ WIZARD_INFO: dict[str, WizardInfo] = {w.kind: w for w in (
     WizardInfo("gravity", "Gravity direction", ("static_orientations",), "unit", (
         _i("min_orientations", 2, 50, "static orientations for the progress bar"),
     ), {"min_orientations": 4}),
+    WizardInfo("time_offset", "Camera time offset (latency)", ("calibration_motion",), None, (
+        OptionSpec("mode", str, choices=("common", "per_camera"),
+                   description="one offset for all cameras (triggered together) or one per camera"),
+        _f("target_motion_s", 5.0, 600.0, "seconds of waving in view for a full progress bar"),
+        _f("min_motion_s", 3.0, 600.0, "seconds of waving in view needed before it may compute"),
+        _f("max_sigma_ms", 0.01, 5.0, "refuse a result less precise than this standard deviation, ms"),
+        _f("max_lag_ms", 5.0, 250.0, "search the offset within +- this of the rig's, ms"),
+    ), {"mode": "common", "target_motion_s": 20.0, "min_motion_s": 6.0, "max_sigma_ms": 0.5, "max_lag_ms": 100.0}),
 )}
 
 
@@ -142,7 +151,8 @@ def check_options(info: WizardInfo, options: dict[str, Any] | None) -> dict[str,
             out[name] = spec.check(value)
         except ValueError as e:
             raise ValueError(name, str(e)) from None
-    for lo_name, hi_name in (("min_views", "target_views"), ("min_views", "target_pairs")):
+    for lo_name, hi_name in (("min_views", "target_views"), ("min_views", "target_pairs"),
+                             ("min_motion_s", "target_motion_s")):
         if lo_name in out and hi_name in out and out[hi_name] < out[lo_name]:
             if hi_name in (options or {}):
                 raise ValueError(hi_name, f"must be at least {lo_name} ({out[lo_name]}), got {out[hi_name]}")

@@ -312,13 +312,22 @@ class WizardManager:
             rv = s.review
             from rig.io import RigError
 
+            from calib_wizard.calibrate import fields_by_index
+
+            by_index = fields_by_index(rv["kind"], rv["fields"])
+            common = dict(quality=rv.get("quality") or {}, source_recording=None, author=author,
+                          note=note or f"wizard session {s.id}", activate=True)
             try:
-                v = store.add_version(name, rv["kind"], rv["index"], rv["fields"], quality=rv.get("quality") or {},
-                                      source_recording=None, author=author,
-                                      note=note or f"wizard session {s.id}", activate=True)
+                if len(by_index) == 1:
+                    versions = [store.add_version(name, rv["kind"], rv["index"], rv["fields"], **common)]
+                else:  # a result for several targets (the time offsets of all cameras): one transaction
+                    versions = store.add_versions(name, rv["kind"], by_index, **common)
             except RigError as e:
                 raise ControlError(409, f"the store refused the calibration: {e}") from None
+            v = versions[0]
             saved = v.to_dict()
+            if len(versions) > 1:
+                saved["versions"] = [x.to_dict() for x in versions]
             saved["generation"] = int(store.generation(name))
             saved["rig"] = name
             s.finish("accepted", saved=json_clean(saved))

@@ -57,7 +57,9 @@ def test_accel_and_camera_wizards_from_start_to_saved_version(browser, tmp_path)
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.goto(srv.url + "/wizards")
         page.wait_for_selector("#start-accel")
-        assert page.locator(".card.kind").count() == 7
+        from server.wizards.catalog import WIZARD_INFO
+
+        assert page.locator(".card.kind").count() == len(WIZARD_INFO)
         assert "simulator" in _text(page, "#list-source") and "calib.db" in _text(page, "#list-db")
         _shot(page, tmp_path, "list")
 

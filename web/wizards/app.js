@@ -2,7 +2,7 @@
 // Data: GET /api/wizards (catalog), POST /api/wizards/sessions (start), WS /ws/wizards/<id> (the session
 // document whenever it changes, ~5 Hz; GET polling when the socket is gone), POST .../compute, .../accept,
 // .../reject, .../resume, .../cancel, .../advance. SI units from the API become display units here only.
-import { drawBars, drawCoverage, drawHistogram, drawSphere } from "./draw.js";
+import { drawBars, drawCoverage, drawHistogram, drawSphere, drawTrace } from "./draw.js";
 
 const $ = (id) => document.getElementById(id);
 const ENDED = ["accepted", "rejected", "cancelled"];
@@ -70,7 +70,7 @@ function valueNode(v) {
 // quality keys carry their unit (rms_px, residual_rms_m_s2, std_bias_m_s2_max, ...)
 const UNITS = [["_px", "px"], ["_m_s2_rtHz", "m/s²/√Hz"], ["_m_s3_rtHz", "m/s³/√Hz"], ["_rad_s_rtHz", "rad/s/√Hz"],
   ["_rad_s2_rtHz", "rad/s²/√Hz"], ["_m_s2", "m/s²"], ["_rad_s", "rad/s"], ["_deg", "deg"], ["_rad", "rad"], ["_mm", "mm"],
-  ["_m", "m"], ["_s", "s"]];
+  ["_rad_s2", "rad/s²"], ["_ms", "ms"], ["_m", "m"], ["_s", "s"]];
 function unitOf(key) {
   const k = key.replace(/_(max|mean|min)$/, "");
   for (const [suffix, u] of UNITS) if (k.endsWith(suffix)) return u;
@@ -367,6 +367,9 @@ function renderFeedback(doc) {
       parts = [fig("fig-rates", "RMS angular rate about each body axis (rad/s); dashed: brisk enough", "wide")];
     } else if (kind === "noise") {
       parts = [fig("fig-rest", "time at rest against what each density needs (s)", "wide")];
+    } else if (kind === "time_offset") {
+      parts = [fig("fig-offset", "live time-offset estimate (rate match) and its ±1σ band against seconds of motion", "wide")];
+      current.offsetTrace = [];
     } else {
       parts = [fig("fig-sphere", "orientations held: gravity direction in body axes (equal-area, both hemispheres)", "wide")];
     }
@@ -395,6 +398,19 @@ function renderFeedback(doc) {
       stat("bias walk needs", `${num((fb.bias_walk_s || 0) / 60, 3)} min`, fb.bias_walk_ready ? "ok" : ""));
     setText("s-feedback-sub", "time at rest");
     drawBars($("fig-rest"), [fb.rest_s || 0, fb.white_noise_s || 0, fb.bias_walk_s || 0], ["at rest", "white noise", "bias walk"], { unit: "s", digits: 0 });
+  } else if (kind === "time_offset") {
+    const est = fb.estimate_ms, sd = fb.sigma_ms;
+    stats.push(stat("estimate", est == null ? "-" : `${num(est, 4)} ms`, "wide"),
+      stat("uncertainty (1σ)", sd == null ? "-" : `${num(sd, 2)} ms`, sd != null && sd <= (doc.options.max_sigma_ms || 0.5) ? "ok" : ""),
+      stat("motion in view", `${num(fb.motion_s, 3)} s / ${num(doc.options.target_motion_s, 3)} s`),
+      stat("angular acceleration RMS", fb.angular_accel_rms_rad_s2 == null ? "-" : `${num(fb.angular_accel_rms_rad_s2, 2)} rad/s²`,
+        (fb.angular_accel_rms_rad_s2 || 0) < 2 ? "bad" : "ok"),
+      stat("rig's offset now", `${num(fb.current_offset_ms, 3)} ms`));
+    if (fb.reason) stats.push(stat("rate match", fb.reason, "wide"));
+    setText("s-feedback-sub", "camera latency (compute refines it with the filter's likelihood)");
+    const tr = current.offsetTrace || (current.offsetTrace = []);
+    if (est != null && sd != null && (!tr.length || tr[tr.length - 1][0] !== fb.motion_s)) tr.push([fb.motion_s, est, sd]);
+    drawTrace($("fig-offset"), tr, { xlabel: "seconds of motion in view", unit: "ms" });
   } else if (kind === "marker_body" && p.step === "motion") {
     const r = fb.rms_rate_B_rad_s || [0, 0, 0];
     stats.push(stat("motion", `${num(fb.motion_s, 3)} s`), stat("peak rate", `${num((fb.peak_rate_rad_s || 0) * RAD2DEG, 3)} deg/s`),
@@ -449,7 +465,10 @@ function renderReview(doc) {
 
 function showSaved(v, historyUrl) {
   const el = $("saved");
-  el.replaceChildren(`Saved as version ${v.number} of ${v.kind}${v.index ? `[${v.index}]` : ""} (id ${v.id}) for rig "${v.rig}", `,
+  const what = v.versions && v.versions.length > 1
+    ? v.versions.map((x) => `version ${x.number} of ${x.kind}[${x.index}] (id ${x.id})`).join(", ")
+    : `version ${v.number} of ${v.kind}${v.index ? `[${v.index}]` : ""} (id ${v.id})`;
+  el.replaceChildren(`Saved as ${what} for rig "${v.rig}", `,
     h("b", {}, v.active ? "active" : "not active"), `; rig generation ${v.generation}. `,
     h("a", { href: historyUrl, target: "_blank", rel: "noopener", id: "link-history" }, "history (JSON)"), " · ",
     h("a", { href: "/api/calibrations", target: "_blank", rel: "noopener" }, "all calibrations"), " · ",

@@ -161,3 +161,36 @@ export function drawBars(canvas, values, labels, { target = null, unit = "", dig
     g.fillText(`${target}`, 4, y);
   }
 }
+
+// an estimate over time with its +-1 sigma band: points [[x, value, sigma], ...] (e.g. the live
+// time-offset estimate in ms against seconds of motion)
+export function drawTrace(canvas, points, { xlabel = "", unit = "" } = {}) {
+  const { g, w, h } = setup(canvas);
+  const pts = (points || []).filter((p) => Number.isFinite(p[1]) && Number.isFinite(p[2]));
+  if (!pts.length) return waiting(g, w, h, "no estimate yet");
+  const left = 52, right = 10, top = 10, bottom = 26;
+  const pw = w - left - right, ph = h - top - bottom;
+  const x0 = Math.min(...pts.map((p) => p[0])), x1 = Math.max(x0 + 1e-9, ...pts.map((p) => p[0]));
+  const last = pts[pts.length - 1];
+  const span = Math.max(3 * last[2], 0.5);
+  let lo = Math.min(...pts.slice(-30).map((p) => p[1] - p[2])), hi = Math.max(...pts.slice(-30).map((p) => p[1] + p[2]));
+  lo = Math.min(lo, last[1] - span); hi = Math.max(hi, last[1] + span);
+  const X = (x) => left + ((x - x0) / (x1 - x0)) * pw, Y = (v) => top + ph - ((v - lo) / (hi - lo)) * ph;
+  g.fillStyle = "rgba(31,95,191,0.15)";
+  g.beginPath();
+  pts.forEach((p, i) => (i ? g.lineTo(X(p[0]), Y(p[1] + p[2])) : g.moveTo(X(p[0]), Y(p[1] + p[2]))));
+  for (let i = pts.length - 1; i >= 0; i--) g.lineTo(X(pts[i][0]), Y(pts[i][1] - pts[i][2]));
+  g.closePath(); g.fill();
+  g.strokeStyle = ACCENT;
+  g.beginPath();
+  pts.forEach((p, i) => (i ? g.lineTo(X(p[0]), Y(p[1])) : g.moveTo(X(p[0]), Y(p[1]))));
+  g.stroke();
+  g.fillStyle = MUTED;
+  g.textAlign = "right";
+  for (const v of [lo, (lo + hi) / 2, hi]) g.fillText(`${v.toFixed(2)} ${unit}`, left - 4, Y(v));
+  g.textAlign = "center";
+  g.fillText(xlabel, left + pw / 2, h - 7);
+  g.fillStyle = INK;
+  g.textAlign = "left";
+  g.fillText(`${last[1].toFixed(2)} ± ${last[2].toFixed(2)} ${unit}`, left + 6, top + 8);
+}

@@ -99,7 +99,7 @@ def _summary(rows: list[dict]) -> dict:
 
 def run(quick: bool = False) -> dict:
     rig = load_rig(None)
-    dur = 12.0 if quick else 40.0
+    dur = 12.0 if quick else 30.0
     cal_dur = 10.0 if quick else 20.0
     seeds = (11,) if quick else (11, 12, 13)
     res: dict = {"rig": rig.name, "quick": quick, "offsets": [], "duration": [], "sample": None}
@@ -126,9 +126,20 @@ def run(quick: bool = False) -> dict:
                "estimates": est, "estimate_summary": _summary(est)}
         res["offsets"].append(row)
         _say(f"  RMSE mm: none {base[0]:.3f}, uncompensated {unc[0]:.3f}, true {true[0]:.3f}, offline {offl[0]:.3f}")
+    # per camera: cameras with different latencies, each estimated (the waving recording)
+    offs = (0.004, 0.011)
+    data, _ = SensorUnitSim(rig, "calibration_motion", seeds[0], SimOptions(cam_time_offset_s=offs)).generate(cal_dur)
+    sd = rio.sensor_data(decode_bytes(data)[0], rig)
+    try:
+        r = cal.calibrate_time_offset(sd, rig, per_camera=True, max_sigma_s=1.0)
+        res["per_camera"] = {"true_ms": [1e3 * x for x in offs], "estimate_ms": (1e3 * r.offsets_s).tolist(),
+                             "sigma_ms": (1e3 * r.sigma_s).tolist(), "duration_s": cal_dur}
+    except CalibrationError as e:
+        res["per_camera"] = {"true_ms": [1e3 * x for x in offs], "refused": e.reason}
+    _say(f"per camera {res['per_camera']}")
     # 3: seconds of motion
-    lengths = {"calibration_motion": (5.0, 10.0) if quick else (5.0, 10.0, 20.0, 40.0),
-               "freehand": (10.0,) if quick else (10.0, 20.0, 40.0, 60.0)}
+    lengths = {"calibration_motion": (5.0, 10.0) if quick else (3.0, 5.0, 10.0, 20.0),
+               "freehand": (10.0,) if quick else (10.0, 20.0, 40.0)}
     for scen, durations in lengths.items():
         for T in durations:
             rows = [estimate(rig, scen, s, 0.009, T) for s in seeds]
@@ -191,6 +202,13 @@ def report(res: dict) -> str:
     for scen, v in res.get("seconds_for_0p2ms", {}).items():
         out.append(f"- {scen}: about {v['from_sigma_s']:.0f} s of motion for sigma = 0.2 ms (scaled from the longest "
                    f"length; from its RMS error: {v['from_rms_error_s']:.0f} s)")
+    pc = res.get("per_camera")
+    if pc:
+        out += ["", "## Cameras with different latencies (per-camera estimate, calibration_motion "
+                f"{pc.get('duration_s', 0):.0f} s)", "",
+                (f"true {pc['true_ms']} ms, estimated " + ", ".join(
+                    f"{e:.3f} +- {s:.3f}" for e, s in zip(pc["estimate_ms"], pc["sigma_ms"])) + " ms")
+                if "estimate_ms" in pc else f"refused: {pc['refused']}"]
     smp = res.get("sample")
     if smp:
         out += ["", "## Shared sample (independent simulator, no latency stated)", "",

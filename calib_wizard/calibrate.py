@@ -402,7 +402,7 @@ class LikelihoodReplay:
 
 
 def calibrate_time_offset(data: rio.SensorData, rig: Rig, *, per_camera: bool = False, max_lag_s: float = 0.1,
-                          max_sigma_s: float = 0.5e-3, coarse_max_sigma_s: float = 3e-3, fine: bool = True,
+                          max_sigma_s: float = 0.5e-3, coarse_max_sigma_s: float = 5e-3, fine: bool = True,
                           settle_s: float = 1.0, window_s: float | None = None, unit_index: int = 0,
                           coarse=None, progress=None):
     """``cameras[i].time_offset_s`` of every camera (module doc, :mod:`calib_wizard.algorithms.time_offset`).
@@ -433,7 +433,7 @@ def calibrate_time_offset(data: rio.SensorData, rig: Rig, *, per_camera: bool = 
         _say(progress, f"time offset: pixel noise {sigma_px:.3f} px (estimated at the rate match's offset)", 0.3)
         obj = LikelihoodReplay(data, rig, sigma_px=sigma_px, settle_s=settle_s, unit_index=unit_index)
         obj.t_start_s = probe.t_start_s
-        half = float(np.clip(2.0 * coarse.sigma_s, 1e-3, 5e-3))
+        half = float(np.clip(2.0 * coarse.sigma_s, 1e-3, 8e-3))  # the track holds over +-8 ms of hand motion
         fit = tof.maximise_likelihood(obj, m, coarse.delta_s, half, per_camera=per_camera, progress=progress)
         delta, sigma = fit.delta_s, fit.sigma_s
         if abs(float(np.mean(delta)) - coarse.delta_s) > 3 * math.hypot(coarse.sigma_s, float(np.mean(sigma))):

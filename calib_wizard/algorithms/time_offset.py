@@ -485,7 +485,7 @@ def check_precision(result_sigma_s: float, max_sigma_s: float, coarse: RateMatch
         more = (k / max(coarse.angular_accel_rms_rad_s2, 1e-9)) ** 2
         need = (f" (angular acceleration RMS {coarse.angular_accel_rms_rad_s2:.1f} rad/s^2 over "
                 f"{coarse.duration_s:.0f} s gives {have:.0f} rad/s^2*sqrt(s) against the rate noise, about {k:.0f} "
-                f"would do: {more:.0f} s of this motion, or briskier motion)")
+                f"would do: {more:.0f} s of this motion, or brisker motion)")
     raise CalibrationError(f"the time offset is only determined to +-{result_sigma_s * 1e3:.2f} ms (want "
                            f"+-{max_sigma_s * 1e3:.2f} ms): wave the tool, turning it briskly back and forth "
                            f"(+-20 deg at 1-3 Hz) about different axes{need}")

@@ -168,8 +168,8 @@ class TimeOffsetWizard(Wizard):
         c = self.coarse()
         if c is None:
             raise CalibrationError(self._coarse_error or "no rate match yet")
-        if not c.sigma_s <= 3e-3:
-            tof.check_precision(c.sigma_s, 3e-3, c, 1.0 / self.rig.camera_rate_hz)
+        if not c.sigma_s <= 5e-3:  # the likelihood needs a bracket of a few ms (calibrate_time_offset)
+            tof.check_precision(c.sigma_s, 5e-3, c, DECIMATE / self.rig.camera_rate_hz)
 
     def _compute(self):
         # The most excited 1.5 x target_motion_s of the data (at least 10 s): the likelihood replays cost

@@ -220,6 +220,7 @@ class Tracker:
         self._gate3 = chi2_gate(self.config.gate_prob, 3)
         self._nis_limits: dict[int, float] = {}
         self._n_cam = len(rig.cameras)
+        self._leads = any(c.time_offset_s < 0 for c in rig.cameras)  # frames may be exposed after their stamp
         self._optical = OpticalTracker(rig, unit_index, sigma_px=self.params.sigma_px)
         self.filter: InertialFilter | None = None
         if filter_name != "optical":
@@ -240,6 +241,7 @@ class Tracker:
         self._log: deque = deque()  # (seq, t_s, input) of every input applied, for re-application
         self._seq = 0  # inputs applied so far (orders the log against the snapshots)
         self._redoing = False  # re-applying the log after a roll-back
+        self._ahead: list[CameraObservation] = []  # frames exposed after the latest IMU sample (negative offset)
         self._imu_count = 0
         self._last_used_t = -math.inf  # device time of the last correction that used a marker
         self._rejected_run = 0
@@ -324,6 +326,8 @@ class Tracker:
             if imu.t_s < f.t_s - f.params.time_tol_s:
                 return None  # out of order: ignored by the filter
         self._remember(imu)
+        while self._ahead and self._ahead[0].t_s <= f.t_s + f.params.time_tol_s:
+            self._camera_inertial(self._ahead.pop(0))  # the IMU has caught up with a held frame
         P_pose = f.pose_covariance()
         self._update_status(imu.t_s, P_pose)
         est = self._estimate(P_pose)
@@ -336,6 +340,18 @@ class Tracker:
         self._optical_new = False
         if self.filter is None:
             return self._on_camera_optical(obs)
+        f = self.filter
+        if (self._leads and self.initialized and self.status != TrackStatus.LOST
+                and f.t_s + f.params.time_tol_s < obs.t_s <= f.t_s + self.config.oosm_history_s):
+            # A negative rig offset (a frame stamped before its exposure): the frame is exposed after the
+            # latest IMU sample. Correcting now would propagate past the IMU samples still to come, which the
+            # filter then ignores as out of order; it waits for them instead and is fitted in late.
+            self._ahead.append(obs)
+            self._ahead.sort(key=lambda o: o.t_s)
+            return None
+        return self._camera_inertial(obs)
+
+    def _camera_inertial(self, obs: CameraObservation) -> CorrectionReport | None:
         if not self.initialized or self.status == TrackStatus.LOST:
             self._collect_for_init(obs)
             return None

@@ -130,3 +130,20 @@ def test_history_covers_fifty_ms(thesis_rig):
     assert h["out_of_sequence_dropped"] == 0 and h["status"] == "tracking" and h["losses"] <= 1
     assert h["out_of_sequence_applied"] > 280 and h["corrections"] > 280
     assert _rmse_mm(res, truth) < 1.5
+
+
+def test_negative_offset_waits_for_the_imu(thesis_rig, recordings):
+    """A frame stamped BEFORE its exposure (negative offset, e.g. stamped at the trigger): it is exposed
+    after the latest IMU sample; the tracker holds it until the IMU has caught up instead of
+    propagating past samples that the filter would then ignore as out of order."""
+    data0, truth0 = recordings[0.0]
+    data, truth = SensorUnitSim(thesis_rig, "fast_oscillation", 11, SimOptions(cam_time_offset_s=-0.008)).generate(4.0)
+    res = replay_bytes(data, with_offsets(thesis_rig, -0.008), "riekf")
+    h = res.health
+    # (without the hold: 201 of 1000 samples ignored; with it only the two between the stamp and the exposure
+    # of the frame the track starts from)
+    assert h["status"] == "tracking" and h["filter_out_of_order"] <= 2 and h["out_of_sequence_dropped"] == 0
+    assert len(res.estimates) >= 0.95 * 4.0 * thesis_rig.imu.rate_hz  # no IMU sample lost
+    ref = _rmse_mm(replay_bytes(data0, thesis_rig, "riekf"), truth0)
+    assert _rmse_mm(res, truth) < 1.25 * ref + 0.02
+    assert _rmse_mm(replay_bytes(data, thesis_rig, "riekf"), truth) > 2.0 * ref  # uncompensated

@@ -128,15 +128,18 @@ def run(quick: bool = False) -> dict:
         _say(f"  RMSE mm: none {base[0]:.3f}, uncompensated {unc[0]:.3f}, true {true[0]:.3f}, offline {offl[0]:.3f}")
     # per camera: cameras with different latencies, each estimated (the waving recording)
     offs = (0.004, 0.011)
-    data, _ = SensorUnitSim(rig, "calibration_motion", seeds[0], SimOptions(cam_time_offset_s=offs)).generate(cal_dur)
-    sd = rio.sensor_data(decode_bytes(data)[0], rig)
-    try:
-        r = cal.calibrate_time_offset(sd, rig, per_camera=True, max_sigma_s=1.0)
-        res["per_camera"] = {"true_ms": [1e3 * x for x in offs], "estimate_ms": (1e3 * r.offsets_s).tolist(),
-                             "sigma_ms": (1e3 * r.sigma_s).tolist(), "duration_s": cal_dur}
-    except CalibrationError as e:
-        res["per_camera"] = {"true_ms": [1e3 * x for x in offs], "refused": e.reason}
-    _say(f"per camera {res['per_camera']}")
+    res["per_camera"] = {"true_ms": [1e3 * x for x in offs], "duration_s": cal_dur, "runs": []}
+    for s in seeds:
+        data, _ = SensorUnitSim(rig, "calibration_motion", s, SimOptions(cam_time_offset_s=offs)).generate(cal_dur)
+        sd = rio.sensor_data(decode_bytes(data)[0], rig)
+        try:
+            r = cal.calibrate_time_offset(sd, rig, per_camera=True, max_sigma_s=1.0)
+            run_ = {"seed": s, "estimate_ms": (1e3 * r.offsets_s).tolist(), "sigma_ms": (1e3 * r.sigma_s).tolist(),
+                    "error_ms": (1e3 * (r.offsets_s - np.array(offs))).tolist()}
+        except CalibrationError as e:
+            run_ = {"seed": s, "refused": e.reason}
+        res["per_camera"]["runs"].append(run_)
+        _say(f"per camera, seed {s}: {run_}")
     # 3: seconds of motion
     lengths = {"calibration_motion": (5.0, 10.0) if quick else (3.0, 5.0, 10.0, 20.0),
                "freehand": (10.0,) if quick else (10.0, 20.0, 40.0)}
@@ -200,15 +203,22 @@ def report(res: dict) -> str:
                    f"{_f(d.get('rms_error_ms'))} ms | {_f(d.get('mean_sigma_ms'))} ms | {_f(d.get('rms_z'), 2)} |")
     out.append("")
     for scen, v in res.get("seconds_for_0p2ms", {}).items():
-        out.append(f"- {scen}: about {v['from_sigma_s']:.0f} s of motion for sigma = 0.2 ms (scaled from the longest "
-                   f"length; from its RMS error: {v['from_rms_error_s']:.0f} s)")
+        first = v.get("first_length_with_sigma_below_s")
+        out.append(f"- {scen}: " + (f"{first:.0f} s is the shortest length above with a mean sigma <= 0.2 ms; "
+                                   if first else "no length above reaches a mean sigma of 0.2 ms; ")
+                   + f"scaled as 1/sqrt(T) from the longest: {v['from_sigma_s']:.0f} s (from its RMS error: "
+                   f"{v['from_rms_error_s']:.0f} s; short lengths lose the first second to the filter's settling)")
     pc = res.get("per_camera")
     if pc:
-        out += ["", "## Cameras with different latencies (per-camera estimate, calibration_motion "
-                f"{pc.get('duration_s', 0):.0f} s)", "",
-                (f"true {pc['true_ms']} ms, estimated " + ", ".join(
-                    f"{e:.3f} +- {s:.3f}" for e, s in zip(pc["estimate_ms"], pc["sigma_ms"])) + " ms")
-                if "estimate_ms" in pc else f"refused: {pc['refused']}"]
+        out += ["", f"## Cameras with different latencies ({pc['true_ms'][0]:.0f} and {pc['true_ms'][1]:.0f} ms; "
+                f"per-camera estimate, calibration_motion {pc.get('duration_s', 0):.0f} s)", "",
+                "| seed | estimates | errors | reported sigma |", "|---|---|---|---|"]
+        for r in pc["runs"]:
+            if "estimate_ms" in r:
+                out.append(f"| {r['seed']} | {', '.join(_f(x) for x in r['estimate_ms'])} ms | "
+                           f"{', '.join(_f(x) for x in r['error_ms'])} ms | {', '.join(_f(x) for x in r['sigma_ms'])} ms |")
+            else:
+                out.append(f"| {r['seed']} | refused: {r['refused']} | | |")
     smp = res.get("sample")
     if smp:
         out += ["", "## Shared sample (independent simulator, no latency stated)", "",

@@ -320,8 +320,8 @@ def maximise_likelihood(objective: Objective, n_cameras: int, center_s: float, h
 
     Common mode: successive three-point parabolas ``center +- h``, re-centred on the vertex and
     narrowed to ``h = max(2 sigma, min_step_s)`` while the vertex moves; the final parabola is
-    fitted to every evaluation within ``+-3 h`` of the vertex. ``per_camera``: then a quadratic
-    in all offsets from ``1 + 2m + m(m-1)/2`` further points around the common optimum."""
+    fitted to every evaluation within ``+-3 h`` of the vertex. ``per_camera``: a quadratic in all
+    offsets, by trust-region Newton steps (:func:`_per_camera`); ``cov = 2 H^-1``."""
     pts: list = []
     cache: dict = {}
     dof_ref: list = []
@@ -329,8 +329,9 @@ def maximise_likelihood(objective: Objective, n_cameras: int, center_s: float, h
     def J(deltas) -> float:
         key = tuple(round(float(x), 9) for x in np.atleast_1d(deltas))
         if key not in cache:
-            if len(pts) >= max_evaluations + (1 + 2 * n_cameras + n_cameras * (n_cameras - 1) // 2) * per_camera:
-                raise CalibrationError(f"the likelihood has no clear minimum after {len(pts)} replays")
+            if len(pts) >= max_evaluations + 6 * (1 + 2 * n_cameras + n_cameras * (n_cameras - 1) // 2) * per_camera:
+                raise CalibrationError(f"the likelihood has no clear minimum after {len(pts)} replays (cameras with "
+                                       "different latencies: estimate one offset per camera)")
             v, dof = objective(np.array(key))
             if not (math.isfinite(v) and dof > 0):
                 raise CalibrationError(f"the tracker lost the Sensor Unit when the frames were moved by "
@@ -355,6 +356,8 @@ def maximise_likelihood(objective: Objective, n_cameras: int, center_s: float, h
     def common(d: float) -> float:
         return J(np.full(n_cameras, d))
 
+    if per_camera and n_cameras > 1:
+        return _per_camera(J, pts, n_cameras, float(center_s), float(half_width_s), min_step_s)
     c, h = float(center_s), max(float(half_width_s), min_step_s)
     for _ in range(8):
         xs = np.array([c - h, c, c + h])
@@ -385,46 +388,80 @@ def maximise_likelihood(objective: Objective, n_cameras: int, center_s: float, h
                                "determine it (wave the tool)")
     dof = max(p[2] for p in pts)
     scale = max(1.0, j0 / dof)
-    if not per_camera or n_cameras == 1:
-        return LikelihoodFit(np.full(n_cameras, x0), np.full((n_cameras, n_cameras), scale / a), j0 / dof,
-                             len(pts), pts, a)
-    # a quadratic in every camera's offset around the common optimum
-    s = max(1.0 / math.sqrt(a), min_step_s) * math.sqrt(n_cameras)
-    base = np.full(n_cameras, x0)
-    J(base)
-    for i in range(n_cameras):
-        for sg in (-1.0, 1.0):
-            e = base.copy()
-            e[i] += sg * s
-            J(e)
-    for i in range(n_cameras):
-        for j in range(i + 1, n_cameras):
-            e = base.copy()
-            e[i] += s
-            e[j] += s
-            J(e)
-    X = np.array([p[0] for p in pts]) - base
+    return LikelihoodFit(np.full(n_cameras, x0), np.full((n_cameras, n_cameras), scale / a), j0 / dof,
+                         len(pts), pts, a)
+
+
+def _quadratic(pts: list, center: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """``J ~ c + g^T x + x^T H x / 2`` (``x = delta - center``) by least squares over the evaluations within
+    ``radius`` (max-norm) of ``center``: ``(H, g, c)``, or ``None`` with too few points."""
+    m = len(center)
+    X = np.array([p[0] for p in pts]) - center
     y = np.array([p[1] for p in pts])
-    near = np.max(np.abs(X), axis=1) <= 3 * s
-    X, y = X[near], y[near]
-    m = n_cameras
+    near = np.max(np.abs(X), axis=1) <= radius * (1 + 1e-9)
     iu = np.triu_indices(m)
+    if near.sum() < len(iu[0]) + m + 1:
+        return None
+    X, y = X[near], y[near]
     A = np.c_[np.array([np.outer(x, x)[iu] for x in X]), X, np.ones(len(X))]
     coef = np.linalg.lstsq(A, y, rcond=None)[0]
     Q = np.zeros((m, m))
     Q[iu] = coef[: len(iu[0])]
-    H = Q + Q.T  # Hessian of J (the diagonal terms counted once in Q)
-    g = coef[len(iu[0]): len(iu[0]) + m]
+    return Q + Q.T, coef[len(iu[0]): len(iu[0]) + m], float(coef[-1])  # H: the diagonal terms once in Q
+
+
+def _per_camera(J, pts: list, m: int, center_s: float, half_width_s: float, min_step_s: float) -> LikelihoodFit:
+    """Trust-region Newton steps on quadratics fitted to a design of ``1 + 2m + m(m-1)/2`` points around
+    the current centre (every offset +-s, and each pair +s, +s), from the common centre on; ``s``
+    narrows to twice the largest standard deviation as the centre settles. Cameras with different
+    latencies make the common-mode objective a compromise (its NIS per dof far above 1), so there is
+    no common-mode search first."""
+    base = np.full(m, center_s)
+    s = float(np.clip(half_width_s, 2 * min_step_s, 3e-3))
+
+    def design(b: np.ndarray, step: float) -> None:
+        J(b)
+        for i in range(m):
+            for sg in (-1.0, 1.0):
+                e = b.copy()
+                e[i] += sg * step
+                J(e)
+        for i in range(m):
+            for k in range(i + 1, m):
+                e = b.copy()
+                e[i] += step
+                e[k] += step
+                J(e)
+
+    for _ in range(6):
+        design(base, s)
+        H, g, _ = _quadratic(pts, base, 1.01 * s)
+        pd = np.linalg.eigvalsh(H).min() > 0
+        raw = -np.linalg.solve(H, g) if pd else -g / max(float(np.linalg.norm(g)), 1e-300) * s
+        step = np.clip(raw, -2 * s, 2 * s)
+        base = base + step
+        if not pd or np.abs(raw).max() > s:  # far from the vertex yet: keep the design's width
+            continue
+        sig = np.sqrt(np.diag(2.0 * np.linalg.inv(H)))
+        s_new = float(np.clip(2.0 * sig.max(), min_step_s, s))
+        if np.abs(step).max() <= 0.25 * s and s_new >= 0.5 * s:
+            break
+        s = s_new
+    design(base, s)
+    fit = _quadratic(pts, base, 3 * s)
+    H, g, c0 = fit
     try:
-        ev = np.linalg.eigvalsh(H)
-        if ev.min() <= 0:
+        if np.linalg.eigvalsh(H).min() <= 0:
             raise np.linalg.LinAlgError
         xo = -np.linalg.solve(H, g)
-        cov = 2.0 * np.linalg.inv(H) * scale
+        Hinv = np.linalg.inv(H)
     except np.linalg.LinAlgError:
         raise CalibrationError("the likelihood does not determine the cameras' offsets separately: estimate one "
                                "offset for all cameras (triggered together)") from None
-    return LikelihoodFit(base + xo, cov, j0 / dof, len(pts), pts, a)
+    j0 = c0 + 0.5 * float(g @ xo)  # the quadratic's minimum
+    dof = max(p[2] for p in pts)
+    scale = max(1.0, j0 / dof)
+    return LikelihoodFit(base + xo, 2.0 * Hinv * scale, j0 / dof, len(pts), pts, float(H[0, 0]) / 2.0)
 
 
 # ----------------------------------------------------------------------------------------------

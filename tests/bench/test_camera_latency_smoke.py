@@ -37,5 +37,5 @@ def test_report_has_every_row():
            "sample": {"estimate_ms": 0.1, "sigma_ms": 0.2, "coarse_ms": 0.5, "coarse_sigma_ms": 1.0}}
     text = cl.report(res)
     assert "| 9 ms | 0.400 mm | 1.900 mm | 0.450 mm | 0.460 mm | 9.05 ms |" in text
-    assert "about 31 s of motion" in text and "QUICK" in text and "Shared sample" in text
+    assert "from the longest: 31 s" in text and "QUICK" in text and "Shared sample" in text
     assert cl._summary([{"refused": "x"}]) == {"n": 0, "refused": 1}

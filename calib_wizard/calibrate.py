@@ -28,6 +28,11 @@ What each kind uses (the rig's current values):
   calibrated IMU.
 - ``gravity``: static intervals, the body orientation from optics with the
   rig's marker-body transform, the calibrated accelerometer means.
+- ``pivot`` / ``pivot_unit``: optical poses of the chosen body (by name, a tool or a Sensor
+  Unit) from the frames with its marker model (:func:`recording_io.body_poses`: the optical
+  pose code, no multi-body tracker), optionally in another body's frame (``relative_to``: a
+  divot that moves with the patient); :func:`algorithms.pivot.pivot_calibration`. The kind
+  follows from the body (``rig.fields.PIVOT_KINDS``).
 - ``time_offset``: the frames at the rig's current offsets (``SensorData`` is built through
   ``pipeline.inputs``), the calibrated IMU, the rig's filter: the residual offset from the
   optical rotation angles against the gyro (coarse), then the RIEKF's likelihood over it (fine);
@@ -46,7 +51,8 @@ from calib_wizard.time_offset import calibrate_time_offset
 from fusion import so3
 from rig.model import Rig, Target
 
-KIND_NAMES = ("camera", "stereo", "accel", "gyro", "marker_body", "noise", "gravity", "time_offset")
+KIND_NAMES = ("camera", "stereo", "accel", "gyro", "marker_body", "noise", "gravity", "pivot", "pivot_unit",
+              "time_offset")
 DISTORTION_MODES = ("none", "radial", "full")
 
 
@@ -279,9 +285,61 @@ def calibrate_gravity(data: rio.SensorData, rig: Rig, *, unit_index: int = 0, in
     return estimate_gravity(q_BC, f, g_C_initial=rig.gravity_C_m_s2)
 
 
+def pivot_body(rig: Rig, body: str | None = None, kind: str = "pivot", index: int | None = None):
+    """The body a pivot calibration is for: by ``body`` name, else ``index`` into the tools
+    (``pivot``) or the Sensor Units (``pivot_unit``); :class:`CalibrationError` naming the bodies."""
+    if body is not None:
+        try:
+            return rig.body(body)
+        except KeyError as e:
+            raise CalibrationError(str(e.args[0])) from None
+    coll = rig.tools if kind == "pivot" else rig.sensor_units
+    i = 0 if index is None else int(index)
+    if not 0 <= i < len(coll):
+        what = "tools" if kind == "pivot" else "sensor units"
+        raise CalibrationError(f"{what[:-1]} {i} out of range: the rig has {len(coll)} {what}"
+                               + (f" (bodies: {', '.join(rig.body_names)})" if rig.body_names else ""))
+    return next(b for b in rig.bodies if b.kind == ("tool" if kind == "pivot" else "sensor_unit") and b.index == i)
+
+
+def calibrate_pivot(data: rio.SensorData, rig: Rig, *, body: str | None = None, index: int | None = None,
+                    kind: str = "pivot", relative_to: str | None = None, method: str = "ransac", every: int = 2,
+                    poses: tuple | None = None, progress=None, **kw):
+    """Pivot calibration of ``body``'s tip (module docstring); ``every``: every n-th exposure (the
+    optical pose of a frame with several bodies costs tens of ms; 25 poses/s are plenty).
+    ``poses`` ``(p_F (N, 3), q (N, 4))`` skips the optical step (the wizard's own)."""
+    from calib_wizard.algorithms.pivot import pivot_calibration
+    from rig.fields import PIVOT_KINDS
+
+    b = pivot_body(rig, body, kind, index)
+    if relative_to is not None and relative_to == b.name:
+        raise CalibrationError(f"{b.name!r} cannot pivot relative to itself")
+    if poses is None:
+        _say(progress, f"pivot {b.name}: optical poses of every {max(1, int(every))}. exposure", 0.05)
+        a = rio.body_poses(rig, data.observations, b.name, every=every, progress=progress)
+        if relative_to is not None:
+            try:
+                rig.body(relative_to)
+            except KeyError as e:
+                raise CalibrationError(str(e.args[0])) from None
+            ref = rio.body_poses(rig, data.observations, relative_to, every=every, progress=progress)
+            _, p, q = rio.relative_poses(a, ref)
+        else:
+            p, q = a[1], a[2]
+    else:
+        p, q = poses
+    _say(progress, f"pivot {b.name}: {len(p)} poses; {method}", 0.9)
+    res = pivot_calibration(p, q, method=method, tip_field=b.tip_field, body=b.name, **kw)
+    if relative_to is not None:
+        res.extra["relative_to"] = relative_to
+    res.extra["kind"] = PIVOT_KINDS[b.kind]
+    return res
+
+
 CALIBRATORS: dict[str, Callable[..., Any]] = {
     "camera": calibrate_camera, "stereo": calibrate_stereo, "accel": calibrate_accel, "gyro": calibrate_gyro,
     "marker_body": calibrate_marker_body, "noise": calibrate_noise, "gravity": calibrate_gravity,
+    "pivot": calibrate_pivot, "pivot_unit": calibrate_pivot,
     "time_offset": calibrate_time_offset,
 }
 NEEDS_TARGET = ("camera", "stereo")
@@ -302,6 +360,8 @@ def run(kind: str, data: rio.SensorData, rig: Rig, *, target: Target | None = No
                   progress=progress, **options)
     if kind in ("marker_body", "gravity") and index is not None:
         options["unit_index"] = index
+    if kind in ("pivot", "pivot_unit"):
+        return fn(data, rig, kind=kind, index=index, progress=progress, **options)
     return fn(data, rig, progress=progress, **options)
 
 
@@ -323,10 +383,11 @@ def review_document(kind: str, result, rig_doc: dict) -> dict:
     """JSON-ready ``{kind, index, indices, fields, quality, current, diff}``: the result beside the values
     of the same fields in ``rig_doc`` (e.g. the store's active rig document), :func:`rig.fields.diff_fields`.
     ``indices``: every target the result sets (one, except for a time offset of all cameras)."""
-    from rig.fields import diff_fields, extract_fields, to_json_value
+    from rig.fields import classify, diff_fields, extract_fields, to_json_value
 
     fields = to_json_value(result.to_fields(), "fields")
-    indices = result_indices(kind, result)
+    kind = classify(next(iter(fields)))[0]  # the fields say which kind (pivot: a tool's or a unit's tip)
+    indices = sorted({classify(p)[1] for p in fields})  # several: the time offsets of all cameras
     current = {}
     for i in indices:
         current.update({k: v for k, v in extract_fields(rig_doc, kind, i).items() if k in fields})
@@ -355,4 +416,4 @@ def current_fields(rig: Rig, kind: str, index: int) -> dict:
 __all__ = ["KIND_NAMES", "CALIBRATORS", "run", "calibrate_camera", "calibrate_stereo", "calibrate_accel",
            "calibrate_gyro", "calibrate_marker_body", "calibrate_noise", "calibrate_gravity", "static_rotation",
            "accel_blocks", "camera_flags", "result_index", "current_fields", "review_document", "DISTORTION_MODES",
-           "calibrate_time_offset", "result_indices", "fields_by_index"]
+           "calibrate_pivot", "pivot_body", "calibrate_time_offset", "result_indices", "fields_by_index"]

@@ -127,6 +127,35 @@ def calibrated_imu(imu: Imu, gyro_raw_rad_s: np.ndarray, accel_raw_m_s2: np.ndar
     return w, a
 
 
+class _Rows:
+    """A growable float64 table (``n`` rows of ``width``), capacity doubling: 8 bytes per value
+    instead of a Python list of small arrays (about 300 bytes per IMU sample)."""
+
+    def __init__(self, width: int, capacity: int = 1024):
+        self._a = np.empty((capacity, width))
+        self.n = 0
+
+    def append(self, t: float, g, a) -> None:
+        if self.n == len(self._a):
+            grown = np.empty((2 * len(self._a), self._a.shape[1]))
+            grown[:self.n] = self._a[:self.n]
+            self._a = grown
+        row = self._a[self.n]
+        row[0] = t
+        row[1:4] = g
+        row[4:7] = a
+        self.n += 1
+
+    def view(self) -> np.ndarray:
+        return self._a[:self.n]
+
+    def drop_front(self, k: int) -> None:
+        k = max(0, min(int(k), self.n))
+        if k:
+            self._a[:self.n - k] = self._a[k:self.n]
+            self.n -= k
+
+
 class SensorBuffer:
     """Accumulates a live stream into :class:`SensorData` (what the wizard steps feed).
 
@@ -134,7 +163,9 @@ class SensorBuffer:
     :class:`sensor.frames.CameraFrame`), pipeline inputs (:class:`ImuSample`,
     calibrated by ``rig``: un-applied; :class:`CameraObservation`) and tracker
     :class:`Estimate`; status/hello frames and ``None`` are ignored. Give one
-    IMU form per stream, not both (each sample would count twice).
+    IMU form per stream, not both (each sample would count twice). IMU samples are
+    held as rows ``[t, gyro(3), accel(3)]`` of one float table (56 bytes each): a
+    session open for long holds a bounded, small amount per sample.
     """
 
     def __init__(self, rig: Rig):
@@ -142,9 +173,7 @@ class SensorBuffer:
         self.clear()
 
     def clear(self) -> None:
-        self._t: list[float] = []
-        self._g: list[np.ndarray] = []
-        self._a: list[np.ndarray] = []
+        self._imu = _Rows(7)
         self.observations: list[CameraObservation] = []
         self.estimates: list[Estimate] = []
         self._cache: SensorData | None = None
@@ -155,15 +184,13 @@ class SensorBuffer:
 
         imu = self.rig.imu
         if isinstance(item, ImuFrame):
-            self._t.append(float(item.t_s))
-            self._g.append(np.asarray(item.gyro, dtype=float) * imu.gyro_lsb_rad_s)
-            self._a.append(np.asarray(item.accel, dtype=float) * imu.accel_lsb_m_s2)
+            g, a = item.gyro, item.accel
+            lg, la = imu.gyro_lsb_rad_s, imu.accel_lsb_m_s2
+            self._imu.append(float(item.t_s), (g[0] * lg, g[1] * lg, g[2] * lg), (a[0] * la, a[1] * la, a[2] * la))
             kind = "imu"
         elif isinstance(item, ImuSample):
             w, a = uncalibrate(imu, item.omega_B_rad_s, item.a_B_m_s2)
-            self._t.append(float(item.t_s))
-            self._g.append(w)
-            self._a.append(a)
+            self._imu.append(float(item.t_s), w, a)
             kind = "imu"
         elif isinstance(item, CameraFrame):
             self.observations.append(camera_observation(item, self.rig))
@@ -181,23 +208,22 @@ class SensorBuffer:
 
     @property
     def n_imu(self) -> int:
-        return len(self._t)
+        return self._imu.n
 
     def keep_from(self, k: int) -> None:
         """Forget the IMU samples before index ``k`` and everything else older than sample ``k``."""
-        k = max(0, min(int(k), len(self._t)))
-        t0 = self._t[k] if k < len(self._t) else float("inf")
-        del self._t[:k], self._g[:k], self._a[:k]
+        rows = self._imu.view()
+        k = max(0, min(int(k), len(rows)))
+        t0 = float(rows[k, 0]) if k < len(rows) else float("inf")
+        self._imu.drop_front(k)
         self.observations = [o for o in self.observations if o.t_s >= t0]
         self.estimates = [e for e in self.estimates if e.t_s >= t0]
         self._cache = None
 
     def data(self) -> SensorData:
         if self._cache is None:
-            n = len(self._t)
-            self._cache = SensorData(np.array(self._t, dtype=float).reshape(n),
-                                     np.array(self._g, dtype=float).reshape(n, 3),
-                                     np.array(self._a, dtype=float).reshape(n, 3),
+            rows = self._imu.view()
+            self._cache = SensorData(rows[:, 0].copy(), rows[:, 1:4].copy(), rows[:, 4:7].copy(),
                                      list(self.observations), list(self.estimates))
         return self._cache
 
@@ -413,6 +439,58 @@ def tracked_marker_poses(rig: Rig, observations: Sequence[CameraObservation], *,
     return np.array(t, dtype=float), np.array(r, dtype=float).reshape(m, 3), np.array(q, dtype=float).reshape(m, 4)
 
 
+def body_rig(rig: Rig, name: str) -> Rig:
+    """``rig`` whose only Sensor Unit is body ``name`` (a tool or a Sensor Unit) with an identity
+    marker-body transform, without the other bodies: the optical tracker's "body pose" is then the
+    pose of that body's own frame ``X`` (``T`` of a tool, ``B`` of a Sensor Unit). KeyError for an
+    unknown name. The other bodies' blobs stay in the frames: the tracker takes them for spurious."""
+    return replace(rig, sensor_units=(rig.body(name).as_unit(),), tools=(), reference=None)
+
+
+def body_poses(rig: Rig, observations: Sequence[CameraObservation], name: str, *, every: int = 1,
+               windows: Sequence[tuple] | None = None, progress: Progress | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Poses of body ``name`` from the optical tracker with its marker model, one per exposure (every
+    ``every``-th, inside ``windows`` when given): ``(t_s (K,), p_C (K, 3), q_XC (K, 4), P_pose (K, 6, 6))``."""
+    from fusion.optical import OpticalTracker, group_exposures
+
+    tracker = OpticalTracker(body_rig(rig, name), 0, use_prior=False)
+    groups = group_exposures(list(observations))
+    if windows is not None:
+        w = np.asarray(windows, dtype=float).reshape(-1, 2)
+        groups = [gr for gr in groups if np.any((w[:, 0] <= gr[0].t_s) & (gr[0].t_s <= w[:, 1]))]
+    groups = groups[::max(1, int(every))]
+    t, r, q, P = [], [], [], []
+    n = len(groups)
+    for k, gr in enumerate(groups):
+        if progress is not None and k % 200 == 0 and n > 400:
+            progress(f"optical poses of {name} {k}/{n}", k / n)
+        o = tracker.process(gr)
+        if o.ok:
+            t.append(o.t_s)
+            r.append(o.p_C)
+            q.append(o.q_BC)
+            P.append(o.P_pose)
+    m = len(t)
+    return (np.array(t, dtype=float), np.array(r, dtype=float).reshape(m, 3), np.array(q, dtype=float).reshape(m, 4),
+            np.array(P, dtype=float).reshape(m, 6, 6))
+
+
+def relative_poses(a: tuple, b: tuple, tol_s: float = 1e-4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Poses of body a in body b's frame at the exposures both have: ``(t_s, p_B, q_AB)`` from two
+    :func:`body_poses` results (``p_B = R_b^T (p_a - p_b)``, ``q_AB = q_b^-1 q_a``)."""
+    ta, pa, qa = a[0], a[1], a[2]
+    tb, pb, qb = b[0], b[1], b[2]
+    j = np.searchsorted(tb, ta)
+    j = np.clip(j, 0, max(len(tb) - 1, 0))
+    ok = (len(tb) > 0) & (np.abs(tb[j] - ta) <= tol_s) if len(tb) else np.zeros(len(ta), bool)
+    ia, ib = np.nonzero(ok)[0], j[ok]
+    Rb = so3.quat_to_rot_batch(qb[ib]) if len(ib) else np.zeros((0, 3, 3))
+    p = np.einsum("nji,nj->ni", Rb, pa[ia] - pb[ib])
+    q = np.array([so3.quat_mul(so3.quat_conj(qb[k]), qa[i]) for i, k in zip(ia, ib)]).reshape(-1, 4)
+    return ta[ia], p, q
+
+
 def body_to_marker(rig: Rig, p_C: np.ndarray, q_BC: np.ndarray, unit_index: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Marker-frame pose from a body pose computed with the rig's marker-body transform
     (``R_MC = R_BC R_MB``, ``r_C = p_C + R_BC d_B``; the inverse of :func:`fusion.optical.marker_to_body`)."""
@@ -445,4 +523,5 @@ def interval_orientations(t_pose: np.ndarray, q_pose: np.ndarray, intervals: Seq
 
 __all__ = ["SensorData", "SensorBuffer", "LoadedRecording", "load_recording", "sensor_data", "calibrated_imu",
            "uncalibrate", "camera_stream", "still_views", "stereo_pairs", "static_intervals", "marker_rig",
-           "marker_poses", "tracked_marker_poses", "MarkerPoseTracker", "body_to_marker", "mean_quaternion", "interval_orientations"]
+           "marker_poses", "tracked_marker_poses", "MarkerPoseTracker", "body_to_marker", "body_rig", "body_poses",
+           "relative_poses", "mean_quaternion", "interval_orientations"]

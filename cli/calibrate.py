@@ -2,11 +2,17 @@
 
 Usage::
 
-    oitrack calibrate {camera,stereo,accel,gyro,marker-body,noise,gravity,time-offset} REC.bin [REC2.bin ...]
+    oitrack calibrate {camera,stereo,accel,gyro,marker-body,noise,gravity,pivot,time-offset} REC.bin [REC2.bin ...]
         [--rig FILE] [--target FILE] [--camera I] [--unit I] [--distortion none|radial|full]
-        [--part full|rotation] [--per-camera] [--max-lag-ms MS] [--max-sigma-ms MS] [--coarse-only]
+        [--part full|rotation] [--body NAME [--relative-to NAME] [--method lsq|ransac] [--every N]]
+        [--per-camera] [--max-lag-ms MS] [--max-sigma-ms MS] [--coarse-only]
         [--out RESULT.json] [--print]
         [--db FILE [--name RIG] [--activate] [--author NAME] [--note TEXT]]
+
+``pivot --body NAME``: the tip of that body (a tool: ``tools[k].tip_T_m``, kind ``pivot``; a
+Sensor Unit: ``sensor_units[k].tip_B_m``, kind ``pivot_unit``) from a recording of it turning
+about its tip in a divot; ``--relative-to NAME`` pivots in that body's frame (a divot on the
+patient's reference).
 
 The rig given (``--rig``; else, with ``--db`` and ``--name``, that rig's active
 document; else the recording's sidecar rig; else the built-in thesis rig) is the
@@ -42,9 +48,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-HELP = "calibrate the rig from a recording (camera, stereo, accel, gyro, marker-body, noise, gravity, time-offset)"
+HELP = ("calibrate the rig from a recording (camera, stereo, accel, gyro, marker-body, noise, gravity, pivot, "
+        "time-offset)")
 
-KINDS = ("camera", "stereo", "accel", "gyro", "marker-body", "noise", "gravity", "time-offset")
+KINDS = ("camera", "stereo", "accel", "gyro", "marker-body", "noise", "gravity", "pivot", "time-offset")
 SCHEMA = "oitrack.calibration/1"
 EXIT_REFUSED = 3
 
@@ -62,6 +69,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="marker-body: rotation and translation from the motion (default), or the rotation only "
                         "from static orientations")
     p.add_argument("--min-views", type=int, metavar="N", help="camera/stereo: fewest usable views (default 15/10)")
+    p.add_argument("--body", metavar="NAME", help="pivot: the body whose tip is calibrated (a tool or a Sensor Unit)")
+    p.add_argument("--relative-to", metavar="NAME", help="pivot: pivot in this body's frame (the divot moves with it)")
+    p.add_argument("--method", choices=("lsq", "ransac"), default="ransac",
+                   help="pivot: least squares, or RANSAC with a least-median threshold (default)")
+    p.add_argument("--every", type=int, default=2, metavar="N",
+                   help="pivot: optical pose of every N-th exposure (default 2: 25 poses/s at 50 Hz)")
     p.add_argument("--per-camera", action="store_true",
                    help="time-offset: one offset per camera (default: one for all, triggered together)")
     p.add_argument("--max-lag-ms", type=float, default=100.0, metavar="MS",
@@ -97,7 +110,7 @@ def _fmt(v) -> str:
 def print_result(doc: dict, out=None) -> None:
     """Human-readable result: every field (current -> new, largest change) and the quality."""
     out = out or sys.stdout
-    idx = f"[{doc['index']}]" if doc["kind"] in ("camera", "stereo", "marker_body") else ""
+    idx = f"[{doc['index']}]" if doc["kind"] in ("camera", "stereo", "marker_body", "pivot", "pivot_unit") else ""
     if doc["kind"] == "time_offset":
         idx = "[" + ",".join(str(i) for i in doc.get("indices", [doc["index"]])) + "]"
     out.write(f"{doc['kind']}{idx} calibration of rig {doc['rig_name']!r} from {doc['source_recording']}\n")
@@ -192,6 +205,16 @@ def run(args: argparse.Namespace) -> int:
     elif tof_flags:
         raise CliError(f"--per-camera, --max-lag-ms, --max-sigma-ms and --coarse-only apply to time-offset, "
                        f"not {args.kind}")
+    pivot_args = {"--body": args.body, "--relative-to": args.relative_to}
+    if kind == "pivot":
+        if not args.body:
+            raise CliError("pivot needs --body NAME (the body whose tip is calibrated)")
+        if args.every < 1:
+            raise CliError(f"--every must be at least 1, got {args.every}")
+        options.update(body=args.body, relative_to=args.relative_to, method=args.method, every=args.every)
+    elif any(v is not None for v in pivot_args.values()):
+        raise CliError(f"{', '.join(k for k, v in pivot_args.items() if v is not None)} applies to pivot, "
+                       f"not {args.kind}")
     try:
         result = cal.run(kind, data, rig, target=target, index=index, progress=say, **options)
     except CalibrationError as e:
@@ -209,6 +232,7 @@ def run(args: argparse.Namespace) -> int:
         print_result(doc)
     if store is not None:
         name = args.name or rig.name
+        kind = doc["kind"]  # pivot: "pivot" (a tool's tip) or "pivot_unit" (a Sensor Unit's)
         by_index = cal.fields_by_index(kind, fields)
         source = ";".join(str(Path(r).resolve()) for r in src)
         if len(by_index) == 1:

@@ -8,15 +8,19 @@ from typing import Annotated
 import numpy as np
 from fastapi import APIRouter, HTTPException, Query
 
+from server.auth import Role, require
 from server.deps import RuntimeDep, errors
 from server.encode import estimate_dict
 from server.history import STATUS_CODES
 from server.schemas import PoseHistoryPublic, PosePublic
 
-router = APIRouter(prefix="/api/pose", tags=["pose"])
+router = APIRouter(prefix="/api/pose", tags=["pose"], dependencies=[require(Role.viewer)])
 
 
 def _no_estimate_reason(runtime) -> str:
+    if runtime.warming_up:
+        return ("no estimate yet: starting, the filter kernels are loading (compiled on the first run on this "
+                "machine, about 20 s); the device opens when they are ready")
     if runtime.mode is None:
         return "no estimate: no device is running (POST /api/control/device {\"action\": \"start\"})"
     st = runtime.source_status() or {}

@@ -28,9 +28,15 @@ from typing import Any
 from calib_wizard.algorithms import CalibrationError
 from server.errors import ControlError
 from server.wizards.catalog import WIZARD_INFO, WizardInfo, check_options
-from server.wizards.session import WizardSession, json_clean
+from server.wizards.session import SessionLimits, WizardSession, json_clean
 
 KEEP_ENDED = 20  # ended sessions kept for GET (the newest)
+UNSET: Any = object()  # accept(against=...) not given
+
+
+def _is_duration(option: str) -> bool:
+    """Options in seconds of data (``min_duration_s``, ``target_static_s``), not rates (``min_rate_rad_s``)."""
+    return option.endswith("_s") and not option.endswith(("_rad_s", "_m_s", "_per_s"))
 
 
 class WizardManager:
@@ -73,6 +79,20 @@ class WizardManager:
 
         return rig_to_dict(self.runtime.rig)
 
+    def review_state(self, kind: str, index: int) -> tuple[dict, dict | None]:
+        """``(active rig document, the active version of (kind, index) or None)`` from one snapshot:
+        what a review is computed against, and what its accept must still find active."""
+        name = self.rig_name()
+        if not self.has_store or name is None:
+            return self.active_rig_doc(), None
+        store = self.store()
+        _, doc, active = store.active_snapshot(name)
+        vid = active.get((kind, index))
+        if vid is None:
+            return doc, None
+        v = store.get_version(vid)
+        return doc, {"id": v.id, "number": v.number, "author": v.author, "created_utc": v.to_dict()["created_utc"]}
+
     # ------------------------------------------------------------------------------ catalog
     def kinds(self) -> list[dict]:
         rig = self.runtime.rig
@@ -97,6 +117,8 @@ class WizardManager:
             return list(range(info.min_index, len(rig.cameras)))
         if info.index_name == "unit":
             return list(range(len(rig.sensor_units)))
+        if info.index_name == "tool":
+            return list(range(len(rig.tools)))
         return [0]
 
     @staticmethod
@@ -110,9 +132,24 @@ class WizardManager:
     def get(self, session_id: str) -> WizardSession:
         s = self.sessions.get(session_id)
         if s is None:
-            raise ControlError(404, f"no wizard session {session_id!r} (sessions end with accept, reject or cancel; "
+            shown = session_id if len(session_id) <= 40 else session_id[:40] + "..."
+            raise ControlError(404, f"no wizard session {shown!r} (sessions end with accept, reject or cancel; "
                                     "only the newest ended ones are kept)")
+        s.touch()
         return s
+
+    def limits(self) -> SessionLimits:
+        st = self.settings
+        return SessionLimits(max_data_s=st.wizard_max_data_s, max_items=st.wizard_max_items,
+                             idle_s=st.wizard_idle_s, max_age_s=st.wizard_max_age_s)
+
+    def _expire(self, session: WizardSession, why: str) -> None:
+        """Called by a session's feeder when it is idle or too old: cancel it like ``cancel`` would."""
+        with self._lock:
+            if session.ended:
+                return
+            session.finish("cancelled")
+            self._restore(session)
 
     def list(self) -> list[dict]:
         return [s.snapshot() for s in reversed(self.sessions.values())]
@@ -128,7 +165,7 @@ class WizardManager:
         if index is None:
             index = self._default_index(info)
         if index not in choices:
-            what = {"camera": "camera", "unit": "sensor unit"}.get(info.index_name or "", "target")
+            what = {"camera": "camera", "unit": "sensor unit", "tool": "tool"}.get(info.index_name or "", "target")
             raise ControlError(422, f"{what} index {index} is not available for the {kind} wizard on this rig "
                                     f"(choose one of {choices})", ("body", "index"))
         try:
@@ -136,6 +173,11 @@ class WizardManager:
         except ValueError as e:
             name, msg = e.args if len(e.args) == 2 else ("options", str(e))
             raise ControlError(422, f"option {name}: {msg}", ("body", "options", name)) from None
+        cap = self.settings.wizard_max_data_s
+        for name, v in opts.items():  # a duration the session could never hold
+            if _is_duration(name) and isinstance(v, (int, float)) and v > cap:
+                raise ControlError(422, f"option {name}: {v:g} s is more data than a session holds "
+                                        f"(wizard_max_data_s = {cap:g} s)", ("body", "options", name))
         wiz_opts = dict(opts)
         if info.index_name is not None:
             wiz_opts[info.index_name] = index
@@ -159,7 +201,8 @@ class WizardManager:
             session = WizardSession(sid, info, wizard, index=index if info.index_name else None, options=opts,
                                     frame_channel=rt.frame_channel,
                                     pose_channel=rt.pose_channel if kind == "gravity" else None,
-                                    active_doc=self.active_rig_doc, on_step=self._on_step)
+                                    active_state=lambda: self.review_state(kind, index if info.index_name else 0),
+                                    on_step=self._on_step, limits=self.limits(), on_expire=self._expire)
             session.source = self._use_scenario(session, scenario)
             self._use_filter(session)
             session.refresh()
@@ -288,7 +331,10 @@ class WizardManager:
                 raise ControlError(409, f"the computation failed: {s.job.get('reason')}")
             raise ControlError(409, f"no result to review: the session is {s.state} (compute first)")
         out = dict(s.review)
-        out["active_version"] = self._active_version(out["kind"], out["index"])
+        out["active_version"] = s.review_basis  # what the diff was computed against
+        now = self._active_version(out["kind"], out["index"])
+        out["stale"] = (now or {}).get("id") != (s.review_basis or {}).get("id")
+        out["active_now"] = now
         return json_clean(out)
 
     def _active_version(self, kind: str, index: int) -> dict | None:
@@ -299,11 +345,22 @@ class WizardManager:
         return None if v is None else {"id": v.id, "number": v.number, "author": v.author,
                                        "created_utc": v.to_dict()["created_utc"]}
 
-    def accept(self, session_id: str, author: str, note: str = "") -> dict:
+    def accept(self, session_id: str, author: str, note: str = "", against: Any = UNSET) -> dict:
+        """Save the review as a new active version, by ``author`` (the signed-in principal).
+
+        Refused (409, naming the version) when the target's active version is no longer the one
+        the review was computed against (activated meanwhile by another console or the command
+        line), checked in the store's write transaction. ``against``, when given, is the version id
+        (or None) the client's review showed; it must be the session's too."""
         s = self.get(session_id)
         with self._lock:
             if s.state != "review" or s.review is None:
                 raise ControlError(409, f"nothing to accept: the session is {s.state} (compute and review first)")
+            basis_id = (s.review_basis or {}).get("id")
+            if against is not UNSET and against != basis_id:
+                raise ControlError(409, f"this review was computed against "
+                                        f"{'version id ' + str(basis_id) if basis_id else 'no active version'}, "
+                                        f"not {'version id ' + str(against) if against else 'none'}: reload it")
             name = self.rig_name()
             store = self.store()
             if name is None:
@@ -311,6 +368,7 @@ class WizardManager:
                                         "nothing to save the calibration to")
             rv = s.review
             from rig.io import RigError
+            from storage.errors import StaleActiveError
 
             from calib_wizard.calibrate import fields_by_index
 
@@ -319,9 +377,14 @@ class WizardManager:
                           note=note or f"wizard session {s.id}", activate=True)
             try:
                 if len(by_index) == 1:
-                    versions = [store.add_version(name, rv["kind"], rv["index"], rv["fields"], **common)]
+                    versions = [store.add_version(name, rv["kind"], rv["index"], rv["fields"], **common,
+                                                  expect_active=basis_id)]
                 else:  # a result for several targets (the time offsets of all cameras): one transaction
-                    versions = store.add_versions(name, rv["kind"], by_index, **common)
+                    versions = store.add_versions(name, rv["kind"], by_index, **common,
+                                                  expect_active={rv["index"]: basis_id})
+            except StaleActiveError as e:
+                raise ControlError(409, f"stale review: {e}; collect more or compute again to review against "
+                                        "it") from None
             except RigError as e:
                 raise ControlError(409, f"the store refused the calibration: {e}") from None
             v = versions[0]

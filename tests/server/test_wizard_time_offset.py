@@ -43,7 +43,9 @@ def test_time_offset_wizard_from_waving_to_a_compensating_console(browser, tmp_p
         page = browser.new_page(viewport={"width": 1440, "height": 1000})
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
-        page.goto(srv.url + "/wizards")
+        # signed in through the one-time link (as `oitrack serve` prints it), as a calibrator
+        page.goto(srv.login_link("latency-tester", "calibrator").replace("/login#", "/login?next=%2Fwizards#"))
+        page.wait_for_url(srv.url + "/wizards")
         page.wait_for_selector("#start-time_offset")
         assert "cameras[{i}].time_offset_s" in _text(page, "#kind-time_offset")
         page.click("#kind-time_offset summary")
@@ -62,10 +64,11 @@ def test_time_offset_wizard_from_waving_to_a_compensating_console(browser, tmp_p
         fb = d["progress"]["feedback"]
         assert abs(fb["estimate_ms"] - 1e3 * TD_S) < 4 * fb["sigma_ms"] + 0.5, fb
         assert fb["motion_s"] >= 4 and fb["angular_accel_rms_rad_s2"] > 2
-        blue = page.evaluate("""() => { const c = document.getElementById('fig-offset');
+        # the trace of the estimate with its band (drawn once two estimates came in)
+        page.wait_for_function("""() => { const c = document.getElementById('fig-offset');
             const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let n = 0;
-            for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 0 && d[i + 2] > d[i] + 40) n++; return n; }""")
-        assert blue > 100
+            for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 0 && d[i + 2] > d[i] + 40) n++; return n > 100; }""",
+                               timeout=60000)
         page.wait_for_function("!document.getElementById('btn-compute').disabled", timeout=30000)
         page.click("#btn-compute")
         page.wait_for_function("document.getElementById('s-state').textContent === 'review'", timeout=180000)
@@ -77,7 +80,7 @@ def test_time_offset_wizard_from_waving_to_a_compensating_console(browser, tmp_p
         assert rv["indices"] == [0, 1] and rv["fields"]["cameras[1].time_offset_s"] == est
         assert sd < 0.5e-3 and abs(est - TD_S) < 4 * sd + 1e-4, (est, sd)
         page.screenshot(path=str(tmp_path / "wizard-time-offset-review.png"), full_page=True)
-        page.fill("#in-author", "latency tester")
+        assert "saved as latency-tester (calibrator)" in _text(page, "#r-author")
         page.click("#btn-accept")
         page.wait_for_function("document.getElementById('s-state').textContent === 'accepted'", timeout=20000)
         page.wait_for_function("document.getElementById('saved').textContent.includes('time_offset[1]')",
@@ -87,7 +90,7 @@ def test_time_offset_wizard_from_waving_to_a_compensating_console(browser, tmp_p
         for i in (0, 1):
             h = store_history(srv.db, "time_offset")
             v = [x for x in h if x.index == i]
-            assert len(v) == 1 and v[0].active and v[0].author == "latency tester"
+            assert len(v) == 1 and v[0].active and v[0].author == "latency-tester"
         # the console runs on the new rig: every frame is now moved back to its exposure and fitted in late
         wait_for(lambda: all(c.time_offset_s == est for c in srv.runtime.rig.cameras), 20, 0.1, "the new rig")
         n0 = srv.runtime.tracker_health()["health"].get("out_of_sequence_applied", 0)

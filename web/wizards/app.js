@@ -3,6 +3,9 @@
 // document whenever it changes, ~5 Hz; GET polling when the socket is gone), POST .../compute, .../accept,
 // .../reject, .../resume, .../cancel, .../advance. SI units from the API become display units here only.
 import { drawBars, drawCoverage, drawHistogram, drawSphere, drawTrace } from "./draw.js";
+import { applyRoles, session } from "../session.js";
+
+let me = null; // the signed-in principal: the author of what is accepted here
 
 const $ = (id) => document.getElementById(id);
 const ENDED = ["accepted", "rejected", "cancelled"];
@@ -80,8 +83,12 @@ function unitOf(key) {
 function kindTarget(doc) {
   if (doc.index == null) return "";
   const info = catalog && catalog.kinds.find((k) => k.kind === doc.kind);
-  const name = info && info.index_name === "unit" ? "sensor unit" : "camera";
+  const name = info ? indexLabel(info.index_name) : "camera";
   return `${name} ${doc.index}`;
+}
+
+function indexLabel(indexName) {
+  return { unit: "sensor unit", tool: "tool", camera: "camera" }[indexName] || indexName;
 }
 
 // ------------------------------------------------------------------------------------------ routing
@@ -122,6 +129,7 @@ async function showList() {
     : "No calibration database (start the console with --db FILE): results can be computed and reviewed, not saved.";
   const cards = $("kind-cards");
   cards.replaceChildren(...catalog.kinds.map(kindCard));
+  if (me) applyRoles(me, cards);
   try {
     const sessions = (await api("GET", "/api/wizards/sessions")).items;
     show("card-recent", sessions.length > 0);
@@ -134,7 +142,7 @@ async function showList() {
 
 function kindCard(k) {
   const idxSel = k.index_name
-    ? h("label", {}, `${k.index_name === "unit" ? "sensor unit" : "camera"} `,
+    ? h("label", {}, `${indexLabel(k.index_name)} `,
       h("select", { id: `idx-${k.kind}` }, k.index_choices.map((i) => h("option", { value: i, selected: i === k.default_index }, String(i)))))
     : null;
   const opts = h("details", { class: "opts" }, h("summary", {}, "Options"),
@@ -148,7 +156,8 @@ function kindCard(k) {
   const sim = catalog.simulated ? h("p", { class: "note" }, `simulator: ${k.scenarios.join(" → ")}`) : null;
   const action = k.active_session
     ? h("a", { class: "button primary", href: `#/s/${k.active_session}`, id: `open-${k.kind}` }, "Open the running session")
-    : h("button", { class: "primary", id: `start-${k.kind}`, onclick: () => startWizard(k) }, "Start");
+    : h("button", { class: "primary", id: `start-${k.kind}`, "data-needs": "calibrator", onclick: () => startWizard(k) },
+      "Start");
   return h("section", { class: "card kind", id: `kind-${k.kind}` },
     h("h2", {}, k.title, h("small", {}, k.kind)),
     h("p", {}, k.description),
@@ -239,12 +248,12 @@ $("btn-resume").addEventListener("click", () => act("resume", undefined, "cannot
 $("btn-cancel").addEventListener("click", () => act("cancel", undefined, "cannot cancel"));
 $("btn-reject").addEventListener("click", () => act("reject", undefined, "cannot reject"));
 $("btn-accept").addEventListener("click", async () => {
-  const author = $("in-author").value.trim();
-  if (!author) { message("enter your name as the author of the calibration", true); $("in-author").focus(); return; }
-  localStorage.setItem("oitrack.author", author);
-  await act("accept", { author, note: $("in-note").value.trim() }, "cannot save"); // render() shows the version
+  // the author is the signed-in principal (the server takes it from the session); `against` is the
+  // active version this review was computed against: the server refuses (409) if another one is active now
+  const body = { note: $("in-note").value.trim() };
+  if (current && current.against !== undefined) body.against = current.against;
+  await act("accept", body, "cannot save"); // render() shows the version
 });
-$("in-author").value = localStorage.getItem("oitrack.author") || "";
 
 function render(doc) {
   if (!current || doc.id !== current.id) return;
@@ -363,6 +372,8 @@ function renderFeedback(doc) {
     if (kind === "camera" || kind === "stereo") {
       parts = [fig("fig-coverage", "where the target's LEDs fell in the image (camera 0 for stereo)", "wide"),
         fig("fig-tilt", "target tilt of the accepted views (deg): frontal views alone cannot give the focal length")];
+    } else if (kind === "pivot" || kind === "pivot_unit") {
+      parts = [fig("fig-rates", "rotation about the tip (deg): spread = RMS about the least-turned axis; dashed: enough", "wide")];
     } else if (kind === "marker_body" && p.step === "motion") {
       parts = [fig("fig-rates", "RMS angular rate about each body axis (rad/s); dashed: brisk enough", "wide")];
     } else if (kind === "noise") {
@@ -411,6 +422,14 @@ function renderFeedback(doc) {
     const tr = current.offsetTrace || (current.offsetTrace = []);
     if (est != null && sd != null && (!tr.length || tr[tr.length - 1][0] !== fb.motion_s)) tr.push([fb.motion_s, est, sd]);
     drawTrace($("fig-offset"), tr, { xlabel: "seconds of motion in view", unit: "ms" });
+  } else if (kind === "pivot" || kind === "pivot_unit") {
+    const spread = fb.spread_deg || 0;
+    stats.push(stat("body", String(fb.body ?? "")), stat("live poses", `${fb.live_poses ?? 0} of ${fb.live_tried ?? 0} exposures`),
+      stat("rotation spread", `${num(spread, 3)} deg / ${num(doc.options.target_spread_deg, 3)} deg`, spread < doc.options.min_spread_deg ? "bad" : "ok"),
+      stat("largest tilt", `${num(fb.max_angle_deg || 0, 3)} deg`),
+      stat("RMS residual", fb.rms_residual_mm == null ? "-" : `${num(fb.rms_residual_mm, 3)} mm`, (fb.rms_residual_mm || 0) > 5 ? "bad" : ""));
+    setText("s-feedback-sub", "rotation about the tip");
+    drawBars($("fig-rates"), [spread, fb.max_angle_deg || 0], ["spread", "largest tilt"], { target: doc.options.min_spread_deg, unit: "deg" });
   } else if (kind === "marker_body" && p.step === "motion") {
     const r = fb.rms_rate_B_rad_s || [0, 0, 0];
     stats.push(stat("motion", `${num(fb.motion_s, 3)} s`), stat("peak rate", `${num((fb.peak_rate_rad_s || 0) * RAD2DEG, 3)} deg/s`),
@@ -444,8 +463,17 @@ function renderReview(doc) {
   if (!rv || key === current.reviewKey) return;
   current.reviewKey = key;
   setText("r-against", "against the active calibration");
+  setText("r-author", me ? `saved as ${me.name} (${me.role})` : "");
   api("GET", `/api/wizards/sessions/${doc.id}/review`).then((full) => {
     const av = full.active_version;
+    current.against = av ? av.id : null;
+    const stale = $("r-stale");
+    stale.hidden = !full.stale;
+    if (full.stale) {
+      const now = full.active_now;
+      stale.textContent = `Another version is active now (${now ? `version ${now.number} by ${now.author}` : "none"}): `
+        + "accepting would be refused; collect more and compute again.";
+    }
     setText("r-against", av ? `against the active version ${av.number} (by ${av.author || "?"}, ${av.created_utc.slice(0, 16).replace("T", " ")})`
       : "against the rig's values (no stored version of this target yet)");
   }).catch(() => { /* header only */ });
@@ -502,4 +530,5 @@ function showSaved(v, historyUrl) {
   }
 }
 
+me = await session();
 route();

@@ -122,27 +122,27 @@ class LikelihoodReplay:
         """``(sum NIS, dof, tracker)`` of one replay."""
         from fusion.params import FilterParams
         from fusion.tracker import Tracker, TrackerConfig
-        from fusion.types import ImuSample
 
         params = FilterParams.from_rig(self.rig, sigma_px=self.sigma_px)
-        tr = Tracker(self.rig, self.filter_name, params, TrackerConfig(adaptive_pixel_noise=adaptive, gate_prob=GATE_PROB),
-                     self.unit_index)
         d = np.asarray(deltas, dtype=float).reshape(-1)
-        nis, dof = 0.0, 0
-        for inp in self.inputs(deltas):
-            if isinstance(inp, ImuSample):
-                tr.on_imu(inp)
-                continue
-            rep = tr.on_camera(inp)
-            if rep is None or rep.n_used == 0 or not math.isfinite(rep.nis):
-                continue
+        acc = [0.0, 0]
+
+        def book(rep) -> None:  # every correction's report (the inputs are in order: no roll-back)
+            if rep.n_used == 0 or not math.isfinite(rep.nis):
+                return
+            dc = float(d[rep.camera]) if 0 <= rep.camera < len(d) else float(d.mean())  # -1: an exposure
             if self.t_start_s is None:  # midway between frames: no stamp is near the boundary
-                self.t_start_s = rep.t_s + float(d[inp.camera]) + self.settle_s + 0.5 / self.rig.camera_rate_hz
-            if inp.t_s + float(d[inp.camera]) >= self.t_start_s:
-                nis += rep.nis
-                dof += rep.dof
+                self.t_start_s = rep.t_s + dc + self.settle_s + 0.5 / self.rig.camera_rate_hz
+            if rep.t_s + dc >= self.t_start_s:
+                acc[0] += rep.nis
+                acc[1] += rep.dof
+
+        tr = Tracker(self.rig, self.filter_name, params, TrackerConfig(adaptive_pixel_noise=adaptive, gate_prob=GATE_PROB),
+                     self.unit_index, report_sink=book)
+        for inp in self.inputs(deltas):
+            tr.step(inp)
         self.evaluations += 1
-        return nis, dof, tr
+        return acc[0], int(acc[1]), tr
 
     def __call__(self, deltas: np.ndarray) -> tuple[float, int]:
         nis, dof, _ = self.run(deltas)

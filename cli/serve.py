@@ -1,16 +1,20 @@
-"""``oitrack serve``: the console (REST + websockets + web page + viser 3D view).
+"""``oitrack serve``: the console (REST + websockets + web page + viser 3D view + OpenIGTLink).
 
 With no ``--device`` it starts the built-in simulator on a pseudo-terminal at
 real-time pace and reads it through the same serial path as a device. Every
 option also reads ``OITRACK_<NAME>`` from the environment (``OITRACK_DEVICE``,
 ``OITRACK_HTTP_PORT``, ...); a command-line option wins. Ctrl-C stops the
 server, the threads and the ports cleanly.
+
+``--igtl-port PORT`` adds the OpenIGTLink server (:mod:`server.igtl.server`) on
+``--igtl-host`` (loopback by default; another address prints a warning, since
+OpenIGTLink has no authentication).
 """
 from __future__ import annotations
 
 import argparse
 
-HELP = "run the tracking console (web page, REST/websocket API, 3D view)"
+HELP = "run the tracking console (web page, REST/websocket API, 3D view, OpenIGTLink)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -18,7 +22,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(/dev/ttyACM0, socket://host:port, ...); default: the built-in simulator")
     p.add_argument("--rig", metavar="FILE", help="rig file (oitrack.rig/1); default: the database's active "
                    "calibration with --db, else the built-in thesis rig")
-    p.add_argument("--db", metavar="FILE", help="SQLite calibration store (created if missing)")
+    p.add_argument("--db", metavar="FILE|URL", help="calibration store: a SQLite file (created if missing) or "
+                   "postgresql://user@host:port/db shared by several consoles")
     p.add_argument("--rig-name", metavar="NAME", help="rig in the database (default: its first rig)")
     p.add_argument("--host", metavar="ADDR", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--http-port", metavar="PORT", type=int, help="HTTP port (default 8000; 0 = any free port)")
@@ -28,6 +33,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", metavar="N", type=int, dest="sim_seed", help="simulator seed (default 1)")
     p.add_argument("--recordings-dir", metavar="DIR", help="where recordings are written "
                    "(default ~/.local/share/oitrack/recordings)")
+    p.add_argument("--igtl-port", metavar="PORT", help="serve OpenIGTLink on this port (conventionally 18944; "
+                   "0 = any free port; default: off)")
+    p.add_argument("--igtl-host", metavar="ADDR", help="address of the OpenIGTLink server (default 127.0.0.1: "
+                   "OpenIGTLink has no authentication)")
+    p.add_argument("--igtl-send-invalid", action="store_const", const=False, dest="igtl_send_valid_only",
+                   help="also send transforms that are not valid (marked INVALID in version-2 metadata; "
+                   "default: only valid ones, as PLUS's SendValidTransformsOnly)")
+    p.add_argument("--igtl-coast-max-sigma-mm", metavar="MM", type=float, help="an IMU-only (coasting) pose stays "
+                   "valid while its RMS position uncertainty is at most this (default 2 mm)")
+
     a = p.add_argument_group("access control")
     a.add_argument("--login-as", metavar="NAME", help="principal of the printed one-time login link "
                    "(default: your user name; created as admin)")
@@ -44,7 +59,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 _FIELDS = ("device", "rig", "db", "rig_name", "host", "http_port", "viser_port", "filter", "scenario", "sim_seed",
            "recordings_dir", "login_as", "allowed_hosts", "certfile", "keyfile", "insecure_http", "no_auth",
-           "auth_key_file")
+           "auth_key_file", "igtl_port", "igtl_host", "igtl_send_valid_only", "igtl_coast_max_sigma_mm")
+
+
+def open_igtl_socket(settings):
+    """The OpenIGTLink server's socket, bound (``None`` without ``igtl_port``); CliError if busy.
+    A non-loopback address prints one warning on stderr: OpenIGTLink has no authentication."""
+    import sys
+
+    from cli.main import CliError
+    from server.igtl.server import is_loopback
+    from server.launch import bind_socket
+
+    if settings.igtl_port is None:
+        return None
+    try:
+        sock = bind_socket(settings.igtl_host, settings.igtl_port)
+    except OSError as e:
+        raise CliError(f"cannot listen for OpenIGTLink on {settings.igtl_host}:{settings.igtl_port}: "
+                       f"{e.strerror}") from None
+    if not is_loopback(settings.igtl_host):
+        print(f"warning: OpenIGTLink has no authentication: anyone who can reach {settings.igtl_host}:"
+              f"{sock.getsockname()[1]} receives the poses", file=sys.stderr, flush=True)
+    return sock
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,13 +101,18 @@ def run(args: argparse.Namespace) -> int:
     except ValidationError as e:
         raise CliError(settings_error_message(e)) from None
     _setup_logging(settings)
-    app = create_app(settings)
 
     # bind ourselves: a busy port is one clear line, and port 0 tells us the real port
     try:
         sock = bind_socket(settings.host, settings.http_port)
     except OSError as e:
         raise CliError(f"cannot listen on {settings.host}:{settings.http_port}: {e.strerror}") from None
+    try:
+        igtl_sock = open_igtl_socket(settings)
+    except CliError:
+        sock.close()
+        raise
+    app = create_app(settings, igtl_socket=igtl_sock)
     port = sock.getsockname()[1]
     app.state.auth.port = port
     shown = "127.0.0.1" if settings.host.strip("[]") in ("0.0.0.0", "::") else settings.host  # a usable Host
@@ -109,6 +151,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"WARNING: --insecure-http on {settings.host}: credentials travel in clear text")
         if settings.host.strip("[]") in ("0.0.0.0", "::") or settings.allowed_hosts:
             print(f"  answers to the Host names {', '.join(settings.trusted_hosts())} (more: --allowed-host NAME)")
+        if runtime.igtl is not None:
+            ih = f"[{settings.igtl_host}]" if ":" in settings.igtl_host else settings.igtl_host
+            shost = settings.igtl_host if settings.igtl_host not in ("0.0.0.0", "::") else "this machine's address"
+            print(f"  OpenIGTLink {ih}:{runtime.igtl.port} (3D Slicer: OpenIGTLinkIF, type client, "
+                  f"host {shost}, port {runtime.igtl.port})")
         print("Ctrl-C to stop.", flush=True)
 
     async def main() -> None:
@@ -126,6 +173,8 @@ def run(args: argparse.Namespace) -> int:
         pass
     finally:
         sock.close()
+        if igtl_sock is not None:
+            igtl_sock.close()
     if not server.started:
         raise CliError("the console did not start (see the messages above)")
     print("oitrack console stopped.")

@@ -139,5 +139,28 @@ def tip_in_reference(p_X_C, q_XC, P_X, p_Ref_C, q_RC, P_Ref, tip_X_m, Sigma_tip=
     return tip(rel.p_R, rel.q_XR, rel.P_pose, tip_X_m, Sigma_tip)
 
 
-__all__ = ["RelativePose", "Tip", "relative_pose", "relative_jacobians", "tip", "tip_in_reference", "CHI2_3_95",
+def tip_jacobian(R_XF, tip_X_m) -> np.ndarray:
+    """6x6 Jacobian of the *tip frame's* pose error (same axes as ``X``, origin at the tip: PLUS's
+    ``StylusTip``) w.r.t. the body's ``[dp, dtheta]``: ``[[I, -[R t_X]x], [0, I]]``."""
+    J = np.eye(6)
+    J[:3, 3:] = -so3.skew(np.asarray(R_XF, dtype=float) @ np.asarray(tip_X_m, dtype=float).reshape(3))
+    return J
+
+
+def tip_pose(p_F, R_XF, tip_X_m, P_pose=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Pose of the tip frame in ``F`` as ``(p_tip_F, P_tip)`` (rotation: the body's ``R_XF``); ``P_tip`` the
+    6x6 ``[dp, dtheta]`` covariance (None without ``P_pose``) -- the attitude rows that :func:`tip`'s
+    3x3 position covariance leaves out, for a transform ``XTipToF`` with its full covariance."""
+    R = np.asarray(R_XF, dtype=float)
+    t = np.asarray(tip_X_m, dtype=float).reshape(3)
+    p_tip = np.asarray(p_F, dtype=float).reshape(3) + R @ t
+    if P_pose is None:
+        return p_tip, None
+    J = tip_jacobian(R, t)
+    P = J @ np.asarray(P_pose, dtype=float).reshape(6, 6) @ J.T
+    return p_tip, 0.5 * (P + P.T)
+
+
+__all__ = ["RelativePose", "Tip", "relative_pose", "relative_jacobians", "tip", "tip_in_reference", "tip_pose",
+           "tip_jacobian", "CHI2_3_95",
            "R95_FACTOR"]

@@ -63,7 +63,12 @@ def test_time_offset_wizard_from_waving_to_a_compensating_console(browser, tmp_p
                      "enough motion to compute")
         fb = d["progress"]["feedback"]
         assert abs(fb["estimate_ms"] - 1e3 * TD_S) < 4 * fb["sigma_ms"] + 0.5, fb
-        assert fb["motion_s"] >= 4 and fb["angular_accel_rms_rad_s2"] > 2
+        # the motion the match saw: how much of the scenario's rest and ramp (1 s + 2 s) it holds depends on
+        # when the wizard started, so no fixed level; at rest there would be no estimate at all. The
+        # "slow motion" warning is shown exactly when the reported angular acceleration is below 2 rad/s^2.
+        acc = fb["angular_accel_rms_rad_s2"]
+        assert fb["motion_s"] >= 4 and acc > 0.3, fb
+        assert (acc < 2.0) == any("slow motion" in w for w in d["progress"]["warnings"]), (acc, d["progress"])
         # the trace of the estimate with its band (drawn once two estimates came in)
         page.wait_for_function("""() => { const c = document.getElementById('fig-offset');
             const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let n = 0;

@@ -72,8 +72,10 @@ def test_version_2_with_metadata_after_the_client_speaks_version_2(igtl_srv):
         q = m.HeaderOnlyMessage("GET_STATUS")
         q.header_version = 2
         c.send(q)
-        v2 = wait_for(lambda: [x for x in c.messages("TRANSFORM") if x.header_version == 2][5:], 20,
-                      what="version-2 TRANSFORMs")
+        # at least ten after the first five (the checks below use five and the intervals between them all;
+        # `[...][5:]` alone returned as soon as there was one, and the median of no interval is nan)
+        v2 = wait_for(lambda: (lambda v: v[5:] if len(v) >= 15 else None)(
+            [x for x in c.messages("TRANSFORM") if x.header_version == 2]), 20, what="version-2 TRANSFORMs")
         # after the first version-2 message nothing is version 1 any more
         k = next(i for i, x in enumerate(c.messages()) if x.header_version == 2)
         assert all(x.header_version == 2 for x in c.messages()[k:])

@@ -33,6 +33,11 @@ What each kind uses (the rig's current values):
   pose code, no multi-body tracker), optionally in another body's frame (``relative_to``: a
   divot that moves with the patient); :func:`algorithms.pivot.pivot_calibration`. The kind
   follows from the body (``rig.fields.PIVOT_KINDS``).
+- ``time_offset``: the frames at the rig's current offsets (``SensorData`` is built through
+  ``pipeline.inputs``), the calibrated IMU, the rig's filter: the residual offset from the
+  optical rotation angles against the gyro (coarse), then the RIEKF's likelihood over it (fine);
+  the result is the rig's offsets plus the residual (:mod:`calib_wizard.time_offset`, the math in
+  :mod:`calib_wizard.algorithms.time_offset`).
 """
 from __future__ import annotations
 
@@ -42,10 +47,12 @@ import numpy as np
 
 from calib_wizard import recording_io as rio
 from calib_wizard.algorithms import CalibrationError
+from calib_wizard.time_offset import calibrate_time_offset
 from fusion import so3
 from rig.model import Rig, Target
 
-KIND_NAMES = ("camera", "stereo", "accel", "gyro", "marker_body", "noise", "gravity", "pivot", "pivot_unit")
+KIND_NAMES = ("camera", "stereo", "accel", "gyro", "marker_body", "noise", "gravity", "pivot", "pivot_unit",
+              "time_offset")
 DISTORTION_MODES = ("none", "radial", "full")
 
 
@@ -333,6 +340,7 @@ CALIBRATORS: dict[str, Callable[..., Any]] = {
     "camera": calibrate_camera, "stereo": calibrate_stereo, "accel": calibrate_accel, "gyro": calibrate_gyro,
     "marker_body": calibrate_marker_body, "noise": calibrate_noise, "gravity": calibrate_gravity,
     "pivot": calibrate_pivot, "pivot_unit": calibrate_pivot,
+    "time_offset": calibrate_time_offset,
 }
 NEEDS_TARGET = ("camera", "stereo")
 
@@ -364,18 +372,37 @@ def result_index(kind: str, result) -> int:
     return classify(next(iter(result.to_fields())))[1]
 
 
-def review_document(kind: str, result, rig_doc: dict) -> dict:
-    """JSON-ready ``{kind, index, fields, quality, current, diff}``: the result beside the values of the
-    same fields in ``rig_doc`` (e.g. the store's active rig document), :func:`rig.fields.diff_fields`."""
-    from rig.fields import diff_fields, extract_fields, to_json_value
-
+def result_indices(kind: str, result) -> list[int]:
+    """Every rig-field target index of a result (several for the time offsets of all cameras)."""
     from rig.fields import classify
 
+    return sorted({classify(p)[1] for p in result.to_fields()})
+
+
+def review_document(kind: str, result, rig_doc: dict) -> dict:
+    """JSON-ready ``{kind, index, indices, fields, quality, current, diff}``: the result beside the values
+    of the same fields in ``rig_doc`` (e.g. the store's active rig document), :func:`rig.fields.diff_fields`.
+    ``indices``: every target the result sets (one, except for a time offset of all cameras)."""
+    from rig.fields import classify, diff_fields, extract_fields, to_json_value
+
     fields = to_json_value(result.to_fields(), "fields")
-    kind, i = classify(next(iter(fields)))  # the fields say which kind (pivot: a tool's or a unit's tip)
-    current = {k: v for k, v in extract_fields(rig_doc, kind, i).items() if k in fields}
-    return {"kind": kind, "index": i, "fields": fields, "quality": result.quality(), "current": current,
-            "diff": diff_fields(current, fields)}
+    kind = classify(next(iter(fields)))[0]  # the fields say which kind (pivot: a tool's or a unit's tip)
+    indices = sorted({classify(p)[1] for p in fields})  # several: the time offsets of all cameras
+    current = {}
+    for i in indices:
+        current.update({k: v for k, v in extract_fields(rig_doc, kind, i).items() if k in fields})
+    return {"kind": kind, "index": indices[0], "indices": indices, "fields": fields, "quality": result.quality(),
+            "current": current, "diff": diff_fields(current, fields)}
+
+
+def fields_by_index(kind: str, fields: dict) -> dict[int, dict]:
+    """``{index: {path: value}}`` of a result's fields (for storing one version per target)."""
+    from rig.fields import classify
+
+    out: dict[int, dict] = {}
+    for path, value in fields.items():
+        out.setdefault(classify(path)[1], {})[path] = value
+    return out
 
 
 def current_fields(rig: Rig, kind: str, index: int) -> dict:
@@ -389,4 +416,4 @@ def current_fields(rig: Rig, kind: str, index: int) -> dict:
 __all__ = ["KIND_NAMES", "CALIBRATORS", "run", "calibrate_camera", "calibrate_stereo", "calibrate_accel",
            "calibrate_gyro", "calibrate_marker_body", "calibrate_noise", "calibrate_gravity", "static_rotation",
            "accel_blocks", "camera_flags", "result_index", "current_fields", "review_document", "DISTORTION_MODES",
-           "calibrate_pivot", "pivot_body"]
+           "calibrate_pivot", "pivot_body", "calibrate_time_offset", "result_indices", "fields_by_index"]

@@ -61,12 +61,15 @@ class TrackTimeouts:
     init_span_s: float = 0.2  # exposures this far back enter an initialisation (velocity)
 
     @classmethod
-    def from_interval(cls, config, interval_s: float | None) -> "TrackTimeouts":
-        """The limits for a camera frame interval (``None``: unknown yet; the configured floors)."""
+    def from_interval(cls, config, interval_s: float | None, latency_s: float = 0.0) -> "TrackTimeouts":
+        """The limits for a camera frame interval (``None``: unknown yet; the configured floors). With a
+        camera latency ``latency_s`` (the rig's largest ``time_offset_s``) the newest usable marker is
+        always that much older than the IMU sample: the limits on "no marker used for" grow by it."""
         dt = interval_s or 0.0
-        return cls(max(config.coast_after_s, config.coast_after_frames * dt),
-                   max(config.lost_after_s, config.lost_after_frames * dt),
-                   max(config.confirm_s, config.confirm_frames * dt),
+        lat = max(0.0, float(latency_s))
+        return cls(max(config.coast_after_s, config.coast_after_frames * dt) + lat,
+                   max(config.lost_after_s, config.lost_after_frames * dt) + lat,
+                   max(config.confirm_s, config.confirm_frames * dt) + lat,
                    max(config.init_span_s, config.init_span_frames * dt))
 
 
@@ -121,7 +124,8 @@ class Track:
         self.config = config
         self.optical = optical  # pose from one exposure (initialisation, the optical path)
         self.report_sink = None  # callable receiving every correction's report (Tracker(report_sink=))
-        self.timeouts = TrackTimeouts.from_interval(config, None)
+        self.latency_s = max([0.0] + [getattr(c, "time_offset_s", 0.0) for c in rig.cameras])
+        self.timeouts = TrackTimeouts.from_interval(config, None, self.latency_s)
         self._nis_limits: dict[int, float] = {}
         self.reset()
 
@@ -134,6 +138,7 @@ class Track:
         self._biases = None  # (a_b, w_b, P_ba, P_bw) kept across a loss of track
         self._init_failures_run = 0
         self._next_init_t = -math.inf
+        self.later_imu: list[ImuSample] = []
         self._restart_status()
         self.optical.reset()
 
@@ -147,7 +152,7 @@ class Track:
 
     def set_frame_interval(self, interval_s: float | None) -> None:
         """The camera frame interval measured from the device time stamps (see :class:`TrackTimeouts`)."""
-        self.timeouts = TrackTimeouts.from_interval(self.config, interval_s)
+        self.timeouts = TrackTimeouts.from_interval(self.config, interval_s, self.latency_s)
 
     @property
     def active(self) -> bool:
@@ -201,11 +206,13 @@ class Track:
     # ------------------------------------------------------------------ initialisation
 
     def try_initialise(self, exposure: list[CameraObservation], imu_recent: Sequence[ImuSample],
-                       sigma_for_fits=None):
+                       sigma_for_fits=None, defer_later: bool = False):
         """Offer an exposure to the initialisation (with the back-off); the
         :class:`fusion.init.InitResult` when the track started, else ``None``. ``imu_recent`` the
         samples since at least the oldest exposure of the span; ``sigma_for_fits`` see
-        :func:`fusion.init.initialise`."""
+        :func:`fusion.init.initialise`. ``defer_later``: leave the filter at the exposure and put the
+        samples taken after it in :attr:`later_imu` for the caller to apply (and log for roll-back:
+        with a camera latency the next frame is exposed before the latest of them)."""
         h = self.health
         self._exposures.append(exposure)
         t = exposure[0].t_s
@@ -244,9 +251,11 @@ class Track:
         last = [s for s in imu_recent if s.t_s <= res.t_s + tol]
         if last:  # hold the latest sample (propagating to the filter's own time only holds it)
             f.propagate(last[-1])
-        for s in imu_recent:
-            if s.t_s > res.t_s + tol:
+        self.later_imu = [s for s in imu_recent if s.t_s > res.t_s + tol]
+        if not defer_later:
+            for s in self.later_imu:
                 f.propagate(s)
+            self.later_imu = []
         self._exposures.clear()
         self._restart_status()
         self._last_used_t = res.t_s

@@ -28,7 +28,21 @@ Camera frame
     triangulated (:mod:`fusion.stereo`), the 3D points associated with the predicted markers by
     a 3-dof Mahalanobis gate and corrected as points. Optical: each exposure gives a pose
     (:class:`fusion.optical.OpticalTracker`), one estimate per exposure. A frame older than the
-    filter time is applied by roll-back (direct filters; the indirect filter drops it, counted).
+    filter time is applied by roll-back (:mod:`fusion.rollback`; the indirect filter rolls back a
+    late exposure, all its frames at once). Re-applied frames do not enter the pixel-noise
+    estimate a second time.
+
+Camera latency
+    :mod:`pipeline.inputs` moves each frame to its exposure, ``t - cameras[i].time_offset_s``, so
+    with a latency every frame arrives out of sequence and is fitted in by the roll-back
+    (``oosm_history_s`` bounds the offset); the initialisation leaves the filter at its exposure and
+    the samples taken since are logged. A negative offset (a frame stamped before its exposure):
+    a frame exposed after the latest IMU sample waits for the IMU. Cameras with different offsets:
+    the frames of one trigger are still gathered as one exposure (``exposure_tol_s`` widened by
+    the offsets' spread) for the stereo initialisation, the optical tracker and the indirect filter
+    (an approximation off by the motion over the spread; the direct filters use each frame at
+    its own exposure). The status limits on the age of the last marker grow by the latency
+    (:class:`fusion.track.TrackTimeouts`).
 
 Pixel noise (``adaptive_pixel_noise``)
     Starts from the rig's tuning and follows :class:`fusion.pixel_noise.PixelNoiseEstimator`,
@@ -115,6 +129,14 @@ FILTER_CLASSES: dict[str, type[InertialFilter]] = {
 assert (*FILTER_CLASSES, "optical") == FILTERS, "fusion.filters.FILTERS and the classes disagree"
 _EMPTY = np.zeros(0, dtype=np.intp)
 _EMPTY_F = np.zeros(0)
+
+
+@dataclass(frozen=True)
+class _Exposure:
+    """The frames of one exposure as one input of the indirect filter (logged for roll-back)."""
+
+    t_s: float
+    frames: tuple
 
 
 @dataclass(frozen=True)
@@ -226,8 +248,12 @@ class Tracker:
         self._report_sink = report_sink
         self._primary.report_sink = report_sink
         self.noise = PixelNoiseEstimator(self.params.sigma_px, cfg.noise_schedule())
-        self._exposures = ExposureGatherer(self._n_cam, cfg.exposure_tol_s)
-        self._free = ExposureGatherer(self._n_cam, cfg.exposure_tol_s)  # free blobs while the unit tracks
+        offsets = [getattr(c, "time_offset_s", 0.0) for c in rig.cameras]
+        self._leads = min(offsets) < 0.0  # frames may be exposed after their stamp (negative offset)
+        # frames of one trigger are one exposure even when the cameras' latencies differ
+        tol = cfg.exposure_tol_s + max(offsets) - min(offsets)
+        self._exposures = ExposureGatherer(self._n_cam, tol)
+        self._free = ExposureGatherer(self._n_cam, tol)  # free blobs while the unit tracks
         self.camera_clock = FrameClock(rig.camera_rate_hz, tol_s=cfg.exposure_tol_s)
         self.imu_clock = FrameClock(rig.imu.rate_hz, tol_s=self.params.time_tol_s)
         self._rollback = Rollback(cfg.oosm_history_s, cfg.snapshot_every)
@@ -254,6 +280,8 @@ class Tracker:
         self.n_too_late = 0  # out-of-sequence frames older than the history (dropped)
         self.n_tool_late = 0  # frames older than a tool's filter (not applied to it)
         self._tools_seen = False  # a tool was tracked since the reset (estimates flow without the unit)
+        self._redoing = False  # re-applying inputs after a roll-back
+        self._ahead: list[CameraObservation] = []  # frames exposed after the latest IMU sample (negative offset)
 
     def set_rig(self, rig) -> None:
         """Take a new calibration (e.g. newly activated in storage); the track restarts."""
@@ -341,6 +369,10 @@ class Tracker:
             if imu.t_s < f.t_s - f.params.time_tol_s:
                 return None  # out of order: ignored by the filter
         self._rollback.record(imu, f.t_s, self._snapshot)
+        while self._ahead and self._ahead[0].t_s <= f.t_s + f.params.time_tol_s:
+            self._camera_frame(self._ahead.pop(0))  # the IMU has caught up with a held frame
+            if not tr.active:
+                self._ahead.clear()
         P_pose = f.pose_covariance()
         tr.update_status(imu.t_s, P_pose)
         x = f.state
@@ -382,10 +414,26 @@ class Tracker:
         tr = self._primary
         if tr.filter is None:
             return self._on_camera_optical(obs)
+        if tr.active and self._leads:
+            f = tr.filter
+            if f.t_s + f.params.time_tol_s < obs.t_s <= f.t_s + self.config.oosm_history_s:
+                # A negative rig offset (a frame stamped before its exposure): this frame is exposed
+                # after the latest IMU sample. Correcting now would propagate past the samples still
+                # to come, which the filter then ignores as out of order; it waits for them and is
+                # fitted in late (_on_imu).
+                self._ahead.append(obs)
+                self._ahead.sort(key=lambda o: o.t_s)
+                return None
+        self._camera_frame(obs)
+        return None
+
+    def _camera_frame(self, obs: CameraObservation) -> None:
+        """One camera frame for the inertial filter and the tools (association, corrections, starts)."""
+        tr = self._primary
         tools_active = any(t.active for t in self._tools)
         if not tr.active and not tools_active:  # nothing tracked: every blob goes to the initialisations
             self._initialise_from(obs, self._exposures, observe=True)
-            return None
+            return
         if tr.filter.measurement == "points":
             free = self._camera_points(tr, obs)
         elif tr.active:
@@ -395,7 +443,6 @@ class Tracker:
             self._book(obs, reps)
         if free is not None and self._any_inactive():
             self._initialise_from(free, self._free if tr.active else self._exposures, observe=False)
-        return None
 
     def _any_inactive(self) -> bool:
         return not self._primary.active or any(not t.active for t in self._tools)
@@ -414,13 +461,21 @@ class Tracker:
             self.noise.quantisation.observe(np.concatenate([np.asarray(o.uv_px, float).reshape(-1) for o in exposure]))
         tr = self._primary
         if not tr.active:
-            res = tr.try_initialise(exposure, self._imu_recent, self.noise.preview if adaptive else None)
+            res = tr.try_initialise(exposure, self._imu_recent, self.noise.preview if adaptive else None,
+                                    defer_later=True)
             if res is not None:
                 if adaptive:  # the initialisation's own pose fits seed the pixel-noise estimate
                     sigma = self.noise.seed(res.extra["fit_rss_px2"], res.extra["fit_dof"])
                     if sigma is not None:
                         self._apply_sigma(sigma)
-                self._rollback.start(tr.filter.t_s, self._snapshot())
+                # the roll-back starts at the exposure the track starts from; the samples taken since
+                # are applied and logged (with a camera latency the next frame precedes the latest)
+                f = tr.filter
+                self._rollback.start(f.t_s, self._snapshot())
+                for smp in tr.later_imu:
+                    f.propagate(smp)
+                    self._rollback.record(smp, f.t_s, self._snapshot)
+                tr.later_imu = []
                 if self._tools and res.pose is not None:
                     exposure = _without(exposure, res.pose.labels)
         for t in self._tools:
@@ -515,6 +570,8 @@ class Tracker:
     def _observe_noise(self, track: Track, t_s: float, uv, uv_pred, Hp, blob_idx, marker_idx) -> None:
         """Offer one camera's labelled blobs to the pixel-noise estimate (a settled track only) and
         hand a moved estimate to the filters."""
+        if self._redoing:  # a frame re-applied after a roll-back was offered when first applied
+            return
         wanted = self.noise.wants_frame()  # counts every labelled frame (the thinning is by frame count)
         if (not wanted or len(blob_idx) < 4 or track.status != TrackStatus.TRACKING
                 or t_s - track.tracking_since < self.config.noise_settle_s):
@@ -530,33 +587,44 @@ class Tracker:
             elif f is not None and abs(sigma - f.params.sigma_px) > 0.002 * sigma:  # replacing params is not free
                 f.params = f.params.with_(sigma_px=sigma)
 
-    def _out_of_sequence(self, obs: CameraObservation) -> None:
-        """Roll back to the last snapshot at or before the frame, then re-apply every input since
-        (IMU samples and camera frames) with the late frame in its place (:mod:`fusion.rollback`).
-        Every body tracked then and now goes back (a tool started since keeps its state and skips the
-        older frames)."""
+    def _out_of_sequence(self, obs) -> dict | CorrectionReport | None:
+        """Roll back to the last snapshot at or before the frame (a camera observation, or an
+        ``_Exposure`` of the indirect filter), then re-apply every input since (IMU samples and camera
+        frames) with the late frame in its place (:mod:`fusion.rollback`); then keep the state as a
+        snapshot. Every body tracked then and now goes back (a tool started since keeps its state and
+        skips the older frames); for an exposure only the Sensor Unit (the tools' frames are not
+        re-applied by the indirect filter's roll-back). A camera observation is booked here; an
+        exposure's report is returned (``None``: too late, counted)."""
         tr = self._primary
         back = self._rollback.rewind(obs, tr.filter.params.time_tol_s)
         if back is None:
             self.n_too_late += 1
-            return
+            return None
         self.n_oosm += 1
         snap, redo = back
+        only_unit = isinstance(obs, _Exposure)
         for name, s in snap:
             t = self.tracks[name]
-            if t.active:
+            if t.active and (t is tr or not only_unit):
                 t.restore(s)
         reps = None
         for inp in redo:
             if isinstance(inp, ImuSample):
                 for t in self._active():
                     t.redo_imu(inp)
-            elif inp is obs:
-                reps = self._associate_and_correct(inp)[0]
-            else:
-                self._associate_and_correct(inp)
-        if reps is not None:
+                continue
+            self._redoing = inp is not obs
+            try:
+                r = self._points_correction(tr, inp.frames) if isinstance(inp, _Exposure) else \
+                    self._associate_and_correct(inp)[0]
+            finally:
+                self._redoing = False
+            if inp is obs:
+                reps = r
+        self._rollback.keep(tr.filter.t_s, self._snapshot())
+        if reps is not None and not isinstance(obs, _Exposure):
             self._book(obs, reps)
+        return reps
 
     # ------------------------------------------------------------------ indirect filter
 
@@ -583,9 +651,21 @@ class Tracker:
     def _correct_indirect(self, tr: Track, exposure: list[CameraObservation]) -> None:
         f: IndirectRIEKF = tr.filter  # type: ignore[assignment]
         t = exposure[0].t_s
-        if t < f.t_s - f.params.time_tol_s:
-            self.n_too_late += 1
-            return
+        if t < f.t_s - f.params.time_tol_s:  # late (e.g. a camera latency): roll back like a direct filter
+            rep = self._out_of_sequence(_Exposure(t, tuple(exposure)))
+            if rep is None:
+                return
+        else:
+            rep = self._points_correction(tr, exposure)
+            self._rollback.record(_Exposure(t, tuple(exposure)), f.t_s, self._snapshot)
+        for o in exposure:
+            tr.health.markers_used[o.camera] = rep.n_used
+        tr.after_correction(exposure[-1].camera, rep, len(exposure[-1].uv_px))
+
+    def _points_correction(self, tr: Track, exposure) -> CorrectionReport:
+        """Stereo-match, triangulate, associate and correct one exposure (no status bookkeeping)."""
+        f: IndirectRIEKF = tr.filter  # type: ignore[assignment]
+        t = exposure[0].t_s
         f.propagate_to(t)
         by_cam = {o.camera: np.asarray(o.uv_px, float).reshape(-1, 2) for o in exposure}
         n_blobs = sum(len(v) for v in by_cam.values())
@@ -617,9 +697,7 @@ class Tracker:
                 if len(a.blob_idx):
                     r = f.correct_points(t, X[a.blob_idx], C[a.blob_idx], a.marker_idx)
                     rep = replace(r, n_rejected=n_blobs - 2 * r.n_used)
-        for o in exposure:
-            tr.health.markers_used[o.camera] = rep.n_used
-        tr.after_correction(exposure[-1].camera, rep, len(exposure[-1].uv_px))
+        return rep
 
     # ------------------------------------------------------------------ optical tracker
 

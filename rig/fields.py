@@ -86,6 +86,9 @@ KINDS: dict[str, KindSpec] = {k.name: k for k in (
              "tip of tool i in its frame T (pivot calibration)", optional=True),
     KindSpec("pivot_unit", ("sensor_units[{i}].tip_B_m",), "sensor_units", 0,
              "tip of the tool of sensor unit i in its body frame B (pivot calibration)", optional=True),
+    KindSpec("time_offset", ("cameras[{i}].time_offset_s",), "cameras", 0,
+             "exposure-to-stamp latency of camera i: a frame stamped t shows the scene at t - offset",
+             optional=True),
 )}
 PIVOT_KINDS = {"tool": "pivot", "sensor_unit": "pivot_unit"}  # rig.model.Body.kind -> calibration kind
 

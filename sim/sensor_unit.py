@@ -330,18 +330,61 @@ class _Run:
             key = f"tool/{name}/"
             imu_truth.update({key + "p_C": tk.p_C, key + "q_TC": tk.q_BC, key + "v_C": tk.v_C,
                               key + "omega_T": tk.omega_B, key + "present": present})
-        # -- cameras (one exposure for all cameras)
+        # -- cameras (one trigger for all, at ``cam_phase_s`` after the IMU grid; a frame stamped t shows
+        #    the scene at t - offset of its camera)
         phase_us = int(round(opt.cam_phase_s * 1e6))
         _, coffs = _grid(lo - phase_us, hi - phase_us, self.sim.cam_rate_hz)
         coffs = coffs + phase_us
-        ct_rel = coffs / 1e6 + opt.cam_time_offset_s
-        ckin = self.schedule(ct_rel)
         nc = len(rig.cameras)
+        offsets = opt.camera_offsets_s(nc)
+        blobs = [[None] * nc for _ in coffs]
+        parts = []
+        for d in sorted(set(offsets)):  # one pass per distinct offset (one pass when all are equal)
+            cams = [i for i in range(nc) if offsets[i] == d]
+            b, u, v, tu, tv = self._observe(coffs / 1e6 - d, tool_names)
+            for j in range(len(coffs)):
+                for i in cams:
+                    blobs[j][i] = b[j][i]
+            parts.append((cams, u, v, tu, tv))
+        nm = max(p[1].shape[2] for p in parts)
+        uv0 = np.full((len(coffs), nc, nm, 2), np.nan)
+        vis = np.zeros((len(coffs), nc, nm), bool)
+        tool_uv = {t.name: np.full((len(coffs), nc, t.n_markers, 2), np.nan) for t in rig.tools}
+        tool_vis = {t.name: np.zeros((len(coffs), nc, t.n_markers), bool) for t in rig.tools}
+        for cams, u, v, tu, tv in parts:
+            uv0[:, cams] = _pad(u, nm, np.nan)[:, cams]
+            vis[:, cams] = _pad(v, nm, False)[:, cams]
+            for name in tool_names:
+                tool_uv[name][:, cams] = tu[name][:, cams]
+                tool_vis[name][:, cams] = tv[name][:, cams]
+        csent = ~self._drops(len(coffs) * nc).reshape(len(coffs), nc)
+        if opt.cam_drop_prob > 0:
+            csent &= self._drop_rng.random(csent.shape) >= opt.cam_drop_prob
+        for j, off in enumerate(coffs):
+            t_us = (start + int(off)) & 0xFFFFFFFF
+            for i in range(nc):
+                s = self.seq["cam"] & 0xFF
+                self.seq["cam"] += 1
+                f = CameraFrame(s, t_us, i, tuple(Blob(x, y, sz) for x, y, sz in blobs[j][i])) if csent[j, i] else None
+                events.append((int(off), _ORDER_CAM + i, f, -1))
+        cam_truth = dict(cam_t_s=(start + coffs) / 1_000_000, cam_uv_px=uv0, cam_visible=vis, cam_sent=csent)
+        for name in tool_names:
+            cam_truth[f"tool/{name}/cam_uv_px"] = tool_uv[name]
+            cam_truth[f"tool/{name}/cam_visible"] = tool_vis[name]
+        events.sort(key=lambda e: (e[0], e[1]))
+        return _Block(events, imu_truth, cam_truth, offs, coffs)
+
+    def _observe(self, ct_rel: np.ndarray, tool_names: list[str]) -> tuple:
+        """Exposures at elapsed times ``ct_rel``: blobs ``[frame][camera]``, the unit's noise-free ``uv`` and
+        visibility, and each tool's (``{name: array}``)."""
+        rig = self.rig
+        nc = len(rig.cameras)
+        ckin = self.schedule(ct_rel)
         blobs, uv0, vis = [], [], []
         owners = self.schedule.owners(ct_rel)
         tools_cam = self.schedule.tools(ct_rel, tool_names)
-        tool_uv = {t.name: np.full((len(coffs), nc, t.n_markers, 2), np.nan) for t in rig.tools}
-        tool_vis = {t.name: np.zeros((len(coffs), nc, t.n_markers), bool) for t in rig.tools}
+        tool_uv = {t.name: np.full((len(ct_rel), nc, t.n_markers, 2), np.nan) for t in rig.tools}
+        tool_vis = {t.name: np.zeros((len(ct_rel), nc, t.n_markers), bool) for t in rig.tools}
         j = 0
         while j < len(owners):  # contiguous exposures of one object (the unit, or the target)
             e = j
@@ -364,22 +407,7 @@ class _Run:
         nm = max([u.shape[2] for u in uv0], default=len(self.markers_B))
         uv0 = np.concatenate([_pad(u, nm, np.nan) for u in uv0]) if uv0 else np.zeros((0, nc, nm, 2))
         vis = np.concatenate([_pad(v, nm, False) for v in vis]) if vis else np.zeros((0, nc, nm), bool)
-        csent = ~self._drops(len(coffs) * nc).reshape(len(coffs), nc)
-        if opt.cam_drop_prob > 0:
-            csent &= self._drop_rng.random(csent.shape) >= opt.cam_drop_prob
-        for j, off in enumerate(coffs):
-            t_us = (start + int(off)) & 0xFFFFFFFF
-            for i in range(nc):
-                s = self.seq["cam"] & 0xFF
-                self.seq["cam"] += 1
-                f = CameraFrame(s, t_us, i, tuple(Blob(x, y, sz) for x, y, sz in blobs[j][i])) if csent[j, i] else None
-                events.append((int(off), _ORDER_CAM + i, f, -1))
-        cam_truth = dict(cam_t_s=(start + coffs) / 1_000_000, cam_uv_px=uv0, cam_visible=vis, cam_sent=csent)
-        for name in tool_names:
-            cam_truth[f"tool/{name}/cam_uv_px"] = tool_uv[name]
-            cam_truth[f"tool/{name}/cam_visible"] = tool_vis[name]
-        events.sort(key=lambda e: (e[0], e[1]))
-        return _Block(events, imu_truth, cam_truth, offs, coffs)
+        return blobs, uv0, vis, tool_uv, tool_vis
 
 
 __all__ = ["SensorUnitSim", "PROTOCOL_VERSION", "FIRMWARE_VERSION"]

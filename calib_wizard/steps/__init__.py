@@ -12,16 +12,18 @@ from calib_wizard.steps.camera import CameraWizard, StereoWizard
 from calib_wizard.steps.imu import AccelWizard, GyroWizard, NoiseWizard
 from calib_wizard.steps.pivot import PivotUnitWizard, PivotWizard
 from calib_wizard.steps.pose import GravityWizard, MarkerBodyWizard
+from calib_wizard.steps.time_offset import TimeOffsetWizard
 
 WIZARDS: dict[str, type[Wizard]] = {
     "camera": CameraWizard, "stereo": StereoWizard, "accel": AccelWizard, "gyro": GyroWizard,
     "marker_body": MarkerBodyWizard, "noise": NoiseWizard, "gravity": GravityWizard,
     "pivot": PivotWizard, "pivot_unit": PivotUnitWizard,
+    "time_offset": TimeOffsetWizard,
 }
 
 
 def make_wizard(kind: str, rig, target=None, **options) -> Wizard:
-    """The wizard of ``kind`` (``marker-body`` or ``marker_body``); ValueError for an unknown kind."""
+    """The wizard of ``kind`` (``marker-body`` or ``marker_body``, ``time-offset``); ValueError for an unknown kind."""
     k = kind.replace("-", "_")
     if k not in WIZARDS:
         raise ValueError(f"unknown calibration kind {kind!r}; known: {', '.join(WIZARDS)}")
@@ -29,4 +31,4 @@ def make_wizard(kind: str, rig, target=None, **options) -> Wizard:
 
 
 __all__ = ["WIZARDS", "make_wizard", "Wizard", "Step", "CameraWizard", "StereoWizard", "AccelWizard", "GyroWizard",
-           "NoiseWizard", "MarkerBodyWizard", "GravityWizard", "PivotWizard", "PivotUnitWizard"]
+           "NoiseWizard", "MarkerBodyWizard", "GravityWizard", "PivotWizard", "PivotUnitWizard", "TimeOffsetWizard"]

@@ -370,17 +370,27 @@ class WizardManager:
             from rig.io import RigError
             from storage.errors import StaleActiveError
 
+            from calib_wizard.calibrate import fields_by_index
+
+            by_index = fields_by_index(rv["kind"], rv["fields"])
+            common = dict(quality=rv.get("quality") or {}, source_recording=None, author=author,
+                          note=note or f"wizard session {s.id}", activate=True)
             try:
-                v = store.add_version(name, rv["kind"], rv["index"], rv["fields"], quality=rv.get("quality") or {},
-                                      source_recording=None, author=author,
-                                      note=note or f"wizard session {s.id}", activate=True,
-                                      expect_active=basis_id)
+                if len(by_index) == 1:
+                    versions = [store.add_version(name, rv["kind"], rv["index"], rv["fields"], **common,
+                                                  expect_active=basis_id)]
+                else:  # a result for several targets (the time offsets of all cameras): one transaction
+                    versions = store.add_versions(name, rv["kind"], by_index, **common,
+                                                  expect_active={rv["index"]: basis_id})
             except StaleActiveError as e:
                 raise ControlError(409, f"stale review: {e}; collect more or compute again to review against "
                                         "it") from None
             except RigError as e:
                 raise ControlError(409, f"the store refused the calibration: {e}") from None
+            v = versions[0]
             saved = v.to_dict()
+            if len(versions) > 1:
+                saved["versions"] = [x.to_dict() for x in versions]
             saved["generation"] = int(store.generation(name))
             saved["rig"] = name
             s.finish("accepted", saved=json_clean(saved))

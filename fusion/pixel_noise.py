@@ -14,7 +14,11 @@ quantity directly (its residual over ``2n - 6`` dof). Summed over a running wind
 
 The estimate is bounded below by the quantisation noise of the blob coordinates (``q^2 / 12``,
 ``q`` detected from the data by :class:`QuantisationDetector`: whole pixels or the wire's
-1/16 px) plus a sensor floor, and above by the rig's tuning (``ceiling_px``).
+1/16 px) plus a sensor floor, and above by a sanity bound (:attr:`NoiseSchedule.ceiling_px`,
+5 px) that does not come from the rig. The rig's tuning is only the prior (``prior_px``: the value
+before any data). It used to be the ceiling as well: a rig tuned below the real noise then capped
+the estimate at its own value and the filter stayed overconfident (tuning 3x too low: NEES ~9x
+its dof, ``tests/fusion/test_tracker.py``) -- rig nominal values are hints, not bounds.
 
 One implementation for every path (direct filters, indirect filter, optical tracker): the
 caller decides which frames are eligible (e.g. a settled track), :meth:`PixelNoiseEstimator.add`
@@ -106,19 +110,28 @@ class NoiseSchedule:
     update_every: int = 25  # fits between updates once it is (before thinning)
     subsample: int = 3  # after the first value one frame in this many is fitted
     floor_px: float = 0.05  # sensor noise floor added to the quantisation noise
+    # Sanity bound of the estimate, whatever the rig says. A calibrated camera reprojects to well
+    # under a pixel and blob centroids of an LED are better still; "noise" of several pixels is
+    # mislabelled blobs, reflections or a broken calibration, and following it would widen the
+    # association gates (a few sigma) that decide which blobs feed the estimate: positive feedback.
+    # 5 px is an order of magnitude above any honest blob noise and still a usable gate.
+    ceiling_px: float = 5.0
 
 
 class PixelNoiseEstimator:
     """Running redundancy estimate of the pixel standard deviation (see the module docstring).
 
-    ``ceiling_px`` is the rig's tuning (the estimate never exceeds it); ``sigma_px`` is ``None``
-    until ``min_dof`` degrees of freedom were seen."""
+    ``prior_px`` is the rig's tuning: the value before any data (:meth:`preview` without fits),
+    never a bound; the estimate lies between the quantisation floor and ``schedule.ceiling_px``.
+    ``sigma_px`` is ``None`` until ``min_dof`` degrees of freedom were seen."""
 
-    def __init__(self, ceiling_px: float, schedule: NoiseSchedule | None = None):
-        if not ceiling_px > 0.0:
-            raise ValueError(f"ceiling_px must be positive, got {ceiling_px}")
-        self.ceiling_px = float(ceiling_px)
+    def __init__(self, prior_px: float, schedule: NoiseSchedule | None = None):
+        if not prior_px > 0.0:
+            raise ValueError(f"prior_px must be positive, got {prior_px}")
         self.schedule = schedule or NoiseSchedule()
+        if not self.schedule.ceiling_px > 0.0:
+            raise ValueError(f"NoiseSchedule.ceiling_px must be positive, got {self.schedule.ceiling_px}")
+        self.prior_px = float(prior_px)
         self.quantisation = QuantisationDetector()
         self.reset()
 
@@ -154,17 +167,28 @@ class PixelNoiseEstimator:
             return False
         return self.add(rss, 2 * k - 6)
 
+    @property
+    def ceiling_px(self) -> float:
+        """The sanity bound of the estimate (:attr:`NoiseSchedule.ceiling_px`, not the rig's)."""
+        return self.schedule.ceiling_px
+
+    @property
+    def at_ceiling(self) -> bool:
+        """Whether the estimate is held at the sanity bound (the data say more: something is wrong)."""
+        return self.sigma_px is not None and self.sigma_px >= self.schedule.ceiling_px
+
     def bounded(self, var_px2: float) -> float:
         """``sigma_px`` for an estimated pixel variance: at least the quantisation noise of the
-        coordinates (``q^2/12``, ``q`` detected from the data) plus the floor, at most the ceiling."""
+        coordinates (``q^2/12``, ``q`` detected from the data) plus the floor, at most the sanity
+        bound."""
         q = self.quantisation.quantum_px
         floor2 = q * q / 12.0 + self.schedule.floor_px ** 2
-        return math.sqrt(min(max(var_px2, floor2), self.ceiling_px ** 2))
+        return math.sqrt(min(max(var_px2, floor2), self.schedule.ceiling_px ** 2))
 
     def preview(self, rss_px2: float, dof: int) -> float:
         """The value :meth:`seed` would give with these fits (nothing is changed)."""
         if dof <= 0 or not math.isfinite(rss_px2):
-            return self.sigma_px if self.sigma_px is not None else self.ceiling_px
+            return self.sigma_px if self.sigma_px is not None else self.prior_px
         return self.bounded((self._sum + rss_px2) / (self._dof + dof))
 
     def seed(self, rss_px2: float, dof: int) -> float | None:

@@ -31,7 +31,8 @@ Camera frame
     filter time is applied by roll-back (direct filters; the indirect filter drops it, counted).
 
 Pixel noise (``adaptive_pixel_noise``)
-    Starts from the rig's tuning and follows :class:`fusion.pixel_noise.PixelNoiseEstimator`,
+    Starts from the rig's tuning (a prior, not a bound: the estimate may exceed it, up to the
+    sanity bound ``noise_ceiling_px``) and follows :class:`fusion.pixel_noise.PixelNoiseEstimator`,
     seeded at each initialisation by the initialisation's own pose fits (stereo: 10 dof per
     exposure; the initial pose covariance uses the same value), then from 0.3 s of tracking on
     the running estimate (only associated blobs enter it). The filter's ``sigma_px`` is
@@ -117,10 +118,12 @@ class TrackerConfig:
     noise_update_every: int = 25  # frames between updates of the filter's sigma_px
     noise_subsample: int = 3  # one frame in this many enters the estimate (it needs no more)
     noise_floor_px: float = 0.05  # sensor noise floor added to the quantisation noise
+    noise_ceiling_px: float = 5.0  # sanity bound of the estimate (not the rig's tuning: NoiseSchedule)
 
     def noise_schedule(self) -> NoiseSchedule:
         return NoiseSchedule(self.noise_min_dof, self.noise_window, self.noise_update_every_early,
-                             self.noise_update_every, self.noise_subsample, self.noise_floor_px)
+                             self.noise_update_every, self.noise_subsample, self.noise_floor_px,
+                             self.noise_ceiling_px)
 
 
 def warm_up() -> None:

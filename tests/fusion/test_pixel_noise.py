@@ -27,7 +27,7 @@ def test_fit_rss_is_the_least_squares_residual():
 @pytest.mark.parametrize("sigma", [0.4, 0.9])
 def test_estimate_recovers_the_drawn_noise_whatever_the_pose_error(sigma):
     rng = np.random.default_rng(2)
-    est = PixelNoiseEstimator(ceiling_px=10.0, schedule=NoiseSchedule(subsample=1, floor_px=0.0))
+    est = PixelNoiseEstimator(prior_px=10.0, schedule=NoiseSchedule(subsample=1, floor_px=0.0))
     est.quantisation.observe(np.array([0.5, 0.25]))  # not whole pixels: the floor is (1/16)^2/12
     idx = np.arange(4)
     for _ in range(600):
@@ -37,29 +37,37 @@ def test_estimate_recovers_the_drawn_noise_whatever_the_pose_error(sigma):
     assert est.sigma_px == pytest.approx(sigma, rel=0.06)
 
 
-def test_estimate_is_bounded_by_quantisation_and_by_the_rig_tuning():
+def test_estimate_is_bounded_by_quantisation_and_by_a_sanity_bound_not_by_the_rig_tuning():
+    """The rig's tuning is a prior: noise above it is followed (a rig tuned 4x too low does not cap
+    the estimate at its value); only the sanity bound (5 px by default) does."""
     rng = np.random.default_rng(3)
     idx = np.arange(5)
-    low = PixelNoiseEstimator(ceiling_px=10.0, schedule=NoiseSchedule(subsample=1))
-    high = PixelNoiseEstimator(ceiling_px=0.5, schedule=NoiseSchedule(subsample=1))
+    low = PixelNoiseEstimator(prior_px=10.0, schedule=NoiseSchedule(subsample=1))
+    high = PixelNoiseEstimator(prior_px=0.5, schedule=NoiseSchedule(subsample=1))
+    wild = PixelNoiseEstimator(prior_px=0.5, schedule=NoiseSchedule(subsample=1, ceiling_px=1.5))
     for _ in range(100):
         uv, uv_pred, Hp = _frame(rng, 5, 1e-6)
         low.fit(uv, uv_pred, Hp, idx, idx)
         uv, uv_pred, Hp = _frame(rng, 5, 2.0)
         high.fit(uv, uv_pred, Hp, idx, idx)
+        wild.fit(uv, uv_pred, Hp, idx, idx)
     assert low.sigma_px == pytest.approx(np.sqrt(1.0 / 12.0 + 0.05 ** 2))  # whole pixels (nothing else seen)
-    assert high.sigma_px == pytest.approx(0.5)
+    assert high.sigma_px == pytest.approx(2.0, rel=0.15) and not high.at_ceiling  # 4x the prior
+    assert high.ceiling_px == NoiseSchedule().ceiling_px == 5.0
+    assert wild.sigma_px == pytest.approx(1.5) and wild.at_ceiling
     assert not low.fit(uv, uv_pred, Hp, idx[:3], idx[:3])  # 3 blobs: no redundancy beyond 6 dof
 
 
 def test_no_value_before_enough_degrees_of_freedom():
-    est = PixelNoiseEstimator(ceiling_px=10.0, schedule=NoiseSchedule(min_dof=80, update_every_early=1))
+    est = PixelNoiseEstimator(prior_px=10.0, schedule=NoiseSchedule(min_dof=80, update_every_early=1))
     for _ in range(39):
         est.add(2.0 * 0.25, 2)
     assert est.sigma_px is None and est.dof == 78
     assert est.add(0.5, 2) and est.sigma_px == pytest.approx(0.5)
     with pytest.raises(ValueError):
-        PixelNoiseEstimator(ceiling_px=0.0)
+        PixelNoiseEstimator(prior_px=0.0)
+    with pytest.raises(ValueError):
+        PixelNoiseEstimator(prior_px=1.0, schedule=NoiseSchedule(ceiling_px=0.0))
 
 
 def test_quantisation_detector():
@@ -74,7 +82,7 @@ def test_quantisation_detector():
 
 
 def test_an_initialisation_seeds_the_estimate_at_once_and_preview_agrees():
-    est = PixelNoiseEstimator(ceiling_px=10.6)
+    est = PixelNoiseEstimator(prior_px=10.6)
     assert est.preview(0.0, 0) == 10.6 and est.seed(1.0, 0) is None  # nothing to seed from
     rss, dof = 0.45 ** 2 * 20, 20  # two stereo exposures of 4 markers: 10 dof each
     p = est.preview(rss, dof)

@@ -244,3 +244,38 @@ def test_seeded_pixel_noise_on_other_noise_levels(thesis_rig, opt):
     sigma0, e_p, _, _ = _early(thesis_rig, to_inputs(frames, thesis_rig), truth, 0.5, 2.0)
     assert abs(sigma0 / sigma_true - 1.0) < 0.4
     assert e_p < 1.5e-3 * sigma_true / 0.42
+
+
+def _pose_nees_per_dof(ests, truth, t_from):
+    """Mean over estimates after ``t_from`` of ``e^T P_pose^-1 e / 6`` (``e = [dp_C, dtheta_C]``)."""
+    t, ep, eth = _errors(ests, truth)
+    w = t - truth.t_s[0] >= t_from
+    P = np.array([e.P_pose for e in ests])[w]
+    e = np.concatenate([ep[w], eth[w]], axis=1)
+    return float(np.mean(np.einsum("ni,ni->n", e, np.linalg.solve(P, e[:, :, None])[:, :, 0]))) / 6.0
+
+
+def test_a_rig_tuned_3x_below_the_real_pixel_noise_does_not_make_the_filter_overconfident(thesis_rig):
+    """Rig nominal values are hints: with the rig's pixel tuning 3x below the data's noise the
+    estimate follows the data (the rig's value is a prior, not the ceiling), and the reported pose
+    covariance is consistent with the errors against truth (NEES per dof near 1). Holding the
+    estimate at the rig's value (the old ceiling, reproduced by ``noise_ceiling_px``) leaves the
+    filter overconfident by about the square of the factor."""
+    o = SimOptions(pixel_noise_px=0.6)
+    sigma_true = float(np.sqrt(o.pixel_noise_px ** 2 + o.pixel_quantum_px ** 2 / 12))  # whole pixels
+    tuning = sigma_true / 3.0
+    rig = replace(thesis_rig, filter=replace(thesis_rig.filter,
+                                             pixel_noise_px_rtHz=tuning / np.sqrt(thesis_rig.camera_rate_hz)))
+    assert FilterParams.from_rig(rig).sigma_px == pytest.approx(tuning)
+    data, truth = SensorUnitSim(rig, "freehand", 5, o).generate(6.0)
+    frames, _ = decode_bytes(data)
+    inputs = to_inputs(frames, rig)
+    tr, ests, _, _ = _run(rig, inputs=inputs)
+    assert tr.status == TrackStatus.TRACKING
+    assert tr.health()["sigma_px"] == pytest.approx(sigma_true, rel=0.15)  # the data's, not the rig's
+    nees = _pose_nees_per_dof(ests, truth, 2.0)
+    capped, ests_c, _, _ = _run(rig, inputs=inputs, config=TrackerConfig(noise_ceiling_px=tuning))
+    assert capped.health()["sigma_px"] == pytest.approx(tuning)
+    nees_capped = _pose_nees_per_dof(ests_c, truth, 2.0)
+    print(f"sigma {tr.health()['sigma_px']:.3f} px (true {sigma_true:.3f}); NEES/dof {nees:.2f}, held at the rig tuning {nees_capped:.2f}")
+    assert 0.4 < nees < 2.0 and nees_capped > 4.0, (nees, nees_capped)

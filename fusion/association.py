@@ -11,7 +11,7 @@ chi-square with 2 dof, so a pair is *gated* when ``d2 <= chi2_2(gate_prob)``
 (13.8 for 99.9 %).
 
 The thesis leaves the assignment itself open; here it is the optimal one
-(``scipy.optimize.linear_sum_assignment``) on a cost matrix augmented so that
+(``linear_sum_assignment``: scipy's algorithm, :mod:`fusion.assignment`) on a cost matrix augmented so that
 every blob may stay unassigned at the gate cost and every marker may be
 missing at no cost::
 
@@ -48,8 +48,8 @@ from typing import NamedTuple
 
 import numpy as np
 from numba import njit
-from scipy.optimize import linear_sum_assignment
-from scipy.special import chdtri
+from fusion.assignment import linear_sum_assignment
+from fusion.chi2 import chi2_isf
 
 _INF = np.inf
 _BIG = 1e12
@@ -74,7 +74,7 @@ def chi2_gate(prob: float = 0.999, dof: int = 2) -> float:
         raise ValueError(f"gate probability must be in (0, 1); got {prob}")
     if dof == 2:
         return float(-2.0 * np.log1p(-prob))
-    return float(chdtri(dof, 1.0 - prob))
+    return chi2_isf(1.0 - prob, dof)
 
 
 def mahalanobis_d2(uv_blobs: np.ndarray, uv_pred: np.ndarray, S: np.ndarray) -> np.ndarray:

@@ -42,10 +42,24 @@ def fit_rss(Hp, y):  # pragma: no cover - compiled
     """Residual sum of squares of the least-squares fit ``y ~ Hp d`` (``Hp (m, 6)``) by the normal
     equations, ``|y|^2 - |L^-1 b|^2`` with ``L L^T = H^T H`` and ``b = H^T y`` (6 unknowns, well
     conditioned for k >= 4 markers); nan when ``H^T H`` is not positive definite (a degenerate
-    geometry: there is no redundancy to measure). Cholesky by hand: numba's raises instead."""
-    b = Hp.T @ y
-    N = Hp.T @ Hp
-    n = N.shape[0]
+    geometry: there is no redundancy to measure). Cholesky by hand: numba's raises instead; the
+    products by loops too (a matrix product in a numba kernel loads scipy's BLAS, ~0.5 s of every
+    process start)."""
+    m, n = Hp.shape
+    b = np.zeros(n)
+    N = np.zeros((n, n))
+    yy = 0.0
+    for r in range(m):
+        yr = y[r]
+        yy += yr * yr
+        for i in range(n):
+            h = Hp[r, i]
+            b[i] += h * yr
+            for j in range(i + 1):
+                N[i, j] += h * Hp[r, j]
+    for i in range(n):
+        for j in range(i):
+            N[j, i] = N[i, j]
     L = np.zeros((n, n))
     scale = 0.0
     for i in range(n):
@@ -72,7 +86,7 @@ def fit_rss(Hp, y):  # pragma: no cover - compiled
             s -= L[i, k] * z[k]
         z[i] = s / L[i, i]
         zz += z[i] * z[i]
-    r = float(y @ y - zz)
+    r = yy - zz
     return max(r, 0.0) if np.isfinite(r) else np.nan
 
 

@@ -20,7 +20,7 @@ of a pair is the symmetric epipolar distance in (ideal) pixels: the mean of
 the distance of ``x_b`` to the epipolar line ``F x_a`` and of ``x_a`` to
 ``F^T x_b``. Pairs beyond the gate, or whose triangulated point is not in
 front of both cameras, are forbidden; among the rest the optimal assignment
-(``scipy.optimize.linear_sum_assignment`` on a cost matrix augmented with
+(``linear_sum_assignment``, scipy's algorithm in :mod:`fusion.assignment`, on a cost matrix augmented with
 "unmatched" entries at the gate) gives :func:`match_pair`. Markers that lie
 on one epipolar plane (on the thesis tool, markers 1-2 and 3-4 share a row of
 the marker model, so a tool held level puts them on one epipolar line of the
@@ -46,9 +46,9 @@ from typing import Sequence
 
 import cv2
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from fusion import camera as cam_model
+from fusion.assignment import linear_sum_assignment
 from fusion import so3
 from rig.model import Camera
 
@@ -186,7 +186,8 @@ def pair_hypotheses(cam_a: Camera, cam_b: Camera, uv_a: np.ndarray, uv_b: np.nda
     # upper bound on the cardinality still reachable from row i on
     reach = np.cumsum([len(c) > 0 for c in cands][::-1])[::-1].tolist() + [0]
     # the maximum cardinality of the gated graph (an assignment on 0/1 costs)
-    G = np.where(np.isfinite(D), -1.0, 0.0)
+    G = np.zeros((max(na, nb), max(na, nb)))  # square (zero rows or columns change no optimum)
+    G[:na, :nb] = np.where(np.isfinite(D), -1.0, 0.0)
     r, c = linear_sum_assignment(G)
     kmax = int(-G[r, c].sum())
     found: list[tuple[list[int], list[int]]] = []

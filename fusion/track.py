@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-from scipy.special import chdtri  # the chi-square quantile without importing scipy.stats (~0.5 s)
 
+from fusion.chi2 import chi2_isf  # the chi-square quantile without importing scipy (~0.5 s)
 from fusion.filter_base import InertialFilter
 from fusion.init import initialise
 from fusion.optical import OpticalTracker
@@ -223,7 +223,7 @@ class Track:
         lim = self._nis_limits.get(dof)
         if lim is None:
             cfg = self.config
-            lim = self._nis_limits[dof] = max(float(chdtri(dof, cfg.nis_alpha)), cfg.nis_divergence_ratio * dof)
+            lim = self._nis_limits[dof] = max(chi2_isf(cfg.nis_alpha, dof), cfg.nis_divergence_ratio * dof)
         return lim
 
     def update_status(self, t_s: float, P_pose: np.ndarray | None = None) -> None:

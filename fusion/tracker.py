@@ -52,6 +52,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from fusion.assignment import linear_sum_assignment
 from fusion.association import assign, associate, associate_bodies, chi2_gate
 from fusion.exposure import ExposureGatherer
 from fusion.filter_base import InertialFilter
@@ -134,6 +135,7 @@ def warm_up() -> None:
     warm_filters()
     fit_rss(np.eye(8, 6), np.ones(8))
     associate(np.zeros((1, 2)), np.zeros((1, 2)), np.eye(2)[None], gate_d2=1.0)
+    linear_sum_assignment(np.eye(2))
 
 
 class Tracker:

@@ -561,7 +561,23 @@ class InertialFilter:
         markers ``marker_idx (k,)``. Propagates to ``t_s`` first (held input) if needed; a frame
         before the filter time is refused (``n_late``). Markers behind the camera (depth below
         ``min_depth_m``) or non-finite blobs are not used and reported as rejected."""
-        return self.correct_frame(t_s, ((camera, uv_px, marker_idx),))
+        # correct_frame with one camera, without its per-observation bookkeeping (the tracker's
+        # call per camera frame: a few microseconds of Python matter here)
+        self._require_init()
+        cam = self._check_camera(camera)
+        uv = np.ascontiguousarray(uv_px, dtype=np.float64).reshape(-1, 2)
+        k = len(uv)
+        idx = self._idx_array(marker_idx, k)
+        if not self._sync(t_s) or k == 0:
+            return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
+        if 2 * k > self._rows_cap:
+            self._ensure_rows(2 * k)
+        n = self._k.stack_pixels(self._spec, self._buf, self._cfg, self._cams, cam, self.markers_B_m, idx, uv,
+                                 self._Hs_ws, self._y_ws, self._uvh_ws, self._depth_ws, 0)
+        nis = self._apply(2 * n, self._r_px, _EMPTY_RM, False) if n else None
+        if nis is None:
+            return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
+        return CorrectionReport(float(t_s), cam, n, k - n, nis, 2 * n)
 
     def correct_frame(self, t_s: float, observations) -> CorrectionReport:
         """One joint update with the associated blobs of several cameras taken at ``t_s``:
@@ -635,7 +651,12 @@ class InertialFilter:
 
     def innovation_cov(self, camera: int) -> np.ndarray:
         """``S (n, 2, 2) = H_i P H_i^T + sigma_px^2 I`` of every marker in ``camera``."""
-        return self.gating(camera)[3]
+        self._require_init()
+        cam = self._check_camera(camera)
+        S = np.empty((len(self.markers_B_m), 2, 2))
+        self._k.innovation_cov(self._spec, self._buf, self._cfg, self._cams, cam, self.markers_B_m, self._idx_all,
+                               self._Hs_ws, self._uvh_ws, self._depth_ws, S)
+        return S
 
     def gating(self, camera: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Everything a tracker needs to associate one camera's blobs, from one pass of the pixel

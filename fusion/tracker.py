@@ -45,7 +45,8 @@ Camera latency
     (:class:`fusion.track.TrackTimeouts`).
 
 Pixel noise (``adaptive_pixel_noise``)
-    Starts from the rig's tuning and follows :class:`fusion.pixel_noise.PixelNoiseEstimator`,
+    Starts from the rig's tuning (a prior, not a bound: the estimate may exceed it, up to the
+    sanity bound ``noise_ceiling_px``) and follows :class:`fusion.pixel_noise.PixelNoiseEstimator`,
     seeded at each initialisation by the initialisation's own pose fits (stereo: 10 dof per
     exposure; the initial pose covariance uses the same value), then from 0.3 s of tracking on
     the running estimate (only associated blobs enter it). The filter's ``sigma_px`` is
@@ -90,6 +91,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from fusion.assignment import linear_sum_assignment
 from fusion.association import assign, associate, associate_bodies, chi2_gate, explained_blobs
 from fusion.body_filter import MotionModel
 from fusion.exposure import ExposureGatherer
@@ -182,10 +184,12 @@ class TrackerConfig:
     tool_motion: str = "hand"  # every other tool
     tool_sigma_v_m_s: float = 0.2  # velocity uncertainty at a tool's start (per axis)
     tool_sigma_w_rad_s: float = 1.0  # angular rate uncertainty at a tool's start (per axis)
+    noise_ceiling_px: float = 5.0  # sanity bound of the estimate (not the rig's tuning: NoiseSchedule)
 
     def noise_schedule(self) -> NoiseSchedule:
         return NoiseSchedule(self.noise_min_dof, self.noise_window, self.noise_update_every_early,
-                             self.noise_update_every, self.noise_subsample, self.noise_floor_px)
+                             self.noise_update_every, self.noise_subsample, self.noise_floor_px,
+                             self.noise_ceiling_px)
 
 
 def warm_up() -> None:
@@ -199,6 +203,7 @@ def warm_up() -> None:
     from fusion import _nav_kernels
 
     _nav_kernels.warm_up()
+    linear_sum_assignment(np.eye(2))
 
 
 class Tracker:

@@ -146,10 +146,10 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
         return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": "2"})
 
     from server.routes import auth as auth_routes
-    from server.routes import calibrations, control, docs, pages, pose, recordings, status, view3d, ws
+    from server.routes import bodies, calibrations, control, docs, pages, pose, recordings, status, view3d, ws
     from server.routes import wizards
 
-    for r in (pose.router, status.router, control.router, recordings.router, calibrations.router, ws.router,
+    for r in (pose.router, bodies.router, status.router, control.router, recordings.router, calibrations.router, ws.router,
               pages.router, auth_routes.router, docs.router, view3d.router):
         app.include_router(r)
     app.include_router(wizards.router)  # the calibration wizards (their own lifespan: sessions)

@@ -69,6 +69,48 @@ def nis_bound(dof: int) -> float | None:
     return b
 
 
+def _status(s) -> str:
+    return s.value if hasattr(s, "value") else str(s)
+
+
+def _tip(tip) -> dict[str, Any] | None:
+    if tip is None:
+        return None
+    return {"p_m": _arr(tip.p_F), "P": _arr(tip.P), "r95_mm": _f(tip.r95_mm)}
+
+
+def body_dict(b, pub: Published | None = None) -> dict[str, Any]:
+    """One :class:`fusion.types.BodyState` (pose of its frame in ``C``, status, quality, tip in ``C``);
+    with ``pub`` stale (freshness), its status is ``pub.status`` whatever the tracker said."""
+    stale = pub is not None and pub.status is not None
+    return {
+        "name": b.name, "kind": b.kind, "t_s": _f(b.t_s),
+        "status": pub.status if stale else _status(b.status),
+        "state": "missing" if stale and pub.status == "lost" else ("stale" if stale else b.state),
+        "fresh": not stale,
+        "p_C": _arr(b.p_C), "q_XC": _arr(b.q_XC), "P_pose": _arr(b.P_pose),
+        "sigma_p_m": _arr(np.sqrt(np.clip(np.diagonal(b.P_pose)[:3], 0.0, None))),
+        "n_markers": int(b.n_markers), "markers_used": [int(n) for n in b.markers_used],
+        "partly_hidden": bool(b.partly_hidden),
+        "rms_px": _f(b.rms_px), "rms_mm": _f(b.rms_mm), "nis": _f(b.nis), "nis_dof": int(b.nis_dof),
+        "age_s": _f(b.age_s), "loss_reason": b.loss_reason.name.lower() if b.loss_reason.value else "",
+        "tip_C": _tip(b.tip_C),
+    }
+
+
+def relative_dict(r, pub: Published | None = None) -> dict[str, Any]:
+    """One :class:`fusion.types.RelativeState` (``<body>ToReference``); stale with ``pub`` like :func:`body_dict`."""
+    stale = pub is not None and pub.status is not None
+    return {
+        "name": r.name, "body": r.body, "reference": r.reference, "t_s": _f(r.t_s),
+        "status": pub.status if stale else _status(r.status), "fresh": not stale,
+        "reason": pub.reason if stale else (r.reason or None),
+        "p_R": _arr(r.p_R), "q_XR": _arr(r.q_XR), "P_pose": _arr(r.P_pose),
+        "sigma_p_m": _arr(np.sqrt(np.clip(np.diagonal(r.P_pose)[:3], 0.0, None))),
+        "tip_R": _tip(r.tip_R),
+    }
+
+
 def estimate_dict(pub: Published) -> dict[str, Any]:
     e = pub.est
     return {
@@ -93,6 +135,10 @@ def estimate_dict(pub: Published) -> dict[str, Any]:
         "markers_used": [int(n) for n in e.markers_used],
         "filter": pub.filter,
         "lag_ms": _f(pub.lag_s * 1e3),
+        "body": e.body or None,
+        "reference": e.reference,
+        "bodies": [body_dict(b, pub) for b in e.bodies],
+        "relative": [relative_dict(r, pub) for r in e.relative],
     }
 
 

@@ -34,6 +34,95 @@ class ErrorPublic(BaseModel):
 # ---------------------------------------------------------------------------------- pose
 
 
+class TipPublic(BaseModel):
+    """A tool tip in some frame with its covariance and 95 % radius (``fusion.relative``)."""
+
+    p_m: list[float | None] = Field(description="tip position, m (null when not finite)")
+    P: list[list[float | None]] = Field(description="3x3 covariance of the tip position, m^2")
+    r95_mm: float | None = Field(description="largest semi-axis of the 95 % ellipsoid, mm")
+
+
+class BodyPublic(BaseModel):
+    """One tracked body at the estimate's instant: pose of its frame in C, status and quality."""
+
+    name: str
+    kind: Literal["sensor_unit", "tool"]
+    t_s: float | None
+    status: PoseStatusName = Field(description="the tracker's status of this body, or stale / lost (freshness)")
+    state: str = Field(description="for people: tracking, partly hidden, coasting, missing (or stale)")
+    fresh: bool
+    p_C: list[float | None] = Field(description="origin of the body frame in C, m (null: not tracked)")
+    q_XC: list[float | None] = Field(description="maps body vectors to C, wxyz (null: not tracked)")
+    P_pose: list[list[float | None]] = Field(description="6x6 covariance of [dp_C (m), dtheta_C (rad)]")
+    sigma_p_m: list[float | None]
+    n_markers: int
+    markers_used: list[int] = Field(description="markers used per camera at its last frame")
+    partly_hidden: bool = Field(description="tracking, but some camera saw fewer than all of its markers")
+    rms_px: float | None = Field(description="RMS post-fit pixel residual of the blobs used")
+    rms_mm: float | None = Field(description="the same as a lateral distance at the markers, mm")
+    nis: float | None
+    nis_dof: int
+    age_s: float | None = Field(description="device time since a marker of the body was used, s")
+    loss_reason: str
+    tip_C: TipPublic | None = Field(None, description="the tool tip in C (rig tip, body tracked)")
+
+
+class RelativePublic(BaseModel):
+    """Pose of ``body`` in the reference body's frame R (``<body>ToReference``)."""
+
+    name: str
+    body: str
+    reference: str
+    t_s: float | None
+    status: PoseStatusName = Field(description="the worse of the two bodies' statuses, or stale / lost")
+    fresh: bool
+    reason: str | None = Field(description="why it is not tracking (e.g. 'reference Reference lost')")
+    p_R: list[float | None] = Field(description="origin of the body in R, m")
+    q_XR: list[float | None] = Field(description="maps body vectors to R, wxyz")
+    P_pose: list[list[float | None]] = Field(description="6x6 covariance of [dp_R (m), dtheta_R (rad)]")
+    sigma_p_m: list[float | None]
+    tip_R: TipPublic | None = None
+
+
+class BodyPosePublic(BaseModel):
+    """The pose of one body in C, or in another body's frame (``/api/pose?body=&relative_to=``)."""
+
+    seq: int
+    t_s: float | None
+    body: str
+    relative_to: str | None = Field(description="the frame the pose is in: a body's name, null = C")
+    p_m: list[float | None] = Field(description="origin of the body in that frame, m")
+    q: list[float | None] = Field(description="maps body vectors to that frame, wxyz")
+    P_pose: list[list[float | None]] = Field(description="6x6 covariance of [dp (m), dtheta (rad)] in that frame")
+    sigma_p_m: list[float | None]
+    status: PoseStatusName
+    fresh: bool
+    reason: str | None
+    reason_code: str | None = None
+    tip: TipPublic | None = Field(None, description="the tool tip in that frame with its 95 % radius")
+    state: BodyPublic = Field(description="the body itself in C (status, quality)")
+    filter: str
+    age_ms: float
+
+
+class BodyInfoPublic(BaseModel):
+    name: str
+    kind: Literal["sensor_unit", "tool"]
+    n_markers: int
+    reference: bool = Field(description="the rig's reference body (relative poses are in its frame)")
+    tracked: bool = Field(description="the tracker follows it (the rig's further Sensor Units are not)")
+    tip_X_m: list[float] | None = Field(description="tool tip in the body frame, m (pivot calibration)")
+    latest: BodyPublic | None = Field(description="the body in the latest estimate (null before one)")
+
+
+class BodiesPublic(BaseModel):
+    """The rig's bodies and their latest state."""
+
+    reference: str | None
+    bodies: list[BodyInfoPublic]
+    relative: list[RelativePublic] = Field(description="every other body in the reference's frame, latest")
+
+
 class PosePublic(BaseModel):
     """The latest estimate of the tracked Sensor Unit."""
 
@@ -61,6 +150,11 @@ class PosePublic(BaseModel):
     filter: str = Field(description="filter that produced the estimate")
     lag_ms: float | None = Field(description="processing lag: publication minus read of the IMU frame, ms")
     age_ms: float = Field(description="host time since publication, ms")
+    body: str | None = Field(None, description="the Sensor Unit these fields are of")
+    reference: str | None = Field(None, description="the rig's reference body")
+    bodies: list[BodyPublic] = Field(default_factory=list, description="every body of the rig at t_s")
+    relative: list[RelativePublic] = Field(default_factory=list,
+                                           description="every other body in the reference's frame, with tips")
 
 
 class PoseHistoryPublic(BaseModel):

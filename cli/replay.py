@@ -19,6 +19,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="pixel noise (1 sigma, px) instead of the automatic estimate")
     p.add_argument("--rig-tuning", action="store_true",
                    help="use the rig's filter.pixel_noise_px_rtHz tuning as it is (thesis 4.59), no estimation")
+    p.add_argument("--body", default=None, metavar="NAME",
+                   help="write this body's poses (a body of the rig: the Sensor Unit or a tool) instead of the "
+                        "Sensor Unit's full state; rows where it has no pose are left out")
+    p.add_argument("--relative-to", default=None, metavar="NAME",
+                   help="write the poses in this body's frame (position of the body origin in it, q from the "
+                        "body to it; tracking only while both bodies are); default body: the Sensor Unit")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
@@ -36,6 +42,18 @@ def run(args: argparse.Namespace) -> int:
     options = ReplayOptions(sigma_px=args.sigma_px, rig_tuning=args.rig_tuning)
     data, sidecar = read_recording(args.recording)
     rig = load_rig(args.rig) if args.rig else None
+    per_body = args.body is not None or args.relative_to is not None
+    if per_body:
+        from pipeline.jobs import rig_for_recording
+
+        names_rig = rig_for_recording(rig, sidecar, args.rig)[0]
+        names = [b.name for b in names_rig.bodies]
+        for opt, n in (("--body", args.body), ("--relative-to", args.relative_to)):
+            if n is not None and n not in names:
+                raise CliError(f"{opt}: no body {n!r} in the rig {names_rig.name!r} (bodies: {', '.join(names)})")
+        body = args.body or names_rig.unit.name
+        if body == args.relative_to:
+            raise CliError(f"--body and --relative-to are the same body {body!r}")
     bar = None
     if not args.quiet and sys.stderr.isatty():
         from tqdm import tqdm
@@ -60,12 +78,22 @@ def run(args: argparse.Namespace) -> int:
     load_s = t0 - t_load
     if bar is not None:
         bar.close()
+    if per_body:
+        from pipeline.replay import body_rows_to_csv
+
+        tip = names_rig.body(body).tip_X_m
+
+        def write(fh):
+            return body_rows_to_csv(res.estimates, fh, body, args.relative_to, tip)
+    else:
+        def write(fh):
+            return estimates_to_csv(res.estimates, fh)
     if args.out == "-":
-        n = estimates_to_csv(res.estimates, sys.stdout)
+        n = write(sys.stdout)
     else:
         tmp = args.out + ".tmp"
         with open(tmp, "w", encoding="utf-8", newline="") as fh:
-            n = estimates_to_csv(res.estimates, fh)
+            n = write(fh)
         import os
 
         os.replace(tmp, args.out)

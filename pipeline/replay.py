@@ -30,6 +30,15 @@ CSV_COLUMNS = (
     "status", "nis",
 )
 
+# ``oitrack replay --body NAME [--relative-to REF]``: the same leading columns (the body's origin in the
+# reference body's frame, or in C, and q from the body to that frame), then its uncertainty, status,
+# quality and tip
+BODY_CSV_COLUMNS = (
+    "t_s", "px_m", "py_m", "pz_m", "qw", "qx", "qy", "qz",
+    "std_px_m", "std_py_m", "std_pz_m", "std_thx_rad", "std_thy_rad", "std_thz_rad",
+    "status", "rms_px", "rms_mm", "nis", "tipx_m", "tipy_m", "tipz_m", "tip_r95_mm",
+)
+
 
 @dataclass
 class ReplayResult:
@@ -78,6 +87,43 @@ def replay_bytes(data: bytes, rig, filter_name: str = "riekf", params: FilterPar
         progress(n, n)
     return ReplayResult(ests, stats.to_dict(), tracker.health(), n)
 
+
+def body_rows(estimates: Iterable[Estimate], body: str, relative_to: str | None = None, tip_X_m=None):
+    """``(t_s, p, q, P_pose, status, BodyState, Tip | None)`` of ``body`` in C, or in the frame of the
+    body ``relative_to`` (:func:`fusion.relative.relative_state`: tracking only while both are), at every
+    estimate where it has a pose (tracking or coasting; rows without one are left out).
+    ``tip_X_m``: the body's tip, for a frame other than the rig's reference (the estimate has it in C
+    and in the reference's frame)."""
+    from fusion.relative import relative_state
+
+    for e in estimates:
+        b = e.body_state(body)
+        if relative_to is None:
+            p, q, P, status, tip = b.p_C, b.q_XC, b.P_pose, b.status, b.tip_C
+        else:
+            r = e.relative_state(body) if relative_to == e.reference else None
+            if r is None:
+                r = relative_state(b, e.body_state(relative_to), tip_X_m)
+            p, q, P, status, tip = r.p_R, r.q_XR, r.P_pose, r.status, r.tip_R
+        if np.isfinite(p).all() and np.isfinite(q).all():
+            yield e.t_s, p, q, P, status, b, tip
+
+
+def body_rows_to_csv(estimates: Iterable[Estimate], out: io.TextIOBase, body: str, relative_to: str | None = None,
+                     tip_X_m=None) -> int:
+    """Write :func:`body_rows` as CSV (:data:`BODY_CSV_COLUMNS`); returns the number of rows."""
+    out.write(",".join(BODY_CSV_COLUMNS) + "\n")
+    n = 0
+    nan3 = (math.nan,) * 3
+    for t, p, q, P, status, b, tip in body_rows(estimates, body, relative_to, tip_X_m):
+        sd = np.sqrt(np.clip(np.diag(P), 0.0, None))
+        vals = [t, *p, *q, *sd]
+        tail = [b.rms_px, b.rms_mm, b.nis, *(tip.p_F if tip is not None else nan3),
+                tip.r95_mm if tip is not None else math.nan]
+        out.write(",".join("%.10g" % v for v in vals) + f",{status.value}," + ",".join("%.6g" % v for v in tail)
+                  + "\n")
+        n += 1
+    return n
 
 
 def _fmt(x: float) -> str:

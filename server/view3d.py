@@ -25,6 +25,7 @@ role, :mod:`server.routes.view3d`). Nothing a viser client sends can change the 
 from __future__ import annotations
 
 import contextlib
+import math
 import io
 import threading
 import time
@@ -129,6 +130,21 @@ class View3D:
                                            wireframe=True, opacity=0.5, visible=False)
         self._trail = None
         self._rays: dict[int, object] = {}
+        # every other body of the rig (tools, the reference) with its markers, and every tip
+        self._bodies: dict[str, object] = {}
+        self._tips: dict[str, object] = {}
+        for k, t in enumerate(rig.tools):
+            ref = t.name == rig.reference
+            fr = sc.add_frame(f"/C/tools/t{k}", axes_length=0.06 if ref else 0.03, axes_radius=0.002 if ref else 0.0015,
+                              visible=False)
+            sc.add_point_cloud(f"/C/tools/t{k}/markers", points=np.asarray(t.markers_T_m, np.float32),
+                               colors=(40, 120, 230) if ref else (40, 170, 90), point_size=0.006, point_shape="circle")
+            sc.add_label(f"/C/tools/t{k}/label", f"{t.name} (reference)" if ref else t.name, position=(0.0, -0.03, 0.0))
+            self._bodies[t.name] = fr
+        for b in rig.bodies:
+            if b.tip_X_m is not None:
+                self._tips[b.name] = sc.add_icosphere(f"/C/tips/{len(self._tips)}", radius=1.0, color=(200, 30, 160),
+                                                      subdivisions=2, opacity=0.6, visible=False)
 
     def _build_gui(self) -> None:
         gui = self.server.gui
@@ -184,8 +200,8 @@ class View3D:
         sc = server.scene
         with server.atomic():
             pub = snap.latest
-            if pub is not None:
-                e = pub.est
+            e = pub.est if pub is not None else None
+            if e is not None and np.isfinite(e.p_C).all():  # (NaN: only tools tracked so far)
                 self._unit.position = np.asarray(e.p_C, float)
                 self._unit.wxyz = np.asarray(e.q_BC, float)
                 self._unit.visible = True
@@ -202,11 +218,36 @@ class View3D:
             else:
                 self._unit.visible = False
                 self._ellipsoid.visible = False
+            if e is not None:
+                self._draw_bodies(e)
+            else:
+                for h in (*self._bodies.values(), *self._tips.values()):
+                    h.visible = False
             self._draw_rays(snap)
         self._status_line(snap)
         self.updates += 1
         if self.updates % PLOT_EVERY == 1:
             self._plots(snap)
+
+    def _draw_bodies(self, e) -> None:
+        """Every tool (the reference too) at its pose in C, hidden while it has none; every tip as a
+        sphere of its 95 % radius (at least 1 mm, to stay visible)."""
+        for b in e.bodies:
+            h = self._bodies.get(b.name)
+            has_pose = bool(np.isfinite(b.p_C).all() and np.isfinite(b.q_XC).all())
+            if h is not None:
+                if has_pose:
+                    h.position = np.asarray(b.p_C, float)
+                    h.wxyz = np.asarray(b.q_XC, float)
+                h.visible = has_pose
+            tip = self._tips.get(b.name)
+            if tip is not None:
+                ok = has_pose and b.tip_C is not None and bool(np.isfinite(b.tip_C.p_F).all())
+                if ok:
+                    tip.position = np.asarray(b.tip_C.p_F, float)
+                    r = float(b.tip_C.r95_m) if math.isfinite(b.tip_C.r95_m) else 1e-3
+                    tip.scale = (max(r, 1e-3),) * 3
+                tip.visible = ok
 
     def _draw_rays(self, snap) -> None:
         sc = self.server.scene
@@ -242,6 +283,8 @@ class View3D:
                 parts.append(f"NIS {nis:.1f}" + (f" / {snap.nis_bound:.1f}" if snap.nis_bound else ""))
         if snap.lag_ms is not None:
             parts.append(f"lag {snap.lag_ms:.2f} ms")
+        if pub is not None and len(pub.est.bodies) > 1:  # a line per body: name, state
+            parts.append("bodies: " + ", ".join(f"{b.name} {b.state}" for b in pub.est.bodies))
         text = " · ".join(parts)
         if self.gui_status.content != text:
             self.gui_status.content = text

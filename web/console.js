@@ -76,10 +76,59 @@ function showNumbers(m) {
   setText("f-nis", m.nis === null ? "- (no correction yet)"
     : `${fmt(m.nis, 2)} / ${fmt(m.nis_bound, 1)} (dof ${m.nis_dof})`);
   setText("f-markers", m.markers_used.length ? m.markers_used.join(" / ") + " per camera" : "-");
+  showBodies(m);
   const badge = $("track");
   badge.textContent = `${m.filter}: ${m.status}`;
   badge.className = "badge " + ({ tracking: "ok", coasting: "warn", initialising: "warn", stale: "warn",
     lost: "bad" }[m.status] || "off");
+}
+
+// ---- one row per body (GET /api/pose's "bodies" and "relative"), built once per rig --------------------
+const STATE_CLASS = { tracking: "status-tracking", "partly hidden": "status-coasting", coasting: "status-coasting",
+  missing: "status-lost", stale: "status-stale" };
+function mm3(v) { return v && v.every((x) => x !== null) ? v.map((x) => (x * 1e3).toFixed(1)).join(", ") : "-"; }
+function showBodies(m) {
+  const bodies = m.bodies || [];
+  const card = $("card-bodies");
+  if (bodies.length < 2) { card.hidden = true; return; }
+  card.hidden = false;
+  setText("bodies-ref", m.reference ? `reference: ${m.reference}` : "no reference body");
+  const tbody = $("bodies-rows");
+  const key = bodies.map((b) => b.name).join("|");
+  if (tbody.dataset.key !== key) {
+    tbody.dataset.key = key;
+    tbody.innerHTML = "";
+    for (const b of bodies) {
+      const tr = document.createElement("tr");
+      tr.dataset.body = b.name;
+      const th = document.createElement("th");
+      th.textContent = b.name + (b.name === m.reference ? " (R)" : "");
+      tr.appendChild(th);
+      for (const f of ["state", "markers", "rms", "nis", "pc", "pr", "tip"]) {
+        const td = document.createElement("td");
+        td.dataset.f = f;
+        tr.appendChild(td);
+      }
+      tbody.appendChild(tr);
+    }
+  }
+  const rel = Object.fromEntries((m.relative || []).map((r) => [r.body, r]));
+  for (const b of bodies) {
+    const tr = tbody.querySelector(`tr[data-body="${CSS.escape(b.name)}"]`);
+    const cell = (f) => tr.querySelector(`td[data-f="${f}"]`);
+    const state = b.fresh === false ? b.status : b.state;
+    const st = cell("state");
+    if (st.textContent !== state) st.textContent = state;
+    st.className = STATE_CLASS[state] || `status-${state}`;
+    cell("markers").textContent = b.markers_used.length ? `${b.markers_used.join(" / ")} of ${b.n_markers}` : "-";
+    cell("rms").textContent = `${fmt(b.rms_px, 2)} / ${fmt(b.rms_mm, 2)}`;
+    cell("nis").textContent = b.nis === null ? "-" : `${fmt(b.nis, 1)} (dof ${b.nis_dof})`;
+    cell("pc").textContent = mm3(b.p_C);
+    const r = rel[b.name];
+    cell("pr").textContent = r ? mm3(r.p_R) + (r.status !== "tracking" ? ` (${r.status})` : "") : "-";
+    const tip = r && r.tip_R ? r.tip_R : b.tip_C;
+    cell("tip").textContent = tip && tip.r95_mm !== null ? `${mm3(tip.p_m)} \u00b1 ${fmt(tip.r95_mm, 2)}` : "-";
+  }
 }
 
 // freshness: when the data stops no pose comes, this message says so (and again on recovery)
@@ -91,6 +140,10 @@ function onFreshness(m) {
     const st = $("f-status");
     st.textContent = `${m.status} (${m.reason})`;
     st.className = `status-${m.status}`;
+    for (const td of document.querySelectorAll("#bodies-rows td[data-f='state']")) {
+      td.textContent = m.status;  // every body: a pose older than its data is no body's tracking
+      td.className = `status-${m.status}`;
+    }
   } else if (lastPose) {
     showNumbers(lastPose);
   }

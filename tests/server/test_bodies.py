@@ -17,7 +17,8 @@ NAV_RIG = resources.files("rig").joinpath("data/navigation-rig.json")
 
 @pytest.fixture(scope="module")
 def nav_server(tmp_path_factory):
-    s = LiveServer(make_settings(tmp_path_factory.mktemp("nav"), rig=NAV_RIG, scenario="navigation")).start()
+    s = LiveServer(make_settings(tmp_path_factory.mktemp("nav"), rig=NAV_RIG, scenario="navigation",
+                                 viser_port=0)).start()
     yield s
     s.stop()
 
@@ -155,3 +156,50 @@ def test_a_silent_device_makes_every_body_and_relative_pose_not_fresh(live_serve
         assert not r["state"]["fresh"]
     finally:
         dev.stop()
+
+
+def test_the_3d_view_draws_every_body_its_tip_and_the_reference(nav_server):
+    view = nav_server.app.state.view3d
+    wait_for(lambda: _all_tracking(nav_server), 60, 0.1, "every body tracking")
+    n = view.updates
+    wait_for(lambda: view.updates > n + 3, 60, what="3D view updates")
+    assert view.last_error is None and set(view._bodies) == {"Reference", "Stylus"}
+    assert set(view._tips) == {"tool", "Stylus"}  # the navigation rig's tips: the unit's and the stylus's
+    d = _fresh(nav_server, "/api/bodies")
+    by = {b["name"]: b["latest"] for b in d["bodies"]}
+    for name in ("Reference", "Stylus"):
+        h = view._bodies[name]
+        assert h.visible and np.linalg.norm(np.asarray(h.position) - by[name]["p_C"]) < 0.05  # follows the estimate
+    tip = view._tips["Stylus"]
+    assert tip.visible and np.linalg.norm(np.asarray(tip.position) - by["Stylus"]["tip_C"]["p_m"]) < 0.05
+    assert 1e-3 <= tip.scale[0] < 0.05  # the 95 % radius (at least 1 mm)
+    assert "bodies: tool" in view.gui_status.content and "Stylus" in view.gui_status.content
+
+
+@pytest.mark.browser
+def test_the_console_shows_a_status_row_per_body(browser, nav_server):
+    srv = nav_server
+    wait_for(lambda: _all_tracking(srv), 60, 0.1, "every body tracking")
+    page = browser.new_context(viewport={"width": 1440, "height": 900}).new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(srv.login_link("browser-viewer", "viewer"))
+    page.wait_for_url(srv.url + "/")
+    page.wait_for_function("document.querySelectorAll('#bodies-rows tr').length === 3", timeout=30000)
+    assert page.is_visible("#card-bodies")
+    assert "reference: Reference" in page.text_content("#bodies-ref")
+    rows = page.evaluate("""() => [...document.querySelectorAll('#bodies-rows tr')].map(tr => ({
+        body: tr.dataset.body, cells: Object.fromEntries([...tr.querySelectorAll('td')].map(td => [td.dataset.f,
+        td.textContent]))}))""")
+    assert [r["body"] for r in rows] == ["tool", "Reference", "Stylus"]
+    page.wait_for_function("""() => [...document.querySelectorAll("#bodies-rows td[data-f='state']")]
+        .every(td => ['tracking', 'partly hidden'].includes(td.textContent))""", timeout=30000)
+    rows = {r["body"]: r["cells"] for r in page.evaluate("""() => [...document.querySelectorAll('#bodies-rows tr')]
+        .map(tr => ({body: tr.dataset.body, cells: Object.fromEntries([...tr.querySelectorAll('td')]
+        .map(td => [td.dataset.f, td.textContent]))}))""")}
+    assert rows["Stylus"]["markers"].endswith("of 4") and "/" in rows["Stylus"]["rms"]
+    assert "\u00b1" in rows["Stylus"]["tip"] and rows["Reference"]["pr"] == "-"  # the reference is R itself
+    z_mm = float(rows["Stylus"]["pc"].split(",")[2])
+    assert 200 < z_mm < 3000  # in front of the cameras, in mm
+    assert rows["Stylus"]["pr"] != "-"
+    assert not errors, errors

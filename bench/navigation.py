@@ -11,6 +11,11 @@
 - :func:`score`: RMSE of positions and attitudes against the simulator's truth at the exposure
   instants, NEES of the reported pose covariance.
 
+With the multi-body tracker (:func:`tracker_rows`, ``fusion.tracker.Tracker`` on every body of the rig
+from the same blobs): every body and every relative pose against truth at the IMU rate, the Sensor
+Unit alone vs with the other bodies' blobs present, tips after a pivot calibration on the tracker's
+own poses, association errors from the simulator's labels, the per-sample cost with 1 and 3 bodies.
+
 ``python -m bench.navigation`` prints the table for the navigation scenario
 (``rig/data/navigation-rig.json``); ``--help`` for the options.
 """
@@ -233,6 +238,251 @@ def run(duration_s: float = 30.0, seed: int = 1, every_pivot: int = 2, t0_s: flo
     return out
 
 
+# ----------------------------------------------------------------------------------- the tracker
+
+
+class BlobLabels:
+    """The simulator's label of every blob (the nearest noise-free marker of any body: 0.3 px noise,
+    bodies tens of pixels apart), and the tracker's assignments counted against them
+    (``Tracker.on_association``): a blob given to the wrong body or the wrong marker is an error."""
+
+    def __init__(self, rig: Rig, truth):
+        self.t = np.asarray(truth.cam_t_s)
+        names = [rig.unit.name] + [t.name for t in rig.tools]
+        uv = [truth.cam_uv_px] + [truth.bodies[n].cam_uv_px for n in names[1:]]
+        self.uv = np.concatenate(uv, axis=2)
+        self.owner = [(n, k) for n, u in zip(names, uv) for k in range(u.shape[2])]
+        self.frames = self.assigned = self.wrong_body = self.wrong_marker = 0
+
+    def owners(self, obs) -> list[tuple[str, int]]:
+        j = int(np.argmin(np.abs(self.t - obs.t_s)))
+        uv = np.asarray(obs.uv_px, float).reshape(-1, 2)
+        if not len(uv):
+            return []
+        d = np.linalg.norm(uv[:, None] - self.uv[j, obs.camera][None], axis=2)
+        return [self.owner[int(k)] for k in np.argmin(d, axis=1)]
+
+    def __call__(self, obs, by_body) -> None:
+        self.frames += 1
+        own = self.owners(obs)
+        for name, a in by_body.items():
+            for b, m in zip(a.blob_idx, a.marker_idx):
+                self.assigned += 1
+                ob, om = own[int(b)]
+                self.wrong_body += ob != name
+                self.wrong_marker += ob == name and om != int(m)
+
+    def only(self, inputs, keep: str) -> list:
+        """``inputs`` with each camera frame reduced to the blobs of body ``keep``."""
+        from fusion.types import CameraObservation
+
+        out = []
+        for i in inputs:
+            if isinstance(i, CameraObservation):
+                own = self.owners(i)
+                k = np.array([o[0] == keep for o in own], dtype=bool)
+                i = CameraObservation(i.t_s, i.camera, np.asarray(i.uv_px, float).reshape(-1, 2)[k])
+            out.append(i)
+        return out
+
+
+def _run_tracker(rig, inputs, hook=None):
+    """``(estimates, CPU s in IMU steps, CPU s in camera steps, IMU samples, camera frames, tracker)``."""
+    import gc
+
+    from fusion.tracker import Tracker
+    from fusion.types import ImuSample
+
+    tr = Tracker(rig, "riekf")
+    tr.on_association = hook
+    ests, t_imu, t_cam, n_imu, n_cam = [], 0.0, 0.0, 0, 0
+    clock = time.process_time
+    gc.disable()
+    try:
+        for i in inputs:
+            t0 = clock()
+            e = tr.step(i)
+            dt = clock() - t0
+            if isinstance(i, ImuSample):
+                t_imu += dt
+                n_imu += 1
+            else:
+                t_cam += dt
+                n_cam += 1
+            if e is not None:
+                ests.append(e)
+    finally:
+        gc.enable()
+    return ests, t_imu, t_cam, n_imu, n_cam, tr
+
+
+def _rmse_rows(err: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum(err ** 2, axis=1)))) if len(err) else float("nan")
+
+
+def _body_errors(truth, rig, ests, name: str, t0_s: float) -> dict:
+    """RMSE of body ``name`` in C at every estimate after ``t0_s`` where it is tracking."""
+    from bench.metrics import TruthSeries, attitude_errors_C
+    from fusion.types import TrackStatus
+
+    bs = [e.body_state(name) for e in ests if e.t_s >= t0_s]
+    n_all = len(bs)
+    bs = [b for b in bs if b.status == TrackStatus.TRACKING]
+    if not bs:
+        return {"n": 0, "tracking_fraction": 0.0}
+    t = np.array([b.t_s for b in bs])
+    if name == rig.unit.name:
+        T = TruthSeries(truth.t_s, truth.p_C, truth.q_BC).at(t)
+        pt, qt = T.p_C, T.q_BC
+    else:
+        pt, qt = truth.bodies[name].interp(t)
+    ep = np.array([b.p_C for b in bs]) - pt
+    eth = attitude_errors_C(qt, np.array([b.q_XC for b in bs]))
+    return {"n": len(bs), "tracking_fraction": len(bs) / n_all, "pos_rmse_mm": 1e3 * _rmse_rows(ep),
+            "att_rmse_deg": float(np.degrees(_rmse_rows(eth)))}
+
+
+def _truth_in_reference(truth, ref: str, name: str, t, tip_X_m=None):
+    """Truth of ``name`` in ``ref``'s frame at ``t``: ``(p_R, R_XR, tip_R)``."""
+    from sim.truth import interp_pose
+
+    b = truth.bodies[name] if name in truth.bodies else None
+    if b is None:
+        p, q = interp_pose(truth.t_s, truth.p_C, truth.q_BC, t)
+    else:
+        p, q = b.interp(t)
+    pr, qr = truth.bodies[ref].interp(t)
+    RR = so3.quat_to_rot_batch(qr)
+    RX = so3.quat_to_rot_batch(q)
+    p_R = np.einsum("nji,nj->ni", RR, p - pr)
+    R_XR = np.einsum("nji,njk->nik", RR, RX)
+    tip = None if tip_X_m is None else p_R + np.einsum("nij,j->ni", R_XR, np.asarray(tip_X_m, float))
+    return p_R, R_XR, tip
+
+
+def tracker_rows(duration_s: float = 20.0, seed: int = 1, t0_s: float = 2.0, progress=print) -> dict:
+    """The multi-body tracker on the navigation scenario (module docstring): every number of its rows."""
+    from dataclasses import replace
+    from importlib import resources
+
+    from calib_wizard import calibrate as cal
+    from calib_wizard import recording_io as rio
+    from fusion.tracker import warm_up
+    from fusion.types import TrackStatus
+    from pipeline.inputs import to_inputs
+    from rig.io import load_rig
+    from sensor.decoder import decode_bytes
+    from sim.sensor_unit import SensorUnitSim
+
+    warm_up()
+    rig = load_rig(resources.files("rig").joinpath("data/navigation-rig.json"))
+    progress(f"tracker: simulating navigation, {duration_s:g} s, seed {seed}")
+    data, truth = SensorUnitSim(rig, "navigation", seed).generate(duration_s)
+    frames = decode_bytes(data)[0]
+    inputs = to_inputs(frames, rig)
+    t_start = float(truth.t_s[0]) + t0_s
+    labels = BlobLabels(rig, truth)
+    progress("tracker: every body from the same blobs")
+    ests, ti, tc, ni, nc, tr = _run_tracker(rig, inputs, labels)
+    out: dict = {"duration_s": duration_s, "seed": seed, "bodies": {}, "relative": {}}
+    for b in rig.bodies:
+        out["bodies"][b.name] = _body_errors(truth, rig, ests, b.name, t_start)
+    h = tr.health()
+    out["health"] = {"unit": {k: h[k] for k in ("initialisations", "losses")},
+                     **{k: {"initialisations": v["initialisations"], "losses": v["losses"]}
+                        for k, v in h["bodies"].items()}}
+    out["association"] = {"frames": labels.frames, "blobs_assigned": labels.assigned,
+                          "wrong_body": labels.wrong_body, "wrong_marker": labels.wrong_marker,
+                          "errors_per_1000_frames": 1e3 * (labels.wrong_body + labels.wrong_marker) / max(labels.frames, 1)}
+    # every relative pose (tracking only), at the IMU rate
+    ref = rig.reference
+    late = [e for e in ests if e.t_s >= t_start]
+    t = np.array([e.t_s for e in late])
+    out["imu_rate_hz"] = float(1.0 / np.median(np.diff(t))) if len(t) > 1 else float("nan")
+    for b in rig.bodies:
+        if b.name == ref:
+            continue
+        rs = [e.relative_state(b.name) for e in late]
+        k = np.array([r.status == TrackStatus.TRACKING for r in rs])
+        p_R, R_XR, tip_R = _truth_in_reference(truth, ref, b.name, t[k], b.tip_X_m)
+        p = np.array([r.p_R for r, kk in zip(rs, k) if kk]).reshape(-1, 3)
+        q = np.array([r.q_XR for r, kk in zip(rs, k) if kk]).reshape(-1, 4)
+        eth = np.array([so3.log(Rt @ so3.quat_to_rot(qq).T) for Rt, qq in zip(R_XR, q)]).reshape(-1, 3)
+        row = {"n": int(k.sum()), "tracking_fraction": float(k.mean()) if len(k) else 0.0,
+               "pos_rmse_mm": 1e3 * _rmse_rows(p - p_R), "att_rmse_deg": float(np.degrees(_rmse_rows(eth)))}
+        if b.tip_X_m is not None:
+            tips = [r.tip_R for r, kk in zip(rs, k) if kk]
+            et = np.array([x.p_F for x in tips]) - tip_R
+            r95 = np.array([x.r95_mm for x in tips])
+            row.update(tip_rmse_mm=1e3 * _rmse_rows(et), tip_r95_mm_median=float(np.median(r95)),
+                       tip_inside_r95=float(np.mean(1e3 * np.linalg.norm(et, axis=1) <= r95)))
+        out["relative"][f"{b.name}To{ref}"] = row
+    # the tip after a pivot calibration on the tracker's own Stylus poses (in C, every 5th IMU sample)
+    st = [e.body_state("Stylus") for e in late[::5]]
+    st = [b for b in st if b.status == TrackStatus.TRACKING]
+    p_C = np.array([b.p_C for b in st])
+    q_C = np.array([b.q_XC for b in st])
+    sd = rio.sensor_data(frames, rig)
+    piv = cal.calibrate_pivot(sd, rig, body="Stylus", poses=(p_C, q_C), method="lsq")
+    tip_true = rig.body("Stylus").tip_X_m
+    rs = [e.relative_state("Stylus") for e in late]
+    k = np.array([r.status == TrackStatus.TRACKING for r in rs])
+    _, _, tip_R_true = _truth_in_reference(truth, ref, "Stylus", t[k], tip_true)
+    tip_R = np.array([r.p_R + so3.quat_to_rot(r.q_XR) @ piv.tip_X_m for r, kk in zip(rs, k) if kk])
+    out["pivot"] = {"n_poses": int(len(st)), "tip_err_mm": 1e3 * float(np.linalg.norm(piv.tip_X_m - tip_true)),
+                    "rms_residual_mm": float(piv.rms_mm),
+                    "tip_in_reference_rmse_mm": 1e3 * _rmse_rows(tip_R - tip_R_true)}
+    # the Sensor Unit alone (its own blobs only, one-body rig) vs with the other bodies' blobs present
+    one = replace(rig, tools=(), reference=None)
+    progress("tracker: the Sensor Unit alone (its blobs only)")
+    alone = _run_tracker(one, labels.only(inputs, rig.unit.name))
+    progress("tracker: the Sensor Unit alone on the full frames (the tools' blobs as clutter)")
+    clutter = _run_tracker(one, inputs)
+    u = rig.unit.name
+    out["unit"] = {"alone": _body_errors(truth, rig, alone[0], u, t_start),
+                   "one_body_rig_all_blobs": _body_errors(truth, rig, clutter[0], u, t_start),
+                   "every_body_tracked": out["bodies"][u]}
+    a, w = out["unit"]["alone"]["pos_rmse_mm"], out["unit"]["every_body_tracked"]["pos_rmse_mm"]
+    out["unit"]["degradation"] = w / a - 1.0
+    # per-sample cost (CPU time, this machine, one process), 1 body vs 3 bodies on the same recording
+    out["cost_us"] = {"3 bodies": {"imu_step": 1e6 * ti / ni, "camera_frame": 1e6 * tc / nc,
+                                   "per_imu_sample_all_in": 1e6 * (ti + tc) / ni},
+                      "1 body (alone)": {"imu_step": 1e6 * alone[1] / alone[3], "camera_frame": 1e6 * alone[2] / alone[4],
+                                         "per_imu_sample_all_in": 1e6 * (alone[1] + alone[2]) / alone[3]}}
+    return out
+
+
+def tracker_report(res: dict) -> str:
+    lines = [f"# Multi-body tracker (navigation scenario, {res['duration_s']:g} s, seed {res['seed']}, riekf)", "",
+             "| body / pose | frame | tracking % | pos RMSE mm | att RMSE deg | tip RMSE mm | tip r95 mm (median, % inside) |",
+             "|---|---|---|---|---|---|---|"]
+    for name, b in res["bodies"].items():
+        lines.append(f"| {name} | C | {100 * b['tracking_fraction']:.1f} | {b['pos_rmse_mm']:.3f} | "
+                     f"{b['att_rmse_deg']:.3f} | | |")
+    for name, r in res["relative"].items():
+        tip = (f"{r['tip_rmse_mm']:.3f} | {r['tip_r95_mm_median']:.2f} ({100 * r['tip_inside_r95']:.0f} %)"
+               if "tip_rmse_mm" in r else " | ")
+        lines.append(f"| {name} | reference, {res['imu_rate_hz']:.0f} Hz | {100 * r['tracking_fraction']:.1f} | "
+                     f"{r['pos_rmse_mm']:.3f} | {r['att_rmse_deg']:.3f} | {tip} |")
+    u = res["unit"]
+    pv = res["pivot"]
+    a = res["association"]
+    lines += ["", "Sensor Unit position RMSE (mm): alone (its own blobs, one-body rig) "
+              f"{u['alone']['pos_rmse_mm']:.3f}; one-body rig with every blob {u['one_body_rig_all_blobs']['pos_rmse_mm']:.3f}; "
+              f"every body tracked {u['every_body_tracked']['pos_rmse_mm']:.3f} ({100 * u['degradation']:+.1f} % vs alone)", "",
+              f"Pivot on the tracker's Stylus poses ({pv['n_poses']}): tip error {pv['tip_err_mm']:.3f} mm, RMS residual "
+              f"{pv['rms_residual_mm']:.3f} mm; that tip in the reference frame: RMSE {pv['tip_in_reference_rmse_mm']:.3f} mm", "",
+              f"Association ({a['frames']} camera frames, {a['blobs_assigned']} blobs assigned): {a['wrong_body']} to the "
+              f"wrong body, {a['wrong_marker']} to the wrong marker = {a['errors_per_1000_frames']:.2f} per 1000 frames", "",
+              "| CPU per step, us | IMU step | camera frame | all in, per IMU sample |", "|---|---|---|---|"]
+    for k, c in res["cost_us"].items():
+        lines.append(f"| {k} | {c['imu_step']:.0f} | {c['camera_frame']:.0f} | {c['per_imu_sample_all_in']:.0f} |")
+    lines.append(f"| ratio 3 / 1 | {res['cost_us']['3 bodies']['imu_step'] / res['cost_us']['1 body (alone)']['imu_step']:.2f} | "
+                 f"{res['cost_us']['3 bodies']['camera_frame'] / res['cost_us']['1 body (alone)']['camera_frame']:.2f} | "
+                 f"{res['cost_us']['3 bodies']['per_imu_sample_all_in'] / res['cost_us']['1 body (alone)']['per_imu_sample_all_in']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 def report(res: dict) -> str:
     lines = [f"# Navigation pieces (simulated navigation scenario, {res['duration_s']:g} s, seed {res['seed']})", "",
              "| body | estimator | pos RMSE mm | att RMSE deg | NEES (6) | CPU ms/exposure |", "|---|---|---|---|---|---|"]
@@ -267,13 +517,22 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--every", type=int, default=2, help="pivot: optical pose of every n-th exposure (default 2)")
     ap.add_argument("--json", metavar="FILE", help="also write every number as JSON")
+    ap.add_argument("--tracker-only", action="store_true",
+                    help="only the multi-body tracker's rows (seconds, not the pieces' minutes)")
     a = ap.parse_args(argv)
-    res = run(a.duration, a.seed, a.every, progress=lambda m: print(f"bench.navigation: {m}", file=sys.stderr))
+    say = lambda m: print(f"bench.navigation: {m}", file=sys.stderr)  # noqa: E731
+    res = {"tracker": tracker_rows(a.duration, a.seed, progress=say), "max_blobs": max_blobs_refusal()}
+    if not a.tracker_only:
+        res["pieces"] = run(a.duration, a.seed, a.every, progress=say)
     if a.json:
         import json
         from pathlib import Path
         Path(a.json).write_text(json.dumps(res, indent=1, default=float) + "\n")
-    print(report(res))
+    print(tracker_report(res["tracker"]))
+    print("max_blobs = 4 (Wiimote-like cameras):\n" + "\n".join(f"- {k}: {v}" for k, v in res["max_blobs"].items()))
+    if "pieces" in res:
+        print()
+        print(report(res["pieces"]))
     return 0
 
 

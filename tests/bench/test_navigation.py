@@ -41,3 +41,23 @@ def test_report_numbers_that_need_no_recording():
     assert mb["navigation-rig.json"].startswith("refused: cameras[0].max_blobs") and "12 markers" in mb["navigation-rig.json"]
     mc = nav.relative_nees_mc(4000)
     assert 5.7 < mc["nees_pose_mean"] < 6.3 and mc["tip_inside_r95"] >= 0.95
+
+
+def test_tracker_rows_on_a_short_navigation_run():
+    """The multi-body tracker's benchmark rows (bench.navigation.tracker_rows) on 5 s: every body and
+    relative pose against truth, the Sensor Unit not degraded by the others' blobs, no association
+    error, a pivot on the tracker's own poses."""
+    res = nav.tracker_rows(5.0, seed=3, t0_s=1.0, progress=lambda m: None)
+    for name, b in res["bodies"].items():
+        assert b["tracking_fraction"] > 0.99 and b["pos_rmse_mm"] < 1.5, (name, b)
+    assert set(res["relative"]) == {"toolToReference", "StylusToReference"}
+    for name, r in res["relative"].items():
+        assert r["tracking_fraction"] > 0.99 and r["pos_rmse_mm"] < 2.5 and r["tip_rmse_mm"] < 4.0, (name, r)
+        assert r["tip_inside_r95"] > 0.8
+    assert abs(res["imu_rate_hz"] - 250.0) < 1.0
+    assert res["unit"]["degradation"] < 0.10
+    a = res["association"]
+    assert a["blobs_assigned"] > 0.95 * a["frames"] * 12 and a["wrong_body"] == 0 and a["wrong_marker"] == 0
+    assert res["pivot"]["tip_err_mm"] < 2.0
+    assert set(res["cost_us"]) == {"3 bodies", "1 body (alone)"}
+    assert "| ratio 3 / 1 |" in nav.tracker_report(res)

@@ -120,6 +120,7 @@ class Track:
         self.filter = filter
         self.config = config
         self.optical = optical  # pose from one exposure (initialisation, the optical path)
+        self._n_markers = optical.unit.n_markers
         self.report_sink = None  # callable receiving every correction's report (Tracker(report_sink=))
         self.timeouts = TrackTimeouts.from_interval(config, None)
         self._nis_limits: dict[int, float] = {}
@@ -156,7 +157,7 @@ class Track:
 
     @property
     def n_markers(self) -> int:
-        return self.optical.unit.n_markers
+        return self._n_markers
 
     # ------------------------------------------------------------------ the camera path
 
@@ -344,15 +345,15 @@ class Track:
     def body_state(self, x: NavState, P_pose: np.ndarray, n_cameras: int,
                    tip_X_m: np.ndarray | None = None) -> BodyState:
         """This body at the filter's time from its state ``x`` (``filter.state``) and ``P_pose``."""
-        f = self.filter
+        t = self.filter.t_s
         h = self.health
         mu = h.markers_used
         tip = None
         if tip_X_m is not None:
             tip = Tip(*_k.tip_q(x.p_C, x.q_BC, np.ascontiguousarray(P_pose), tip_X_m))
-        return BodyState(self.name, self.kind, f.t_s, x.p_C, x.q_BC, P_pose, self.status, self.n_markers,
-                         tuple(mu.get(c, 0) for c in range(n_cameras)), h.rms_px, h.rms_mm, h.last_nis,
-                         h.last_dof, f.t_s - self._last_used_t, h.loss_reason, tip)
+        return BodyState(self.name, self.kind, t, x.p_C, x.q_BC, P_pose, self.status, self._n_markers,
+                         tuple([mu.get(c, 0) for c in range(n_cameras)]), h.rms_px, h.rms_mm, h.last_nis,
+                         h.last_dof, t - self._last_used_t, h.loss_reason, tip)
 
     def estimate(self, P_pose: np.ndarray, n_cameras: int, filter_name: str, x: NavState | None = None,
                  bodies: tuple = (), relative: tuple = (), reference: str | None = None) -> Estimate:

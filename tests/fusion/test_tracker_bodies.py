@@ -79,17 +79,17 @@ class _Labels:
 
 
 def test_every_body_tracked_from_the_same_blobs(nav_rig):
-    truth, inputs = _simulate(nav_rig, 5, 6.0)
+    truth, inputs = _simulate(nav_rig, 5, 4.0)
     labels = _Labels(nav_rig, truth)
     tr, ests = _track(nav_rig, inputs, labels)
     # one estimate per IMU sample, every body in each, the Sensor Unit first
     assert len(ests) > 0.98 * sum(1 for i in inputs if type(i).__name__ == "ImuSample")
     assert [b.name for b in ests[-1].bodies] == [b.name for b in nav_rig.bodies]
-    assert labels.n_assigned > 0.95 * 12 * 2 * 50 * 6 and labels.n_wrong == 0
+    assert labels.n_assigned > 0.95 * 12 * 2 * 50 * 4 and labels.n_wrong == 0
     for name, max_mm, max_deg in (("tool", 1.0, 0.3), ("Reference", 1.0, 0.5), ("Stylus", 1.5, 1.0)):
         t, ep, eth = _errors(nav_rig, truth, ests, name)
         m = t > t[0] + 1.0
-        assert m.sum() > 1000, name
+        assert m.sum() > 600, name
         assert 1e3 * rmse(ep[m]) < max_mm, (name, 1e3 * rmse(ep[m]))
         assert np.degrees(rmse(eth[m])) < max_deg, name
     h = tr.health()

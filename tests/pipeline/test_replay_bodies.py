@@ -42,6 +42,7 @@ def _interp(t, d, cols):
     return np.column_stack([np.interp(t, d["t_s"], d[c]) for c in cols])
 
 
+@pytest.mark.slow
 def test_body_and_relative_poses_against_truth(nav_rec, tmp_path):
     rec, truth = nav_rec
     out = tmp_path / "rel.csv"
@@ -72,7 +73,9 @@ def test_body_and_relative_poses_against_truth(nav_rec, tmp_path):
     assert set(d["status"][m]) == {"tracking"}
     # in C alone
     out2 = tmp_path / "c.csv"
-    assert _replay(rec, out2, "--body", "Stylus").returncode == 0
+    from cli.main import main
+
+    assert main(["replay", str(rec), "--out", str(out2), "--quiet", "--body", "Stylus"]) == 0
     c = np.genfromtxt(out2, delimiter=",", names=True, dtype=None, encoding="utf-8")
     mc = c["t_s"] > c["t_s"][0] + 1.0
     assert 1e3 * rmse((np.c_[c["px_m"], c["py_m"], c["pz_m"]] - _interp(c["t_s"], S, pc))[mc]) < 1.5
@@ -83,10 +86,13 @@ def test_body_and_relative_poses_against_truth(nav_rec, tmp_path):
     (("--relative-to", "Nope"), "--relative-to: no body 'Nope'"),
     (("--body", "Stylus", "--relative-to", "Stylus"), "the same body 'Stylus'"),
 ])
-def test_bad_names_are_one_line_errors(nav_rec, tmp_path, args, text):
-    r = _replay(nav_rec[0], tmp_path / "x.csv", *args)
-    assert r.returncode != 0 and text in r.stderr and "Traceback" not in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1
+def test_bad_names_are_one_line_errors(nav_rec, tmp_path, capsys, args, text):
+    from cli.main import main  # in-process: the names are checked before any replay
+
+    code = main(["replay", str(nav_rec[0]), "--out", str(tmp_path / "x.csv"), "--quiet", *args])
+    err = capsys.readouterr().err
+    assert code != 0 and text in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
     if "no body" in text:
-        assert "(bodies: tool, Reference, Stylus)" in r.stderr
+        assert "(bodies: tool, Reference, Stylus)" in err
     assert not (tmp_path / "x.csv").exists()

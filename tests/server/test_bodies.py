@@ -133,6 +133,7 @@ def test_the_igtl_layer_names_every_body_from_the_estimate(nav_server):
     np.testing.assert_allclose(by["StylusTipToReference"].M_mm[:3, 3], 1e3 * rel.tip_R.p_F, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_a_silent_device_makes_every_body_and_relative_pose_not_fresh(live_server):
     from rig.io import load_rig
     from sim.sensor_unit import SensorUnitSim

@@ -212,6 +212,7 @@ class View3D:
                 self._ellipsoid.visible = True
                 h = self.runtime.history.last(TRAIL_S, fields=("p_C",))
                 p = h["p_C"][:: max(1, len(h["p_C"]) // 150)]
+                p = p[np.isfinite(p).all(axis=1)]  # (the unit has no pose while only tools were tracked)
                 if len(p) >= 2:
                     seg, col = fading_trail(p)
                     self._trail = sc.add_line_segments("/C/trail", seg, col, thickness=0.0015)

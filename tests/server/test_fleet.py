@@ -108,7 +108,11 @@ def test_activation_on_one_console_reaches_the_other(fleet):
 
 def test_console_that_loses_the_database_keeps_tracking_and_reconnects(pg_cluster, fleet):
     a, b, role, _url, admin = fleet
-    rig = _storage(b)["rig"]
+    # both consoles tracking and this test's credential verified by each before the outage (a
+    # credential verified before keeps working while the database is away; an unknown one is a 503)
+    for srv in (a, b):
+        srv.wait_pose()
+        rig = _storage(srv)["rig"]
     gen_before = admin.generation(rig)
     g_before = np.array(b.runtime.rig.gravity_C_m_s2)
     assert pg_cluster.set_login(role, False) >= 2  # both consoles' connections ended, logins refused
@@ -119,9 +123,11 @@ def test_console_that_loses_the_database_keeps_tracking_and_reconnects(pg_cluste
             assert st["outages"] >= 1 and "unavailable" in st["last_error"]
         # tracking goes on with the calibration in use
         t0 = b.wait_pose()["t_s"]
-        later = wait_for(lambda: (p := b.get("/api/pose").json()) and p["t_s"] > t0 + 0.5 and p, 20, 0.05,
-                         "poses during the outage")
-        assert later["status"] == "tracking"
+        # (a fresh tracking pose half a second on: on a loaded machine one read may catch a moment of
+        # "stale", which is the freshness contract working, not the outage)
+        later = wait_for(lambda: (p := b.get("/api/pose").json()) and p["t_s"] > t0 + 0.5
+                         and p["status"] == "tracking" and p, 20, 0.05, "tracking poses during the outage")
+        assert later["fresh"]
         # a read that needs the database says so, with a retry hint
         r = b.get("/api/calibrations")
         assert r.status_code == 503 and "unavailable" in r.json()["detail"] and r.headers["retry-after"]

@@ -11,7 +11,9 @@ the benchmark) and for a live stream (the wizard steps feed a
   exact; from calibrated :class:`fusion.types.ImuSample` (the pipeline's
   inputs, :mod:`pipeline.inputs`) the rig's calibration is un-applied
   (:func:`uncalibrate`, exact inverse of :func:`rig.imu.counts_to_physical`).
-- Cameras: :class:`fusion.types.CameraObservation` per frame; still periods of
+- Cameras: :class:`fusion.types.CameraObservation` per frame at its EXPOSURE time, the stamp
+  minus the rig's ``cameras[i].time_offset_s`` (:func:`pipeline.inputs.camera_observation`,
+  the pipeline's own conversion: a calibration sees the instants the filter sees); still periods of
   the target (:func:`still_views`), pairs of views seen by two cameras at once
   (:func:`stereo_pairs`).
 - Optical poses of the MARKER frame (``r_C``, ``q_MC``) from the optical tracker
@@ -34,6 +36,7 @@ import numpy as np
 
 from fusion import so3
 from fusion.types import CameraObservation, Estimate, ImuSample
+from pipeline.inputs import camera_observation
 from rig.model import Imu, Rig
 
 Progress = Callable[[str, float], None]
@@ -190,7 +193,7 @@ class SensorBuffer:
             self._imu.append(float(item.t_s), w, a)
             kind = "imu"
         elif isinstance(item, CameraFrame):
-            self.observations.append(CameraObservation(item.t_s, item.camera, item.xy()))
+            self.observations.append(camera_observation(item, self.rig))
             kind = "camera"
         elif isinstance(item, CameraObservation):
             self.observations.append(item)
@@ -235,7 +238,7 @@ def sensor_data(frames: Iterable, rig: Rig) -> SensorData:
     t = np.array([f.t_s for f in imf], dtype=float).reshape(n)
     g = np.array([f.gyro for f in imf], dtype=float).reshape(n, 3) * rig.imu.gyro_lsb_rad_s
     a = np.array([f.accel for f in imf], dtype=float).reshape(n, 3) * rig.imu.accel_lsb_m_s2
-    obs = [CameraObservation(f.t_s, f.camera, f.xy()) for f in frames if isinstance(f, CameraFrame)]
+    obs = [camera_observation(f, rig) for f in frames if isinstance(f, CameraFrame)]
     return SensorData(t, g, a, obs)
 
 
@@ -328,15 +331,16 @@ def marker_rig(rig: Rig, unit_index: int = 0) -> Rig:
 
 
 def marker_poses(rig: Rig, observations: Sequence[CameraObservation], *, windows: Sequence[tuple] | None = None,
-                 every: int = 1, unit_index: int = 0, progress: Progress | None = None
+                 every: int = 1, unit_index: int = 0, progress: Progress | None = None, tol_s: float = 0.002
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Marker-frame poses ``(t_s (K,), r_C (K, 3), q_MC (K, 4))`` from the optical tracker, one per
-    exposure (every ``every``-th, only inside ``windows`` ``[(t0, t1)]`` when given); exposures without a
-    pose are left out. Independent of the rig's marker-body transform."""
+    exposure (every ``every``-th, only inside ``windows`` ``[(t0, t1)]`` when given; frames within ``tol_s``
+    are one exposure); exposures without a pose are left out. Independent of the rig's marker-body
+    transform."""
     from fusion.optical import OpticalTracker, group_exposures
 
     tracker = OpticalTracker(marker_rig(rig, unit_index), unit_index, use_prior=False)
-    groups = group_exposures(list(observations))
+    groups = group_exposures(list(observations), tol_s)
     if windows is not None:
         w = np.asarray(windows, dtype=float).reshape(-1, 2)
         groups = [gr for gr in groups if np.any((w[:, 0] <= gr[0].t_s) & (gr[0].t_s <= w[:, 1]))]
@@ -355,12 +359,92 @@ def marker_poses(rig: Rig, observations: Sequence[CameraObservation], *, windows
     return np.array(t, dtype=float), np.array(r, dtype=float).reshape(m, 3), np.array(q, dtype=float).reshape(m, 4)
 
 
+class MarkerPoseTracker:
+    """Marker-frame poses exposure by exposure, five to ten times cheaper than the optical tracker
+    alone on a continuous stream: each exposure is labelled by projecting the previous exposure's
+    pose (at most ``max_age_s`` old; a hand moves the markers a few pixels in a camera period, the
+    gate is ``gate_px``) and refined by Gauss-Newton on the reprojection error
+    (:func:`fusion.optical.refine_pose`, the optical tracker's own refinement); the full optical
+    tracker (stereo, model correspondence) only when that fails (start, occlusion, residual above
+    ``max_rms_px``). Every pose is still fitted to its own exposure alone. Pure (no I/O)."""
+
+    def __init__(self, rig: Rig, unit_index: int = 0, *, gate_px: float = 6.0, max_rms_px: float = 2.0,
+                 max_age_s: float = 0.1):
+        from fusion.optical import OpticalTracker
+
+        mrig = marker_rig(rig, unit_index)
+        self.tracker = OpticalTracker(mrig, unit_index, use_prior=False)
+        self.markers = mrig.sensor_units[unit_index].markers_B_m
+        self.cams = mrig.cameras
+        self.gate_px, self.max_rms_px, self.max_age_s = gate_px, max_rms_px, max_age_s
+        self.prev = None  # (t_s, r_C, R_MC)
+
+    def process(self, exposure: Sequence[CameraObservation]) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """``(t_s, r_C, R_MC)`` of one exposure (its frames), or ``None``."""
+        from fusion import association
+        from fusion import camera as cam_model
+        from fusion.optical import refine_pose
+
+        t_s = float(np.median([o.t_s for o in exposure]))
+        fit = None
+        prev = self.prev
+        if prev is not None and 0.0 < t_s - prev[0] <= self.max_age_s:
+            uv_l, mk_l = [], []
+            X = self.markers @ prev[2].T + prev[1]
+            for i, cam in enumerate(self.cams):
+                u = next((np.asarray(o.uv_px, float).reshape(-1, 2) for o in exposure if o.camera == i),
+                         np.zeros((0, 2)))
+                z = cam_model.to_camera(cam, X)[:, 2]
+                if len(u) == 0 or not np.all(z > 0):
+                    uv_l.append(np.zeros((0, 2)))
+                    mk_l.append(np.zeros(0, int))
+                    continue
+                a = association.associate_px(u, cam_model.project(cam, X), gate_px=self.gate_px)
+                uv_l.append(u[a.blob_idx])
+                mk_l.append(a.marker_idx)
+            if sum(len(m) for m in mk_l) >= 4 and len(set(np.concatenate(mk_l).tolist())) >= 3:
+                f = refine_pose(self.cams, uv_l, mk_l, self.markers, prev[1], prev[2], steps=2)
+                if f.rms_px <= self.max_rms_px:
+                    fit = (f.p_C, f.R_BC)
+        if fit is None:
+            p = self.tracker.process(exposure)
+            if p.ok:
+                fit = (p.p_C, so3.quat_to_rot(p.q_BC))
+        if fit is None:
+            self.prev = None
+            return None
+        self.prev = (t_s, fit[0], fit[1])
+        return self.prev
+
+
+def tracked_marker_poses(rig: Rig, observations: Sequence[CameraObservation], *, unit_index: int = 0,
+                         tol_s: float = 0.002, progress: Progress | None = None, **kw
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Like :func:`marker_poses` (same output), by :class:`MarkerPoseTracker`."""
+    from fusion.optical import group_exposures
+
+    mt = MarkerPoseTracker(rig, unit_index, **kw)
+    groups = group_exposures(list(observations), tol_s)
+    t, r, q = [], [], []
+    n = len(groups)
+    for k, gr in enumerate(groups):
+        if progress is not None and k % 1000 == 0 and n > 2000:
+            progress(f"optical poses {k}/{n}", k / n)
+        res = mt.process(gr)
+        if res is not None:
+            t.append(res[0])
+            r.append(res[1])
+            q.append(so3.rot_to_quat(res[2]))
+    m = len(t)
+    return np.array(t, dtype=float), np.array(r, dtype=float).reshape(m, 3), np.array(q, dtype=float).reshape(m, 4)
+
+
 def body_rig(rig: Rig, name: str) -> Rig:
     """``rig`` whose only Sensor Unit is body ``name`` (a tool or a Sensor Unit) with an identity
     marker-body transform, without the other bodies: the optical tracker's "body pose" is then the
     pose of that body's own frame ``X`` (``T`` of a tool, ``B`` of a Sensor Unit). KeyError for an
     unknown name. The other bodies' blobs stay in the frames: the tracker takes them for spurious."""
-    return replace(rig, sensor_units=(rig.body(name).as_unit(),), tools=(), reference=None)
+    return rig.single_body(name)
 
 
 def body_poses(rig: Rig, observations: Sequence[CameraObservation], name: str, *, every: int = 1,
@@ -439,4 +523,5 @@ def interval_orientations(t_pose: np.ndarray, q_pose: np.ndarray, intervals: Seq
 
 __all__ = ["SensorData", "SensorBuffer", "LoadedRecording", "load_recording", "sensor_data", "calibrated_imu",
            "uncalibrate", "camera_stream", "still_views", "stereo_pairs", "static_intervals", "marker_rig",
-           "marker_poses", "body_to_marker", "body_rig", "body_poses", "relative_poses", "mean_quaternion", "interval_orientations"]
+           "marker_poses", "tracked_marker_poses", "MarkerPoseTracker", "body_to_marker", "body_rig", "body_poses",
+           "relative_poses", "mean_quaternion", "interval_orientations"]

@@ -9,7 +9,14 @@ frame in its place, so that no correction made in between is lost. Snapshots are
 applied after the oldest snapshot. Estimates already emitted are not revised.
 
 Ordering of the re-applied inputs: by device time, an IMU sample before a camera frame of the same
-instant (the wire order).
+instant (the wire order). A "frame" is any input with ``t_s`` that is not an IMU sample (a
+camera observation, or the indirect filter's exposure of several).
+
+After the re-application the caller keeps the state as a snapshot (:meth:`Rollback.keep`): it holds
+every input applied so far. Without it the roll-back points alias with a camera latency: the
+snapshot every 5th IMU sample falls on the stamp of each 50 Hz frame, whose exposure precedes it, so
+every late frame removed the only snapshot after the previous one, and the re-application grew to the
+whole history (a 20-s replay took minutes).
 """
 from __future__ import annotations
 
@@ -56,7 +63,11 @@ class Rollback:
                 while self._log and self._log[0][0] <= oldest:
                     self._log.popleft()
 
-    def rewind(self, late: CameraObservation, tol_s: float) -> tuple[Any, list] | None:
+    def keep(self, t_filter_s: float, snapshot: Any) -> None:
+        """A snapshot of the state after a re-application (every input logged so far is in it)."""
+        self._snaps.append((self._seq, t_filter_s, snapshot))
+
+    def rewind(self, late, tol_s: float) -> tuple[Any, list] | None:
         """For a late frame: ``(snapshot, inputs)`` -- the snapshot to restore and every input to
         re-apply after it, in order, the late frame among them -- or ``None`` when the frame is
         older than every snapshot (too late). The late frame is logged in its place and the later
@@ -73,5 +84,5 @@ class Rollback:
         self._seq += 1
         self._log.append((self._seq, late.t_s, late))
         redo = sorted((e for e in self._log if e[0] > seq0),
-                      key=lambda e: (e[1], isinstance(e[2], CameraObservation)))
+                      key=lambda e: (e[1], not isinstance(e[2], ImuSample)))
         return snap, [e[2] for e in redo]

@@ -31,6 +31,7 @@ from typing import Sequence
 
 import numpy as np
 
+from fusion import _nav_kernels as _k
 from fusion.chi2 import chi2_isf  # the chi-square quantile without importing scipy (~0.5 s)
 from fusion.filter_base import InertialFilter
 from fusion.init import initialise
@@ -38,11 +39,14 @@ from fusion.optical import OpticalTracker
 from fusion.types import (
     IDX_BA,
     IDX_BW,
+    BodyState,
     CameraObservation,
     CorrectionReport,
     Estimate,
     ImuSample,
     LossReason,
+    NavState,
+    Tip,
     TrackStatus,
 )
 
@@ -57,12 +61,15 @@ class TrackTimeouts:
     init_span_s: float = 0.2  # exposures this far back enter an initialisation (velocity)
 
     @classmethod
-    def from_interval(cls, config, interval_s: float | None) -> "TrackTimeouts":
-        """The limits for a camera frame interval (``None``: unknown yet; the configured floors)."""
+    def from_interval(cls, config, interval_s: float | None, latency_s: float = 0.0) -> "TrackTimeouts":
+        """The limits for a camera frame interval (``None``: unknown yet; the configured floors). With a
+        camera latency ``latency_s`` (the rig's largest ``time_offset_s``) the newest usable marker is
+        always that much older than the IMU sample: the limits on "no marker used for" grow by it."""
         dt = interval_s or 0.0
-        return cls(max(config.coast_after_s, config.coast_after_frames * dt),
-                   max(config.lost_after_s, config.lost_after_frames * dt),
-                   max(config.confirm_s, config.confirm_frames * dt),
+        lat = max(0.0, float(latency_s))
+        return cls(max(config.coast_after_s, config.coast_after_frames * dt) + lat,
+                   max(config.lost_after_s, config.lost_after_frames * dt) + lat,
+                   max(config.confirm_s, config.confirm_frames * dt) + lat,
                    max(config.init_span_s, config.init_span_frames * dt))
 
 
@@ -80,11 +87,33 @@ class TrackHealth:
     markers_used: dict = field(default_factory=dict)  # camera -> count at its last frame
     rejected: dict = field(default_factory=dict)  # camera -> rejected blobs at its last frame
     rejected_total: int = 0
+    # quality of the last correction of each camera: camera -> (sum of squared post-fit pixel residuals,
+    # the same in mm at the markers' depths, blobs); its RMS over the cameras
+    quality: dict = field(default_factory=dict)
+    rms_px: float = float("nan")
+    rms_mm: float = float("nan")
+
+    def set_quality(self, camera: int, ss_px2: float, ss_mm2: float, n: int) -> None:
+        q = self.quality
+        q[camera] = (ss_px2, ss_mm2, n)
+        n_all = sum(v[2] for v in q.values())
+        if n_all:
+            self.rms_px = math.sqrt(sum(v[0] for v in q.values()) / n_all)
+            self.rms_mm = math.sqrt(sum(v[1] for v in q.values()) / n_all)
+        else:
+            self.rms_px = self.rms_mm = float("nan")
 
 
 class Track:
     """The track of body ``name`` (sensor unit ``unit_index`` of ``rig``) with ``filter`` (``None``:
-    the optical tracker gives the poses). ``config`` is a :class:`fusion.tracker.TrackerConfig`."""
+    the optical tracker gives the poses). ``config`` is a :class:`fusion.tracker.TrackerConfig`.
+
+    What the tracker's camera path asks of every track (:class:`fusion.tool_track.ToolTrack` has the
+    same): :meth:`prepare` (move to a frame's time), :meth:`gating` (predicted markers and ``S``),
+    :meth:`correct` (one camera's labelled blobs), :meth:`redo_imu` (a roll-back's re-application),
+    :meth:`snapshot` / :meth:`restore`, then :meth:`after_correction` (status)."""
+
+    kind = "sensor_unit"
 
     def __init__(self, name: str, rig, unit_index: int, filter: InertialFilter | None, config,
                  optical: OpticalTracker):
@@ -94,8 +123,10 @@ class Track:
         self.filter = filter
         self.config = config
         self.optical = optical  # pose from one exposure (initialisation, the optical path)
+        self._n_markers = optical.unit.n_markers
         self.report_sink = None  # callable receiving every correction's report (Tracker(report_sink=))
-        self.timeouts = TrackTimeouts.from_interval(config, None)
+        self.latency_s = max([0.0] + [getattr(c, "time_offset_s", 0.0) for c in rig.cameras])
+        self.timeouts = TrackTimeouts.from_interval(config, None, self.latency_s)
         self._nis_limits: dict[int, float] = {}
         self.reset()
 
@@ -108,6 +139,7 @@ class Track:
         self._biases = None  # (a_b, w_b, P_ba, P_bw) kept across a loss of track
         self._init_failures_run = 0
         self._next_init_t = -math.inf
+        self.later_imu: list[ImuSample] = []
         self._restart_status()
         self.optical.reset()
 
@@ -121,21 +153,67 @@ class Track:
 
     def set_frame_interval(self, interval_s: float | None) -> None:
         """The camera frame interval measured from the device time stamps (see :class:`TrackTimeouts`)."""
-        self.timeouts = TrackTimeouts.from_interval(self.config, interval_s)
+        self.timeouts = TrackTimeouts.from_interval(self.config, interval_s, self.latency_s)
 
     @property
     def active(self) -> bool:
         """Whether the filter runs (initialised and not lost)."""
         return self.initialized and self.status != TrackStatus.LOST
 
+    @property
+    def n_markers(self) -> int:
+        return self._n_markers
+
+    # ------------------------------------------------------------------ the camera path
+
+    def prepare(self, t_s: float) -> bool:
+        """Move the filter to a frame at ``t_s`` (IMU held past the last sample); whether it can take it."""
+        self.filter.propagate_to(t_s)
+        return True
+
+    def gating(self, camera: int):
+        """``(uv (n, 2), Hp (n, 2, 6), depth (n,), S (n, 2, 2))`` of every marker (the filter's)."""
+        return self.filter.gating(camera)
+
+    @property
+    def min_depth_m(self) -> float:
+        return self.filter.params.min_depth_m
+
+    def correct(self, t_s: float, camera: int, uv_px: np.ndarray, marker_idx: np.ndarray) -> CorrectionReport:
+        """Correct with one camera's labelled blobs and keep the post-fit residual (quality)."""
+        f = self.filter
+        rep = f.correct(t_s, camera, uv_px, marker_idx)
+        if rep.n_used > 0:
+            uv_post, _, depth = f.predict_markers(camera)
+            self._book_quality(camera, uv_px, marker_idx, uv_post, depth)
+        return rep
+
+    def _book_quality(self, camera: int, uv_px, marker_idx, uv_post, depth_m) -> None:
+        ss, ss_mm, n = _k.residual_ss(np.asarray(uv_px, dtype=float).reshape(-1, 2), uv_post,
+                                      np.asarray(marker_idx, dtype=np.int64), depth_m,
+                                      1e3 / self.rig.cameras[camera].fx)
+        self.health.set_quality(camera, ss, ss_mm, n)
+
+    def redo_imu(self, imu: ImuSample) -> None:
+        """An IMU sample re-applied after a roll-back."""
+        self.filter.propagate(imu)
+
+    def snapshot(self):
+        return self.filter.snapshot()
+
+    def restore(self, snap) -> None:
+        self.filter.restore(snap)
+
     # ------------------------------------------------------------------ initialisation
 
     def try_initialise(self, exposure: list[CameraObservation], imu_recent: Sequence[ImuSample],
-                       sigma_for_fits=None):
+                       sigma_for_fits=None, defer_later: bool = False):
         """Offer an exposure to the initialisation (with the back-off); the
         :class:`fusion.init.InitResult` when the track started, else ``None``. ``imu_recent`` the
         samples since at least the oldest exposure of the span; ``sigma_for_fits`` see
-        :func:`fusion.init.initialise`."""
+        :func:`fusion.init.initialise`. ``defer_later``: leave the filter at the exposure and put the
+        samples taken after it in :attr:`later_imu` for the caller to apply (and log for roll-back:
+        with a camera latency the next frame is exposed before the latest of them)."""
         h = self.health
         self._exposures.append(exposure)
         t = exposure[0].t_s
@@ -174,9 +252,11 @@ class Track:
         last = [s for s in imu_recent if s.t_s <= res.t_s + tol]
         if last:  # hold the latest sample (propagating to the filter's own time only holds it)
             f.propagate(last[-1])
-        for s in imu_recent:
-            if s.t_s > res.t_s + tol:
+        self.later_imu = [s for s in imu_recent if s.t_s > res.t_s + tol]
+        if not defer_later:
+            for s in self.later_imu:
                 f.propagate(s)
+            self.later_imu = []
         self._exposures.clear()
         self._restart_status()
         self._last_used_t = res.t_s
@@ -195,6 +275,8 @@ class Track:
             self.report_sink(rep)
         h = self.health
         h.markers_used[camera] = rep.n_used
+        if rep.n_used == 0 and h.quality.get(camera, (0, 0, 0))[2]:
+            h.set_quality(camera, 0.0, 0.0, 0)
         h.rejected[camera] = rep.n_rejected
         h.rejected_total += rep.n_rejected
         if rep.n_used > 0:
@@ -269,12 +351,28 @@ class Track:
 
     # ------------------------------------------------------------------ output
 
-    def estimate(self, P_pose: np.ndarray, n_cameras: int, filter_name: str) -> Estimate:
-        """The filter's current estimate with everything a caller publishes."""
-        f = self.filter
-        x = f.state
+    def body_state(self, x: NavState, P_pose: np.ndarray, n_cameras: int,
+                   tip_X_m: np.ndarray | None = None) -> BodyState:
+        """This body at the filter's time from its state ``x`` (``filter.state``) and ``P_pose``."""
+        t = self.filter.t_s
         h = self.health
         mu = h.markers_used
+        tip = None
+        if tip_X_m is not None:
+            tip = Tip(*_k.tip_q(x.p_C, x.q_BC, np.ascontiguousarray(P_pose), tip_X_m))
+        return BodyState(self.name, self.kind, t, x.p_C, x.q_BC, P_pose, self.status, self._n_markers,
+                         tuple([mu.get(c, 0) for c in range(n_cameras)]), h.rms_px, h.rms_mm, h.last_nis,
+                         h.last_dof, t - self._last_used_t, h.loss_reason, tip)
+
+    def estimate(self, P_pose: np.ndarray, n_cameras: int, filter_name: str, x: NavState | None = None,
+                 bodies: tuple = (), relative: tuple = (), reference: str | None = None) -> Estimate:
+        """The filter's current estimate with everything a caller publishes (``x``: its state, if
+        already at hand; ``bodies`` / ``relative`` / ``reference``: see :class:`fusion.types.Estimate`)."""
+        f = self.filter
+        if x is None:
+            x = f.state
+        h = self.health
+        mu = bodies[0].markers_used if bodies else tuple(h.markers_used.get(c, 0) for c in range(n_cameras))
         return Estimate(f.t_s, x.p_C, x.q_BC, x.v_C, x.a_b_B_m_s2, x.w_b_B_rad_s, P_pose, self.status, h.last_nis,
-                        tuple(mu.get(c, 0) for c in range(n_cameras)), nis_dof=h.last_dof,
-                        loss_reason=h.loss_reason, filter=filter_name, body=self.name)
+                        mu, nis_dof=h.last_dof, loss_reason=h.loss_reason, filter=filter_name, body=self.name,
+                        bodies=bodies, relative=relative, reference=reference)

@@ -42,6 +42,9 @@ from rig.model import (
 
 UNIT_QUAT_TOL = 1e-5
 ORTHO_TOL = 1e-5
+# |cameras[i].time_offset_s| above this is not a latency but a wrong clock (the filter's
+# out-of-sequence history reaches back 0.3 s; a frame later than that could never be used)
+MAX_TIME_OFFSET_S = 0.25
 
 
 class RigError(ValueError):
@@ -132,8 +135,14 @@ def parse_camera(d: Any, path: str) -> Camera:
             raise RigError(f"{path}.max_blobs", f"must be a whole number 1..{PROTOCOL_MAX_BLOBS} (the wire "
                            f"protocol's limit), got {mb!r}")
         max_blobs = int(mb)
+    offset = 0.0
+    if "time_offset_s" in d:  # optional (shared/rigs/README.md): stamp minus exposure time
+        offset = _number(d["time_offset_s"], f"{path}.time_offset_s")
+        if abs(offset) > MAX_TIME_OFFSET_S:
+            raise RigError(f"{path}.time_offset_s", f"is {offset:g} s; an exposure-to-stamp latency must be within "
+                                                    f"+-{MAX_TIME_OFFSET_S:g} s (a clock error is not a latency)")
     return Camera(name=name, width=int(width), height=int(height), K=K, dist=dist, R_Ci_C=R, t_Ci_C_m=t,
-                  max_blobs=max_blobs)
+                  max_blobs=max_blobs, time_offset_s=offset)
 
 
 def _markers(value: Any, path: str) -> np.ndarray:
@@ -315,6 +324,7 @@ def camera_to_dict(c: Camera, base: dict | None = None) -> dict:
     d.update(name=c.name, width=c.width, height=c.height, K=_list(c.K), dist=_list(c.dist),
              R_Ci_C=_list(c.R_Ci_C), t_Ci_C_m=_list(c.t_Ci_C_m))
     _optional(d, "max_blobs", c.max_blobs, c.max_blobs != PROTOCOL_MAX_BLOBS)
+    _optional(d, "time_offset_s", float(c.time_offset_s), c.time_offset_s != 0.0)  # a rig without latency stays as it was
     return d
 
 

@@ -14,7 +14,7 @@ Frames (see ``shared/rigs/README.md``):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -38,6 +38,9 @@ class Camera:
     R_Ci_C: np.ndarray  # (3, 3)
     t_Ci_C_m: np.ndarray  # (3,)
     max_blobs: int = PROTOCOL_MAX_BLOBS  # most blobs the sensor reports in one frame (Wiimote: 4)
+    # Exposure-to-stamp latency (optional rig field, default 0): a frame stamped ``t`` shows the
+    # scene at ``t - time_offset_s`` (pipeline.inputs corrects every frame to that instant).
+    time_offset_s: float = 0.0
 
     @property
     def fx(self) -> float:
@@ -212,6 +215,13 @@ class Rig:
     @property
     def reference_body(self) -> Body | None:
         return None if self.reference is None else self.body(self.reference)
+
+    def single_body(self, name: str) -> "Rig":
+        """This rig with body ``name`` as its only Sensor Unit (identity marker-body transform,
+        :meth:`Body.as_unit`) and no tools: the optical pose code on it gives the pose of that
+        body's own frame ``X``; the other bodies' blobs are spurious to it. KeyError for an unknown
+        name."""
+        return replace(self, sensor_units=(self.body(name).as_unit(),), tools=(), reference=None)
 
     @property
     def n_markers_total(self) -> int:

@@ -37,6 +37,7 @@ test-deps:
 
 test: install browser pg-server test-deps
 	$(VPY) -c "from fusion.tracker import warm_up; warm_up()"  # compile the numba kernels once, outside any test
+	$(VPY) -m ruff check .
 	$(VPY) -m pytest -q
 
 # Debian's chromium for the browser tests (Playwright drives it; no browser is downloaded)

@@ -39,9 +39,9 @@ from numba import njit
 
 from fusion._layout import (A_I, A_NEG_I, A_NEG_R, A_NEG_R_SKEW_A_B, A_NEG_SKEW_A_B, A_NEG_SKEW_F_C,
                             A_NEG_SKEW_W_B, A_SKEW_W_C, B_BA, B_BW, B_HA, B_HELD, B_HT, B_HW, B_P, B_PM, B_Q, B_V,
-                            BLK_BA, BLK_BW, BLK_P, BLK_TH, BLK_V, C_G, C_GAP, C_LINEAR, C_MIN_DEPTH, C_N, C_QC, C_R,
+                            BLK_P, BLK_TH, BLK_V, C_G, C_GAP, C_LINEAR, C_MIN_DEPTH, C_N, C_QC, C_R,
                             C_RESET, C_RESET_MIN2, C_STEP, C_TOL, N_CAM, N_CFG, N_ERR, N_MASK, N_SPEC, N_WS_PRED,
-                            S_A, S_BIAS_CAM, S_NA, S_P_BODY, S_TH_RIGHT, S_V_BODY, W_A2, W_A3, W_AD, W_PHI, W_QD,
+                            S_A, S_BIAS_CAM, S_NA, S_P_BODY, S_TH_RIGHT, W_A2, W_A3, W_AD, W_PHI, W_QD,
                             W_T, W_U, W_W, n_buf, update_ws_size)
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)

@@ -62,7 +62,6 @@ import numpy as np
 from scipy.linalg import expm
 
 from fusion import _nav_kernels as _k
-from fusion import camera as cam_model
 from fusion import so3
 from rig.model import Camera
 

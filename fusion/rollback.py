@@ -23,7 +23,7 @@ from __future__ import annotations
 from collections import deque
 from typing import Any, Callable
 
-from fusion.types import CameraObservation, ImuSample
+from fusion.types import ImuSample
 
 
 class Rollback:

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 from rig.io import parse_rig
 from rig.model import Rig
-from storage.errors import NotFoundError, StoreError, UnavailableError
+from storage.errors import StoreError, UnavailableError
 
 if TYPE_CHECKING:
     from storage.store import CalibrationStore, RigRef

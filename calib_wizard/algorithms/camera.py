@@ -98,7 +98,6 @@ def _convex_order(xy: np.ndarray) -> np.ndarray | None:
     c = xy.mean(axis=0)
     order = np.argsort(np.arctan2(xy[:, 1] - c[1], xy[:, 0] - c[0]))
     p = xy[order]
-    n = len(p)
     e = np.roll(p, -1, axis=0) - p  # edges
     f = np.roll(e, -1, axis=0)
     cross = e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]

@@ -5,7 +5,6 @@ from importlib import resources
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 from sksurgerycalibration.algorithms import pivot as sks
 
 from calib_wizard import calibrate as cal

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from dataclasses import replace
 
-from fusion import camera, so3
+from fusion import camera
 
 
 @pytest.fixture(params=["no_dist", "dist"])

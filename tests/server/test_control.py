@@ -3,7 +3,6 @@ Each test has its own server (real app, simulator on a pty, real tracker)."""
 from __future__ import annotations
 
 import hashlib
-import json
 import socket
 import threading
 

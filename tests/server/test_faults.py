@@ -10,7 +10,6 @@ a ``status`` message on the pose websocket at once, rates that fall to 0, and a 
 from __future__ import annotations
 
 import threading
-import time
 
 import pytest
 

@@ -126,7 +126,7 @@ def test_estimate_json_is_strict_json_with_null_for_nan():
 def test_settings_validate_with_clear_messages(tmp_path, monkeypatch):
     from pydantic import ValidationError
 
-    from server.settings import FILTER_NAMES, Settings, settings_error_message
+    from server.settings import Settings, settings_error_message
 
     with pytest.raises(ValidationError) as e:
         Settings(filter="kalman", http_port=70000)

@@ -147,8 +147,11 @@ def test_tdata_at_the_requested_rate_until_stopped(igtl_srv):
             assert [n for n, _ in msg.elements] == [NAME]
             assert so3.is_rotation(msg.elements[0][1][:3, :3], tol=1e-5)
         dt = np.diff([x.timestamp for x in td])
-        # every 100 ms of device time (the 250 Hz stream: +-4 ms), whatever the host's timing
-        assert np.all(np.abs(dt - 0.1) < 0.0045), dt
+        # every 100 ms of device time (the 250 Hz stream: +-4 ms), whatever the host's timing; the time
+        # stamps are device instants on the host clock, whose mapping may step by a millisecond or two
+        # when it learns a smaller delay (sensor.clock_map), so a few intervals may be off by that
+        assert abs(np.median(dt) - 0.1) < 0.0045 and np.mean(np.abs(dt - 0.1) < 0.0045) >= 0.75, dt
+        assert np.all(np.abs(dt - 0.1) < 0.02), dt
         c.send(m.HeaderOnlyMessage("STP_TDATA", device_name="test"))
         wait_for(lambda: len(c.messages("RTS_TDATA")) >= 2, 10, what="the answer to STP_TDATA")
         n_td = len(c.messages("TDATA"))
@@ -234,7 +237,7 @@ def test_console_page_lists_openigtlink_clients(browser, igtl_srv, tmp_path):
                                timeout=30000)
         # the reader's row: version 1, a measured rate; the stalled one loses messages
         rp, sp = reader.sock.getsockname()[1], stalled.sock.getsockname()[1]
-        row = f"Array.from(document.querySelectorAll('#igtl-clients tr')).find(r => r.cells[0].textContent.endsWith(':{{p}}'))"
+        row = "Array.from(document.querySelectorAll('#igtl-clients tr')).find(r => r.cells[0].textContent.endsWith(':{p}'))"
         page.wait_for_function(f"(() => {{ const r = {row.format(p=rp)}; return r && parseFloat(r.cells[3].textContent) > 0; }})()",
                                timeout=30000)
         page.wait_for_function(f"(() => {{ const r = {row.format(p=sp)}; return r && parseInt(r.cells[6].textContent) > 0; }})()",

@@ -12,11 +12,13 @@ Ordering of the re-applied inputs: by device time, an IMU sample before a camera
 instant (the wire order). A "frame" is any input with ``t_s`` that is not an IMU sample (a
 camera observation, or the indirect filter's exposure of several).
 
-After the re-application the caller keeps the state as a snapshot (:meth:`Rollback.keep`): it holds
-every input applied so far. Without it the roll-back points alias with a camera latency: the
-snapshot every 5th IMU sample falls on the stamp of each 50 Hz frame, whose exposure precedes it, so
-every late frame removed the only snapshot after the previous one, and the re-application grew to the
-whole history (a 20-s replay took minutes).
+The caller logs every re-applied input again (:meth:`Rollback.record`, in the order re-applied), so
+the log stays in application order and snapshots are taken along the re-application. A snapshot
+only after it (at the latest IMU sample) is not enough with a camera latency: it falls after the
+next frame's exposure whenever the latency exceeds a frame interval by less than an IMU period (20.05
+ms at 50 Hz / 250 Hz), every late frame then removed the only snapshot after the previous one and
+the re-application grew to the whole history (a 30-s replay did not end). With the snapshots along
+the way a re-application spans the latency plus at most ``snapshot_every`` IMU samples.
 """
 from __future__ import annotations
 
@@ -70,8 +72,9 @@ class Rollback:
     def rewind(self, late, tol_s: float) -> tuple[Any, list] | None:
         """For a late frame: ``(snapshot, inputs)`` -- the snapshot to restore and every input to
         re-apply after it, in order, the late frame among them -- or ``None`` when the frame is
-        older than every snapshot (too late). The late frame is logged in its place and the later
-        snapshots (which lack it) are dropped."""
+        older than every snapshot (too late). Those inputs leave the log and the later snapshots
+        (which lack the late frame) are dropped: the caller records each input again as it
+        re-applies it (:meth:`record`)."""
         snaps = self._snaps
         k = len(snaps) - 1
         while k >= 0 and snaps[k][1] > late.t_s + tol_s:
@@ -81,8 +84,10 @@ class Rollback:
         seq0, _, snap = snaps[k]
         while len(snaps) > k + 1:
             snaps.pop()
-        self._seq += 1
-        self._log.append((self._seq, late.t_s, late))
-        redo = sorted((e for e in self._log if e[0] > seq0),
-                      key=lambda e: (e[1], not isinstance(e[2], ImuSample)))
+        redo = []
+        while self._log and self._log[-1][0] > seq0:
+            redo.append(self._log.pop())
+        redo.reverse()  # application order: the sort below is stable for inputs of one instant
+        redo.append((self._seq + 1, late.t_s, late))
+        redo.sort(key=lambda e: (e[1], not isinstance(e[2], ImuSample)))
         return snap, [e[2] for e in redo]

@@ -431,9 +431,9 @@ class Tracker:
     def _out_of_sequence(self, obs) -> dict | CorrectionReport | None:
         """Roll back to the last snapshot at or before the frame (a camera observation, or an
         ``_Exposure`` of the indirect filter), then re-apply every input since (IMU samples and camera
-        frames) with the late frame in its place (:mod:`fusion.rollback`); then keep the state as a
-        snapshot. A camera observation is booked here; an exposure's report is returned (``None``:
-        too late, counted)."""
+        frames) with the late frame in its place (:mod:`fusion.rollback`), each logged again as it is
+        re-applied (snapshots along the way). A camera observation is booked here; an exposure's report
+        is returned (``None``: too late, counted)."""
         tr = self._primary
         back = self._rollback.rewind(obs, tr.filter.params.time_tol_s)
         if back is None:
@@ -448,6 +448,7 @@ class Tracker:
             if isinstance(inp, ImuSample):
                 for t in self._active():
                     t.filter.propagate(inp)
+                self._rollback.record(inp, tr.filter.t_s, self._snapshot)
                 continue
             self._redoing = inp is not obs
             try:
@@ -455,9 +456,9 @@ class Tracker:
                     self._associate_and_correct(inp)
             finally:
                 self._redoing = False
+            self._rollback.record(inp, tr.filter.t_s, self._snapshot)
             if inp is obs:
                 reps = r
-        self._rollback.keep(tr.filter.t_s, self._snapshot())
         if reps is not None and not isinstance(obs, _Exposure):
             self._book(obs, reps)
         return reps

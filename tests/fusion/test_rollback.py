@@ -61,3 +61,28 @@ def test_bad_arguments():
         Rollback(history_s=0.0)
     with pytest.raises(ValueError):
         Rollback(snapshot_every=0)
+
+
+def test_a_re_application_is_logged_again_so_the_next_late_frame_rewinds_a_short_way():
+    """Frames exposed just before the stamp of the frame before them (a latency of one frame interval
+    plus a little: 20.05 ms at 50 Hz / 250 Hz). The caller records each re-applied input again; the next
+    late frame then finds a snapshot taken during the previous re-application, and the inputs to
+    re-apply stay a few, frame after frame (without it they grew to the whole history)."""
+    dt, td = 0.004, 0.02005
+    rb = Rollback(history_s=0.3, snapshot_every=5)
+    rb.start(0.0, ("snap", 0.0))
+    lengths = []
+    for i in range(1, 301):  # 1.2 s
+        t = round(i * dt, 9)
+        rb.record(_imu(t), t, lambda t=t: ("snap", t))
+        if i % 5 == 0 and t - td > 0.0:
+            late = _cam(round(t - td, 9))
+            snap, redo = rb.rewind(late, tol_s=1e-6)
+            assert snap[1] <= late.t_s + 1e-6 and late in redo
+            assert len({id(x) for x in redo}) == len(redo)  # re-applied inputs left the log: none twice
+            lengths.append(len(redo))
+            t_filter = snap[1]
+            for inp in redo:  # re-applied in this order, each logged again
+                t_filter = max(t_filter, inp.t_s)
+                rb.record(inp, t_filter, lambda t=t_filter: ("snap", t))
+    assert len(lengths) == 59 and max(lengths) <= 12, lengths

@@ -147,3 +147,33 @@ def test_negative_offset_waits_for_the_imu(thesis_rig, recordings):
     ref = _rmse_mm(replay_bytes(data0, thesis_rig, "riekf"), truth0)
     assert _rmse_mm(res, truth) < 1.25 * ref + 0.02
     assert _rmse_mm(replay_bytes(data, thesis_rig, "riekf"), truth) > 2.0 * ref  # uncompensated
+
+
+def test_latency_just_above_a_frame_interval(thesis_rig, recordings):
+    """20.05 ms: each frame is exposed just before the stamp of the frame before it, i.e. just before the
+    snapshot at the end of the previous re-application. The roll-back must still reach back only the
+    latency plus a few IMU samples (it grew to the whole history frame after frame: a replay without
+    end), and the result is that of the 20 ms compensation."""
+    from fusion import rollback
+
+    data, truth = recordings[0.02]
+    lengths: list[int] = []
+    rewind = rollback.Rollback.rewind
+
+    def counting(self, late, tol_s):  # the real rewind; only the lengths are noted
+        out = rewind(self, late, tol_s)
+        if out is not None:
+            lengths.append(len(out[1]))
+        return out
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(rollback.Rollback, "rewind", counting)
+    try:
+        res = replay_bytes(data, with_offsets(thesis_rig, 0.02005), "riekf")
+    finally:
+        mp.undo()
+    h = res.health
+    assert h["status"] == "tracking" and h["out_of_sequence_dropped"] == 0 and len(lengths) > 150
+    assert max(lengths) <= 20, max(lengths)  # ~6 IMU samples of latency, 5 between snapshots, the frames among them
+    ref = _rmse_mm(replay_bytes(data, with_offsets(thesis_rig, 0.02), "riekf"), truth)
+    assert _rmse_mm(res, truth) < 1.1 * ref + 0.02

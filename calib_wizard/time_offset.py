@@ -120,6 +120,8 @@ class LikelihoodReplay:
 
     def run(self, deltas: np.ndarray, *, adaptive: bool = False):
         """``(sum NIS, dof, tracker)`` of one replay."""
+        from dataclasses import replace
+
         from fusion.params import FilterParams
         from fusion.tracker import Tracker, TrackerConfig
 
@@ -137,7 +139,11 @@ class LikelihoodReplay:
                 acc[0] += rep.nis
                 acc[1] += rep.dof
 
-        tr = Tracker(self.rig, self.filter_name, params, TrackerConfig(adaptive_pixel_noise=adaptive, gate_prob=GATE_PROB),
+        # the tracker's rig carries the candidate offsets: frames of one trigger are then still one exposure
+        # (initialisation) and one tick of the camera clock when the candidates move the cameras apart
+        cams = tuple(replace(c, time_offset_s=c.time_offset_s + float(d[i])) if i < len(d) else c
+                     for i, c in enumerate(self.rig.cameras))
+        tr = Tracker(replace(self.rig, cameras=cams), self.filter_name, params, TrackerConfig(adaptive_pixel_noise=adaptive, gate_prob=GATE_PROB),
                      self.unit_index, report_sink=book)
         for inp in self.inputs(deltas):
             tr.step(inp)

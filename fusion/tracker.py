@@ -188,8 +188,11 @@ class Tracker:
         offsets = [getattr(c, "time_offset_s", 0.0) for c in rig.cameras]
         self._leads = min(offsets) < 0.0  # frames may be exposed after their stamp (negative offset)
         # frames of one trigger are one exposure even when the cameras' latencies differ
-        self._exposures = ExposureGatherer(self._n_cam, cfg.exposure_tol_s + max(offsets) - min(offsets))
-        self.camera_clock = FrameClock(rig.camera_rate_hz, tol_s=cfg.exposure_tol_s)
+        spread = max(offsets) - min(offsets)
+        self._exposures = ExposureGatherer(self._n_cam, cfg.exposure_tol_s + spread)
+        # (and one tick of the camera clock: moved to their exposures they arrive that far apart, the later
+        # camera's first, which the clock took for time going backwards and restarted on every frame)
+        self.camera_clock = FrameClock(rig.camera_rate_hz, tol_s=cfg.exposure_tol_s + spread)
         self.imu_clock = FrameClock(rig.imu.rate_hz, tol_s=self.params.time_tol_s)
         self._rollback = Rollback(cfg.oosm_history_s, cfg.snapshot_every)
         self.reset()

@@ -150,3 +150,21 @@ def test_result_fields_and_quality():
     q = r.quality()
     assert q["time_offset_ms"] == [9.0, 9.0] and q["sigma_ms"] == pytest.approx([0.1, 0.1])
     assert q["method"] == "rate match only" and q["change_ms"] == [9.0, 9.0]
+
+
+@pytest.mark.slow
+def test_per_camera_offsets_through_the_filter_likelihood(thesis_rig):
+    """Cameras 7 ms apart (4 and 11 ms), estimated one per camera from 10 s of waving: the rate match
+    gives their mean, the likelihood replays (the tracker's rig carrying each candidate, so the frames of
+    one trigger still start a stereo track) separate them. Each within 4 of its own standard deviations
+    (plus 0.1 ms: the two estimates share the common-mode error of one recording)."""
+    from calib_wizard import calibrate as cal
+    from calib_wizard import recording_io as rio
+    from sensor.decoder import decode_bytes
+
+    td = np.array([0.004, 0.011])
+    data, _ = SensorUnitSim(thesis_rig, "calibration_motion", 11, SimOptions(cam_time_offset_s=tuple(td))).generate(10.0)
+    r = cal.calibrate_time_offset(rio.sensor_data(decode_bytes(data)[0], thesis_rig), thesis_rig, per_camera=True,
+                                  max_sigma_s=1e-3)
+    assert r.per_camera and np.all(r.sigma_s < 0.3e-3), r.sigma_s
+    assert np.all(np.abs(r.offsets_s - td) < 4 * r.sigma_s + 1e-4), (r.offsets_s, r.sigma_s)

@@ -115,9 +115,14 @@ def test_per_camera_offsets(thesis_rig, recordings):
     data0, truth0 = recordings[0.0]
     data, truth = recordings[(0.0, 0.012)]
     ref = _rmse_mm(replay_bytes(data0, thesis_rig, "riekf"), truth0)
-    comp = _rmse_mm(replay_bytes(data, with_offsets(thesis_rig, (0.0, 0.012)), "riekf"), truth)
+    res = replay_bytes(data, with_offsets(thesis_rig, (0.0, 0.012)), "riekf")
+    comp = _rmse_mm(res, truth)
     unc = _rmse_mm(replay_bytes(data, thesis_rig, "riekf"), truth)
     assert comp < 1.5 * ref + 0.02 and unc > 1.5 * comp, (ref, comp, unc)
+    # the camera clock still measures the 50 Hz trigger: camera 1's frame, moved 12 ms back, arrives after
+    # camera 0's of the same trigger and is the same instant (it restarted the clock on every frame)
+    cam = res.health["rates"]["camera"]
+    assert cam["interval_s"] == pytest.approx(0.02, abs=1e-6), cam
 
 
 def test_history_covers_fifty_ms(thesis_rig):

@@ -30,9 +30,9 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-from scipy.special import chdtri  # the chi-square quantile without importing scipy.stats (~0.5 s)
 
 from fusion import _nav_kernels as _k
+from fusion.chi2 import chi2_isf  # the chi-square quantile without importing scipy (~0.5 s)
 from fusion.filter_base import InertialFilter
 from fusion.init import initialise
 from fusion.optical import OpticalTracker
@@ -123,6 +123,7 @@ class Track:
         self.filter = filter
         self.config = config
         self.optical = optical  # pose from one exposure (initialisation, the optical path)
+        self._n_markers = optical.unit.n_markers
         self.report_sink = None  # callable receiving every correction's report (Tracker(report_sink=))
         self.latency_s = max([0.0] + [getattr(c, "time_offset_s", 0.0) for c in rig.cameras])
         self.timeouts = TrackTimeouts.from_interval(config, None, self.latency_s)
@@ -161,7 +162,7 @@ class Track:
 
     @property
     def n_markers(self) -> int:
-        return self.optical.unit.n_markers
+        return self._n_markers
 
     # ------------------------------------------------------------------ the camera path
 
@@ -304,7 +305,7 @@ class Track:
         lim = self._nis_limits.get(dof)
         if lim is None:
             cfg = self.config
-            lim = self._nis_limits[dof] = max(float(chdtri(dof, cfg.nis_alpha)), cfg.nis_divergence_ratio * dof)
+            lim = self._nis_limits[dof] = max(chi2_isf(cfg.nis_alpha, dof), cfg.nis_divergence_ratio * dof)
         return lim
 
     def update_status(self, t_s: float, P_pose: np.ndarray | None = None) -> None:
@@ -353,15 +354,15 @@ class Track:
     def body_state(self, x: NavState, P_pose: np.ndarray, n_cameras: int,
                    tip_X_m: np.ndarray | None = None) -> BodyState:
         """This body at the filter's time from its state ``x`` (``filter.state``) and ``P_pose``."""
-        f = self.filter
+        t = self.filter.t_s
         h = self.health
         mu = h.markers_used
         tip = None
         if tip_X_m is not None:
             tip = Tip(*_k.tip_q(x.p_C, x.q_BC, np.ascontiguousarray(P_pose), tip_X_m))
-        return BodyState(self.name, self.kind, f.t_s, x.p_C, x.q_BC, P_pose, self.status, self.n_markers,
-                         tuple(mu.get(c, 0) for c in range(n_cameras)), h.rms_px, h.rms_mm, h.last_nis,
-                         h.last_dof, f.t_s - self._last_used_t, h.loss_reason, tip)
+        return BodyState(self.name, self.kind, t, x.p_C, x.q_BC, P_pose, self.status, self._n_markers,
+                         tuple([mu.get(c, 0) for c in range(n_cameras)]), h.rms_px, h.rms_mm, h.last_nis,
+                         h.last_dof, t - self._last_used_t, h.loss_reason, tip)
 
     def estimate(self, P_pose: np.ndarray, n_cameras: int, filter_name: str, x: NavState | None = None,
                  bodies: tuple = (), relative: tuple = (), reference: str | None = None) -> Estimate:

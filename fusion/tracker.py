@@ -259,7 +259,9 @@ class Tracker:
         tol = cfg.exposure_tol_s + max(offsets) - min(offsets)
         self._exposures = ExposureGatherer(self._n_cam, tol)
         self._free = ExposureGatherer(self._n_cam, tol)  # free blobs while the unit tracks
-        self.camera_clock = FrameClock(rig.camera_rate_hz, tol_s=cfg.exposure_tol_s)
+        # (and one tick of the camera clock: moved to their exposures they arrive that far apart, the later
+        # camera's first, which the clock took for time going backwards and restarted on every frame)
+        self.camera_clock = FrameClock(rig.camera_rate_hz, tol_s=tol)
         self.imu_clock = FrameClock(rig.imu.rate_hz, tol_s=self.params.time_tol_s)
         self._rollback = Rollback(cfg.oosm_history_s, cfg.snapshot_every)
         self.reset()
@@ -595,11 +597,11 @@ class Tracker:
     def _out_of_sequence(self, obs) -> dict | CorrectionReport | None:
         """Roll back to the last snapshot at or before the frame (a camera observation, or an
         ``_Exposure`` of the indirect filter), then re-apply every input since (IMU samples and camera
-        frames) with the late frame in its place (:mod:`fusion.rollback`); then keep the state as a
-        snapshot. Every body tracked then and now goes back (a tool started since keeps its state and
-        skips the older frames); for an exposure only the Sensor Unit (the tools' frames are not
-        re-applied by the indirect filter's roll-back). A camera observation is booked here; an
-        exposure's report is returned (``None``: too late, counted)."""
+        frames) with the late frame in its place (:mod:`fusion.rollback`), each logged again as it is
+        re-applied (snapshots along the way). Every body tracked then and now goes back (a tool started
+        since keeps its state and skips the older frames); for an exposure only the Sensor Unit (the
+        tools' frames are not re-applied by the indirect filter's roll-back). A camera observation is
+        booked here; an exposure's report is returned (``None``: too late, counted)."""
         tr = self._primary
         back = self._rollback.rewind(obs, tr.filter.params.time_tol_s)
         if back is None:
@@ -617,6 +619,7 @@ class Tracker:
             if isinstance(inp, ImuSample):
                 for t in self._active():
                     t.redo_imu(inp)
+                self._rollback.record(inp, tr.filter.t_s, self._snapshot)
                 continue
             self._redoing = inp is not obs
             try:
@@ -624,9 +627,9 @@ class Tracker:
                     self._associate_and_correct(inp)[0]
             finally:
                 self._redoing = False
+            self._rollback.record(inp, tr.filter.t_s, self._snapshot)
             if inp is obs:
                 reps = r
-        self._rollback.keep(tr.filter.t_s, self._snapshot())
         if reps is not None and not isinstance(obs, _Exposure):
             self._book(obs, reps)
         return reps

@@ -115,9 +115,14 @@ def test_per_camera_offsets(thesis_rig, recordings):
     data0, truth0 = recordings[0.0]
     data, truth = recordings[(0.0, 0.012)]
     ref = _rmse_mm(replay_bytes(data0, thesis_rig, "riekf"), truth0)
-    comp = _rmse_mm(replay_bytes(data, with_offsets(thesis_rig, (0.0, 0.012)), "riekf"), truth)
+    res = replay_bytes(data, with_offsets(thesis_rig, (0.0, 0.012)), "riekf")
+    comp = _rmse_mm(res, truth)
     unc = _rmse_mm(replay_bytes(data, thesis_rig, "riekf"), truth)
     assert comp < 1.5 * ref + 0.02 and unc > 1.5 * comp, (ref, comp, unc)
+    # the camera clock still measures the 50 Hz trigger: camera 1's frame, moved 12 ms back, arrives after
+    # camera 0's of the same trigger and is the same instant (it restarted the clock on every frame)
+    cam = res.health["rates"]["camera"]
+    assert cam["interval_s"] == pytest.approx(0.02, abs=1e-6), cam
 
 
 def test_history_covers_fifty_ms(thesis_rig):
@@ -147,3 +152,33 @@ def test_negative_offset_waits_for_the_imu(thesis_rig, recordings):
     ref = _rmse_mm(replay_bytes(data0, thesis_rig, "riekf"), truth0)
     assert _rmse_mm(res, truth) < 1.25 * ref + 0.02
     assert _rmse_mm(replay_bytes(data, thesis_rig, "riekf"), truth) > 2.0 * ref  # uncompensated
+
+
+def test_latency_just_above_a_frame_interval(thesis_rig, recordings):
+    """20.05 ms: each frame is exposed just before the stamp of the frame before it, i.e. just before the
+    snapshot at the end of the previous re-application. The roll-back must still reach back only the
+    latency plus a few IMU samples (it grew to the whole history frame after frame: a replay without
+    end), and the result is that of the 20 ms compensation."""
+    from fusion import rollback
+
+    data, truth = recordings[0.02]
+    lengths: list[int] = []
+    rewind = rollback.Rollback.rewind
+
+    def counting(self, late, tol_s):  # the real rewind; only the lengths are noted
+        out = rewind(self, late, tol_s)
+        if out is not None:
+            lengths.append(len(out[1]))
+        return out
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(rollback.Rollback, "rewind", counting)
+    try:
+        res = replay_bytes(data, with_offsets(thesis_rig, 0.02005), "riekf")
+    finally:
+        mp.undo()
+    h = res.health
+    assert h["status"] == "tracking" and h["out_of_sequence_dropped"] == 0 and len(lengths) > 150
+    assert max(lengths) <= 20, max(lengths)  # ~6 IMU samples of latency, 5 between snapshots, the frames among them
+    ref = _rmse_mm(replay_bytes(data, with_offsets(thesis_rig, 0.02), "riekf"), truth)
+    assert _rmse_mm(res, truth) < 1.1 * ref + 0.02

@@ -38,12 +38,15 @@ def test_runtime_publishes_through_step_only(tmp_path):
     comps = replace(base, make_tracker=lambda rig, name: OnlyTrackerLike(Tracker(rig, filter_name=name)))
     srv = LiveServer(make_settings(tmp_path), comps).start()
     try:
-        pose = wait_for(lambda: (lambda r: r.status_code == 200 and r.json()["status"] == "tracking" and r.json())(
-            srv.get("/api/pose")), 60, 0.05, "a tracking pose")
-        assert pose["nis_dof"] > 0 and sum(pose["markers_used"]) > 0  # carried by the estimate itself
-        st = srv.get("/api/status").json()
+        # the NIS of the last correction is carried by the estimate itself (the first tracking pose may
+        # come from the IMU samples after the initialisation, before any correction: nis_dof 0 then)
+        pose = wait_for(lambda: (lambda r: r.status_code == 200 and r.json()["status"] == "tracking"
+                                 and r.json()["nis_dof"] > 0 and r.json())(srv.get("/api/pose")),
+                        60, 0.05, "a tracking pose after a correction")
+        assert sum(pose["markers_used"]) > 0
+        st = wait_for(lambda: (lambda s: s["filter"]["status"] == "tracking" and s["filter"]["nis_dof"] > 0 and s)(
+            srv.get("/api/status").json()), 30, 0.05, "the status of a tracking filter")
         assert st["counters"]["tracker_errors"] == 0, st["last_error"]
-        assert st["filter"]["status"] == "tracking" and st["filter"]["nis_dof"] > 0
         assert st["filter"]["health"]["rates"]["camera"]["rate_hz"] > 0  # measured, from device time
     finally:
         srv.stop()

@@ -49,10 +49,10 @@ from calib_wizard import recording_io as rio
 from calib_wizard.algorithms import CalibrationError
 from calib_wizard.time_offset import calibrate_time_offset
 from fusion import so3
+from rig import fields as rf
 from rig.model import Rig, Target
 
-KIND_NAMES = ("camera", "stereo", "accel", "gyro", "marker_body", "noise", "gravity", "pivot", "pivot_unit",
-              "time_offset")
+KIND_NAMES = tuple(rf.KINDS)  # the calibration kinds are defined once, with their rig fields (rig.fields)
 DISTORTION_MODES = ("none", "radial", "full")
 
 

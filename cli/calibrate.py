@@ -48,10 +48,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-HELP = ("calibrate the rig from a recording (camera, stereo, accel, gyro, marker-body, noise, gravity, pivot, "
-        "time-offset)")
+from rig.fields import KINDS as _RIG_KINDS
 
-KINDS = ("camera", "stereo", "accel", "gyro", "marker-body", "noise", "gravity", "pivot", "time-offset")
+# the command-line spelling of rig.fields' kinds; `pivot` serves tools and sensor units (--body)
+KINDS = tuple(k.replace("_", "-") for k in _RIG_KINDS if k != "pivot_unit")
+HELP = f"calibrate the rig from a recording ({', '.join(KINDS)})"
 SCHEMA = "oitrack.calibration/1"
 EXIT_REFUSED = 3
 

@@ -65,10 +65,6 @@ class Rollback:
                 while self._log and self._log[0][0] <= oldest:
                     self._log.popleft()
 
-    def keep(self, t_filter_s: float, snapshot: Any) -> None:
-        """A snapshot of the state after a re-application (every input logged so far is in it)."""
-        self._snaps.append((self._seq, t_filter_s, snapshot))
-
     def rewind(self, late, tol_s: float) -> tuple[Any, list] | None:
         """For a late frame: ``(snapshot, inputs)`` -- the snapshot to restore and every input to
         re-apply after it, in order, the late frame among them -- or ``None`` when the frame is

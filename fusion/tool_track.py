@@ -22,7 +22,6 @@ velocities start at zero with ``TrackerConfig.tool_sigma_v_m_s`` / ``tool_sigma_
 """
 from __future__ import annotations
 
-import math
 from typing import Callable
 
 import numpy as np
@@ -78,15 +77,9 @@ class ToolTrack(Track):
             return None
         pose = self.optical.process(exposure)
         if not pose.ok:
-            h.n_init_failures += 1
-            h.last_init_failure = pose.reason
-            self._init_failures_run += 1
-            n = self._init_failures_run
-            wait = min(cfg.init_retry_max_s, cfg.init_retry_s * 2 ** max(0, n - cfg.init_retry_free))
-            self._next_init_t = t + wait if n > cfg.init_retry_free else -math.inf
+            self._init_failed(t, pose.reason)
             return None
-        self._init_failures_run = 0
-        self._next_init_t = -math.inf
+        self._init_succeeded()
         sigma = float(sigma_for_fit(pose.residual_px ** 2 * pose.n_blobs, 2 * pose.n_blobs - 6))
         f = self.filter
         f.sigma_px = sigma

@@ -206,6 +206,22 @@ class Track:
 
     # ------------------------------------------------------------------ initialisation
 
+    def _init_failed(self, t: float, reason: str) -> None:
+        """An initialisation attempt at ``t`` failed: counted, and the next one backs off
+        exponentially after ``init_retry_free`` free retries (failed attempts cost milliseconds)."""
+        cfg = self.config
+        h = self.health
+        h.n_init_failures += 1
+        h.last_init_failure = reason
+        self._init_failures_run += 1
+        n = self._init_failures_run
+        wait = min(cfg.init_retry_max_s, cfg.init_retry_s * 2 ** max(0, n - cfg.init_retry_free))
+        self._next_init_t = t + wait if n > cfg.init_retry_free else -math.inf
+
+    def _init_succeeded(self) -> None:
+        self._init_failures_run = 0
+        self._next_init_t = -math.inf
+
     def try_initialise(self, exposure: list[CameraObservation], imu_recent: Sequence[ImuSample],
                        sigma_for_fits=None, defer_later: bool = False):
         """Offer an exposure to the initialisation (with the back-off); the
@@ -227,20 +243,13 @@ class Track:
         res = initialise(self.rig, list(self._exposures), imu[-25:], tracker=self.optical, unit_index=self.unit_index,
                          imu_span=imu, require_velocity=True, sigma_for_fits=sigma_for_fits, biases=biases,
                          max_span_s=self.timeouts.init_span_s)
-        cfg = self.config
         if not res.ok and res.extra.get("waiting"):  # moving, one pose: the next exposure gives the velocity
             h.last_init_failure = res.reason
             return None
         if not res.ok:
-            h.n_init_failures += 1
-            h.last_init_failure = res.reason
-            self._init_failures_run += 1
-            n = self._init_failures_run
-            wait = min(cfg.init_retry_max_s, cfg.init_retry_s * 2 ** max(0, n - cfg.init_retry_free))
-            self._next_init_t = t + wait if n > cfg.init_retry_free else -math.inf
+            self._init_failed(t, res.reason)
             return None
-        self._init_failures_run = 0
-        self._next_init_t = -math.inf
+        self._init_succeeded()
         f = self.filter
         state, P0 = res.state, res.P0.copy()
         if self._biases is not None:  # a re-initialisation keeps what was learnt of the biases

@@ -234,8 +234,11 @@ def main(argv: list[str] | None = None) -> int:
     streamer = PtyStreamer(_stamped(chunks, writes), realtime=True).start()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     tmp = tempfile.mkdtemp(prefix="oitrack-bench-igtl-")
+    db = os.path.join(tmp, "bench.db")  # a viewer token for the console's status (access control)
+    token = subprocess.run([sys.executable, "-m", "cli.main", "token", "create", "--db", db, "--role", "viewer",
+                            "--name", "bench"], capture_output=True, text=True, check=True, env=env).stdout.strip()
     proc = subprocess.Popen([sys.executable, "-m", "cli.main", "serve", "--device", streamer.port, "--http-port", "0",
-                             "--viser-port", "off", "--igtl-port", "0", "--recordings-dir", tmp],
+                             "--viser-port", "off", "--igtl-port", "0", "--db", db, "--recordings-dir", tmp],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     results: dict = {"phases": [], "loadavg_start": os.getloadavg()}
     try:
@@ -253,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
                 igtl_port = int(mt.group(1))
         if port is None or igtl_port is None:
             raise SystemExit("console did not start:\n" + "".join(lines))
-        http = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10)
+        http = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10,
+                            headers={"Authorization": f"Bearer {token}"})
         t_end = time.monotonic() + 60
         while time.monotonic() < t_end and http.get("/api/pose").status_code != 200:
             time.sleep(0.1)

@@ -40,8 +40,16 @@ def _fresh(srv, path="/api/pose", **params):
     return wait_for(ok, 30, 0.05, f"a fresh {path} {params}")
 
 
+def _stylus_corrected(srv):
+    """Every body tracking and the Stylus's quality in (a body that has just started is tracking
+    before its first correction, whose residual and NIS it then lacks)."""
+    d = _all_tracking(srv)
+    s = d and next(b for b in d["bodies"] if b["name"] == "Stylus")["latest"]
+    return d if s and s["rms_px"] is not None and s["nis_dof"] > 0 else None
+
+
 def test_bodies_lists_the_rig_with_each_state(nav_server):
-    d = wait_for(lambda: _all_tracking(nav_server), 60, 0.1, "every body tracking")
+    d = wait_for(lambda: _stylus_corrected(nav_server), 60, 0.1, "every body tracking, the Stylus corrected")
     assert d["reference"] == "Reference"
     by = {b["name"]: b for b in d["bodies"]}
     assert set(by) == {"tool", "Reference", "Stylus"}

@@ -39,6 +39,8 @@ from __future__ import annotations
 
 import json
 import os
+import sqlite3
+import time
 from pathlib import Path
 
 from sqlalchemy import Engine, create_engine, event
@@ -170,7 +172,18 @@ def _setup_sqlite(engine: Engine) -> None:
         try:
             cur.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
             cur.execute("PRAGMA foreign_keys = ON")
-            mode = cur.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+            # switching a new file to WAL takes an exclusive lock, and SQLite answers "database is
+            # locked" at once (no busy handler) to a connection that would deadlock waiting for it:
+            # consoles opening a new database together retry, within the busy timeout
+            deadline = time.monotonic() + BUSY_TIMEOUT_MS / 1000.0
+            while True:
+                try:
+                    mode = cur.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+                    break
+                except sqlite3.OperationalError as e:
+                    if "locked" not in str(e) or time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.005)
             if str(mode).lower() != "wal":
                 raise StoreError(f"could not switch the SQLite database to WAL mode (got {mode!r})")
             cur.execute("PRAGMA synchronous = FULL")

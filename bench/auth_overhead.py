@@ -22,28 +22,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
-import re
-import subprocess
-import sys
 import tempfile
 import time
 
 import numpy as np
 
-
-def _start(args: list[str], env: dict) -> tuple[subprocess.Popen, int]:
-    p = subprocess.Popen([sys.executable, "-m", "cli.main", "serve", "--http-port", "0", "--viser-port", "off", *args],
-                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
-    t_end = time.monotonic() + 90
-    while time.monotonic() < t_end:
-        line = p.stdout.readline()
-        if not line:
-            break
-        m = re.search(r"console\s+http://127\.0\.0\.1:(\d+)/", line)
-        if m:
-            return p, int(m.group(1))
-    p.kill()
-    raise SystemExit("a console did not start")
+from bench._console import start_console
 
 
 def _pct(a) -> dict:
@@ -108,13 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     import httpx
 
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    tmp = tempfile.mkdtemp(prefix="oitrack-authbench-")
-    db = os.path.join(tmp, "bench.db")
-    token = subprocess.run([sys.executable, "-m", "cli.main", "token", "create", "--db", db, "--role", "viewer",
-                            "--name", "bench"], capture_output=True, text=True, check=True, env=env).stdout.strip()
-    on, port_on = _start(["--db", db, "--recordings-dir", tmp], env)
-    off, port_off = _start(["--no-auth", "--recordings-dir", tmp], env)
+    on = start_console([], timeout_s=90)
+    off = start_console([], auth=False, timeout_s=90)
+    port_on, port_off, token = on.port, off.port, on.token
     res: dict = {"loadavg_start": os.getloadavg()}
     try:
         hdr = {"Authorization": f"Bearer {token}"}
@@ -153,12 +133,8 @@ def main(argv: list[str] | None = None) -> int:
         for c in clients.values():
             c.close()
     finally:
-        for p in (on, off):
-            p.terminate()
-            try:
-                p.wait(20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        on.stop()
+        off.stop()
     g, w, s = res["get_pose"], res["ws_handshake_to_first_pose"], res["ws_stream"]
     print(f"load average {res['loadavg_start'][0]:.1f} -> {res['loadavg_end'][0]:.1f} (2 cores)")
     print("| measurement | with auth p50 | p99 | --no-auth p50 | p99 |\n|---|---|---|---|---|")

@@ -19,45 +19,12 @@ import argparse
 import asyncio
 import json
 import os
-import re
-import subprocess
-import sys
 import tempfile
 import time
 
 import numpy as np
 
-
-def _start_console(args: list[str], env: dict | None = None, timeout_s: float = 600.0):
-    """Start ``oitrack serve`` on a fresh store; returns (process, port, viewer token)."""
-    tmp = tempfile.mkdtemp(prefix="oitrack-bench-")
-    env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
-    db = os.path.join(tmp, "bench.db")
-    token = subprocess.run([sys.executable, "-m", "cli.main", "token", "create", "--db", db, "--role", "viewer",
-                            "--name", "bench"], capture_output=True, text=True, check=True, env=env).stdout.strip()
-    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "serve", "--http-port", "0", "--viser-port", "off",
-                             "--db", db, "--recordings-dir", tmp, *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-    t_end = time.monotonic() + timeout_s
-    lines = []
-    while time.monotonic() < t_end:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        m = re.search(r"console\s+http://[^:]+:(\d+)/", line)
-        if m:
-            return proc, int(m.group(1)), token
-    proc.kill()
-    raise SystemExit("console did not start:\n" + "".join(lines))
-
-
-def _stop(proc) -> None:
-    proc.terminate()
-    try:
-        proc.wait(15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+from bench._console import start_console
 
 
 def _pct(a, q):
@@ -124,11 +91,11 @@ def silence(trials: int) -> dict:
     from sim.socket_stream import SocketStreamer
 
     dev = SocketStreamer(SensorUnitSim(None, "freehand", seed=1)).start()
-    proc, port, token = _start_console(["--device", dev.url])
+    console = start_console(["--device", dev.url])
     try:
-        return asyncio.run(_silence_trials(port, token, dev, trials))
+        return asyncio.run(_silence_trials(console.port, console.token, dev, trials))
     finally:
-        _stop(proc)
+        console.stop()
         dev.stop()
 
 
@@ -168,11 +135,12 @@ async def _pose_times(port: int, token: str, seconds: float) -> tuple[float | No
 def cold_start(seconds: float, warm_up: bool) -> dict:
     cache = tempfile.mkdtemp(prefix="oitrack-numba-cold-")
     t0 = time.monotonic()
-    proc, port, token = _start_console([], env={"NUMBA_CACHE_DIR": cache, "OITRACK_WARM_UP": "true" if warm_up else "false"})
+    console = start_console([], env=dict(os.environ, NUMBA_CACHE_DIR=cache,
+                                          OITRACK_WARM_UP="true" if warm_up else "false"), timeout_s=600.0)
     try:
-        first, times, t_ws = asyncio.run(_pose_times(port, token, seconds))
+        first, times, t_ws = asyncio.run(_pose_times(console.port, console.token, seconds))
     finally:
-        _stop(proc)
+        console.stop()
     gaps = np.diff(times) * 1e3 if len(times) > 1 else np.zeros(0)
     return {"warm_up": warm_up, "first_tracked_s": (t_ws - t0 + first) if first is not None else None,
             "poses": len(times), "max_gap_ms": float(gaps.max()) if len(gaps) else None,

@@ -27,16 +27,14 @@ import argparse
 import asyncio
 import json
 import os
-import re
 import socket
 import struct
-import subprocess
 import sys
-import tempfile
 import time
 
 import numpy as np
 
+from bench._console import start_console
 from bench.latency import _cpu_s, _pct, _stamped
 
 HEADER = struct.Struct(">H12s20sIIQQ")
@@ -232,30 +230,10 @@ def main(argv: list[str] | None = None) -> int:
     duration = 30.0 + (1.5 + args.seconds) * len(ns) + args.stall_seconds + 30.0
     chunks = [(c[0], c[1]) for c in sim.chunks(duration)]  # generated up front (see bench.latency)
     streamer = PtyStreamer(_stamped(chunks, writes), realtime=True).start()
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    tmp = tempfile.mkdtemp(prefix="oitrack-bench-igtl-")
-    db = os.path.join(tmp, "bench.db")  # a viewer token for the console's status (access control)
-    token = subprocess.run([sys.executable, "-m", "cli.main", "token", "create", "--db", db, "--role", "viewer",
-                            "--name", "bench"], capture_output=True, text=True, check=True, env=env).stdout.strip()
-    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "serve", "--device", streamer.port, "--http-port", "0",
-                             "--viser-port", "off", "--igtl-port", "0", "--db", db, "--recordings-dir", tmp],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    console = start_console(["--device", streamer.port, "--igtl-port", "0"], igtl=True)
+    proc, port, igtl_port, token = console.proc, console.port, console.igtl_port, console.token
     results: dict = {"phases": [], "loadavg_start": os.getloadavg()}
     try:
-        port = igtl_port = None
-        lines = []
-        t_end = time.monotonic() + 60
-        while time.monotonic() < t_end and (port is None or igtl_port is None):
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            if mt := re.search(r"console\s+http://[^:]+:(\d+)/", line):
-                port = int(mt.group(1))
-            if mt := re.search(r"OpenIGTLink \S+:(\d+) ", line):
-                igtl_port = int(mt.group(1))
-        if port is None or igtl_port is None:
-            raise SystemExit("console did not start:\n" + "".join(lines))
         http = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10,
                             headers={"Authorization": f"Bearer {token}"})
         t_end = time.monotonic() + 60
@@ -286,11 +264,7 @@ def main(argv: list[str] | None = None) -> int:
         results["loadavg_end"] = os.getloadavg()
         http.close()
     finally:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        console.stop()
         streamer.stop()
 
     def f(x, d=2):

@@ -48,8 +48,6 @@ import argparse
 import asyncio
 import json
 import os
-import re
-import subprocess
 import sys
 import time
 
@@ -167,10 +165,9 @@ async def _clients_phase(ws_url: str, n: int, seconds: float, writes: dict[int, 
 
 def run_variant(args, ns: list[int], env_extra: dict[str, str], cwd: str | None = None) -> dict:
     """One console process (its environment ``env_extra``, run from ``cwd``) through every phase."""
-    import tempfile
-
     import httpx
 
+    from bench._console import start_console
     from rig.io import default_rig
     from sim.pty_stream import PtyStreamer
     from sim.sensor_unit import SensorUnitSim
@@ -182,35 +179,12 @@ def run_variant(args, ns: list[int], env_extra: dict[str, str], cwd: str | None 
     duration = 60.0 + (1.5 + args.seconds) * len(ns) + 15.0
     chunks = [(c[0], c[1]) for c in sim.chunks(duration)]
     streamer = PtyStreamer(_stamped(chunks, writes), realtime=True).start()
-    env = dict(os.environ, PYTHONUNBUFFERED="1", **env_extra)
-    tmp = tempfile.mkdtemp(prefix="oitrack-bench-")
-    db_args, token = [], None
-    if cwd is None:  # this checkout's console: credentials, a viewer token made by the CLI
-        db = os.path.join(tmp, "bench.db")
-        token = subprocess.run([sys.executable, "-m", "cli.main", "token", "create", "--db", db, "--role", "viewer",
-                                "--name", "bench"], capture_output=True, text=True, check=True,
-                               env=env).stdout.strip()
-        db_args = ["--db", db]
     # (--before-dir: an older console, from before access control: no credentials)
-    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "serve", "--device", streamer.port,
-                             "--http-port", "0", "--viser-port", "off", "--filter", args.filter, *db_args,
-                             "--recordings-dir", tmp], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=env, cwd=cwd)
+    console = start_console(["--device", streamer.port, "--filter", args.filter],
+                            env=dict(os.environ, **env_extra), cwd=cwd, auth=True if cwd is None else None)
+    proc, port, token = console.proc, console.port, console.token
     results: dict = {"phases": [], "loadavg_start": os.getloadavg(), "env": env_extra, "cwd": cwd}
     try:
-        port = None
-        t_end = time.monotonic() + 300  # a console that compiles its kernels on a loaded machine
-        lines = []
-        while time.monotonic() < t_end and port is None:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            m = re.search(r"console\s+http://[^:]+:(\d+)/", line)
-            if m:
-                port = int(m.group(1))
-        if port is None:
-            raise SystemExit("console did not start:\n" + "".join(lines))
         base = f"http://127.0.0.1:{port}"
         http = httpx.Client(base_url=base, timeout=10,
                             headers={"Authorization": f"Bearer {token}"} if token else {})
@@ -226,7 +200,7 @@ def run_variant(args, ns: list[int], env_extra: dict[str, str], cwd: str | None 
                                   "console_cpu": (_cpu_s(proc.pid) - c0) / (time.monotonic() - w0)})
         for n in ns:
             c0, w0 = _cpu_s(proc.pid), time.monotonic()
-            ws_base = f"ws://bench:{token}@127.0.0.1:{port}" if token else f"ws://127.0.0.1:{port}"
+            ws_base = console.ws_base()
             r = asyncio.run(_clients_phase(ws_base, n, args.seconds, writes))
             r["console_cpu"] = (_cpu_s(proc.pid) - c0) / (time.monotonic() - w0)
             st = http.get("/api/status").json()
@@ -241,11 +215,7 @@ def run_variant(args, ns: list[int], env_extra: dict[str, str], cwd: str | None 
         results["sim_dropped_bytes"] = streamer.dropped_bytes
         http.close()
     finally:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        console.stop()
         streamer.stop()
     return results
 

@@ -765,6 +765,9 @@ def stack_points(spec, buf, mB, idx, X, cov, Hs, y, mh, Rm):
     here, symmetrised blocks); the number used. ``mh`` scratch."""
     k = len(idx)
     _point_rows(spec, buf, mB, idx, k, Hs, mh, 0)
+    for i in range(3 * k):  # rows beyond the used 3 m stay zero: blocks are packed below
+        for j in range(3 * k):
+            Rm[i, j] = 0.0
     m = 0
     for n in range(k):
         ok = True
@@ -782,26 +785,10 @@ def stack_points(spec, buf, mB, idx, X, cov, Hs, y, mh, Rm):
                     Hs[3 * m + e, c] = Hs[3 * n + e, c]
         for e in range(3):
             y[3 * m + e] = X[n, e] - mh[n, e]
+        for a in range(3):
+            for b in range(3):
+                Rm[3 * m + a, 3 * m + b] = 0.5 * (cov[n, a, b] + cov[n, b, a])
         m += 1
-    M = 3 * m
-    for i in range(M):
-        for j in range(M):
-            Rm[i, j] = 0.0
-    q = 0
-    for n in range(k):
-        ok = True
-        for a in range(3):
-            if not math.isfinite(X[n, a]):
-                ok = False
-            for b in range(3):
-                if not math.isfinite(cov[n, a, b]):
-                    ok = False
-        if not ok:
-            continue
-        for a in range(3):
-            for b in range(3):
-                Rm[3 * q + a, 3 * q + b] = 0.5 * (cov[n, a, b] + cov[n, b, a])
-        q += 1
     return m
 
 

@@ -72,6 +72,30 @@ def test_rejects_bad_points(thesis_rig):
         f.correct_points(0.0, m_C[:2], np.zeros((1, 3, 3)), [0, 1])
 
 
+
+def test_unusable_point_first_gives_the_update_of_the_others(thesis_rig):
+    """A non-finite point before usable ones: their rows, residuals and covariance blocks are packed
+    into place, so the update equals the one given the usable points alone."""
+    x = simulate(thesis_rig, Trajectory.random(np.random.default_rng(0)), 0.0).truth[0]
+    rng = np.random.default_rng(1)
+    filters = [IndirectRIEKF(thesis_rig, FilterParams.from_rig(thesis_rig)) for _ in range(2)]
+    for f in filters:
+        f.initialize(0.0, x)
+    m_C, _ = filters[0].predict_points()
+    m_C = m_C[:3] + rng.normal(0.0, 1e-3, (3, 3))
+    A = rng.normal(size=(3, 3, 3)) * 1e-3
+    cov = A @ A.transpose(0, 2, 1) + 1e-7 * np.eye(3)
+    bad = m_C.copy()
+    bad[0, 1] = np.nan
+    r_all = filters[0].correct_points(0.0, bad, cov, [0, 1, 2])
+    r_two = filters[1].correct_points(0.0, m_C[1:], cov[1:], [1, 2])
+    assert (r_all.n_used, r_all.n_rejected) == (2, 1) and r_two.n_used == 2
+    assert r_all.nis == pytest.approx(r_two.nis, rel=1e-12)
+    np.testing.assert_allclose(filters[0].P, filters[1].P, rtol=1e-12, atol=1e-20)
+    a, b = filters[0].state, filters[1].state
+    for name in ("p_C", "v_C", "q_BC"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=1e-15)
+
 def triangulated_points(sigma_px: float):
     """Per exposure: associate each camera's blobs to the predicted markers, triangulate the
     markers seen by both cameras (``fusion.stereo.triangulate``, Gauss-Newton refined, with its

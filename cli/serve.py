@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         settings = Settings(**given)
     except ValidationError as e:
         raise CliError(settings_error_message(e)) from None
-    _setup_logging(settings)
+    log_listener = _setup_logging(settings)
 
     # bind ourselves: a busy port is one clear line, and port 0 tells us the real port
     try:
@@ -175,22 +175,25 @@ def run(args: argparse.Namespace) -> int:
         sock.close()
         if igtl_sock is not None:
             igtl_sock.close()
+        from server.log_queue import stop_log_queue
+
+        stop_log_queue(log_listener)
     if not server.started:
         raise CliError("the console did not start (see the messages above)")
     print("oitrack console stopped.")
     return 0
 
 
-def _setup_logging(settings) -> None:
-    """The access log (``oitrack.access``, one line per request) and audit warnings on stderr."""
+def _setup_logging(settings):
+    """The access log (``oitrack.access``, one line per request) and audit warnings on stderr, written
+    by a thread from a bounded queue (:mod:`server.log_queue`: an unread stderr never blocks the
+    console). Returns the queue's listener (stop it to flush)."""
     import logging
     import sys
 
+    from server.log_queue import start_log_queue
+
     h = logging.StreamHandler(sys.stderr)
     h.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
-    for name, level in (("oitrack.access", logging.INFO if settings.access_log else logging.WARNING),
-                        ("oitrack.audit", logging.WARNING), ("oitrack.auth", logging.WARNING)):
-        lg = logging.getLogger(name)
-        lg.setLevel(level)
-        lg.addHandler(h)
-        lg.propagate = False
+    return start_log_queue(h, {"oitrack.access": logging.INFO if settings.access_log else logging.WARNING,
+                               "oitrack.audit": logging.WARNING, "oitrack.auth": logging.WARNING})[1]

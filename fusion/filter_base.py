@@ -166,6 +166,18 @@ _S3 = (3,)
 _EMPTY_RM = np.zeros((0, 0))
 
 
+_IK = []
+
+
+def _imu_kernels():
+    """:mod:`fusion._imu_kernels`, imported on first use (it imports numba)."""
+    if not _IK:
+        from fusion import _imu_kernels as ik
+
+        _IK.append(ik)
+    return _IK[0]
+
+
 def warm_up() -> bool:
     """Make the kernels ready now: import numba and load the compiled kernels from the cache
     (compile them the first time on a machine: ~10-20 s; loading: ~0.3 s). Done once per process,
@@ -465,6 +477,34 @@ class InertialFilter:
         self._t = t1
         self._hold(t1, w, a)
         return True
+
+    def propagate_pose(self, imu: ImuSample, out: np.ndarray) -> bool:
+        """:meth:`propagate`, then ``out`` (:data:`fusion._imu_kernels.N_OUT`) = the state
+        ``[p_C, v_C, q_BC, a_b, w_b]`` and the :meth:`pose_covariance` (row-major) in one compiled
+        call (the tracker's per-sample path, :mod:`fusion._imu_kernels`); the same numbers."""
+        w, a = imu.omega_B_rad_s, imu.a_B_m_s2
+        ik = _imu_kernels()
+        if (self.initialized and type(w) is _ND and w.dtype is _F64 and w.shape == _S3 and w.flags.c_contiguous
+                and type(a) is _ND and a.dtype is _F64 and a.shape == _S3 and a.flags.c_contiguous):
+            t0, t1 = self._t, float(imu.t_s)
+            r = ik.propagate_pose(self._spec, self._buf, self._A, self._cfg, self._ws_pred, self._wm_pred, w, a,
+                                  t0, t1, out)
+            if r > 0:
+                self.n_predict += r
+                self._t = t1
+                return True
+            if r == 0:
+                return False
+            if r == -1:
+                self.n_out_of_order += 1
+                return False
+        moved = self.propagate(imu)  # the rare cases (a gap, no held sample, bad input): the one path
+        ik.fill_pose(self._spec, self._buf, self._cfg, out)
+        return moved
+
+    def fill_pose(self, out: np.ndarray) -> None:
+        """``out`` as :meth:`propagate_pose` writes it, without propagating."""
+        _imu_kernels().fill_pose(self._spec, self._buf, self._cfg, out)
 
     def _hold(self, t_s: float, w: np.ndarray, a: np.ndarray) -> None:
         b = self._buf

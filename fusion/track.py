@@ -45,9 +45,9 @@ from fusion.types import (
     Estimate,
     ImuSample,
     LossReason,
-    NavState,
     Tip,
     TrackStatus,
+    make_estimate,
 )
 
 
@@ -360,28 +360,27 @@ class Track:
 
     # ------------------------------------------------------------------ output
 
-    def body_state(self, x: NavState, P_pose: np.ndarray, n_cameras: int,
-                   tip_X_m: np.ndarray | None = None) -> BodyState:
-        """This body at the filter's time from its state ``x`` (``filter.state``) and ``P_pose``."""
+    def body_state(self, out: np.ndarray, n_cameras: int, tip_X_m: np.ndarray | None = None) -> BodyState:
+        """This body at the filter's time from ``out`` (:meth:`InertialFilter.propagate_pose`: the
+        state, then the pose covariance)."""
         t = self.filter.t_s
         h = self.health
         mu = h.markers_used
+        p, q, P_pose = out[0:3], out[6:10], out[16:52].reshape(6, 6)
         tip = None
         if tip_X_m is not None:
-            tip = Tip(*_k.tip_q(x.p_C, x.q_BC, np.ascontiguousarray(P_pose), tip_X_m))
-        return BodyState(self.name, self.kind, t, x.p_C, x.q_BC, P_pose, self.status, self._n_markers,
+            tip = Tip(*_k.tip_q(p, q, P_pose, tip_X_m))
+        return BodyState(self.name, self.kind, t, p, q, P_pose, self.status, self._n_markers,
                          tuple([mu.get(c, 0) for c in range(n_cameras)]), h.rms_px, h.rms_mm, h.last_nis,
                          h.last_dof, t - self._last_used_t, h.loss_reason, tip)
 
-    def estimate(self, P_pose: np.ndarray, n_cameras: int, filter_name: str, x: NavState | None = None,
-                 bodies: tuple = (), relative: tuple = (), reference: str | None = None) -> Estimate:
-        """The filter's current estimate with everything a caller publishes (``x``: its state, if
-        already at hand; ``bodies`` / ``relative`` / ``reference``: see :class:`fusion.types.Estimate`)."""
-        f = self.filter
-        if x is None:
-            x = f.state
+    def estimate(self, out: np.ndarray, filter_name: str, bodies: tuple, relative: tuple = (),
+                 reference: str | None = None) -> Estimate:
+        """The filter's current estimate from ``out`` (see :meth:`body_state`) with everything a caller
+        publishes (``bodies``, this body first / ``relative`` / ``reference``: see
+        :class:`fusion.types.Estimate`)."""
         h = self.health
-        mu = bodies[0].markers_used if bodies else tuple(h.markers_used.get(c, 0) for c in range(n_cameras))
-        return Estimate(f.t_s, x.p_C, x.q_BC, x.v_C, x.a_b_B_m_s2, x.w_b_B_rad_s, P_pose, self.status, h.last_nis,
-                        mu, nis_dof=h.last_dof, loss_reason=h.loss_reason, filter=filter_name, body=self.name,
-                        bodies=bodies, relative=relative, reference=reference)
+        b = bodies[0]
+        return make_estimate(self.filter.t_s, b.p_C, b.q_XC, out[3:6], out[10:13], out[13:16], b.P_pose, self.status,
+                             h.last_nis, b.markers_used, h.last_dof, h.loss_reason, filter_name, self.name, bodies,
+                             relative, reference)

@@ -97,6 +97,7 @@ from fusion.body_filter import MotionModel
 from fusion.exposure import ExposureGatherer
 from fusion.filter_base import InertialFilter
 from fusion.filters import FILTERS
+from fusion._layout import N_POSE_OUT as N_OUT
 from fusion.frame_clock import FrameClock
 from fusion.indirect import IndirectRIEKF
 from fusion.liekf import LIEKF
@@ -200,9 +201,10 @@ def warm_up() -> None:
     warm_filters()
     fit_rss(np.eye(8, 6), np.ones(8))
     associate(np.zeros((1, 2)), np.zeros((1, 2)), np.eye(2)[None], gate_d2=1.0)
-    from fusion import _nav_kernels
+    from fusion import _imu_kernels, _nav_kernels
 
     _nav_kernels.warm_up()
+    _imu_kernels.warm_up()
     linear_sum_assignment(np.eye(2))
 
 
@@ -372,22 +374,23 @@ class Tracker:
             return None
         if not tr.initialized:  # no unit yet: estimates only once a tool is tracked (the tools at the IMU rate)
             return self._estimate_without_unit(imu.t_s) if self._tools_seen else None
-        if not f.propagate(imu):
+        out = np.empty(N_OUT)  # the state and the pose covariance (one array per sample: the estimate's)
+        if not f.propagate_pose(imu, out):
             if imu.t_s < f.t_s - f.params.time_tol_s:
                 return None  # out of order: ignored by the filter
         self._rollback.record(imu, f.t_s, self._snapshot)
-        while self._ahead and self._ahead[0].t_s <= f.t_s + f.params.time_tol_s:
-            self._camera_frame(self._ahead.pop(0))  # the IMU has caught up with a held frame
-            if not tr.active:
-                self._ahead.clear()
-        P_pose = f.pose_covariance()
-        tr.update_status(imu.t_s, P_pose)
-        x = f.state
-        unit = tr.body_state(x, P_pose, self._n_cam, self._unit_tip)
+        if self._ahead:
+            while self._ahead and self._ahead[0].t_s <= f.t_s + f.params.time_tol_s:
+                self._camera_frame(self._ahead.pop(0))  # the IMU has caught up with a held frame
+                if not tr.active:
+                    self._ahead.clear()
+            f.fill_pose(out)  # the frames corrected the state
+        tr.update_status(imu.t_s, out[16:52].reshape(6, 6))
+        unit = tr.body_state(out, self._n_cam, self._unit_tip)
         if not self._tools:
-            return tr.estimate(P_pose, self._n_cam, self.filter_name, x, (unit,))
+            return tr.estimate(out, self.filter_name, (unit,))
         bodies = (unit, *[t.state_at(f.t_s, self._n_cam) for t in self._tools])
-        return tr.estimate(P_pose, self._n_cam, self.filter_name, x, bodies, self._relative(bodies), self.reference)
+        return tr.estimate(out, self.filter_name, bodies, self._relative(bodies), self.reference)
 
     def _relative(self, bodies: tuple) -> tuple:
         """Every body but the reference in the reference's frame, with its tip (``()`` without one)."""

@@ -229,3 +229,27 @@ class Estimate:
     @property
     def sigma_theta_rad(self) -> np.ndarray:
         return np.sqrt(np.clip(np.diag(self.P_pose)[3:], 0.0, None))
+
+
+_ESTIMATE_FIELDS = ("t_s", "p_C", "q_BC", "v_C", "a_b_B_m_s2", "w_b_B_rad_s", "P_pose", "status", "nis",
+                    "markers_used", "extra", "nis_dof", "loss_reason", "filter", "body", "bodies", "relative",
+                    "reference")
+_new = object.__new__
+
+
+def make_estimate(t_s, p_C, q_BC, v_C, a_b_B_m_s2, w_b_B_rad_s, P_pose, status, nis, markers_used, nis_dof,
+                  loss_reason, filter, body, bodies=(), relative=(), reference=None) -> Estimate:
+    """The :class:`Estimate` of these fields (every one given but ``extra``, an empty dict), built
+    without the frozen dataclass's ``__init__`` (one ``object.__setattr__`` per field: 9.6 ->
+    1.5 us; the tracker builds one per IMU sample). The same object: equal, frozen, same fields
+    (a field added to :class:`Estimate` fails the check below at import)."""
+    e = _new(Estimate)
+    e.__dict__.update(t_s=t_s, p_C=p_C, q_BC=q_BC, v_C=v_C, a_b_B_m_s2=a_b_B_m_s2, w_b_B_rad_s=w_b_B_rad_s,
+                      P_pose=P_pose, status=status, nis=nis, markers_used=markers_used, extra={}, nis_dof=nis_dof,
+                      loss_reason=loss_reason, filter=filter, body=body, bodies=bodies, relative=relative,
+                      reference=reference)
+    return e
+
+
+assert tuple(f for f in Estimate.__dataclass_fields__) == _ESTIMATE_FIELDS, \
+    "fusion.types.make_estimate: Estimate's fields changed (update make_estimate)"

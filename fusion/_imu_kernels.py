@@ -1,0 +1,66 @@
+"""The tracker's per-IMU-sample step in one compiled call (scalar loops, numba; run with
+``NUMBA_DISABLE_JIT=1`` for the readable reference).
+
+Per IMU sample the tracker needs three things of the inertial filter: the propagation
+(:func:`fusion._kernels.propagate`), the state and the pose covariance
+(:func:`fusion._kernels.pose_cov`). Three calls from Python cost three dispatches and three
+allocations (~6 us, more than the propagation's arithmetic); :func:`propagate_pose` does all
+three in one call and writes the outputs into one array ``out`` (:data:`N_OUT` floats):
+
+``out[0:16]``  the state ``[p_C, v_C, q_BC (wxyz), a_b (B), w_b (B)]`` (``buf[0:16]``, :mod:`fusion._layout`);
+``out[16:52]`` the (6, 6) covariance of ``[dp_C, dtheta_C]``, row-major.
+
+It calls the same kernels as the filter's own methods (one implementation): the numbers are
+those of ``propagate`` followed by ``state`` and ``pose_covariance``, bit for bit (tested).
+Compiled at install by :func:`fusion.tracker.warm_up` (the console never compiles on the fusion
+thread).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from fusion import _kernels as _fk
+from fusion._layout import B_X_END, N_POSE_OUT, O_POSE_P, O_POSE_X
+
+_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+
+O_X, O_P, N_OUT = O_POSE_X, O_POSE_P, N_POSE_OUT  # offsets in ``out`` (fusion._layout): state, pose covariance
+
+
+@njit(**_JIT)
+def fill_pose(spec, buf, cfg, out):
+    """``out`` (:data:`N_OUT`) = the state and the pose covariance of ``buf`` (no propagation)."""
+    for i in range(B_X_END):
+        out[O_X + i] = buf[i]
+    _fk.pose_cov(spec, buf, cfg, out[O_P:O_P + 36].reshape((6, 6)))
+
+
+@njit(**_JIT)
+def propagate_pose(spec, buf, A, cfg, ws, wm, w, a, t0, t1, out):
+    """:func:`fusion._kernels.propagate` from ``t0`` to ``t1`` with the sample ``(w, a)``, then
+    :func:`fill_pose` when it returned ``>= -1`` (moved, held only, or out of order: the estimate
+    is valid); its return value (for -2, -3, -4 nothing is done and ``out`` is not written)."""
+    r = _fk.propagate(spec, buf, A, cfg, ws, wm, w, a, t0, t1)
+    if r >= -1:
+        fill_pose(spec, buf, cfg, out)
+    return r
+
+
+def warm_up() -> None:
+    """Load (or compile, once per machine) the kernels of this module."""
+    from fusion._layout import B_Q, C_GAP, C_N, C_STEP, C_TOL, N_CFG, N_ERR, N_MASK, N_SPEC, N_WS_PRED, S_A, \
+        S_NA, n_buf
+
+    spec = np.zeros(N_SPEC, dtype=np.int64)
+    spec[S_NA] = 1
+    spec[S_A:S_A + 3] = (0, 1, 1)
+    buf = np.zeros(n_buf(N_ERR))
+    buf[B_Q] = 1.0
+    cfg = np.zeros(N_CFG)
+    cfg[C_TOL], cfg[C_GAP], cfg[C_STEP], cfg[C_N] = 1e-7, 0.5, 0.005, N_ERR
+    out = np.empty(N_OUT)
+    w, a = np.zeros(3), np.array([0.0, -9.81, 0.0])
+    propagate_pose(spec, buf, np.zeros((N_ERR, N_ERR)), cfg, np.zeros(N_WS_PRED), np.zeros(N_MASK, dtype=np.bool_),
+                   w, a, 0.0, 0.0, out)
+    fill_pose(spec, buf, cfg, out)

@@ -71,6 +71,6 @@ def update_ws_size(m: int, n: int = N_ERR) -> int:
     """Floats of update workspace for ``m`` measurement rows and an ``n``-dimensional error."""
     return n * m + m * m + (n + 1) * m + n * m + n * n + n * n + n + 3 * n
 
-# the tracker's per-sample output (fusion._imu_kernels): the state buf[0:16], then the (6, 6) pose covariance
+# the tracker's per-sample output (fusion._track_kernels): the state buf[0:16], then the (6, 6) pose covariance
 O_POSE_X, O_POSE_P = 0, B_X_END
 N_POSE_OUT = O_POSE_P + 36

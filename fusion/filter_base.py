@@ -169,10 +169,10 @@ _EMPTY_RM = np.zeros((0, 0))
 _IK = []
 
 
-def _imu_kernels():
-    """:mod:`fusion._imu_kernels`, imported on first use (it imports numba)."""
+def _track_kernels():
+    """:mod:`fusion._track_kernels`, imported on first use (it imports numba)."""
     if not _IK:
-        from fusion import _imu_kernels as ik
+        from fusion import _track_kernels as ik
 
         _IK.append(ik)
     return _IK[0]
@@ -479,11 +479,11 @@ class InertialFilter:
         return True
 
     def propagate_pose(self, imu: ImuSample, out: np.ndarray) -> bool:
-        """:meth:`propagate`, then ``out`` (:data:`fusion._imu_kernels.N_OUT`) = the state
+        """:meth:`propagate`, then ``out`` (:data:`fusion._track_kernels.N_OUT`) = the state
         ``[p_C, v_C, q_BC, a_b, w_b]`` and the :meth:`pose_covariance` (row-major) in one compiled
-        call (the tracker's per-sample path, :mod:`fusion._imu_kernels`); the same numbers."""
+        call (the tracker's per-sample path, :mod:`fusion._track_kernels`); the same numbers."""
         w, a = imu.omega_B_rad_s, imu.a_B_m_s2
-        ik = _imu_kernels()
+        ik = _track_kernels()
         if (self.initialized and type(w) is _ND and w.dtype is _F64 and w.shape == _S3 and w.flags.c_contiguous
                 and type(a) is _ND and a.dtype is _F64 and a.shape == _S3 and a.flags.c_contiguous):
             t0, t1 = self._t, float(imu.t_s)
@@ -504,7 +504,7 @@ class InertialFilter:
 
     def fill_pose(self, out: np.ndarray) -> None:
         """``out`` as :meth:`propagate_pose` writes it, without propagating."""
-        _imu_kernels().fill_pose(self._spec, self._buf, self._cfg, out)
+        _track_kernels().fill_pose(self._spec, self._buf, self._cfg, out)
 
     def _hold(self, t_s: float, w: np.ndarray, a: np.ndarray) -> None:
         b = self._buf
@@ -711,6 +711,36 @@ class InertialFilter:
                                self._Hs_ws, self._uvh_ws, self._depth_ws, S)
         return (self._uvh_ws[:n].copy(), self._Hs_ws[:2 * n].reshape(n, 2, 6).copy(),
                 self._depth_ws[:n].copy(), S)
+
+    def gate_blobs(self, camera: int, uv_px: np.ndarray, gate_d2: float):
+        """One camera frame's gating and matching in one compiled call (the tracker's per-frame path,
+        :func:`fusion._track_kernels.gate_blobs`): :meth:`gating` then
+        :func:`fusion.association.associate`'s first pass on the blobs ``uv_px (m, 2)`` (float64,
+        C-contiguous): ``(d2, matching, spd, blob_idx, marker_idx, rejected_blob_idx, d2_pairs)``.
+        The predictions ``(uv (n, 2), Hp (n, 2, 6))`` are then :meth:`gating_rows` until the next update."""
+        cam = self._check_camera(camera)
+        return _track_kernels().gate_blobs(self._spec, self._buf, self._cfg, self._cams, cam, self.markers_B_m,
+                                           self._idx_all, self._Hs_ws, self._uvh_ws, self._depth_ws,
+                                           np.empty((len(self.markers_B_m), 2, 2)), uv_px, self.params.min_depth_m,
+                                           float(gate_d2))
+
+    def gating_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(uv (n, 2), Hp (n, 2, 6))`` of the last :meth:`gate_blobs` (views of the workspaces: valid
+        until the next correction)."""
+        n = len(self.markers_B_m)
+        return self._uvh_ws[:n], self._Hs_ws[:2 * n].reshape(n, 2, 6)
+
+    def post_fit_ss(self, camera: int, uv_px: np.ndarray, marker_idx: np.ndarray) -> tuple[float, float, int]:
+        """``(sum of squared pixel residuals, the same in mm at the markers' depths, count)`` of the blobs
+        ``uv_px (k, 2)`` of markers ``marker_idx`` at the current state (e.g. after their correction)."""
+        idx = np.ascontiguousarray(marker_idx, dtype=np.int64).reshape(-1)
+        cam = self._check_camera(camera)
+        if len(idx) * 2 > self._rows_cap:
+            self._ensure_rows(2 * len(idx))
+        return _track_kernels().post_fit_ss(self._spec, self._buf, self._cams, cam, self.markers_B_m, idx,
+                                            np.ascontiguousarray(uv_px, dtype=np.float64).reshape(-1, 2),
+                                            self._Hs_ws, self._uvh_ws, self._depth_ws,
+                                            1e3 / self.cameras[cam].fx)
 
     def _pixel_model(self, cam: int, idx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(uv_hat (k, 2), Hs (k, 2, 6), depth (k,))`` of markers ``idx`` in camera ``cam`` at the

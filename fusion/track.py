@@ -96,10 +96,15 @@ class TrackHealth:
     def set_quality(self, camera: int, ss_px2: float, ss_mm2: float, n: int) -> None:
         q = self.quality
         q[camera] = (ss_px2, ss_mm2, n)
-        n_all = sum(v[2] for v in q.values())
+        a = b = 0.0
+        n_all = 0
+        for v in q.values():  # (one loop: the sums are those of sum() over the values, in the same order)
+            a += v[0]
+            b += v[1]
+            n_all += v[2]
         if n_all:
-            self.rms_px = math.sqrt(sum(v[0] for v in q.values()) / n_all)
-            self.rms_mm = math.sqrt(sum(v[1] for v in q.values()) / n_all)
+            self.rms_px = math.sqrt(a / n_all)
+            self.rms_mm = math.sqrt(b / n_all)
         else:
             self.rms_px = self.rms_mm = float("nan")
 
@@ -184,15 +189,10 @@ class Track:
         f = self.filter
         rep = f.correct(t_s, camera, uv_px, marker_idx)
         if rep.n_used > 0:
-            uv_post, _, depth = f.predict_markers(camera)
-            self._book_quality(camera, uv_px, marker_idx, uv_post, depth)
+            # the post-fit pixels of the markers used only (not predict_markers: every marker and its
+            # 2 x 15 Jacobian); the same projection kernel, the same sum in the same order
+            self.health.set_quality(camera, *f.post_fit_ss(camera, uv_px, marker_idx))
         return rep
-
-    def _book_quality(self, camera: int, uv_px, marker_idx, uv_post, depth_m) -> None:
-        ss, ss_mm, n = _k.residual_ss(np.asarray(uv_px, dtype=float).reshape(-1, 2), uv_post,
-                                      np.asarray(marker_idx, dtype=np.int64), depth_m,
-                                      1e3 / self.rig.cameras[camera].fx)
-        self.health.set_quality(camera, ss, ss_mm, n)
 
     def redo_imu(self, imu: ImuSample) -> None:
         """An IMU sample re-applied after a roll-back."""

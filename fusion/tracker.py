@@ -92,7 +92,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fusion.assignment import linear_sum_assignment
-from fusion.association import assign, associate, associate_bodies, chi2_gate, explained_blobs
+from fusion.association import Association, assign, associate, associate_bodies, chi2_gate, explained_blobs
 from fusion.body_filter import MotionModel
 from fusion.exposure import ExposureGatherer
 from fusion.filter_base import InertialFilter
@@ -201,10 +201,10 @@ def warm_up() -> None:
     warm_filters()
     fit_rss(np.eye(8, 6), np.ones(8))
     associate(np.zeros((1, 2)), np.zeros((1, 2)), np.eye(2)[None], gate_d2=1.0)
-    from fusion import _imu_kernels, _nav_kernels
+    from fusion import _nav_kernels, _track_kernels
 
     _nav_kernels.warm_up()
-    _imu_kernels.warm_up()
+    _track_kernels.warm_up()
     linear_sum_assignment(np.eye(2))
 
 
@@ -535,6 +535,8 @@ class Tracker:
         unit not, with ``skip_unit``: the indirect filter corrects by points). Returns the reports,
         with ``want_free`` the frame of the blobs no active body explains (neither assigned nor in a
         gate; else ``None``), and the associations by body."""
+        if not self._tools and not want_free and not skip_unit and self._primary.active:
+            return self._correct_unit(obs), None, {}
         cam = obs.camera
         uv = np.asarray(obs.uv_px, dtype=float).reshape(-1, 2)
         tracks = self._active()
@@ -564,18 +566,54 @@ class Tracker:
         for t, (uv_pred, Hp, _, _), a in zip(tracks, gating, assocs):
             if len(a.blob_idx) == 0:
                 r = none[t.name]
-                out[t.name] = r if n_free == r.n_rejected else replace(r, n_rejected=n_free)
+                out[t.name] = r if n_free == r.n_rejected else CorrectionReport(r.t_s, r.camera, 0, n_free, r.nis, 0)
                 continue
             if skip_unit and t is self._primary:
                 continue
             if self.config.adaptive_pixel_noise and Hp is not None:
                 self._observe_noise(t, obs.t_s, uv, uv_pred, Hp, a.blob_idx, a.marker_idx)
             rep = t.correct(obs.t_s, cam, uv[a.blob_idx], a.marker_idx)
-            out[t.name] = replace(rep, n_rejected=rep.n_rejected + len(a.rejected_blob_idx))
+            out[t.name] = CorrectionReport(rep.t_s, rep.camera, rep.n_used, rep.n_rejected + len(a.rejected_blob_idx),
+                                           rep.nis, rep.dof)  # (dataclasses.replace costs 5x more)
         free = None
         if want_free:
             free = CameraObservation(obs.t_s, cam, uv[~explained_blobs(uv, preds, assocs, self._gate2)])
         return out, free, by_name
+
+    def _correct_unit(self, obs: CameraObservation) -> dict[str, CorrectionReport]:
+        """:meth:`_associate_and_correct` of the Sensor Unit alone (a rig without tools, the unit
+        tracking, a direct filter): the same steps and numbers, the gating and the association's
+        matching in one compiled call (:meth:`fusion.filter_base.InertialFilter.gate_blobs`) and the
+        correction's post-fit residual in another, without the several bodies' bookkeeping."""
+        tr = self._primary
+        f = tr.filter
+        cam = obs.camera
+        t_s = obs.t_s
+        uv = np.ascontiguousarray(obs.uv_px, dtype=float).reshape(-1, 2)
+        m = len(uv)
+        if not 0 <= cam < self._n_cam:
+            return {tr.name: CorrectionReport(t_s, cam, 0, m, float("nan"), 0)}
+        f.propagate_to(t_s)  # (Track.prepare)
+        if m == 0:
+            return {tr.name: CorrectionReport(t_s, cam, 0, 0, float("nan"), 0)}
+        cfg = self.config
+        d2, matching, spd, bi, mj, rej, dv = f.gate_blobs(cam, uv, self._gate2)
+        if not spd:
+            raise ValueError("innovation covariances must be symmetric positive definite")
+        a = Association(bi, mj, rej, dv) if matching else assign(d2, self._gate2,
+                                                                 ambiguity_margin_d2=cfg.ambiguity_margin_d2)
+        if self.on_association is not None:
+            self.on_association(obs, {tr.name: a})
+        if cfg.adaptive_pixel_noise:
+            self.noise.quantisation.observe(uv)
+        if len(bi := a.blob_idx) == 0:
+            return {tr.name: CorrectionReport(t_s, cam, 0, m, float("nan"), 0)}
+        if cfg.adaptive_pixel_noise:  # before the correction: the predictions are the workspace's
+            uv_pred, Hp = f.gating_rows()
+            self._observe_noise(tr, t_s, uv, uv_pred, Hp, bi, a.marker_idx)
+        rep = tr.correct(t_s, cam, uv[bi], a.marker_idx)
+        return {tr.name: CorrectionReport(rep.t_s, rep.camera, rep.n_used, rep.n_rejected + len(a.rejected_blob_idx),
+                                          rep.nis, rep.dof)}
 
     def _observe_noise(self, track: Track, t_s: float, uv, uv_pred, Hp, blob_idx, marker_idx) -> None:
         """Offer one camera's labelled blobs to the pixel-noise estimate (a settled track only) and

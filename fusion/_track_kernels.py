@@ -1,4 +1,4 @@
-"""The tracker's per-IMU-sample step in one compiled call (scalar loops, numba; run with
+"""The tracker's compiled glue around the filter kernels (scalar loops, numba; run with
 ``NUMBA_DISABLE_JIT=1`` for the readable reference).
 
 Per IMU sample the tracker needs three things of the inertial filter: the propagation
@@ -21,6 +21,8 @@ import numpy as np
 from numba import njit
 
 from fusion import _kernels as _fk
+from fusion import _nav_kernels as _nk
+from fusion.association import _d2_matching
 from fusion._layout import B_X_END, N_POSE_OUT, O_POSE_P, O_POSE_X
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
@@ -44,7 +46,40 @@ def propagate_pose(spec, buf, A, cfg, ws, wm, w, a, t0, t1, out):
     r = _fk.propagate(spec, buf, A, cfg, ws, wm, w, a, t0, t1)
     if r >= -1:
         fill_pose(spec, buf, cfg, out)
+    cams = np.zeros((1, 21))
+    cams[0, 0] = cams[0, 4] = cams[0, 8] = cams[0, 11] = 1.0
+    cams[0, 12] = cams[0, 13] = 500.0
+    mB = np.array([[0.01, 0.0, 0.0], [0.0, 0.01, 0.0]])
+    idx = np.arange(2)
+    Hs, uvh, depth = np.zeros((8, 6)), np.zeros((8, 2)), np.zeros(8)
+    gate_blobs(spec, buf, cfg, cams, 0, mB, idx, Hs, uvh, depth, np.empty((2, 2, 2)), np.zeros((3, 2)), 0.05, 13.8)
+    post_fit_ss(spec, buf, cams, 0, mB, idx, np.zeros((2, 2)), Hs, uvh, depth, 2.0)
     return r
+
+
+@njit(**_JIT)
+def gate_blobs(spec, buf, cfg, cams, cam, mB, idx, Hs, uvh, depth, S, y, min_depth, gate_d2):
+    """One camera frame's gating in one call: :func:`fusion._kernels.innovation_cov` of every marker
+    (pixel rows left in ``Hs``, ``uvh``, ``depth``; ``S (n, 2, 2)``), the markers in front of the camera
+    (depth above ``min_depth``) and :func:`fusion.association._d2_matching` of the blobs ``y (m, 2)``
+    (what :meth:`fusion.filter_base.InertialFilter.gating` then :func:`fusion.association.associate`
+    compute, the same numbers)."""
+    _fk.innovation_cov(spec, buf, cfg, cams, cam, mB, idx, Hs, uvh, depth, S)
+    n = mB.shape[0]
+    valid = np.empty(n, np.bool_)
+    for j in range(n):
+        valid[j] = depth[j] > min_depth
+    return _d2_matching(y, uvh[:n], S, valid, gate_d2)
+
+
+@njit(**_JIT)
+def post_fit_ss(spec, buf, cams, cam, mB, idx, uv, Hs, uvh, depth, mm_per_px_per_m):
+    """The post-fit residual of the blobs ``uv (k, 2)`` of markers ``idx (k,)``: their pixel rows at the
+    current state (:func:`fusion._kernels.pixel_rows`, into the scratch ``Hs``, ``uvh``, ``depth``) and
+    :func:`fusion._nav_kernels.residual_ss` over them, ``(ss_px2, ss_mm2, n)``."""
+    k = len(idx)
+    _fk.pixel_rows(spec, buf, cams, cam, mB, idx, Hs, uvh, depth)
+    return _nk.residual_ss(uv, uvh[:k], np.arange(k), depth[:k], mm_per_px_per_m)
 
 
 def warm_up() -> None:
@@ -64,3 +99,11 @@ def warm_up() -> None:
     propagate_pose(spec, buf, np.zeros((N_ERR, N_ERR)), cfg, np.zeros(N_WS_PRED), np.zeros(N_MASK, dtype=np.bool_),
                    w, a, 0.0, 0.0, out)
     fill_pose(spec, buf, cfg, out)
+    cams = np.zeros((1, 21))
+    cams[0, 0] = cams[0, 4] = cams[0, 8] = cams[0, 11] = 1.0
+    cams[0, 12] = cams[0, 13] = 500.0
+    mB = np.array([[0.01, 0.0, 0.0], [0.0, 0.01, 0.0]])
+    idx = np.arange(2)
+    Hs, uvh, depth = np.zeros((8, 6)), np.zeros((8, 2)), np.zeros(8)
+    gate_blobs(spec, buf, cfg, cams, 0, mB, idx, Hs, uvh, depth, np.empty((2, 2, 2)), np.zeros((3, 2)), 0.05, 13.8)
+    post_fit_ss(spec, buf, cams, 0, mB, idx, np.zeros((2, 2)), Hs, uvh, depth, 2.0)

@@ -29,7 +29,7 @@ import numpy as np
 from fusion.body_filter import BodyFilter, MotionModel
 from fusion.optical import OpticalPose, OpticalTracker
 from fusion.track import Track
-from fusion.types import NAN3, NAN4, NAN66, BodyState, CameraObservation, CorrectionReport, LossReason, Tip, TrackStatus
+from fusion.types import NAN3, NAN4, NAN66, BodyState, CameraObservation, CorrectionReport, LossReason, Tip
 
 
 class ToolTrack(Track):
@@ -86,13 +86,7 @@ class ToolTrack(Track):
         scale = (sigma / self.optical.sigma_px) ** 2
         f.init(pose.t_s, pose.p_C, pose.q_BC, pose.P_pose * scale, sigma_v=cfg.tool_sigma_v_m_s,
                sigma_w=cfg.tool_sigma_w_rad_s)
-        self._restart_status()
-        self._last_used_t = pose.t_s
-        self.tracking_since = pose.t_s
-        self.initialized = True
-        self.status = TrackStatus.TRACKING
-        h.n_inits += 1
-        h.last_init_failure = ""
+        self._started(pose.t_s)
         return pose
 
     # ------------------------------------------------------------------ the camera path
@@ -136,13 +130,8 @@ class ToolTrack(Track):
     def restore(self, snap) -> None:
         self.filter.restore(snap)
 
-    def lose(self, reason: LossReason, detail: str = "") -> None:
-        self.status = TrackStatus.LOST
-        h = self.health
-        h.n_lost += 1
-        h.loss_reason = reason
-        h.loss_detail = detail or reason.value
-        self._exposures.clear()
+    def _on_lost(self, reason: LossReason) -> None:
+        """Nothing to keep: a body filter has no biases."""
 
     # ------------------------------------------------------------------ output
 

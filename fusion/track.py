@@ -267,14 +267,20 @@ class Track:
                 f.propagate(s)
             self.later_imu = []
         self._exposures.clear()
+        self._started(res.t_s)
+        return res
+
+    def _started(self, t_s: float) -> None:
+        """The bookkeeping of a start at ``t_s`` (both kinds of track): tracking from there, the
+        status machine afresh."""
         self._restart_status()
-        self._last_used_t = res.t_s
-        self.tracking_since = res.t_s
+        self._last_used_t = t_s
+        self.tracking_since = t_s
         self.initialized = True
         self.status = TrackStatus.TRACKING
+        h = self.health
         h.n_inits += 1
         h.last_init_failure = ""
-        return res
 
     # ------------------------------------------------------------------ corrections and status
 
@@ -343,20 +349,24 @@ class Track:
             self.status = TrackStatus.TRACKING
 
     def lose(self, reason: LossReason, detail: str = "") -> None:
-        """Declare the track lost; its biases are kept when ``reason`` allows."""
-        f = self.filter
+        """Declare the track lost (both kinds of track); see :meth:`_on_lost`."""
         self.status = TrackStatus.LOST
         h = self.health
         h.n_lost += 1
         h.loss_reason = reason
         h.loss_detail = detail or reason.value
+        self._exposures.clear()
+        self._on_lost(reason)
+
+    def _on_lost(self, reason: LossReason) -> None:
+        """The inertial filter's biases are kept across the loss when ``reason`` allows."""
+        f = self.filter
         if reason.keeps_biases and f is not None:
             P = f.covariance_common()
             x = f.state
             self._biases = (x.a_b_B_m_s2, x.w_b_B_rad_s, P[IDX_BA, IDX_BA], P[IDX_BW, IDX_BW])
         else:
             self._biases = None
-        self._exposures.clear()
 
     # ------------------------------------------------------------------ output
 

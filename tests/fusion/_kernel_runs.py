@@ -171,6 +171,31 @@ def run_camera(rig, out: dict) -> None:
         out[f"cam{i}.uv_Ci"] = camera.project_Ci(c, X)
 
 
+def run_track_kernels(rig, d: dict, F, out: dict) -> None:
+    """The tracker's fused calls (fusion._track_kernels): propagate_pose, gate_blobs, post_fit_ss."""
+    f = F(rig, FilterParams.from_rig(rig, sigma_px=0.5))
+    key = f"{F.name}.track"
+    f.initialize(d["t_imu"][0], _nav(d["x0"]))
+    poses, gates, fits = [], [], []
+    o = np.empty(52)
+    fi, nf = 0, len(d["f_t"])
+    for k in range(len(d["t_imu"])):
+        while fi < nf and d["f_after"][fi] <= k:
+            cam, uv, idx = int(d["f_cam"][fi]), d["f_uv"][fi], d["f_idx"][fi]
+            blobs = np.ascontiguousarray(np.r_[uv, uv[:1] + 1.0])  # a spurious blob near marker 0
+            f.propagate_to(d["f_t"][fi])
+            d2, matching, spd, bi, mj, rej, dv = f.gate_blobs(cam, blobs, 13.8)
+            gates.append(np.r_[d2.ravel(), matching, spd, len(bi)])
+            f.correct(d["f_t"][fi], cam, uv, idx)
+            fits.append(f.post_fit_ss(cam, uv, idx))
+            fi += 1
+        f.propagate_pose(ImuSample(d["t_imu"][k], d["w"][k], d["a"][k]), o)
+        poses.append(o.copy())
+    out[key + ".pose"] = np.array(poses)
+    out[key + ".gate"] = np.concatenate(gates)
+    out[key + ".fit"] = np.array(fits, dtype=float)
+
+
 def run_all(rig, d: dict) -> dict:
     out: dict = {}
     for F in FILTERS:
@@ -180,6 +205,8 @@ def run_all(rig, d: dict) -> dict:
         run_time_handling(rig, d, F, out)
     run_points(rig, d, out)
     run_camera(rig, out)
+    for F in (RIEKF, MEKF):
+        run_track_kernels(rig, d, F, out)
     return out
 
 

@@ -1,19 +1,23 @@
 """The tracker's compiled glue around the filter kernels (scalar loops, numba; run with
 ``NUMBA_DISABLE_JIT=1`` for the readable reference).
 
-Per IMU sample the tracker needs three things of the inertial filter: the propagation
-(:func:`fusion._kernels.propagate`), the state and the pose covariance
-(:func:`fusion._kernels.pose_cov`). Three calls from Python cost three dispatches and three
-allocations (~6 us, more than the propagation's arithmetic); :func:`propagate_pose` does all
-three in one call and writes the outputs into one array ``out`` (:data:`N_OUT` floats):
+Per IMU sample the tracker needs the state and the pose covariance of the inertial filter after
+its propagation (:func:`fusion._kernels.propagate`): :func:`fill_pose` writes both into one array
+``out`` (:data:`N_OUT` floats) in one call (``state`` and ``pose_covariance`` are two calls and six
+allocations):
 
 ``out[0:16]``  the state ``[p_C, v_C, q_BC (wxyz), a_b (B), w_b (B)]`` (``buf[0:16]``, :mod:`fusion._layout`);
 ``out[16:52]`` the (6, 6) covariance of ``[dp_C, dtheta_C]``, row-major.
 
-It calls the same kernels as the filter's own methods (one implementation): the numbers are
-those of ``propagate`` followed by ``state`` and ``pose_covariance``, bit for bit (tested).
-Compiled at install by :func:`fusion.tracker.warm_up` (the console never compiles on the fusion
-thread).
+(The propagation itself stays a call of its own: fused into the same kernel it was no faster --
+numba's dispatch of eleven arguments costs what the second call saved -- and its compiled copy
+added 30 ms to every process start.) Per camera frame of the Sensor Unit alone, :func:`gate_blobs`
+is the gating and the association's matching, :func:`post_fit_ss` the correction's post-fit
+residual.
+
+Each calls the same kernels as the filter's own methods (one implementation): the numbers are
+those of the calls it replaces, bit for bit (``tests/fusion/test_track_kernels.py``). Compiled at
+install by :func:`fusion.tracker.warm_up` (the console never compiles on the fusion thread).
 """
 from __future__ import annotations
 
@@ -36,25 +40,6 @@ def fill_pose(spec, buf, cfg, out):
     for i in range(B_X_END):
         out[O_X + i] = buf[i]
     _fk.pose_cov(spec, buf, cfg, out[O_P:O_P + 36].reshape((6, 6)))
-
-
-@njit(**_JIT)
-def propagate_pose(spec, buf, A, cfg, ws, wm, w, a, t0, t1, out):
-    """:func:`fusion._kernels.propagate` from ``t0`` to ``t1`` with the sample ``(w, a)``, then
-    :func:`fill_pose` when it returned ``>= -1`` (moved, held only, or out of order: the estimate
-    is valid); its return value (for -2, -3, -4 nothing is done and ``out`` is not written)."""
-    r = _fk.propagate(spec, buf, A, cfg, ws, wm, w, a, t0, t1)
-    if r >= -1:
-        fill_pose(spec, buf, cfg, out)
-    cams = np.zeros((1, 21))
-    cams[0, 0] = cams[0, 4] = cams[0, 8] = cams[0, 11] = 1.0
-    cams[0, 12] = cams[0, 13] = 500.0
-    mB = np.array([[0.01, 0.0, 0.0], [0.0, 0.01, 0.0]])
-    idx = np.arange(2)
-    Hs, uvh, depth = np.zeros((8, 6)), np.zeros((8, 2)), np.zeros(8)
-    gate_blobs(spec, buf, cfg, cams, 0, mB, idx, Hs, uvh, depth, np.empty((2, 2, 2)), np.zeros((3, 2)), 0.05, 13.8)
-    post_fit_ss(spec, buf, cams, 0, mB, idx, np.zeros((2, 2)), Hs, uvh, depth, 2.0)
-    return r
 
 
 @njit(**_JIT)
@@ -84,8 +69,7 @@ def post_fit_ss(spec, buf, cams, cam, mB, idx, uv, Hs, uvh, depth, mm_per_px_per
 
 def warm_up() -> None:
     """Load (or compile, once per machine) the kernels of this module."""
-    from fusion._layout import B_Q, C_GAP, C_N, C_STEP, C_TOL, N_CFG, N_ERR, N_MASK, N_SPEC, N_WS_PRED, S_A, \
-        S_NA, n_buf
+    from fusion._layout import B_Q, C_GAP, C_N, C_STEP, C_TOL, N_CFG, N_ERR, N_SPEC, S_A, S_NA, n_buf
 
     spec = np.zeros(N_SPEC, dtype=np.int64)
     spec[S_NA] = 1
@@ -95,9 +79,6 @@ def warm_up() -> None:
     cfg = np.zeros(N_CFG)
     cfg[C_TOL], cfg[C_GAP], cfg[C_STEP], cfg[C_N] = 1e-7, 0.5, 0.005, N_ERR
     out = np.empty(N_OUT)
-    w, a = np.zeros(3), np.array([0.0, -9.81, 0.0])
-    propagate_pose(spec, buf, np.zeros((N_ERR, N_ERR)), cfg, np.zeros(N_WS_PRED), np.zeros(N_MASK, dtype=np.bool_),
-                   w, a, 0.0, 0.0, out)
     fill_pose(spec, buf, cfg, out)
     cams = np.zeros((1, 21))
     cams[0, 0] = cams[0, 4] = cams[0, 8] = cams[0, 11] = 1.0

@@ -479,27 +479,11 @@ class InertialFilter:
         return True
 
     def propagate_pose(self, imu: ImuSample, out: np.ndarray) -> bool:
-        """:meth:`propagate`, then ``out`` (:data:`fusion._track_kernels.N_OUT`) = the state
+        """:meth:`propagate`, then ``out`` (:data:`fusion._layout.N_POSE_OUT`) = the state
         ``[p_C, v_C, q_BC, a_b, w_b]`` and the :meth:`pose_covariance` (row-major) in one compiled
-        call (the tracker's per-sample path, :mod:`fusion._track_kernels`); the same numbers."""
-        w, a = imu.omega_B_rad_s, imu.a_B_m_s2
-        ik = _track_kernels()
-        if (self.initialized and type(w) is _ND and w.dtype is _F64 and w.shape == _S3 and w.flags.c_contiguous
-                and type(a) is _ND and a.dtype is _F64 and a.shape == _S3 and a.flags.c_contiguous):
-            t0, t1 = self._t, float(imu.t_s)
-            r = ik.propagate_pose(self._spec, self._buf, self._A, self._cfg, self._ws_pred, self._wm_pred, w, a,
-                                  t0, t1, out)
-            if r > 0:
-                self.n_predict += r
-                self._t = t1
-                return True
-            if r == 0:
-                return False
-            if r == -1:
-                self.n_out_of_order += 1
-                return False
-        moved = self.propagate(imu)  # the rare cases (a gap, no held sample, bad input): the one path
-        ik.fill_pose(self._spec, self._buf, self._cfg, out)
+        call (the tracker's per-sample path, :func:`fusion._track_kernels.fill_pose`); the same numbers."""
+        moved = self.propagate(imu)
+        _track_kernels().fill_pose(self._spec, self._buf, self._cfg, out)
         return moved
 
     def fill_pose(self, out: np.ndarray) -> None:

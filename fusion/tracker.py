@@ -15,14 +15,20 @@ lives in its own module:
 IMU sample
     Every active track predicts (:meth:`fusion.filter_base.InertialFilter.propagate`) and yields
     one :class:`fusion.types.Estimate` at the IMU rate (the first body's; ``None`` before the
-    first initialisation). The latest samples are kept for the initialisation.
+    first initialisation). The latest samples are kept for the initialisation. The Sensor Unit's
+    propagation, state and pose covariance are one compiled call
+    (:meth:`~fusion.filter_base.InertialFilter.propagate_pose`, :mod:`fusion._track_kernels`) and
+    the estimate is built without the frozen dataclass's ``__init__``
+    (:func:`fusion.types.make_estimate`): a per-sample cost of small Python calls, not arithmetic.
 
 Camera frame
     Direct filters (``riekf``, ``liekf``, ``mekf``): propagate to the frame's own time stamp,
     predict every marker of every active body and its innovation covariance, associate the
     unlabelled blobs by Mahalanobis gating and optimal assignment across the bodies
     (:func:`fusion.association.associate_bodies`), correct each body with its associated subset
-    (one marker in one camera is a valid update). Cameras are corrected one after the other
+    (one marker in one camera is a valid update). With the Sensor Unit alone (no tools) the
+    gating and the association's matching are one compiled call and the several bodies'
+    bookkeeping is skipped (:meth:`Tracker._correct_unit`: the same numbers). Cameras are corrected one after the other
     (sequential update: equal to a joint one for independent pixel noise, and available as soon
     as a frame is). Indirect RIEKF: the frames of one exposure are gathered, stereo-matched and
     triangulated (:mod:`fusion.stereo`), the 3D points associated with the predicted markers by

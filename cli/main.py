@@ -8,6 +8,7 @@ never a traceback (set ``OITRACK_DEBUG=1`` to see one).
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import os
 import sys
@@ -48,13 +49,37 @@ def build_parser() -> argparse.ArgumentParser:
             raise
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        p.set_defaults(_run=mod.run, _starts_itself=getattr(mod, "STARTS_ITSELF", False))
     return parser
 
 
+def started() -> None:
+    """The start is over (modules imported, kernels loaded): collect garbage from here on, but never
+    walk the objects of the start again (``gc.freeze``). :func:`main` holds the collector off until
+    then: the start creates several hundred thousand objects (numba's registries, the kernels) and
+    no garbage worth collecting, and each generation-2 pass over them costs tens of ms on a loaded
+    machine. A command module that loads something heavy in ``run`` sets ``STARTS_ITSELF = True``
+    and calls this when done (:mod:`cli.replay`); for the others :func:`main` calls it before ``run``."""
+    if not gc.isenabled():
+        gc.enable()
+        gc.freeze()
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run the command line ``argv`` (default: the process's). As the process's own entry
+    (``argv`` None) it holds the garbage collector off during the start (:func:`started`) and
+    freezes it at the end; called with ``argv`` (tests, other programs) it leaves it alone."""
+    process = argv is None
+    if process:
+        gc.disable()  # until started(): the start makes no garbage
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+    except BaseException:  # --help, a usage error (SystemExit)
+        started()
+        raise
+    if not getattr(args, "_starts_itself", False):
+        started()
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
@@ -83,6 +108,10 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         sys.stderr.write(f"oitrack: internal error: {type(e).__name__}: {e} (set OITRACK_DEBUG=1 for a traceback)\n")
         return 1
+    finally:
+        started()
+        if process:  # the process ends and its objects with it: the interpreter's last collection
+            gc.freeze()  # would walk every one of them (0.2 s after numba's start, bench.start_time)
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ import argparse
 import sys
 
 HELP = "run a filter over a recording and write one CSV row per estimate"
+STARTS_ITSELF = True  # cli.main.started() once the kernels are loaded (the garbage collector waits)
 
 from fusion.filters import FILTERS as FILTER_NAMES
 
@@ -28,10 +29,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
+def load_kernels(filter_name: str, rig=None, sidecar: dict | None = None) -> None:
+    """Load (compile, once per machine) the kernels a replay with ``filter_name`` on ``rig`` (else
+    the recording's rig) calls: a rig without tools skips the several-bodies kernels."""
+    from fusion.tracker import warm_up
+    from pipeline.jobs import rig_for_recording
+
+    warm_up(filter_name, rig_for_recording(rig, sidecar)[0])
+
+
 def run(args: argparse.Namespace) -> int:
     import time
 
-    from cli.main import CliError
+    from cli.main import CliError, started
     from pipeline.jobs import ReplayOptions, replay_recording
     from pipeline.replay import estimates_to_csv
     from rig.io import load_rig
@@ -66,10 +76,9 @@ def run(args: argparse.Namespace) -> int:
             bar.n = k
             bar.refresh()
 
-    from fusion.tracker import warm_up
-
     t_load = time.perf_counter()
-    warm_up()  # compiled kernels: loaded (or compiled, once per machine) before the clock starts
+    load_kernels(args.filter, rig, sidecar)  # before the clock starts: only what this run needs
+    started()
     t0 = time.perf_counter()
     out = replay_recording(data, sidecar, args.filter, rig=rig, rig_label=args.rig, options=options,
                            progress=progress)

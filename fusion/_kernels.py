@@ -1118,10 +1118,7 @@ def pose_cov(spec, buf, cfg, out):
 # --------------------------------------------------------------------------- warm-up
 
 
-def warm_up() -> None:
-    """Call every kernel once on dummy data of the filters' argument types, so that they are
-    compiled (first time on a machine) or loaded from the cache now rather than inside the first
-    IMU sample or camera frame."""
+def _warm_args():
     spec = np.zeros(N_SPEC, dtype=np.int64)
     spec[S_NA] = 1
     spec[S_A:S_A + 3] = (BLK_P, BLK_V, A_I)
@@ -1130,28 +1127,32 @@ def warm_up() -> None:
     P = buf[B_PM:].reshape((15, 15))
     for i in range(15):
         P[i, i] = 1e-4
-    A = np.zeros((15, 15))
     cfg = np.zeros(N_CFG)
     cfg[C_TOL], cfg[C_GAP], cfg[C_STEP], cfg[C_MIN_DEPTH], cfg[C_R] = 1e-7, 0.5, 0.005, 0.05, 0.25
     cfg[C_N] = N_ERR
+    cams = np.zeros((1, N_CAM))
+    cams[0, 0] = cams[0, 4] = cams[0, 8] = 1.0
+    cams[0, 11] = 1.0
+    cams[0, 12] = cams[0, 13] = 500.0
+    mB = np.array([[0.01, 0.0, 0.0], [0.0, 0.01, 0.0]])
+    return spec, buf, cfg, cams, mB, np.arange(2)
+
+
+def warm_filter() -> None:
+    """Call every kernel of an inertial filter's step once on dummy data of the filters' argument
+    types (group ``filter`` of :mod:`fusion._jit`), so that they are compiled (first time on a
+    machine) or loaded from the cache now rather than inside the first IMU sample or camera frame."""
+    spec, buf, cfg, cams, mB, idx = _warm_args()
+    A = np.zeros((15, 15))
     ws, wm = np.zeros(N_WS_PRED), np.zeros(N_MASK, dtype=np.bool_)
     w, a = np.zeros(3), np.array([0.0, -9.81, 0.0])
     propagate(spec, buf, A, cfg, ws, wm, w, a, 0.0, 0.0)  # holds
     propagate(spec, buf, A, cfg, ws, wm, w, a, 0.0, 0.004)
     integrate(spec, buf, A, cfg, ws, wm, w, a, w, a, 0.004)
     integrate_held(spec, buf, A, cfg, ws, wm, 0.004)
-    discretise(A, cfg, 0.004, ws, wm, np.empty((15, 15)), np.empty((15, 15)))
-    cams = np.zeros((1, N_CAM))
-    cams[0, 0] = cams[0, 4] = cams[0, 8] = 1.0
-    cams[0, 11] = 1.0
-    cams[0, 12] = cams[0, 13] = 500.0
-    mB = np.array([[0.01, 0.0, 0.0], [0.0, 0.01, 0.0]])
-    idx = np.arange(2)
     cap = 8
     Hs, y, uvh, depth = np.zeros((cap, 6)), np.zeros(cap), np.zeros((cap, 2)), np.zeros(cap)
     predict_markers(spec, buf, cams, 0, mB, idx, Hs, np.empty((2, 2)), np.zeros((2, 2, 15)), np.empty(2))
-    pixel_rows(spec, buf, cams, 0, mB, idx, Hs, uvh, depth)
-    pixel_model(spec, buf, cams, 0, mB, idx)
     innovation_cov(spec, buf, cfg, cams, 0, mB, idx, Hs, uvh, depth, np.empty((2, 2, 2)))
     check_idx(idx, 2)
     uv = np.zeros((2, 2))
@@ -1159,13 +1160,46 @@ def warm_up() -> None:
     wsu = np.zeros(update_ws_size(cap))
     update(spec, buf, cfg, Hs, y, 2 * n, 0.25, np.zeros((0, 0)), False, wsu)
     update(spec, buf, cfg, Hs, y, 3, 0.0, np.eye(3) * 1e-6, True, wsu)
-    Hp, yp, mh, Rm = np.zeros((cap, 6)), np.zeros(cap), np.zeros((cap, 3)), np.zeros((cap, cap))
-    stack_points(spec, buf, mB, idx, np.zeros((2, 3)), np.zeros((2, 3, 3)), Hp, yp, mh, Rm)
-    predict_points(spec, buf, mB, idx, Hp, mh, np.zeros((2, 3, 15)))
-    retract(spec, buf, np.zeros(15))
     pose_cov(spec, buf, cfg, np.empty((6, 6)))
     common_cov(spec, buf, cfg, np.eye(15), False, np.empty((15, 15)))
     common_cov(spec, buf, cfg, np.eye(15), True, np.empty((15, 15)))
+
+
+def warm_filter_spec() -> None:
+    """The filters' entry points that no tracker step calls (group ``filter-spec``): ``discretise``
+    (``Phi``, ``Qd``), the pixel model of :meth:`measure`, the retraction on its own."""
+    spec, buf, cfg, cams, mB, idx = _warm_args()
+    A = np.zeros((15, 15))
+    ws, wm = np.zeros(N_WS_PRED), np.zeros(N_MASK, dtype=np.bool_)
+    discretise(A, cfg, 0.004, ws, wm, np.empty((15, 15)), np.empty((15, 15)))
+    cap = 8
+    Hs, uvh, depth = np.zeros((cap, 6)), np.zeros((cap, 2)), np.zeros(cap)
+    pixel_rows(spec, buf, cams, 0, mB, idx, Hs, uvh, depth)
+    pixel_model(spec, buf, cams, 0, mB, idx)
+    retract(spec, buf, np.zeros(15))
+
+
+def warm_points() -> None:
+    """The 3-D point measurements of the indirect filter (group ``points``)."""
+    spec, buf, cfg, cams, mB, idx = _warm_args()
+    cap = 8
+    Hp, yp, mh, Rm = np.zeros((cap, 6)), np.zeros(cap), np.zeros((cap, 3)), np.zeros((cap, cap))
+    stack_points(spec, buf, mB, idx, np.zeros((2, 3)), np.zeros((2, 3, 3)), Hp, yp, mh, Rm)
+    predict_points(spec, buf, mB, idx, Hp, mh, np.zeros((2, 3, 15)))
+
+
+def warm_camera() -> None:
+    """The camera model (group ``camera``: :func:`fusion.camera.project` and its Jacobian)."""
+    cams = _warm_args()[3]
     X = np.array([[0.0, 0.0, 1.0]])
     project_points(cams[0], X, True, np.empty((1, 2)), np.empty((1, 2, 3)), np.empty(1))
     project_points(cams[0], X, False, np.empty((1, 2)), np.empty((0, 2, 3)), np.empty(1))
+
+
+def warm_up() -> None:
+    """Load (or compile) every kernel of this module (:func:`warm_filter`, :func:`warm_filter_spec`,
+    :func:`warm_points`, :func:`warm_camera`)."""
+    warm_filter()
+    warm_filter_spec()
+    warm_points()
+    warm_camera()

@@ -441,8 +441,18 @@ def body_update(cams, mX, p, R, v, w, P, cam_of, z, idx, sigma_px, iterations): 
     return pi, Ri, vi, wi, Pn, nis, math.sqrt(ss0 / k), math.sqrt(ss1 / k)
 
 
-def warm_up() -> None:
-    """Load (or compile) every kernel here."""
+def warm_track() -> None:
+    """Load (or compile) the kernels every track calls (group ``track`` of :mod:`fusion._jit`):
+    residuals, tool tips."""
+    P6, z3 = np.eye(6), np.zeros(3)
+    q1 = np.array([1.0, 0, 0, 0])
+    residual_ss(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros(1, np.int64), np.ones(1), 1.0)
+    tip_q(z3, q1, P6, z3)
+
+
+def warm_bodies() -> None:
+    """Load (or compile) the kernels of several bodies (group ``bodies``): optical-only body
+    filters, relative poses."""
     R = np.eye(3)
     P12, P6, z3 = np.eye(12), np.eye(6), np.zeros(3)
     quat_to_rot(np.array([1.0, 0, 0, 0]))
@@ -451,8 +461,6 @@ def warm_up() -> None:
     relative(z3, R, P6, z3, R, P6, P6, True)
     tip(z3, R, P6, z3, np.eye(3), True)
     q1 = np.array([1.0, 0, 0, 0])
-    residual_ss(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros(1, np.int64), np.ones(1), 1.0)
-    tip_q(z3, q1, P6, z3)
     for has in (True, False):
         cv_pose(z3, R, z3, z3, P12, 0.004, 0.3, 1.0, z3, has)
         relative_q(z3, q1, P6, z3, q1, P6, z3, has)
@@ -467,5 +475,11 @@ def warm_up() -> None:
                     0.5, 1)
 
 
-__all__ = ["quat_to_rot", "rot_to_quat", "exp_so3", "cv_transition", "cv_predict", "relative", "tip", "warm_up",
+def warm_up() -> None:
+    """Load (or compile) every kernel here."""
+    warm_track()
+    warm_bodies()
+
+
+__all__ = ["quat_to_rot", "rot_to_quat", "exp_so3", "cv_transition", "cv_predict", "relative", "tip", "warm_up", "warm_track", "warm_bodies",
            "R95_FACTOR", "tip_q", "cv_pose", "relative_q", "camera_rows", "project_body", "body_gating", "body_update"]

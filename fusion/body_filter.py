@@ -51,7 +51,7 @@ linearisation point to first order, ``P_tt <- G P_tt G^T``, ``G = I + [dtheta]x 
 ``iterations > 1`` the update is iterated (IEKF, Gauss-Newton on the same prior):
 worth it only after a long coast when the prediction is far off.
 
-Pure numpy/scipy, no I/O; times are device seconds (``t_s``) and nothing reads a clock.
+Pure numpy (scipy only in the Van Loan reference), no I/O; times are device seconds (``t_s``) and nothing reads a clock.
 """
 from __future__ import annotations
 
@@ -59,7 +59,6 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-from scipy.linalg import expm
 
 from fusion import _nav_kernels as _k
 from fusion import so3
@@ -218,6 +217,8 @@ def transition_van_loan(model: MotionModel, w_C: np.ndarray, dt: float) -> tuple
     A[:12, :12] = -F
     A[:12, 12:] = Qc
     A[12:, 12:] = F.T
+    from scipy.linalg import expm  # lazy: start time (the reference only; scipy.linalg costs ~0.25 s)
+
     B = expm(A * dt)
     Phi = B[12:, 12:].T
     Qd = Phi @ B[:12, 12:]

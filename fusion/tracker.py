@@ -192,17 +192,24 @@ class TrackerConfig:
                              self.noise_ceiling_px)
 
 
-def warm_up() -> None:
-    """Load (or compile, once per machine) every compiled kernel a tracker uses, so that the first
-    frames are not slow and a timed section measures steady state."""
-    from fusion.filter_base import warm_up as warm_filters  # the numba import happens here, on purpose
+def warm_up(filter_name: str | None = None, rig=None) -> None:
+    """Load (or compile, once per machine) the compiled kernels a tracker uses, so that the first
+    frames are not slow and a timed section measures steady state: those of ``filter_name`` on
+    ``rig`` (:func:`fusion._jit.groups_for`), or every kernel without a filter name (the console,
+    which may switch filter or rig while running)."""
+    from fusion import _jit
 
-    warm_filters()
+    if filter_name is None:
+        _jit.load_all()
+    else:
+        _jit.load(*_jit.groups_for(filter_name, len(rig.bodies) if rig is not None else 1))
+
+
+def warm_track() -> None:
+    """The tracker's own kernels (group ``track`` of :mod:`fusion._jit`): association, assignment,
+    pixel-noise fits."""
     fit_rss(np.eye(8, 6), np.ones(8))
     associate(np.zeros((1, 2)), np.zeros((1, 2)), np.eye(2)[None], gate_d2=1.0)
-    from fusion import _nav_kernels
-
-    _nav_kernels.warm_up()
     linear_sum_assignment(np.eye(2))
 
 

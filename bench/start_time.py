@@ -104,7 +104,7 @@ def probe(rec: str, filter_name: str) -> dict:
 
     t.append(time.perf_counter())
     data, sidecar = read_recording(rec)
-    rig = rig_for_recording(None, sidecar, None)[0]  # (cli.replay.load_kernels parses it again: 1-4 ms)
+    rig = rig_for_recording(None, sidecar, None)[0]
     t.append(time.perf_counter())
     loads: dict[str, float] = {}
     import numba.core.caching as caching  # lazy: measured (numba's import is part of the kernel load)
@@ -123,7 +123,7 @@ def probe(rec: str, filter_name: str) -> dict:
     caching.Cache.load_overload = timed
     load = getattr(replay_cmd, "load_kernels", None)
     if load is not None:
-        load(filter_name, None, sidecar)
+        load(filter_name, rig)
     else:  # before per-filter loading: every kernel
         from fusion.tracker import warm_up  # lazy: measured
 

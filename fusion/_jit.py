@@ -15,7 +15,7 @@ never a different result.
 
 The registry: a group is a name and one or more ``(module, function)`` warm-ups, each calling its
 kernels once on small arguments of exactly the types the callers pass (same dtypes, dimensions,
-contiguity: a different type is a new signature, compiled). To add a kernel, call it in the warm-up
+contiguity: a different type is a new signature, compiled; see :func:`kernels`). To add a kernel, call it in the warm-up
 of its group (``tests/fusion/test_jit.py`` fails when a run uses a kernel signature that
 :func:`load_all` did not load); to add a group, :func:`register` it below and say in
 :func:`groups_for` which runs need it.
@@ -91,16 +91,30 @@ def loaded() -> frozenset[str]:
     return frozenset(_loaded)
 
 
-def kernels() -> ModuleType:
-    """:mod:`fusion._kernels` (imported on the first call; its kernels load on their first call
-    unless :func:`load` loaded their group before)."""
+_ALL_KERNELS = ("filter", "filter-spec", "points", "camera")
+
+
+def kernels(*groups: str) -> ModuleType:
+    """:mod:`fusion._kernels`, imported, with ``groups`` loaded (default: all of its groups).
+
+    Every caller asks for its groups before its first call (the filters ``filter``, the camera
+    model ``camera``): loading then calls each kernel with exactly the argument types of the
+    callers, so the compiled signature a call resolves to does not depend on what ran before
+    in the process. (numba dispatches a call to any compiled signature its arguments convert
+    to; had a test first compiled a kernel for strided arrays, a later call with contiguous
+    ones would run that code and its last digits could differ.)"""
     global _kernels
+    groups = groups or _ALL_KERNELS
+    if _kernels is not None and _loaded.issuperset(groups):
+        return _kernels
+    load(*groups)
     if _kernels is None:
         _kernels = importlib.import_module("fusion._kernels")  # lazy: start time (numba's import)
     return _kernels
 
 
 def warm_up() -> bool:
-    """Load every kernel of the filters (the groups ``filter``, ``filter-spec``, ``points``, ``camera``)."""
-    load("filter", "filter-spec", "points", "camera")
+    """Load every kernel of :mod:`fusion._kernels` (the groups ``filter``, ``filter-spec``,
+    ``points``, ``camera``)."""
+    kernels()
     return True

@@ -54,7 +54,7 @@ def project(cam: Camera, X_C: np.ndarray) -> np.ndarray:
     """Pixel coordinates ``(n, 2)`` of points ``(n, 3)`` given in ``C``."""
     X = _points(X_C)
     uv = np.empty((len(X), 2))
-    kernels().project_points(camera_row(cam), X, True, uv, _NO_J, np.empty(len(X)))
+    kernels("camera").project_points(camera_row(cam), X, True, uv, _NO_J, np.empty(len(X)))
     return uv
 
 
@@ -62,7 +62,7 @@ def project_Ci(cam: Camera, X_Ci: np.ndarray) -> np.ndarray:
     """Pixel coordinates ``(n, 2)`` of points ``(n, 3)`` given in the camera's own frame."""
     X = _points(X_Ci)
     uv = np.empty((len(X), 2))
-    kernels().project_points(camera_row(cam), X, False, uv, _NO_J, np.empty(len(X)))
+    kernels("camera").project_points(camera_row(cam), X, False, uv, _NO_J, np.empty(len(X)))
     return uv
 
 
@@ -75,7 +75,7 @@ def project_with_jacobian(cam: Camera, X_C: np.ndarray) -> tuple[np.ndarray, np.
     X = _points(X_C)
     n = len(X)
     uv, J, z = np.empty((n, 2)), np.empty((n, 2, 3)), np.empty(n)
-    kernels().project_points(camera_row(cam), X, True, uv, J, z)
+    kernels("camera").project_points(camera_row(cam), X, True, uv, J, z)
     return uv, J, z
 
 

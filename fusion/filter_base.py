@@ -168,9 +168,9 @@ _EMPTY_RM = np.zeros((0, 0))
 
 def warm_up() -> bool:
     """Make the kernels ready now: import numba and load the compiled kernels from the cache
-    (compile them the first time on a machine: ~10-20 s; loading: ~0.3 s). Done once per process,
-    by the first filter constructed at the latest; call it earlier to keep that cost out of a
-    timed section."""
+    (compile them the first time on a machine: ~10-20 s; loading: ~0.1 s). Done once per process,
+    for a filter's own groups (``KERNELS``) by the first filter constructed at the latest; call it
+    earlier to keep that cost out of a timed section."""
     return _warm_up()
 
 
@@ -241,6 +241,7 @@ class InertialFilter:
     measurement = "pixels"  # what correct() takes: "pixels" (direct) or "points" (indirect)
     ERROR = ErrorFrames()
     A_BLOCKS: tuple[tuple[int, int, int], ...] = ()
+    KERNELS: tuple[str, ...] = ("filter",)  # kernel groups (fusion._jit) loaded at construction
 
     def __init_subclass__(cls, **kw):
         super().__init_subclass__(**kw)
@@ -272,7 +273,7 @@ class InertialFilter:
         self._wm_pred = np.zeros(N_MASK, dtype=bool)
         self._rows_cap = 0
         self._ensure_rows(max(2 * len(m) * len(self.cameras), 3 * len(m)))
-        self._k = kernels()
+        self._k = kernels(*self.KERNELS)
         self.params = params if params is not None else FilterParams.from_rig(rig)  # sets _cfg
         self.initialized = False
         self._reset_counters()

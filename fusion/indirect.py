@@ -29,6 +29,7 @@ from fusion.types import CorrectionReport
 class IndirectRIEKF(RIEKF):
     name = "riekf-indirect"
     measurement = "points"
+    KERNELS = ("filter", "points")
 
     def correct_points(self, t_s: float, m_C: np.ndarray, cov: np.ndarray, marker_idx: np.ndarray,
                        camera: int = -1) -> CorrectionReport:

@@ -41,7 +41,7 @@ biases to the filter, at zero with a prior variance:
 the attitude error a left (``C``-frame) perturbation, as the optical pose
 covariance already is.
 
-Pure numpy/OpenCV, no I/O.
+Pure numpy/OpenCV (imported by :func:`monocular_pose` only: start time), no I/O.
 """
 from __future__ import annotations
 
@@ -49,7 +49,6 @@ import itertools
 from dataclasses import dataclass, field
 from typing import Sequence
 
-import cv2
 import numpy as np
 
 from fusion import camera as cam_model
@@ -95,6 +94,8 @@ def monocular_pose(cam: Camera, uv_px: np.ndarray, markers_B: np.ndarray, *, t_s
     the thesis tool's markers are coplanar within 2 mm). The covariance is
     ``(J^T J)^-1 sigma^2`` of the one-camera reprojection (depth is weak).
     """
+    import cv2  # lazy: start time (a stereo start never needs OpenCV)
+
     uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
     k, n = len(uv), len(markers_B)
     if k < 4 or n < 4:

@@ -29,7 +29,7 @@ thesis does not address it. :func:`pair_hypotheses` therefore enumerates all
 maximum-cardinality matchings of the gated graph, and the caller (the optical
 tracker) keeps the one that fits the marker model.
 
-Triangulation (thesis 3.1.2.1): linear (DLT, as ``cv2.triangulatePoints``) on
+Triangulation (thesis 3.1.2.1): linear (DLT) by ``cv2.triangulatePoints`` on
 ideal pixels of the first two views of each point, then ``refine_steps``
 Gauss-Newton steps minimising the reprojection error through the full
 (distorted) camera model in every view (the thesis's "optimal" method in
@@ -37,7 +37,7 @@ spirit; with a correct model it can only help). The covariance of a point
 from isotropic pixel noise ``sigma`` is the inverse Gauss-Newton normal
 matrix ``(sum_i J_i^T J_i / sigma^2)^-1`` with ``J_i = d uv_i / d X_C``.
 
-Pure numpy, no I/O.
+Pure numpy/OpenCV, no I/O.
 """
 from __future__ import annotations
 
@@ -230,22 +230,16 @@ def pair_hypotheses(cam_a: Camera, cam_b: Camera, uv_a: np.ndarray, uv_b: np.nda
 
 
 def _dlt_pair(cam_a: Camera, cam_b: Camera, xa_ideal: np.ndarray, xb_ideal: np.ndarray) -> np.ndarray:
-    """Linear triangulation of ideal pixels -> ``(n, 3)`` in ``C``: the homogeneous least-squares
-    solution (the right singular vector of the smallest singular value) of the four DLT rows
-    ``x P_3 - P_1``, ``y P_3 - P_2`` of each view, as ``cv2.triangulatePoints`` computes it (tested
-    against it); numpy's batched SVD here, so that a replay does not import OpenCV (start time)."""
+    """Linear triangulation (``cv2.triangulatePoints``) of ideal pixels -> ``(n, 3)`` in ``C``."""
+    import cv2  # lazy: start time (commands that never triangulate do not load OpenCV)
+
     if len(xa_ideal) == 0:
         return np.zeros((0, 3))
-    Pa, Pb = cam_model.projection_matrix(cam_a), cam_model.projection_matrix(cam_b)
-    xa, xb = np.asarray(xa_ideal, dtype=float), np.asarray(xb_ideal, dtype=float)
-    A = np.empty((len(xa), 4, 4))
-    A[:, 0] = xa[:, :1] * Pa[2] - Pa[0]
-    A[:, 1] = xa[:, 1:2] * Pa[2] - Pa[1]
-    A[:, 2] = xb[:, :1] * Pb[2] - Pb[0]
-    A[:, 3] = xb[:, 1:2] * Pb[2] - Pb[1]
-    Xh = np.linalg.svd(A)[2][:, 3, :]
+    Xh = cv2.triangulatePoints(cam_model.projection_matrix(cam_a), cam_model.projection_matrix(cam_b),
+                               np.ascontiguousarray(xa_ideal.T, dtype=float),
+                               np.ascontiguousarray(xb_ideal.T, dtype=float))
     with np.errstate(divide="ignore", invalid="ignore"):
-        return Xh[:, :3] / Xh[:, 3:4]
+        return (Xh[:3] / Xh[3]).T
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,10 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 
-#: modules a replay must not import: the lazy imports of start time (issue #14)
-NOT_IMPORTED = ("cv2", "scipy.optimize", "scipy.special", "sqlalchemy", "server", "fastapi", "uvicorn", "matplotlib")
+#: modules a replay must not import: the lazy imports of start time (issue #14). OpenCV is not among
+#: them: a stereo start triangulates with cv2.triangulatePoints and undistorts with cv2.undistortPoints
+#: (the library, not a copy; importing it costs ~20 ms with a warm page cache)
+NOT_IMPORTED = ("scipy.optimize", "scipy.special", "sqlalchemy", "server", "fastapi", "uvicorn", "matplotlib")
 
 _PROBE = """
 import json, sys

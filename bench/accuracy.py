@@ -45,13 +45,21 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
+import dataclasses
 
 import numpy as np
 
 from bench.metrics import TruthSeries, attitude_errors_C, chi2_mean_bounds, nees, rmse
 from bench.plain_ekf import PlainConfig, replay_plain
-from bench.pcrb import TruthTrack, effective_sigma_px, kinematics_from_poses, optical_crb, pcrb
+from bench.pcrb import effective_sigma_px, kinematics_from_poses, optical_crb, pcrb, pose_jacobian, TruthTrack
 from fusion.tracker import FILTERS
+from fusion import camera as cam_model
+from fusion import so3
+from fusion.params import FilterParams
+from rig.io import default_rig
+from sensor.decoder import decode_bytes
+from sensor.frames import CameraFrame
+from sim.options import Occlusion, SimOptions
 
 CONVERGE_S = 5.0
 PLAIN = "plain-ekf"  # bench.plain_ekf: the reference error-state EKF, told the simulator's pixel noise
@@ -89,8 +97,6 @@ class Case:
         return [(float(t0), float(t0 + self.occlusion[1])) for t0 in starts]
 
     def sim_options(self, quick: bool):
-        from sim.options import Occlusion, SimOptions
-
         markers = None if self.occlusion is None else self.occlusion[2]
         occ = tuple(Occlusion(a, b, markers, None) for a, b in self.occlusion_windows(quick))
         return SimOptions(cam_rate_hz=self.cam_rate_hz, pixel_noise_px=self.pixel_noise_px,
@@ -178,11 +184,6 @@ def load_sample(rig, path: Path, case: Case) -> CaseData:
     specific forces by differentiating the truth (:func:`bench.pcrb.kinematics_from_poses`),
     the exposures and which markers they show from the recording (a blob within 3 px of a
     marker projected at the true pose)."""
-    from fusion import camera as cam_model
-    from fusion import so3
-    from sensor.decoder import decode_bytes
-    from sensor.frames import CameraFrame
-
     path = Path(path)
     csv = path.with_name(path.name.replace(".bin", ".truth.csv"))
     if not path.is_file() or not csv.is_file():
@@ -424,8 +425,6 @@ def predicted_rounding_bias(rig, cd: "CaseData", t_from_s: float) -> dict:
     over the exposures, sign as the benchmark's errors (truth - estimate). An estimate that
     averages frames (any filter) inherits this mean error; no estimator can remove it from the
     data alone."""
-    from bench.pcrb import pose_jacobian
-
     c = cd.case
     sigma = c.pixel_noise_px if not c.sample else PIXEL_NOISE_PX
     q = c.pixel_quantum_px if not c.sample else 1.0
@@ -508,8 +507,6 @@ def run_case(rig, case: Case, filters=FILTERS, quick: bool = False,
 
 def run_all(rig=None, cases=CASES, filters=FILTERS, quick: bool = False,
             progress: Callable[[str], None] | None = None) -> list[CaseResult]:
-    from rig.io import default_rig
-
     rig = rig if rig is not None else default_rig()
     return [run_case(rig, c, filters, quick, progress) for c in cases]
 
@@ -573,8 +570,6 @@ def occlusion_budget(cd: CaseData, bound, window: tuple[float, float], params) -
     ``e_p(T) = e_p + T e_v - T^2/2 ([f_C]x e_th + R e_ba) + T^3/6 [f_C]x R e_bw + accelerometer
     white noise (xi_a^2 T^3 / 3 per axis)``; each term's share of ``trace`` (mm^2), compared with
     the bound itself at the end of the gap."""
-    from fusion import so3
-
     o0, o1 = window
     tc = bound.cam_t_s
     seen = np.nonzero((tc < o0 + 1e-7) & np.all(np.isfinite(bound.P_post.reshape(len(tc), -1)), axis=1))[0]
@@ -618,9 +613,6 @@ def diagnose(rig, results: list[CaseResult], targets: list[Target], quick: bool 
       pixel noise instead of the rig's tuning (the tracker estimates the noise for the direct
       filters only).
     """
-    import dataclasses
-
-    from fusion.params import FilterParams
     from pipeline.replay import replay_bytes
 
     say = progress or (lambda s: None)

@@ -19,7 +19,9 @@ from __future__ import annotations
 import argparse
 import socket
 import sys
+import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from fastapi.routing import APIWebSocketRoute, iter_route_contexts
 from starlette.routing import Mount
@@ -148,9 +150,6 @@ def markdown(rows: list[Entry]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import tempfile
-    from pathlib import Path
-
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", help="write the markdown table here too")
     args = p.parse_args(argv)

@@ -45,6 +45,9 @@ from pathlib import Path
 import numpy as np
 
 from fusion import so3
+from rig.fields import rotation_angle_rad
+from sensor.recording import write_recording
+from sim.options import SimOptions
 
 TARGETS = {
     "fx_rel": 2e-3, "cx_px": 2.0, "stereo_deg": 0.1, "stereo_mm": 1.0, "accel_A": 2e-3, "accel_b_mm_s2": 5.0,
@@ -88,7 +91,6 @@ def _apply(rig, result):
 def _record(folder: Path, rig, scenario: str, seconds: float, seed: int, options=None):
     """Simulate, write the recording (bytes + sidecar with the TRUE rig), return (path, truth)."""
     from rig.io import rig_to_dict
-    from sensor.recording import write_recording
     from sim.sensor_unit import SensorUnitSim
 
     sim = SensorUnitSim(rig, scenario, seed, options)
@@ -99,8 +101,6 @@ def _record(folder: Path, rig, scenario: str, seconds: float, seed: int, options
 
 
 def _angle_R_deg(Ra, Rb) -> float:
-    from rig.fields import rotation_angle_rad
-
     return float(np.degrees(rotation_angle_rad(Ra, Rb)))
 
 
@@ -110,7 +110,6 @@ def run_benchmark(quick: bool = False, log=print) -> list[dict]:
     from calib_wizard.algorithms import CalibrationError
     from calib_wizard.algorithms.accel import compare_calibrations
     from rig.io import load_rig, load_target
-    from sim.options import SimOptions
 
     cfg = QUICK if quick else FULL
     truth_rig = load_rig(None)

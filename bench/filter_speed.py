@@ -34,6 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion.params import FilterParams
+from fusion.types import ImuSample
+
 
 def _simulate(rig, seconds: float):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "fusion"))
@@ -44,8 +47,6 @@ def _simulate(rig, seconds: float):
 
 def time_filter(cls, rig, data, params, repeat: int, joint: bool) -> dict:
     """Replay ``data`` ``repeat`` times; the timings of the fastest replay."""
-    from fusion.types import ImuSample
-
     pc = time.perf_counter_ns
     best = None
     for _ in range(repeat):
@@ -153,7 +154,6 @@ def main(argv=None) -> int:
 def _rows(args, rig, data, backend: str) -> None:
     from fusion.liekf import LIEKF
     from fusion.mekf import MEKF
-    from fusion.params import FilterParams
     from fusion.riekf import RIEKF
 
     for cls in (RIEKF, LIEKF, MEKF):

@@ -33,6 +33,10 @@ from pathlib import Path
 import httpx
 import numpy as np
 
+from fleet.batch import make_client, run_batch
+from fleet.tasks import PairTask, run_pair
+from sim.truth import write_truth_csv
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -153,12 +157,9 @@ def part_suite() -> dict:
 
 def part_batch(n_recs: int, duration_s: float, filters: list[str], tmp: Path) -> dict:
     from bench.metrics import TruthSeries
-    from fleet.batch import make_client, run_batch
-    from fleet.tasks import PairTask, run_pair
     from fusion.tracker import warm_up
     from rig.io import default_rig
     from sim.sensor_unit import SensorUnitSim
-    from sim.truth import write_truth_csv
 
     rig = default_rig()
     recs = []

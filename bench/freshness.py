@@ -27,6 +27,8 @@ import time
 
 import numpy as np
 
+from sim.socket_stream import SocketStreamer
+
 
 def _start_console(args: list[str], env: dict | None = None, timeout_s: float = 600.0):
     """Start ``oitrack serve`` on a fresh store; returns (process, port, viewer token)."""
@@ -121,7 +123,6 @@ async def _silence_trials(port: int, token: str, dev, trials: int) -> dict:
 
 def silence(trials: int) -> dict:
     from sim.sensor_unit import SensorUnitSim
-    from sim.socket_stream import SocketStreamer
 
     dev = SocketStreamer(SensorUnitSim(None, "freehand", seed=1)).start()
     proc, port, token = _start_console(["--device", dev.url])

@@ -38,6 +38,7 @@ import time
 import numpy as np
 
 from bench.latency import _cpu_s, _pct, _stamped
+from sim.pty_stream import PtyStreamer
 
 HEADER = struct.Struct(">H12s20sIIQQ")
 
@@ -224,7 +225,6 @@ def main(argv: list[str] | None = None) -> int:
     import httpx
 
     from rig.io import default_rig
-    from sim.pty_stream import PtyStreamer
     from sim.sensor_unit import SensorUnitSim
 
     writes: dict[int, float] = {}

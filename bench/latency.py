@@ -52,8 +52,10 @@ import re
 import subprocess
 import sys
 import time
+import tempfile
 
 import numpy as np
+from sim.pty_stream import PtyStreamer
 
 
 T_KEY = '"t_s":'
@@ -167,12 +169,9 @@ async def _clients_phase(ws_url: str, n: int, seconds: float, writes: dict[int, 
 
 def run_variant(args, ns: list[int], env_extra: dict[str, str], cwd: str | None = None) -> dict:
     """One console process (its environment ``env_extra``, run from ``cwd``) through every phase."""
-    import tempfile
-
     import httpx
 
     from rig.io import default_rig
-    from sim.pty_stream import PtyStreamer
     from sim.sensor_unit import SensorUnitSim
 
     writes: dict[int, float] = {}

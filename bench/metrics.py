@@ -15,6 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from fusion import so3
+from sim.truth import read_truth_csv
 
 
 @dataclass(frozen=True)
@@ -29,8 +30,6 @@ class TruthSeries:
     @staticmethod
     def from_csv(path) -> "TruthSeries":
         """A truth CSV (ours or the independent sample's), read by :func:`sim.truth.read_truth_csv`."""
-        from sim.truth import read_truth_csv
-
         t = read_truth_csv(path)
         return TruthSeries(t_s=t.t_s, p_C=t.p_C, q_BC=t.q_BC, v_C=t.v_C, b_a=t.b_a, b_w=t.b_w)
 

@@ -22,17 +22,31 @@ own poses, association errors from the simulator's labels, the per-sample cost w
 from __future__ import annotations
 
 import argparse
+import copy
+import gc
+import json
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
+from calib_wizard import calibrate as cal
+from calib_wizard import recording_io as rio
+from calib_wizard.algorithms.pivot import pivot_calibration
 from calib_wizard.recording_io import body_rig
 from fusion import association, so3
 from fusion.body_filter import BodyFilter, MotionModel, pose_error
 from fusion.optical import OpticalTracker, group_exposures
+from fusion.relative import relative_pose, tip_in_reference
+from fusion.types import CameraObservation, ImuSample, TrackStatus
+from pipeline.inputs import to_inputs
+from rig.io import RigError, load_rig, parse_rig
 from rig.model import Rig
+from sensor.decoder import decode_bytes
+from sim.truth import interp_pose
 
 
 @dataclass
@@ -106,8 +120,6 @@ def filter_track(rig: Rig, name: str, observations, model: MotionModel | None = 
 
 def score(track: Track, t_true: np.ndarray, p_true: np.ndarray, q_true: np.ndarray, t0_s: float = 0.0) -> dict:
     """RMSE (mm, deg) and NEES (6 dof) of a track at its own instants after ``t0_s``."""
-    from sim.truth import interp_pose
-
     k = track.t_s >= t0_s
     if not np.any(k):
         return {"n": 0}
@@ -127,7 +139,6 @@ def relative_nees_mc(n: int = 20000, seed: int = 0) -> dict:
     tracker's size (0.5 mm, 0.3 deg), composed exactly; NEES of the first-order covariance."""
     from scipy.spatial.transform import Rotation
 
-    from fusion.relative import relative_pose, tip_in_reference
     rng = np.random.default_rng(seed)
 
     def spd(sp, st):
@@ -159,12 +170,6 @@ def relative_nees_mc(n: int = 20000, seed: int = 0) -> dict:
 def max_blobs_refusal() -> dict:
     """The Wiimote-like 4-blob cameras: the thesis rig (4 markers) is served, the navigation rig
     (12 markers in view) refused, with the reader's message."""
-    import copy
-    import json
-    from importlib import resources
-
-    from rig.io import RigError, parse_rig
-
     out = {}
     for name in ("thesis-rig.json", "navigation-rig.json"):
         doc = json.loads(resources.files("rig").joinpath(f"data/{name}").read_text())
@@ -181,13 +186,7 @@ def max_blobs_refusal() -> dict:
 
 def run(duration_s: float = 30.0, seed: int = 1, every_pivot: int = 2, t0_s: float = 2.0, progress=print) -> dict:
     """Every number of the report (module docstring) on one navigation recording."""
-    from importlib import resources
-
     from calib_wizard import calibrate as cal
-    from calib_wizard import recording_io as rio
-    from calib_wizard.algorithms.pivot import pivot_calibration
-    from rig.io import load_rig
-    from sensor.decoder import decode_bytes
     from sim.sensor_unit import SensorUnitSim
 
     rig = load_rig(resources.files("rig").joinpath("data/navigation-rig.json"))
@@ -274,8 +273,6 @@ class BlobLabels:
 
     def only(self, inputs, keep: str) -> list:
         """``inputs`` with each camera frame reduced to the blobs of body ``keep``."""
-        from fusion.types import CameraObservation
-
         out = []
         for i in inputs:
             if isinstance(i, CameraObservation):
@@ -288,10 +285,7 @@ class BlobLabels:
 
 def _run_tracker(rig, inputs, hook=None):
     """``(estimates, CPU s in IMU steps, CPU s in camera steps, IMU samples, camera frames, tracker)``."""
-    import gc
-
     from fusion.tracker import Tracker
-    from fusion.types import ImuSample
 
     tr = Tracker(rig, "riekf")
     tr.on_association = hook
@@ -323,7 +317,6 @@ def _rmse_rows(err: np.ndarray) -> float:
 def _body_errors(truth, rig, ests, name: str, t0_s: float) -> dict:
     """RMSE of body ``name`` in C at every estimate after ``t0_s`` where it is tracking."""
     from bench.metrics import TruthSeries, attitude_errors_C
-    from fusion.types import TrackStatus
 
     bs = [e.body_state(name) for e in ests if e.t_s >= t0_s]
     n_all = len(bs)
@@ -344,8 +337,6 @@ def _body_errors(truth, rig, ests, name: str, t0_s: float) -> dict:
 
 def _truth_in_reference(truth, ref: str, name: str, t, tip_X_m=None):
     """Truth of ``name`` in ``ref``'s frame at ``t``: ``(p_R, R_XR, tip_R)``."""
-    from sim.truth import interp_pose
-
     b = truth.bodies[name] if name in truth.bodies else None
     if b is None:
         p, q = interp_pose(truth.t_s, truth.p_C, truth.q_BC, t)
@@ -362,16 +353,7 @@ def _truth_in_reference(truth, ref: str, name: str, t, tip_X_m=None):
 
 def tracker_rows(duration_s: float = 20.0, seed: int = 1, t0_s: float = 2.0, progress=print) -> dict:
     """The multi-body tracker on the navigation scenario (module docstring): every number of its rows."""
-    from dataclasses import replace
-    from importlib import resources
-
-    from calib_wizard import calibrate as cal
-    from calib_wizard import recording_io as rio
     from fusion.tracker import warm_up
-    from fusion.types import TrackStatus
-    from pipeline.inputs import to_inputs
-    from rig.io import load_rig
-    from sensor.decoder import decode_bytes
     from sim.sensor_unit import SensorUnitSim
 
     warm_up()
@@ -525,8 +507,6 @@ def main(argv=None) -> int:
     if not a.tracker_only:
         res["pieces"] = run(a.duration, a.seed, a.every, progress=say)
     if a.json:
-        import json
-        from pathlib import Path
         Path(a.json).write_text(json.dumps(res, indent=1, default=float) + "\n")
     print(tracker_report(res["tracker"]))
     print("max_blobs = 4 (Wiimote-like cameras):\n" + "\n".join(f"- {k}: {v}" for k, v in res["max_blobs"].items()))

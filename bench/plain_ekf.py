@@ -65,6 +65,8 @@ from fusion.association import associate, chi2_gate
 from fusion.init import initialise
 from fusion.optical import OpticalTracker
 from fusion.types import CameraObservation, Estimate, ImuSample, NavState, TrackStatus
+from pipeline.inputs import to_inputs
+from sensor.decoder import decode_bytes
 
 N = 15
 P_, V_, TH, BA, BW = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
@@ -308,9 +310,6 @@ class PlainEKF:
 
 def replay_plain(data: bytes, rig, config: PlainConfig) -> tuple[list[Estimate], dict]:
     """Decode a recording (the product's decoder and rig conversion) and run the plain EKF over it."""
-    from pipeline.inputs import to_inputs
-    from sensor.decoder import decode_bytes
-
     frames, _ = decode_bytes(data)
     f = PlainEKF(rig, config)
     out = []

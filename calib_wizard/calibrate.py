@@ -47,9 +47,15 @@ import numpy as np
 
 from calib_wizard import recording_io as rio
 from calib_wizard.algorithms import CalibrationError
+from calib_wizard.algorithms.accel import calibrate_accelerometer
+from calib_wizard.algorithms.gravity import estimate_gravity
+from calib_wizard.algorithms.gyro import calibrate_gyro as cg
+from calib_wizard.algorithms.pivot import pivot_calibration
 from calib_wizard.time_offset import calibrate_time_offset
 from fusion import so3
 from rig import fields as rf
+from rig.fields import PIVOT_KINDS, classify, diff_fields, extract_fields, to_json_value
+from rig.io import load_target, rig_to_dict
 from rig.model import Rig, Target
 
 KIND_NAMES = tuple(rf.KINDS)  # the calibration kinds are defined once, with their rig fields (rig.fields)
@@ -126,8 +132,6 @@ def accel_blocks(data: rio.SensorData, rig: Rig, mask_prior: tuple[np.ndarray, n
 
 def calibrate_accel(data: rio.SensorData, rig: Rig, *, block_s: float = 0.1, g_m_s2: float | None = None,
                     progress=None):
-    from calib_wizard.algorithms.accel import calibrate_accelerometer
-
     if data.n_imu < rig.imu.rate_hz * 5:
         raise CalibrationError(f"too little IMU data: {data.n_imu / rig.imu.rate_hz:.1f} s; turn the unit slowly "
                                "through many orientations for a minute or more")
@@ -161,8 +165,6 @@ def _need_intervals(intervals, what: str, n: int = 1) -> None:
 
 def calibrate_gyro(data: rio.SensorData, rig: Rig, *, intervals: list | None = None,
                    estimate_g_sensitivity: bool = True, progress=None):
-    from calib_wizard.algorithms.gyro import calibrate_gyro as cg
-
     iv = rio.static_intervals(rig, data) if intervals is None else intervals
     _need_intervals(iv, "the gyro bias")
     _say(progress, f"gyro: {len(iv)} static intervals", 0.5)
@@ -265,8 +267,6 @@ def calibrate_noise(data: rio.SensorData, rig: Rig, *, progress=None, **kw):
 
 def calibrate_gravity(data: rio.SensorData, rig: Rig, *, unit_index: int = 0, intervals: list | None = None,
                       poses: tuple | None = None, progress=None):
-    from calib_wizard.algorithms.gravity import estimate_gravity
-
     imu = rig.imu
     iv = rio.static_intervals(rig, data) if intervals is None else intervals
     _need_intervals(iv, "gravity", 2)
@@ -308,9 +308,6 @@ def calibrate_pivot(data: rio.SensorData, rig: Rig, *, body: str | None = None, 
     """Pivot calibration of ``body``'s tip (module docstring); ``every``: every n-th exposure (the
     optical pose of a frame with several bodies costs tens of ms; 25 poses/s are plenty).
     ``poses`` ``(p_F (N, 3), q (N, 4))`` skips the optical step (the wizard's own)."""
-    from calib_wizard.algorithms.pivot import pivot_calibration
-    from rig.fields import PIVOT_KINDS
-
     b = pivot_body(rig, body, kind, index)
     if relative_to is not None and relative_to == b.name:
         raise CalibrationError(f"{b.name!r} cannot pivot relative to itself")
@@ -354,7 +351,6 @@ def run(kind: str, data: rio.SensorData, rig: Rig, *, target: Target | None = No
     fn = CALIBRATORS[kind]
     if kind in NEEDS_TARGET:
         if target is None:
-            from rig.io import load_target
             target = load_target(None)
         return fn(data, rig, target, index=(0 if kind == "camera" else 1) if index is None else index,
                   progress=progress, **options)
@@ -367,15 +363,11 @@ def run(kind: str, data: rio.SensorData, rig: Rig, *, target: Target | None = No
 
 def result_index(kind: str, result) -> int:
     """The rig-field target index of a result (camera / unit index; 0 for single-target kinds)."""
-    from rig.fields import classify
-
     return classify(next(iter(result.to_fields())))[1]
 
 
 def result_indices(kind: str, result) -> list[int]:
     """Every rig-field target index of a result (several for the time offsets of all cameras)."""
-    from rig.fields import classify
-
     return sorted({classify(p)[1] for p in result.to_fields()})
 
 
@@ -383,8 +375,6 @@ def review_document(kind: str, result, rig_doc: dict) -> dict:
     """JSON-ready ``{kind, index, indices, fields, quality, current, diff}``: the result beside the values
     of the same fields in ``rig_doc`` (e.g. the store's active rig document), :func:`rig.fields.diff_fields`.
     ``indices``: every target the result sets (one, except for a time offset of all cameras)."""
-    from rig.fields import classify, diff_fields, extract_fields, to_json_value
-
     fields = to_json_value(result.to_fields(), "fields")
     kind = classify(next(iter(fields)))[0]  # the fields say which kind (pivot: a tool's or a unit's tip)
     indices = sorted({classify(p)[1] for p in fields})  # several: the time offsets of all cameras
@@ -397,8 +387,6 @@ def review_document(kind: str, result, rig_doc: dict) -> dict:
 
 def fields_by_index(kind: str, fields: dict) -> dict[int, dict]:
     """``{index: {path: value}}`` of a result's fields (for storing one version per target)."""
-    from rig.fields import classify
-
     out: dict[int, dict] = {}
     for path, value in fields.items():
         out.setdefault(classify(path)[1], {})[path] = value
@@ -407,9 +395,6 @@ def fields_by_index(kind: str, fields: dict) -> dict[int, dict]:
 
 def current_fields(rig: Rig, kind: str, index: int) -> dict:
     """The rig's current values of the fields of ``kind`` / ``index``."""
-    from rig.fields import extract_fields
-    from rig.io import rig_to_dict
-
     return extract_fields(rig_to_dict(rig), kind, index)
 
 

@@ -34,10 +34,15 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from fusion import camera as cam_model
 from fusion import so3
 from fusion.types import CameraObservation, Estimate, ImuSample
 from pipeline.inputs import camera_observation
+from rig.io import load_rig, parse_rig
 from rig.model import Imu, Rig
+from sensor.decoder import decode_bytes
+from sensor.frames import CameraFrame, ImuFrame
+from sensor.recording import read_recording
 
 Progress = Callable[[str, float], None]
 
@@ -180,8 +185,6 @@ class SensorBuffer:
 
     def add(self, item: Any) -> str | None:
         """Add one item; returns what it was (``"imu"``, ``"camera"``, ``"estimate"``) or None."""
-        from sensor.frames import CameraFrame, ImuFrame
-
         imu = self.rig.imu
         if isinstance(item, ImuFrame):
             g, a = item.gyro, item.accel
@@ -230,8 +233,6 @@ class SensorBuffer:
 
 def sensor_data(frames: Iterable, rig: Rig) -> SensorData:
     """Decoded wire frames -> :class:`SensorData` (raw IMU from counts, camera observations)."""
-    from sensor.frames import CameraFrame, ImuFrame
-
     frames = list(frames)
     imf = [f for f in frames if isinstance(f, ImuFrame)]
     n = len(imf)
@@ -255,10 +256,6 @@ class LoadedRecording:
 def load_recording(path: str | Path, rig: Rig | None = None) -> LoadedRecording:
     """Read and decode a recording; the rig is ``rig`` if given, else the sidecar's, else the
     built-in thesis rig. Raises ValueError for a file that holds no frames."""
-    from rig.io import load_rig, parse_rig
-    from sensor.decoder import decode_bytes
-    from sensor.recording import read_recording
-
     p = Path(path)
     data, sidecar = read_recording(p)
     if rig is not None:
@@ -382,7 +379,6 @@ class MarkerPoseTracker:
     def process(self, exposure: Sequence[CameraObservation]) -> tuple[float, np.ndarray, np.ndarray] | None:
         """``(t_s, r_C, R_MC)`` of one exposure (its frames), or ``None``."""
         from fusion import association
-        from fusion import camera as cam_model
         from fusion.optical import refine_pose
 
         t_s = float(np.median([o.t_s for o in exposure]))

@@ -13,11 +13,15 @@ The data are at the exposure times of the rig's current offsets (``SensorData`` 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
 from calib_wizard import recording_io as rio
 from calib_wizard.algorithms import CalibrationError
+from calib_wizard.algorithms import time_offset as tof
+from fusion.params import FilterParams
+from fusion.types import ImuSample
 from rig.model import Rig
 
 
@@ -47,8 +51,6 @@ def time_offset_rates(data: rio.SensorData, rig: Rig, *, max_lag_s: float = 0.1,
     """The coarse residual time offset (:func:`time_offset.match_rates_poses`): optical marker poses of
     the most excited ``window_s`` of the recording (:func:`excited_window`; all by default) against the
     calibrated gyro."""
-    from calib_wizard.algorithms import time_offset as tof
-
     data = excited_window(data, rig, window_s)
     if data.n_imu < 2 or not data.observations:
         raise CalibrationError("the recording needs IMU samples and camera frames of the moving Sensor Unit")
@@ -79,8 +81,6 @@ class LikelihoodReplay:
 
     def __init__(self, data: rio.SensorData, rig: Rig, *, sigma_px: float, settle_s: float = 1.0,
                  filter_name: str = "riekf", unit_index: int = 0, interpolate: bool = True):
-        from fusion.types import ImuSample
-
         w, a = rio.calibrated_imu(rig.imu, data.gyro_raw_rad_s, data.accel_raw_m_s2)
         self.imu = [ImuSample(float(t), w[k], a[k]) for k, t in enumerate(data.t_imu_s)]
         self._t, self._w, self._a = np.asarray(data.t_imu_s, float), w, a
@@ -95,10 +95,6 @@ class LikelihoodReplay:
         self.t_start_s: float | None = None
 
     def inputs(self, deltas: np.ndarray) -> list:
-        from dataclasses import replace
-
-        from fusion.types import ImuSample
-
         d = np.asarray(deltas, dtype=float).reshape(-1)
         moved = [replace(o, t_s=round(o.t_s - float(d[o.camera]), 6)) if 0 <= o.camera < len(d) else o
                  for o in self.obs]
@@ -120,9 +116,6 @@ class LikelihoodReplay:
 
     def run(self, deltas: np.ndarray, *, adaptive: bool = False):
         """``(sum NIS, dof, tracker)`` of one replay."""
-        from dataclasses import replace
-
-        from fusion.params import FilterParams
         from fusion.tracker import Tracker, TrackerConfig
 
         params = FilterParams.from_rig(self.rig, sigma_px=self.sigma_px)
@@ -166,8 +159,6 @@ def calibrate_time_offset(data: rio.SensorData, rig: Rig, *, per_camera: bool = 
     (:class:`CalibrationError`, saying what motion is needed) when the result is less precise than
     ``max_sigma_s``. ``window_s``: only the most excited ``window_s`` seconds (each likelihood replay
     costs about a tenth of the recording's duration)."""
-    from calib_wizard.algorithms import time_offset as tof
-
     data = excited_window(data, rig, window_s)
     m = len(rig.cameras)
     previous = np.array([c.time_offset_s for c in rig.cameras], dtype=float)

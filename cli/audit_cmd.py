@@ -7,6 +7,7 @@ JSON; ``--actor`` / ``--action`` filter (an action prefix like ``wizards`` match
 from __future__ import annotations
 
 import argparse
+import json
 
 HELP = "the audit log: who did what, from where, with which outcome"
 
@@ -20,8 +21,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-
     from cli.main import CliError
     from storage import open_store
     from storage.auth import AuthStore

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
+from pathlib import Path
 
 HELP = "re-process recordings in batch on Dask: every (recording, filter) pair as a task"
 
@@ -48,8 +50,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from cli.main import CliError
 
     for rec in args.recordings:
@@ -92,8 +92,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(res.rows) - len(res.failed)} of {len(res.rows)} pairs done in {res.elapsed_s:.1f} s on "
               f"{res.workers} worker(s); results in {res.out_dir}")
     if res.failed:
-        import sys
-
         sys.stderr.write(f"oitrack: {len(res.failed)} of {len(res.rows)} pairs failed (see summary.md)\n")
         return 1
     return 0

@@ -46,9 +46,13 @@ bad arguments exit 2.
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
+from pathlib import Path
 
 from rig.fields import KINDS as _RIG_KINDS
+from rig.io import load_rig, load_target, parse_rig, rig_to_dict
 
 # the command-line spelling of rig.fields' kinds; `pivot` serves tools and sensor units (--body)
 KINDS = tuple(k.replace("_", "-") for k in _RIG_KINDS if k != "pivot_unit")
@@ -103,8 +107,6 @@ def _progress(kind: str):
 
 
 def _fmt(v) -> str:
-    import json
-
     s = json.dumps(v)
     return s if len(s) <= 120 else s[:117] + "..."
 
@@ -128,14 +130,10 @@ def print_result(doc: dict, out=None) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-    from pathlib import Path
-
     from calib_wizard import calibrate as cal
     from calib_wizard import recording_io as rio
     from calib_wizard.algorithms import CalibrationError
     from cli.main import CliError
-    from rig.io import load_rig, load_target, parse_rig, rig_to_dict
     from sensor.recording import utc_now_iso
 
     kind = args.kind.replace("-", "_")
@@ -200,8 +198,6 @@ def run(args: argparse.Namespace) -> int:
         options["part"] = args.part
     tof_flags = args.per_camera or args.coarse_only or args.max_lag_ms != 100.0 or args.max_sigma_ms != 0.5
     if kind == "time_offset":
-        import math
-
         for name, v in (("--max-lag-ms", args.max_lag_ms), ("--max-sigma-ms", args.max_sigma_ms)):
             if not (math.isfinite(v) and v > 0):
                 raise CliError(f"{name} must be a positive number of milliseconds, got {v:g}")

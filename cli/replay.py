@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import time
 
 HELP = "run a filter over a recording and write one CSV row per estimate"
 STARTS_ITSELF = True  # cli.main.started() once the kernels are loaded (the garbage collector waits)
@@ -39,8 +41,6 @@ def load_kernels(filter_name: str, rig=None, sidecar: dict | None = None) -> Non
 
 
 def run(args: argparse.Namespace) -> int:
-    import time
-
     from cli.main import CliError, started
     from pipeline.jobs import ReplayOptions, replay_recording
     from pipeline.replay import estimates_to_csv
@@ -103,7 +103,6 @@ def run(args: argparse.Namespace) -> int:
         tmp = args.out + ".tmp"
         with open(tmp, "w", encoding="utf-8", newline="") as fh:
             n = write(fh)
-        import os
 
         os.replace(tmp, args.out)
     if not args.quiet:

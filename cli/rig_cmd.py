@@ -19,6 +19,9 @@ With a store (``--db``: a SQLite file path or a ``postgresql://`` URL, :func:`st
 from __future__ import annotations
 
 import argparse
+import itertools
+import json
+from pathlib import Path
 
 HELP = "rig files and the calibration store: check, export, import, list, history, activate, diff"
 
@@ -86,9 +89,6 @@ def _version_line(v) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-    from pathlib import Path
-
     from cli.main import CliError
     from rig.io import load_rig, save_rig
 
@@ -99,8 +99,6 @@ def run(args: argparse.Namespace) -> int:
               f"camera {rig.camera_rate_hz:g} Hz, {len(rig.sensor_units)} sensor unit(s), "
               f"{rig.unit.n_markers} markers")
         if len(rig.bodies) > 1:
-            import itertools
-
             from rig import separation as sep
             thr = sep.alike_threshold_m(rig.cameras)
             for b in rig.bodies:

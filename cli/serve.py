@@ -13,6 +13,9 @@ OpenIGTLink has no authentication).
 from __future__ import annotations
 
 import argparse
+import asyncio
+import logging
+import sys
 
 HELP = "run the tracking console (web page, REST/websocket API, 3D view, OpenIGTLink)"
 
@@ -65,8 +68,6 @@ _FIELDS = ("device", "rig", "db", "rig_name", "host", "http_port", "viser_port",
 def open_igtl_socket(settings):
     """The OpenIGTLink server's socket, bound (``None`` without ``igtl_port``); CliError if busy.
     A non-loopback address prints one warning on stderr: OpenIGTLink has no authentication."""
-    import sys
-
     from cli.main import CliError
     from server.igtl.server import is_loopback
     from server.launch import bind_socket
@@ -85,9 +86,6 @@ def open_igtl_socket(settings):
 
 
 def run(args: argparse.Namespace) -> int:
-    import asyncio
-    import sys
-
     from pydantic import ValidationError
 
     from cli.main import CliError
@@ -183,9 +181,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _setup_logging(settings) -> None:
     """The access log (``oitrack.access``, one line per request) and audit warnings on stderr."""
-    import logging
-    import sys
-
     h = logging.StreamHandler(sys.stderr)
     h.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
     for name, level in (("oitrack.access", logging.INFO if settings.access_log else logging.WARNING),

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import argparse
+import math
+from pathlib import Path
 
 HELP = "simulate a Sensor Unit (wire protocol v1) and write a recording with its truth"
 
@@ -45,8 +47,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import math
-
     from cli.main import CliError
     from rig.io import load_rig, rig_to_dict
     from sensor.recording import write_recording
@@ -64,7 +64,6 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--cam-rate must be a positive rate in Hz, got {args.cam_rate:g}")
     if args.truth and str(args.truth) == str(args.out):
         raise CliError("--truth and --out must be different files")
-    from pathlib import Path
     for opt, path in (("--out", args.out), ("--truth", args.truth)):
         if path and not Path(path).resolve().parent.is_dir():
             raise CliError(f"{opt}: folder {Path(path).resolve().parent} does not exist")

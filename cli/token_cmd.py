@@ -16,6 +16,8 @@ audit row by ``<os user> (cli)``.
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 
 HELP = "API tokens of the console: create, list, revoke"
 
@@ -59,9 +61,6 @@ def open_store(args):
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-    import sys
-
     from cli.main import CliError
 
     with open_store(args) as st:

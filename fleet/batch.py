@@ -15,6 +15,7 @@ needed: the recordings travel with the tasks and the CSVs come back.
 """
 from __future__ import annotations
 
+import io
 import logging
 import os
 import sys
@@ -23,7 +24,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from fleet.plots import write_plots
 from fleet.tasks import PairTask, error_text, failed_summary, run_pair, summary_csv, summary_markdown
+from rig.io import load_rig
+from sensor.recording import read_recording
 
 TRUTH_SUFFIX = ".truth.csv"
 
@@ -69,7 +73,6 @@ def _write_atomic(path: Path, text: str) -> None:
 def _load(path: Path):
     """``(data, sidecar, truth, truth_note)`` of one recording, read on the client."""
     from bench.metrics import TruthSeries
-    from sensor.recording import read_recording
 
     data, sidecar = read_recording(path)
     truth, note = None, None
@@ -106,8 +109,6 @@ def run_batch(recordings: Sequence[str | os.PathLike], filters: Sequence[str], o
               progress: Callable[[int, int, dict], None] | None = None) -> BatchResult:
     """Run every (recording, filter) pair on Dask and write CSVs, the summary and plots to ``out_dir``
     (created if missing; its parent must exist). ``progress(done, total, row)`` after each pair."""
-    from rig.io import load_rig
-
     recs = [Path(r) for r in recordings]
     out = Path(out_dir)
     if not out.parent.is_dir():
@@ -178,7 +179,6 @@ def run_batch(recordings: Sequence[str | os.PathLike], filters: Sequence[str], o
             cluster.close()
     ordered = [rows[(i, f)] for i in range(len(recs)) for f in filters]
     elapsed = time.perf_counter() - t0
-    import io
 
     buf = io.StringIO()
     summary_csv(ordered, buf)
@@ -186,8 +186,6 @@ def run_batch(recordings: Sequence[str | os.PathLike], filters: Sequence[str], o
         _write_atomic(out / name, text)
         files.append(out / name)
     if plots:
-        from fleet.plots import write_plots
-
         files += write_plots(out, ordered, {(str(recs[i]), f): s for (i, f), s in series.items()})
     return BatchResult(ordered, out, elapsed, n_workers, files)
 

@@ -22,6 +22,7 @@ Numbers per pair (:func:`score_truth`, :func:`nis_stats`):
 """
 from __future__ import annotations
 
+import csv
 import io
 import math
 import os
@@ -191,8 +192,6 @@ def summary_markdown(rows: list[dict[str, Any]]) -> str:
 
 
 def summary_csv(rows: list[dict[str, Any]], out) -> None:
-    import csv
-
     w = csv.writer(out)
     w.writerow(SUMMARY_COLUMNS)
     for r in rows:

@@ -121,6 +121,7 @@ from fusion.types import (
     ImuSample,
     TrackStatus,
 )
+from fusion import _jit
 
 FILTER_CLASSES: dict[str, type[InertialFilter]] = {
     "riekf": RIEKF,
@@ -197,8 +198,6 @@ def warm_up(filter_name: str | None = None, rig=None) -> None:
     frames are not slow and a timed section measures steady state: those of ``filter_name`` on
     ``rig`` (:func:`fusion._jit.groups_for`), or every kernel without a filter name (the console,
     which may switch filter or rig while running)."""
-    from fusion import _jit
-
     if filter_name is None:
         _jit.load_all()
     else:

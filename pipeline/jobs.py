@@ -12,8 +12,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from fusion.params import FilterParams
+from fusion.tracker import TrackerConfig
 from fusion.types import CorrectionReport
 from pipeline.replay import ReplayResult, replay_bytes
+from rig.io import RigError, default_rig, parse_rig
 from rig.model import Rig
 
 
@@ -41,8 +44,6 @@ class ReplayOutcome:
 def rig_for_recording(rig: Rig | dict | None, sidecar: dict | None, rig_label: str | None = None) -> tuple[Rig, str]:
     """The rig to replay with: ``rig`` (a Rig or an ``oitrack.rig/1`` document) if given, else the one
     in the recording's sidecar, else the built-in thesis rig; and a label saying which."""
-    from rig.io import RigError, default_rig, parse_rig
-
     if isinstance(rig, Rig):
         return rig, rig_label or "given rig"
     if isinstance(rig, dict):
@@ -61,9 +62,6 @@ def replay_recording(data: bytes, sidecar: dict | None, filter_name: str, *, rig
                      collect_reports: bool = False) -> ReplayOutcome:
     """Replay ``data`` with ``filter_name``; ``collect_reports`` also keeps every camera correction's
     :class:`fusion.types.CorrectionReport` (NIS and its degrees of freedom) for statistics."""
-    from fusion.params import FilterParams
-    from fusion.tracker import TrackerConfig
-
     rig_obj, rig_src = rig_for_recording(rig, sidecar, rig_label)
     overrides: dict[str, Any] = {} if options.sigma_px is None else {"sigma_px": options.sigma_px}
     params = FilterParams.from_rig(rig_obj, **overrides)

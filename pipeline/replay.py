@@ -17,6 +17,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from fusion.params import FilterParams
+from fusion.relative import relative_state
 from fusion.tracker import Tracker, TrackerConfig
 from fusion.types import Estimate
 from pipeline.inputs import to_inputs
@@ -94,8 +95,6 @@ def body_rows(estimates: Iterable[Estimate], body: str, relative_to: str | None 
     estimate where it has a pose (tracking or coasting; rows without one are left out).
     ``tip_X_m``: the body's tip, for a frame other than the rig's reference (the estimate has it in C
     and in the reference's frame)."""
-    from fusion.relative import relative_state
-
     for e in estimates:
         b = e.body_state(body)
         if relative_to is None:

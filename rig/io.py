@@ -22,6 +22,7 @@ import tempfile
 from importlib import resources
 from pathlib import Path
 from typing import Any
+from dataclasses import replace
 
 import numpy as np
 
@@ -434,7 +435,6 @@ def load_target(path: str | Path | None = None) -> Target:
 
 def rig_with(rig: Rig, **changes: Any) -> Rig:
     """A copy of ``rig`` with dataclass fields replaced (raw document kept)."""
-    from dataclasses import replace
     return replace(rig, **changes)
 
 

@@ -17,6 +17,7 @@ reached is a 503 with ``Retry-After``.
 from __future__ import annotations
 
 from contextlib import asynccontextmanager
+import asyncio
 
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse, RedirectResponse
@@ -55,8 +56,6 @@ def create_app(settings: Settings | None = None, *, components: Components | Non
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        import asyncio
-
         loop = asyncio.get_running_loop()
         runtime.pose_channel.attach(loop)
         runtime.frame_channel.attach(loop)

@@ -41,6 +41,7 @@ import base64
 import binascii
 import getpass
 import logging
+import secrets
 import shutil
 import tempfile
 import threading
@@ -49,11 +50,12 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Annotated, Any
+from urllib.parse import quote
 
 from fastapi import Depends
 from starlette.requests import HTTPConnection
 
-from storage.auth import AuthStore, Credential, Role, open_auth_store
+from storage.auth import NAME_RE, AuthStore, Credential, Role, open_auth_store
 from storage.engine import display_location, make_engine
 from storage.errors import UnavailableError
 from storage.store import unavailable_as_error
@@ -123,7 +125,6 @@ class AuthService:
     def _open(self, settings) -> AuthStore:
         if settings.db is not None:
             return open_auth_store(settings.db, settings.auth_key_file)
-        import secrets
 
         self._tmpdir = tempfile.mkdtemp(prefix="oitrack-auth-")
         return AuthStore(make_engine(Path(self._tmpdir) / "auth.db"), secrets.token_bytes(32))
@@ -302,7 +303,6 @@ def _os_user() -> str:
         name = getpass.getuser()
     except Exception:  # noqa: BLE001 - no user name in this environment
         name = "console"
-    from storage.auth import NAME_RE
 
     return name if NAME_RE.fullmatch(name) else "console"
 
@@ -372,8 +372,6 @@ def _article(role: Role) -> str:
 
 
 def _login_redirect(conn: HTTPConnection) -> str:
-    from urllib.parse import quote
-
     path = conn.url.path + (f"?{conn.url.query}" if conn.url.query else "")
     return f"/login?next={quote(path, safe='')}"
 

@@ -7,6 +7,7 @@ from fastapi import Depends
 from starlette.requests import HTTPConnection
 
 from server.runtime import Runtime
+from server.schemas import ErrorPublic
 from server.settings import Settings
 
 
@@ -23,8 +24,6 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 # error responses for OpenAPI, by status code
 def errors(*codes: int) -> dict:
-    from server.schemas import ErrorPublic
-
     text = {404: "not found", 409: "not possible in the current state", 422: "invalid input",
             503: "not available yet (no estimate, device stopped, or runtime not running)"}
     return {c: {"model": ErrorPublic, "description": text.get(c, "error")} for c in codes if c != 422}

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from fusion.types import CameraObservation, ImuSample
-from rig.io import default_rig, load_rig, rig_to_dict
+from rig.io import default_rig, load_rig, rig_to_dict, RigError
 from rig.model import Rig
 from sensor.clock_map import DeviceHostClock
 from server.components import Components, SourceLike, StampingQueue, default_components
@@ -59,6 +59,7 @@ from server.recording_files import RecordingFiles
 from server.replay import Replay
 from server.settings import Settings
 from server.supervision import Supervised, utc_iso
+from storage.errors import NotFoundError, StoreError
 
 TIME_BACKWARDS_S = 1.0  # device time this far behind the last input = a new stream (reboot, loop)
 _WARM = [False]  # the filter kernels were loaded in this process (numba keeps them for the process)
@@ -955,8 +956,6 @@ class Runtime:
     def activate_version(self, version_id: int, author: str) -> dict[str, Any]:
         """Activate a stored version of our rig (an older one: the roll-back), by ``author``; the
         calibration watcher then swaps the tracker's rig. ControlError 503 / 404 / 409."""
-        from storage.errors import NotFoundError, StoreError
-
         store, name = self._store, self._rig_name
         if store is None or name is None:
             raise ControlError(503, "no calibration database: start the console with --db FILE")
@@ -978,9 +977,6 @@ class Runtime:
     def import_rig(self, doc: dict, name: str | None, author: str, note: str = "") -> dict[str, Any]:
         """Import a rig document into the store (:meth:`storage.CalibrationStore.import_rig`): a new
         name creates a rig; the console's rig gets a new active version per changed target."""
-        from rig.io import RigError
-        from storage.errors import StoreError
-
         store = self._store
         if store is None:
             raise ControlError(503, "no calibration database: start the console with --db FILE")

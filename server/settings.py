@@ -35,6 +35,9 @@ from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from fusion.filters import FILTERS as FILTER_NAMES  # defined once; importing it loads no filter
+from storage.engine import check_location
+from storage.engine import display_location
+from storage.errors import StoreError
 
 
 LOOPBACK_NAMES: tuple[str, ...] = ("127.0.0.1", "localhost", "::1")
@@ -204,8 +207,6 @@ class Settings(BaseSettings):
         v = v.strip()
         if not v:
             return None
-        from storage.engine import check_location
-        from storage.errors import StoreError
 
         try:
             check_location(v)  # a path: its folder exists; a URL: a supported database (no connection)
@@ -245,7 +246,6 @@ class Settings(BaseSettings):
         """``db`` as it may be shown (a URL's password hidden)."""
         if self.db is None:
             return None
-        from storage.engine import display_location
 
         return display_location(self.db)
 

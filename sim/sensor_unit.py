@@ -30,6 +30,7 @@ from typing import Iterator
 
 import numpy as np
 
+from fusion.so3 import quat_to_rot_batch
 from rig.io import load_rig
 from rig.model import Rig
 from sensor.codec import encode
@@ -215,8 +216,6 @@ def _grid(lo_us: int, hi_us: int, rate_hz: float) -> tuple[np.ndarray, np.ndarra
 
 def _rot(q: np.ndarray) -> np.ndarray:
     """Rotation matrices of ``(N, 4)`` quaternions; nan rows stay nan."""
-    from fusion.so3 import quat_to_rot_batch
-
     return quat_to_rot_batch(np.asarray(q, dtype=float).reshape(-1, 4))
 
 

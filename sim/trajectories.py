@@ -52,6 +52,8 @@ from typing import Callable
 import numpy as np
 
 from fusion import so3
+from fusion.camera import project, rays_C, to_camera
+from rig.io import load_target
 from rig.model import Rig
 from sim.kinematics import (
     Kinematics,
@@ -280,8 +282,6 @@ def target_poses(rig: Rig, markers_T_m: np.ndarray, rng: np.random.Generator, n:
     stereo calibration); the others inside the image they were aimed at (image corners
     for intrinsics and distortion). Rejection sampling from ``rng``.
     """
-    from fusion.camera import project, rays_C, to_camera
-
     c_T = markers_T_m.mean(axis=0)
     max_turn = np.deg2rad(max_turn_deg)
     R0 = np.diag([1.0, -1.0, -1.0])  # target normal z_T towards the cameras, x_T along x_C
@@ -326,7 +326,6 @@ def calibration_target(rig: Rig, rng: np.random.Generator, *, target=None, n_pos
     measures the target's own motion, as if it were fixed to it.
     """
     if target is None:
-        from rig.io import load_target
         target = load_target()
     P, Q = target_poses(rig, target.markers_T_m, rng, n_poses)
     order = [0]  # visit the poses nearest-first, so that the moves stay short

@@ -41,6 +41,7 @@ from storage.engine import make_engine
 from storage.errors import NotFoundError, StoreError
 from storage.migrations import migrate
 from storage.models import AuditEntry, _Record
+from storage.store import audit_entry
 
 KEY_BYTES = 32
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.@+-]{0,99}$")
@@ -373,8 +374,6 @@ class AuthStore:
     def audit_rows(engine: Engine, *, limit: int = 100, before_id: int | None = None, actor: str | None = None,
                    action: str | None = None) -> list[AuditEntry]:
         """:meth:`audit` on any migrated engine (reading the log needs no key)."""
-        from storage.store import audit_entry
-
         a = s.audit_log
         q = select(a).order_by(a.c.id.desc()).limit(int(limit))
         if before_id is not None:

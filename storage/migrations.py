@@ -21,7 +21,7 @@ from sqlalchemy import Connection, Engine, MetaData, Table, inspect, select, tex
 from sqlalchemy.schema import CreateColumn
 
 from storage.errors import SchemaTooNewError, StoreError
-from storage.schema import NAMING, audit_columns_v2, define_tables_v1, define_tables_v2
+from storage.schema import NAMING, audit_columns_v2, define_tables_v1, define_tables_v2, schema_version
 
 
 def _v1_initial(conn: Connection) -> None:
@@ -87,8 +87,6 @@ def migrate(engine: Engine) -> int:
 
     The transactions are write transactions (``oitrack_write``: SQLite takes its write lock
     up front), so two processes opening a new database at once do not race."""
-    from storage.schema import schema_version  # current table, only for the row insert
-
     while True:
         with engine.connect() as conn:
             conn = conn.execution_options(oitrack_write=True)
@@ -112,7 +110,6 @@ def migrate(engine: Engine) -> int:
 
 def applied(engine: Engine) -> list[tuple[int, str]]:
     """``[(version, name)]`` recorded in the database."""
-    from storage.schema import schema_version
     with engine.connect() as conn:
         return [(int(r.version), r.name) for r in conn.execute(
             select(schema_version.c.version, schema_version.c.name).order_by(schema_version.c.version))]

@@ -47,6 +47,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calib_wizard.algorithms._common import CalibrationError, as_array
+from fusion import so3
+from fusion.so3 import quat_to_rot_batch
 
 MIN_POSES = 10
 MIN_SPREAD_DEG = 5.0
@@ -104,8 +106,6 @@ class PivotResult:
 def _rotations(R_or_q) -> np.ndarray:
     a = np.asarray(R_or_q, dtype=float)
     if a.ndim == 2 and a.shape[1] == 4:
-        from fusion.so3 import quat_to_rot_batch
-
         n = np.linalg.norm(a, axis=1, keepdims=True)
         if np.any(n < 1e-9):
             raise CalibrationError("a pose has a zero quaternion")
@@ -115,8 +115,6 @@ def _rotations(R_or_q) -> np.ndarray:
 
 def spread(R: np.ndarray) -> tuple[float, float]:
     """``(spread_deg, max_angle_deg)`` of rotations ``R (N, 3, 3)`` (module docstring)."""
-    from fusion import so3
-
     Rbar = R.mean(axis=0)
     s = np.linalg.svd((R - Rbar).reshape(-1, 3), compute_uv=False)
     U, _, Vt = np.linalg.svd(Rbar)

@@ -30,6 +30,7 @@ import numpy as np
 
 from calib_wizard import recording_io as rio
 from calib_wizard.algorithms import CalibrationError
+from calib_wizard.calibrate import review_document
 from rig.model import Rig, Target
 
 
@@ -221,8 +222,6 @@ class Wizard:
     def review(self, active_rig_doc: dict) -> dict:
         """Result, quality and the difference from ``active_rig_doc`` (the store's active rig document,
         :func:`rig.fields.diff_fields`), JSON-ready; computes if needed."""
-        from calib_wizard.calibrate import review_document
-
         return review_document(self.kind, self.compute(), active_rig_doc)
 
 

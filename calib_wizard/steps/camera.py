@@ -17,6 +17,7 @@ from calib_wizard import calibrate as cal
 from calib_wizard.algorithms import CalibrationError
 from calib_wizard.algorithms.camera import ViewSelector, average_still_views
 from calib_wizard.steps._base import Step, Wizard
+from rig.io import load_target
 
 
 class StillSegmenter:
@@ -96,8 +97,6 @@ class CameraWizard(Wizard):
                   "one view; a pose too close to one already taken is refused. About 100 views."),)
 
     def _reset_extra(self) -> None:
-        from rig.io import load_target
-
         if self.target is None:
             self.target = load_target(None)
         self.camera = int(self.options.get("camera", 0))
@@ -176,8 +175,6 @@ class StereoWizard(Wizard):
                   "near and far, left and right, tilted 20-50 deg. About 40 poses."),)
 
     def _reset_extra(self) -> None:
-        from rig.io import load_target
-
         if self.target is None:
             self.target = load_target(None)
         self.camera = int(self.options.get("camera", 1))

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from calib_wizard import calibrate as cal
+from calib_wizard import recording_io as rio
 from calib_wizard.algorithms import CalibrationError
 from calib_wizard.algorithms._common import count_distinct_directions, direction_spread
 from calib_wizard.algorithms.accel import fit_condition
@@ -151,8 +152,6 @@ class GyroWizard(Wizard):
         return bool(g.var(axis=0).max() > 1.8 * sg * sg or a.var(axis=0).max() > 1.8 * sa * sa)
 
     def _analyse(self) -> dict:
-        from calib_wizard import recording_io as rio
-
         d = self.data()
         iv = rio.static_intervals(self.rig, d) if d.n_imu else []
         imu = self.rig.imu

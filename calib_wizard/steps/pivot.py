@@ -20,6 +20,8 @@ import numpy as np
 
 from calib_wizard import calibrate as cal
 from calib_wizard.algorithms import CalibrationError
+from calib_wizard.algorithms.pivot import pivot_calibration, spread
+from calib_wizard.recording_io import body_rig
 from calib_wizard.steps._base import Step, Wizard
 
 
@@ -46,7 +48,6 @@ class PivotWizard(Wizard):
         self.target_spread_deg = float(o.get("target_spread_deg", 10.0))
         self.every = int(o.get("every", 2))
         self.live_per_analysis = int(o.get("live_per_analysis", 3))
-        from calib_wizard.recording_io import body_rig
         from fusion.optical import OpticalTracker
 
         self._tracker = OpticalTracker(body_rig(self.rig, self.body.name), 0, use_prior=False)
@@ -75,8 +76,6 @@ class PivotWizard(Wizard):
                 self._live.append((o.t_s, o.p_C, o.R_BC))
 
     def _analyse(self) -> dict:
-        from calib_wizard.algorithms.pivot import pivot_calibration, spread
-
         self._live_update()
         n = len(self._live)
         fb: dict = {"body": self.body.name, "tip_field": self.body.tip_field, "live_poses": n,

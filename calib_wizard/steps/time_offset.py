@@ -23,10 +23,12 @@ import math
 import numpy as np
 
 from calib_wizard import calibrate as cal
+from calib_wizard import recording_io as rio
 from calib_wizard.algorithms import CalibrationError
 from calib_wizard.algorithms import time_offset as tof
 from calib_wizard.recording_io import MarkerPoseTracker
 from calib_wizard.steps._base import Step, Wizard
+from fusion import so3
 
 LIVE_WINDOW_S = 60.0  # the live rate match uses the last minute of optical poses
 LIVE_POSES = 120  # optical poses computed per live analysis at most
@@ -84,8 +86,6 @@ class TimeOffsetWizard(Wizard):
 
     def drain(self, limit: int | None = None) -> int:
         """Compute the optical poses of up to ``limit`` queued exposures (all: ``None``); how many."""
-        from fusion import so3
-
         n = len(self._queue) if limit is None else min(limit, len(self._queue))
         todo, self._queue = self._queue[:n], self._queue[n:]
         for exposure in todo:
@@ -118,7 +118,6 @@ class TimeOffsetWizard(Wizard):
         if self.motion_s() < 2.0 or d.n_imu < 2:
             self._coarse_error = "collecting: too little motion in view yet"
             return None
-        from calib_wizard import recording_io as rio
 
         w, _ = rio.calibrated_imu(self.rig.imu, d.gyro_raw_rad_s, d.accel_raw_m_s2)
         t_p, q_p = self.poses()

@@ -60,6 +60,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
+import ipaddress
 
 import numpy as np
 
@@ -67,6 +68,7 @@ from server.hub import Channel, Subscriber
 from server.igtl import messages as m
 from server.igtl.transforms import (NamedTransform, bodies_of, frame_name, named_transforms, position_sigma_m,
                                     rig_bodies, transform_names)
+from server.launch import bind_socket
 
 DEFAULT_PORT = 18944  # the conventional OpenIGTLink port (3D Slicer's default)
 SEND_BUFFER_BYTES = 32 * 1024  # per client socket (the kernel doubles it)
@@ -94,8 +96,6 @@ class IgtlOptions:
 
 def is_loopback(host: str) -> bool:
     """True for a loopback address or ``localhost`` (a name that may resolve elsewhere is not)."""
-    import ipaddress
-
     if host.strip().lower() == "localhost":
         return True
     try:
@@ -363,8 +363,6 @@ class IgtlServer:
         if self._thread is not None:
             return self
         if self._sock is None:
-            from server.launch import bind_socket
-
             self._sock = bind_socket(self.opt.host, self.opt.port)
         self.port = self._sock.getsockname()[1]
         self._thread = threading.Thread(target=self._run, name="oitrack-igtl", daemon=True)

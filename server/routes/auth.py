@@ -23,9 +23,10 @@ from fastapi import APIRouter, Path, Query, Request, Response
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from server.auth import AuthDep, AuthError, Public, RequireAdmin, RequireViewer
+from server.auth import LOGIN_CODE_S, AuthDep, AuthError, Principal, Public, RequireAdmin, RequireViewer
 from server.deps import errors
 from server.errors import ControlError
+from server.routes.pages import WEB_DIR
 from storage.errors import NotFoundError, StoreError
 
 router = APIRouter(tags=["auth"])
@@ -106,8 +107,6 @@ def _client(request: Request) -> str:
 
 @router.get("/login", include_in_schema=False)
 def login_page(_: Public) -> FileResponse:
-    from server.routes.pages import WEB_DIR
-
     return FileResponse(WEB_DIR / "login.html", media_type="text/html",
                         headers={"Cache-Control": "no-store", "Referrer-Policy": "no-referrer"})
 
@@ -130,7 +129,6 @@ def login(body: LoginRequest, request: Request, response: Response, auth: AuthDe
         raise AuthError(401, what)
     secret, life = auth.start_session(cred, _client(request))
     auth.set_cookie(response, secret, life)
-    from server.auth import Principal
 
     who = Principal(cred.name, cred.role, "session", cred.principal_id, None, None)
     request.state.principal = who
@@ -182,8 +180,6 @@ def revoke_token(token_id: Annotated[int, Path(ge=1)], auth: AuthDep, who: Requi
 @router.post("/api/auth/login-links", response_model=LoginLinkPublic, status_code=201,
              summary="A one-time sign-in link for a person", responses=errors(409))
 def create_login_link(body: LoginLinkCreate, request: Request, auth: AuthDep, who: RequireAdmin) -> LoginLinkPublic:
-    from server.auth import LOGIN_CODE_S
-
     try:
         code = auth.create_login_code(body.name, body.role, by=who.name)
     except StoreError as e:

@@ -17,6 +17,7 @@ from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
 
 from server.auth import RequirePage, RequireViewer, Role
+from server.routes.pages import ProtectedStatic
 
 router = APIRouter(include_in_schema=False, tags=["docs"])
 
@@ -35,8 +36,6 @@ def assets_dir() -> Path:
 
 def assets():
     """The static files app to mount at :data:`ASSETS_URL` (viewer role)."""
-    from server.routes.pages import ProtectedStatic
-
     return ProtectedStatic(directory=assets_dir(), min_role=Role.viewer, public=frozenset())
 
 

@@ -13,6 +13,8 @@ from fastapi.staticfiles import StaticFiles
 from starlette.requests import HTTPConnection
 
 from server.auth import AuthError, RequirePage, Role, RoleRequirement
+from starlette.responses import JSONResponse
+import anyio
 
 router = APIRouter(include_in_schema=False, tags=["pages"])
 
@@ -42,9 +44,6 @@ class ProtectedStatic(StaticFiles):
     async def __call__(self, scope, receive, send):
         rel = self.get_path(scope)
         if scope["type"] == "http" and rel not in self.public:
-            from starlette.responses import JSONResponse
-            import anyio
-
             conn = HTTPConnection(scope, receive)
             try:
                 await anyio.to_thread.run_sync(self._requirement, conn)

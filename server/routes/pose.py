@@ -9,6 +9,7 @@ from typing import Annotated
 import numpy as np
 from fastapi import APIRouter, HTTPException, Query
 
+from fusion.relative import relative_state
 from server.auth import Role, require
 from server.deps import RuntimeDep, errors
 from server.encode import _arr, _tip, body_dict, estimate_dict
@@ -73,8 +74,6 @@ def get_pose(runtime: RuntimeDep, body: BodyName = None, relative_to: BodyName =
 
 def _body_pose(runtime, pub, name: str, relative_to: str | None, now: float) -> dict:
     """``body`` in C or in ``relative_to``'s frame (:func:`fusion.relative.relative_state`)."""
-    from fusion.relative import relative_state
-
     est = pub.est
     tracked = {b.name: b for b in est.bodies}
     for n in (name, relative_to):

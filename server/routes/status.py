@@ -1,10 +1,14 @@
 """``/api/status``: device, rates, drops, filter health, lag, websocket clients, recording, database."""
 from __future__ import annotations
 
+import math
+
+import numpy as np
 from fastapi import APIRouter, Request
 
 from server.auth import Role, require
 from server.deps import RuntimeDep, SettingsDep
+from server.encode import nis_bound
 from server.schemas import StatusPublic
 
 router = APIRouter(prefix="/api", tags=["status"], dependencies=[require(Role.viewer)])
@@ -20,7 +24,6 @@ def build_status(runtime, settings, limits=None) -> dict:
     health = th["health"] if isinstance(th["health"], dict) else {"value": th["health"]}
     pose_info = runtime.pose_channel.info()
     frame_info = runtime.frame_channel.info()
-    from server.encode import nis_bound
 
     dof = int(est.nis_dof) if est is not None else 0
     nis = float(est.nis) if est is not None else float("nan")
@@ -69,10 +72,6 @@ def build_status(runtime, settings, limits=None) -> dict:
 
 def _jsonable(v):
     """Tracker health may hold numpy numbers/arrays, enums, NaN: make it plain JSON."""
-    import math
-
-    import numpy as np
-
     if isinstance(v, dict):
         return {str(k): _jsonable(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):

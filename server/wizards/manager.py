@@ -29,6 +29,10 @@ from calib_wizard.algorithms import CalibrationError
 from server.errors import ControlError
 from server.wizards.catalog import WIZARD_INFO, WizardInfo, check_options
 from server.wizards.session import SessionLimits, WizardSession, json_clean
+from calib_wizard.calibrate import fields_by_index
+from rig.io import RigError
+from rig.io import rig_to_dict
+from storage.errors import StaleActiveError
 
 KEEP_ENDED = 20  # ended sessions kept for GET (the newest)
 UNSET: Any = object()  # accept(against=...) not given
@@ -75,7 +79,6 @@ class WizardManager:
         name = self.rig_name()
         if self.has_store and name is not None:
             return self.store().active_rig_doc(name)
-        from rig.io import rig_to_dict
 
         return rig_to_dict(self.runtime.rig)
 
@@ -367,10 +370,6 @@ class WizardManager:
                 raise ControlError(409, "the console runs on a rig file (--rig), not on a rig of the database: "
                                         "nothing to save the calibration to")
             rv = s.review
-            from rig.io import RigError
-            from storage.errors import StaleActiveError
-
-            from calib_wizard.calibrate import fields_by_index
 
             by_index = fields_by_index(rv["kind"], rv["fields"])
             common = dict(quality=rv.get("quality") or {}, source_recording=None, author=author,

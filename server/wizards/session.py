@@ -42,6 +42,8 @@ from datetime import datetime, timezone
 from typing import Any
 
 from calib_wizard.algorithms import CalibrationError
+from sensor.frames import CameraFrame, ImuFrame
+from server.errors import ControlError
 from server.wizards.catalog import WizardInfo
 from server.wizards.live import live_residual
 from server.wizards.tap import ChannelTap
@@ -89,8 +91,6 @@ def json_clean(x: Any) -> Any:
 
 def _frame_item(item):
     """Wire frames the wizards use (IMU and camera); status / hello frames are skipped."""
-    from sensor.frames import CameraFrame, ImuFrame
-
     return item if isinstance(item, (ImuFrame, CameraFrame)) else None
 
 
@@ -359,8 +359,6 @@ class WizardSession:
 
     # ------------------------------------------------------------------------------ actions
     def _need(self, *states: str) -> None:
-        from server.errors import ControlError
-
         if self.state not in states:
             raise ControlError(409, f"the {self.kind} wizard session {self.id} is {self.state}; this needs it "
                                     f"{' or '.join(states)}")
@@ -376,8 +374,6 @@ class WizardSession:
         return ok, why
 
     def start_compute(self) -> None:
-        from server.errors import ControlError
-
         with self._lock:
             self._need("collecting", "failed")
             ok, why = self.wizard.can_compute()

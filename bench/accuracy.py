@@ -37,6 +37,9 @@ leaves out 10 s, the rest of its experiments give no figure):
 
 Targets (:func:`check_targets`) are those of the fusion issue's closing note. Pure computation
 plus progress lines (a callback); :mod:`bench.run` writes the report.
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

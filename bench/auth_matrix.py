@@ -13,6 +13,9 @@ denial status.
 
 Run: ``python -m bench.auth_matrix [--out table.md]``; ``tests/server/test_auth_routes.py``
 runs :func:`matrix` and checks every cell against the declared role.
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

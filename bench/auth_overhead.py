@@ -16,6 +16,9 @@ between the two request by request, so that machine load hits both alike:
   indexed SQLite read: what a cache miss costs).
 
 Run: ``python -m bench.auth_overhead [--requests 2000] [--connects 100] [--seconds 5]``.
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

@@ -32,6 +32,9 @@ What a result is compared with (the truth of what the recording can show):
   noise: the white-noise densities (relative; no product target).
 
 Prints a Markdown table and writes it to ``bench/out/calibration.md``.
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

@@ -22,6 +22,9 @@ speed as a multiple of real time: "x core" counts propagate + corrections only,
 "x calls" every call above (the filter's share of a tracker replay). Not a test:
 timings depend on the machine and its load (the best of ``--repeat`` replays is
 kept; the p99 shows the load).
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

@@ -16,6 +16,9 @@
   and reported on its own).
 
 Timings on a shared machine vary with its load: the report says so; compare ratios of one run.
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

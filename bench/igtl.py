@@ -20,6 +20,9 @@ frame that produced it (p50 / p99 / max), estimates lost per client (the console
 console's CPU; for the stalled client its losses and the reader's rate and latency beside it.
 
 Run: ``python -m bench.igtl [--seconds 8] [--clients 1,5,20] [--stall-seconds 10] [--json out.json]``.
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

@@ -41,6 +41,9 @@ Variants (``--variants``), run one after the other in the same run so that their
   the commit before the fan-out work), run from ``DIR`` with this benchmark's clients.
 
 Run: ``python -m bench.latency [--seconds 8] [--clients 1,10,50] [--variants direct] [--json out.json]``.
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

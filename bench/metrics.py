@@ -6,6 +6,9 @@ in ``C`` (m) and attitude error as a left, ``C``-frame rotation vector
 reported 6x6 pose covariance ``P_pose`` when the filter is consistent.
 NEES: ``e^T P^-1 e`` per sample; its time average for a consistent filter has mean
 equal to the dimension (3 or 6); bounds from the chi-square distribution.
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

@@ -18,6 +18,9 @@ own poses, association errors from the simulator's labels, the per-sample cost w
 
 ``python -m bench.navigation`` prints the table for the navigation scenario
 (``rig/data/navigation-rig.json``); ``--help`` for the options.
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

@@ -41,6 +41,9 @@ Also here: :func:`pose_information` (the information ``sum J^T J / sigma^2`` of 
 about the pose, the CRB of a purely optical tracker) and :func:`kinematics_from_poses` (rates
 and specific forces by differentiating a sampled truth, for truth files without them).
 Pure numpy; no I/O.
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

@@ -11,6 +11,9 @@
 - :func:`plot_nees`: the pose NEES (6 dof) over time, averaged over 1 s, per case, with the
   95 % chi-square band of a 1-s average of independent samples (a guide: the samples are
   correlated).
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

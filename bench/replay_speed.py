@@ -17,6 +17,9 @@ disturbed). Reported:
   of the two (machine load cancels out to first order).
 
 Not a test: timings depend on the machine and its load (say "under load" when quoting them).
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

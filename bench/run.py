@@ -10,6 +10,9 @@ Writes ``report.md`` (Markdown tables), ``results.json`` (every number) and PNG 
 out folder, prints the tables, progress lines on stderr. ``--quick``: 8-s recordings (the
 sample stays 20 s), one occlusion window, a short speed run (a smoke test, not a measurement).
 See ``bench/README.md`` for what each number means.
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

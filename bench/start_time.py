@@ -18,6 +18,9 @@ shared and the best run is the least disturbed one):
 ``--importtime`` adds the slowest imports of ``oitrack replay`` by cumulative time
 (``python -X importtime``, one run). Not a test: timings depend on the machine and its load
 (say "under load" when quoting them; the load average is printed).
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

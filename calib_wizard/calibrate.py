@@ -38,6 +38,9 @@ What each kind uses (the rig's current values):
   optical rotation angles against the gyro (coarse), then the RIEKF's likelihood over it (fine);
   the result is the rig's offsets plus the residual (:mod:`calib_wizard.time_offset`, the math in
   :mod:`calib_wizard.algorithms.time_offset`).
+
+Lazy imports (deliberate, start time): the algorithms (OpenCV, scipy) and the tracker (numba) are
+imported by the step that runs them.
 """
 from __future__ import annotations
 

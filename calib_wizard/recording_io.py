@@ -25,6 +25,9 @@ API: :class:`SensorData`, :class:`SensorBuffer`, :class:`LoadedRecording`,
 :func:`uncalibrate`, :func:`camera_stream`, :func:`still_views`,
 :func:`stereo_pairs`, :func:`static_intervals`, :func:`marker_poses`,
 :func:`interval_orientations`, :func:`body_to_marker`.
+
+Lazy imports (deliberate, start time): the algorithms (OpenCV, scipy) and the tracker (numba) are
+imported by the step that runs them.
 """
 from __future__ import annotations
 

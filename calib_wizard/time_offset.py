@@ -9,6 +9,9 @@
 
 The data are at the exposure times of the rig's current offsets (``SensorData`` is built through
 ``pipeline.inputs``); the result is those offsets plus the estimated residual.
+
+Lazy imports (deliberate, start time): the algorithms (OpenCV, scipy) and the tracker (numba) are
+imported by the step that runs them.
 """
 from __future__ import annotations
 

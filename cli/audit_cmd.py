@@ -3,11 +3,17 @@
 Every state-changing request to a console (principal, role, client address, action, target,
 outcome), every calibration change and every token change. ``--json`` prints the rows as
 JSON; ``--actor`` / ``--action`` filter (an action prefix like ``wizards`` matches
-``wizards.accept``)."""
+``wizards.accept``).
+
+Lazy imports (deliberate, start time): the heavy modules are imported in ``run``, because ``oitrack
+--help`` imports every command module.
+"""
 from __future__ import annotations
 
 import argparse
 import json
+
+from cli.main import CliError
 
 HELP = "the audit log: who did what, from where, with which outcome"
 
@@ -21,7 +27,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cli.main import CliError
     from storage import open_store
     from storage.auth import AuthStore
 

@@ -5,6 +5,9 @@ cluster of ``--workers`` processes by default, or an existing scheduler. One CSV
 CSV of ``oitrack replay``), ``summary.csv`` / ``summary.md`` (RMSE where a truth CSV
 ``REC.truth.csv`` sits beside the recording, NIS statistics, losses) and plots in DIR. A pair
 that fails is reported and the others go on; the exit code is 1 when any failed.
+
+Lazy imports (deliberate, start time): the heavy modules are imported in ``run``, because ``oitrack
+--help`` imports every command module.
 """
 from __future__ import annotations
 
@@ -12,6 +15,8 @@ import argparse
 import os
 import sys
 from pathlib import Path
+
+from cli.main import CliError
 
 HELP = "re-process recordings in batch on Dask: every (recording, filter) pair as a task"
 
@@ -50,8 +55,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cli.main import CliError
-
     for rec in args.recordings:
         p = Path(rec)
         if not p.exists():

@@ -42,6 +42,9 @@ activated with ``--activate``). Progress goes to stderr. A refusal
 (:class:`CalibrationError`: the data cannot determine the parameters) is one
 line on stderr, ``oitrack: calibrate KIND: refused: <reason>``, and exit code 3;
 bad arguments exit 2.
+
+Lazy imports (deliberate, start time): the heavy modules are imported in ``run``, because ``oitrack
+--help`` imports every command module.
 """
 from __future__ import annotations
 
@@ -51,6 +54,7 @@ import math
 import sys
 from pathlib import Path
 
+from cli.main import CliError
 from rig.fields import KINDS as _RIG_KINDS
 from rig.io import load_rig, load_target, parse_rig, rig_to_dict
 
@@ -133,7 +137,6 @@ def run(args: argparse.Namespace) -> int:
     from calib_wizard import calibrate as cal
     from calib_wizard import recording_io as rio
     from calib_wizard.algorithms import CalibrationError
-    from cli.main import CliError
     from sensor.recording import utc_now_iso
 
     kind = args.kind.replace("-", "_")

@@ -8,6 +8,9 @@ blobs per camera frame, hello contents, status flags and the sidecar.
 Measured rate of a stream = (frames - 1) / (last t_s - first t_s) on the
 device clock, so lost packets lower it (compare with the nominal rates of
 the hello frame).
+
+Lazy imports (deliberate, start time): the heavy modules are imported in ``run``, because ``oitrack
+--help`` imports every command module.
 """
 from __future__ import annotations
 

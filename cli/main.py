@@ -4,6 +4,8 @@ Each subcommand module defines ``HELP`` (one line), ``add_arguments(parser)``
 and ``run(args) -> int``. Modules keep heavy imports inside ``run`` so that
 ``oitrack --help`` is fast. Errors are one line on stderr and a non-zero exit,
 never a traceback (set ``OITRACK_DEBUG=1`` to see one).
+
+Lazy imports (deliberate, start time): ``rig.io`` only to classify an error.
 """
 from __future__ import annotations
 

@@ -1,4 +1,8 @@
-"""``oitrack replay REC.bin --filter NAME --out POSES.csv``: run a filter over a recording."""
+"""``oitrack replay REC.bin --filter NAME --out POSES.csv``: run a filter over a recording.
+
+Lazy imports (deliberate, start time): the heavy modules are imported in ``run``, because ``oitrack
+--help`` imports every command module.
+"""
 from __future__ import annotations
 
 import argparse
@@ -9,6 +13,7 @@ import time
 HELP = "run a filter over a recording and write one CSV row per estimate"
 STARTS_ITSELF = True  # cli.main.started() once the kernels are loaded (the garbage collector waits)
 
+from cli.main import CliError, started
 from fusion.filters import FILTERS as FILTER_NAMES
 
 
@@ -41,7 +46,6 @@ def load_kernels(filter_name: str, rig=None, sidecar: dict | None = None) -> Non
 
 
 def run(args: argparse.Namespace) -> int:
-    from cli.main import CliError, started
     from pipeline.jobs import ReplayOptions, replay_recording
     from pipeline.replay import estimates_to_csv
     from rig.io import load_rig

@@ -15,6 +15,9 @@ With a store (``--db``: a SQLite file path or a ``postgresql://`` URL, :func:`st
     oitrack rig history --db DB --name NAME [--kind K] [--index I]
     oitrack rig activate --db DB VERSION_ID [--author A] (an older version: roll-back)
     oitrack rig diff --db DB A B                         field-by-field change from version A to B
+
+Lazy imports (deliberate, start time): the heavy modules are imported in ``run``, because ``oitrack
+--help`` imports every command module.
 """
 from __future__ import annotations
 
@@ -22,6 +25,8 @@ import argparse
 import itertools
 import json
 from pathlib import Path
+
+from cli.main import CliError
 
 HELP = "rig files and the calibration store: check, export, import, list, history, activate, diff"
 
@@ -60,7 +65,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _store(db: str):
-    from cli.main import CliError
     from storage import StoreError, open_store
     from storage.engine import check_location
 
@@ -89,7 +93,6 @@ def _version_line(v) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cli.main import CliError
     from rig.io import load_rig, save_rig
 
     act = args.rig_action

@@ -9,6 +9,9 @@ server, the threads and the ports cleanly.
 ``--igtl-port PORT`` adds the OpenIGTLink server (:mod:`server.igtl.server`) on
 ``--igtl-host`` (loopback by default; another address prints a warning, since
 OpenIGTLink has no authentication).
+
+Lazy imports (deliberate, start time): the heavy modules are imported in ``run``, because ``oitrack
+--help`` imports every command module.
 """
 from __future__ import annotations
 
@@ -16,6 +19,8 @@ import argparse
 import asyncio
 import logging
 import sys
+
+from cli.main import CliError
 
 HELP = "run the tracking console (web page, REST/websocket API, 3D view, OpenIGTLink)"
 
@@ -68,7 +73,6 @@ _FIELDS = ("device", "rig", "db", "rig_name", "host", "http_port", "viser_port",
 def open_igtl_socket(settings):
     """The OpenIGTLink server's socket, bound (``None`` without ``igtl_port``); CliError if busy.
     A non-loopback address prints one warning on stderr: OpenIGTLink has no authentication."""
-    from cli.main import CliError
     from server.igtl.server import is_loopback
     from server.launch import bind_socket
 
@@ -88,7 +92,6 @@ def open_igtl_socket(settings):
 def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from cli.main import CliError
     from server.app import create_app
     from server.launch import bind_socket, uvicorn_server
     from server.settings import Settings, settings_error_message

@@ -1,9 +1,15 @@
-"""``oitrack simulate``: write a recording (and its truth) from the virtual Sensor Unit."""
+"""``oitrack simulate``: write a recording (and its truth) from the virtual Sensor Unit.
+
+Lazy imports (deliberate, start time): the heavy modules are imported in ``run``, because ``oitrack
+--help`` imports every command module.
+"""
 from __future__ import annotations
 
 import argparse
 import math
 from pathlib import Path
+
+from cli.main import CliError
 
 HELP = "simulate a Sensor Unit (wire protocol v1) and write a recording with its truth"
 
@@ -47,7 +53,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cli.main import CliError
     from rig.io import load_rig, rig_to_dict
     from sensor.recording import write_recording
     from sim.options import DEFAULT_START_T_US, NEAR_WRAP_START_T_US, SimOptions, occlusion_list

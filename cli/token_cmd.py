@@ -12,12 +12,17 @@
 Roles: viewer < operator < calibrator < admin. API clients send ``Authorization: Bearer TOKEN``
 (REST and websocket handshakes); a browser signs in with it on ``/login``. Each change is an
 audit row by ``<os user> (cli)``.
+
+Lazy imports (deliberate, start time): the heavy modules are imported in ``run``, because ``oitrack
+--help`` imports every command module.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+
+from cli.main import CliError
 
 HELP = "API tokens of the console: create, list, revoke"
 
@@ -61,8 +66,6 @@ def open_store(args):
 
 
 def run(args: argparse.Namespace) -> int:
-    from cli.main import CliError
-
     with open_store(args) as st:
         if args.token_action == "create":
             if args.expires is not None and not args.expires > 0:

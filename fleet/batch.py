@@ -12,6 +12,9 @@ The cluster: a ``distributed.LocalCluster`` of ``workers`` single-threaded proce
 (the filter is one thread of Python and numba; processes side-step the GIL), or an existing
 scheduler (``tcp://host:8786``) whose workers have oitrack installed. No shared file system is
 needed: the recordings travel with the tasks and the CSVs come back.
+
+Lazy imports (deliberate): Dask, matplotlib, tqdm, scipy and the replay pipeline are imported where
+used (the [fleet] extra is optional; start time of a worker).
 """
 from __future__ import annotations
 

@@ -4,6 +4,9 @@
 - ``errors-<n>.png``: position and attitude error over device time, one figure per recording
   with truth, one line per filter;
 - ``nis.png``: ``sum NIS / sum dof`` per pair with the consistent value 1.
+
+Lazy imports (deliberate): Dask, matplotlib, tqdm, scipy and the replay pipeline are imported where
+used (the [fleet] extra is optional; start time of a worker).
 """
 from __future__ import annotations
 

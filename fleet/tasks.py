@@ -19,6 +19,9 @@ Numbers per pair (:func:`score_truth`, :func:`nis_stats`):
 - NIS of every camera correction that used markers: ``sum NIS / sum dof`` (1 for a consistent
   filter), the fraction above the 95 % chi-square quantile of its own dof (0.05 expected);
 - the tracker's losses and (re)initialisations, frames the decoder dropped.
+
+Lazy imports (deliberate): Dask, matplotlib, tqdm, scipy and the replay pipeline are imported where
+used (the [fleet] extra is optional; start time of a worker).
 """
 from __future__ import annotations
 

@@ -93,7 +93,7 @@ def normalized(cam: Camera, uv: np.ndarray) -> np.ndarray:
         Kinv = np.linalg.inv(cam.K)
         h = np.c_[uv, np.ones(len(uv))] @ Kinv.T
         return h[:, :2] / h[:, 2:3]
-    import cv2  # outside hot loops only
+    import cv2  # lazy: start time (OpenCV only for distorted cameras, outside hot loops)
 
     pts = cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, cam.dist,
                               criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 500, 1e-15))

@@ -12,6 +12,9 @@ no body, two marker models a frame cannot tell apart (:mod:`rig.separation`, the
 names both), and a camera that reports fewer blobs than the rig has markers
 (``max_blobs``: every body may be in view at once, and a capped sensor drops blobs
 by its own order, so the tracker could not rely on any body being served).
+
+Lazy imports (deliberate): :mod:`rig.separation` (it projects through :mod:`fusion.camera`; fusion
+imports rig: a package cycle at module level).
 """
 from __future__ import annotations
 

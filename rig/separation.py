@@ -40,6 +40,8 @@ multi-body tracker resolves with each body's prediction; the thesis tool itself
 has a near-symmetric triangle (``fusion.optical.label_points``). The example
 navigation rig keeps every triangle of every body more than ``ALIKE_SIGMAS * sigma_3d``
 from every triangle of every other body (tested).
+
+Lazy imports (deliberate): :mod:`fusion.camera` (fusion imports rig: a package cycle).
 """
 from __future__ import annotations
 

@@ -41,6 +41,8 @@ API (all methods are thread-safe)::
 
 ``src.queue`` may be replaced by another bounded ``queue.Queue`` (e.g. one that stamps
 host arrival time) *before* :meth:`start`; the reader only calls ``put_nowait`` on it.
+
+Lazy imports (deliberate, start time): pyserial is imported when a port opens.
 """
 from __future__ import annotations
 

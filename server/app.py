@@ -13,6 +13,9 @@ a body over ``max_body_bytes`` is a 413, too many connections a 429 / 503; a con
 / 503 with ``{"detail": "one sentence"}`` (a 422 from the runtime, like an
 unknown filter name, has FastAPI's list form); a calibration database that cannot be
 reached is a 503 with ``Retry-After``.
+
+Lazy imports (deliberate, start time): the optional services (OpenIGTLink, the 3D view) and the
+routes are imported when the app is built.
 """
 from __future__ import annotations
 

@@ -7,6 +7,9 @@ pseudo-terminal), :class:`fusion.tracker.Tracker` (filters) with
 imported lazily so that ``import server`` stays light.
 
 The runtime only relies on the members named in the protocols below.
+
+Lazy imports (deliberate, start time): the real components are imported by
+:func:`default_components` only (tests inject their own).
 """
 from __future__ import annotations
 

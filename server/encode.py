@@ -3,6 +3,8 @@
 Units are SI as inside (m, rad, s); the page converts to mm and degrees at its
 edge. Non-finite numbers (an NIS before the first correction) become ``null``
 (JSON has no NaN; ``JSON.parse`` would reject it).
+
+Lazy imports (deliberate, start time): ``scipy.stats`` only for a NIS bound.
 """
 from __future__ import annotations
 

@@ -14,6 +14,8 @@
   dropping the oldest messages; 128 kB is half a second of the 250 Hz stream and
   far more than a local network needs.
 - uvicorn's own event loop choice (uvloop when installed).
+
+Lazy imports (deliberate, start time): uvicorn when the server starts.
 """
 from __future__ import annotations
 

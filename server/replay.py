@@ -18,6 +18,8 @@ With ``loop=True`` the recording starts over at its end: the pacing times go on
 (``+ duration + one frame period`` per pass) while the bytes, and so the device
 clock the console decodes, start over, which the console treats like a device
 reboot (a new stream).
+
+Lazy imports (deliberate, start time): the simulator's pty streamer when a replay starts.
 """
 from __future__ import annotations
 

@@ -21,6 +21,9 @@ Read-only by design: viser has no notion of a credential, so the view has no con
 widgets (filter, reset and scenario are on the console page, behind the operator role),
 binds to loopback and reaches browsers only through the console's ``/view3d/`` (viewer
 role, :mod:`server.routes.view3d`). Nothing a viser client sends can change the tracker.
+
+Lazy imports (deliberate, start time): viser when the 3D view starts (``--viser-port off`` never
+imports it).
 """
 from __future__ import annotations
 

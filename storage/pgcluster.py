@@ -13,6 +13,8 @@ refuses to run as root, so as root the cluster belongs to the ``postgres`` syste
 
 ``python -m storage.pgcluster`` starts one and prints its URL until Ctrl-C (to try
 several consoles on one database by hand).
+
+Lazy imports (deliberate): psycopg only for PostgreSQL (optional).
 """
 from __future__ import annotations
 

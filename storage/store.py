@@ -44,6 +44,8 @@ Portability. SQLAlchemy Core only, no raw SQL except ``pg_advisory_xact_lock`` i
 migrations and ``BEGIN [IMMEDIATE]`` in the SQLite engine setup (``pg_notify`` is a
 Core function call). Moving a fleet to PostgreSQL is
 ``open_store("postgresql://user@host:port/db")`` (psycopg 3 is a dependency).
+
+Lazy imports (deliberate): :mod:`storage.watch` (an import cycle: it imports this module).
 """
 from __future__ import annotations
 

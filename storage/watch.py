@@ -19,6 +19,9 @@ A database that cannot be reached never raises out of :meth:`wait`: the watcher 
 the error, reports ``connected: False`` in :meth:`status`, and reconnects with back-off
 (``retry_min_s`` doubling to ``retry_max_s``); the caller keeps the rig it has. No wall
 clock decides anything here except these waits.
+
+Lazy imports (deliberate): psycopg only for PostgreSQL (optional); :mod:`storage.store` (an import
+cycle: it imports this module).
 """
 from __future__ import annotations
 

@@ -28,6 +28,9 @@ directions must fill 3-D space (the covariance of the unit directions has
 eigenvalues 1/3 for the whole sphere, 1/12 for a hemisphere, ~0 for a plane or a
 narrow cone). Uncertainties come from the Jacobian of ``|S y + b| - g`` with the
 a-posteriori residual variance.
+
+Lazy imports (deliberate, start time): OpenCV, scipy and allantools are imported by the function
+that uses them (the console imports the wizards without calibrating).
 """
 from __future__ import annotations
 

@@ -25,6 +25,9 @@ ADEV point at ``tau`` needs ``T >> tau``: the recording must last
 ``min_duration_factor * tau_c`` (20 ``tau_c`` by default, ~40 min for the thesis
 IMU). A shorter one gives the white noise only, and the result says how long
 is needed (computed with the prior ``K`` from the rig when given).
+
+Lazy imports (deliberate, start time): OpenCV, scipy and allantools are imported by the function
+that uses them (the console imports the wizards without calibrating).
 """
 from __future__ import annotations
 

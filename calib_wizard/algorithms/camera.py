@@ -52,6 +52,9 @@ d. rigid pose: for each remaining labelling the planar PnP (IPPE, both of
 
 Other targets (not 4 markers, or not convex) fall back to d. over all
 permutations (up to 6 markers).
+
+Lazy imports (deliberate, start time): OpenCV, scipy and allantools are imported by the function
+that uses them (the console imports the wizards without calibrating).
 """
 from __future__ import annotations
 

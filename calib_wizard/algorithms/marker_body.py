@@ -62,6 +62,9 @@ each group is weighted by its own residual RMS (two passes).
 Time: camera and IMU times are the same device clock ``t_s``; a constant
 camera latency is not modelled (it would bias ``d``; calibrate it first).
 Gyro and accelerometer samples must be calibrated (:mod:`accel`, :mod:`gyro`).
+
+Lazy imports (deliberate, start time): OpenCV, scipy and allantools are imported by the function
+that uses them (the console imports the wizards without calibrating).
 """
 from __future__ import annotations
 

@@ -39,6 +39,9 @@ noise gives at a 17 cm lever) is refused: the tip was not held still.
 
 Pure numpy; returns :class:`PivotResult` (``to_fields()``, ``quality()``) or raises
 :class:`CalibrationError`.
+
+Lazy imports (deliberate, start time): OpenCV, scipy and allantools are imported by the function
+that uses them (the console imports the wizards without calibrating).
 """
 from __future__ import annotations
 

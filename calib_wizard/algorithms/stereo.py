@@ -16,6 +16,9 @@ with that camera's intrinsics). Quality: the RMS reprojection error of the joint
 fit, the RMS epipolar distance (pixels, symmetric, on undistorted points) and
 the scatter of the per-view relative poses ``R_2 R_1^T`` (its standard error is
 the reported rotation / translation uncertainty).
+
+Lazy imports (deliberate, start time): OpenCV, scipy and allantools are imported by the function
+that uses them (the console imports the wizards without calibrating).
 """
 from __future__ import annotations
 

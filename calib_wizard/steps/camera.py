@@ -8,6 +8,9 @@ either accepted or refused as adding nothing (:class:`camera.ViewSelector`:
 nearly the same orientation AND position as a view already taken). Live
 feedback: views so far, image coverage grid, tilt histogram, the last
 decision and what to do next (uncovered image cells, more tilt).
+
+Lazy imports (deliberate, start time): scipy and the optical tracker (numba) are imported by the
+step that uses them.
 """
 from __future__ import annotations
 

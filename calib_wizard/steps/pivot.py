@@ -13,6 +13,9 @@ second and slows down when it gets expensive): the live count of poses, the rota
 largest tilt, and the RMS residual of a trial least-squares pivot on those poses.
 :meth:`compute` runs the full calibration on every ``every``-th exposure of the whole step
 (:func:`calib_wizard.calibrate.calibrate_pivot`, the CLI's path).
+
+Lazy imports (deliberate, start time): scipy and the optical tracker (numba) are imported by the
+step that uses them.
 """
 from __future__ import annotations
 

@@ -48,6 +48,8 @@ estimate flows (none for the freshness IMU timeout); a query is then answered wi
 status, never with the last pose.
 
 OpenIGTLink has no authentication: the server binds to loopback unless told otherwise.
+
+Lazy imports (deliberate): ``uvloop`` where the event loop starts (optional).
 """
 from __future__ import annotations
 

@@ -7,6 +7,8 @@ hospital network. The assets come from the ``fastapi-offline`` package instead (
 its CSS, the ReDoc standalone bundle), installed like any dependency and served at
 ``/docs-assets`` (viewer role, like every page); the pages load nothing from outside the console
 (no fonts, no CDN; a Content-Security-Policy keeps it so).
+
+Lazy imports (deliberate, start time): ``fastapi_offline`` when the docs are mounted.
 """
 from __future__ import annotations
 

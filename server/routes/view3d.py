@@ -13,6 +13,8 @@ The view has no control widgets (filter, reset and scenario are on the console p
 the operator role), so nothing reaching viser can change the tracker. A local process that
 connects to viser's loopback port directly sees the scene (pose, rig, rays) but can change
 nothing: said in the README.
+
+Lazy imports (deliberate, start time): viser and the websocket client when the 3D view is used.
 """
 from __future__ import annotations
 

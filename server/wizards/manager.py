@@ -17,6 +17,8 @@ runtime started) and closed before the runtime stops. It
 
 Errors are :class:`server.errors.ControlError` (404 unknown session, 409 wrong
 state / refused, 422 bad input, 503 no store).
+
+Lazy imports (deliberate, start time): the wizards' steps (OpenCV, scipy) and the store where used.
 """
 from __future__ import annotations
 

@@ -12,9 +12,6 @@ stops saying ``tracking``; then the device resumes and the console must recover.
 numba cache (``NUMBA_CACHE_DIR`` a new folder), with and without the warm-up
 (``OITRACK_WARM_UP``); time to the first tracked pose and the longest gap of the pose stream
 after it (``--seconds`` of stream).
-
-Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
-it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 
@@ -22,47 +19,12 @@ import argparse
 import asyncio
 import json
 import os
-import re
-import subprocess
-import sys
 import tempfile
 import time
 
 import numpy as np
 
-from sim.socket_stream import SocketStreamer
-
-
-def _start_console(args: list[str], env: dict | None = None, timeout_s: float = 600.0):
-    """Start ``oitrack serve`` on a fresh store; returns (process, port, viewer token)."""
-    tmp = tempfile.mkdtemp(prefix="oitrack-bench-")
-    env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
-    db = os.path.join(tmp, "bench.db")
-    token = subprocess.run([sys.executable, "-m", "cli.main", "token", "create", "--db", db, "--role", "viewer",
-                            "--name", "bench"], capture_output=True, text=True, check=True, env=env).stdout.strip()
-    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "serve", "--http-port", "0", "--viser-port", "off",
-                             "--db", db, "--recordings-dir", tmp, *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-    t_end = time.monotonic() + timeout_s
-    lines = []
-    while time.monotonic() < t_end:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        m = re.search(r"console\s+http://[^:]+:(\d+)/", line)
-        if m:
-            return proc, int(m.group(1)), token
-    proc.kill()
-    raise SystemExit("console did not start:\n" + "".join(lines))
-
-
-def _stop(proc) -> None:
-    proc.terminate()
-    try:
-        proc.wait(15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+from bench._console import start_console
 
 
 def _pct(a, q):
@@ -126,13 +88,14 @@ async def _silence_trials(port: int, token: str, dev, trials: int) -> dict:
 
 def silence(trials: int) -> dict:
     from sim.sensor_unit import SensorUnitSim
+    from sim.socket_stream import SocketStreamer
 
     dev = SocketStreamer(SensorUnitSim(None, "freehand", seed=1)).start()
-    proc, port, token = _start_console(["--device", dev.url])
+    console = start_console(["--device", dev.url])
     try:
-        return asyncio.run(_silence_trials(port, token, dev, trials))
+        return asyncio.run(_silence_trials(console.port, console.token, dev, trials))
     finally:
-        _stop(proc)
+        console.stop()
         dev.stop()
 
 
@@ -172,11 +135,12 @@ async def _pose_times(port: int, token: str, seconds: float) -> tuple[float | No
 def cold_start(seconds: float, warm_up: bool) -> dict:
     cache = tempfile.mkdtemp(prefix="oitrack-numba-cold-")
     t0 = time.monotonic()
-    proc, port, token = _start_console([], env={"NUMBA_CACHE_DIR": cache, "OITRACK_WARM_UP": "true" if warm_up else "false"})
+    console = start_console([], env=dict(os.environ, NUMBA_CACHE_DIR=cache,
+                                          OITRACK_WARM_UP="true" if warm_up else "false"), timeout_s=600.0)
     try:
-        first, times, t_ws = asyncio.run(_pose_times(port, token, seconds))
+        first, times, t_ws = asyncio.run(_pose_times(console.port, console.token, seconds))
     finally:
-        _stop(proc)
+        console.stop()
     gaps = np.diff(times) * 1e3 if len(times) > 1 else np.zeros(0)
     return {"warm_up": warm_up, "first_tracked_s": (t_ws - t0 + first) if first is not None else None,
             "poses": len(times), "max_gap_ms": float(gaps.max()) if len(gaps) else None,

@@ -12,6 +12,9 @@ stops saying ``tracking``; then the device resumes and the console must recover.
 numba cache (``NUMBA_CACHE_DIR`` a new folder), with and without the warm-up
 (``OITRACK_WARM_UP``); time to the first tracked pose and the longest gap of the pose stream
 after it (``--seconds`` of stream).
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 

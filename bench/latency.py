@@ -53,7 +53,6 @@ import json
 import os
 import sys
 import time
-import tempfile
 
 import numpy as np
 from sim.pty_stream import PtyStreamer

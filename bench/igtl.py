@@ -20,6 +20,9 @@ frame that produced it (p50 / p99 / max), estimates lost per client (the console
 console's CPU; for the stalled client its losses and the reader's rate and latency beside it.
 
 Run: ``python -m bench.igtl [--seconds 8] [--clients 1,5,20] [--stall-seconds 10] [--json out.json]``.
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 
@@ -36,6 +39,7 @@ import numpy as np
 
 from bench._console import start_console
 from bench.latency import _cpu_s, _pct, _stamped
+from sim.pty_stream import PtyStreamer
 
 HEADER = struct.Struct(">H12s20sIIQQ")
 
@@ -222,7 +226,6 @@ def main(argv: list[str] | None = None) -> int:
     import httpx
 
     from rig.io import default_rig
-    from sim.pty_stream import PtyStreamer
     from sim.sensor_unit import SensorUnitSim
 
     writes: dict[int, float] = {}

@@ -6,6 +6,9 @@ in ``C`` (m) and attitude error as a left, ``C``-frame rotation vector
 reported 6x6 pose covariance ``P_pose`` when the filter is consistent.
 NEES: ``e^T P^-1 e`` per sample; its time average for a consistent filter has mean
 equal to the dimension (3 or 6); bounds from the chi-square distribution.
+
+Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures
+it, and the optional packages of the [bench] extra where they are used (start time).
 """
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from fusion import so3
+from sim.truth import read_truth_csv
 
 
 @dataclass(frozen=True)
@@ -29,8 +33,6 @@ class TruthSeries:
     @staticmethod
     def from_csv(path) -> "TruthSeries":
         """A truth CSV (ours or the independent sample's), read by :func:`sim.truth.read_truth_csv`."""
-        from sim.truth import read_truth_csv
-
         t = read_truth_csv(path)
         return TruthSeries(t_s=t.t_s, p_C=t.p_C, q_BC=t.q_BC, v_C=t.v_C, b_a=t.b_a, b_w=t.b_w)
 

@@ -5,11 +5,18 @@ cluster of ``--workers`` processes by default, or an existing scheduler. One CSV
 CSV of ``oitrack replay``), ``summary.csv`` / ``summary.md`` (RMSE where a truth CSV
 ``REC.truth.csv`` sits beside the recording, NIS statistics, losses) and plots in DIR. A pair
 that fails is reported and the others go on; the exit code is 1 when any failed.
+
+Lazy imports (deliberate, start time): the heavy modules are imported in ``run``, because ``oitrack
+--help`` imports every command module.
 """
 from __future__ import annotations
 
 import argparse
 import os
+import sys
+from pathlib import Path
+
+from cli.main import CliError
 
 HELP = "re-process recordings in batch on Dask: every (recording, filter) pair as a task"
 
@@ -48,10 +55,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from cli.main import CliError
-
     for rec in args.recordings:
         p = Path(rec)
         if not p.exists():
@@ -92,8 +95,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(res.rows) - len(res.failed)} of {len(res.rows)} pairs done in {res.elapsed_s:.1f} s on "
               f"{res.workers} worker(s); results in {res.out_dir}")
     if res.failed:
-        import sys
-
         sys.stderr.write(f"oitrack: {len(res.failed)} of {len(res.rows)} pairs failed (see summary.md)\n")
         return 1
     return 0

@@ -1,12 +1,19 @@
-"""``oitrack replay REC.bin --filter NAME --out POSES.csv``: run a filter over a recording."""
+"""``oitrack replay REC.bin --filter NAME --out POSES.csv``: run a filter over a recording.
+
+Lazy imports (deliberate, start time): the heavy modules are imported in ``run``, because ``oitrack
+--help`` imports every command module.
+"""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import time
 
 HELP = "run a filter over a recording and write one CSV row per estimate"
 STARTS_ITSELF = True  # cli.main.started() once the kernels are loaded (the garbage collector waits)
 
+from cli.main import CliError, started
 from fusion.filters import FILTERS as FILTER_NAMES
 
 
@@ -39,9 +46,6 @@ def load_kernels(filter_name: str, rig=None, sidecar: dict | None = None) -> Non
 
 
 def run(args: argparse.Namespace) -> int:
-    import time
-
-    from cli.main import CliError, started
     from pipeline.jobs import ReplayOptions, replay_recording
     from pipeline.replay import estimates_to_csv
     from rig.io import load_rig
@@ -103,7 +107,6 @@ def run(args: argparse.Namespace) -> int:
         tmp = args.out + ".tmp"
         with open(tmp, "w", encoding="utf-8", newline="") as fh:
             n = write(fh)
-        import os
 
         os.replace(tmp, args.out)
     if not args.quiet:

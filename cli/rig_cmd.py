@@ -15,10 +15,18 @@ With a store (``--db``: a SQLite file path or a ``postgresql://`` URL, :func:`st
     oitrack rig history --db DB --name NAME [--kind K] [--index I]
     oitrack rig activate --db DB VERSION_ID [--author A] (an older version: roll-back)
     oitrack rig diff --db DB A B                         field-by-field change from version A to B
+
+Lazy imports (deliberate, start time): the heavy modules are imported in ``run``, because ``oitrack
+--help`` imports every command module.
 """
 from __future__ import annotations
 
 import argparse
+import itertools
+import json
+from pathlib import Path
+
+from cli.main import CliError
 
 HELP = "rig files and the calibration store: check, export, import, list, history, activate, diff"
 
@@ -57,7 +65,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _store(db: str):
-    from cli.main import CliError
     from storage import StoreError, open_store
     from storage.engine import check_location
 
@@ -86,10 +93,6 @@ def _version_line(v) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-    from pathlib import Path
-
-    from cli.main import CliError
     from rig.io import load_rig, save_rig
 
     act = args.rig_action
@@ -99,8 +102,6 @@ def run(args: argparse.Namespace) -> int:
               f"camera {rig.camera_rate_hz:g} Hz, {len(rig.sensor_units)} sensor unit(s), "
               f"{rig.unit.n_markers} markers")
         if len(rig.bodies) > 1:
-            import itertools
-
             from rig import separation as sep
             thr = sep.alike_threshold_m(rig.cameras)
             for b in rig.bodies:

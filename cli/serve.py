@@ -9,10 +9,18 @@ server, the threads and the ports cleanly.
 ``--igtl-port PORT`` adds the OpenIGTLink server (:mod:`server.igtl.server`) on
 ``--igtl-host`` (loopback by default; another address prints a warning, since
 OpenIGTLink has no authentication).
+
+Lazy imports (deliberate, start time): the heavy modules are imported in ``run``, because ``oitrack
+--help`` imports every command module.
 """
 from __future__ import annotations
 
 import argparse
+import asyncio
+import logging
+import sys
+
+from cli.main import CliError
 
 HELP = "run the tracking console (web page, REST/websocket API, 3D view, OpenIGTLink)"
 
@@ -65,9 +73,6 @@ _FIELDS = ("device", "rig", "db", "rig_name", "host", "http_port", "viser_port",
 def open_igtl_socket(settings):
     """The OpenIGTLink server's socket, bound (``None`` without ``igtl_port``); CliError if busy.
     A non-loopback address prints one warning on stderr: OpenIGTLink has no authentication."""
-    import sys
-
-    from cli.main import CliError
     from server.igtl.server import is_loopback
     from server.launch import bind_socket
 
@@ -85,12 +90,8 @@ def open_igtl_socket(settings):
 
 
 def run(args: argparse.Namespace) -> int:
-    import asyncio
-    import sys
-
     from pydantic import ValidationError
 
-    from cli.main import CliError
     from server.app import create_app
     from server.launch import bind_socket, uvicorn_server
     from server.settings import Settings, settings_error_message
@@ -188,9 +189,6 @@ def _setup_logging(settings):
     """The access log (``oitrack.access``, one line per request) and audit warnings on stderr, written
     by a thread from a bounded queue (:mod:`server.log_queue`: an unread stderr never blocks the
     console). Returns the queue's listener (stop it to flush)."""
-    import logging
-    import sys
-
     from server.log_queue import start_log_queue
 
     h = logging.StreamHandler(sys.stderr)

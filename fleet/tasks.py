@@ -19,9 +19,13 @@ Numbers per pair (:func:`score_truth`, :func:`nis_stats`):
 - NIS of every camera correction that used markers: ``sum NIS / sum dof`` (1 for a consistent
   filter), the fraction above the 95 % chi-square quantile of its own dof (0.05 expected);
 - the tracker's losses and (re)initialisations, frames the decoder dropped.
+
+Lazy imports (deliberate): Dask, matplotlib, tqdm, scipy and the replay pipeline are imported where
+used (the [fleet] extra is optional; start time of a worker).
 """
 from __future__ import annotations
 
+import csv
 import io
 import math
 import os
@@ -191,8 +195,6 @@ def summary_markdown(rows: list[dict[str, Any]]) -> str:
 
 
 def summary_csv(rows: list[dict[str, Any]], out) -> None:
-    import csv
-
     w = csv.writer(out)
     w.writerow(SUMMARY_COLUMNS)
     for r in rows:

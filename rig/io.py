@@ -12,6 +12,9 @@ no body, two marker models a frame cannot tell apart (:mod:`rig.separation`, the
 names both), and a camera that reports fewer blobs than the rig has markers
 (``max_blobs``: every body may be in view at once, and a capped sensor drops blobs
 by its own order, so the tracker could not rely on any body being served).
+
+Lazy imports (deliberate): :mod:`rig.separation` (it projects through :mod:`fusion.camera`; fusion
+imports rig: a package cycle at module level).
 """
 from __future__ import annotations
 
@@ -22,6 +25,7 @@ import tempfile
 from importlib import resources
 from pathlib import Path
 from typing import Any
+from dataclasses import replace
 
 import numpy as np
 
@@ -434,7 +438,6 @@ def load_target(path: str | Path | None = None) -> Target:
 
 def rig_with(rig: Rig, **changes: Any) -> Rig:
     """A copy of ``rig`` with dataclass fields replaced (raw document kept)."""
-    from dataclasses import replace
     return replace(rig, **changes)
 
 

@@ -8,6 +8,9 @@ either accepted or refused as adding nothing (:class:`camera.ViewSelector`:
 nearly the same orientation AND position as a view already taken). Live
 feedback: views so far, image coverage grid, tilt histogram, the last
 decision and what to do next (uncovered image cells, more tilt).
+
+Lazy imports (deliberate, start time): scipy and the optical tracker (numba) are imported by the
+step that uses them.
 """
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ from calib_wizard import calibrate as cal
 from calib_wizard.algorithms import CalibrationError
 from calib_wizard.algorithms.camera import ViewSelector, average_still_views
 from calib_wizard.steps._base import Step, Wizard
+from rig.io import load_target
 
 
 class StillSegmenter:
@@ -96,8 +100,6 @@ class CameraWizard(Wizard):
                   "one view; a pose too close to one already taken is refused. About 100 views."),)
 
     def _reset_extra(self) -> None:
-        from rig.io import load_target
-
         if self.target is None:
             self.target = load_target(None)
         self.camera = int(self.options.get("camera", 0))
@@ -176,8 +178,6 @@ class StereoWizard(Wizard):
                   "near and far, left and right, tilted 20-50 deg. About 40 poses."),)
 
     def _reset_extra(self) -> None:
-        from rig.io import load_target
-
         if self.target is None:
             self.target = load_target(None)
         self.camera = int(self.options.get("camera", 1))

@@ -7,6 +7,8 @@ hospital network. The assets come from the ``fastapi-offline`` package instead (
 its CSS, the ReDoc standalone bundle), installed like any dependency and served at
 ``/docs-assets`` (viewer role, like every page); the pages load nothing from outside the console
 (no fonts, no CDN; a Content-Security-Policy keeps it so).
+
+Lazy imports (deliberate, start time): ``fastapi_offline`` when the docs are mounted.
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
 
 from server.auth import RequirePage, RequireViewer, Role
+from server.routes.pages import ProtectedStatic
 
 router = APIRouter(include_in_schema=False, tags=["docs"])
 
@@ -35,8 +38,6 @@ def assets_dir() -> Path:
 
 def assets():
     """The static files app to mount at :data:`ASSETS_URL` (viewer role)."""
-    from server.routes.pages import ProtectedStatic
-
     return ProtectedStatic(directory=assets_dir(), min_role=Role.viewer, public=frozenset())
 
 

@@ -15,6 +15,11 @@ shared and the best run is the least disturbed one):
   kernel load (numba cache hits; the per-kernel time of ``Cache.load_overload`` is summed and the
   slowest kernels listed), the 0.5 s replay, the CSV.
 
+``--compare TREE`` measures every row also for another source tree (for instance ``git archive`` of
+an older commit unpacked in a folder whose ``fusion/__pycache__`` holds its compiled kernels), run
+with this interpreter, ``PYTHONPATH=TREE`` and ``TREE`` as the working directory; the two trees
+alternate run by run so that the machine's load falls on both alike.
+
 ``--importtime`` adds the slowest imports of ``oitrack replay`` by cumulative time
 (``python -X importtime``, one run). Not a test: timings depend on the machine and its load
 (say "under load" when quoting them; the load average is printed).
@@ -40,32 +45,44 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _oitrack() -> list[str]:
+_ENTRY = "import sys; from cli.main import main; sys.exit(main())"  # what the installed ``oitrack`` runs
+
+
+def _oitrack(tree: Path | None = None) -> list[str]:
     exe = Path(sys.executable).with_name("oitrack")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "cli.main"]
+    return [str(exe)] if exe.exists() and tree is None else [sys.executable, "-c", _ENTRY]
 
 
-def _best(cmd: list[str], repeat: int, env: dict | None = None) -> float:
-    best = float("inf")
+def _where(tree: Path | None) -> dict:
+    """``subprocess`` keywords that run ``tree``'s code (None: this checkout)."""
+    if tree is None:
+        return {"cwd": ROOT}
+    return {"cwd": tree, "env": dict(os.environ, PYTHONPATH=str(tree))}
+
+
+def _best(cmd, repeat: int, trees: list[Path | None]) -> list[float]:
+    """Best wall time of ``cmd(tree)`` per tree, the trees alternating run by run."""
+    best = [float("inf")] * len(trees)
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
-        best = min(best, time.perf_counter() - t0)
+        for i, tree in enumerate(trees):
+            t0 = time.perf_counter()
+            subprocess.run(cmd(tree), check=True, stdout=subprocess.DEVNULL, **_where(tree))
+            best[i] = min(best[i], time.perf_counter() - t0)
     return best
 
 
-def _serve_first_answer(repeat: int, timeout_s: float = 300.0) -> float:
-    """Best wall time from starting ``oitrack serve`` to its first HTTP answer (any status)."""
-    best = float("inf")
-    for _ in range(repeat):
+def _serve_first_answer(repeat: int, trees: list[Path | None], timeout_s: float = 300.0) -> list[float]:
+    """Best wall time from starting ``oitrack serve`` to its first HTTP answer (any status), per tree."""
+    best = [float("inf")] * len(trees)
+    for i, tree in [(i, t) for _ in range(repeat) for i, t in enumerate(trees)]:
         with tempfile.TemporaryDirectory(prefix="oitrack-start-") as d:
             with socket.socket() as s:  # a free port chosen here: the answer is polled, not parsed
                 s.bind(("127.0.0.1", 0))
                 port = s.getsockname()[1]
             t0 = time.perf_counter()
-            proc = subprocess.Popen([*_oitrack(), "serve", "--http-port", str(port), "--viser-port", "off",
+            proc = subprocess.Popen([*_oitrack(tree), "serve", "--http-port", str(port), "--viser-port", "off",
                                      "--db", os.path.join(d, "s.db"), "--recordings-dir", d],
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, **_where(tree))
             try:
                 while True:
                     if proc.poll() is not None:
@@ -79,7 +96,7 @@ def _serve_first_answer(repeat: int, timeout_s: float = 300.0) -> float:
                         if time.perf_counter() - t0 > timeout_s:
                             raise SystemExit("start_time: oitrack serve did not answer") from None
                         time.sleep(0.005)
-                best = min(best, time.perf_counter() - t0)
+                best[i] = min(best[i], time.perf_counter() - t0)
             finally:
                 proc.terminate()
                 try:
@@ -95,11 +112,13 @@ def probe(rec: str, filter_name: str) -> dict:
     kernels' cache loads. Mirrors :func:`cli.replay.run`; run in a fresh process."""
     import gc
 
-    gc.disable()  # as cli.main.main does until the start is over
     t = [time.perf_counter()]
-    from cli.main import build_parser, started  # lazy: the stages are what is measured
+    import cli.main  # lazy: the stages are what is measured
 
-    build_parser()
+    started = getattr(cli.main, "started", None)  # (an older tree: no collector held off)
+    if started is not None:
+        gc.disable()  # as cli.main.main does until the start is over
+    cli.main.build_parser()
     from cli import replay as replay_cmd  # lazy: the stages are what is measured
     from pipeline.jobs import ReplayOptions, replay_recording, rig_for_recording  # lazy: measured
     from pipeline.replay import estimates_to_csv  # lazy: measured
@@ -132,7 +151,8 @@ def probe(rec: str, filter_name: str) -> dict:
 
         warm_up()
     caching.Cache.load_overload = orig
-    started()
+    if started is not None:
+        started()
     t.append(time.perf_counter())
     out = replay_recording(data, sidecar, filter_name, options=ReplayOptions())
     t.append(time.perf_counter())
@@ -148,16 +168,17 @@ def probe(rec: str, filter_name: str) -> dict:
                                           "fastapi", "matplotlib") if m in mods]}
 
 
-def _probe_best(rec: Path, filter_name: str, repeat: int) -> dict:
-    best = None
-    for _ in range(repeat):
-        r = subprocess.run([sys.executable, "-m", "bench.start_time", "--probe", str(rec), "--filter", filter_name],
-                           check=True, capture_output=True, text=True, cwd=ROOT)
+def _probe_best(rec: Path, filter_name: str, repeat: int, trees: list[Path | None]) -> list[dict]:
+    """The probe's stages per tree, from its least disturbed run (smallest sum)."""
+    best: list = [None] * len(trees)
+    for i, tree in [(i, t) for _ in range(repeat) for i, t in enumerate(trees)]:
+        r = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--probe", str(rec), "--filter",
+                            filter_name], check=True, capture_output=True, text=True, **_where(tree))
         res = json.loads(r.stdout.strip().splitlines()[-1])
         tot = sum(res[k] for k in ("imports_s", "read_and_rig_s", "kernel_load_s", "replay_s", "csv_s"))
-        if best is None or tot < best[0]:
-            best = (tot, res)
-    return best[1]
+        if best[i] is None or tot < best[i][0]:
+            best[i] = (tot, res)
+    return [b[1] for b in best]
 
 
 def importtime(rec: Path, filter_name: str, top: int = 15) -> list[tuple[str, float]]:
@@ -179,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=5, help="runs per row (best kept)")
     ap.add_argument("--filter", default="riekf")
     ap.add_argument("--cache", type=Path, default=ROOT / "bench" / "out" / "recordings")
+    ap.add_argument("--compare", type=Path, metavar="TREE", help="also measure this source tree (see above)")
     ap.add_argument("--importtime", action="store_true", help="also list the slowest imports of oitrack replay")
     ap.add_argument("--no-serve", action="store_true", help="skip oitrack serve")
     ap.add_argument("--json", action="store_true")
@@ -193,50 +215,60 @@ def main(argv: list[str] | None = None) -> int:
     rec = args.cache / "freehand-0.5s-seed1.bin"
     if not rec.exists():
         make_recordings(args.cache, 0.5)
+    trees: list[Path | None] = [None] if args.compare is None else [args.compare.resolve(), None]
+    names = ["this tree"] if args.compare is None else [str(args.compare), "this tree"]
     n = args.repeat
-    res = {"load_avg": os.getloadavg()[0], "repeat": n}
-    res["python_s"] = _best([sys.executable, "-c", "pass"], n)
-    res["import_numpy_s"] = _best([sys.executable, "-c", "import numpy"], n)
-    res["import_numba_s"] = _best([sys.executable, "-c", "import numba"], n)
-    res["numba_registry_s"] = _best([sys.executable, "-c", "import numba.core.registry as r; r.cpu_target.target_context.refresh()"], n)
-    res["help_s"] = _best([*_oitrack(), "--help"], n)
+    py = sys.executable
+    res: dict = {"load_avg": os.getloadavg()[0], "repeat": n, "trees": names}
+    one = [None]
+    res["python_s"] = _best(lambda t: [py, "-c", "pass"], n, one)[0]
+    res["import_numpy_s"] = _best(lambda t: [py, "-c", "import numpy"], n, one)[0]
+    res["import_numba_s"] = _best(lambda t: [py, "-c", "import numba"], n, one)[0]
+    res["numba_registry_s"] = _best(
+        lambda t: [py, "-c", "import numba.core.registry as r; r.cpu_target.target_context.refresh()"], n, one)[0]
+    rows = {}
+    rows["help_s"] = _best(lambda t: [*_oitrack(t), "--help"], n, trees)
     with tempfile.TemporaryDirectory() as d:
-        res["simulate_s"] = _best([*_oitrack(), "simulate", "--scenario", "freehand", "--duration", "0.5", "--seed",
-                                   "1", "--out", os.path.join(d, "s.bin")], n)
-        res["replay_s"] = _best([*_oitrack(), "replay", str(rec), "--filter", args.filter, "--quiet", "--out",
-                                 os.path.join(d, "p.csv")], n)
-    res["replay_stages"] = _probe_best(rec, args.filter, n)
+        rows["simulate_s"] = _best(lambda t: [*_oitrack(t), "simulate", "--scenario", "freehand", "--duration", "0.5",
+                                              "--seed", "1", "--out", os.path.join(d, "s.bin")], n, trees)
+        rows["replay_s"] = _best(lambda t: [*_oitrack(t), "replay", str(rec), "--filter", args.filter, "--quiet",
+                                            "--out", os.path.join(d, "p.csv")], n, trees)
     if not args.no_serve:
-        res["serve_first_answer_s"] = _serve_first_answer(n)
+        rows["serve_first_answer_s"] = _serve_first_answer(n, trees)
+    stages = _probe_best(rec, args.filter, n, trees)
+    res["rows"] = {k: dict(zip(names, v)) for k, v in rows.items()}
+    res["replay_stages"] = dict(zip(names, stages))
     if args.importtime:
         res["importtime_ms"] = importtime(rec, args.filter)
     res["load_avg_end"] = os.getloadavg()[0]
     if args.json:
         print(json.dumps(res, indent=1))
         return 0
-    st = res["replay_stages"]
     print(f"start times, best of {n}, wall clock of a fresh process (load average {res['load_avg']:.1f} -> "
           f"{res['load_avg_end']:.1f}):")
-    print(f"  python -c pass (interpreter alone)    {res['python_s']:6.2f} s")
-    print(f"  python -c 'import numpy'              {res['import_numpy_s']:6.2f} s")
-    print(f"  python -c 'import numba' (the floor)  {res['import_numba_s']:6.2f} s")
-    print(f"  numba's import and registry           {res['numba_registry_s']:6.2f} s (the floor of a run that loads a kernel)")
-    print(f"  oitrack --help                        {res['help_s']:6.2f} s")
-    print(f"  oitrack simulate (0.5 s freehand)     {res['simulate_s']:6.2f} s")
-    print(f"  oitrack replay (0.5 s, {args.filter})         {res['replay_s']:6.2f} s")
-    if "serve_first_answer_s" in res:
-        print(f"  oitrack serve to first HTTP answer    {res['serve_first_answer_s']:6.2f} s")
+    print(f"  python -c pass (interpreter alone)     {res['python_s']:6.2f} s")
+    print(f"  python -c 'import numpy'               {res['import_numpy_s']:6.2f} s")
+    print(f"  python -c 'import numba'               {res['import_numba_s']:6.2f} s")
+    print(f"  numba's import and its registry        {res['numba_registry_s']:6.2f} s   (the floor of a command that "
+          "runs a kernel)")
+    labels = {"help_s": "oitrack --help", "simulate_s": "oitrack simulate (0.5 s freehand)",
+              "replay_s": f"oitrack replay (0.5 s, {args.filter})", "serve_first_answer_s": "oitrack serve, first HTTP answer"}
+    print(f"  {'':38s} " + " ".join(f"{nm[-14:]:>14s}" for nm in names))
+    for k, v in rows.items():
+        print(f"  {labels[k]:38s} " + " ".join(f"{x:12.2f} s" for x in v))
     print(f"oitrack replay's stages in one process (best of {n}; after the interpreter):")
-    print(f"  imports (cli, pipeline, sensor)       {st['imports_s']:6.3f} s")
-    print(f"  read recording, parse its rig         {st['read_and_rig_s']:6.3f} s")
-    print(f"  kernel load (incl. numba's import)    {st['kernel_load_s']:6.3f} s: {st['kernels_loaded']} kernels, "
-          f"cache loads {st['cache_load_s']:.3f} s")
-    print("    slowest: " + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in st["slowest_kernels"]))
-    print(f"  replay of 0.5 s                       {st['replay_s']:6.3f} s")
-    print(f"  write the CSV                         {st['csv_s']:6.3f} s")
-    print(f"  heavy modules imported: {', '.join(st['heavy_modules']) or 'none'}")
+    keys = [("imports_s", "imports (cli, pipeline, sensor)"), ("read_and_rig_s", "read the recording, parse its rig"),
+            ("kernel_load_s", "kernel load (numba's import, registry)"), ("replay_s", "replay of 0.5 s"),
+            ("csv_s", "write the CSV")]
+    for k, label in keys:
+        print(f"  {label:38s} " + " ".join(f"{st[k]:12.3f} s" for st in stages))
+    print(f"  {'kernels loaded':38s} " + " ".join(f"{st['kernels_loaded']:14d}" for st in stages))
+    print(f"  {'their cache loads':38s} " + " ".join(f"{st['cache_load_s']:12.3f} s" for st in stages))
+    for nm, st in zip(names, stages):
+        print(f"  {nm}: slowest kernels " + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in st["slowest_kernels"])
+              + f"; heavy modules imported: {', '.join(st['heavy_modules']) or 'none'}")
     if "importtime_ms" in res:
-        print("slowest imports of oitrack replay (cumulative, one run of -X importtime):")
+        print("slowest imports of oitrack replay (this tree; cumulative, one run of -X importtime):")
         for name, ms in res["importtime_ms"]:
             print(f"  {name:40s} {ms:7.1f} ms")
     return 0

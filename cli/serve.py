@@ -16,8 +16,6 @@ Lazy imports (deliberate, start time): the heavy modules are imported in ``run``
 from __future__ import annotations
 
 import argparse
-import asyncio
-import logging
 import sys
 
 from cli.main import CliError
@@ -90,6 +88,8 @@ def open_igtl_socket(settings):
 
 
 def run(args: argparse.Namespace) -> int:
+    import asyncio
+
     from pydantic import ValidationError
 
     from server.app import create_app
@@ -189,6 +189,8 @@ def _setup_logging(settings):
     """The access log (``oitrack.access``, one line per request) and audit warnings on stderr, written
     by a thread from a bounded queue (:mod:`server.log_queue`: an unread stderr never blocks the
     console). Returns the queue's listener (stop it to flush)."""
+    import logging
+
     from server.log_queue import start_log_queue
 
     h = logging.StreamHandler(sys.stderr)

@@ -6,7 +6,9 @@ Rows (each a fresh process, wall clock of the parent, the best of ``--repeat``: 
 shared and the best run is the least disturbed one):
 
 - ``python -c pass``: the interpreter alone (with the venv's site-packages);
-- ``import numba``: the floor that numba's own import sets for any command that runs a filter;
+- ``import numba``, and numba's import with its CPU target's registry (which imports ``scipy.linalg``
+  for its BLAS check), with the garbage collector on and held off (as :func:`cli.main.main` does): the
+  floor of any command that runs a compiled kernel;
 - ``oitrack --help``, ``oitrack simulate`` (0.5 s freehand), ``oitrack replay`` (of that 0.5 s
   recording, ``--quiet``, CSV to a temporary file), ``oitrack serve`` to its first HTTP answer
   (any status: the page asks for a sign-in);
@@ -33,6 +35,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import socket
 import subprocess
 import sys
@@ -60,51 +63,45 @@ def _where(tree: Path | None) -> dict:
     return {"cwd": tree, "env": dict(os.environ, PYTHONPATH=str(tree))}
 
 
-def _best(cmd, repeat: int, trees: list[Path | None]) -> list[float]:
-    """Best wall time of ``cmd(tree)`` per tree, the trees alternating run by run."""
-    best = [float("inf")] * len(trees)
-    for _ in range(repeat):
-        for i, tree in enumerate(trees):
-            t0 = time.perf_counter()
-            subprocess.run(cmd(tree), check=True, stdout=subprocess.DEVNULL, **_where(tree))
-            best[i] = min(best[i], time.perf_counter() - t0)
-    return best
+def _timed(cmd: list[str], tree: Path | None) -> float:
+    """Wall time of one run of ``cmd`` with ``tree``'s code."""
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, **_where(tree))
+    return time.perf_counter() - t0
 
 
-def _serve_first_answer(repeat: int, trees: list[Path | None], timeout_s: float = 300.0) -> list[float]:
-    """Best wall time from starting ``oitrack serve`` to its first HTTP answer (any status), per tree."""
-    best = [float("inf")] * len(trees)
-    for i, tree in [(i, t) for _ in range(repeat) for i, t in enumerate(trees)]:
-        with tempfile.TemporaryDirectory(prefix="oitrack-start-") as d:
-            with socket.socket() as s:  # a free port chosen here: the answer is polled, not parsed
-                s.bind(("127.0.0.1", 0))
-                port = s.getsockname()[1]
-            t0 = time.perf_counter()
-            proc = subprocess.Popen([*_oitrack(tree), "serve", "--http-port", str(port), "--viser-port", "off",
-                                     "--db", os.path.join(d, "s.db"), "--recordings-dir", d],
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, **_where(tree))
-            try:
-                while True:
-                    if proc.poll() is not None:
-                        raise SystemExit(f"start_time: oitrack serve exited with {proc.returncode}")
-                    try:
-                        urllib.request.urlopen(f"http://127.0.0.1:{port}/api/status", timeout=5).close()
-                        break
-                    except urllib.error.HTTPError:  # 401: an answer
-                        break
-                    except OSError:
-                        if time.perf_counter() - t0 > timeout_s:
-                            raise SystemExit("start_time: oitrack serve did not answer") from None
-                        time.sleep(0.005)
-                best[i] = min(best[i], time.perf_counter() - t0)
-            finally:
-                proc.terminate()
+def _serve_first_answer(tree: Path | None, timeout_s: float = 300.0) -> float:
+    """Wall time from starting ``oitrack serve`` to its first HTTP answer (any status)."""
+    with tempfile.TemporaryDirectory(prefix="oitrack-start-") as d:
+        with socket.socket() as s:  # a free port chosen here: the answer is polled, not parsed
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        t0 = time.perf_counter()
+        proc = subprocess.Popen([*_oitrack(tree), "serve", "--http-port", str(port), "--viser-port", "off",
+                                 "--db", os.path.join(d, "s.db"), "--recordings-dir", d],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, **_where(tree))
+        try:
+            while True:
+                if proc.poll() is not None:
+                    raise SystemExit(f"start_time: oitrack serve exited with {proc.returncode}")
                 try:
-                    proc.wait(30)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
-    return best
+                    urllib.request.urlopen(f"http://127.0.0.1:{port}/api/status", timeout=5).close()
+                    break
+                except urllib.error.HTTPError:  # 401: an answer
+                    break
+                except OSError:
+                    if time.perf_counter() - t0 > timeout_s:
+                        raise SystemExit("start_time: oitrack serve did not answer") from None
+                    time.sleep(0.005)
+            wall = time.perf_counter() - t0
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    return wall
 
 
 def probe(rec: str, filter_name: str) -> dict:
@@ -168,17 +165,16 @@ def probe(rec: str, filter_name: str) -> dict:
                                           "fastapi", "matplotlib") if m in mods]}
 
 
-def _probe_best(rec: Path, filter_name: str, repeat: int, trees: list[Path | None]) -> list[dict]:
-    """The probe's stages per tree, from its least disturbed run (smallest sum)."""
-    best: list = [None] * len(trees)
-    for i, tree in [(i, t) for _ in range(repeat) for i, t in enumerate(trees)]:
-        r = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--probe", str(rec), "--filter",
-                            filter_name], check=True, capture_output=True, text=True, **_where(tree))
-        res = json.loads(r.stdout.strip().splitlines()[-1])
-        tot = sum(res[k] for k in ("imports_s", "read_and_rig_s", "kernel_load_s", "replay_s", "csv_s"))
-        if best[i] is None or tot < best[i][0]:
-            best[i] = (tot, res)
-    return [b[1] for b in best]
+_STAGES = ("imports_s", "read_and_rig_s", "kernel_load_s", "replay_s", "csv_s")
+
+
+def _probe_once(rec: Path, filter_name: str, tree: Path | None) -> dict:
+    """The probe's stages of one fresh process (``sum_s``: their sum, the run's key for best-of)."""
+    r = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--probe", str(rec), "--filter",
+                        filter_name], check=True, capture_output=True, text=True, **_where(tree))
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    res["sum_s"] = sum(res[k] for k in _STAGES)
+    return res
 
 
 def importtime(rec: Path, filter_name: str, top: int = 15) -> list[tuple[str, float]]:
@@ -220,22 +216,36 @@ def main(argv: list[str] | None = None) -> int:
     n = args.repeat
     py = sys.executable
     res: dict = {"load_avg": os.getloadavg()[0], "repeat": n, "trees": names}
-    one = [None]
-    res["python_s"] = _best(lambda t: [py, "-c", "pass"], n, one)[0]
-    res["import_numpy_s"] = _best(lambda t: [py, "-c", "import numpy"], n, one)[0]
-    res["import_numba_s"] = _best(lambda t: [py, "-c", "import numba"], n, one)[0]
-    res["numba_registry_s"] = _best(
-        lambda t: [py, "-c", "import numba.core.registry as r; r.cpu_target.target_context.refresh()"], n, one)[0]
-    rows = {}
-    rows["help_s"] = _best(lambda t: [*_oitrack(t), "--help"], n, trees)
-    with tempfile.TemporaryDirectory() as d:
-        rows["simulate_s"] = _best(lambda t: [*_oitrack(t), "simulate", "--scenario", "freehand", "--duration", "0.5",
-                                              "--seed", "1", "--out", os.path.join(d, "s.bin")], n, trees)
-        rows["replay_s"] = _best(lambda t: [*_oitrack(t), "replay", str(rec), "--filter", args.filter, "--quiet",
-                                            "--out", os.path.join(d, "p.csv")], n, trees)
+    d = tempfile.mkdtemp(prefix="oitrack-start-")
+    floors = {"python_s": [py, "-c", "pass"], "import_numpy_s": [py, "-c", "import numpy"],
+              "import_numba_s": [py, "-c", "import numba"],
+              "numba_registry_s": [py, "-c", "import numba.core.registry as r; r.cpu_target.target_context.refresh()"],
+              "numba_registry_nogc_s": [py, "-c", "import gc; gc.disable(); import numba.core.registry as r; "
+                                        "r.cpu_target.target_context.refresh(); gc.freeze()"]}
+    commands = {"help_s": ["--help"],
+                "simulate_s": ["simulate", "--scenario", "freehand", "--duration", "0.5", "--seed", "1", "--out",
+                               os.path.join(d, "s.bin")],
+                "replay_s": ["replay", str(rec), "--filter", args.filter, "--quiet", "--out", os.path.join(d, "p.csv")]}
+    jobs = [((k, 0), (lambda c=c: _timed(c, None))) for k, c in floors.items()]
+    for k, c in commands.items():
+        jobs += [((k, i), (lambda c=c, t=t: _timed([*_oitrack(t), *c], t))) for i, t in enumerate(trees)]
     if not args.no_serve:
-        rows["serve_first_answer_s"] = _serve_first_answer(n, trees)
-    stages = _probe_best(rec, args.filter, n, trees)
+        jobs += [(("serve_first_answer_s", i), (lambda t=t: _serve_first_answer(t))) for i, t in enumerate(trees)]
+    jobs += [(("stages", i), (lambda t=t: _probe_once(rec, args.filter, t))) for i, t in enumerate(trees)]
+    best: dict = {}
+    for rep in range(n):  # every row once per round: the load falls on all rows alike
+        sys.stderr.write(f"start_time: round {rep + 1} of {n}\n")
+        for key, fn in jobs:
+            v = fn()
+            old = best.get(key)
+            if old is None or (v["sum_s"] < old["sum_s"] if isinstance(v, dict) else v < old):
+                best[key] = v
+    shutil.rmtree(d, ignore_errors=True)
+    for k in floors:
+        res[k] = best[(k, 0)]
+    rows = {k: [best[(k, i)] for i in range(len(trees))] for k in (*commands, "serve_first_answer_s")
+            if (k, 0) in best}
+    stages = [best[("stages", i)] for i in range(len(trees))]
     res["rows"] = {k: dict(zip(names, v)) for k, v in rows.items()}
     res["replay_stages"] = dict(zip(names, stages))
     if args.importtime:
@@ -249,8 +259,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  python -c pass (interpreter alone)     {res['python_s']:6.2f} s")
     print(f"  python -c 'import numpy'               {res['import_numpy_s']:6.2f} s")
     print(f"  python -c 'import numba'               {res['import_numba_s']:6.2f} s")
-    print(f"  numba's import and its registry        {res['numba_registry_s']:6.2f} s   (the floor of a command that "
-          "runs a kernel)")
+    print(f"  numba's import and its registry        {res['numba_registry_s']:6.2f} s")
+    print(f"  the same, garbage collector held off   {res['numba_registry_nogc_s']:6.2f} s   (as oitrack does: the floor "
+          "of a command that runs a kernel)")
     labels = {"help_s": "oitrack --help", "simulate_s": "oitrack simulate (0.5 s freehand)",
               "replay_s": f"oitrack replay (0.5 s, {args.filter})", "serve_first_answer_s": "oitrack serve, first HTTP answer"}
     print(f"  {'':38s} " + " ".join(f"{nm[-14:]:>14s}" for nm in names))

@@ -44,6 +44,8 @@ def register(group: str, module: str, function: str) -> None:
 
 # the inertial filters' step: prediction, pixel rows, update, retraction, gating, covariance views
 register("filter", "fusion._kernels", "warm_filter")
+# the tracker's compiled per-sample and per-frame calls on an inertial filter (fusion._track_kernels)
+register("filter", "fusion._track_kernels", "warm_up")
 # the filters' entry points no tracker step calls (discretise, measure, the retraction alone)
 register("filter-spec", "fusion._kernels", "warm_filter_spec")
 # the 3-D point measurements of the indirect filter (riekf-indirect)

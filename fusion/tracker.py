@@ -15,14 +15,20 @@ lives in its own module:
 IMU sample
     Every active track predicts (:meth:`fusion.filter_base.InertialFilter.propagate`) and yields
     one :class:`fusion.types.Estimate` at the IMU rate (the first body's; ``None`` before the
-    first initialisation). The latest samples are kept for the initialisation.
+    first initialisation). The latest samples are kept for the initialisation. The Sensor Unit's
+    propagation, state and pose covariance are one compiled call
+    (:meth:`~fusion.filter_base.InertialFilter.propagate_pose`, :mod:`fusion._track_kernels`) and
+    the estimate is built without the frozen dataclass's ``__init__``
+    (:func:`fusion.types.make_estimate`): a per-sample cost of small Python calls, not arithmetic.
 
 Camera frame
     Direct filters (``riekf``, ``liekf``, ``mekf``): propagate to the frame's own time stamp,
     predict every marker of every active body and its innovation covariance, associate the
     unlabelled blobs by Mahalanobis gating and optimal assignment across the bodies
     (:func:`fusion.association.associate_bodies`), correct each body with its associated subset
-    (one marker in one camera is a valid update). Cameras are corrected one after the other
+    (one marker in one camera is a valid update). With the Sensor Unit alone (no tools) the
+    gating and the association's matching are one compiled call and the several bodies'
+    bookkeeping is skipped (:meth:`Tracker._correct_unit`: the same numbers). Cameras are corrected one after the other
     (sequential update: equal to a joint one for independent pixel noise, and available as soon
     as a frame is). Indirect RIEKF: the frames of one exposure are gathered, stereo-matched and
     triangulated (:mod:`fusion.stereo`), the 3D points associated with the predicted markers by
@@ -92,11 +98,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fusion.assignment import linear_sum_assignment
-from fusion.association import assign, associate, associate_bodies, chi2_gate, explained_blobs
+from fusion.association import Association, assign, associate, associate_bodies, chi2_gate, explained_blobs
 from fusion.body_filter import MotionModel
 from fusion.exposure import ExposureGatherer
 from fusion.filter_base import InertialFilter
 from fusion.filters import FILTERS
+from fusion._layout import N_POSE_OUT as N_OUT
 from fusion.frame_clock import FrameClock
 from fusion.indirect import IndirectRIEKF
 from fusion.liekf import LIEKF
@@ -378,22 +385,23 @@ class Tracker:
             return None
         if not tr.initialized:  # no unit yet: estimates only once a tool is tracked (the tools at the IMU rate)
             return self._estimate_without_unit(imu.t_s) if self._tools_seen else None
-        if not f.propagate(imu):
+        out = np.empty(N_OUT)  # the state and the pose covariance (one array per sample: the estimate's)
+        if not f.propagate_pose(imu, out):
             if imu.t_s < f.t_s - f.params.time_tol_s:
                 return None  # out of order: ignored by the filter
         self._rollback.record(imu, f.t_s, self._snapshot)
-        while self._ahead and self._ahead[0].t_s <= f.t_s + f.params.time_tol_s:
-            self._camera_frame(self._ahead.pop(0))  # the IMU has caught up with a held frame
-            if not tr.active:
-                self._ahead.clear()
-        P_pose = f.pose_covariance()
-        tr.update_status(imu.t_s, P_pose)
-        x = f.state
-        unit = tr.body_state(x, P_pose, self._n_cam, self._unit_tip)
+        if self._ahead:
+            while self._ahead and self._ahead[0].t_s <= f.t_s + f.params.time_tol_s:
+                self._camera_frame(self._ahead.pop(0))  # the IMU has caught up with a held frame
+                if not tr.active:
+                    self._ahead.clear()
+            f.fill_pose(out)  # the frames corrected the state
+        tr.update_status(imu.t_s, out[16:52].reshape(6, 6))
+        unit = tr.body_state(out, self._n_cam, self._unit_tip)
         if not self._tools:
-            return tr.estimate(P_pose, self._n_cam, self.filter_name, x, (unit,))
+            return tr.estimate(out, self.filter_name, (unit,))
         bodies = (unit, *[t.state_at(f.t_s, self._n_cam) for t in self._tools])
-        return tr.estimate(P_pose, self._n_cam, self.filter_name, x, bodies, self._relative(bodies), self.reference)
+        return tr.estimate(out, self.filter_name, bodies, self._relative(bodies), self.reference)
 
     def _relative(self, bodies: tuple) -> tuple:
         """Every body but the reference in the reference's frame, with its tip (``()`` without one)."""
@@ -538,6 +546,8 @@ class Tracker:
         unit not, with ``skip_unit``: the indirect filter corrects by points). Returns the reports,
         with ``want_free`` the frame of the blobs no active body explains (neither assigned nor in a
         gate; else ``None``), and the associations by body."""
+        if not self._tools and not want_free and not skip_unit and self._primary.active:
+            return self._correct_unit(obs), None, {}
         cam = obs.camera
         uv = np.asarray(obs.uv_px, dtype=float).reshape(-1, 2)
         tracks = self._active()
@@ -567,18 +577,54 @@ class Tracker:
         for t, (uv_pred, Hp, _, _), a in zip(tracks, gating, assocs):
             if len(a.blob_idx) == 0:
                 r = none[t.name]
-                out[t.name] = r if n_free == r.n_rejected else replace(r, n_rejected=n_free)
+                out[t.name] = r if n_free == r.n_rejected else CorrectionReport(r.t_s, r.camera, 0, n_free, r.nis, 0)
                 continue
             if skip_unit and t is self._primary:
                 continue
             if self.config.adaptive_pixel_noise and Hp is not None:
                 self._observe_noise(t, obs.t_s, uv, uv_pred, Hp, a.blob_idx, a.marker_idx)
             rep = t.correct(obs.t_s, cam, uv[a.blob_idx], a.marker_idx)
-            out[t.name] = replace(rep, n_rejected=rep.n_rejected + len(a.rejected_blob_idx))
+            out[t.name] = CorrectionReport(rep.t_s, rep.camera, rep.n_used, rep.n_rejected + len(a.rejected_blob_idx),
+                                           rep.nis, rep.dof)  # (dataclasses.replace costs 5x more)
         free = None
         if want_free:
             free = CameraObservation(obs.t_s, cam, uv[~explained_blobs(uv, preds, assocs, self._gate2)])
         return out, free, by_name
+
+    def _correct_unit(self, obs: CameraObservation) -> dict[str, CorrectionReport]:
+        """:meth:`_associate_and_correct` of the Sensor Unit alone (a rig without tools, the unit
+        tracking, a direct filter): the same steps and numbers, the gating and the association's
+        matching in one compiled call (:meth:`fusion.filter_base.InertialFilter.gate_blobs`) and the
+        correction's post-fit residual in another, without the several bodies' bookkeeping."""
+        tr = self._primary
+        f = tr.filter
+        cam = obs.camera
+        t_s = obs.t_s
+        uv = np.ascontiguousarray(obs.uv_px, dtype=float).reshape(-1, 2)
+        m = len(uv)
+        if not 0 <= cam < self._n_cam:
+            return {tr.name: CorrectionReport(t_s, cam, 0, m, float("nan"), 0)}
+        f.propagate_to(t_s)  # (Track.prepare)
+        if m == 0:
+            return {tr.name: CorrectionReport(t_s, cam, 0, 0, float("nan"), 0)}
+        cfg = self.config
+        d2, matching, spd, bi, mj, rej, dv = f.gate_blobs(cam, uv, self._gate2)
+        if not spd:
+            raise ValueError("innovation covariances must be symmetric positive definite")
+        a = Association(bi, mj, rej, dv) if matching else assign(d2, self._gate2,
+                                                                 ambiguity_margin_d2=cfg.ambiguity_margin_d2)
+        if self.on_association is not None:
+            self.on_association(obs, {tr.name: a})
+        if cfg.adaptive_pixel_noise:
+            self.noise.quantisation.observe(uv)
+        if len(bi := a.blob_idx) == 0:
+            return {tr.name: CorrectionReport(t_s, cam, 0, m, float("nan"), 0)}
+        if cfg.adaptive_pixel_noise:  # before the correction: the predictions are the workspace's
+            uv_pred, Hp = f.gating_rows()
+            self._observe_noise(tr, t_s, uv, uv_pred, Hp, bi, a.marker_idx)
+        rep = tr.correct(t_s, cam, uv[bi], a.marker_idx)
+        return {tr.name: CorrectionReport(rep.t_s, rep.camera, rep.n_used, rep.n_rejected + len(a.rejected_blob_idx),
+                                          rep.nis, rep.dof)}
 
     def _observe_noise(self, track: Track, t_s: float, uv, uv_pred, Hp, blob_idx, marker_idx) -> None:
         """Offer one camera's labelled blobs to the pixel-noise estimate (a settled track only) and

@@ -1,0 +1,90 @@
+"""The tracker's compiled glue around the filter kernels (scalar loops, numba; run with
+``NUMBA_DISABLE_JIT=1`` for the readable reference).
+
+Per IMU sample the tracker needs the state and the pose covariance of the inertial filter after
+its propagation (:func:`fusion._kernels.propagate`): :func:`fill_pose` writes both into one array
+``out`` (:data:`N_OUT` floats) in one call (``state`` and ``pose_covariance`` are two calls and six
+allocations):
+
+``out[0:16]``  the state ``[p_C, v_C, q_BC (wxyz), a_b (B), w_b (B)]`` (``buf[0:16]``, :mod:`fusion._layout`);
+``out[16:52]`` the (6, 6) covariance of ``[dp_C, dtheta_C]``, row-major.
+
+(The propagation itself stays a call of its own: fused into the same kernel it was no faster --
+numba's dispatch of eleven arguments costs what the second call saved -- and its compiled copy
+added 30 ms to every process start.) Per camera frame of the Sensor Unit alone, :func:`gate_blobs`
+is the gating and the association's matching, :func:`post_fit_ss` the correction's post-fit
+residual.
+
+Each calls the same kernels as the filter's own methods (one implementation): the numbers are
+those of the calls it replaces, bit for bit (``tests/fusion/test_track_kernels.py``). Compiled at
+install as part of the ``filter`` group of :mod:`fusion._jit` (the console never compiles on the fusion thread).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from fusion import _kernels as _fk
+from fusion import _nav_kernels as _nk
+from fusion.association import _d2_matching
+from fusion._layout import B_X_END, N_POSE_OUT, O_POSE_P, O_POSE_X
+
+_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+
+O_X, O_P, N_OUT = O_POSE_X, O_POSE_P, N_POSE_OUT  # offsets in ``out`` (fusion._layout): state, pose covariance
+
+
+@njit(**_JIT)
+def fill_pose(spec, buf, cfg, out):
+    """``out`` (:data:`N_OUT`) = the state and the pose covariance of ``buf`` (no propagation)."""
+    for i in range(B_X_END):
+        out[O_X + i] = buf[i]
+    _fk.pose_cov(spec, buf, cfg, out[O_P:O_P + 36].reshape((6, 6)))
+
+
+@njit(**_JIT)
+def gate_blobs(spec, buf, cfg, cams, cam, mB, idx, Hs, uvh, depth, S, y, min_depth, gate_d2):
+    """One camera frame's gating in one call: :func:`fusion._kernels.innovation_cov` of every marker
+    (pixel rows left in ``Hs``, ``uvh``, ``depth``; ``S (n, 2, 2)``), the markers in front of the camera
+    (depth above ``min_depth``) and :func:`fusion.association._d2_matching` of the blobs ``y (m, 2)``
+    (what :meth:`fusion.filter_base.InertialFilter.gating` then :func:`fusion.association.associate`
+    compute, the same numbers)."""
+    _fk.innovation_cov(spec, buf, cfg, cams, cam, mB, idx, Hs, uvh, depth, S)
+    n = mB.shape[0]
+    valid = np.empty(n, np.bool_)
+    for j in range(n):
+        valid[j] = depth[j] > min_depth
+    return _d2_matching(y, uvh[:n], S, valid, gate_d2)
+
+
+@njit(**_JIT)
+def post_fit_ss(spec, buf, cams, cam, mB, idx, uv, Hs, uvh, depth, mm_per_px_per_m):
+    """The post-fit residual of the blobs ``uv (k, 2)`` of markers ``idx (k,)``: their pixel rows at the
+    current state (:func:`fusion._kernels.pixel_rows`, into the scratch ``Hs``, ``uvh``, ``depth``) and
+    :func:`fusion._nav_kernels.residual_ss` over them, ``(ss_px2, ss_mm2, n)``."""
+    k = len(idx)
+    _fk.pixel_rows(spec, buf, cams, cam, mB, idx, Hs, uvh, depth)
+    return _nk.residual_ss(uv, uvh[:k], np.arange(k), depth[:k], mm_per_px_per_m)
+
+
+def warm_up() -> None:
+    """Load (or compile, once per machine) the kernels of this module."""
+    from fusion._layout import B_Q, C_GAP, C_N, C_STEP, C_TOL, N_CFG, N_ERR, N_SPEC, S_A, S_NA, n_buf
+
+    spec = np.zeros(N_SPEC, dtype=np.int64)
+    spec[S_NA] = 1
+    spec[S_A:S_A + 3] = (0, 1, 1)
+    buf = np.zeros(n_buf(N_ERR))
+    buf[B_Q] = 1.0
+    cfg = np.zeros(N_CFG)
+    cfg[C_TOL], cfg[C_GAP], cfg[C_STEP], cfg[C_N] = 1e-7, 0.5, 0.005, N_ERR
+    out = np.empty(N_OUT)
+    fill_pose(spec, buf, cfg, out)
+    cams = np.zeros((1, 21))
+    cams[0, 0] = cams[0, 4] = cams[0, 8] = cams[0, 11] = 1.0
+    cams[0, 12] = cams[0, 13] = 500.0
+    mB = np.array([[0.01, 0.0, 0.0], [0.0, 0.01, 0.0]])
+    idx = np.arange(2)
+    Hs, uvh, depth = np.zeros((8, 6)), np.zeros((8, 2)), np.zeros(8)
+    gate_blobs(spec, buf, cfg, cams, 0, mB, idx, Hs, uvh, depth, np.empty((2, 2, 2)), np.zeros((3, 2)), 0.05, 13.8)
+    post_fit_ss(spec, buf, cams, 0, mB, idx, np.zeros((2, 2)), Hs, uvh, depth, 2.0)

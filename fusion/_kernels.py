@@ -39,14 +39,15 @@ from numba import njit
 
 from fusion._layout import (A_I, A_NEG_I, A_NEG_R, A_NEG_R_SKEW_A_B, A_NEG_SKEW_A_B, A_NEG_SKEW_F_C,
                             A_NEG_SKEW_W_B, A_SKEW_W_C, B_BA, B_BW, B_HA, B_HELD, B_HT, B_HW, B_P, B_PM, B_Q, B_V,
-                            BLK_P, BLK_TH, BLK_V, C_G, C_GAP, C_LINEAR, C_MIN_DEPTH, C_N, C_QC, C_R,
+                            BLK_P, BLK_TH, BLK_V, C_G, C_GAP, C_LINEAR, C_MIN_DEPTH, C_N, C_QC, C_QTD, C_R,
                             C_RESET, C_RESET_MIN2, C_STEP, C_TOL, N_CAM, N_CFG, N_ERR, N_MASK, N_SPEC, N_WS_PRED,
                             S_A, S_BIAS_CAM, S_NA, S_P_BODY, S_TH_RIGHT, W_A2, W_A3, W_AD, W_PHI, W_QD,
                             W_T, W_U, W_W, n_buf, update_ws_size)
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
-# columns of the error state a marker measurement depends on: dp (0:3), dtheta (6:9)
+# columns of the error state a marker measurement depends on: dp (0:3), dtheta (6:9), then the
+# static (time-offset) states 15.. when the rows have more than 6 columns (``_hcol``)
 _HC0, _HC1, _HC2, _HC3, _HC4, _HC5 = 0, 1, 2, 6, 7, 8
 
 
@@ -134,6 +135,13 @@ def _mat(buf, off, n):
 @njit(**_JIT)
 def _n_err(cfg):
     return int(cfg[C_N])
+
+
+@njit(**_JIT)
+def _hcol(c):
+    """Error-state column of column ``c`` of the stored rows ``Hs``: ``[dp (0:3), dtheta (6:9),
+    static states (15..)]``."""
+    return c if c < 3 else (c + 3 if c < 6 else c + 9)
 
 
 # --------------------------------------------------------------------------- block-sparse products
@@ -316,6 +324,8 @@ def _propagate_cov(A, cfg, dt, P, ws, wm):
             v = 0.5 * (W[i, j] + W[j, i])
             P[i, j] = v
             P[j, i] = v
+    for i in range(N_ERR, n):  # the time offsets' random walk
+        P[i, i] += cfg[C_QTD] * dt
 
 
 @njit(**_JIT)
@@ -559,10 +569,50 @@ def _pixel_rows(spec, buf, cams, cam, mB, idx, k, Hs, uvh, depth, row0):
     camera ``cam``: ``uvh[row0 + i]``, ``Hs[2 (row0 + i) : 2 (row0 + i) + 2]`` (the ``[dp, dtheta]``
     columns), ``depth[row0 + i]``. ``H = J [H_p, H_th]`` with ``J = d uv / d m_C`` and the marker
     Jacobian of the error frames: ``H_p = J`` (C) or ``J R`` (B), ``H_th = -J [R m_B]x`` (left,
-    rows ``(R m_B) x j``) or ``-J R [m_B]x`` (right, rows ``m_B x j`` of ``J R``)."""
+    rows ``(R m_B) x j``) or ``-J R [m_B]x`` (right, rows ``m_B x j`` of ``J R``).
+
+    Camera time offset (``Hs`` wider than 6: columns ``6..`` are the static states, the residual
+    offsets ``td``, one shared or one per camera; their values follow ``P`` in ``buf``): a frame
+    corrected at its stamped exposure ``t_e`` shows the pose at ``t_e - td`` (Li and Mourikis 2014;
+    not in the thesis). With the body's velocity ``v`` and rate ``w = w_m - w_b`` (the held IMU
+    sample) constant over ``td``, ``p(t_e - td) = p - td v`` and ``R(t_e - td) = R Exp(-td w)``, so
+    the predicted marker is ``m_C' = p - td v + R Exp(-td w) m_B`` (exact in the rotation, first
+    order in the velocity), and ``d uv / d td = -J (v + R' (w x m_B))``: minus the marker's image
+    velocity. ``H_p``, ``H_th`` are taken at the shifted pose; the terms ``-td`` of ``d/d xi_v``
+    and ``d/d xi_bw`` are left out (second order: ``td`` is a residual of a few ms).
+
+    Not in Li and Mourikis (whose Jacobian takes the raw gyro sample): the image velocity is an
+    estimate, ``mdot = v + R (w x m_B)`` with the noise of one gyro sample in ``w`` (variance
+    ``s_w^2`` per axis, stored after the offsets) and the filter's ``P_vv``. At rest its square is
+    all noise (``E|mdot|^2 = |mdot_true|^2 + tr P_vv + 2 s_w^2 |m_B|^2``) and the update took it for
+    information: the offset's standard deviation fell from 3 to 1 ms in 10 s without any motion.
+    The column is therefore scaled by ``k = sqrt(1 - noise / |mdot|^2)``, so that its information
+    ``k^2 |J mdot|^2`` is the unbiased one (``1 - 1e-3`` while waving), and set to zero where
+    ``|mdot|^2`` is below 9 times its noise (3 sigma: an image velocity not told from its noise;
+    without this cut the chi-square tail of the noise still lent information at rest)."""
     C = cams[cam]
-    R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])
+    nh = Hs.shape[1]
+    ns = nh - 6
     px, py, pz = buf[B_P], buf[B_P + 1], buf[B_P + 2]
+    qw, qx, qy, qz = buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3]
+    jt = 0
+    vx = vy = vz = wx = wy = wz = 0.0
+    noise_v = noise_w = 0.0
+    if ns > 0:
+        nn = N_ERR + ns
+        jt = 0 if ns == 1 else cam
+        td = buf[B_PM + nn * nn + jt]
+        noise_w = 2.0 * buf[B_PM + nn * nn + ns]  # 2 s_w^2: times |m_B|^2, the variance of |w x m_B|
+        o_v = B_PM + 3 * nn + 3
+        noise_v = buf[o_v] + buf[o_v + nn + 1] + buf[o_v + 2 * nn + 2]  # tr P_vv
+        vx, vy, vz = buf[B_V], buf[B_V + 1], buf[B_V + 2]
+        if buf[B_HELD] != 0.0:
+            wx, wy, wz = buf[B_HW] - buf[B_BW], buf[B_HW + 1] - buf[B_BW + 1], buf[B_HW + 2] - buf[B_BW + 2]
+        if td != 0.0:
+            px, py, pz = px - td * vx, py - td * vy, pz - td * vz
+            ew, ex, ey, ez = _qexp(-td * wx, -td * wy, -td * wz)
+            qw, qx, qy, qz = _qmul(qw, qx, qy, qz, ew, ex, ey, ez)
+    R = _rot9(qw, qx, qy, qz)
     body_p = spec[S_P_BODY] != 0
     body_th = spec[S_TH_RIGHT] != 0
     M = (C[0] * R[0] + C[1] * R[3] + C[2] * R[6], C[0] * R[1] + C[1] * R[4] + C[2] * R[7],
@@ -611,6 +661,22 @@ def _pixel_rows(spec, buf, cams, cam, mB, idx, k, Hs, uvh, depth, row0):
         Hs[h0 + 1, 3] = ly * j[5] - lz * j[4]
         Hs[h0 + 1, 4] = lz * j[3] - lx * j[5]
         Hs[h0 + 1, 5] = lx * j[4] - ly * j[3]
+        if ns > 0:  # d uv / d td = -J (v + R (w x m_B))
+            cx_ = wy * d - wz * b
+            cy_ = wz * a - wx * d
+            cz_ = wx * b - wy * a
+            mx = vx + R[0] * cx_ + R[1] * cy_ + R[2] * cz_
+            my = vy + R[3] * cx_ + R[4] * cy_ + R[5] * cz_
+            mz = vz + R[6] * cx_ + R[7] * cy_ + R[8] * cz_
+            m2 = mx * mx + my * my + mz * mz
+            nz_ = noise_v + noise_w * (a * a + b * b + d * d)
+            kk = math.sqrt(1.0 - nz_ / m2) if m2 > 9.0 * nz_ else 0.0  # below 3 sigma: noise
+            mx, my, mz = kk * mx, kk * my, kk * mz
+            for s_ in range(ns):
+                Hs[h0, 6 + s_] = 0.0
+                Hs[h0 + 1, 6 + s_] = 0.0
+            Hs[h0, 6 + jt] = -(J[0] * mx + J[1] * my + J[2] * mz)
+            Hs[h0 + 1, 6 + jt] = -(J[3] * mx + J[4] * my + J[5] * mz)
 
 
 @njit(**_JIT)
@@ -654,9 +720,8 @@ def predict_markers(spec, buf, cams, cam, mB, idx, Hs, uv, H, depth):
     _pixel_rows(spec, buf, cams, cam, mB, idx, n, Hs, uv, depth, 0)
     for i in range(n):
         for r in range(2):
-            for c in range(3):
-                H[i, r, c] = Hs[2 * i + r, c]
-                H[i, r, 6 + c] = Hs[2 * i + r, 3 + c]
+            for c in range(Hs.shape[1]):
+                H[i, r, _hcol(c)] = Hs[2 * i + r, c]
 
 
 @njit(**_JIT)
@@ -703,20 +768,20 @@ def innovation_cov(spec, buf, cfg, cams, cam, mB, idx, Hs, uvh, depth, S):
     n = mB.shape[0]
     _pixel_rows(spec, buf, cams, cam, mB, idx, n, Hs, uvh, depth, 0)
     P = _mat(buf, B_PM, _n_err(cfg))
-    cols = (_HC0, _HC1, _HC2, _HC3, _HC4, _HC5)
-    Pp = np.empty((6, 6))
-    for a in range(6):
-        for b in range(6):
-            Pp[a, b] = P[cols[a], cols[b]]
+    nh = Hs.shape[1]
+    Pp = np.empty((nh, nh))
+    for a in range(nh):
+        for b in range(nh):
+            Pp[a, b] = P[_hcol(a), _hcol(b)]
     for i in range(n):
         for r in range(2):
             hr = 2 * i + r
             for s in range(2):
                 hs = 2 * i + s
                 acc = 0.0
-                for a in range(6):
+                for a in range(nh):
                     t = 0.0
-                    for b in range(6):
+                    for b in range(nh):
                         t += Pp[a, b] * Hs[hs, b]
                     acc += Hs[hr, a] * t
                 S[i, r, s] = acc
@@ -749,7 +814,7 @@ def stack_pixels(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, row0
         r = row0 + n
         if depth[r] > cfg[C_MIN_DEPTH] and math.isfinite(uv[n, 0]) and math.isfinite(uv[n, 1]):
             if m != r:
-                for c in range(6):
+                for c in range(Hs.shape[1]):
                     Hs[2 * m, c] = Hs[2 * r, c]
                     Hs[2 * m + 1, c] = Hs[2 * r + 1, c]
             y[2 * m] = uv[n, 0] - uvh[r, 0]
@@ -841,6 +906,9 @@ def _retract(spec, buf, d):
     buf[B_Q + 1] = nq[1]
     buf[B_Q + 2] = nq[2]
     buf[B_Q + 3] = nq[3]
+    n = d.shape[0]
+    for i in range(N_ERR, n):  # static states (time offsets): additive
+        buf[B_PM + n * n + i - N_ERR] += d[i]
 
 
 @njit(**_JIT)
@@ -911,7 +979,8 @@ def _reset(spec, Pn, d, R, tmp):
 
 @njit(**_JIT)
 def update(spec, buf, cfg, Hs, y, m, r_px, Rm, use_Rm, ws):
-    """Kalman update with ``H`` given by its ``(m, 6)`` columns ``[dp, dtheta]`` (``Hs[:m]``),
+    """Kalman update with ``H`` given by its ``(m, 6)`` columns ``[dp, dtheta]`` (``Hs[:m]``; wider:
+    then the static states' columns too, :func:`_hcol`),
     innovation ``y[:m]`` and noise ``r_px I`` or ``Rm (m, m)`` when ``use_Rm``: ``S = H P H^T + R``
     by Cholesky, ``K = P H^T S^-1``, ``dx = K y`` retracted, Joseph form ``P = (I - K H) P (I - K
     H)^T + K R K^T``, then the reset Jacobian when ``covariance_reset`` and the attitude correction
@@ -919,7 +988,7 @@ def update(spec, buf, cfg, Hs, y, m, r_px, Rm, use_Rm, ws):
     definite or a non-finite result; the state is left unchanged)."""
     n = _n_err(cfg)
     P = _mat(buf, B_PM, n)
-    cols = (_HC0, _HC1, _HC2, _HC3, _HC4, _HC5)
+    nh = Hs.shape[1]  # [dp, dtheta] and the static states' columns (_hcol)
     o = 0
     PHt = ws[o:o + n * m].reshape((n, m))
     o += n * m
@@ -940,15 +1009,15 @@ def update(spec, buf, cfg, Hs, y, m, r_px, Rm, use_Rm, ws):
     for i in range(n):
         for r in range(m):
             s = 0.0
-            for c in range(6):
-                s += P[i, cols[c]] * Hs[r, c]
+            for c in range(nh):
+                s += P[i, _hcol(c)] * Hs[r, c]
             PHt[i, r] = s
     # S = H P H^T + R (lower triangle), Cholesky in place (LAPACK dpotrf's test: pivot > 0)
     for r in range(m):
         for s_ in range(r + 1):
             acc = 0.0
-            for c in range(6):
-                acc += Hs[r, c] * PHt[cols[c], s_]
+            for c in range(nh):
+                acc += Hs[r, c] * PHt[_hcol(c), s_]
             L[r, s_] = acc + (Rm[r, s_] if use_Rm else (r_px if r == s_ else 0.0))
     for j in range(m):
         d = L[j, j]
@@ -1006,8 +1075,8 @@ def update(spec, buf, cfg, Hs, y, m, r_px, Rm, use_Rm, ws):
     for i in range(n):
         for r in range(m):
             s = 0.0
-            for c in range(6):
-                s += M[i, cols[c]] * Hs[r, c]
+            for c in range(nh):
+                s += M[i, _hcol(c)] * Hs[r, c]
             if use_Rm:
                 for q in range(m):
                     s -= X[q, i] * Rm[q, r]

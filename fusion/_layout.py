@@ -4,7 +4,11 @@
 ``buf`` (float64, :func:`n_buf`) holds everything that defines the estimate except the time:
 ``x = [p (0:3), v (3:6), q wxyz (6:10), a_b (10:13), w_b (13:16)]``, the held IMU sample
 (flag 16, time 17, rate 18:21, specific force 21:24) and ``P`` (``n x n``, row-major) from 24 on,
-``n = N_ERR`` (15) plus the filter's extra static states, if any.
+``n = N_ERR`` (15) plus the filter's extra static states, if any; the static states' values follow
+``P`` (``B_PM + n*n`` on, :func:`b_static`), then (when there are any) the variance of one axis of
+the gyro's white noise in one sample (rad^2/s^2; for the time offset's Jacobian). The static states are the cameras' time-offset
+residuals (``--estimate-time-offset``, :mod:`fusion.filter_base`): one shared by every camera, or
+one per camera; their columns of a pixel row's ``H`` follow ``[dp, dtheta]`` (``Hs (m, 6 + n - 15)``).
 ``cfg`` (float64, ``N_CFG``) holds the parameters (``C_*``). A camera is one row of ``N_CAM``
 floats: ``R_Ci_C`` row-major (0:9), ``t_Ci_C`` (9:12), ``fx, fy, cx, cy`` (12:16), ``dist`` (16:21).
 
@@ -22,7 +26,12 @@ B_PM = 24
 
 
 def n_buf(n: int = N_ERR) -> int:
-    """Floats of ``buf`` for an ``n``-dimensional error state."""
+    """Floats of ``buf`` for an ``n``-dimensional error state (``P`` and the static states' values)."""
+    return B_PM + n * n + (n - N_ERR) + (1 if n > N_ERR else 0)
+
+
+def b_static(n: int) -> int:
+    """Offset in ``buf`` of the first static state's value (``n - 15`` of them)."""
     return B_PM + n * n
 
 
@@ -33,7 +42,8 @@ C_TOL, C_GAP, C_STEP, C_LINEAR, C_MIN_DEPTH, C_R, C_RESET, C_RESET_MIN2 = 0, 1, 
 C_G = 8  # 8:11 gravity in C
 C_QC = 11  # 11:26 diagonal of Qc
 C_N = C_QC + N_ERR  # error-state dimension n (as a float)
-N_CFG = C_N + 1
+C_QTD = C_N + 1  # random-walk density^2 of the static (time-offset) states, s^2/s
+N_CFG = C_N + 2
 
 N_CAM = 21
 

@@ -129,6 +129,21 @@ Implementation (one)
     4.7 us, one camera's correction with 4 markers 8 us, a joint stereo correction 15 us, gating
     predictions of one camera 4 us.
 
+Camera time offset (``FilterParams.estimate_time_offset``; Li and Mourikis 2014, as OpenVINS; not in the thesis)
+    The error state gains static states after the navigation 15: the residual camera time offsets
+    ``td`` on top of the rig's ``cameras[i].time_offset_s`` (which the pipeline already applied: a
+    frame arrives at its stamped exposure ``t_e``), one shared by every camera (they are triggered
+    together) or, when the rig's offsets differ, one per camera (at most ``N_ERR_MAX - 15``). The
+    model: the blobs of a frame at ``t_e`` are the projection of the pose at ``t_e - td``; the
+    prediction shifts the pose by ``td`` with the body's velocity and rate (``_kernels._pixel_rows``),
+    whose pixel Jacobian w.r.t. ``td`` is minus the marker's image velocity. ``td`` is additive
+    (``td = td_hat + xi_td``), has no dynamics but a random walk (``time_offset_walk_s_rtHz``) and a
+    prior ``time_offset_prior_std_s``. Without motion the column is zero: the offset is not observable,
+    its variance stays at the prior (plus the walk) and the estimate does not move (tested). Fail-safe:
+    the estimate is clipped to +-``max_time_offset_s`` (a frame interval; the tracker sets it from the
+    measured camera interval), counted in ``n_time_offset_clipped``. A re-initialisation keeps what was
+    learnt of ``td``. The indirect filter (3D points) does not take it.
+
 Public API (the tracker swaps filters through it)
     ``F(rig, params=None, *, markers_B_m=None)``; :meth:`initialize`,
     :meth:`propagate`, :meth:`propagate_to`, :meth:`correct`,
@@ -151,8 +166,8 @@ from fusion import so3
 from fusion._jit import kernels
 from fusion._jit import warm_up as _warm_up
 from fusion._layout import B_BA, B_BW, B_HA, B_HELD, B_HT, B_HW, B_P, B_PM, B_Q, B_V, B_X_END, C_N, N_CFG, N_MASK
-from fusion._layout import N_SPEC, N_WS_PRED, S_A, S_BIAS_CAM, S_NA, S_P_BODY, S_TH_RIGHT, S_V_BODY, n_buf
-from fusion._layout import update_ws_size
+from fusion._layout import N_ERR_MAX, N_SPEC, N_WS_PRED, S_A, S_BIAS_CAM, S_NA, S_P_BODY, S_TH_RIGHT, S_V_BODY
+from fusion._layout import C_QTD, b_static, n_buf, update_ws_size
 from fusion.camera import camera_row, project
 from fusion.params import FilterParams
 from fusion.types import N_ERR, CorrectionReport, ImuSample, NavState
@@ -225,6 +240,19 @@ def filter_spec(frames: ErrorFrames, a_blocks) -> np.ndarray:
     return spec
 
 
+def time_offset_states(n_cameras: int, offsets_s, estimate: bool) -> int:
+    """Number of time-offset states: 0 (not estimated), 1 (one shared by every camera: they are
+    triggered together, the rig's offsets are equal) or one per camera (the rig's offsets differ)."""
+    if not estimate:
+        return 0
+    off = [float(o) for o in offsets_s]
+    n = 1 if not off or max(off) - min(off) <= 1e-9 else n_cameras
+    if N_ERR + n > N_ERR_MAX:
+        raise ValueError(f"estimate_time_offset: {n} cameras with different offsets need {n} time-offset states, "
+                         f"at most {N_ERR_MAX - N_ERR}")
+    return n
+
+
 # --------------------------------------------------------------------------- the filter
 
 
@@ -259,11 +287,24 @@ class InertialFilter:
         self._idx_all = np.arange(len(m), dtype=np.int64)
         self._cams = np.array([camera_row(c) for c in self.cameras], dtype=float).reshape(len(self.cameras), -1)
         self.gravity_C_m_s2 = np.array(rig.gravity_C_m_s2, dtype=float)
-        self._n = N_ERR
+        if params is None:
+            params = FilterParams.from_rig(rig)
+        self._ntd = time_offset_states(len(self.cameras), [getattr(c, "time_offset_s", 0.0) for c in self.cameras],
+                                       params.estimate_time_offset)
+        if self._ntd and self.measurement != "pixels":
+            raise ValueError(f"estimate_time_offset: not available for the {self.name} filter (3D points); "
+                             "use riekf, liekf or mekf")
+        self._n = N_ERR + self._ntd
+        self._b_td = b_static(self._n)
+        rate = float(getattr(rig, "camera_rate_hz", 0.0) or 0.0)
+        #: the bound of the estimated residual offsets (fail-safe; the tracker sets it to the measured
+        #: camera interval): a larger estimate is clipped and counted
+        self.max_time_offset_s = 1.0 / rate if rate > 0 else 0.02
+        self._td_learnt = False  # a re-initialisation keeps td once a filter ran
         self._A = np.zeros((N_ERR, N_ERR))
         # the estimate (fusion._layout): preallocated, written in place by the kernels
         self._buf = np.zeros(n_buf(self._n))
-        self._Pv = self._buf[B_PM:].reshape(self._n, self._n)
+        self._Pv = self._buf[B_PM:self._b_td].reshape(self._n, self._n)
         self._Pv[...] = np.eye(self._n)
         self._buf[B_Q] = 1.0
         self._t = float("nan")
@@ -273,7 +314,7 @@ class InertialFilter:
         self._rows_cap = 0
         self._ensure_rows(max(2 * len(m) * len(self.cameras), 3 * len(m)))
         self._k = kernels()
-        self.params = params if params is not None else FilterParams.from_rig(rig)  # sets _cfg
+        self.params = params  # sets _cfg
         self.initialized = False
         self._reset_counters()
 
@@ -283,7 +324,7 @@ class InertialFilter:
             return
         cap = max(m, 2 * self._rows_cap)
         self._rows_cap = cap
-        self._Hs_ws = np.zeros((cap, 6))
+        self._Hs_ws = np.zeros((cap, 6 + self._ntd))  # [dp, dtheta] columns, then the time offsets
         self._y_ws = np.zeros(cap)
         self._uvh_ws = np.zeros((cap, 2))
         self._mh_ws = np.zeros((cap, 3))
@@ -299,6 +340,7 @@ class InertialFilter:
         self.n_gaps = 0  # intervals longer than max_gap_s (not integrated)
         self.n_no_input = 0  # propagations without any held IMU sample
         self.n_bad_update = 0  # updates refused (S not positive definite, non-finite)
+        self.n_time_offset_clipped = 0  # corrections whose time offset hit +-max_time_offset_s
 
     # ------------------------------------------------------------------ the specification (numpy)
 
@@ -335,13 +377,19 @@ class InertialFilter:
         next step or update uses them."""
         if not isinstance(params, FilterParams):
             raise TypeError(f"params must be FilterParams, got {type(params).__name__}")
+        if bool(params.estimate_time_offset) != bool(self._ntd):
+            raise ValueError("estimate_time_offset cannot change at run time: construct a new filter")
         self._params = pr = params
         cfg = np.zeros(N_CFG)
         cfg[:C_N] = [pr.time_tol_s, pr.max_gap_s, pr.max_step_s, 1.0 if pr.input_hold == "linear" else 0.0,
                      pr.min_depth_m, pr.sigma_px ** 2, 1.0 if pr.covariance_reset else 0.0,
                      pr.reset_min_angle_rad ** 2, *self.gravity_C_m_s2.tolist(), *pr.qc_diag.tolist()]
         cfg[C_N] = self._n
+        cfg[C_QTD] = pr.time_offset_walk_s_rtHz ** 2 if self._ntd else 0.0
         self._cfg = cfg
+        if self._ntd:  # the gyro's white noise in one sample (the time offset's Jacobian, _kernels._pixel_rows)
+            rate = float(getattr(self.rig.imu, "rate_hz", 0.0) or 0.0)
+            self._buf[self._b_td + self._ntd] = pr.xi_w ** 2 * (rate if rate > 0 else 250.0)
         self._r_px = pr.sigma_px ** 2
 
     def snapshot(self):
@@ -363,8 +411,41 @@ class InertialFilter:
 
     @property
     def P(self) -> np.ndarray:
-        """Error covariance (15, 15) in this filter's own error coordinates (a copy)."""
+        """Error covariance (n, n) in this filter's own error coordinates (a copy; n = 15 plus the
+        time offsets)."""
         return self._Pv.copy()
+
+    @property
+    def n_time_offsets(self) -> int:
+        """Time-offset states (0: not estimated, 1: shared, else one per camera)."""
+        return self._ntd
+
+    @property
+    def time_offset_s(self) -> np.ndarray:
+        """The estimated residual camera time offsets (s, on top of the rig's; a copy; empty when not
+        estimated). A frame at ``t_e`` shows the pose at ``t_e - td``."""
+        return self._buf[self._b_td:self._b_td + self._ntd].copy()
+
+    @property
+    def time_offset_std_s(self) -> np.ndarray:
+        """Their standard deviations (s)."""
+        d = np.diag(self._Pv)[N_ERR:]
+        return np.sqrt(np.clip(d, 0.0, None))
+
+    def set_time_offset(self, td_s, std_s=None) -> None:
+        """Set the residual offsets (and their standard deviations, dropping their correlations);
+        for tests and a warm start."""
+        td = np.broadcast_to(np.asarray(td_s, dtype=float), (self._ntd,))
+        if not np.all(np.isfinite(td)):
+            raise ValueError(f"time offsets must be finite, got {td_s!r}")
+        self._buf[self._b_td:self._b_td + self._ntd] = td
+        if std_s is not None:
+            sd = np.broadcast_to(np.asarray(std_s, dtype=float), (self._ntd,))
+            for j in range(self._ntd):
+                i = N_ERR + j
+                self._Pv[i, :] = 0.0
+                self._Pv[:, i] = 0.0
+                self._Pv[i, i] = float(sd[j]) ** 2
 
     @property
     def state(self) -> NavState:
@@ -409,6 +490,16 @@ class InertialFilter:
         if P0 is None:
             P0 = self.params.P0_common()
         P0 = np.array(P0, dtype=float)
+        n, ntd = self._n, self._ntd
+        if ntd and P0.shape == (N_ERR, N_ERR):  # the time offsets: what was learnt, else the prior
+            full = np.zeros((n, n))
+            full[:N_ERR, :N_ERR] = P0
+            if self._td_learnt:
+                full[N_ERR:, N_ERR:] = self._Pv[N_ERR:, N_ERR:]
+            else:
+                full[N_ERR:, N_ERR:] = np.eye(ntd) * self.params.time_offset_prior_std_s ** 2
+                self._buf[self._b_td:self._b_td + ntd] = 0.0
+            P0 = full
         if P0.shape != (self._n, self._n) or not np.all(np.isfinite(P0)):
             raise ValueError(f"P0 must be a finite ({self._n}, {self._n}) matrix, got shape {P0.shape}")
         P0 = 0.5 * (P0 + P0.T)
@@ -420,6 +511,7 @@ class InertialFilter:
         self._t = t
         self._buf[B_HELD] = 0.0
         self.initialized = True
+        self._td_learnt = bool(ntd)
         self._reset_counters()
 
     def _require_init(self) -> None:
@@ -509,6 +601,8 @@ class InertialFilter:
         Pc[3:6, 3:6] += sv ** 2 * np.eye(3)
         Pc[6:9, 6:9] += (sw * dt) ** 2 * np.eye(3)
         Pc[9:15, 9:15] += np.diag(pr.qc_diag[9:]) * dt
+        if self._ntd:
+            Pc[N_ERR:, N_ERR:] += np.eye(self._ntd) * pr.time_offset_walk_s_rtHz ** 2 * dt
         P = self._to_common(Pc, inverse=True)
         self._Pv[...] = 0.5 * (P + P.T)
 
@@ -616,7 +710,20 @@ class InertialFilter:
             self.n_bad_update += 1
             return None
         self.n_correct += 1
+        if self._ntd:
+            self._bound_time_offset()
         return nis
+
+    def _bound_time_offset(self) -> None:
+        """Fail-safe: a residual offset beyond +-``max_time_offset_s`` (a frame interval) is clipped
+        there and counted, so a diverging offset cannot shift the poses silently (the tracker
+        reports it in its health)."""
+        b, o, lim = self._buf, self._b_td, self.max_time_offset_s
+        for j in range(self._ntd):
+            v = b[o + j]
+            if not -lim <= v <= lim:
+                b[o + j] = math.copysign(lim, v) if v == v else 0.0
+                self.n_time_offset_clipped += 1
 
     def _update(self, Hs: np.ndarray, y: np.ndarray, Rm) -> float | None:
         """Kalman update with ``H`` given by its ``(m, 6)`` columns ``H_COLS``, innovation ``y (m,)``
@@ -669,7 +776,7 @@ class InertialFilter:
         S = np.empty((n, 2, 2))
         self._k.innovation_cov(self._spec, self._buf, self._cfg, self._cams, cam, self.markers_B_m, self._idx_all,
                                self._Hs_ws, self._uvh_ws, self._depth_ws, S)
-        return (self._uvh_ws[:n].copy(), self._Hs_ws[:2 * n].reshape(n, 2, 6).copy(),
+        return (self._uvh_ws[:n].copy(), self._Hs_ws[:2 * n, :6].copy().reshape(n, 2, 6),
                 self._depth_ws[:n].copy(), S)
 
     def _pixel_model(self, cam: int, idx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -677,9 +784,10 @@ class InertialFilter:
         current state (the kernel's pixel rows; for tests)."""
         idx = np.ascontiguousarray(idx, dtype=np.int64).reshape(-1)
         k = len(idx)
-        Hs, uvh, depth = np.empty((2 * k, 6)), np.empty((k, 2)), np.empty(k)
+        nh = 6 + self._ntd
+        Hs, uvh, depth = np.empty((2 * k, nh)), np.empty((k, 2)), np.empty(k)
         self._k.pixel_rows(self._spec, self._buf, self._cams, int(cam), self.markers_B_m, idx, Hs, uvh, depth)
-        return uvh, Hs.reshape(k, 2, 6), depth
+        return uvh, Hs.reshape(k, 2, nh), depth
 
     def measure(self, x: NavState, camera: int) -> np.ndarray:
         """Pixel coordinates ``(n, 2)`` of every marker in ``camera`` for a state ``x`` (the

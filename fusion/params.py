@@ -75,6 +75,15 @@ class FilterParams:
     reset_min_angle_rad: float = 1e-3
     # markers closer to a camera than this (along its optical axis) are not used
     min_depth_m: float = 0.05
+    # online camera time offset (``--estimate-time-offset``, fusion.filter_base): the residual on top of
+    # the rig's cameras[i].time_offset_s as a static error state, one shared by every camera (or one
+    # per camera when the rig's offsets differ), with a prior standard deviation (a few ms: what an
+    # uncalibrated stamp is typically off by; the rig's offsets carry no uncertainty of their own) and
+    # a random walk (a latency that changes slowly, e.g. with the blob count or the firmware's load:
+    # 1e-5 s/sqrt(s) lets it move 0.1 ms in 100 s, far below what motion resolves in a few seconds)
+    estimate_time_offset: bool = False
+    time_offset_prior_std_s: float = 0.003
+    time_offset_walk_s_rtHz: float = 1e-5
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -82,10 +91,10 @@ class FilterParams:
             if isinstance(v, float) and not math.isfinite(v):
                 raise ValueError(f"FilterParams.{f.name} must be finite, got {v}")
         for name in ("xi_a", "xi_w", "xi_ab", "xi_wb", "reset_min_angle_rad", "sigma_p0_m", "sigma_v0_m_s", "sigma_theta0_rad",
-                     "sigma_ba0_m_s2", "sigma_bw0_rad_s", "gap_sigma_v_m_s", "gap_sigma_w_rad_s"):
+                     "sigma_ba0_m_s2", "sigma_bw0_rad_s", "gap_sigma_v_m_s", "gap_sigma_w_rad_s", "time_offset_walk_s_rtHz"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"FilterParams.{name} must not be negative, got {getattr(self, name)}")
-        for name in ("sigma_px", "max_step_s", "max_gap_s", "time_tol_s", "min_depth_m"):
+        for name in ("sigma_px", "max_step_s", "max_gap_s", "time_tol_s", "min_depth_m", "time_offset_prior_std_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"FilterParams.{name} must be positive, got {getattr(self, name)}")
         if self.input_hold not in ("linear", "zoh"):

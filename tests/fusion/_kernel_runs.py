@@ -5,6 +5,7 @@ the recorded inputs through every filter and writes every number the runs produc
 the same in-process with the compiled kernels and compares. Paths: linear and zero-order input
 hold, sub-steps (dropped samples), frames between IMU samples (``propagate_to``), per-camera and
 joint updates, large first corrections (reset Jacobian), a non-finite blob, a single-marker camera,
+time-offset states (one shared, one per camera),
 gating predictions and covariance views, a gap, reordered samples, coasting without input, a late
 frame, a refused update, snapshot/restore, a parameter swap, indirect point updates, and the
 camera projection with distortion.
@@ -71,9 +72,9 @@ def _gating(out: dict, key: str, f, cam: int) -> None:
     out[key + ".common"] = f.covariance_common()
 
 
-def run_with_corrections(rig, d: dict, F, hold: str, out: dict) -> None:
-    f = F(rig, FilterParams.from_rig(rig, sigma_px=0.5, input_hold=hold))
-    key = f"{F.name}.{hold}"
+def run_with_corrections(rig, d: dict, F, hold: str, out: dict, time_offset: bool = False) -> None:
+    f = F(rig, FilterParams.from_rig(rig, sigma_px=0.5, input_hold=hold, estimate_time_offset=time_offset))
+    key = f"{F.name}.{hold}" + (f".td{f.n_time_offsets}" if time_offset else "")
     f.initialize(d["t_imu"][0], _nav(d["x0"]))
     rng = np.random.default_rng(3)
     nis = []
@@ -105,6 +106,8 @@ def run_with_corrections(rig, d: dict, F, hold: str, out: dict) -> None:
             _gating(out, f"{key}.{k}", f, k // 50 % 2)
     out[key + ".nis"] = np.array(nis)
     _record(out, key, f)
+    if time_offset:
+        out[key + ".td"] = np.r_[f.time_offset_s, f.time_offset_std_s, f.n_time_offset_clipped]
     out[key + ".Phi"], out[key + ".Qd"] = f.discretise(0.004)
     out[key + ".A"] = f.A_matrix()
 
@@ -178,6 +181,10 @@ def run_all(rig, d: dict) -> dict:
             run_with_corrections(rig, d, F, hold, out)
     for F in (RIEKF, LIEKF, MEKF):
         run_time_handling(rig, d, F, out)
+        run_with_corrections(rig, d, F, "linear", out, time_offset=True)  # one shared time offset
+    # one time offset per camera (the rig's offsets differ)
+    cams = tuple(dataclasses.replace(c, time_offset_s=0.002 * i) for i, c in enumerate(rig.cameras))
+    run_with_corrections(dataclasses.replace(rig, cameras=cams), d, RIEKF, "zoh", out, time_offset=True)
     run_points(rig, d, out)
     run_camera(rig, out)
     return out

@@ -41,6 +41,8 @@ def test_compiled_kernels_equal_the_interpreted_reference(thesis_rig, tmp_path):
     assert got["riekf.linear.n"][1] > 40 and got["points.n"][1] > 10
     assert np.isnan(got["riekf.time.refused"]).sum() == 0 and got["riekf.time.refused"][0] == 1
     assert got["riekf.time.n"][4] == 2 and got["riekf.time.n"][2] == 2  # gaps, out of order
+    # the time-offset states moved (one shared; one per camera)
+    assert got["riekf.linear.td1.td"][0] != 0.0 and np.all(got["riekf.zoh.td2.td"][:2] != 0.0)
 
 
 def test_importing_the_filters_loads_no_kernels():

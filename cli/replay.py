@@ -25,6 +25,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--relative-to", default=None, metavar="NAME",
                    help="write the poses in this body's frame (position of the body origin in it, q from the "
                         "body to it; tracking only while both bodies are); default body: the Sensor Unit")
+    p.add_argument("--estimate-time-offset", action="store_true",
+                   help="estimate the camera time offset online on top of the rig's cameras[i].time_offset_s "
+                        "(one shared, or one per camera when the rig's offsets differ; riekf, liekf, mekf); "
+                        "adds the columns time_offset_s, std_time_offset_s (or one pair per camera) to the CSV")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
@@ -39,7 +43,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.sigma_px is not None and not (args.sigma_px > 0):
         raise CliError(f"--sigma-px must be positive, got {args.sigma_px}")
-    options = ReplayOptions(sigma_px=args.sigma_px, rig_tuning=args.rig_tuning)
+    if args.estimate_time_offset and args.filter not in ("riekf", "liekf", "mekf"):
+        raise CliError(f"--estimate-time-offset needs the riekf, liekf or mekf filter, not {args.filter}")
+    options = ReplayOptions(sigma_px=args.sigma_px, rig_tuning=args.rig_tuning,
+                            estimate_time_offset=args.estimate_time_offset)
     data, sidecar = read_recording(args.recording)
     rig = load_rig(args.rig) if args.rig else None
     per_body = args.body is not None or args.relative_to is not None
@@ -106,7 +113,10 @@ def run(args: argparse.Namespace) -> int:
             f"(+{load_s:.1f} s loading compiled kernels); "
             f"status {h['status']}, {h['initialisations']} initialisation(s), {h['losses']} loss(es), "
             f"dropped frames {sum(res.decoder_stats['dropped'].values())}"
-            + (f", pixel noise {h['sigma_px']:.2f} px" if 'sigma_px' in h else "") + "\n")
+            + (f", pixel noise {h['sigma_px']:.2f} px" if 'sigma_px' in h else "")
+            + (", time offset " + ", ".join(f"{1e3 * o:.3f} +- {1e3 * s:.3f} ms" for o, s in
+                                            zip(h["time_offset"]["offset_s"], h["time_offset"]["std_s"]))
+               if "time_offset" in h else "") + "\n")
     if not res.estimates:
         raise CliError(f"no estimate: the tracker never initialised ({res.health.get('last_init_failure') or 'no camera frames'})")
     return 0

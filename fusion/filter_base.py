@@ -432,6 +432,17 @@ class InertialFilter:
         d = np.diag(self._Pv)[N_ERR:]
         return np.sqrt(np.clip(d, 0.0, None))
 
+    def time_offsets(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """``(offsets, stds)`` (s): the rig's ``time_offset_s`` plus the estimated residual, one shared
+        (camera 0's rig offset: they are equal) or one per camera; empty when not estimated."""
+        k = self._ntd
+        if not k:
+            return (), ()
+        b, o, P = self._buf, self._b_td, self._Pv
+        base = [getattr(c, "time_offset_s", 0.0) for c in self.cameras[:k]]
+        return (tuple(float(base[j]) + float(b[o + j]) for j in range(k)),
+                tuple(math.sqrt(max(float(P[N_ERR + j, N_ERR + j]), 0.0)) for j in range(k)))
+
     def set_time_offset(self, td_s, std_s=None) -> None:
         """Set the residual offsets (and their standard deviations, dropping their correlations);
         for tests and a warm start."""

@@ -382,6 +382,8 @@ class Track:
             x = f.state
         h = self.health
         mu = bodies[0].markers_used if bodies else tuple(h.markers_used.get(c, 0) for c in range(n_cameras))
+        td, td_sd = f.time_offsets() if f.n_time_offsets else ((), ())
         return Estimate(f.t_s, x.p_C, x.q_BC, x.v_C, x.a_b_B_m_s2, x.w_b_B_rad_s, P_pose, self.status, h.last_nis,
                         mu, nis_dof=h.last_dof, loss_reason=h.loss_reason, filter=filter_name, body=self.name,
-                        bodies=bodies, relative=relative, reference=reference)
+                        bodies=bodies, relative=relative, reference=reference, time_offset_s=td,
+                        time_offset_std_s=td_sd)

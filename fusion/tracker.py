@@ -85,6 +85,7 @@ Bodies (navigation)
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -228,8 +229,11 @@ class Tracker:
         self._n_cam = len(rig.cameras)
         unit = rig.sensor_units[unit_index]
         filt = None
+        if filter_name == "optical" and self.params.estimate_time_offset:
+            raise ValueError("estimate_time_offset needs an inertial filter (riekf, liekf or mekf), not optical")
         if filter_name != "optical":
             filt = FILTER_CLASSES[filter_name](rig, self.params, markers_B_m=unit.markers_B_m)
+        self._ntd = 0 if filt is None else filt.n_time_offsets
         optical = OpticalTracker(rig, unit_index, sigma_px=self.params.sigma_px)
         self.tracks: dict[str, Track] = {unit.name: Track(unit.name, rig, unit_index, filt, cfg, optical)}
         self._primary = self.tracks[unit.name]
@@ -341,11 +345,31 @@ class Tracker:
         if f is not None and tr.initialized:
             out.update(filter_gaps=f.n_gaps, filter_out_of_order=f.n_out_of_order, filter_bad_updates=f.n_bad_update)
         out["rms_px"], out["rms_mm"] = h.rms_px, h.rms_mm
+        if self._ntd:  # the online camera time offset (FilterParams.estimate_time_offset)
+            out["time_offset"] = self._time_offset_health(f, tr.initialized)
         if self._tools:  # the optical-only bodies (fusion.tool_track), by name
             out["bodies"] = {t.name: t.health_dict() for t in self._tools}
             out["reference"] = self.reference
             out["tool_frames_skipped"] = self.n_tool_late
         return out
+
+    def _time_offset_health(self, f, initialized: bool) -> dict:
+        """The estimated camera time offsets for ``health()``: per camera (shared: the same value for
+        each), the rig's offset, the residual, its bound (the measured frame interval) and how often
+        it was clipped there (a diverging estimate is held at the bound and said so, never silent)."""
+        n_cam = self._n_cam
+        rig_off = [float(getattr(c, "time_offset_s", 0.0)) for c in self.rig.cameras]
+        if initialized:
+            tot, sd = f.time_offsets()
+        else:
+            tot, sd = (math.nan,) * self._ntd, (math.nan,) * self._ntd
+        per = (lambda v: [v[0]] * n_cam) if self._ntd == 1 else list
+        tot, sd = per(tot), per(sd)
+        res = [t - r for t, r in zip(tot, rig_off)]
+        bound = f.max_time_offset_s
+        return {"estimated": True, "shared": self._ntd == 1, "offset_s": tot, "std_s": sd, "rig_offset_s": rig_off,
+                "residual_s": res, "bound_s": bound, "clipped": f.n_time_offset_clipped,
+                "at_bound": bool(initialized and any(abs(r) >= bound * (1 - 1e-12) for r in res))}
 
     # ------------------------------------------------------------------ the one entry point
 
@@ -406,9 +430,11 @@ class Tracker:
         unit = BodyState(tr.name, tr.kind, t_s, NAN3, NAN4, NAN66, tr.status, tr.n_markers, mu,
                          loss_reason=h.loss_reason)
         bodies = (unit, *[t.state_at(t_s, self._n_cam) for t in self._tools])
+        nan_td = (math.nan,) * self._ntd
         return Estimate(t_s, NAN3, NAN4, NAN3, NAN3, NAN3, NAN66, tr.status, markers_used=mu,
                         loss_reason=h.loss_reason, filter=self.filter_name, body=tr.name, bodies=bodies,
-                        relative=self._relative(bodies), reference=self.reference)
+                        relative=self._relative(bodies), reference=self.reference, time_offset_s=nan_td,
+                        time_offset_std_s=nan_td)
 
     def _on_camera(self, obs: CameraObservation) -> Estimate | None:
         self.n_frames += 1
@@ -418,6 +444,8 @@ class Tracker:
         if clock.interval_s != before:
             for t in self.tracks.values():
                 t.set_frame_interval(clock.interval_s)
+            if self._ntd:  # the estimated time offset is bounded by the measured frame interval
+                self._primary.filter.max_time_offset_s = clock.interval_s
         tr = self._primary
         if tr.filter is None:
             return self._on_camera_optical(obs)

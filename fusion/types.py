@@ -207,6 +207,11 @@ class Estimate:
     bodies: tuple[BodyState, ...] = ()  # every body of the rig at t_s (the Sensor Unit first)
     relative: tuple[RelativeState, ...] = ()  # every other body in the reference's frame
     reference: str | None = None  # the rig's reference body
+    # the estimated camera time offsets (s; the rig's offset plus the filter's residual), one shared
+    # by every camera or one per camera, and their standard deviations; empty when not estimated
+    # (``FilterParams.estimate_time_offset``), NaN before the filter starts
+    time_offset_s: tuple[float, ...] = ()
+    time_offset_std_s: tuple[float, ...] = ()
 
     def body_state(self, name: str) -> BodyState:
         """The body called ``name``; KeyError naming the bodies there are."""

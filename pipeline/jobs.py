@@ -20,10 +20,13 @@ from rig.model import Rig
 @dataclass(frozen=True)
 class ReplayOptions:
     """What ``oitrack replay`` takes besides the recording: ``sigma_px`` (1 sigma, px) instead of the
-    automatic pixel-noise estimate, or ``rig_tuning`` (the rig's own tuning, no estimation)."""
+    automatic pixel-noise estimate, or ``rig_tuning`` (the rig's own tuning, no estimation);
+    ``estimate_time_offset``: the camera time offset estimated online on top of the rig's
+    (:mod:`fusion.filter_base`; extra CSV columns, :func:`pipeline.replay.time_offset_columns`)."""
 
     sigma_px: float | None = None
     rig_tuning: bool = False
+    estimate_time_offset: bool = False
 
     def __post_init__(self):
         if self.sigma_px is not None and not (self.sigma_px > 0):
@@ -66,6 +69,8 @@ def replay_recording(data: bytes, sidecar: dict | None, filter_name: str, *, rig
 
     rig_obj, rig_src = rig_for_recording(rig, sidecar, rig_label)
     overrides: dict[str, Any] = {} if options.sigma_px is None else {"sigma_px": options.sigma_px}
+    if options.estimate_time_offset:
+        overrides["estimate_time_offset"] = True
     params = FilterParams.from_rig(rig_obj, **overrides)
     config = TrackerConfig(adaptive_pixel_noise=options.sigma_px is None and not options.rig_tuning)
     reports: list[CorrectionReport] = []

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import gc
 import io
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator
@@ -130,13 +131,33 @@ def _fmt(x: float) -> str:
     return "nan" if not math.isfinite(x) else repr(round(float(x), 12))
 
 
+def time_offset_columns(n: int) -> tuple[str, ...]:
+    """The trailing columns of the online time offset (``--estimate-time-offset``): the estimate (the
+    rig's offset plus the filter's residual, s) and its standard deviation, one shared or one pair
+    per camera; none when not estimated (the CSV is then the one without the option, byte for byte)."""
+    if n == 0:
+        return ()
+    if n == 1:
+        return ("time_offset_s", "std_time_offset_s")
+    return tuple(c for i in range(n) for c in (f"time_offset_c{i}_s", f"std_time_offset_c{i}_s"))
+
+
 def estimates_to_csv(estimates: Iterable[Estimate], out: io.TextIOBase) -> int:
-    """Write estimates as CSV (:data:`CSV_COLUMNS`); returns the number of rows."""
-    out.write(",".join(CSV_COLUMNS) + "\n")
+    """Write estimates as CSV (:data:`CSV_COLUMNS`, then :func:`time_offset_columns` when the
+    estimates carry a time offset); returns the number of rows."""
+    it = iter(estimates)
+    first = next(it, None)
+    n_td = len(first.time_offset_s) if first is not None else 0
+    out.write(",".join(CSV_COLUMNS + time_offset_columns(n_td)) + "\n")
+    if first is None:
+        return 0
     n = 0
-    for e in estimates:
+    for e in itertools.chain((first,), it):
         sd = np.sqrt(np.clip(np.diag(e.P_pose), 0.0, None))
         vals = [e.t_s, *e.p_C, *e.q_BC, *e.v_C, *e.a_b_B_m_s2, *e.w_b_B_rad_s, *sd]
-        out.write(",".join("%.10g" % v for v in vals) + f",{e.status.value},{'%.6g' % e.nis}\n")
+        row = ",".join("%.10g" % v for v in vals) + f",{e.status.value},{'%.6g' % e.nis}"
+        if n_td:
+            row += "".join(",%.6g,%.6g" % p for p in zip(e.time_offset_s, e.time_offset_std_s))
+        out.write(row + "\n")
         n += 1
     return n

@@ -29,6 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--http-port", metavar="PORT", type=int, help="HTTP port (default 8000; 0 = any free port)")
     p.add_argument("--viser-port", metavar="PORT", help="3D view port (default 8080; 'off' disables the view)")
     p.add_argument("--filter", metavar="NAME", help="filter at start (default riekf)")
+    p.add_argument("--estimate-time-offset", action="store_true", default=None,
+                   help="estimate the camera time offset online on top of the rig's cameras[i].time_offset_s "
+                        "(riekf, liekf, mekf): /api/status filter.time_offset, the pose messages, the console plot")
     p.add_argument("--scenario", metavar="NAME", help="simulator scenario at start (default freehand)")
     p.add_argument("--seed", metavar="N", type=int, dest="sim_seed", help="simulator seed (default 1)")
     p.add_argument("--recordings-dir", metavar="DIR", help="where recordings are written "
@@ -57,7 +60,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     a.add_argument("--auth-key-file", metavar="FILE", help="HMAC key of the credentials (default: DB.auth-key)")
 
 
-_FIELDS = ("device", "rig", "db", "rig_name", "host", "http_port", "viser_port", "filter", "scenario", "sim_seed",
+_FIELDS = ("device", "rig", "db", "rig_name", "host", "http_port", "viser_port", "filter", "estimate_time_offset",
+           "scenario", "sim_seed",
            "recordings_dir", "login_as", "allowed_hosts", "certfile", "keyfile", "insecure_http", "no_auth",
            "auth_key_file", "igtl_port", "igtl_host", "igtl_send_valid_only", "igtl_coast_max_sigma_mm")
 

@@ -64,15 +64,22 @@ class Components:
     make_source: Callable[[str, int], SourceLike]  # (url, baudrate)
     make_simulator: Callable[[Rig, str, int], SimulatorLike]  # (rig, scenario, seed)
     scenarios: tuple[str, ...]
-    make_tracker: Callable[[Rig, str], TrackerLike]  # (rig, filter name)
+    make_tracker: Callable[..., TrackerLike]  # (rig, filter name[, estimate_time_offset=True])
     filters: tuple[str, ...]
     to_input: Callable[[Any, Rig], Any]
     open_store: Callable[[str], Any] | None = None  # (file path or database URL)
     warm_up: Callable[[], None] | None = None  # load / compile every filter kernel (before the device opens)
 
 
+#: the filters that estimate the camera time offset online (``oitrack serve --estimate-time-offset``)
+TIME_OFFSET_FILTERS = ("riekf", "liekf", "mekf")
+
+
 def default_components() -> Components:
-    """The real acquisition, simulator, tracker and storage."""
+    """The real acquisition, simulator, tracker and storage. ``make_tracker(rig, name,
+    estimate_time_offset=True)`` (``oitrack serve --estimate-time-offset``): the trackers of
+    :data:`TIME_OFFSET_FILTERS` estimate the camera time offset online (the others do not take it:
+    their health has no ``time_offset``)."""
     from fusion.tracker import Tracker, warm_up
     from pipeline.inputs import to_input
     from sensor.serial_source import SerialSource
@@ -93,11 +100,18 @@ def default_components() -> Components:
     except ImportError:  # pragma: no cover
         open_store = None
 
+    def make_tracker(rig: Rig, name: str, estimate_time_offset: bool = False) -> TrackerLike:
+        if estimate_time_offset and name in TIME_OFFSET_FILTERS:
+            from fusion.params import FilterParams
+
+            return Tracker(rig, filter_name=name, params=FilterParams.from_rig(rig, estimate_time_offset=True))
+        return Tracker(rig, filter_name=name)
+
     return Components(
         make_source=make_source,
         make_simulator=make_simulator,
         scenarios=tuple(SCENARIOS),
-        make_tracker=lambda rig, name: Tracker(rig, filter_name=name),
+        make_tracker=make_tracker,
         filters=tuple(Tracker.FILTERS),
         to_input=to_input,
         open_store=open_store,

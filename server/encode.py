@@ -139,6 +139,10 @@ def estimate_dict(pub: Published) -> dict[str, Any]:
         "reference": e.reference,
         "bodies": [body_dict(b, pub) for b in e.bodies],
         "relative": [relative_dict(r, pub) for r in e.relative],
+        # the online camera time offset (s; rig offset plus residual; one shared or one per camera) and
+        # its standard deviation; null when not estimated
+        "time_offset_s": [_f(v) for v in e.time_offset_s] if e.time_offset_s else None,
+        "time_offset_std_s": [_f(v) for v in e.time_offset_std_s] if e.time_offset_s else None,
     }
 
 

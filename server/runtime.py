@@ -116,7 +116,7 @@ class Runtime:
         self._ctl = threading.RLock()  # control operations
         self._tracker_lock = threading.Lock()  # one fusion step vs. switch / reset / rig swap
         self._filter_name = settings.filter
-        self._tracker = self.c.make_tracker(self.rig, self._filter_name)
+        self._tracker = self._make_tracker(self.rig, self._filter_name)
         self._pending_rig: tuple[Rig, str, int | None, float] | None = None  # (rig, origin, generation, t_host_s)
 
         self._mode: str | None = None  # "simulator" | "device" | "replay" | None (stopped)
@@ -221,7 +221,7 @@ class Runtime:
         if pending is None:
             return
         rig, origin, gen, t_received = pending
-        tracker = self.c.make_tracker(rig, self._filter_name)  # built outside the lock (the filter waits less)
+        tracker = self._make_tracker(rig, self._filter_name)  # built outside the lock (the filter waits less)
         with self._tracker_lock:
             self._tracker = tracker
             self.rig, self.rig_origin = rig, origin
@@ -229,6 +229,13 @@ class Runtime:
             self._cameras.clear()
             self.counters["rig_reloads"] += 1
         self._rig_applied = {"generation": gen, "received_host_s": t_received, "applied_host_s": time.monotonic()}
+
+    def _make_tracker(self, rig, name: str):
+        """A tracker from the components; with ``estimate_time_offset`` the keyword is passed (only
+        then: components without the option keep their two-argument ``make_tracker``)."""
+        if self.settings.estimate_time_offset:
+            return self.c.make_tracker(rig, name, estimate_time_offset=True)
+        return self.c.make_tracker(rig, name)
 
     def storage_status(self) -> dict[str, Any] | None:
         """The calibration database: where, connected or not, how changes arrive, the last one
@@ -418,7 +425,7 @@ class Runtime:
             raise ControlError(422, f"unknown filter {name!r}; choose one of {', '.join(self.c.filters)}",
                                ("body", "name"))
         with self._ctl:
-            tracker = self.c.make_tracker(self.rig, name)
+            tracker = self._make_tracker(self.rig, name)
             with self._tracker_lock:
                 self._tracker = tracker
                 self._filter_name = name

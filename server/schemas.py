@@ -155,6 +155,10 @@ class PosePublic(BaseModel):
     bodies: list[BodyPublic] = Field(default_factory=list, description="every body of the rig at t_s")
     relative: list[RelativePublic] = Field(default_factory=list,
                                            description="every other body in the reference's frame, with tips")
+    time_offset_s: list[float | None] | None = Field(None, description="online camera time offset (the rig's plus "
+                                                     "the estimated residual), s: one shared or one per camera; "
+                                                     "null when not estimated")
+    time_offset_std_s: list[float | None] | None = Field(None, description="its standard deviation, s")
 
 
 class PoseHistoryPublic(BaseModel):
@@ -247,6 +251,10 @@ class FilterPublic(BaseModel):
     nis_bound: float | None
     markers_used: list[int]
     health: dict[str, Any] = Field(description="the tracker's own health numbers")
+    time_offset: dict[str, Any] | None = Field(None, description="the online camera time offset (null: not "
+                                               "estimated): offset_s, std_s, rig_offset_s, residual_s per camera, "
+                                               "shared, bound_s (the measured frame interval), clipped (times it "
+                                               "was held at the bound), at_bound")
 
 
 class LagPublic(BaseModel):

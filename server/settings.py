@@ -72,6 +72,8 @@ class Settings(BaseSettings):
     http_port: int = Field(8000, ge=0, le=65535, description="HTTP port (0 = any free port)")
     viser_port: int | None = Field(8080, ge=0, le=65535, description="3D view port; none disables the view")
     filter: str = Field("riekf", description="filter at start")
+    estimate_time_offset: bool = Field(False, description="estimate the camera time offset online on top of the "
+                                       "rig's (riekf, liekf, mekf): status, pose messages and the console's plot")
     scenario: str = Field("freehand", min_length=1, description="simulator scenario at start")
     sim_seed: int = Field(1, ge=0, description="simulator seed")
     history_s: float = Field(60.0, gt=0, le=3600, description="seconds of pose history kept in memory")

@@ -18,6 +18,11 @@ const charts = {
     { label: "x", color: "#d62728" }, { label: "y", color: "#2ca02c" }, { label: "z", color: "#1f77b4" }] }),
   nis: new StripChart($("plot-nis"), { minSpan: 1, series: [{ label: "NIS", color: "#333" }],
     bound: { label: "95 % bound", color: "#e69500" } }),
+  // the online camera time offset (oitrack serve --estimate-time-offset): camera 0's (or the shared)
+  // estimate with its +-2 sigma band; shown only when the estimates carry one
+  td: new StripChart($("plot-td"), { minSpan: 0.2, series: [
+    { label: "offset", color: "#9467bd" }, { label: "+2\u03c3", color: "#c5b0d5" },
+    { label: "\u22122\u03c3", color: "#c5b0d5" }] }),
 };
 
 let posRef = null; // position plot: change since a reference (the first sample; again after a jump > 100 mm)
@@ -53,6 +58,11 @@ function onPose(m) {
   charts.ba.push(m.t_s, m.a_b_B_m_s2.map((v) => v * 1e3));
   charts.bw.push(m.t_s, m.w_b_B_rad_s.map((v) => v * 1e3));
   charts.nis.push(m.t_s, [m.nis], m.nis_bound);
+  if (m.time_offset_s && m.time_offset_s.length) {
+    const td = m.time_offset_s[0], sd = m.time_offset_std_s[0];
+    if ($("fig-td").hidden) $("fig-td").hidden = false;
+    if (td !== null && sd !== null) charts.td.push(m.t_s, [td * 1e3, (td + 2 * sd) * 1e3, (td - 2 * sd) * 1e3]);
+  }
   const now = performance.now();
   if (now - lastNum >= NUM_EVERY_MS) {
     lastNum = now;
@@ -76,6 +86,10 @@ function showNumbers(m) {
   setText("f-nis", m.nis === null ? "- (no correction yet)"
     : `${fmt(m.nis, 2)} / ${fmt(m.nis_bound, 1)} (dof ${m.nis_dof})`);
   setText("f-markers", m.markers_used.length ? m.markers_used.join(" / ") + " per camera" : "-");
+  if (m.time_offset_s && m.time_offset_s.length) {
+    setText("f-td", m.time_offset_s.map((v, i) => `${fmt(v * 1e3, 2)} \u00b1 ${fmt(m.time_offset_std_s[i] * 1e3, 2)}`)
+      .join(" / ") + " ms");
+  }
   showBodies(m);
   const badge = $("track");
   badge.textContent = `${m.filter}: ${m.status}`;

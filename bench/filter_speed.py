@@ -108,6 +108,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--reference-seconds", type=float, default=1.0,
                     help="seconds of recording for the interpreted kernels (NUMBA_DISABLE_JIT=1); 0: skip")
+    ap.add_argument("--time-offset", action="store_true",
+                    help="also every row with the camera time-offset state (estimate_time_offset; modes '+td'), "
+                         "in the same run")
     ap.add_argument("--rows-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     interpreted = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
@@ -134,7 +137,7 @@ def main(argv=None) -> int:
     n_cam = len(data.events) - n_imu
     print(f"{args.seconds:.0f} s synthetic recording: {n_imu} IMU samples (250 Hz), {n_cam} camera frames "
           f"(2 cameras x 4 markers, 50 Hz); best of {args.repeat} replays; median / p99 in microseconds")
-    print(f"{'filter':7s} {'backend':7s} {'mode':5s} " + " ".join(f"{c:>13s}" for c in cols)
+    print(f"{'filter':7s} {'backend':7s} {'mode':8s} " + " ".join(f"{c:>13s}" for c in cols)
           + f" {'x core':>8s} {'x calls':>8s}")
     _rows(args, rig, data, backend)
     if args.reference_seconds > 0:
@@ -157,11 +160,13 @@ def _rows(args, rig, data, backend: str) -> None:
     from fusion.riekf import RIEKF
 
     for cls in (RIEKF, LIEKF, MEKF):
-        params = FilterParams.from_rig(rig, sigma_px=0.5)
-        for joint in (False, True):
+        for td, joint in ((td, joint) for td in ((False, True) if getattr(args, "time_offset", False) else (False,))
+                          for joint in (False, True)):
+            params = FilterParams.from_rig(rig, sigma_px=0.5, estimate_time_offset=td)
             r = time_filter(cls, rig, data, params, args.repeat, joint)
             cells = [r["pred"], r["reads"], r["gate"], r["corr"], r["frame"]]
-            print(f"{cls.name:7s} {backend:7s} {'joint' if joint else '2x1':5s} "
+            mode = ("joint" if joint else "2x1") + ("+td" if td else "")
+            print(f"{cls.name:7s} {backend:7s} {mode:8s} "
                   + " ".join(f"{m:6.1f} {p:6.1f}" for m, p in cells)
                   + f" {args.seconds / r['core_s']:8.3g} {args.seconds / r['calls_s']:8.3g}", flush=True)
 

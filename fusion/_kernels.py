@@ -572,47 +572,44 @@ def _pixel_rows(spec, buf, cams, cam, mB, idx, k, Hs, uvh, depth, row0):
     rows ``(R m_B) x j``) or ``-J R [m_B]x`` (right, rows ``m_B x j`` of ``J R``).
 
     Camera time offset (``Hs`` wider than 6: columns ``6..`` are the static states, the residual
-    offsets ``td``, one shared or one per camera; their values follow ``P`` in ``buf``): a frame
-    corrected at its stamped exposure ``t_e`` shows the pose at ``t_e - td`` (Li and Mourikis 2014;
-    not in the thesis). With the body's velocity ``v`` and rate ``w = w_m - w_b`` (the held IMU
-    sample) constant over ``td``, ``p(t_e - td) = p - td v`` and ``R(t_e - td) = R Exp(-td w)``, so
-    the predicted marker is ``m_C' = p - td v + R Exp(-td w) m_B`` (exact in the rotation, first
-    order in the velocity), and ``d uv / d td = -J (v + R' (w x m_B))``: minus the marker's image
-    velocity. ``H_p``, ``H_th`` are taken at the shifted pose; the terms ``-td`` of ``d/d xi_v``
-    and ``d/d xi_bw`` are left out (second order: ``td`` is a residual of a few ms).
+    offsets ``td``, one shared or one per camera): a frame shows the pose ``td`` before the time it
+    is corrected at (Li and Mourikis 2014, as OpenVINS; not in the thesis). The tracker corrects
+    each frame at its stamped exposure minus the current estimate ``td_hat``
+    (:meth:`fusion.filter_base.InertialFilter.exposure_time`), so the prediction is the state at
+    that time, unshifted, and only the error ``xi_td = td - td_hat`` enters, to first order:
+    ``m_C(t - xi_td) = m_C - xi_td (v + R (w x m_B))``, ``d uv / d td = -J (v + R (w x m_B))``, minus
+    the marker's image velocity (``v`` the body's velocity, ``w = w_m - w_b`` its rate from the held
+    IMU sample). Shifting the prediction inside the model instead (``p - td_hat v``,
+    ``R Exp(-td_hat w)``), as a first version did, put the noise of one gyro sample times ``td_hat``
+    into the prediction as well as into this column: their correlation pulled the estimate towards 0
+    (9 ms read as 5.9 ms on slow free-hand motion, 15 of its sigmas); the state at the corrected
+    time integrates the same samples as everything else and has no such term.
 
-    Not in Li and Mourikis (whose Jacobian takes the raw gyro sample): the image velocity is an
-    estimate, ``mdot = v + R (w x m_B)`` with the noise of one gyro sample in ``w`` (variance
-    ``s_w^2`` per axis, stored after the offsets) and the filter's ``P_vv``. At rest its square is
-    all noise (``E|mdot|^2 = |mdot_true|^2 + tr P_vv + 2 s_w^2 |m_B|^2``) and the update took it for
-    information: the offset's standard deviation fell from 3 to 1 ms in 10 s without any motion.
-    The column is therefore scaled by ``k = sqrt(1 - noise / |mdot|^2)``, so that its information
-    ``k^2 |J mdot|^2`` is the unbiased one (``1 - 1e-3`` while waving), and set to zero where
-    ``|mdot|^2`` is below 9 times its noise (3 sigma: an image velocity not told from its noise;
-    without this cut the chi-square tail of the noise still lent information at rest)."""
+    Observability (not in Li and Mourikis, whose Jacobian takes the raw gyro sample): the image
+    velocity is an estimate. At rest ``mdot`` is all noise (the gyro sample's, the velocity
+    estimate's) and the update took it for information: the offset's standard deviation fell from 3
+    to 1 ms in 10 s without any motion, and it drifted by 2 ms (the velocity error is correlated with
+    the position error the residual carries). So the column is zero (i) for the whole frame while the
+    tracker finds no motion (:mod:`fusion.time_offset`: the value after the offsets in ``buf`` is
+    then negative) and (ii) for a marker whose ``|mdot|^2`` is below
+    9 times the gyro noise's share ``2 s_w^2 |m_B|^2`` (3 sigma). Scaling the column down instead
+    (by ``sqrt(1 - noise / |mdot|^2)``), or cutting it on the velocity's uncertainty too, is a wrong
+    model of the residual: on slow motion the estimate then settled at 6 ms for 9 (10 sigma)."""
     C = cams[cam]
     nh = Hs.shape[1]
     ns = nh - 6
     px, py, pz = buf[B_P], buf[B_P + 1], buf[B_P + 2]
-    qw, qx, qy, qz = buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3]
+    R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])
     jt = 0
     vx = vy = vz = wx = wy = wz = 0.0
-    noise_v = noise_w = 0.0
+    noise_w = 0.0
     if ns > 0:
         nn = N_ERR + ns
         jt = 0 if ns == 1 else cam
-        td = buf[B_PM + nn * nn + jt]
-        noise_w = 2.0 * buf[B_PM + nn * nn + ns]  # 2 s_w^2: times |m_B|^2, the variance of |w x m_B|
-        o_v = B_PM + 3 * nn + 3
-        noise_v = buf[o_v] + buf[o_v + nn + 1] + buf[o_v + 2 * nn + 2]  # tr P_vv
+        noise_w = 2.0 * buf[B_PM + nn * nn + ns]  # 2 s_w^2 (times |m_B|^2: the variance of |w x m_B|); < 0: still
         vx, vy, vz = buf[B_V], buf[B_V + 1], buf[B_V + 2]
         if buf[B_HELD] != 0.0:
             wx, wy, wz = buf[B_HW] - buf[B_BW], buf[B_HW + 1] - buf[B_BW + 1], buf[B_HW + 2] - buf[B_BW + 2]
-        if td != 0.0:
-            px, py, pz = px - td * vx, py - td * vy, pz - td * vz
-            ew, ex, ey, ez = _qexp(-td * wx, -td * wy, -td * wz)
-            qw, qx, qy, qz = _qmul(qw, qx, qy, qz, ew, ex, ey, ez)
-    R = _rot9(qw, qx, qy, qz)
     body_p = spec[S_P_BODY] != 0
     body_th = spec[S_TH_RIGHT] != 0
     M = (C[0] * R[0] + C[1] * R[3] + C[2] * R[6], C[0] * R[1] + C[1] * R[4] + C[2] * R[7],
@@ -669,9 +666,8 @@ def _pixel_rows(spec, buf, cams, cam, mB, idx, k, Hs, uvh, depth, row0):
             my = vy + R[3] * cx_ + R[4] * cy_ + R[5] * cz_
             mz = vz + R[6] * cx_ + R[7] * cy_ + R[8] * cz_
             m2 = mx * mx + my * my + mz * mz
-            nz_ = noise_v + noise_w * (a * a + b * b + d * d)
-            kk = math.sqrt(1.0 - nz_ / m2) if m2 > 9.0 * nz_ else 0.0  # below 3 sigma: noise
-            mx, my, mz = kk * mx, kk * my, kk * mz
+            if noise_w < 0.0 or not m2 > 9.0 * noise_w * (a * a + b * b + d * d):
+                mx = my = mz = 0.0
             for s_ in range(ns):
                 Hs[h0, 6 + s_] = 0.0
                 Hs[h0 + 1, 6 + s_] = 0.0

@@ -134,9 +134,10 @@ Camera time offset (``FilterParams.estimate_time_offset``; Li and Mourikis 2014,
     ``td`` on top of the rig's ``cameras[i].time_offset_s`` (which the pipeline already applied: a
     frame arrives at its stamped exposure ``t_e``), one shared by every camera (they are triggered
     together) or, when the rig's offsets differ, one per camera (at most ``N_ERR_MAX - 15``). The
-    model: the blobs of a frame at ``t_e`` are the projection of the pose at ``t_e - td``; the
-    prediction shifts the pose by ``td`` with the body's velocity and rate (``_kernels._pixel_rows``),
-    whose pixel Jacobian w.r.t. ``td`` is minus the marker's image velocity. ``td`` is additive
+    model: the blobs of a frame at ``t_e`` are the projection of the pose at ``t_e - td``; the frame is
+    corrected at :meth:`exposure_time` ``t_e - td_hat`` (the tracker moves it there; a late frame goes
+    through the roll-back like any other), and the pixel Jacobian w.r.t. ``td`` is minus the marker's
+    image velocity (``_kernels._pixel_rows``). ``td`` is additive
     (``td = td_hat + xi_td``), has no dynamics but a random walk (``time_offset_walk_s_rtHz``) and a
     prior ``time_offset_prior_std_s``. Without motion the column is zero: the offset is not observable,
     its variance stays at the prior (plus the walk) and the estimate does not move (tested). Fail-safe:
@@ -301,6 +302,7 @@ class InertialFilter:
         #: camera interval): a larger estimate is clipped and counted
         self.max_time_offset_s = 1.0 / rate if rate > 0 else 0.02
         self._td_learnt = False  # a re-initialisation keeps td once a filter ran
+        self._td_observable = True  # motion to see it by (set_time_offset_observable)
         self._A = np.zeros((N_ERR, N_ERR))
         # the estimate (fusion._layout): preallocated, written in place by the kernels
         self._buf = np.zeros(n_buf(self._n))
@@ -387,10 +389,38 @@ class InertialFilter:
         cfg[C_N] = self._n
         cfg[C_QTD] = pr.time_offset_walk_s_rtHz ** 2 if self._ntd else 0.0
         self._cfg = cfg
-        if self._ntd:  # the gyro's white noise in one sample (the time offset's Jacobian, _kernels._pixel_rows)
-            rate = float(getattr(self.rig.imu, "rate_hz", 0.0) or 0.0)
-            self._buf[self._b_td + self._ntd] = pr.xi_w ** 2 * (rate if rate > 0 else 250.0)
         self._r_px = pr.sigma_px ** 2
+        if self._ntd:  # the gyro's white noise in one sample (the time offset's Jacobian, _kernels._pixel_rows)
+            self._buf[self._b_td + self._ntd] = pr.xi_w ** 2 * self._imu_rate_hz() if self._td_observable else -1.0
+
+    def _imu_rate_hz(self) -> float:
+        rate = float(getattr(self.rig.imu, "rate_hz", 0.0) or 0.0)
+        return rate if rate > 0 else 250.0
+
+    def set_time_offset_observable(self, observable: bool) -> None:
+        """Whether the frames to come can show the time offset (motion: :mod:`fusion.time_offset`);
+        while not, its Jacobian column is zero (no information from noise; its variance stays)."""
+        self._td_observable = bool(observable)
+        if self._ntd:
+            self._buf[self._b_td + self._ntd] = (self._params.xi_w ** 2 * self._imu_rate_hz() if observable
+                                                 else -1.0)
+
+    @property
+    def time_offset_observable(self) -> bool:
+        """Whether the last frames could show the time offset (motion; :meth:`set_time_offset_observable`)."""
+        return self._td_observable
+
+    def time_offset_gate(self, w_m: np.ndarray, a_m: np.ndarray) -> bool:
+        """Decide :meth:`set_time_offset_observable` from the last IMU samples ``w_m``, ``a_m``
+        ``(N, 3)`` (:func:`fusion.time_offset.motion_significant`) and set it; the decision."""
+        from fusion.time_offset import motion_significant
+
+        d = np.diag(self._Pv)
+        rate, pr = self._imu_rate_hz(), self._params
+        moving = motion_significant(w_m, a_m, self._buf[B_BW:B_X_END], float(d[12:15].sum()), self._buf[B_V:B_Q],
+                                    float(d[3:6].sum()), pr.xi_w * math.sqrt(rate), pr.xi_a * math.sqrt(rate))
+        self.set_time_offset_observable(moving)
+        return moving
 
     def snapshot(self):
         """An opaque copy of everything that defines the estimate (time, state, held IMU sample,
@@ -442,6 +472,15 @@ class InertialFilter:
         base = [getattr(c, "time_offset_s", 0.0) for c in self.cameras[:k]]
         return (tuple(float(base[j]) + float(b[o + j]) for j in range(k)),
                 tuple(math.sqrt(max(float(P[N_ERR + j, N_ERR + j]), 0.0)) for j in range(k)))
+
+    def exposure_time(self, t_s: float, camera: int) -> float:
+        """The time to correct a frame of ``camera`` stamped at exposure ``t_s`` (the rig's offset
+        applied) at: ``t_s - td_hat`` (``t_s`` when not estimated). The tracker moves each frame there
+        before it corrects; the pixel rows then model only the error of ``td_hat``."""
+        k = self._ntd
+        if not k:
+            return t_s
+        return t_s - float(self._buf[self._b_td + (0 if k == 1 else camera)])
 
     def set_time_offset(self, td_s, std_s=None) -> None:
         """Set the residual offsets (and their standard deviations, dropping their correlations);

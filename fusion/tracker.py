@@ -258,7 +258,8 @@ class Tracker:
         self._primary.report_sink = report_sink
         self.noise = PixelNoiseEstimator(self.params.sigma_px, cfg.noise_schedule())
         offsets = [getattr(c, "time_offset_s", 0.0) for c in rig.cameras]
-        self._leads = min(offsets) < 0.0  # frames may be exposed after their stamp (negative offset)
+        # frames may be exposed after their stamp (a negative offset, or an estimated one: it may be)
+        self._leads = min(offsets) < 0.0 or self._ntd > 0
         # frames of one trigger are one exposure even when the cameras' latencies differ
         tol = cfg.exposure_tol_s + max(offsets) - min(offsets)
         self._exposures = ExposureGatherer(self._n_cam, tol)
@@ -293,6 +294,7 @@ class Tracker:
         self._tools_seen = False  # a tool was tracked since the reset (estimates flow without the unit)
         self._redoing = False  # re-applying inputs after a roll-back
         self._ahead: list[CameraObservation] = []  # frames exposed after the latest IMU sample (negative offset)
+        self._td_shift: tuple = (None, ())  # the estimated time offsets the current trigger's frames move by
 
     def set_rig(self, rig) -> None:
         """Take a new calibration (e.g. newly activated in storage); the track restarts."""
@@ -369,6 +371,7 @@ class Tracker:
         bound = f.max_time_offset_s
         return {"estimated": True, "shared": self._ntd == 1, "offset_s": tot, "std_s": sd, "rig_offset_s": rig_off,
                 "residual_s": res, "bound_s": bound, "clipped": f.n_time_offset_clipped,
+                "observable": f.time_offset_observable,
                 "at_bound": bool(initialized and any(abs(r) >= bound * (1 - 1e-12) for r in res))}
 
     # ------------------------------------------------------------------ the one entry point
@@ -449,6 +452,8 @@ class Tracker:
         tr = self._primary
         if tr.filter is None:
             return self._on_camera_optical(obs)
+        if self._ntd and tr.initialized:  # the estimated time offset: corrected at its estimated exposure
+            obs = self._at_estimated_exposure(obs, tr.filter)
         if tr.active and self._leads:
             f = tr.filter
             if f.t_s + f.params.time_tol_s < obs.t_s <= f.t_s + self.config.oosm_history_s:
@@ -461,6 +466,23 @@ class Tracker:
                 return None
         self._camera_frame(obs)
         return None
+
+    def _at_estimated_exposure(self, obs: CameraObservation, f) -> CameraObservation:
+        """``obs`` moved to :meth:`InertialFilter.exposure_time` (its stamp minus the estimated
+        offset). The frames of one trigger (stamps within the exposure tolerance) move by the
+        estimate as it was at the trigger's first frame: the first frame's correction moves the
+        estimate, and the next frame moved by the new one would fall just before the filter's time
+        (a roll-back for nothing)."""
+        t0, shifts = self._td_shift
+        if t0 is None or abs(obs.t_s - t0) > self._exposures.tol_s:
+            shifts = tuple(obs.t_s - f.exposure_time(obs.t_s, c) for c in range(self._n_cam))
+            self._td_shift = (obs.t_s, shifts)
+            # motion to see the offset by, from the last 0.2 s of IMU samples (fusion.time_offset)
+            recent = self._imu_recent
+            n = min(len(recent), max(3, int(round(0.2 * (self.imu_clock.rate_hz or self.rig.imu.rate_hz)))))
+            last = [recent[-1 - i] for i in range(n)]
+            f.time_offset_gate(np.array([s.omega_B_rad_s for s in last]), np.array([s.a_B_m_s2 for s in last]))
+        return replace(obs, t_s=obs.t_s - shifts[obs.camera])
 
     def _camera_frame(self, obs: CameraObservation) -> None:
         """One camera frame for the inertial filter and the tools (association, corrections, starts)."""

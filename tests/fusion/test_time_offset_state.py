@@ -1,11 +1,11 @@
 """The camera time offset as a static error state (``FilterParams.estimate_time_offset``).
 
-First principles: the pixel Jacobian w.r.t. the offset ``td`` against central differences of the
-kernel's own prediction, and the prediction against re-projecting the state propagated by the
-IMU from ``t - td`` to ``t`` (the model: a frame at ``t`` shows the pose at ``t - td``); the
-unobservable case (no motion: the variance stays at the prior plus the walk, the estimate does not
-move); convergence on frames with a known latency; the fail-safe bound; the indirect filter's
-refusal; one state per camera when the rig's offsets differ.
+First principles: the pixel Jacobian w.r.t. the offset ``td`` against finite differences of
+re-projecting the state propagated to shifted times (the model: a frame corrected at ``t`` shows
+the pose at ``t - td``); no information while there is no motion (the variance stays at the prior
+plus the walk, the estimate does not move); convergence on frames with a known latency; the fail-safe bound; the indirect filter's
+refusal; one state per camera when the rig's offsets differ; the motion test. The tracker-level
+checks (a replay at rest keeps the prior) are in tests/fusion/test_tracker_time_offset.py.
 """
 from __future__ import annotations
 
@@ -44,63 +44,53 @@ def _moving_filter(F, rig, t=1.3, dt_imu=0.004, **kw):
     return f, x0, traj
 
 
+def _reprojected(f, cam, dt):
+    """Blobs of the filter's state propagated ``dt`` further with its held IMU sample (a copy)."""
+    snap = f.snapshot()
+    f.propagate_to(f.t_s + dt)
+    uv = f.measure(f.state, cam)
+    f.restore(snap)
+    return uv
+
+
 @pytest.mark.parametrize("F", FILTERS)
 def test_jacobian_of_the_time_offset_by_finite_differences(F, thesis_rig):
-    # no noise in the image velocity (a noiseless gyro, a known velocity): the column is unscaled
-    # (the scaling k is tested below)
-    f, _, _ = _moving_filter(F, thesis_rig, xi_w=0.0, xi_a=0.0, sigma_v0_m_s=1e-6, sigma_theta0_rad=1e-6, sigma_ba0_m_s2=1e-6)
+    """``d uv / d td`` against re-projecting the propagated state at shifted times: a frame showing
+    the pose ``td`` earlier moves its blobs by ``-td d uv/dt``, so the column is minus the time
+    derivative of the re-projected state (Richardson extrapolation of two forward differences,
+    second order). With a noiseless gyro and a known velocity the column is unscaled (the scaling
+    ``k`` is tested below)."""
+    f, _, _ = _moving_filter(F, thesis_rig, xi_w=0.0, xi_a=0.0, sigma_v0_m_s=1e-6, sigma_theta0_rad=1e-6,
+                             sigma_ba0_m_s2=1e-6)
     idx = np.arange(len(f.markers_B_m))
     worst = 0.0
-    for td in (0.0, 0.003, -0.006):
-        f.set_time_offset(td)
-        for cam in range(len(f.cameras)):
-            _, H, _ = f._pixel_model(cam, idx)
-            assert H.shape[2] == 7
-            eps = 1e-6
-            f.set_time_offset(td + eps)
-            up, _, _ = f._pixel_model(cam, idx)
-            f.set_time_offset(td - eps)
-            um, _, _ = f._pixel_model(cam, idx)
-            f.set_time_offset(td)
-            fd = (up - um) / (2 * eps)
-            assert np.abs(fd).max() > 20.0  # px/s: the markers move in the image
-            err = np.abs(H[:, :, 6] - fd).max() / np.abs(fd).max()
-            worst = max(worst, err)
-    assert worst < 1e-6, worst
+    for cam in range(len(f.cameras)):
+        _, H, _ = f._pixel_model(cam, idx)
+        assert H.shape[2] == 7
+        eps = 1e-4
+        u0 = f.measure(f.state, cam)
+        d1 = (_reprojected(f, cam, eps) - u0) / eps
+        d2 = (_reprojected(f, cam, 2 * eps) - u0) / (2 * eps)
+        dudt = 2 * d1 - d2
+        assert np.abs(dudt).max() > 20.0  # px/s: the markers move in the image
+        worst = max(worst, np.abs(H[:, :, 6] + dudt).max() / np.abs(dudt).max())
+    assert worst < 1e-5, worst
+    # the prediction itself is the state's (the tracker moves the frame, not the model)
+    f.set_time_offset(0.004)
+    uv4, _, _ = f._pixel_model(0, idx)
+    np.testing.assert_allclose(uv4, f.measure(f.state, 0), rtol=0, atol=1e-9)
+    assert f.exposure_time(2.0, 1) == pytest.approx(2.0 - 0.004)
     # predict_markers puts the column at error index 15
-    uv, Hfull, _ = f.predict_markers(0)
+    _, Hfull, _ = f.predict_markers(0)
     _, H, _ = f._pixel_model(0, idx)
     np.testing.assert_allclose(Hfull[:, :, 15], H[:, :, 6], rtol=1e-12)
 
 
 @pytest.mark.parametrize("F", FILTERS)
-def test_prediction_is_the_state_propagated_from_the_shifted_time(F, thesis_rig):
-    """At ``t`` with ``td`` = one IMU interval the predicted blobs are those of the state ``td``
-    earlier, propagated by the IMU from there: the model's error is second order (the acceleration
-    over ``td``): a few percent of the image motion at 4 ms, a quarter of that at 2 ms."""
-    errs = []
-    for dt in (0.004, 0.002):
-        f, x0, _ = _moving_filter(F, thesis_rig, dt_imu=dt)
-        idx = np.arange(len(f.markers_B_m))
-        worst = 0.0
-        for cam in range(len(f.cameras)):
-            uv_then = f.measure(x0, cam)
-            f.set_time_offset(0.0)
-            uv_now, _, _ = f._pixel_model(cam, idx)
-            f.set_time_offset(dt)
-            uv_model, _, _ = f._pixel_model(cam, idx)
-            shift = np.abs(uv_now - uv_then).max()
-            err = np.abs(uv_model - uv_then).max()
-            assert shift > 0.15, shift  # px: the motion over td is visible
-            assert err < 0.05 * shift, (err, shift)
-            worst = max(worst, err)
-        errs.append(worst)
-    assert errs[1] < 0.35 * errs[0], errs  # second order in td
-
-
-@pytest.mark.parametrize("F", FILTERS)
-def test_not_observable_at_rest(F, thesis_rig):
-    """No motion: the offset's variance stays at the prior plus the walk, and it does not drift."""
+def test_no_information_without_motion(F, thesis_rig):
+    """While the frames cannot show the offset (``set_time_offset_observable(False)``: the tracker's
+    motion test, below) its column is zero: after 10 s of frames its variance is the prior plus the
+    walk and the estimate has not moved."""
     rig = thesis_rig
     traj = Trajectory.random(np.random.default_rng(8), scale=0.0, tremor=False)
     rng = np.random.default_rng(9)
@@ -108,6 +98,7 @@ def test_not_observable_at_rest(F, thesis_rig):
     pr = _params(rig)
     f = F(rig, pr)
     f.initialize(data.t_imu[0], data.truth[0])
+    f.set_time_offset_observable(False)
     sd0 = f.time_offset_std_s[0]
     assert sd0 == pytest.approx(pr.time_offset_prior_std_s)
     for ev in data.events:
@@ -116,25 +107,54 @@ def test_not_observable_at_rest(F, thesis_rig):
         else:
             _, t, c, uv, idx = ev
             f.correct(t, c, uv, idx)
+            assert np.all(f._pixel_model(c, idx)[1][:, :, 6] == 0.0)
     T = data.t_imu[-1] - data.t_imu[0]
     expected = np.sqrt(sd0 ** 2 + pr.time_offset_walk_s_rtHz ** 2 * T)
     assert f.n_correct > 900
-    assert f.time_offset_std_s[0] == pytest.approx(expected, rel=0.02)
-    assert abs(f.time_offset_s[0]) < 0.05 * sd0
+    assert f.time_offset_std_s[0] == pytest.approx(expected, rel=1e-6)
+    assert f.time_offset_s[0] == 0.0
 
 
-def test_image_velocity_noise_scales_the_column(thesis_rig):
-    """The column is scaled by ``k = sqrt(1 - noise / |mdot|^2)`` (the unbiased information):
-    with the gyro's noise and the default velocity uncertainty (0.1 m/s) the noise exceeds the
-    motion and the column is zero; with a known velocity it is within 1 % of the noiseless one."""
-    idx = np.arange(4)
-    f0, _, _ = _moving_filter(RIEKF, thesis_rig, xi_w=0.0, xi_a=0.0, sigma_v0_m_s=1e-6, sigma_theta0_rad=1e-6, sigma_ba0_m_s2=1e-6)
-    f1, _, _ = _moving_filter(RIEKF, thesis_rig, xi_a=0.0, sigma_v0_m_s=1e-6, sigma_theta0_rad=1e-6, sigma_ba0_m_s2=1e-6)
-    f2, _, _ = _moving_filter(RIEKF, thesis_rig)
-    H0, H1, H2 = (f._pixel_model(0, idx)[1][:, :, 6] for f in (f0, f1, f2))
-    assert np.all(H2 == 0.0)
-    k = np.abs(H1).max() / np.abs(H0).max()
-    assert 0.99 < k < 1.0
+def test_motion_test(thesis_rig):
+    """:func:`fusion.time_offset.motion_significant` on samples at rest (white noise of the rig's
+    densities), turning, shaking, and translating at a steady speed."""
+    from fusion.time_offset import motion_significant
+
+    rng = np.random.default_rng(4)
+    pr = FilterParams.from_rig(thesis_rig)
+    sw, sa = pr.xi_w * np.sqrt(250.0), pr.xi_a * np.sqrt(250.0)
+    g, z3 = np.array([0.0, 9.81, 0.0]), np.zeros(3)
+    still = [motion_significant(rng.normal(0, sw, (50, 3)), g + rng.normal(0, sa, (50, 3)), z3, 1e-8, z3 + 1e-4, 1e-6,
+                                sw, sa) for _ in range(200)]
+    assert sum(still) <= 2  # far out in the noise: almost never motion at rest
+    turn = rng.normal(0, sw, (50, 3)) + [0.05, 0.0, 0.0]
+    assert motion_significant(turn, g + rng.normal(0, sa, (50, 3)), z3, 1e-8, z3, 1e-6, sw, sa)
+    shake = g + rng.normal(0, sa, (50, 3)) + np.outer(np.sin(np.arange(50) * 0.7), [2.0, 0.0, 0.0])
+    assert motion_significant(rng.normal(0, sw, (50, 3)), shake, z3, 1e-8, z3, 1e-6, sw, sa)
+    assert motion_significant(rng.normal(0, sw, (50, 3)), g + rng.normal(0, sa, (50, 3)), z3, 1e-8,
+                              np.array([0.03, 0.0, 0.0]), 1e-6, sw, sa)
+    # an uncertain bias is no turn
+    assert not motion_significant(turn, g + rng.normal(0, sa, (50, 3)), z3, 0.05 ** 2 * 3, z3, 1e-6, sw, sa)
+
+
+def run_at_exposures(f, data):
+    """Feed ``data``, each frame corrected at :meth:`exposure_time` (its stamp minus the current
+    estimate), before the IMU sample that passes that time: what the tracker does (where a frame that
+    arrives after that sample goes through the roll-back)."""
+    frames = sorted((e for e in data.events if not isinstance(e, ImuSample)), key=lambda e: e[1])
+    k = 0
+    shift = (None, 0.0)  # the frames of one trigger move by the same estimate (the tracker's rule)
+    for imu in (e for e in data.events if isinstance(e, ImuSample)):
+        while k < len(frames):
+            _, t, c, uv, idx = frames[k]
+            if shift[0] != t:
+                shift = (t, t - f.exposure_time(t, c))
+            if t - shift[1] > imu.t_s:
+                break
+            f.correct(t - shift[1], c, uv, idx)
+            k += 1
+        f.propagate(imu)
+    assert f.n_late == 0
 
 
 def _latent(data, td):
@@ -151,12 +171,7 @@ def test_converges_to_a_known_latency(F, thesis_rig):
     data = _latent(simulate(rig, Trajectory.random(rng), 6.0, rng=rng, imu_noise=True, sigma_px=0.4), td_true)
     f = F(rig, _params(rig))
     f.initialize(data.t_imu[0], data.truth[0])
-    for ev in data.events:
-        if isinstance(ev, ImuSample):
-            f.propagate(ev)
-        else:
-            _, t, c, uv, idx = ev
-            f.correct(t, c, uv, idx)
+    run_at_exposures(f, data)
     td, sd = f.time_offset_s[0], f.time_offset_std_s[0]
     assert sd < 5e-4
     assert abs(td - td_true) < 4 * sd, (td, sd)
@@ -164,13 +179,11 @@ def test_converges_to_a_known_latency(F, thesis_rig):
 
 
 def test_bounded_and_counted(thesis_rig):
-    f, _, _ = _moving_filter(RIEKF, thesis_rig, sigma_v0_m_s=1e-4, sigma_p0_m=1e-7, sigma_theta0_rad=1e-7)
+    f, x0, _ = _moving_filter(RIEKF, thesis_rig, sigma_v0_m_s=1e-4, sigma_p0_m=1e-7, sigma_theta0_rad=1e-7)
     f.max_time_offset_s = 0.001
     idx = np.arange(len(f.markers_B_m))
-    # blobs of a state 4 ms earlier: the offset wants 4 ms, beyond the bound
-    f.set_time_offset(0.004)
-    uv0, _, _ = f._pixel_model(0, idx)
-    uv1, _, _ = f._pixel_model(1, idx)
+    # blobs of the state 4 ms earlier: the offset wants 4 ms, beyond the bound
+    uv0, uv1 = f.measure(x0, 0), f.measure(x0, 1)
     f.set_time_offset(0.0, 0.01)
     f.correct_frame(f.t_s, [(0, uv0, idx), (1, uv1, idx)])
     assert f.time_offset_s[0] == pytest.approx(0.001)

@@ -99,6 +99,8 @@ def run_with_corrections(rig, d: dict, F, hold: str, out: dict, time_offset: boo
                 for c, uv, idx in obs:
                     perm = rng.permutation(len(idx))
                     nis.append(f.correct(t_c, c, uv[perm], idx[perm]).nis)
+        if time_offset and k % 40 == 20:  # frames without motion to see the offset by, then with
+            f.set_time_offset_observable(k % 80 != 20)
         if k % 7 == 3:
             continue  # a dropped sample: an 8 ms interval, integrated in two sub-steps
         f.propagate(ImuSample(d["t_imu"][k], d["w"][k], d["a"][k]))

@@ -19,6 +19,12 @@ simulations; the numbers do not depend on the machine's load).
 4. The shared sample (independent simulator): the estimate on it (its README states no latency,
    so about 0 is expected; a sign error in OUR convention would not show there, that is what
    ``tests/sim/test_sim_cameras.py`` checks against the true pose).
+5. **Online** (``--estimate-time-offset``, the filter's time-offset state; ``--online`` runs only
+   this part): on the same ``freehand`` recordings, the online estimate's error after 5 s, 10 s and
+   at the end, its reported sigma, and the RMSE with it beside no latency / uncompensated / the true
+   offset (at 0 ms: is the flag free?); seconds of motion until the reported sigma reaches 0.2 ms
+   (and until the error stays within 0.2 ms) for ``calibration_motion`` and ``freehand``; cameras
+   with different latencies; the shared sample.
 """
 from __future__ import annotations
 
@@ -36,6 +42,7 @@ from calib_wizard import calibrate as cal
 from calib_wizard import recording_io as rio
 from calib_wizard.algorithms import CalibrationError
 from fusion.so3 import quat_conj, quat_mul
+from fusion.params import FilterParams
 from pipeline.replay import replay_bytes
 from rig.io import load_rig
 from sensor.decoder import decode_bytes
@@ -174,6 +181,109 @@ def run(quick: bool = False) -> dict:
     return res
 
 
+def online(rig, data, truth, rig_td=0.0) -> dict:
+    """The online estimate over one recording (RIEKF, ``estimate_time_offset``): its error and sigma
+    over time, the seconds to a sigma of 0.2 ms and until the error stays within 0.2 ms, the RMSE."""
+    r = with_offset(rig, rig_td) if not isinstance(rig_td, tuple) else replace(
+        rig, cameras=tuple(replace(c, time_offset_s=d) for c, d in zip(rig.cameras, rig_td)))
+    t0 = time.process_time()
+    res = replay_bytes(data, r, "riekf", FilterParams.from_rig(r, estimate_time_offset=True))
+    cpu = time.process_time() - t0
+    ok = [e for e in res.estimates if e.time_offset_s and np.isfinite(e.time_offset_s[0])]
+    t = np.array([e.t_s for e in ok]) - truth.t_s[0]
+    td = np.array([e.time_offset_s for e in ok])
+    sd = np.array([e.time_offset_std_s for e in ok])
+    return {"t": t, "td": td, "sd": sd, "rmse": rmse(res, truth), "cpu_s": cpu, "health": res.health["time_offset"]}
+
+
+def _online_times(o: dict, td_true, col: int = 0) -> dict:
+    t, e, sd = o["t"], 1e3 * (o["td"][:, col] - td_true), 1e3 * o["sd"][:, col]
+    out = {"end_error_ms": float(e[-1]), "end_sigma_ms": float(sd[-1])}
+    for T in (5.0, 10.0):
+        k = int(np.searchsorted(t, T))
+        out[f"error_{T:.0f}s_ms"] = float(e[k]) if k < len(t) else math.nan
+        out[f"sigma_{T:.0f}s_ms"] = float(sd[k]) if k < len(t) else math.nan
+    below = np.nonzero(sd <= 0.2)[0]
+    out["sigma_0p2_s"] = float(t[below[0]]) if len(below) else None
+    out["error_at_sigma_0p2_ms"] = float(e[below[0]]) if len(below) else None
+    bad = np.nonzero(np.abs(e) > 0.2)[0]
+    out["error_stays_0p2_s"] = (float(t[bad[-1] + 1]) if len(bad) and bad[-1] + 1 < len(t) else
+                                (float(t[0]) if not len(bad) else None))
+    return out
+
+
+def run_online(quick: bool = False) -> dict:
+    rig = load_rig(None)
+    dur = 12.0 if quick else 30.0
+    seeds = (11,) if quick else (11, 12, 13)
+    out: dict = {"duration_s": dur, "offsets": [], "motion": [], "per_camera": None, "sample": None}
+    base = None
+    for td in OFFSETS_S:
+        data, truth = SensorUnitSim(rig, "freehand", 3, SimOptions(cam_time_offset_s=td)).generate(dur)
+        unc = rmse(replay_bytes(data, rig, "riekf"), truth)
+        true = rmse(replay_bytes(data, with_offset(rig, td), "riekf"), truth)
+        o = online(rig, data, truth)
+        if base is None:
+            base = unc
+        row = {"td_ms": 1e3 * td, "rmse_no_latency_mm": base[0], "rmse_uncompensated_mm": unc[0],
+               "rmse_compensated_true_mm": true[0], "rmse_online_mm": o["rmse"][0], "att_online_deg": o["rmse"][1],
+               "att_no_latency_deg": base[1], "replay_cpu_s": o["cpu_s"], **_online_times(o, td)}
+        out["offsets"].append(row)
+        _say(f"online td {1e3 * td:.0f} ms: error 5 s {row['error_5s_ms']:.3f}, 10 s {row['error_10s_ms']:.3f}, end "
+             f"{row['end_error_ms']:.3f} ms (sigma {row['end_sigma_ms']:.3f}); RMSE mm none {base[0]:.3f} unc {unc[0]:.3f} "
+             f"true {true[0]:.3f} online {o['rmse'][0]:.3f}")
+    for scen, T in (("calibration_motion", 10.0 if quick else 20.0), ("freehand", 20.0 if quick else 60.0)):
+        for s in seeds:
+            data, truth = SensorUnitSim(rig, scen, s, SimOptions(cam_time_offset_s=0.009)).generate(T)
+            row = {"scenario": scen, "seed": s, "duration_s": T, **_online_times(online(rig, data, truth), 0.009)}
+            out["motion"].append(row)
+            _say(f"online {scen} seed {s}: sigma 0.2 ms after {row['sigma_0p2_s']} s, error within 0.2 ms from "
+                  f"{row['error_stays_0p2_s']} s; end {row['end_error_ms']:.3f} +- {row['end_sigma_ms']:.3f} ms")
+    offs, rig_offs = (0.004, 0.011), (0.0, 0.001)  # the rig's offsets differ: one state per camera
+    data, truth = SensorUnitSim(rig, "calibration_motion", 11, SimOptions(cam_time_offset_s=offs)).generate(
+        10.0 if quick else 20.0)
+    o = online(rig, data, truth, rig_offs)
+    out["per_camera"] = {"true_ms": [1e3 * x for x in offs], "rig_ms": [1e3 * x for x in rig_offs],
+                         "cameras": [_online_times(o, offs[i], i) for i in range(2)]}
+    _say(f"online per camera: {out['per_camera']['cameras']}")
+    sample = Path(__file__).resolve().parents[1].parent / "shared" / "samples" / "freehand-20s.bin"
+    if sample.is_file():
+        from sensor.recording import read_recording
+
+        data, _ = read_recording(sample)
+        res = replay_bytes(data, rig, "riekf", FilterParams.from_rig(rig, estimate_time_offset=True))
+        e = res.estimates[-1]
+        out["sample"] = {"estimate_ms": 1e3 * e.time_offset_s[0], "sigma_ms": 1e3 * e.time_offset_std_s[0]}
+        _say(f"online, shared sample: {out['sample']}")
+    return out
+
+
+def report_online(on: dict) -> str:
+    out = ["## Online estimate (`--estimate-time-offset`, RIEKF)", "",
+           f"freehand {on['duration_s']:.0f} s (seed 3), the rig without the offset; error = estimate - truth",
+           "", "| latency | error 5 s | error 10 s | error end | reported sigma end | RMSE no latency | uncompensated "
+           "| compensated, true | online | att. online / no latency |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in on["offsets"]:
+        out.append(f"| {r['td_ms']:.0f} ms | {_f(r['error_5s_ms'])} ms | {_f(r['error_10s_ms'])} ms | "
+                   f"{_f(r['end_error_ms'])} ms | {_f(r['end_sigma_ms'])} ms | {_f(r['rmse_no_latency_mm'])} mm | "
+                   f"{_f(r['rmse_uncompensated_mm'])} mm | {_f(r['rmse_compensated_true_mm'])} mm | "
+                   f"{_f(r['rmse_online_mm'])} mm | {_f(r['att_online_deg'])} / {_f(r['att_no_latency_deg'])} deg |")
+    out += ["", "Seconds of motion (9 ms latency): until the reported sigma is 0.2 ms, the error then, and from "
+            "when the error stays within 0.2 ms", "", "| motion | seed | sigma <= 0.2 ms after | error then | "
+            "error within 0.2 ms from | end error +- sigma |", "|---|---|---|---|---|---|"]
+    for r in on["motion"]:
+        out.append(f"| {r['scenario']} | {r['seed']} | {_f(r['sigma_0p2_s'], 1)} s | {_f(r['error_at_sigma_0p2_ms'])} ms | "
+                   f"{_f(r['error_stays_0p2_s'], 1)} s | {_f(r['end_error_ms'])} +- {_f(r['end_sigma_ms'])} ms |")
+    pc = on.get("per_camera")
+    if pc:
+        out += ["", f"Per camera (true {pc['true_ms']} ms, rig {pc['rig_ms']} ms, calibration_motion): " + "; ".join(
+            f"camera {i}: end error {_f(c['end_error_ms'])} +- {_f(c['end_sigma_ms'])} ms" for i, c in enumerate(pc["cameras"]))]
+    if on.get("sample"):
+        out += ["", f"Shared sample (independent simulator, no latency stated): "
+                f"{_f(on['sample']['estimate_ms'])} +- {_f(on['sample']['sigma_ms'])} ms online"]
+    return "\n".join(out) + "\n"
+
+
 def _f(x, nd=3) -> str:
     return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
 
@@ -228,18 +338,24 @@ def report(res: dict) -> str:
     return "\n".join(out) + "\n"
 
 
+def _json(x):
+    return x.tolist() if isinstance(x, np.ndarray) else float(x)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="short recordings, one seed: a smoke test, not a measurement")
+    p.add_argument("--online", action="store_true", help="only the online estimate's part (5 in the module doc)")
     p.add_argument("--out", default=str(Path(__file__).parent / "out" / "camera_latency"))
     a = p.parse_args(argv)
     t0 = time.time()
-    res = run(quick=a.quick)
+    res = {} if a.online else run(quick=a.quick)
+    res["online"] = run_online(quick=a.quick)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    text = report(res)
+    text = ("" if a.online else report(res) + "\n") + report_online(res["online"])
     (out / "report.md").write_text(text, encoding="utf-8")
-    (out / "results.json").write_text(json.dumps(res, indent=1, default=float) + "\n", encoding="utf-8")
+    (out / "results.json").write_text(json.dumps(res, indent=1, default=_json) + "\n", encoding="utf-8")
     print(text)
     _say(f"done in {time.time() - t0:.0f} s; {out / 'report.md'}")
     return 0

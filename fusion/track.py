@@ -45,9 +45,9 @@ from fusion.types import (
     Estimate,
     ImuSample,
     LossReason,
-    NavState,
     Tip,
     TrackStatus,
+    make_estimate,
 )
 
 
@@ -96,10 +96,15 @@ class TrackHealth:
     def set_quality(self, camera: int, ss_px2: float, ss_mm2: float, n: int) -> None:
         q = self.quality
         q[camera] = (ss_px2, ss_mm2, n)
-        n_all = sum(v[2] for v in q.values())
+        a = b = 0.0
+        n_all = 0
+        for v in q.values():  # (one loop: the sums are those of sum() over the values, in the same order)
+            a += v[0]
+            b += v[1]
+            n_all += v[2]
         if n_all:
-            self.rms_px = math.sqrt(sum(v[0] for v in q.values()) / n_all)
-            self.rms_mm = math.sqrt(sum(v[1] for v in q.values()) / n_all)
+            self.rms_px = math.sqrt(a / n_all)
+            self.rms_mm = math.sqrt(b / n_all)
         else:
             self.rms_px = self.rms_mm = float("nan")
 
@@ -184,15 +189,10 @@ class Track:
         f = self.filter
         rep = f.correct(t_s, camera, uv_px, marker_idx)
         if rep.n_used > 0:
-            uv_post, _, depth = f.predict_markers(camera)
-            self._book_quality(camera, uv_px, marker_idx, uv_post, depth)
+            # the post-fit pixels of the markers used only (not predict_markers: every marker and its
+            # 2 x 15 Jacobian); the same projection kernel, the same sum in the same order
+            self.health.set_quality(camera, *f.post_fit_ss(camera, uv_px, marker_idx))
         return rep
-
-    def _book_quality(self, camera: int, uv_px, marker_idx, uv_post, depth_m) -> None:
-        ss, ss_mm, n = _k.residual_ss(np.asarray(uv_px, dtype=float).reshape(-1, 2), uv_post,
-                                      np.asarray(marker_idx, dtype=np.int64), depth_m,
-                                      1e3 / self.rig.cameras[camera].fx)
-        self.health.set_quality(camera, ss, ss_mm, n)
 
     def redo_imu(self, imu: ImuSample) -> None:
         """An IMU sample re-applied after a roll-back."""
@@ -267,14 +267,20 @@ class Track:
                 f.propagate(s)
             self.later_imu = []
         self._exposures.clear()
+        self._started(res.t_s)
+        return res
+
+    def _started(self, t_s: float) -> None:
+        """The bookkeeping of a start at ``t_s`` (both kinds of track): tracking from there, the
+        status machine afresh."""
         self._restart_status()
-        self._last_used_t = res.t_s
-        self.tracking_since = res.t_s
+        self._last_used_t = t_s
+        self.tracking_since = t_s
         self.initialized = True
         self.status = TrackStatus.TRACKING
+        h = self.health
         h.n_inits += 1
         h.last_init_failure = ""
-        return res
 
     # ------------------------------------------------------------------ corrections and status
 
@@ -343,47 +349,54 @@ class Track:
             self.status = TrackStatus.TRACKING
 
     def lose(self, reason: LossReason, detail: str = "") -> None:
-        """Declare the track lost; its biases are kept when ``reason`` allows."""
-        f = self.filter
+        """Declare the track lost (both kinds of track); see :meth:`_on_lost`."""
         self.status = TrackStatus.LOST
         h = self.health
         h.n_lost += 1
         h.loss_reason = reason
         h.loss_detail = detail or reason.value
+        self._exposures.clear()
+        self._on_lost(reason)
+
+    def _on_lost(self, reason: LossReason) -> None:
+        """The inertial filter's biases are kept across the loss when ``reason`` allows."""
+        f = self.filter
         if reason.keeps_biases and f is not None:
             P = f.covariance_common()
             x = f.state
             self._biases = (x.a_b_B_m_s2, x.w_b_B_rad_s, P[IDX_BA, IDX_BA], P[IDX_BW, IDX_BW])
         else:
             self._biases = None
-        self._exposures.clear()
 
     # ------------------------------------------------------------------ output
 
-    def body_state(self, x: NavState, P_pose: np.ndarray, n_cameras: int,
-                   tip_X_m: np.ndarray | None = None) -> BodyState:
-        """This body at the filter's time from its state ``x`` (``filter.state``) and ``P_pose``."""
+    def body_state(self, out: np.ndarray, n_cameras: int, tip_X_m: np.ndarray | None = None) -> BodyState:
+        """This body at the filter's time from ``out`` (:meth:`InertialFilter.propagate_pose`: the
+        state, then the pose covariance)."""
         t = self.filter.t_s
         h = self.health
         mu = h.markers_used
+        p, q, P_pose = out[0:3], out[6:10], out[16:52].reshape(6, 6)
         tip = None
         if tip_X_m is not None:
-            tip = Tip(*_k.tip_q(x.p_C, x.q_BC, np.ascontiguousarray(P_pose), tip_X_m))
-        return BodyState(self.name, self.kind, t, x.p_C, x.q_BC, P_pose, self.status, self._n_markers,
+            tip = Tip(*_k.tip_q(p, q, P_pose, tip_X_m))
+        return BodyState(self.name, self.kind, t, p, q, P_pose, self.status, self._n_markers,
                          tuple([mu.get(c, 0) for c in range(n_cameras)]), h.rms_px, h.rms_mm, h.last_nis,
                          h.last_dof, t - self._last_used_t, h.loss_reason, tip)
 
-    def estimate(self, P_pose: np.ndarray, n_cameras: int, filter_name: str, x: NavState | None = None,
-                 bodies: tuple = (), relative: tuple = (), reference: str | None = None) -> Estimate:
-        """The filter's current estimate with everything a caller publishes (``x``: its state, if
-        already at hand; ``bodies`` / ``relative`` / ``reference``: see :class:`fusion.types.Estimate`)."""
-        f = self.filter
-        if x is None:
-            x = f.state
+    def estimate(self, out: np.ndarray, filter_name: str, bodies: tuple, relative: tuple = (),
+                 reference: str | None = None) -> Estimate:
+        """The filter's current estimate from ``out`` (see :meth:`body_state`) with everything a caller
+        publishes (``bodies``, this body first / ``relative`` / ``reference``: see
+        :class:`fusion.types.Estimate`)."""
         h = self.health
-        mu = bodies[0].markers_used if bodies else tuple(h.markers_used.get(c, 0) for c in range(n_cameras))
-        td, td_sd = f.time_offsets() if f.n_time_offsets else ((), ())
-        return Estimate(f.t_s, x.p_C, x.q_BC, x.v_C, x.a_b_B_m_s2, x.w_b_B_rad_s, P_pose, self.status, h.last_nis,
-                        mu, nis_dof=h.last_dof, loss_reason=h.loss_reason, filter=filter_name, body=self.name,
-                        bodies=bodies, relative=relative, reference=reference, time_offset_s=td,
-                        time_offset_std_s=td_sd)
+        b = bodies[0]
+        f = self.filter
+        if f.n_time_offsets:  # the online camera time offset (FilterParams.estimate_time_offset)
+            td, td_sd = f.time_offsets()
+            return make_estimate(f.t_s, b.p_C, b.q_XC, out[3:6], out[10:13], out[13:16], b.P_pose, self.status,
+                                 h.last_nis, b.markers_used, h.last_dof, h.loss_reason, filter_name, self.name, bodies,
+                                 relative, reference, td, td_sd)
+        return make_estimate(f.t_s, b.p_C, b.q_XC, out[3:6], out[10:13], out[13:16], b.P_pose, self.status,
+                             h.last_nis, b.markers_used, h.last_dof, h.loss_reason, filter_name, self.name, bodies,
+                             relative, reference)

@@ -142,22 +142,59 @@ def time_offset_columns(n: int) -> tuple[str, ...]:
     return tuple(c for i in range(n) for c in (f"time_offset_c{i}_s", f"std_time_offset_c{i}_s"))
 
 
+_ROW_FMT = ",".join(["%.10g"] * 23) + ",%s,%.6g\n"
+_CSV_CHUNK = 4096  # rows formatted per string operation
+
+
 def estimates_to_csv(estimates: Iterable[Estimate], out: io.TextIOBase) -> int:
     """Write estimates as CSV (:data:`CSV_COLUMNS`, then :func:`time_offset_columns` when the
-    estimates carry a time offset); returns the number of rows."""
+    estimates carry a time offset); returns the number of rows.
+
+    In bulk: the numbers of a chunk of rows are gathered into one array (standard deviations by
+    one vectorised square root) and formatted by one ``%`` operation per chunk with the per-value
+    formats (``%.10g``, the NIS ``%.6g``, the time offsets ``%.6g``) -- the same bytes as one row at
+    a time, about four times faster (a replay writes 60 000 rows)."""
     it = iter(estimates)
     first = next(it, None)
     n_td = len(first.time_offset_s) if first is not None else 0
     out.write(",".join(CSV_COLUMNS + time_offset_columns(n_td)) + "\n")
     if first is None:
         return 0
+    fmt = _ROW_FMT if not n_td else _ROW_FMT[:-1] + ",%.6g,%.6g" * n_td + "\n"
     n = 0
+    chunk: list[Estimate] = []
     for e in itertools.chain((first,), it):
-        sd = np.sqrt(np.clip(np.diag(e.P_pose), 0.0, None))
-        vals = [e.t_s, *e.p_C, *e.q_BC, *e.v_C, *e.a_b_B_m_s2, *e.w_b_B_rad_s, *sd]
-        row = ",".join("%.10g" % v for v in vals) + f",{e.status.value},{'%.6g' % e.nis}"
-        if n_td:
-            row += "".join(",%.6g,%.6g" % p for p in zip(e.time_offset_s, e.time_offset_std_s))
-        out.write(row + "\n")
-        n += 1
+        chunk.append(e)
+        if len(chunk) == _CSV_CHUNK:
+            n += _write_rows(chunk, out, fmt, n_td)
+            chunk = []
+    if chunk:
+        n += _write_rows(chunk, out, fmt, n_td)
     return n
+
+
+def _write_rows(chunk: list[Estimate], out: io.TextIOBase, fmt: str = _ROW_FMT, n_td: int = 0) -> int:
+    k = len(chunk)
+    num = np.empty((k, 23))
+    for i, e in enumerate(chunk):
+        row = num[i]
+        row[0] = e.t_s
+        row[1:4] = e.p_C
+        row[4:8] = e.q_BC
+        row[8:11] = e.v_C
+        row[11:14] = e.a_b_B_m_s2
+        row[14:17] = e.w_b_B_rad_s
+    diag = np.array([np.diagonal(e.P_pose) for e in chunk]).reshape(k, 6)
+    num[:, 17:23] = np.sqrt(np.clip(diag, 0.0, None))
+    vals: list = []
+    rows = num.tolist()
+    for e, r in zip(chunk, rows):
+        r.append(e.status.value)
+        r.append(e.nis)
+        if n_td:
+            for v, sd in zip(e.time_offset_s, e.time_offset_std_s):
+                r.append(v)
+                r.append(sd)
+        vals.extend(r)
+    out.write((fmt * k) % tuple(vals))
+    return k

@@ -391,6 +391,12 @@ class Track:
         :class:`fusion.types.Estimate`)."""
         h = self.health
         b = bodies[0]
-        return make_estimate(self.filter.t_s, b.p_C, b.q_XC, out[3:6], out[10:13], out[13:16], b.P_pose, self.status,
+        f = self.filter
+        if f.n_time_offsets:  # the online camera time offset (FilterParams.estimate_time_offset)
+            td, td_sd = f.time_offsets()
+            return make_estimate(f.t_s, b.p_C, b.q_XC, out[3:6], out[10:13], out[13:16], b.P_pose, self.status,
+                                 h.last_nis, b.markers_used, h.last_dof, h.loss_reason, filter_name, self.name, bodies,
+                                 relative, reference, td, td_sd)
+        return make_estimate(f.t_s, b.p_C, b.q_XC, out[3:6], out[10:13], out[13:16], b.P_pose, self.status,
                              h.last_nis, b.markers_used, h.last_dof, h.loss_reason, filter_name, self.name, bodies,
                              relative, reference)

@@ -207,6 +207,11 @@ class Estimate:
     bodies: tuple[BodyState, ...] = ()  # every body of the rig at t_s (the Sensor Unit first)
     relative: tuple[RelativeState, ...] = ()  # every other body in the reference's frame
     reference: str | None = None  # the rig's reference body
+    # the estimated camera time offsets (s; the rig's offset plus the filter's residual), one shared
+    # by every camera or one per camera, and their standard deviations; empty when not estimated
+    # (``FilterParams.estimate_time_offset``), NaN before the filter starts
+    time_offset_s: tuple[float, ...] = ()
+    time_offset_std_s: tuple[float, ...] = ()
 
     def body_state(self, name: str) -> BodyState:
         """The body called ``name``; KeyError naming the bodies there are."""
@@ -233,12 +238,13 @@ class Estimate:
 
 _ESTIMATE_FIELDS = ("t_s", "p_C", "q_BC", "v_C", "a_b_B_m_s2", "w_b_B_rad_s", "P_pose", "status", "nis",
                     "markers_used", "extra", "nis_dof", "loss_reason", "filter", "body", "bodies", "relative",
-                    "reference")
+                    "reference", "time_offset_s", "time_offset_std_s")
 _new = object.__new__
 
 
 def make_estimate(t_s, p_C, q_BC, v_C, a_b_B_m_s2, w_b_B_rad_s, P_pose, status, nis, markers_used, nis_dof,
-                  loss_reason, filter, body, bodies=(), relative=(), reference=None) -> Estimate:
+                  loss_reason, filter, body, bodies=(), relative=(), reference=None, time_offset_s=(),
+                  time_offset_std_s=()) -> Estimate:
     """The :class:`Estimate` of these fields (every one given but ``extra``, an empty dict), built
     without the frozen dataclass's ``__init__`` (one ``object.__setattr__`` per field: 9.6 ->
     1.5 us; the tracker builds one per IMU sample). The same object: equal, frozen, same fields
@@ -247,7 +253,7 @@ def make_estimate(t_s, p_C, q_BC, v_C, a_b_B_m_s2, w_b_B_rad_s, P_pose, status, 
     e.__dict__.update(t_s=t_s, p_C=p_C, q_BC=q_BC, v_C=v_C, a_b_B_m_s2=a_b_B_m_s2, w_b_B_rad_s=w_b_B_rad_s,
                       P_pose=P_pose, status=status, nis=nis, markers_used=markers_used, extra={}, nis_dof=nis_dof,
                       loss_reason=loss_reason, filter=filter, body=body, bodies=bodies, relative=relative,
-                      reference=reference)
+                      reference=reference, time_offset_s=time_offset_s, time_offset_std_s=time_offset_std_s)
     return e
 
 

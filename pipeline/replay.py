@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import gc
 import io
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator
@@ -129,31 +130,49 @@ def _fmt(x: float) -> str:
     return "nan" if not math.isfinite(x) else repr(round(float(x), 12))
 
 
+def time_offset_columns(n: int) -> tuple[str, ...]:
+    """The trailing columns of the online time offset (``--estimate-time-offset``): the estimate (the
+    rig's offset plus the filter's residual, s) and its standard deviation, one shared or one pair
+    per camera; none when not estimated (the CSV is then the one without the option, byte for byte)."""
+    if n == 0:
+        return ()
+    if n == 1:
+        return ("time_offset_s", "std_time_offset_s")
+    return tuple(c for i in range(n) for c in (f"time_offset_c{i}_s", f"std_time_offset_c{i}_s"))
+
+
 _ROW_FMT = ",".join(["%.10g"] * 23) + ",%s,%.6g\n"
 _CSV_CHUNK = 4096  # rows formatted per string operation
 
 
 def estimates_to_csv(estimates: Iterable[Estimate], out: io.TextIOBase) -> int:
-    """Write estimates as CSV (:data:`CSV_COLUMNS`); returns the number of rows.
+    """Write estimates as CSV (:data:`CSV_COLUMNS`, then :func:`time_offset_columns` when the
+    estimates carry a time offset); returns the number of rows.
 
     In bulk: the numbers of a chunk of rows are gathered into one array (standard deviations by
     one vectorised square root) and formatted by one ``%`` operation per chunk with the per-value
-    formats (``%.10g``, the NIS ``%.6g``) -- the same bytes as one row at a time, about four
-    times faster (a replay writes 60 000 rows)."""
-    out.write(",".join(CSV_COLUMNS) + "\n")
+    formats (``%.10g``, the NIS ``%.6g``, the time offsets ``%.6g``) -- the same bytes as one row at
+    a time, about four times faster (a replay writes 60 000 rows)."""
+    it = iter(estimates)
+    first = next(it, None)
+    n_td = len(first.time_offset_s) if first is not None else 0
+    out.write(",".join(CSV_COLUMNS + time_offset_columns(n_td)) + "\n")
+    if first is None:
+        return 0
+    fmt = _ROW_FMT if not n_td else _ROW_FMT[:-1] + ",%.6g,%.6g" * n_td + "\n"
     n = 0
     chunk: list[Estimate] = []
-    for e in estimates:
+    for e in itertools.chain((first,), it):
         chunk.append(e)
         if len(chunk) == _CSV_CHUNK:
-            n += _write_rows(chunk, out)
+            n += _write_rows(chunk, out, fmt, n_td)
             chunk = []
     if chunk:
-        n += _write_rows(chunk, out)
+        n += _write_rows(chunk, out, fmt, n_td)
     return n
 
 
-def _write_rows(chunk: list[Estimate], out: io.TextIOBase) -> int:
+def _write_rows(chunk: list[Estimate], out: io.TextIOBase, fmt: str = _ROW_FMT, n_td: int = 0) -> int:
     k = len(chunk)
     num = np.empty((k, 23))
     for i, e in enumerate(chunk):
@@ -171,6 +190,10 @@ def _write_rows(chunk: list[Estimate], out: io.TextIOBase) -> int:
     for e, r in zip(chunk, rows):
         r.append(e.status.value)
         r.append(e.nis)
+        if n_td:
+            for v, sd in zip(e.time_offset_s, e.time_offset_std_s):
+                r.append(v)
+                r.append(sd)
         vals.extend(r)
-    out.write((_ROW_FMT * k) % tuple(vals))
+    out.write((fmt * k) % tuple(vals))
     return k

@@ -446,6 +446,9 @@ class Tracker:
     def _camera_frame(self, obs: CameraObservation) -> None:
         """One camera frame for the inertial filter and the tools (association, corrections, starts)."""
         tr = self._primary
+        if not self._tools and tr.active and tr.filter.measurement == "pixels":  # the Sensor Unit alone
+            self._correct_direct(obs)
+            return
         tools_active = any(t.active for t in self._tools)
         if not tr.active and not tools_active:  # nothing tracked: every blob goes to the initialisations
             self._initialise_from(obs, self._exposures, observe=True)

@@ -157,19 +157,16 @@ def estimates_to_csv(estimates: Iterable[Estimate], out: io.TextIOBase) -> int:
 def _write_rows(chunk: list[Estimate], out: io.TextIOBase) -> int:
     k = len(chunk)
     num = np.empty((k, 23))
-    for i, e in enumerate(chunk):
-        row = num[i]
-        row[0] = e.t_s
-        row[1:4] = e.p_C
-        row[4:8] = e.q_BC
-        row[8:11] = e.v_C
-        row[11:14] = e.a_b_B_m_s2
-        row[14:17] = e.w_b_B_rad_s
-    diag = np.array([np.diagonal(e.P_pose) for e in chunk]).reshape(k, 6)
-    num[:, 17:23] = np.sqrt(np.clip(diag, 0.0, None))
+    num[:, 0] = [e.t_s for e in chunk]
+    num[:, 1:4] = [e.p_C for e in chunk]
+    num[:, 4:8] = [e.q_BC for e in chunk]
+    num[:, 8:11] = [e.v_C for e in chunk]
+    num[:, 11:14] = [e.a_b_B_m_s2 for e in chunk]
+    num[:, 14:17] = [e.w_b_B_rad_s for e in chunk]
+    var = np.array([e.P_pose for e in chunk], dtype=float).reshape(k, 36)[:, ::7]  # the diagonals
+    num[:, 17:23] = np.sqrt(np.clip(var, 0.0, None))
     vals: list = []
-    rows = num.tolist()
-    for e, r in zip(chunk, rows):
+    for e, r in zip(chunk, num.tolist()):
         r.append(e.status.value)
         r.append(e.nis)
         vals.extend(r)

@@ -17,7 +17,7 @@ residual.
 
 Each calls the same kernels as the filter's own methods (one implementation): the numbers are
 those of the calls it replaces, bit for bit (``tests/fusion/test_track_kernels.py``). Compiled at
-install by :func:`fusion.tracker.warm_up` (the console never compiles on the fusion thread).
+install as part of the ``filter`` group of :mod:`fusion._jit` (the console never compiles on the fusion thread).
 """
 from __future__ import annotations
 

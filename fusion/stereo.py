@@ -37,14 +37,13 @@ spirit; with a correct model it can only help). The covariance of a point
 from isotropic pixel noise ``sigma`` is the inverse Gauss-Newton normal
 matrix ``(sum_i J_i^T J_i / sigma^2)^-1`` with ``J_i = d uv_i / d X_C``.
 
-Pure numpy/scipy/OpenCV, no I/O.
+Pure numpy/OpenCV, no I/O.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Sequence
 
-import cv2
 import numpy as np
 
 from fusion import camera as cam_model
@@ -232,6 +231,8 @@ def pair_hypotheses(cam_a: Camera, cam_b: Camera, uv_a: np.ndarray, uv_b: np.nda
 
 def _dlt_pair(cam_a: Camera, cam_b: Camera, xa_ideal: np.ndarray, xb_ideal: np.ndarray) -> np.ndarray:
     """Linear triangulation (``cv2.triangulatePoints``) of ideal pixels -> ``(n, 3)`` in ``C``."""
+    import cv2  # lazy: start time (commands that never triangulate do not load OpenCV)
+
     if len(xa_ideal) == 0:
         return np.zeros((0, 3))
     Xh = cv2.triangulatePoints(cam_model.projection_matrix(cam_a), cam_model.projection_matrix(cam_b),

@@ -153,15 +153,18 @@ def test_a_silent_device_makes_every_body_and_relative_pose_not_fresh(live_serve
         wait_for(lambda: _all_tracking(srv), 60, 0.1, "every body tracking")
         dev.silence()
 
-        def stale():
+        # "lost" (1 s without IMU data), not the first "stale": on a loaded machine the console's reader
+        # may stall past the 100 ms IMU timeout with the device's last bytes still in the socket, and
+        # recover when it reads them (correctly: fresh data arrived), so a first stale can be undone
+        def lost():
             d = srv.get("/api/bodies").json()
-            return d if all(b["latest"] is not None and not b["latest"]["fresh"] for b in d["bodies"]) else None
+            return d if all(b["latest"] is not None and b["latest"]["status"] == "lost" for b in d["bodies"]) else None
 
-        d = wait_for(stale, 20, 0.01, "every body not fresh")
-        assert all(b["latest"]["status"] in ("stale", "lost") for b in d["bodies"])
-        assert all(not r["fresh"] and r["status"] in ("stale", "lost") for r in d["relative"])
+        d = wait_for(lost, 30, 0.01, "every body lost")
+        assert all(not b["latest"]["fresh"] for b in d["bodies"])
+        assert all(not r["fresh"] and r["status"] == "lost" for r in d["relative"])
         r = srv.get("/api/pose", params={"body": "Stylus", "relative_to": "Reference"}).json()
-        assert not r["fresh"] and r["status"] in ("stale", "lost") and r["reason"]
+        assert not r["fresh"] and r["status"] == "lost" and r["reason"]
         assert not r["state"]["fresh"]
     finally:
         dev.stop()

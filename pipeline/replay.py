@@ -126,10 +126,6 @@ def body_rows_to_csv(estimates: Iterable[Estimate], out: io.TextIOBase, body: st
     return n
 
 
-def _fmt(x: float) -> str:
-    return "nan" if not math.isfinite(x) else repr(round(float(x), 12))
-
-
 def time_offset_columns(n: int) -> tuple[str, ...]:
     """The trailing columns of the online time offset (``--estimate-time-offset``): the estimate (the
     rig's offset plus the filter's residual, s) and its standard deviation, one shared or one pair

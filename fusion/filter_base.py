@@ -640,9 +640,20 @@ class InertialFilter:
         b[B_HW:B_HA] = w
         b[B_HA:B_PM] = a
 
-    def propagate_to(self, t_s: float) -> bool:
-        """Advance to ``t_s`` holding the last IMU sample (zero-order hold: the next sample is not
-        known yet). A target before the filter time is ignored (``n_out_of_order``)."""
+    def propagate_to(self, t_s: float, next_imu: ImuSample | None = None) -> bool:
+        """Advance to ``t_s`` between IMU samples (a camera exposure). With ``next_imu``, the sample
+        after ``t_s`` (known when a late frame is fitted in by the roll-back, which is how every frame
+        exposed between samples is applied), the input is interpolated between the held sample and it,
+        as :meth:`propagate` does over a whole interval (``input_hold="linear"``); without it the last
+        sample is held (zero-order hold: the next sample is not known yet). A target before the filter
+        time is ignored (``n_out_of_order``).
+
+        Why the interpolation matters (not in the thesis, whose frames fall on IMU samples): holding
+        the sample for the ``d`` seconds since it leaves an attitude and velocity error of about
+        ``d^2/2`` times the rate of change of the input in the state at every such frame, which no later
+        step removes; summed over frames it acts as an IMU delayed by ``mean(d^2) / (2 T_frame)``, which
+        an online time offset reads as latency (0.22-0.26 ms low with exposures 3 ms after a 250 Hz
+        sample at 50 Hz), and which biases the pose of every frame exposed between samples."""
         self._require_init()
         t1 = float(t_s)
         if not math.isfinite(t1):
@@ -660,10 +671,36 @@ class InertialFilter:
             self.n_no_input += 1
             self._coast_gap(dt)
         else:
-            self.n_predict += self._k.integrate_held(self._spec, self._buf, self._A, self._cfg, self._ws_pred,
-                                                     self._wm_pred, dt)
+            ends = self._towards(next_imu, self._t, t1)
+            if ends is None:
+                self.n_predict += self._k.integrate_held(self._spec, self._buf, self._A, self._cfg, self._ws_pred,
+                                                         self._wm_pred, dt)
+            else:
+                self.n_predict += self._k.integrate(self._spec, self._buf, self._A, self._cfg, self._ws_pred,
+                                                    self._wm_pred, *ends, dt)
         self._t = t1
         return True
+
+    def _towards(self, nxt: ImuSample | None, t0: float, t1: float):
+        """``(w0, a0, w1, a1)``: the input at ``t0`` and ``t1`` interpolated linearly between the held
+        sample and ``nxt`` (the held sample itself stays held: the next :meth:`propagate` interpolates
+        on from the filter time); ``None`` when there is nothing to interpolate towards (no ``nxt``, the
+        zero-order hold configured, ``nxt`` not after ``t1`` or not finite)."""
+        if nxt is None or self.params.input_hold != "linear":
+            return None
+        b = self._buf
+        th, tn = float(b[B_HT]), float(nxt.t_s)
+        tol = self.params.time_tol_s
+        if not (math.isfinite(tn) and tn - th > tol and th - tol <= t0 and t1 <= tn + tol):
+            return None
+        w_n = np.asarray(nxt.omega_B_rad_s, dtype=np.float64)
+        a_n = np.asarray(nxt.a_B_m_s2, dtype=np.float64)
+        if w_n.shape != _S3 or a_n.shape != _S3 or not (np.all(np.isfinite(w_n)) and np.all(np.isfinite(a_n))):
+            return None
+        w_h, a_h = b[B_HW:B_HA], b[B_HA:B_PM]
+        s0, s1 = (t0 - th) / (tn - th), (t1 - th) / (tn - th)
+        return (np.ascontiguousarray(w_h + s0 * (w_n - w_h)), np.ascontiguousarray(a_h + s0 * (a_n - a_h)),
+                np.ascontiguousarray(w_h + s1 * (w_n - w_h)), np.ascontiguousarray(a_h + s1 * (a_n - a_h)))
 
     def _coast_gap(self, dt: float) -> None:
         """An interval that is not integrated: keep the state, grow the covariance (hand-held

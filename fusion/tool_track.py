@@ -91,7 +91,8 @@ class ToolTrack(Track):
 
     # ------------------------------------------------------------------ the camera path
 
-    def prepare(self, t_s: float) -> bool:
+    def prepare(self, t_s: float, next_imu=None) -> bool:
+        """Move the body filter to a frame at ``t_s`` (``next_imu`` unused: an optical body has no IMU)."""
         f = self.filter
         dt = t_s - f.t_s
         if dt < -self._tol:  # a frame older than the filter (frames out of order): not for this body

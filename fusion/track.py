@@ -171,9 +171,11 @@ class Track:
 
     # ------------------------------------------------------------------ the camera path
 
-    def prepare(self, t_s: float) -> bool:
-        """Move the filter to a frame at ``t_s`` (IMU held past the last sample); whether it can take it."""
-        self.filter.propagate_to(t_s)
+    def prepare(self, t_s: float, next_imu: ImuSample | None = None) -> bool:
+        """Move the filter to a frame at ``t_s`` (the input interpolated towards ``next_imu`` when known,
+        else held past the last sample: :meth:`fusion.filter_base.InertialFilter.propagate_to`); whether
+        it can take it."""
+        self.filter.propagate_to(t_s, next_imu)
         return True
 
     def gating(self, camera: int):

@@ -306,6 +306,7 @@ class Tracker:
         self.n_tool_late = 0  # frames older than a tool's filter (not applied to it)
         self._tools_seen = False  # a tool was tracked since the reset (estimates flow without the unit)
         self._redoing = False  # re-applying inputs after a roll-back
+        self._next_imu: ImuSample | None = None  # while re-applying a frame: the IMU sample after it
         self._ahead: list[CameraObservation] = []  # frames exposed after the latest IMU sample (negative offset)
         self._td_shift: tuple = (None, ())  # the estimated time offsets the current trigger's frames move by
 
@@ -609,7 +610,7 @@ class Tracker:
             return none, (obs if want_free else None), {}
         ready = []
         for t in tracks:
-            if t.prepare(obs.t_s):
+            if t.prepare(obs.t_s, self._next_imu):
                 ready.append(t)
             else:  # a tool whose filter is past this frame (or timed out): not this frame's
                 del none[t.name]
@@ -657,7 +658,7 @@ class Tracker:
         m = len(uv)
         if not 0 <= cam < self._n_cam:
             return {tr.name: CorrectionReport(t_s, cam, 0, m, float("nan"), 0)}
-        f.propagate_to(t_s)  # (Track.prepare)
+        f.propagate_to(t_s, self._next_imu)  # (Track.prepare)
         if m == 0:
             return {tr.name: CorrectionReport(t_s, cam, 0, 0, float("nan"), 0)}
         cfg = self.config
@@ -720,18 +721,21 @@ class Tracker:
             if t.active and (t is tr or not only_unit):
                 t.restore(s)
         reps = None
-        for inp in redo:
+        for i, inp in enumerate(redo):
             if isinstance(inp, ImuSample):
                 for t in self._active():
                     t.redo_imu(inp)
                 self._rollback.record(inp, tr.filter.t_s, self._snapshot)
                 continue
             self._redoing = inp is not obs
+            # the IMU sample after the frame is known here: the filters interpolate up to the exposure
+            self._next_imu = next((x for x in redo[i + 1:] if isinstance(x, ImuSample)), None)
             try:
                 r = self._points_correction(tr, inp.frames) if isinstance(inp, _Exposure) else \
                     self._associate_and_correct(inp)[0]
             finally:
                 self._redoing = False
+                self._next_imu = None
             self._rollback.record(inp, tr.filter.t_s, self._snapshot)
             if inp is obs:
                 reps = r
@@ -779,7 +783,7 @@ class Tracker:
         """Stereo-match, triangulate, associate and correct one exposure (no status bookkeeping)."""
         f: IndirectRIEKF = tr.filter  # type: ignore[assignment]
         t = exposure[0].t_s
-        f.propagate_to(t)
+        f.propagate_to(t, self._next_imu)
         by_cam = {o.camera: np.asarray(o.uv_px, float).reshape(-1, 2) for o in exposure}
         n_blobs = sum(len(v) for v in by_cam.values())
         cams = self.rig.cameras

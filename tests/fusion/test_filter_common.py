@@ -257,6 +257,40 @@ def test_propagate_to_then_propagate_equals_one_step_with_zero_order_hold(thesis
     assert np.abs((fs[0].P - fs[1].P) / np.outer(d, d)).max() < 1e-6
 
 
+@pytest.mark.parametrize("F", (RIEKF, LIEKF, MEKF))
+def test_propagate_to_an_exposure_with_the_next_sample_splits_the_interval_exactly(F, thesis_rig):
+    """Stopping at an exposure 3 ms after a sample, then taking the next sample, must give the state of
+    not stopping when the next sample is known (the roll-back's case): the input is interpolated, not
+    held. Held, the stop leaves an error of ~d^2/2 times the input's rate of change (a bias that an
+    online time offset reads as latency)."""
+    x = _state()
+    s0 = _imu(1.0, w=(0.1, 0.2, 0.3), a=(0.1, 0.0, 9.8))
+    s1 = _imu(1.004, w=(1.1, -0.8, 0.5), a=(2.0, 1.0, 9.0))
+    out = {}
+    for how in ("one step", "interpolated", "held"):
+        f = F(thesis_rig, FilterParams.from_rig(thesis_rig, sigma_px=0.5))
+        f.initialize(1.0, x)
+        f.propagate(s0)
+        if how != "one step":
+            assert f.propagate_to(1.003, s1 if how == "interpolated" else None)
+            assert f.t_s == pytest.approx(1.003)
+        f.propagate(s1)
+        out[how] = f
+    ref = out["one step"]
+    d = np.sqrt(np.diag(ref.P))
+
+    def diffs(f):
+        a, b = ref.state, f.state
+        return (so3.angle_between(a.q_BC, b.q_BC), np.abs(a.v_C - b.v_C).max(), np.abs(a.p_C - b.p_C).max(),
+                np.abs((ref.P - f.P) / np.outer(d, d)).max())
+
+    dq, dv, dp, dP = diffs(out["interpolated"])
+    # to the integrator's order (a large change of input in 4 ms: 1.5e-10 rad, 6e-6 m/s here) ...
+    assert dq < 1e-9 and dv < 3e-5 and dp < 1e-7 and dP < 3e-5
+    dq_h, dv_h, _, _ = diffs(out["held"])
+    assert dq_h > 1e-4 and dv_h > 1e-4  # ... against 1.6e-3 rad and 1.6e-3 m/s held
+
+
 def test_linear_input_hold_is_second_order(thesis_rig):
     """A rate varying linearly between two samples: the linear hold (with its coning term)
     integrates the attitude to third order, the zero-order hold lags by half a sample."""

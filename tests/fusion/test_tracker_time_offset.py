@@ -35,7 +35,7 @@ def test_converges_on_waving(thesis_rig, filter_name, td):
     assert len(e.time_offset_s) == 1
     est, sd = e.time_offset_s[0], e.time_offset_std_s[0]
     assert sd < 2e-4
-    assert abs(est - td) < 4 * sd + 0.04 * abs(td), (est, sd)  # reads 2-4 % low (bench/README.md)
+    assert abs(est - td) < 4 * sd, (est, sd)
     h = res.health["time_offset"]
     assert h["estimated"] and h["shared"] and h["observable"] and h["clipped"] == 0 and not h["at_bound"]
     assert h["offset_s"] == [pytest.approx(est)] * 2 and h["rig_offset_s"] == [0.0, 0.0]
@@ -60,6 +60,20 @@ def test_residual_about_zero_when_the_rig_is_right(thesis_rig):
     assert h["rig_offset_s"] == [0.009, 0.009]
     assert abs(h["residual_s"][0]) < 4 * h["std_s"][0] and h["std_s"][0] < 2e-4
     assert h["offset_s"][0] == pytest.approx(0.009 + h["residual_s"][0])
+
+
+def test_no_bias_from_where_the_exposure_falls_between_imu_samples(thesis_rig):
+    """With the rig right, exposures on an IMU sample (8 ms latency: stamps on the 4 ms grid) and 3 ms
+    after one (9 ms) read the same residual, about 0. Before the filters interpolated the input up to
+    an exposure (InertialFilter.propagate_to with the next sample), 9 ms read -0.22 ms, 8 ms -0.04."""
+    res = {}
+    for td in (0.008, 0.009):
+        rig = replace(thesis_rig, cameras=tuple(replace(c, time_offset_s=td) for c in thesis_rig.cameras))
+        h = _replay(rig, _sim(thesis_rig, "calibration_motion", 11, td, 20.0)).health["time_offset"]
+        assert h["std_s"][0] < 1e-4
+        res[td] = h["residual_s"][0]
+    assert abs(res[0.009]) < 1e-4 and abs(res[0.008]) < 1e-4, res
+    assert abs(res[0.009] - res[0.008]) < 6e-5, res
 
 
 def test_refusals_and_no_columns_without_the_option(thesis_rig):

@@ -3,9 +3,9 @@
 ``oitrack simulate --cam-time-offset`` writes frames that show the scene 9 ms before their stamps
 (the convention is tested against the true pose in tests/sim); the sidecar's rig says 0. The online
 estimate in the CSV's trailing columns must converge to 9 ms within a few of its own reported
-standard deviations plus its known systematic error (it reads 2-4 % low, bench/README.md "Online
-estimate"; the first version, 35 % low, failed this), and without the option the CSV has no extra
-column.
+standard deviations (the first version, 35 % low, failed this; a later one, 2-3 % low from holding
+the IMU sample up to exposures between samples, did too: bench/README.md "Online estimate"), and
+without the option the CSV has no extra column.
 """
 from __future__ import annotations
 
@@ -18,7 +18,6 @@ from cli.main import main
 from pipeline.replay import CSV_COLUMNS
 
 TD_S = 0.009
-LOW = 0.04  # the online estimate's measured systematic error, relative (bench/README.md)
 
 
 @pytest.fixture(scope="module")
@@ -50,10 +49,10 @@ def test_online_estimate_converges_within_its_own_sigma(rec, tmp_path, capsys, f
     assert tracking[-1] and np.isfinite(td[tracking]).all()
     end = len(t) - 1
     assert sd[end] < 2e-4  # 0.2 ms after 12 s of waving
-    assert abs(td[end] - TD_S) < 4 * sd[end] + LOW * TD_S, (td[end], sd[end])
-    # along the way: the error stays within 4 reported sigmas (and the systematic part) once tracking
+    assert abs(td[end] - TD_S) < 4 * sd[end], (td[end], sd[end])
+    # along the way: the error stays within 4 reported sigmas once tracking
     k = tracking & (t > t[0] + 3.0)
-    assert np.all(np.abs(td[k] - TD_S) < 4 * sd[k] + LOW * TD_S)
+    assert np.all(np.abs(td[k] - TD_S) < 4 * sd[k]), np.abs(td[k] - TD_S).max()
     assert sd[k][-1] < sd[k][0]  # the uncertainty fell with motion
 
 

@@ -392,7 +392,9 @@ def test_two_step_wizard_advance_switches_the_scenario(wiz_server):
 
 
 def test_without_a_database_results_cannot_be_saved(tmp_path):
-    srv = LiveServer(make_settings(tmp_path), fast_components()).start()
+    # the simulator starts at rest: this test is about saving, not about the switch of scenario (on a
+    # loaded machine a few samples of the previous scenario's motion reached the static step once)
+    srv = LiveServer(make_settings(tmp_path, scenario="static"), fast_components()).start()
     try:
         d = srv.get("/api/wizards").json()
         assert d["database"] is None and d["rig"] is None

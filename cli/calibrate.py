@@ -55,8 +55,7 @@ import sys
 from pathlib import Path
 
 from cli.main import CliError
-from rig.fields import KINDS as _RIG_KINDS
-from rig.io import load_rig, load_target, parse_rig, rig_to_dict
+from rig.kinds import KINDS as _RIG_KINDS
 
 # the command-line spelling of rig.fields' kinds; `pivot` serves tools and sensor units (--body)
 KINDS = tuple(k.replace("_", "-") for k in _RIG_KINDS if k != "pivot_unit")
@@ -137,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
     from calib_wizard import calibrate as cal
     from calib_wizard import recording_io as rio
     from calib_wizard.algorithms import CalibrationError
+    from rig.io import load_rig, load_target, parse_rig, rig_to_dict
     from sensor.recording import utc_now_iso
 
     kind = args.kind.replace("-", "_")

@@ -80,10 +80,10 @@ def test_navigation_replay_loads_the_bodies_kernels(tmp_path):
     assert not [m for m in NOT_IMPORTED if m in set(res["modules"])]
 
 
-def test_help_imports_neither_numba_nor_numpy_heavy_modules():
+def test_help_imports_neither_numba_nor_numpy():
     code = ("import sys; sys.argv = ['oitrack', '--help']\nfrom cli.main import main\ntry:\n    main()\n"
             "except SystemExit:\n    pass\nimport json\nprint(json.dumps(sorted(sys.modules)), file=sys.stderr)")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
     mods = set(json.loads(r.stderr.strip().splitlines()[-1]))
     assert "usage: oitrack" in r.stdout
-    assert not [m for m in ("numba", "cv2", "scipy", "sqlalchemy", "server", "fusion._kernels") if m in mods]
+    assert not [m for m in ("numba", "numpy", "cv2", "scipy", "sqlalchemy", "server", "fusion._kernels") if m in mods]

@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
         settings = Settings(**given)
     except ValidationError as e:
         raise CliError(settings_error_message(e)) from None
-    log_listener = _setup_logging(settings)
+    log_writer = _setup_logging(settings)
 
     # bind ourselves: a busy port is one clear line, and port 0 tells us the real port
     try:
@@ -182,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
             igtl_sock.close()
         from server.log_queue import stop_log_queue
 
-        stop_log_queue(log_listener)
+        stop_log_queue(log_writer)
     if not server.started:
         raise CliError("the console did not start (see the messages above)")
     print("oitrack console stopped.")
@@ -192,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
 def _setup_logging(settings):
     """The access log (``oitrack.access``, one line per request) and audit warnings on stderr, written
     by a thread from a bounded queue (:mod:`server.log_queue`: an unread stderr never blocks the
-    console). Returns the queue's listener (stop it to flush)."""
+    console). Returns the queue's writer thread (stop it to flush)."""
     import logging
 
     from server.log_queue import start_log_queue

@@ -4,7 +4,7 @@ The access log writes a line per request from the event loop. A ``StreamHandler`
 writes synchronously, so a console whose stderr is a pipe nobody reads (a supervisor that
 captures it and stalls, a parent process that stopped reading) stopped answering every request
 once the pipe's 64 KiB were full, the pose websocket included. Here the loop only puts the record
-on a bounded queue; a :class:`logging.handlers.QueueListener` thread does the writing. When the
+on a bounded queue; a :class:`LogWriter` thread does the writing. When the
 queue is full (the writer is stuck), records are dropped and counted, and the next record that
 fits is preceded by one line saying how many were lost. The audit trail is not affected: it is in
 the store (``storage.auth``), and the log only mirrors it.
@@ -40,28 +40,51 @@ class DroppingQueueHandler(logging.handlers.QueueHandler):
                 self._unreported += 1
 
 
+class LogWriter:
+    """The thread that hands queued records to ``target`` (``logging.handlers.QueueListener``'s job,
+    with a :meth:`stop` that gives up after a timeout: ``QueueListener.stop()`` waits for ever on a
+    writer stuck in a full pipe, and bounding it would need that class's private attributes)."""
+
+    _STOP = object()
+
+    def __init__(self, q: queue.Queue, target: logging.Handler):
+        self.queue = q
+        self.target = target
+        self._thread = threading.Thread(target=self._run, name="oitrack-log-writer", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        while (record := self.queue.get()) is not self._STOP:
+            self.target.handle(record)
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Flush what is queued, waiting at most ``timeout_s`` (a stuck stderr must not stop the exit)."""
+        if not self._thread.is_alive():
+            return
+        try:
+            self.queue.put(self._STOP, timeout=timeout_s)
+        except queue.Full:
+            return
+        self._thread.join(timeout_s)
+
+
 def start_log_queue(target: logging.Handler, loggers: dict[str, int], maxsize: int = 10000):
     """Route ``loggers`` (name -> level) through a bounded queue to ``target``, written by a thread.
-    Returns ``(handler, listener)``; ``listener.stop()`` flushes what is queued."""
+    Returns ``(handler, writer)``; :func:`stop_log_queue` flushes what is queued."""
     q: queue.Queue = queue.Queue(maxsize)
     handler = DroppingQueueHandler(q)
-    listener = logging.handlers.QueueListener(q, target, respect_handler_level=False)
-    listener.start()
+    writer = LogWriter(q, target)
+    writer.start()
     for name, level in loggers.items():
         lg = logging.getLogger(name)
         lg.setLevel(level)
         lg.addHandler(handler)
         lg.propagate = False
-    return handler, listener
+    return handler, writer
 
 
-def stop_log_queue(listener: logging.handlers.QueueListener, timeout_s: float = 2.0) -> None:
+def stop_log_queue(writer: LogWriter, timeout_s: float = 2.0) -> None:
     """Flush what is queued, waiting at most ``timeout_s`` (a stuck stderr must not stop the exit)."""
-    thread = listener._thread  # QueueListener.stop() would wait for ever on a stuck writer
-    if thread is None:
-        return
-    try:
-        listener.queue.put(listener._sentinel, timeout=timeout_s)
-    except queue.Full:
-        return
-    thread.join(timeout_s)
+    writer.stop(timeout_s)

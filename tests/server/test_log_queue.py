@@ -60,6 +60,28 @@ def test_a_stuck_writer_drops_and_counts_instead_of_blocking():
         log.removeHandler(handler)
 
 
+def test_stopping_gives_up_on_a_stuck_writer():
+    """The console's exit flushes the log but does not hang on a writer stuck in a full pipe."""
+    target = _StuckHandler()
+    handler, writer = start_log_queue(target, {"oitrack.test.logq2": logging.INFO}, maxsize=2)
+    log = logging.getLogger("oitrack.test.logq2")
+    try:
+        log.info("line 0")
+        assert target.entered.wait(60)  # the writer holds line 0 and is stuck in it
+        for i in range(1, 5):
+            log.info("line %d", i)  # 1 and 2 fill the queue, 3 and 4 are dropped
+        assert handler.dropped == 2
+        stop_log_queue(writer, timeout_s=0.05)  # returns: no room for the stop marker
+        assert writer._thread.is_alive() and target.lines == []
+        target.unblock.set()  # the pipe is read again: a second stop flushes and ends the thread
+        stop_log_queue(writer, timeout_s=60)
+        assert not writer._thread.is_alive()
+        assert target.lines == ["line 0", "line 1", "line 2"]
+    finally:
+        target.unblock.set()
+        log.removeHandler(handler)
+
+
 def test_console_with_an_unread_stderr_keeps_answering(tmp_path):
     """``oitrack serve`` whose stderr is a pipe nobody reads: its access log (a line per request,
     about 100 bytes) passes the pipe's 64 KiB after ~700 requests; every request is still answered."""

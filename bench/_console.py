@@ -25,6 +25,16 @@ _PORT = re.compile(r"console\s+http://[^:]+:(\d+)/")
 _IGTL_PORT = re.compile(r"OpenIGTLink \S+:(\d+) ")
 
 
+def stop_process(proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    """End ``proc``: SIGTERM, then SIGKILL if it has not exited after ``timeout_s``; reaped either way."""
+    proc.terminate()
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout_s)
+
+
 def viewer_token(db: str, env: dict | None = None, cwd: str | None = None, role: str = "viewer") -> str:
     """A new token of ``role`` in the store ``db`` (``oitrack token create`` prints only the token)."""
     return subprocess.run([sys.executable, "-m", "cli.main", "token", "create", "--db", db, "--role", role,
@@ -57,12 +67,7 @@ class Console:
         return f"ws://bench:{self.token}@127.0.0.1:{self.port}" if self.token else f"ws://127.0.0.1:{self.port}"
 
     def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(15)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(15)
+        stop_process(self.proc, 15)
 
     def __enter__(self) -> Console:
         return self

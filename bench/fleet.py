@@ -36,6 +36,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 
+from bench._console import stop_process
 from fleet.batch import make_client, run_batch
 from fleet.tasks import PairTask, run_pair
 from sim.truth import write_truth_csv
@@ -116,12 +117,9 @@ def measure_pickup(db: str, admin_db: str, n: int, tmp: Path, env: dict) -> dict
                 "per_console_p50_ms": [statistics.median(pick[u]) for u in urls]}
     finally:
         for p, _ in consoles:
-            p.terminate()
+            p.terminate()  # both at once, then each reaped
         for p, _ in consoles:
-            try:
-                p.wait(30)
-            except subprocess.TimeoutExpired:
-                p.kill()
+            stop_process(p)
 
 
 def part_pickup(n: int) -> dict:

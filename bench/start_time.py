@@ -45,6 +45,8 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
+from bench._console import stop_process
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -95,12 +97,7 @@ def _serve_first_answer(tree: Path | None, timeout_s: float = 300.0) -> float:
                     time.sleep(0.005)
             wall = time.perf_counter() - t0
         finally:
-            proc.terminate()
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            stop_process(proc)
     return wall
 
 

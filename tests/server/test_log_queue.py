@@ -11,6 +11,7 @@ import time
 
 import httpx
 
+from bench._console import stop_process
 from server.log_queue import start_log_queue, stop_log_queue
 
 
@@ -102,9 +103,4 @@ def test_console_with_an_unread_stderr_keeps_answering(tmp_path):
             for _ in range(1500):
                 assert http.get("/api/status").status_code == 200
     finally:
-        proc.terminate()
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(30)
+        stop_process(proc)

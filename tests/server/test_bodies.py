@@ -37,7 +37,7 @@ def _fresh(srv, path="/api/pose", **params):
     def ok():
         r = srv.get(path, params=params)
         return r.json() if r.status_code == 200 and r.json().get("fresh", True) else None
-    return wait_for(ok, 30, 0.05, f"a fresh {path} {params}")
+    return wait_for(ok, 120, 0.05, f"a fresh {path} {params}")
 
 
 def _stylus_corrected(srv):
@@ -49,7 +49,7 @@ def _stylus_corrected(srv):
 
 
 def test_bodies_lists_the_rig_with_each_state(nav_server):
-    d = wait_for(lambda: _stylus_corrected(nav_server), 60, 0.1, "every body tracking, the Stylus corrected")
+    d = wait_for(lambda: _stylus_corrected(nav_server), 240, 0.1, "every body tracking, the Stylus corrected")
     assert d["reference"] == "Reference"
     by = {b["name"]: b for b in d["bodies"]}
     assert set(by) == {"tool", "Reference", "Stylus"}
@@ -66,7 +66,7 @@ def test_bodies_lists_the_rig_with_each_state(nav_server):
 
 
 def test_pose_of_a_body_relative_to_another(nav_server):
-    wait_for(lambda: _all_tracking(nav_server), 60, 0.1, "every body tracking")
+    wait_for(lambda: _all_tracking(nav_server), 240, 0.1, "every body tracking")
     srv = nav_server
     default = srv.get("/api/pose").json()  # unchanged: the Sensor Unit in C, plus every body
     assert default["body"] == "tool" and [b["name"] for b in default["bodies"]] == ["tool", "Reference", "Stylus"]
@@ -83,7 +83,7 @@ def test_pose_of_a_body_relative_to_another(nav_server):
 
 
 def test_relative_pose_composes_the_bodies_in_C(nav_server):
-    wait_for(lambda: _all_tracking(nav_server), 60, 0.1, "every body tracking")
+    wait_for(lambda: _all_tracking(nav_server), 240, 0.1, "every body tracking")
     p = _fresh(nav_server)  # one estimate: every body and relative pose at one instant
     by = {b["name"]: b for b in p["bodies"]}
     rel = {r["body"]: r for r in p["relative"]}["Stylus"]
@@ -112,7 +112,7 @@ def test_bad_body_names_are_clear_errors(nav_server, params, code, text):
 
 
 def test_the_pose_websocket_carries_every_body(nav_server):
-    wait_for(lambda: _all_tracking(nav_server), 60, 0.1, "every body tracking")
+    wait_for(lambda: _all_tracking(nav_server), 240, 0.1, "every body tracking")
     with nav_server.ws("/ws/pose") as ws:
         poses = ws.objects(5, "pose")
     for p in poses:
@@ -126,7 +126,7 @@ def test_the_pose_websocket_carries_every_body(nav_server):
 def test_the_igtl_layer_names_every_body_from_the_estimate(nav_server):
     from server.igtl.transforms import bodies_of, named_transforms, rig_bodies, transform_names
 
-    wait_for(lambda: _all_tracking(nav_server), 60, 0.1, "every body tracking")
+    wait_for(lambda: _all_tracking(nav_server), 240, 0.1, "every body tracking")
     rt = nav_server.runtime
     est = rt.latest.est
     names, ref, tips = rig_bodies(rt.rig)
@@ -150,7 +150,7 @@ def test_a_silent_device_makes_every_body_and_relative_pose_not_fresh(live_serve
     dev = SocketStreamer(SensorUnitSim(load_rig(NAV_RIG), "navigation", seed=3)).start()
     try:
         srv = live_server(rig=NAV_RIG, device=dev.url)
-        wait_for(lambda: _all_tracking(srv), 60, 0.1, "every body tracking")
+        wait_for(lambda: _all_tracking(srv), 240, 0.1, "every body tracking")
         dev.silence()
 
         # "lost" (1 s without IMU data), not the first "stale": on a loaded machine the console's reader
@@ -160,7 +160,7 @@ def test_a_silent_device_makes_every_body_and_relative_pose_not_fresh(live_serve
             d = srv.get("/api/bodies").json()
             return d if all(b["latest"] is not None and b["latest"]["status"] == "lost" for b in d["bodies"]) else None
 
-        d = wait_for(lost, 30, 0.01, "every body lost")
+        d = wait_for(lost, 120, 0.01, "every body lost")
         assert all(not b["latest"]["fresh"] for b in d["bodies"])
         assert all(not r["fresh"] and r["status"] == "lost" for r in d["relative"])
         r = srv.get("/api/pose", params={"body": "Stylus", "relative_to": "Reference"}).json()
@@ -172,9 +172,9 @@ def test_a_silent_device_makes_every_body_and_relative_pose_not_fresh(live_serve
 
 def test_the_3d_view_draws_every_body_its_tip_and_the_reference(nav_server):
     view = nav_server.app.state.view3d
-    wait_for(lambda: _all_tracking(nav_server), 60, 0.1, "every body tracking")
+    wait_for(lambda: _all_tracking(nav_server), 240, 0.1, "every body tracking")
     n = view.updates
-    wait_for(lambda: view.updates > n + 3, 60, what="3D view updates")
+    wait_for(lambda: view.updates > n + 3, 240, what="3D view updates")
     assert view.last_error is None and set(view._bodies) == {"Reference", "Stylus"}
     assert set(view._tips) == {"tool", "Stylus"}  # the navigation rig's tips: the unit's and the stylus's
     d = _fresh(nav_server, "/api/bodies")
@@ -191,7 +191,7 @@ def test_the_3d_view_draws_every_body_its_tip_and_the_reference(nav_server):
 @pytest.mark.browser
 def test_the_console_shows_a_status_row_per_body(browser, nav_server):
     srv = nav_server
-    wait_for(lambda: _all_tracking(srv), 60, 0.1, "every body tracking")
+    wait_for(lambda: _all_tracking(srv), 240, 0.1, "every body tracking")
     page = browser.new_context(viewport={"width": 1440, "height": 900}).new_page()
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))

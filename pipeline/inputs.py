@@ -10,6 +10,10 @@
   applied reaches the tracker out of sequence and is fitted in by its roll-back
   (``fusion.tracker``, ``TrackerConfig.oosm_history_s``).
 Status and hello frames carry no measurement (``None``).
+
+:func:`input_arrays` is the same conversion of a whole recording's bytes in column form
+(:class:`pipeline.arrays.InputArrays`): decoded in compiled code (:func:`sensor.decoder.decode_arrays`),
+converted by the same vectorised functions, so every double equals the object path's.
 """
 from __future__ import annotations
 
@@ -18,9 +22,11 @@ from typing import Iterable
 import numpy as np
 
 from fusion.types import CameraObservation, ImuSample
+from pipeline.arrays import KIND_CAMERA, KIND_IMU, InputArrays
 from rig.imu import counts_to_physical
 from rig.model import Rig
-from sensor.frames import CameraFrame, ImuFrame
+from sensor.decoder import DecoderStats, decode_arrays
+from sensor.frames import BLOB_SCALE, TYPE_CAMERA, TYPE_IMU, CameraFrame, ImuFrame
 
 
 def imu_sample(frame: ImuFrame, rig: Rig) -> ImuSample:
@@ -70,3 +76,69 @@ def to_inputs(frames: Iterable, rig: Rig) -> list[ImuSample | CameraObservation]
         if out[i] is None:
             out[i] = camera_observation(f, rig)
     return out
+
+
+def round_us(t_s: np.ndarray) -> np.ndarray:
+    """``[round(t, 6) for t in t_s]`` vectorised, the same doubles: Python rounds the exact binary value
+    to 6 decimals (half to even) and returns the double nearest that decimal; ``rint(t * 1e6) / 1e6``
+    is that double whenever the product's rounding error cannot move ``t * 1e6`` across a half
+    (``k / 1e6`` of two exact doubles is correctly rounded). The few values within that error of a
+    half, and any beyond 2^52 us, are rounded by Python itself."""
+    t_s = np.asarray(t_s, dtype=float)
+    y = t_s * 1e6
+    out = np.rint(y) / 1e6
+    with np.errstate(invalid="ignore"):  # inf - inf
+        near = np.abs(np.abs(y - np.floor(y)) - 0.5) <= 4e-16 * np.abs(y) + 1e-300
+    near |= ~(np.abs(y) < 2.0 ** 52)  # also inf, nan
+    for i in np.flatnonzero(near).tolist():
+        out[i] = round(float(t_s[i]), 6)
+    return out
+
+
+def exposure_times_s(camera: np.ndarray, t_s: np.ndarray, rig: Rig) -> np.ndarray:
+    """:func:`exposure_time_s` of camera frames given as arrays (camera index, stamp in s)."""
+    cams = rig.cameras
+    out = np.array(t_s, dtype=float)
+    for c, cam in enumerate(cams):
+        if cam.time_offset_s != 0.0:
+            sel = camera == c
+            if sel.any():
+                out[sel] = round_us(out[sel] - cam.time_offset_s)
+    return out
+
+
+def input_arrays(data: bytes, rig: Rig) -> tuple[InputArrays, DecoderStats]:
+    """Every filter input of a recording's bytes in wire order, as arrays, and the decoder's counters:
+    ``input_arrays(data, rig)[0].to_inputs()`` equals ``to_inputs(decode_bytes(data)[0], rig)``
+    (the same doubles), the stats equal :func:`sensor.decoder.decode_bytes`'. Status and hello frames
+    carry no input (counted in the stats only)."""
+    dec, stats = decode_arrays(data)
+    rec = dec.rec
+    typ = rec[:, 0]
+    rows = np.flatnonzero((typ == TYPE_IMU) | (typ == TYPE_CAMERA))
+    r = rec[rows]
+    is_cam = r[:, 0] == TYPE_CAMERA
+    kind = np.where(is_cam, KIND_CAMERA, KIND_IMU).astype(np.int8)
+    n_cam = np.cumsum(is_cam)
+    index = np.where(is_cam, n_cam - 1, np.arange(len(r)) - n_cam).astype(np.int64)
+    t_s = dec.t_s(rows)
+    imu = r[~is_cam]
+    w_B, a_B = counts_to_physical(rig.imu, imu[:, 4:7].astype(float), imu[:, 7:10].astype(float))
+    cam = r[is_cam]
+    camera = np.ascontiguousarray(cam[:, 4])
+    t_s[is_cam] = exposure_times_s(camera, t_s[is_cam], rig)
+    # a camera frame's blobs are contiguous in ``blobs`` and the frames follow each other (status and
+    # hello frames have none): the starts are the running sum of the counts
+    blob_start = np.zeros(len(cam) + 1, np.int64)
+    np.cumsum(cam[:, 5], out=blob_start[1:])
+    uv_px = dec.blobs[:, :2] * (1.0 / BLOB_SCALE)
+    return InputArrays(kind, t_s, index, np.ascontiguousarray(w_B).reshape(-1, 3),
+                       np.ascontiguousarray(a_B).reshape(-1, 3), camera, blob_start,
+                       np.ascontiguousarray(uv_px).reshape(-1, 2)), stats
+
+
+def replay_inputs(data: bytes, rig: Rig) -> tuple[list[ImuSample | CameraObservation], DecoderStats]:
+    """A recording's tracker inputs as objects, and the decoder's counters: :func:`input_arrays` then
+    :meth:`InputArrays.to_inputs` (the same objects as ``to_inputs(decode_bytes(data)[0], rig)``)."""
+    arrays, stats = input_arrays(data, rig)
+    return arrays.to_inputs(), stats

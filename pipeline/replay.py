@@ -21,8 +21,7 @@ from fusion.params import FilterParams
 from fusion.relative import relative_state
 from fusion.tracker import Tracker, TrackerConfig
 from fusion.types import Estimate
-from pipeline.inputs import to_inputs
-from sensor.decoder import decode_bytes
+from pipeline.inputs import replay_inputs
 
 CSV_COLUMNS = (
     "t_s", "px_m", "py_m", "pz_m", "qw", "qx", "qy", "qz",
@@ -75,8 +74,7 @@ def replay_bytes(data: bytes, rig, filter_name: str = "riekf", params: FilterPar
     gc_was_on = gc.isenabled()
     gc.disable()
     try:
-        frames, stats = decode_bytes(data)
-        inputs = to_inputs(frames, rig)
+        inputs, stats = replay_inputs(data, rig)
         tracker = Tracker(rig, filter_name, params, config,
                           report_sink=reports.append if reports is not None else None)
         n = len(inputs)

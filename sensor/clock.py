@@ -62,6 +62,16 @@ class DeviceClock:
         """The last unwrapped time in seconds, ``None`` before the first stamp."""
         return None if self._last_raw is None else self._last_us / 1_000_000
 
+    def state(self) -> tuple[int, int, int]:
+        """``(has_last, last_raw, last_us)``: the history, as the bulk decoder takes it
+        (:func:`sensor.decoder.decode_arrays`)."""
+        return (0, 0, 0) if self._last_raw is None else (1, self._last_raw, self._last_us)
+
+    def set_state(self, has_last: int, last_raw: int, last_us: int) -> None:
+        """Set the history (the inverse of :meth:`state`)."""
+        self._last_raw = int(last_raw) if has_last else None
+        self._last_us = int(last_us) if has_last else 0
+
     def reset(self) -> None:
         """Forget the history: the next stamp is taken as is."""
         self._last_raw = None

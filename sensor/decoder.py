@@ -285,13 +285,96 @@ class Decoder:
         out.append(frame)
 
 
-def decode_bytes(data: bytes, clock: DeviceClock | None = None) -> tuple[list[Frame], DecoderStats]:
-    """Decode a whole recording: ``(frames, stats)``; a trailing partial frame counts as ``incomplete``."""
+def decode_bytes_streaming(data: bytes, clock: DeviceClock | None = None) -> tuple[list[Frame], DecoderStats]:
+    """:func:`decode_bytes` by the streaming :class:`Decoder` (one ``feed``, then ``finish``): the
+    reference the bulk path is tested against."""
     dec = Decoder(clock)
     frames = dec.feed(data)
     frames += dec.finish()
     return frames, dec.stats
 
 
-__all__ = ["Decoder", "DecoderStats", "decode_bytes", "cobs_decode_fast", "MAX_ENCODED", "TYPE_NAMES",
+@dataclass(frozen=True)
+class DecodedArrays:
+    """A whole recording decoded into arrays by the compiled bulk path (:func:`decode_arrays`).
+
+    ``rec (nf, 10) int64``, one row per accepted frame in wire order: ``type, seq, t_us`` (as on the
+    wire), the unwrapped stamp ``t_ext_us`` (integer microseconds, :class:`sensor.clock.DeviceClock`),
+    then the fields by type (IMU gyro x y z, accel x y z counts; camera ``camera, n, first blob``;
+    status ``flags, dropped``; hello ``protocol, n_cameras, imu_rate_hz, camera_rate_hz, firmware``).
+    ``blobs (n_blobs, 3) int64``: ``x, y`` in 1/16 px and ``size``, frame after frame."""
+
+    rec: Any
+    blobs: Any
+
+    def t_s(self, rows=None):
+        """Device time in seconds of the rows ``rows`` (all by default): ``t_ext_us / 1_000_000``,
+        the same doubles as :meth:`DeviceClock.unwrap` (a correctly rounded quotient of two exact
+        doubles; beyond 2^53 us, 285 years, Python's integer division is used)."""
+        import numpy as np
+
+        t_us = self.rec[:, 3] if rows is None else self.rec[rows, 3]
+        if t_us.size and int(np.abs(t_us).max()) > (1 << 53):
+            return np.array([x / 1_000_000 for x in t_us.tolist()], dtype=float)
+        return t_us / 1_000_000
+
+    def frames(self) -> list[Frame]:
+        """The typed frames (what the streaming :class:`Decoder` returns for the same bytes)."""
+        rec = self.rec.tolist()
+        t_s = self.t_s().tolist()
+        s = _INV_SCALE
+        blobs = [Blob(x * s, y * s, size) for x, y, size in self.blobs.tolist()]
+        out: list[Frame] = []
+        append = out.append
+        for (typ, seq, t_us, _, f0, f1, f2, f3, f4, f5), t in zip(rec, t_s):
+            if typ == TYPE_IMU:
+                append(ImuFrame(seq, t_us, (f0, f1, f2), (f3, f4, f5), t))
+            elif typ == TYPE_CAMERA:
+                append(CameraFrame(seq, t_us, f0, tuple(blobs[f2:f2 + f1]), t))
+            elif typ == TYPE_STATUS:
+                append(StatusFrame(seq, t_us, f0, f1, t))
+            else:
+                append(HelloFrame(seq, t_us, f0, f1, f2, f3, f4, t))
+        return out
+
+
+def _stats_from_counts(c: list[int]) -> DecoderStats:
+    """:class:`DecoderStats` from the bulk kernel's counters (:mod:`sensor._decode_kernels` layout)."""
+    names = list(TYPE_NAMES.values())  # imu, camera, status, hello: types 1..4
+    return DecoderStats(bytes_seen=c[0], frames=dict(zip(names, c[1:5])),
+                        dropped=dict(zip(DROP_REASONS, c[5:10])), seq_gaps=dict(zip(names, c[10:14])),
+                        padding=c[14])
+
+
+def decode_arrays(data: bytes, clock: DeviceClock | None = None) -> tuple[DecodedArrays, DecoderStats]:
+    """Decode a whole recording in compiled code (:func:`sensor._decode_kernels.decode_stream`):
+    ``(arrays, stats)``, exactly what :func:`decode_bytes_streaming` gives (frames and every counter).
+    ``clock`` (a new one by default) is advanced as the streaming decoder would advance it."""
+    import numpy as np
+
+    # lazy: numba's import (start time of commands that never decode a file). Not via
+    # fusion._jit.load: numba loads the one cached signature at the first call, as the group's
+    # warm-up would (the console loads every group before its device opens; it never calls this)
+    from sensor import _decode_kernels as _dk
+
+    if not isinstance(data, bytes):
+        data = bytes(memoryview(data))  # one read-only uint8 type for the kernel (one signature)
+    clock = clock if clock is not None else DeviceClock()
+    state = np.array(clock.state(), dtype=np.int64)
+    rec, blobs, counts = _dk.decode_stream(np.frombuffer(data, np.uint8), _dk.crc_table(), state)
+    clock.set_state(*state.tolist())
+    return DecodedArrays(rec, blobs), _stats_from_counts(counts.tolist())
+
+
+def decode_bytes(data: bytes, clock: DeviceClock | None = None) -> tuple[list[Frame], DecoderStats]:
+    """Decode a whole recording: ``(frames, stats)``; a trailing partial frame counts as ``incomplete``.
+
+    By the compiled bulk path (:func:`decode_arrays`); the same frames and counters as the
+    streaming :class:`Decoder` (:func:`decode_bytes_streaming`, ``tests/sensor/test_decode_bulk.py``)."""
+    arrays, stats = decode_arrays(data, clock)
+    return arrays.frames(), stats
+
+
+__all__ = ["Decoder", "DecoderStats", "decode_bytes", "decode_bytes_streaming", "decode_arrays", "DecodedArrays",
+           "cobs_decode_fast", "MAX_ENCODED", "TYPE_NAMES",
            "DROP_REASONS"]

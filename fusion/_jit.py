@@ -57,6 +57,8 @@ register("track", "fusion.tracker", "warm_track")
 register("track", "fusion._nav_kernels", "warm_track")
 # several bodies: optical-only tools, relative poses (fusion.body_filter, fusion.relative)
 register("bodies", "fusion._nav_kernels", "warm_bodies")
+# the replay CSV's number formatter (pipeline._csv_kernels: C's %.10g / %.6g, exactly rounded)
+register("csv", "pipeline._csv_kernels", "warm_up")
 
 
 def groups_for(filter_name: str, n_bodies: int = 1) -> tuple[str, ...]:

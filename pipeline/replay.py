@@ -21,6 +21,7 @@ from fusion.params import FilterParams
 from fusion.relative import relative_state
 from fusion.tracker import Tracker, TrackerConfig
 from fusion.types import Estimate
+from pipeline.arrays import STATUS_BY_CODE, EstimateColumns
 from pipeline.inputs import to_inputs
 from sensor.decoder import decode_bytes
 
@@ -137,56 +138,65 @@ def time_offset_columns(n: int) -> tuple[str, ...]:
     return tuple(c for i in range(n) for c in (f"time_offset_c{i}_s", f"std_time_offset_c{i}_s"))
 
 
-_ROW_FMT = ",".join(["%.10g"] * 23) + ",%s,%.6g\n"
-_CSV_CHUNK = 4096  # rows formatted per string operation
+_CSV_CHUNK = 4096  # rows formatted per call of the compiled formatter (about 1 MB of text)
+
+
+def columns_to_csv(cols: EstimateColumns, out: io.TextIOBase) -> int:
+    """Write the estimates' columns as CSV (:data:`CSV_COLUMNS`, then :func:`time_offset_columns`
+    when the columns carry time offsets); returns the number of rows.
+
+    The numbers are C's ``%.10g`` (the NIS and time offsets ``%.6g``), formatted by compiled code
+    (:mod:`pipeline._csv_kernels`: exactly rounded, the bytes of Python's ``%``) one chunk of rows
+    at a time; the standard deviations are ``sqrt(max(var, 0))`` of the pose variances."""
+    out.write(",".join(CSV_COLUMNS + time_offset_columns(cols.n_time_offsets)) + "\n")
+    _write_columns(cols, out)
+    return len(cols)
 
 
 def estimates_to_csv(estimates: Iterable[Estimate], out: io.TextIOBase) -> int:
     """Write estimates as CSV (:data:`CSV_COLUMNS`, then :func:`time_offset_columns` when the
-    estimates carry a time offset); returns the number of rows.
-
-    In bulk: the numbers of a chunk of rows are gathered into one array (standard deviations by
-    one vectorised square root) and formatted by one ``%`` operation per chunk with the per-value
-    formats (``%.10g``, the NIS ``%.6g``, the time offsets ``%.6g``) -- the same bytes as one row at
-    a time, about four times faster (a replay writes 60 000 rows)."""
+    estimates carry a time offset); returns the number of rows. The bytes of :func:`columns_to_csv`
+    of :meth:`EstimateColumns.from_estimates`, gathered a chunk of estimates at a time."""
     it = iter(estimates)
     first = next(it, None)
     n_td = len(first.time_offset_s) if first is not None else 0
     out.write(",".join(CSV_COLUMNS + time_offset_columns(n_td)) + "\n")
     if first is None:
         return 0
-    fmt = _ROW_FMT if not n_td else _ROW_FMT[:-1] + ",%.6g,%.6g" * n_td + "\n"
     n = 0
     chunk: list[Estimate] = []
     for e in itertools.chain((first,), it):
         chunk.append(e)
         if len(chunk) == _CSV_CHUNK:
-            n += _write_rows(chunk, out, fmt, n_td)
+            n += _write_columns(EstimateColumns.from_estimates(chunk), out)
             chunk = []
     if chunk:
-        n += _write_rows(chunk, out, fmt, n_td)
+        n += _write_columns(EstimateColumns.from_estimates(chunk), out)
     return n
 
 
-def _write_rows(chunk: list[Estimate], out: io.TextIOBase, fmt: str = _ROW_FMT, n_td: int = 0) -> int:
-    k = len(chunk)
-    num = np.empty((k, 23))
-    num[:, 0] = [e.t_s for e in chunk]
-    num[:, 1:4] = [e.p_C for e in chunk]
-    num[:, 4:8] = [e.q_BC for e in chunk]
-    num[:, 8:11] = [e.v_C for e in chunk]
-    num[:, 11:14] = [e.a_b_B_m_s2 for e in chunk]
-    num[:, 14:17] = [e.w_b_B_rad_s for e in chunk]
-    var = np.array([e.P_pose for e in chunk], dtype=float).reshape(k, 36)[:, ::7]  # the diagonals
-    num[:, 17:23] = np.sqrt(np.clip(var, 0.0, None))
-    vals: list = []
-    for e, r in zip(chunk, num.tolist()):
-        r.append(e.status.value)
-        r.append(e.nis)
-        if n_td:
-            for v, sd in zip(e.time_offset_s, e.time_offset_std_s):
-                r.append(v)
-                r.append(sd)
-        vals.extend(r)
-    out.write((fmt * k) % tuple(vals))
+def _write_columns(cols: EstimateColumns, out: io.TextIOBase) -> int:
+    """The rows of ``cols`` (no header), :data:`_CSV_CHUNK` at a time."""
+    from fusion import _jit
+
+    _jit.load("csv")
+    from pipeline._csv_kernels import format_table
+
+    k, n_td = len(cols), cols.n_time_offsets
+    prec = [10] * 23 + [6] * (1 + 2 * n_td)
+    texts = tuple(s.value for s in STATUS_BY_CODE)
+    for a in range(0, k, _CSV_CHUNK):
+        b = min(k, a + _CSV_CHUNK)
+        num = np.empty((b - a, 24 + 2 * n_td))
+        num[:, 0] = cols.t_s[a:b]
+        num[:, 1:4] = cols.p_C[a:b]
+        num[:, 4:8] = cols.q_BC[a:b]
+        num[:, 8:11] = cols.v_C[a:b]
+        num[:, 11:14] = cols.a_b_B_m_s2[a:b]
+        num[:, 14:17] = cols.w_b_B_rad_s[a:b]
+        num[:, 17:23] = np.sqrt(np.clip(cols.var_pose[a:b], 0.0, None))
+        num[:, 23] = cols.nis[a:b]
+        num[:, 24::2] = cols.time_offset_s[a:b]
+        num[:, 25::2] = cols.time_offset_std_s[a:b]
+        out.write(format_table(num, prec, 23, cols.status[a:b], texts))
     return k

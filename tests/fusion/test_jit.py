@@ -26,7 +26,8 @@ def test_groups_for_a_run():
     assert _jit.groups_for("riekf") == ("camera", "track", "filter")
     assert _jit.groups_for("mekf", 3) == ("camera", "track", "filter", "bodies")
     assert "points" in _jit.groups_for("riekf-indirect") and "filter" not in _jit.groups_for("optical")
-    assert set(_jit.groups_for("riekf-indirect", 2)) | {"filter-spec"} == set(_jit.GROUPS)
+    # not a tracker's: the filters' spec entry points, the replay CSV's formatter (loaded by its writer)
+    assert set(_jit.groups_for("riekf-indirect", 2)) | {"filter-spec", "csv"} == set(_jit.GROUPS)
     with pytest.raises(ValueError, match="unknown kernel group 'nope'"):
         _jit.load("nope")
 

@@ -90,7 +90,7 @@ def _mul64(a, b):
     b0, b1 = b & _M32, b >> _U32
     p00, p01, p10, p11 = a0 * b0, a0 * b1, a1 * b0, a1 * b1
     mid = (p00 >> _U32) + (p01 & _M32) + (p10 & _M32)
-    lo = (p00 & _M32) | (mid << _U32)
+    lo = (p00 & _M32) | ((mid & _M32) << _U32)
     hi = p11 + (p01 >> _U32) + (p10 >> _U32) + (mid >> _U32)
     return hi, lo
 
@@ -103,8 +103,12 @@ def _digits(m, e, s):
     i = s - S_MIN
     a1, a0 = _mul64(m, _T_LO[i])
     b1, b0 = _mul64(m, _T_HI[i])
-    p1 = a1 + b0
-    p2 = b1 + (_U1 if p1 < a1 else _U0)
+    # p1 = a1 + b0 with its carry into p2, in 32-bit halves (no wrapping add: the interpreted
+    # reference runs on numpy scalars, which warn on overflow)
+    s0 = (a1 & _M32) + (b0 & _M32)
+    s1 = (a1 >> _U32) + (b0 >> _U32) + (s0 >> _U32)
+    p1 = ((s1 & _M32) << _U32) | (s0 & _M32)
+    p2 = b1 + (s1 >> _U32)
     p0 = a0
     r = -(e + _T_EXP[i]) - 128  # bits of the fraction in p2 (all of p1, p0 are fraction)
     if r < 2 or r > 62:

@@ -21,7 +21,7 @@ from fusion.params import FilterParams
 from fusion.relative import relative_state
 from fusion.tracker import Tracker, TrackerConfig
 from fusion.types import Estimate
-from pipeline.arrays import STATUS_BY_CODE, EstimateColumns
+from pipeline.arrays import STATUS_BY_CODE, STATUS_CODE, EstimateColumns
 from pipeline.inputs import to_inputs
 from sensor.decoder import decode_bytes
 
@@ -112,19 +112,36 @@ def body_rows(estimates: Iterable[Estimate], body: str, relative_to: str | None 
 
 def body_rows_to_csv(estimates: Iterable[Estimate], out: io.TextIOBase, body: str, relative_to: str | None = None,
                      tip_X_m=None) -> int:
-    """Write :func:`body_rows` as CSV (:data:`BODY_CSV_COLUMNS`); returns the number of rows."""
+    """Write :func:`body_rows` as CSV (:data:`BODY_CSV_COLUMNS`); returns the number of rows.
+    ``%.10g`` for the pose and its standard deviations, ``%.6g`` for the quality and the tip, by the
+    compiled formatter of :func:`columns_to_csv`, :data:`_CSV_CHUNK` rows at a time."""
     out.write(",".join(BODY_CSV_COLUMNS) + "\n")
     n = 0
     nan3 = (math.nan,) * 3
+    rows: list[list[float]] = []
+    codes: list[int] = []
     for t, p, q, P, status, b, tip in body_rows(estimates, body, relative_to, tip_X_m):
         sd = np.sqrt(np.clip(np.diag(P), 0.0, None))
-        vals = [t, *p, *q, *sd]
-        tail = [b.rms_px, b.rms_mm, b.nis, *(tip.p_F if tip is not None else nan3),
-                tip.r95_mm if tip is not None else math.nan]
-        out.write(",".join("%.10g" % v for v in vals) + f",{status.value}," + ",".join("%.6g" % v for v in tail)
-                  + "\n")
-        n += 1
+        rows.append([t, *p, *q, *sd, b.rms_px, b.rms_mm, b.nis, *(tip.p_F if tip is not None else nan3),
+                     tip.r95_mm if tip is not None else math.nan])
+        codes.append(STATUS_CODE[status])
+        if len(rows) == _CSV_CHUNK:
+            n += _write_body_rows(rows, codes, out)
+            rows, codes = [], []
+    if rows:
+        n += _write_body_rows(rows, codes, out)
     return n
+
+
+def _write_body_rows(rows: list[list[float]], codes: list[int], out: io.TextIOBase) -> int:
+    from fusion import _jit
+
+    _jit.load("csv")
+    from pipeline._csv_kernels import format_table
+
+    out.write(format_table(np.array(rows, dtype=float), [10] * 14 + [6] * 7, 14, codes,
+                           tuple(s.value for s in STATUS_BY_CODE)))
+    return len(rows)
 
 
 def time_offset_columns(n: int) -> tuple[str, ...]:

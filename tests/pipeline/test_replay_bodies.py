@@ -96,3 +96,38 @@ def test_bad_names_are_one_line_errors(nav_rec, tmp_path, capsys, args, text):
     if "no body" in text:
         assert "(bodies: tool, Reference, Stylus)" in err
     assert not (tmp_path / "x.csv").exists()
+
+
+def _spec_body_csv(estimates, body, relative_to, tip_X_m) -> str:
+    """One row at a time, each value formatted by Python's ``%`` (the specification of the format)."""
+    import math
+
+    from pipeline.replay import body_rows
+
+    lines = [",".join(BODY_CSV_COLUMNS)]
+    for t, p, q, P, status, b, tip in body_rows(estimates, body, relative_to, tip_X_m):
+        sd = np.sqrt(np.clip(np.diag(P), 0.0, None))
+        tail = [b.rms_px, b.rms_mm, b.nis, *(tip.p_F if tip is not None else (math.nan,) * 3),
+                tip.r95_mm if tip is not None else math.nan]
+        lines.append(",".join("%.10g" % v for v in [t, *p, *q, *sd]) + f",{status.value},"
+                     + ",".join("%.6g" % v for v in tail))
+    return "\n".join(lines) + "\n"
+
+
+def test_body_csv_is_the_row_at_a_time_format(nav_rec, monkeypatch):
+    """The compiled formatter's body rows: the bytes of Python's ``%`` row by row, over chunks."""
+    import io
+
+    from pipeline import replay as rp
+    from pipeline.jobs import ReplayOptions, replay_recording
+    from sensor.recording import read_recording
+
+    data, sidecar = read_recording(str(nav_rec[0]))
+    out = replay_recording(data, sidecar, "riekf", options=ReplayOptions())
+    ests = out.result.estimates[:600]
+    monkeypatch.setattr(rp, "_CSV_CHUNK", 97)  # several chunks and a partial one
+    for body, rel in (("Stylus", "Reference"), ("Stylus", None), ("Reference", None), ("tool", None)):
+        buf = io.StringIO()
+        n = rp.body_rows_to_csv(ests, buf, body, rel, None)
+        assert buf.getvalue() == _spec_body_csv(ests, body, rel, None), (body, rel)
+        assert n == buf.getvalue().count("\n") - 1 and n > 300

@@ -12,14 +12,17 @@ the ``P`` digits are ``round(|x| 10^s)``. The table :func:`pow10_table` holds ``
 ``T 2^t`` with a 128-bit integer ``2^127 <= T < 2^128`` rounded DOWN (exact for
 ``0 <= s <= 38``, where ``10^s < 2^128``), computed once with Python's exact integers. The product
 ``m T`` is exact in three 64-bit limbs (181 bits), so ``y = m T 2^(e+t)`` is known exactly when
-``T`` is, and otherwise lies in ``[m T, m T + m) 2^(e+t)``: below the truth by less than ``m``
-units of 2^-148 or so, a relative 2^-95. The rounding decision (is the fraction of ``y`` above,
-at or below one half) is therefore exact except when the fraction lies within that window below
-one half: then the value is NOT formatted here (:func:`format_rows` reports it) and the caller
-formats it with Python's ``%`` -- a value within 2^-95 of a tie is either an exact tie (an
-integer-valued double of 11+ digits ending in 5, such as 12345678905.0, for which deciding
-exactly would take a big-integer division) or a one-in-2^80 accident, so the fallback costs
-nothing in practice and keeps this module free of big-number arithmetic.
+``T`` is, and otherwise lies in ``[m T, m T + m) 2^(e+t)``: below the truth by less than ``m <
+2^53`` units of the product, whose fraction part (below the last printed digit) has 145 bits or
+more for ``P <= 10``. The rounding decision (is the fraction of ``y`` above, at or below one half)
+is therefore exact except when the fraction lies within that window below one half (checked
+conservatively: within 2^64 units, 2^-81 of a last-digit unit): then the value is NOT formatted
+here (:func:`format_rows` reports it) and the caller formats it with Python's ``%`` -- such a
+value is either an exact tie (an integer-valued double of 11+ digits ending in 5, such as
+12345678905.0, for which deciding exactly would take a big-integer division) or a one-in-2^80
+accident, so the fallback costs nothing in practice and keeps this module free of big-number
+arithmetic. (Exact for every ``P`` in 1..17, but from 14 digits on the product leaves too few
+fraction bits and most values go to the fallback: the CSV uses 10 and 6.)
 
 Every operation here is integer arithmetic on ``uint64`` (no floating point at all but one
 comparison that only picks the first guess of ``k``; a wrong guess is corrected by the digit
@@ -348,12 +351,12 @@ def format_table(num: np.ndarray, prec, text_col: int = -1, codes=None, texts: t
     fb_pos, fb_idx = np.empty(k * n, np.int64), np.empty(k * n, np.int64)
     nbytes, nfb = format_rows(num, num.view(np.uint64), prec, text_col, codes, text, text_len, out, fb_pos, fb_idx)
     if nfb == 0:
-        return out[:nbytes].tobytes().decode("ascii")
+        return str(out[:nbytes].data, "ascii")
     flat = num.ravel()
     parts, prev = [], 0
     for p, j in zip(fb_pos[:nfb].tolist(), fb_idx[:nfb].tolist()):
-        parts.append(out[prev:p].tobytes().decode("ascii"))
+        parts.append(str(out[prev:p].data, "ascii"))
         parts.append("%.*g" % (int(prec[j % n]), float(flat[j])))
         prev = p
-    parts.append(out[prev:nbytes].tobytes().decode("ascii"))
+    parts.append(str(out[prev:nbytes].data, "ascii"))
     return "".join(parts)

@@ -59,16 +59,17 @@ def test_replay_imports_no_heavy_module_and_loads_only_its_kernels(unit_recordin
     assert not [m for m in NOT_IMPORTED if m in mods], "imported by oitrack replay"
     assert not any(m.startswith("server.") or m.startswith("storage.") for m in mods)
     assert "fusion._kernels" in mods  # the filter ran compiled
-    # a Sensor Unit alone: the filter's, the camera's and the track's kernels, not the several bodies'
-    assert res["groups"] == ["camera", "filter", "track"]
+    # a Sensor Unit alone: the filter's, the camera's and the track's kernels, not the several bodies';
+    # the CSV's formatter when the rows are written
+    assert res["groups"] == ["camera", "csv", "filter", "track"]
     assert not res["body_update_loaded"]
     assert res["frozen"]  # the start's objects were frozen (cli.main.started)
 
 
 def test_indirect_and_optical_replays_load_their_groups(unit_recording, tmp_path):
     assert _replay(unit_recording, tmp_path / "i.csv", "riekf-indirect")["groups"] == \
-        ["camera", "filter", "points", "track"]
-    assert _replay(unit_recording, tmp_path / "o.csv", "optical")["groups"] == ["camera", "track"]
+        ["camera", "csv", "filter", "points", "track"]
+    assert _replay(unit_recording, tmp_path / "o.csv", "optical")["groups"] == ["camera", "csv", "track"]
 
 
 @pytest.mark.slow
@@ -76,7 +77,7 @@ def test_navigation_replay_loads_the_bodies_kernels(tmp_path):
     rec = tmp_path / "nav.bin"
     _simulate(rec, "--scenario", "navigation", "--rig", str(REPO / "rig" / "data" / "navigation-rig.json"))
     res = _replay(rec, tmp_path / "n.csv", "riekf")
-    assert res["groups"] == ["bodies", "camera", "filter", "track"] and res["body_update_loaded"]
+    assert res["groups"] == ["bodies", "camera", "csv", "filter", "track"] and res["body_update_loaded"]
     assert not [m for m in NOT_IMPORTED if m in set(res["modules"])]
 
 

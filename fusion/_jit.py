@@ -59,6 +59,8 @@ register("track", "fusion._nav_kernels", "warm_track")
 register("bodies", "fusion._nav_kernels", "warm_bodies")
 # a whole recording's bytes -> arrays (sensor._decode_kernels: replays, not the live port)
 register("decode", "sensor._decode_kernels", "warm_up")
+# the replay CSV's number formatter (pipeline._csv_kernels: C's %.10g / %.6g, exactly rounded)
+register("csv", "pipeline._csv_kernels", "warm_up")
 
 
 def groups_for(filter_name: str, n_bodies: int = 1) -> tuple[str, ...]:

@@ -125,6 +125,7 @@ class Runtime:
         self._src_gen = 0
         self._sim = None
         self._scenario = settings.scenario
+        self._scenario_switch = None  # the running simulator's last switch (see ``scenario_switch``)
         self._replayer: Replay | None = None
         self._recording: dict[str, Any] | None = None
         self.files = RecordingFiles(settings.recordings_dir)
@@ -351,6 +352,7 @@ class Runtime:
         if self.settings.simulated:
             sim = self.c.make_simulator(self.rig, self._scenario, self.settings.sim_seed)
             self._sim = sim
+            self._scenario_switch = None  # a new run: it plays the scenario from its start
             try:
                 self._attach_source(sim.port, "simulator")
                 self._start_writer(sim)
@@ -443,7 +445,9 @@ class Runtime:
     def scenario(self) -> str | None:
         return self._scenario if self.settings.simulated else None
 
-    def set_scenario(self, name: str) -> None:
+    def set_scenario(self, name: str):
+        """Switch the simulator's scenario; the switch's handle (``sim.sensor_unit.ScenarioSwitch``), None
+        when the simulator is stopped (it starts with this scenario)."""
         if not self.settings.simulated:
             raise ControlError(409, f"scenarios exist only for the built-in simulator; this console reads a real "
                                     f"device ({self.settings.device})")
@@ -452,8 +456,14 @@ class Runtime:
                                ("body", "name"))
         with self._ctl:
             self._scenario = name
-            if self._sim is not None:
-                self._sim.switch_scenario(name)
+            self._scenario_switch = self._sim.switch_scenario(name) if self._sim is not None else None
+            return self._scenario_switch
+
+    @property
+    def scenario_switch(self):
+        """The last switch of the running simulator (``sim.sensor_unit.ScenarioSwitch``: from which device
+        time its frames show the scenario now playing), None when it played that scenario from its start."""
+        return self._scenario_switch if self._sim is not None else None
 
     # ------------------------------------------------------------------------------ recordings
 

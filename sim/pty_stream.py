@@ -28,7 +28,8 @@ from typing import Iterable, Iterator
 
 class PtyStreamer:
     """``PtyStreamer(sim_or_chunks, realtime=True)``; ``start()``, ``stop()``, ``.port``,
-    ``switch_scenario(name)`` (needs a simulator), ``bytes_written``, ``dropped_bytes``,
+    ``switch_scenario(name) -> ScenarioSwitch`` (needs a simulator; the handle says from which device
+    time every frame shows the new scenario), ``bytes_written``, ``dropped_bytes``,
     ``finished`` (all chunks written), ``error`` (an exception that ended the writer)."""
 
     def __init__(self, sim_or_chunks, realtime: bool = True, *, duration_s: float | None = None,
@@ -73,13 +74,16 @@ class PtyStreamer:
         return self
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        """Stop writing, join the thread, close both ends of the pty (idempotent)."""
+        """Stop writing, join the thread, close both ends of the pty (idempotent). Scenario switches not
+        applied yet never will be: their handles say so (``abandoned``)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout_s)
             if self._thread.is_alive():
                 raise RuntimeError("pty streamer thread did not stop")
             self._thread = None
+        if self._sim is not None and hasattr(self._sim, "abandon_pending"):
+            self._sim.abandon_pending()
         if not self._closed:
             self._closed = True
             for fd in (self._master, self._slave):
@@ -88,10 +92,11 @@ class PtyStreamer:
                 except OSError:
                     pass
 
-    def switch_scenario(self, name: str) -> None:
+    def switch_scenario(self, name: str):
+        """``SensorUnitSim.switch_scenario``: the :class:`~sim.sensor_unit.ScenarioSwitch` handle."""
         if self._sim is None:
             raise TypeError("switch_scenario needs a SensorUnitSim source, not a plain chunk iterable")
-        self._sim.switch_scenario(name)
+        return self._sim.switch_scenario(name)
 
     @property
     def running(self) -> bool:

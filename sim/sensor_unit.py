@@ -13,6 +13,14 @@ together, and frames everything as the firmware would:
   (as in the independent sample);
 - encoded with :func:`sensor.codec.encode`.
 
+A scenario switch (:meth:`SensorUnitSim.switch_scenario`) is applied where generation is, at the
+start of the next block not generated yet (blocks are made ahead of the bytes a reader has seen),
+and brings the running motion to rest, moves to the new scenario's start pose and starts the new
+motion (:meth:`sim.trajectories.Schedule.switch`). The handle it returns, :class:`ScenarioSwitch`,
+says in DEVICE time, once generation reached it, from which stamp on every frame shows the new
+scenario: a consumer that skips the frames stamped before it never sees the old scenario, however
+late it reads them (the wizards on the console's simulator do, ``server.wizards.session``).
+
 Deterministic: a ``numpy`` ``SeedSequence(seed)`` is split into independent
 streams (scenario, initial bias, bias walk, IMU noise, cameras, drops), so the
 same seed gives the same bytes and switching one effect off leaves the others'
@@ -49,6 +57,47 @@ _ORDER_HELLO, _ORDER_STATUS, _ORDER_IMU, _ORDER_CAM = 0, 1, 2, 3
 Chunk = tuple[float, bytes, "np.ndarray | None"]
 
 
+class ScenarioSwitch:
+    """A requested switch of scenario; its device times are filled in when generation reaches it.
+
+    - ``name``: the new scenario;
+    - ``t_begin_s``: device time (unwrapped, s) at which the running motion starts to stop;
+    - ``t_motion_s``: device time at which the new scenario's own motion starts (the move to its start
+      pose is over);
+    - ``t_new_s``: the first device time from which every frame shows only the new scenario: ``t_motion_s``
+      plus what a frame stamped ``t`` looks back (an averaging IMU sample covers ``(t - 1/rate, t]``; a
+      camera with time offset ``d`` shows the scene at ``t - d``), rounded up to the microsecond;
+    - ``applied`` (``threading.Event``): set once the times are known, or once the switch can no longer be
+      applied (the simulator stopped first: ``abandoned``, times None).
+
+    The times are set before ``applied``, so a reader that saw ``applied`` set reads them whole.
+    """
+
+    __slots__ = ("name", "t_begin_s", "t_motion_s", "t_new_s", "abandoned", "applied")
+
+    def __init__(self, name: str):
+        self.name = name
+        self.t_begin_s: float | None = None
+        self.t_motion_s: float | None = None
+        self.t_new_s: float | None = None
+        self.abandoned = False
+        self.applied = threading.Event()
+
+    def _apply(self, t_begin_s: float, t_motion_s: float, t_new_s: float) -> None:
+        self.t_begin_s, self.t_motion_s, self.t_new_s = t_begin_s, t_motion_s, t_new_s
+        self.applied.set()
+
+    def _abandon(self) -> None:
+        if not self.applied.is_set():
+            self.abandoned = True
+            self.applied.set()
+
+    def __repr__(self) -> str:
+        state = ("abandoned" if self.abandoned else f"new from t = {self.t_new_s:.6f} s" if self.applied.is_set()
+                 else "pending")
+        return f"ScenarioSwitch({self.name!r}, {state})"
+
+
 @dataclass
 class _Block:
     """Frames of one generation block plus their truth."""
@@ -75,8 +124,9 @@ class SensorUnitSim:
       a new run from the start each call; ``truth_row`` is the 17 values of
       :data:`sim.truth.TRUTH_COLUMNS` at an IMU instant (``None`` otherwise).
     - :meth:`generate` ``(duration_s) -> (bytes, Truth)``.
-    - :meth:`switch_scenario` ``(name)``: thread-safe; the running motion is brought to rest
-      and the new scenario starts smoothly from the next block on.
+    - :meth:`switch_scenario` ``(name) -> ScenarioSwitch``: thread-safe; the running motion is brought
+      to rest and the new scenario starts smoothly from the next block on; the handle says from which
+      device time every frame shows the new scenario.
     """
 
     def __init__(self, rig: Rig | None = None, scenario: str = "freehand", seed: int = 0,
@@ -92,7 +142,7 @@ class SensorUnitSim:
         self.cam_rate_hz = float(self.options.cam_rate_hz or self.rig.camera_rate_hz)
         self.imu_rate_hz = float(self.rig.imu.rate_hz)
         self._lock = threading.Lock()
-        self._pending: list[str] = []
+        self._pending: list[ScenarioSwitch] = []
         self._run: _Run | None = None
 
     # -- public API ------------------------------------------------------------------------
@@ -103,11 +153,27 @@ class SensorUnitSim:
         run = self._run
         return run.schedule.name if run is not None else self.scenario
 
-    def switch_scenario(self, name: str) -> None:
+    def switch_scenario(self, name: str) -> ScenarioSwitch:
         if name not in SCENARIOS:
             raise ValueError(f"unknown scenario {name!r}; valid: {', '.join(SCENARIOS)}")
+        sw = ScenarioSwitch(name)
         with self._lock:
-            self._pending.append(name)
+            self._pending.append(sw)
+        return sw
+
+    def abandon_pending(self) -> None:
+        """The switches not applied yet will never be (the stream stops): their handles say so."""
+        with self._lock:
+            pending, self._pending = self._pending, []
+        for sw in pending:
+            sw._abandon()
+
+    def lookback_s(self) -> float:
+        """How far before its stamp a frame's content reaches: the IMU's averaging interval, the
+        largest camera time offset (a camera with offset ``d`` shows the scene at ``t - d``)."""
+        imu = 1.0 / self.imu_rate_hz if self.options.imu_sampling == "average" else 0.0
+        offsets = self.options.camera_offsets_s(len(self.rig.cameras))
+        return max(0.0, imu, *[float(d) for d in offsets])
 
     def meta(self) -> dict:
         """What made these bytes (for the recording sidecar's ``extra``): scenario, seed, options,
@@ -197,8 +263,12 @@ class SensorUnitSim:
         while end_us is None or b * block_us < end_us:
             with self._lock:
                 pending, self._pending = self._pending, []
-            for name in pending:
-                run.switch(b * block_us / 1e6, name)
+            for sw in pending:
+                t_begin = b * block_us / 1e6
+                t_motion = run.switch(t_begin, sw.name)
+                t0 = self.options.start_t_us
+                new_us = t0 + int(np.ceil((t_motion + self.lookback_s()) * 1e6 - 1e-6))
+                sw._apply((t0 + b * block_us) / 1_000_000, t0 / 1_000_000 + t_motion, new_us / 1_000_000)
             lo, hi = b * block_us, (b + 1) * block_us
             block = run.block(lo, hi)
             yield block if end_us is None or hi <= end_us else block.truncated(end_us)
@@ -243,8 +313,9 @@ class _Run:
         self.markers_B = self.rig.unit.markers_B_m
         self.seq = {"imu": 0, "cam": 0, "status": 0, "hello": 0}
 
-    def switch(self, t_s: float, name: str) -> None:
-        self.schedule.switch(t_s, make_scenario(name, self.rig, self._scn_rng))
+    def switch(self, t_s: float, name: str) -> float:
+        """Switch to ``name`` from elapsed ``t_s`` on; the elapsed time its own motion starts."""
+        return self.schedule.switch(t_s, make_scenario(name, self.rig, self._scn_rng))
 
     def target_holds(self, t_end_s: float, min_s: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Held poses of target scenarios up to elapsed ``t_end_s``: ``([t0, t1] device time,
@@ -409,4 +480,4 @@ class _Run:
         return blobs, uv0, vis, tool_uv, tool_vis
 
 
-__all__ = ["SensorUnitSim", "PROTOCOL_VERSION", "FIRMWARE_VERSION"]
+__all__ = ["SensorUnitSim", "ScenarioSwitch", "PROTOCOL_VERSION", "FIRMWARE_VERSION"]

@@ -10,11 +10,15 @@ console needs around them:
   ("wave the tool"), rest for the noise, ``navigation`` (its stylus pivots about its tip) for the
   pivot calibrations (the Sensor Unit does not pivot there: its tip is refused on the simulator,
   honestly).
-- ``settle_s``: device time skipped after the simulator was switched for this
-  wizard. The switch brings the running motion to rest (0.6 s) and moves the new
-  object to its start pose; until then the blobs may still be the Sensor Unit's
-  markers, which a camera wizard must not take for a target view. IMU wizards use
-  every sample (the transition is real motion, rejected or used on its merits).
+- After a switch of the simulator, every wizard skips the frames stamped before the
+  new scenario plays (the switch's ``t_new_s``, device time, from the simulator): the
+  switch brings the running motion to rest (0.6 s) and moves the new object to its start
+  pose, and until then the blobs may still be the Sensor Unit's markers (which a camera
+  wizard must not take for a target view) and the IMU still moves (which a static step
+  must not get: the noise wizard's motion scan lets the tail of that move through, and its
+  computation then refuses it). This replaced a fixed ``settle_s`` window counted from the
+  first frame the session read, which a loaded machine could fill with frames made before
+  the switch.
 - ``tracking_filter``: the console's filter while the wizard collects. The camera
   wizards show the cameras the LED target, not the Sensor Unit: the inertial
   filters then try (and fail) to initialise on every exposure, which costs more
@@ -86,7 +90,6 @@ class WizardInfo:
     index_name: str | None  # "camera", "unit", "tool" or None (single target)
     options: tuple[OptionSpec, ...] = ()
     defaults: dict[str, Any] = field(default_factory=dict)
-    settle_s: float = 0.0
     tracking_filter: str | None = None  # the console's filter while this wizard collects (None: unchanged)
 
     @property
@@ -131,11 +134,11 @@ WIZARD_INFO: dict[str, WizardInfo] = {w.kind: w for w in (
         _i("target_views", 6, 1000, "views for a good calibration (progress bar)"),
         OptionSpec("distortion", str, choices=("none", "radial", "full"),
                    description="distortion model: none, radial (k1, k2) or full (k1, k2, p1, p2)"),
-    ), {"min_views": 15, "target_views": 100, "distortion": "radial"}, settle_s=2.0, tracking_filter="optical"),
+    ), {"min_views": 15, "target_views": 100, "distortion": "radial"}, tracking_filter="optical"),
     WizardInfo("stereo", "Stereo extrinsics", ("calibration_target",), "camera", (
         _i("min_views", 4, 500, "poses seen by both cameras needed before it may compute"),
         _i("target_pairs", 4, 1000, "poses for a good calibration (progress bar)"),
-    ), {"min_views": 10, "target_pairs": 40}, settle_s=2.0, tracking_filter="optical"),
+    ), {"min_views": 10, "target_pairs": 40}, tracking_filter="optical"),
     WizardInfo("accel", "Accelerometer", ("tumbling",), None, (
         _i("min_orientations", 9, 200, "distinct orientations (10 deg apart) needed"),
         _f("target_coverage", 0.1, 1.0, "share of the sphere of gravity directions for a full progress bar"),
@@ -155,7 +158,7 @@ WIZARD_INFO: dict[str, WizardInfo] = {w.kind: w for w in (
     WizardInfo("gravity", "Gravity direction", ("static_orientations",), "unit", (
         _i("min_orientations", 2, 50, "static orientations for the progress bar"),
     ), {"min_orientations": 4}),
-    *(WizardInfo(kind, title, ("navigation",), index, _PIVOT_OPTIONS, dict(_PIVOT_DEFAULTS), settle_s=2.0)
+    *(WizardInfo(kind, title, ("navigation",), index, _PIVOT_OPTIONS, dict(_PIVOT_DEFAULTS))
       for kind, title, index in (("pivot", "Tool tip (pivot)", "tool"),
                                  ("pivot_unit", "Sensor Unit tool tip (pivot)", "unit"))),
     WizardInfo("time_offset", "Camera time offset (latency)", ("calibration_motion",), None, (

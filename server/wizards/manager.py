@@ -9,6 +9,9 @@ runtime started) and closed before the runtime stops. It
   needs (``catalog.WIZARD_INFO[kind].scenarios``) and says so in the session's
   ``source``; on a real device or a replay nothing is switched. When the last
   session that switched it ends, the scenario that played before comes back;
+- has the session skip, by device time, every frame the simulator made before the scenario the
+  step needs was playing (``WizardSession.wait_for_switch`` with the switch's handle): the rest of
+  the old scenario and the move to the new one, however late those frames reach the session;
 - keeps one unfinished session per kind, and refuses a second session that would
   need the simulator to play another scenario than an unfinished one uses;
 - accepts a reviewed result as a new version in the store (``add_version(...,
@@ -257,13 +260,18 @@ class WizardManager:
         if switched:
             if not any(not s.ended and s.source.get("switched") for s in self.sessions.values() if s is not session):
                 self._scenario_before = current
-            rt.set_scenario(scenario)
-            session.settle(session.info.settle_s)
+            switch = rt.set_scenario(scenario)
+        else:  # already playing it: perhaps still moving to it after another session's switch
+            switch = rt.scenario_switch
+            if getattr(switch, "name", None) != scenario:
+                switch = None
+        session.wait_for_switch(switch)
         stopped = "" if mode == "simulator" else " (the simulator is stopped: start the device in the console)"
         msg = (f"simulator: switched the scenario from {current!r} to {scenario!r} for this step" if switched else
                f"simulator: already playing {scenario!r}") + stopped
-        if switched and session.info.settle_s > 0:
-            msg += f"; the first {session.info.settle_s:g} s (the move to the new scenario) are skipped"
+        if switch is not None:
+            msg += ("; the frames made before the new scenario plays (the rest of the old one and the move to the new "
+                    "start pose) are skipped, by device time")
         return {"mode": mode, "simulated": True, "switched": switched or bool(session.source.get("switched")),
                 "scenario": scenario, "message": msg}
 

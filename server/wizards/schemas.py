@@ -104,12 +104,15 @@ class JobPublic(BaseModel):
 
 class LivePublic(BaseModel):
     items_fed: int = Field(description="frames (and estimates) given to the wizard")
-    items_skipped_settling: int = Field(description="frames skipped while the simulator moved to the new scenario")
+    items_skipped_settling: int = Field(description="frames skipped after a switch of the simulator: made before "
+                                        "the new scenario played (device time)")
     received: int
     dropped: int = Field(description="frames lost because the wizard could not keep up")
     seconds_since_last_frame: float | None
     stalled: bool = Field(description="collecting, but no frame for 2 s")
-    settling: bool
+    settling: bool = Field(description="waiting for the first frame of the new scenario after a switch")
+    new_scenario_from_t_s: float | None = Field(None, description="device time from which the simulator's frames "
+                                                "show the scenario this step needs (after a switch)")
     stream_restarts: int
 
 

@@ -21,6 +21,14 @@ Threads (the session owns them; :meth:`close` joins them):
 The wizard object is touched under ``self._lock`` (feeder, requests), except by the
 compute job: while the state is ``computing`` nothing else touches it (the feeder and
 the actions need another state), so requests are answered while it runs.
+After a switch of the built-in simulator's scenario (the manager's ``_use_scenario``), the session
+skips every item stamped before the switch's ``t_new_s``, the DEVICE time from which the simulator's
+frames show only the new scenario (:class:`sim.sensor_unit.ScenarioSwitch`; until the simulator has
+generated that far the time is unknown and everything is skipped). No wall clock and no count is
+involved, so frames of the old scenario that reach the session late (a loaded machine, a stalled
+reader, a simulator generating ahead) are skipped all the same. An ``advance`` whose next step
+switches the scenario holds the feed from the moment the wizard advanced until the switch is made,
+so the new step gets nothing collected under the old one.
 Device time that goes backwards by more than a second means the stream restarted
 (device reboot, a looping replay): the wizard starts again from its first step and
 says so in ``notes``.
@@ -55,6 +63,7 @@ RESIDUAL_MIN_PERIOD_S = 1.0
 STALL_S = 2.0  # no frame for this long while collecting: say so
 TIME_BACKWARDS_S = 1.0
 ENDED = ("accepted", "rejected", "cancelled")
+_HOLD = object()  # the gate while an advance switches the scenario: skip everything until it is made
 
 
 @dataclass(frozen=True)
@@ -105,7 +114,7 @@ class WizardSession:
                  frame_channel, pose_channel=None, source: dict | None = None,
                  active_state: Callable[[], tuple[dict, dict | None]],
                  on_step: Callable[["WizardSession", int], None] | None = None,
-                 settle_s: float = 0.0, limits: "SessionLimits | None" = None,
+                 limits: "SessionLimits | None" = None,
                  on_expire: Callable[["WizardSession", str], None] | None = None):
         self.id = session_id
         self.info = info
@@ -130,8 +139,8 @@ class WizardSession:
         self._taps = [ChannelTap(frame_channel, _frame_item, f"wizard:{self.kind}:{session_id}")]
         if pose_channel is not None:
             self._taps.append(ChannelTap(pose_channel, _estimate_item, f"wizard:{self.kind}:{session_id}:pose"))
-        self._settle_s = float(settle_s)
-        self._settle_until: float | None = None
+        self._gate = None  # None, _HOLD or the ScenarioSwitch whose new frames this step waits for
+        self._gate_passed = False  # an item stamped at or after the gate's t_new_s arrived
         self._last_t: float | None = None
         self._last_item_host_s: float | None = None
         self.items_fed = 0
@@ -179,11 +188,28 @@ class WizardSession:
     def ended(self) -> bool:
         return self.state in ENDED
 
-    def settle(self, seconds: float) -> None:
-        """Skip ``seconds`` of device time from the next item on (after a simulator switch)."""
+    def wait_for_switch(self, switch) -> None:
+        """Skip every item stamped before ``switch.t_new_s`` (a :class:`sim.sensor_unit.ScenarioSwitch`:
+        the device time from which the simulator's frames show the scenario this step needs; everything
+        while that time is not known yet); ``None``: skip nothing."""
         with self._lock:
-            self._settle_s = float(seconds)
-            self._settle_until = None
+            self._gate = switch
+            self._gate_passed = switch is None
+
+    def _gated(self, t: float) -> bool:
+        """Whether the item stamped ``t`` is skipped (see :meth:`wait_for_switch`)."""
+        gate = self._gate
+        if gate is None:
+            return False
+        if gate is _HOLD or not gate.applied.is_set():
+            return True
+        if gate.abandoned:  # the simulator stopped before the switch: the next run plays the new scenario
+            self._gate, self._gate_passed = None, True
+            return False
+        if t < gate.t_new_s:
+            return True
+        self._gate_passed = True
+        return False
 
     # ------------------------------------------------------------------------------ feeder
     def touch(self) -> None:
@@ -244,13 +270,9 @@ class WizardSession:
                     self._restart_stream(t)
                     keep = []
                 self._last_t = t if self._last_t is None else max(t, self._last_t)
-                if self._settle_s > 0:
-                    if self._settle_until is None:
-                        self._settle_until = t + self._settle_s
-                    if t < self._settle_until:
-                        self.items_skipped += 1
-                        continue
-                    self._settle_s = 0.0
+                if self._gated(t):
+                    self.items_skipped += 1
+                    continue
                 keep.append(it)
             self._last_item_host_s = time.monotonic()
             keep = self._within_limits(keep)
@@ -285,6 +307,9 @@ class WizardSession:
 
     def _restart_stream(self, t: float) -> None:
         self.restarts += 1
+        if self._gate is not None and self._gate is not _HOLD:
+            # a new run of the simulator, started after the switch: it plays the new scenario from its start
+            self._gate, self._gate_passed = None, True
         self.wizard.reset()
         self._last_t = None
         self._first_t = None
@@ -331,7 +356,8 @@ class WizardSession:
                 "received": sum(t.received for t in self._taps), "dropped": sum(t.dropped for t in self._taps),
                 "seconds_since_last_frame": stalled,
                 "stalled": bool(self.state == "collecting" and (stalled is None or stalled > STALL_S)),
-                "settling": bool(self._settle_s > 0), "stream_restarts": self.restarts,
+                "settling": bool(self._gate is not None and not self._gate_passed),
+                "new_scenario_from_t_s": getattr(self._gate, "t_new_s", None), "stream_restarts": self.restarts,
                 "full": self.full, "limits": self.limits.to_dict(),
                 "idle_s": now - self._last_access_host_s, "age_s": now - self._created_host_s}
         return json_clean({
@@ -368,8 +394,16 @@ class WizardSession:
             self._need("collecting")
             ok, why = self.wizard.advance(force=force)
             step = [st["id"] for st in self.wizard.steps].index(self.wizard.step)
-        if ok and self._on_step is not None:
-            self._on_step(self, step)
+            hold = ok and self._on_step is not None
+            if hold:  # nothing reaches the new step until on_step has switched the scenario (or not)
+                before, self._gate = self._gate, _HOLD
+        if hold:
+            try:
+                self._on_step(self, step)  # calls wait_for_switch when it switches the simulator
+            finally:
+                with self._lock:
+                    if self._gate is _HOLD:
+                        self._gate = before
         self._rebuild()
         return ok, why
 

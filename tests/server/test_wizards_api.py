@@ -38,6 +38,12 @@ def start_wizard_server(tmp_path, speed: float = SPEED, **kw) -> LiveServer:
     db = tmp_path / "calib.db"
     s = LiveServer(make_settings(tmp_path, db=db, storage_poll_s=0.2, **kw), fast_components(speed)).start()
     s.db = db
+    # the device opens once the filter kernels are loaded (warming up): the tests start on the simulator
+    try:
+        wait_for(lambda: s.runtime.mode == "simulator", 60, 0.02, "the simulator to start")
+    except BaseException:
+        s.stop()
+        raise
     return s
 
 
@@ -185,7 +191,9 @@ def test_accel_wizard_end_to_end_saves_a_version_the_console_uses(wiz_server):
         assert d["source"]["simulated"] and d["source"]["scenario"] == "tumbling"
         assert "tumbling" in d["source"]["message"]
         assert srv.get("/api/status").json()["simulator"]["scenario"] == "tumbling"
-        # live progress over the websocket: the snapshot changes as frames come in
+        # live progress over the websocket: the snapshot changes as frames come in (once the simulator plays
+        # the new scenario: the frames of the move to it are skipped)
+        wait_session(srv, sid, lambda d: d["live"]["items_fed"] > 0, 60, "frames of the tumbling scenario")
         with connect(f"{srv.ws_url}/ws/wizards/{sid}?rate_hz=10") as ws:
             msgs = [json.loads(ws.recv(timeout=10)) for _ in range(3)]
         assert [m["id"] for m in msgs] == [sid] * 3
@@ -392,9 +400,9 @@ def test_two_step_wizard_advance_switches_the_scenario(wiz_server):
 
 
 def test_without_a_database_results_cannot_be_saved(tmp_path):
-    # the simulator starts at rest: this test is about saving, not about the switch of scenario (on a
-    # loaded machine a few samples of the previous scenario's motion reached the static step once)
-    srv = LiveServer(make_settings(tmp_path, scenario="static"), fast_components()).start()
+    # the simulator starts in free-hand motion: the noise wizard switches it to rest, and the session skips,
+    # by device time, every frame made before the rest began (tests/server/test_wizard_switch.py)
+    srv = LiveServer(make_settings(tmp_path), fast_components()).start()
     try:
         d = srv.get("/api/wizards").json()
         assert d["database"] is None and d["rig"] is None

@@ -46,6 +46,8 @@ def register(group: str, module: str, function: str) -> None:
 register("filter", "fusion._kernels", "warm_filter")
 # the tracker's compiled per-sample and per-frame calls on an inertial filter (fusion._track_kernels)
 register("filter", "fusion._track_kernels", "warm_up")
+# a replay's IMU run between two camera frames in one call (fusion._batch_kernels, Tracker.run_arrays)
+register("filter", "fusion._batch_kernels", "warm_up")
 # the filters' entry points no tracker step calls (discretise, measure, the retraction alone)
 register("filter-spec", "fusion._kernels", "warm_filter_spec")
 # the 3-D point measurements of the indirect filter (riekf-indirect)

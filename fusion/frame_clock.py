@@ -59,6 +59,18 @@ class FrameClock:
                     self.interval_s = srt[n // 2] if n % 2 else 0.5 * (srt[n // 2 - 1] + srt[n // 2])
         self._last_t = t_s
 
+    def tick_increasing(self, t_s) -> None:
+        """:meth:`tick` of each of ``t_s`` in turn, for times each more than ``tol_s`` after the one
+        before (the first after the last tick): only the last ``window + 1`` of them can change the
+        state (the intervals kept and their median), so only they are ticked."""
+        n = len(t_s)
+        w = self.window
+        if n > w + 1 and self._last_t is not None:
+            self._last_t = t_s[n - w - 2]
+            t_s = t_s[n - w - 1:]
+        for t in t_s:
+            self.tick(t)
+
     @property
     def rate_hz(self) -> float | None:
         return 1.0 / self.interval_s if self.interval_s else None

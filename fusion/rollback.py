@@ -19,6 +19,11 @@ next frame's exposure whenever the latency exceeds a frame interval by less than
 ms at 50 Hz / 250 Hz), every late frame then removed the only snapshot after the previous one and
 the re-application grew to the whole history (a 30-s replay did not end). With the snapshots along
 the way a re-application spans the latency plus at most ``snapshot_every`` IMU samples.
+
+A replay's compiled IMU run (:meth:`fusion.tracker.Tracker.run_arrays`) logs its samples by their
+row in the replay's input arrays (:meth:`record_imu_run`, one call per run); :attr:`Rollback.source`
+turns such a row into its :class:`ImuSample` when a roll-back re-applies it (the same object the
+per-input path logs: equal values).
 """
 from __future__ import annotations
 
@@ -37,6 +42,9 @@ class Rollback:
         self.history_s = float(history_s)
         self.snapshot_every = int(snapshot_every)
         self.clear()
+
+    #: input row -> :class:`ImuSample`, for the rows :meth:`record_imu_run` logged
+    source: Callable[[int], ImuSample] | None = None
 
     def clear(self) -> None:
         self._snaps: deque = deque()
@@ -65,6 +73,36 @@ class Rollback:
                 while self._log and self._log[0][0] <= oldest:
                     self._log.popleft()
 
+    @property
+    def has_snapshot(self) -> bool:
+        return bool(self._snaps)
+
+    def record_imu_run(self, t_s: list[float], rows: range, snaps: list[tuple[int, Any]]) -> None:
+        """:meth:`record` of consecutive IMU samples at once (each moved the filter to its time
+        ``t_s[k]``), logged by their input ``rows``; ``snaps`` the ``(k, snapshot)`` taken after sample
+        ``k`` (every ``snapshot_every``-th IMU record, counted as :meth:`record` counts; there must be a
+        snapshot already). The same log and snapshots as one :meth:`record` per sample: the pruning by
+        the history, done once at the last snapshot, is the pruning at each (times increase)."""
+        seq0 = self._seq
+        n = len(t_s)
+        self._log.extend(zip(range(seq0 + 1, seq0 + n + 1), t_s, rows))
+        self._seq = seq0 + n
+        self._n_imu += n
+        if snaps:
+            for k, snap in snaps:
+                self._snaps.append((seq0 + k + 1, t_s[k], snap))
+            horizon = t_s[snaps[-1][0]] - self.history_s
+            while len(self._snaps) > 1 and self._snaps[1][1] < horizon:
+                self._snaps.popleft()
+            oldest = self._snaps[0][0]
+            while self._log and self._log[0][0] <= oldest:
+                self._log.popleft()
+
+    @property
+    def n_imu(self) -> int:
+        """IMU samples recorded since the last :meth:`clear` (the snapshot count's phase)."""
+        return self._n_imu
+
     def rewind(self, late, tol_s: float) -> tuple[Any, list] | None:
         """For a late frame: ``(snapshot, inputs)`` -- the snapshot to restore and every input to
         re-apply after it, in order, the late frame among them -- or ``None`` when the frame is
@@ -81,8 +119,12 @@ class Rollback:
         while len(snaps) > k + 1:
             snaps.pop()
         redo = []
+        src = self.source
         while self._log and self._log[-1][0] > seq0:
-            redo.append(self._log.pop())
+            e = self._log.pop()
+            if type(e[2]) is int:  # logged by its row (record_imu_run)
+                e = (e[0], e[1], src(e[2]))
+            redo.append(e)
         redo.reverse()  # application order: the sort below is stable for inputs of one instant
         redo.append((self._seq + 1, late.t_s, late))
         redo.sort(key=lambda e: (e[1], not isinstance(e[2], ImuSample)))

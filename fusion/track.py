@@ -375,16 +375,27 @@ class Track:
     def body_state(self, out: np.ndarray, n_cameras: int, tip_X_m: np.ndarray | None = None) -> BodyState:
         """This body at the filter's time from ``out`` (:meth:`InertialFilter.propagate_pose`: the
         state, then the pose covariance)."""
-        t = self.filter.t_s
+        return self.body_state_of(out, self.filter.t_s, self.row_context(n_cameras), tip_X_m)
+
+    def row_context(self, n_cameras: int) -> tuple:
+        """What an estimate takes from the track beside the filter's row (constant between two
+        camera frames): ``(status, markers used per camera, rms_px, rms_mm, nis, nis_dof, time of
+        the last marker used, loss reason)``."""
         h = self.health
         mu = h.markers_used
+        return (self.status, tuple([mu.get(c, 0) for c in range(n_cameras)]), h.rms_px, h.rms_mm, h.last_nis,
+                h.last_dof, self._last_used_t, h.loss_reason)
+
+    def body_state_of(self, out: np.ndarray, t: float, ctx: tuple, tip_X_m: np.ndarray | None = None) -> BodyState:
+        """:meth:`body_state` from a row ``out`` at filter time ``t`` and a :meth:`row_context`
+        (the replay's estimates built on demand, :class:`fusion.estimate_rows.EstimateRows`)."""
+        status, mu, rms_px, rms_mm, nis, dof, last_used_t, loss_reason = ctx
         p, q, P_pose = out[0:3], out[6:10], out[16:52].reshape(6, 6)
         tip = None
         if tip_X_m is not None:
             tip = Tip(*_k.tip_q(p, q, P_pose, tip_X_m))
-        return BodyState(self.name, self.kind, t, p, q, P_pose, self.status, self._n_markers,
-                         tuple([mu.get(c, 0) for c in range(n_cameras)]), h.rms_px, h.rms_mm, h.last_nis,
-                         h.last_dof, t - self._last_used_t, h.loss_reason, tip)
+        return BodyState(self.name, self.kind, t, p, q, P_pose, status, self._n_markers, mu, rms_px, rms_mm, nis,
+                         dof, t - last_used_t, loss_reason, tip)
 
     def estimate(self, out: np.ndarray, filter_name: str, bodies: tuple, relative: tuple = (),
                  reference: str | None = None) -> Estimate:
@@ -402,3 +413,12 @@ class Track:
         return make_estimate(f.t_s, b.p_C, b.q_XC, out[3:6], out[10:13], out[13:16], b.P_pose, self.status,
                              h.last_nis, b.markers_used, h.last_dof, h.loss_reason, filter_name, self.name, bodies,
                              relative, reference)
+
+    def estimate_of(self, out: np.ndarray, t: float, ctx: tuple, filter_name: str,
+                    tip_X_m: np.ndarray | None = None) -> Estimate:
+        """:meth:`estimate` of the body alone (no tools, no time offsets) from a row and a
+        :meth:`row_context`: the same object as the per-sample path's."""
+        b = self.body_state_of(out, t, ctx, tip_X_m)
+        status, _, _, _, nis, dof, _, loss_reason = ctx
+        return make_estimate(t, b.p_C, b.q_XC, out[3:6], out[10:13], out[13:16], b.P_pose, status, nis,
+                             b.markers_used, dof, loss_reason, filter_name, self.name, (b,), (), None)

@@ -92,6 +92,7 @@ Bodies (navigation)
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -101,6 +102,7 @@ import numpy as np
 from fusion.assignment import linear_sum_assignment
 from fusion.association import Association, assign, associate, associate_bodies, chi2_gate, explained_blobs
 from fusion.body_filter import MotionModel
+from fusion.estimate_rows import EstimateRows
 from fusion.exposure import ExposureGatherer
 from fusion.filter_base import InertialFilter
 from fusion.filters import FILTERS
@@ -294,7 +296,9 @@ class Tracker:
         self._exposures.reset()
         self._free.reset()
         self._rollback.clear()
-        self._imu_recent: deque[ImuSample] = deque(maxlen=4096)  # pruned by device time (_on_imu)
+        self._recent: deque[ImuSample] = deque(maxlen=4096)  # pruned by device time (_on_imu)
+        self._recent_pending: list[tuple[int, int, float]] = []  # run_arrays' samples not in it yet
+        self._clock_pending: list[tuple[int, int]] = []  # run_arrays' samples not ticked yet
         self.camera_clock.reset()
         self.imu_clock.reset()
         self._optical_prev = None
@@ -329,6 +333,8 @@ class Tracker:
         return self._primary.filter
 
     def health(self) -> dict:
+        if self._clock_pending:
+            self._flush_clock()
         tr = self._primary
         h = tr.health
         f = tr.filter
@@ -399,8 +405,191 @@ class Tracker:
             return self._on_camera(inp)
         raise TypeError(f"not a tracker input: {type(inp).__name__}")
 
+    # ------------------------------------------------------------------ a replay's arrays
+
+    def run_arrays(self, arrays, progress: Callable[[int], None] | None = None) -> EstimateRows:
+        """Feed every input of ``arrays`` (a :class:`pipeline.arrays.InputArrays`) in order: what one
+        :meth:`step` per input gives, as rows (:class:`fusion.estimate_rows.EstimateRows`: the
+        columns, and every estimate equal to :meth:`step`'s, built on demand). ``progress(i)`` now and
+        then with the inputs done.
+
+        The IMU samples between two camera frames of the Sensor Unit alone (no tools, no estimated
+        time offset; tracking, coasting or lost) run in one compiled call
+        (:func:`fusion._batch_kernels.imu_run`: the same propagation and pose kernels, the status
+        machine's checks, the roll-back's snapshots); it returns at the first sample where anything
+        else would happen, which :meth:`step` takes. The samples' clock tick and the recent samples
+        kept for an initialisation follow when something reads them (:meth:`_flush_clock`,
+        :attr:`_imu_recent`), the roll-back logs them by row (:meth:`fusion.rollback.Rollback
+        .record_imu_run`). Everything else -- camera frames, initialisation, several bodies, the
+        time offset -- is :meth:`step`'s, on objects built from the arrays (the values of
+        :meth:`pipeline.arrays.InputArrays.to_inputs`)."""
+        from fusion import _batch_kernels as _bk  # lazy: numba (start time)
+
+        _jit.load("filter")
+        kind = np.ascontiguousarray(arrays.kind, dtype=np.int8)
+        t = np.ascontiguousarray(arrays.t_s, dtype=np.float64)
+        index = np.ascontiguousarray(arrays.index, dtype=np.int64)
+        W = np.ascontiguousarray(arrays.omega_B_rad_s, dtype=np.float64).reshape(-1, 3)
+        Acc = np.ascontiguousarray(arrays.a_B_m_s2, dtype=np.float64).reshape(-1, 3)
+        uv = np.ascontiguousarray(arrays.uv_px, dtype=np.float64).reshape(-1, 2)
+        cams = [int(c) for c in np.asarray(arrays.camera).tolist()]
+        starts = np.asarray(arrays.blob_start).tolist()
+        kinds, ts, idx = kind.tolist(), t.tolist(), index.tolist()
+        self._batch = (ts, idx, W, Acc)
+        self._rollback.source = self._batch_imu
+        tr = self._primary
+        rows = EstimateRows(len(W) + 1, self._row_builder())
+        args = (kind, t, index, W, Acc)
+        n = len(kinds)
+        step = self.step
+        next_progress = 0
+        i = 0
+        while i < n:
+            if progress is not None and i >= next_progress:
+                progress(i)
+                next_progress = i + 1024
+            if kinds[i] == 0:
+                if tr.filter is not None and tr.initialized and self._batch_ok():
+                    i1 = self._imu_run(_bk, args, i, rows)
+                    if i1 > i:
+                        i = i1
+                        continue
+                est = step(self._batch_imu(i))
+            else:
+                j = idx[i]
+                est = step(CameraObservation(ts[i], cams[j], uv[starts[j]:starts[j + 1]].copy()))
+            if est is not None:
+                rows.add_object(est)
+            i += 1
+        return rows
+
+    def _batch_imu(self, i: int) -> ImuSample:
+        """Input ``i`` of the arrays :meth:`run_arrays` runs, an IMU sample, as an object."""
+        ts, idx, W, Acc = self._batch
+        j = idx[i]
+        return ImuSample(ts[i], W[j].copy(), Acc[j].copy())
+
+    def _row_builder(self):
+        tr = self._primary
+        name, n_cam, tip = self.filter_name, self._n_cam, self._unit_tip
+        estimate_of = tr.estimate_of
+        return lambda out, t, ctx: estimate_of(out, t, ctx, name, tip)
+
+    def _batch_ok(self) -> bool:
+        """Whether the next IMU samples may run compiled (:meth:`run_arrays`)."""
+        tr = self._primary
+        if self._tools or self._ahead or self._ntd or not self._rollback.has_snapshot:
+            return False
+        if tr.active:
+            if tr.status not in (TrackStatus.TRACKING, TrackStatus.COASTING):
+                return False
+            # the status machine would lose the track at the next sample whatever its pose
+            if tr._rejected_run >= self.config.max_rejected_frames or tr._diverged:
+                return False
+        return True
+
+    _SNAPS = 64  # snapshots per compiled run (the run returns when they are full)
+
+    def _imu_run(self, _bk, args, i: int, rows: EstimateRows) -> int:
+        """The compiled run of IMU samples from input ``i`` (:func:`fusion._batch_kernels.imu_run`) and
+        its bookkeeping; the next input."""
+        tr = self._primary
+        f = tr.filter
+        st = np.zeros(_bk.N_ST)
+        active = tr.active
+        if active:
+            to = tr.timeouts
+            st[_bk.ST_ACTIVE] = 1.0
+            st[_bk.ST_CODE] = _bk.CODE_TRACKING if tr.status == TrackStatus.TRACKING else _bk.CODE_COASTING
+            st[_bk.ST_LAST_USED] = tr._last_used_t
+            st[_bk.ST_LOST], st[_bk.ST_CONFIRM], st[_bk.ST_COAST] = to.lost_after_s, to.confirm_s, to.coast_after_s
+            st[_bk.ST_MAX_SIGMA] = self.config.max_sigma_p_m
+        r0 = rows.n
+        cap = self._SNAPS * self.config.snapshot_every
+        rows.grow(r0 + cap)
+        snaps = np.empty((self._SNAPS, len(f._buf)))
+        snap_row = np.empty(self._SNAPS, dtype=np.int64)
+        rb = self._rollback
+        i1, r1, pending, n_steps, n_snaps, t_f = _bk.imu_run(
+            f._spec, f._buf, f._A, f._cfg, f._ws_pred, f._wm_pred, *args, i, f._t, rows.out, r0, st, snaps, snap_row,
+            rb.n_imu, self.config.snapshot_every)
+        if i1 == i:
+            return i
+        f._t = t_f
+        f.n_predict += n_steps
+        ts = self._batch[0]
+        self.n_imu += i1 - i
+        self._clock_pending.append((i, i1))
+        self._recent_pending.append((i, i1, tr.timeouts.init_span_s + 0.1))
+        k1 = i1 - pending  # the samples done here (the pending one is Python's below)
+        rows.t_s[r0:r1] = args[1][i:i1]
+        if k1 > i:
+            rows.ctx[r0:r0 + k1 - i] = len(rows.contexts)
+            rows.contexts.append(tr.row_context(self._n_cam))
+            t_run = ts[i:k1]
+            snap_list = []
+            for k in range(n_snaps):
+                kk = int(snap_row[k]) - r0
+                snap_list.append((kk, ((tr.name, (t_run[kk], snaps[k])),) if active else ()))
+            rb.record_imu_run(t_run, range(i, k1), snap_list)
+        rows.n = r1
+        if pending:
+            r = r1 - 1
+            rows.ctx[r] = -1
+            rows.objects[r] = self._after_propagate(self._batch_imu(i1 - 1), rows.out[r])
+        return i1
+
+    def _flush_clock(self) -> None:
+        """Tick the IMU clock with the samples :meth:`run_arrays` ran compiled (the last
+        ``window + 2`` are enough: :meth:`fusion.frame_clock.FrameClock.tick_increasing`)."""
+        ts = self._batch[0]
+        need = self.imu_clock.window + 2
+        times: list[float] = []
+        for i0, i1 in reversed(self._clock_pending):
+            times[:0] = ts[max(i0, i1 - (need - len(times))):i1]
+            if len(times) >= need:
+                break
+        self._clock_pending = []
+        self.imu_clock.tick_increasing(times)
+
+    @property
+    def _imu_recent(self) -> deque[ImuSample]:
+        """The latest IMU samples (an initialisation integrates over them), pruned by device time as
+        :meth:`_on_imu` prunes them; the samples :meth:`run_arrays` ran compiled are added when read.
+
+        Each run's samples are increasing and later than everything kept (they moved the filter), and
+        the pruning removes from the front: the kept samples are always a suffix of those appended, and
+        a run's pruning by its last sample is the pruning at each of its samples. So only the suffix
+        that survives is built as objects. (Exact while fewer than the deque's 4096 samples fall in the
+        kept span, ~0.3 s.)"""
+        if self._recent_pending:
+            ts = self._batch[0]
+            dq = self._recent
+            runs = self._recent_pending
+            self._recent_pending = []
+            pr, pp = 0, -1  # the first pending sample that survives: run pr, input pp
+            for r, (i0, i1, keep) in enumerate(runs):
+                theta = ts[i1 - 1] - keep
+                while dq and dq[0].t_s < theta:
+                    dq.popleft()
+                if dq:
+                    continue
+                while pr <= r:
+                    a0, a1, _ = runs[pr]
+                    k = bisect_left(ts, theta, max(pp, a0), a1)
+                    if k < a1:
+                        pp = k
+                        break
+                    pr += 1
+            for a0, a1, _ in runs[pr:]:
+                for i in range(max(pp, a0), a1):
+                    dq.append(self._batch_imu(i))
+        return self._recent
+
     def _on_imu(self, imu: ImuSample) -> Estimate | None:
         self.n_imu += 1
+        if self._clock_pending:
+            self._flush_clock()
         self.imu_clock.tick(imu.t_s)
         recent = self._imu_recent
         recent.append(imu)
@@ -417,6 +606,13 @@ class Tracker:
         if not f.propagate_pose(imu, out):
             if imu.t_s < f.t_s - f.params.time_tol_s:
                 return None  # out of order: ignored by the filter
+        return self._after_propagate(imu, out)
+
+    def _after_propagate(self, imu: ImuSample, out: np.ndarray) -> Estimate:
+        """An IMU sample after the unit's propagation (``out``: the state and pose covariance): the
+        roll-back's record, held frames, the status machine and the estimate."""
+        tr = self._primary
+        f = tr.filter
         self._rollback.record(imu, f.t_s, self._snapshot)
         if self._ahead:
             while self._ahead and self._ahead[0].t_s <= f.t_s + f.params.time_tol_s:
@@ -494,6 +690,8 @@ class Tracker:
             self._td_shift = (obs.t_s, shifts)
             # motion to see the offset by, from the last 0.2 s of IMU samples (fusion.time_offset)
             recent = self._imu_recent
+            if self._clock_pending:
+                self._flush_clock()
             n = min(len(recent), max(3, int(round(0.2 * (self.imu_clock.rate_hz or self.rig.imu.rate_hz)))))
             last = [recent[-1 - i] for i in range(n)]
             f.time_offset_gate(np.array([s.omega_B_rad_s for s in last]), np.array([s.a_B_m_s2 for s in last]))

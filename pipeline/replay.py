@@ -12,15 +12,17 @@ import gc
 import io
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
+from fusion.estimate_rows import EstimateRows
 from fusion.params import FilterParams
 from fusion.relative import relative_state
 from fusion.tracker import Tracker, TrackerConfig
 from fusion.types import Estimate
+from pipeline.arrays import EstimateColumns, InputArrays
 from pipeline.inputs import to_inputs
 from sensor.decoder import decode_bytes
 
@@ -44,10 +46,29 @@ BODY_CSV_COLUMNS = (
 
 @dataclass
 class ReplayResult:
-    estimates: list[Estimate]
+    """A replay's output: ``rows`` (:class:`fusion.estimate_rows.EstimateRows`, what
+    :meth:`fusion.tracker.Tracker.run_arrays` wrote), its :attr:`columns` and its :attr:`estimates`
+    (objects, built on first use: equal to one :meth:`fusion.tracker.Tracker.step` per input)."""
+
+    rows: EstimateRows
     decoder_stats: dict
     health: dict
     n_inputs: int
+    _estimates: list[Estimate] | None = field(default=None, repr=False, compare=False)
+    _columns: EstimateColumns | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def estimates(self) -> list[Estimate]:
+        if self._estimates is None:
+            self._estimates = self.rows.estimates()
+        return self._estimates
+
+    @property
+    def columns(self) -> EstimateColumns:
+        """The estimates' columns (:class:`pipeline.arrays.EstimateColumns`), from the rows."""
+        if self._columns is None:
+            self._columns = EstimateColumns(**self.rows.columns())
+        return self._columns
 
 
 def run_tracker(inputs: Iterable, tracker: Tracker,
@@ -76,18 +97,19 @@ def replay_bytes(data: bytes, rig, filter_name: str = "riekf", params: FilterPar
     gc.disable()
     try:
         frames, stats = decode_bytes(data)
-        inputs = to_inputs(frames, rig)
+        # (the reference conversion, object by object, until the decoder gives the arrays)
+        arrays = InputArrays.from_inputs(to_inputs(frames, rig))
         tracker = Tracker(rig, filter_name, params, config,
                           report_sink=reports.append if reports is not None else None)
-        n = len(inputs)
+        n = len(arrays)
         prog = (lambda k: progress(k, n)) if progress is not None else None
-        ests = list(run_tracker(inputs, tracker, prog))
+        rows = tracker.run_arrays(arrays, prog)
     finally:
         if gc_was_on:
             gc.enable()
     if progress is not None:
         progress(n, n)
-    return ReplayResult(ests, stats.to_dict(), tracker.health(), n)
+    return ReplayResult(rows, stats.to_dict(), tracker.health(), n)
 
 
 def body_rows(estimates: Iterable[Estimate], body: str, relative_to: str | None = None, tip_X_m=None):

@@ -56,15 +56,16 @@ def status_after(t_s, row, st):
 
 
 @njit(**_JIT)
-def imu_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, i0, t0, rows, r0, st, snaps, snap_row, n_imu_rb,
-            every):
+def imu_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, i0, t0, rows, rows_t, rows_ctx, ctx, r0, st, snaps,
+            snap_pos, n_imu_rb, every):
     """The IMU samples from input ``i0`` on (``kind[i] == 0``; sample ``index[i]`` of ``W``, ``Acc``;
     filter time ``t0``): each propagated, its row ``rows[r]`` (from ``r0``) written, the status checked
-    (``st``, :data:`N_ST`; inactive tracks: none) and, when the roll-back's IMU count ``n_imu_rb`` reaches
-    a multiple of ``every``, ``buf`` copied into ``snaps[k]`` (``snap_row[k] = r``). Returns ``(i, r,
-    pending, n_steps, k, t)``: the next input, the next row, whether the last sample changes the status
-    (its row written, its roll-back record and status left to the caller), integration steps, snapshots
-    and the filter time."""
+    (``st``, :data:`N_ST`; inactive tracks: none), its time and context ``ctx`` in ``rows_t[r]``,
+    ``rows_ctx[r]``, and, when the roll-back's IMU count ``n_imu_rb`` reaches a multiple of ``every``,
+    ``buf`` copied into ``snaps[snap_pos + k]`` (``k`` from 0; the run stops when ``snaps`` is full).
+    Returns ``(i, r, pending, n_steps, k, t)``: the next input, the next row, whether the last sample
+    changes the status (its row written, its roll-back record and status left to the caller),
+    integration steps, snapshots and the filter time."""
     n = len(kind)
     i = i0
     r = r0
@@ -75,7 +76,8 @@ def imu_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, i0, t0, rows, r0,
     gap = cfg[C_GAP]
     active = st[ST_ACTIVE] != 0.0
     code = st[ST_CODE]
-    while i < n and kind[i] == 0 and r < rows.shape[0] and k < snaps.shape[0]:
+    n_free = snaps.shape[0] - snap_pos
+    while i < n and kind[i] == 0 and r < rows.shape[0] and k < n_free:
         t1 = t[i]
         j = index[i]
         w = W[j]
@@ -90,6 +92,8 @@ def imu_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, i0, t0, rows, r0,
         t0 = t1
         row = rows[r]
         fill_pose(spec, buf, cfg, row)
+        rows_t[r] = t1
+        rows_ctx[r] = ctx
         i += 1
         r += 1
         if active and status_after(t1, row, st) != code:
@@ -97,8 +101,7 @@ def imu_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, i0, t0, rows, r0,
             break
         n_imu_rb += 1
         if n_imu_rb % every == 0:
-            snaps[k, :] = buf
-            snap_row[k] = r - 1
+            snaps[snap_pos + k, :] = buf
             k += 1
     return i, r, pending, n_steps, k, t0
 
@@ -127,7 +130,6 @@ def warm_up() -> None:
     st = np.zeros(N_ST)
     st[ST_ACTIVE], st[ST_CODE], st[ST_LOST], st[ST_CONFIRM], st[ST_COAST], st[ST_MAX_SIGMA] = (
         1.0, CODE_TRACKING, 1.0, 0.03, 0.1, 0.05)
-    snaps = np.empty((2, nb))
-    snap_row = np.empty(2, dtype=np.int64)
+    snaps = np.empty((4, nb))
     imu_run(spec, buf, np.zeros((N_ERR, N_ERR)), cfg, np.zeros(N_WS_PRED), np.zeros(N_MASK, dtype=np.bool_), kind, t,
-            index, W, Acc, 0, 0.0, rows, 0, st, snaps, snap_row, 0, 5)
+            index, W, Acc, 0, 0.0, rows, np.empty(3), np.empty(3, dtype=np.int64), 0, 0, st, snaps, 0, 0, 5)

@@ -33,6 +33,16 @@ from typing import Any, Callable
 from fusion.types import ImuSample
 
 
+class _Run:
+    """IMU samples logged by their input rows (:meth:`Rollback.record_imu_run`): sequence numbers
+    ``seq, seq + 1, ...``, rows ``row, row + 1, ...``, times ``t_s``."""
+
+    __slots__ = ("seq", "row", "t_s")
+
+    def __init__(self, seq: int, row: int, t_s: list[float]):
+        self.seq, self.row, self.t_s = seq, row, t_s
+
+
 class Rollback:
     """Snapshots ``(seq, t_s, snapshot)`` and the log ``(seq, t_s, input)`` of applied inputs."""
 
@@ -73,21 +83,19 @@ class Rollback:
                 while self._log and self._log[0][0] <= oldest:
                     self._log.popleft()
 
-    @property
-    def has_snapshot(self) -> bool:
-        return bool(self._snaps)
-
-    def record_imu_run(self, t_s: list[float], rows: range, snaps: list[tuple[int, Any]]) -> None:
+    def record_imu_run(self, t_s: list[float], row0: int, snaps: list[tuple[int, Any]]) -> None:
         """:meth:`record` of consecutive IMU samples at once (each moved the filter to its time
-        ``t_s[k]``), logged by their input ``rows``; ``snaps`` the ``(k, snapshot)`` taken after sample
-        ``k`` (every ``snapshot_every``-th IMU record, counted as :meth:`record` counts; there must be a
-        snapshot already). The same log and snapshots as one :meth:`record` per sample: the pruning by
-        the history, done once at the last snapshot, is the pruning at each (times increase)."""
+        ``t_s[k]``), logged by their input rows ``row0, row0 + 1, ...`` (one log entry, split when a
+        roll-back reaches into it); ``snaps`` the ``(k, snapshot)`` taken after sample ``k`` (every
+        ``snapshot_every``-th IMU record, counted as :meth:`record` counts; there must be a snapshot
+        already). The same log and snapshots as one :meth:`record` per sample: the pruning by the
+        history, done once at the last snapshot, is the pruning at each (times increase), and an entry
+        kept because its last samples are recent holds older samples no roll-back asks for."""
         seq0 = self._seq
         n = len(t_s)
-        self._log.extend(zip(range(seq0 + 1, seq0 + n + 1), t_s, rows))
         self._seq = seq0 + n
         self._n_imu += n
+        self._log.append((seq0 + n, t_s[-1], _Run(seq0 + 1, row0, t_s)))
         if snaps:
             for k, snap in snaps:
                 self._snaps.append((seq0 + k + 1, t_s[k], snap))
@@ -97,6 +105,10 @@ class Rollback:
             oldest = self._snaps[0][0]
             while self._log and self._log[0][0] <= oldest:
                 self._log.popleft()
+
+    @property
+    def n_snapshots(self) -> int:
+        return len(self._snaps)
 
     @property
     def n_imu(self) -> int:
@@ -119,12 +131,18 @@ class Rollback:
         while len(snaps) > k + 1:
             snaps.pop()
         redo = []
-        src = self.source
         while self._log and self._log[-1][0] > seq0:
             e = self._log.pop()
-            if type(e[2]) is int:  # logged by its row (record_imu_run)
-                e = (e[0], e[1], src(e[2]))
-            redo.append(e)
+            if type(e[2]) is _Run:  # samples logged by their rows (record_imu_run): the part after seq0
+                run = e[2]
+                k0 = max(0, seq0 + 1 - run.seq)
+                for k in range(len(run.t_s) - 1, k0 - 1, -1):
+                    redo.append((run.seq + k, run.t_s[k], self.source(run.row + k)))
+                if k0:  # the older samples stay logged
+                    self._log.append((run.seq + k0 - 1, run.t_s[k0 - 1], _Run(run.seq, run.row, run.t_s[:k0])))
+                    break
+            else:
+                redo.append(e)
         redo.reverse()  # application order: the sort below is stable for inputs of one instant
         redo.append((self._seq + 1, late.t_s, late))
         redo.sort(key=lambda e: (e[1], not isinstance(e[2], ImuSample)))

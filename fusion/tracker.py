@@ -439,6 +439,10 @@ class Tracker:
         self._rollback.source = self._batch_imu
         tr = self._primary
         rows = EstimateRows(len(W) + 1, self._row_builder())
+        self._st = np.zeros(_bk.N_ST)
+        if tr.filter is not None:
+            self._ring = np.empty((self._RING, len(tr.filter._buf)))
+            self._ring_pos = 0
         args = (kind, t, index, W, Acc)
         n = len(kinds)
         step = self.step
@@ -478,7 +482,7 @@ class Tracker:
     def _batch_ok(self) -> bool:
         """Whether the next IMU samples may run compiled (:meth:`run_arrays`)."""
         tr = self._primary
-        if self._tools or self._ahead or self._ntd or not self._rollback.has_snapshot:
+        if self._tools or self._ahead or self._ntd or not self._rollback.n_snapshots:
             return False
         if tr.active:
             if tr.status not in (TrackStatus.TRACKING, TrackStatus.COASTING):
@@ -488,50 +492,59 @@ class Tracker:
                 return False
         return True
 
-    _SNAPS = 64  # snapshots per compiled run (the run returns when they are full)
+    _RING = 256  # the snapshots of the compiled runs are rows of blocks of this many
 
     def _imu_run(self, _bk, args, i: int, rows: EstimateRows) -> int:
         """The compiled run of IMU samples from input ``i`` (:func:`fusion._batch_kernels.imu_run`) and
         its bookkeeping; the next input."""
         tr = self._primary
         f = tr.filter
-        st = np.zeros(_bk.N_ST)
+        st = self._st
         active = tr.active
         if active:
             to = tr.timeouts
-            st[_bk.ST_ACTIVE] = 1.0
-            st[_bk.ST_CODE] = _bk.CODE_TRACKING if tr.status == TrackStatus.TRACKING else _bk.CODE_COASTING
-            st[_bk.ST_LAST_USED] = tr._last_used_t
-            st[_bk.ST_LOST], st[_bk.ST_CONFIRM], st[_bk.ST_COAST] = to.lost_after_s, to.confirm_s, to.coast_after_s
-            st[_bk.ST_MAX_SIGMA] = self.config.max_sigma_p_m
+            st[:] = (1.0, _bk.CODE_TRACKING if tr.status == TrackStatus.TRACKING else _bk.CODE_COASTING,
+                     tr._last_used_t, to.lost_after_s, to.confirm_s, to.coast_after_s, self.config.max_sigma_p_m)
+        else:
+            st[_bk.ST_ACTIVE] = 0.0
         r0 = rows.n
-        cap = self._SNAPS * self.config.snapshot_every
-        rows.grow(r0 + cap)
-        snaps = np.empty((self._SNAPS, len(f._buf)))
-        snap_row = np.empty(self._SNAPS, dtype=np.int64)
+        every = self.config.snapshot_every
+        if r0 + self._RING * every > len(rows.t_s):
+            rows.grow(r0 + self._RING * every)
+        ring = self._ring
+        pos = self._ring_pos
         rb = self._rollback
+        n0 = rb.n_imu
+        c = len(rows.contexts)
         i1, r1, pending, n_steps, n_snaps, t_f = _bk.imu_run(
-            f._spec, f._buf, f._A, f._cfg, f._ws_pred, f._wm_pred, *args, i, f._t, rows.out, r0, st, snaps, snap_row,
-            rb.n_imu, self.config.snapshot_every)
+            f._spec, f._buf, f._A, f._cfg, f._ws_pred, f._wm_pred, *args, i, f._t, rows.out, rows.t_s, rows.ctx, c, r0,
+            st, ring, pos, n0, every)
         if i1 == i:
             return i
         f._t = t_f
         f.n_predict += n_steps
-        ts = self._batch[0]
         self.n_imu += i1 - i
         self._clock_pending.append((i, i1))
         self._recent_pending.append((i, i1, tr.timeouts.init_span_s + 0.1))
         k1 = i1 - pending  # the samples done here (the pending one is Python's below)
-        rows.t_s[r0:r1] = args[1][i:i1]
         if k1 > i:
-            rows.ctx[r0:r0 + k1 - i] = len(rows.contexts)
             rows.contexts.append(tr.row_context(self._n_cam))
-            t_run = ts[i:k1]
+            t_run = self._batch[0][i:k1]
             snap_list = []
-            for k in range(n_snaps):
-                kk = int(snap_row[k]) - r0
-                snap_list.append((kk, ((tr.name, (t_run[kk], snaps[k])),) if active else ()))
-            rb.record_imu_run(t_run, range(i, k1), snap_list)
+            if n_snaps:
+                # the block's rows are the snapshots' states (never written again: a full block is
+                # replaced by a new one, the old one lives while a snapshot refers to it)
+                m = (-(n0 + 1)) % every
+                name = tr.name
+                for k in range(n_snaps):
+                    kk = m + k * every
+                    snap_list.append((kk, ((name, (t_run[kk], ring[pos + k])),) if active else ()))
+                pos += n_snaps
+                if pos == len(ring):
+                    self._ring = np.empty_like(ring)
+                    pos = 0
+                self._ring_pos = pos
+            rb.record_imu_run(t_run, i, snap_list)
         rows.n = r1
         if pending:
             r = r1 - 1

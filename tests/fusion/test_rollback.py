@@ -86,3 +86,49 @@ def test_a_re_application_is_logged_again_so_the_next_late_frame_rewinds_a_short
                 t_filter = max(t_filter, inp.t_s)
                 rb.record(inp, t_filter, lambda t=t_filter: ("snap", t))
     assert len(lengths) == 59 and max(lengths) <= 12, lengths
+
+
+def test_a_run_logged_by_rows_is_the_log_of_one_record_per_sample():
+    """record_imu_run (a replay's compiled IMU run: samples logged by their input rows, one entry per
+    run) keeps the snapshots of one record() per sample and rewinds to the same inputs, splitting a
+    run that the late frame falls into."""
+    dt = 0.004
+    ts = [round(i * dt, 9) for i in range(1, 301)]
+    samples = {i: _imu(t) for i, t in enumerate(ts)}
+    # the inputs: runs of IMU samples (rows 0..299) between frames every 5th sample, as a replay has them
+    runs, k = [], 0
+    while k < 300:
+        n = 3 + (k // 7) % 5  # runs of 3..7 samples
+        runs.append(list(range(k, min(k + n, 300))))
+        k += n
+
+    def fed(by_rows: bool):
+        rb = Rollback(0.1, 5)
+        rb.source = lambda row: samples[row]
+        rb.start(0.0, ("snap", 0.0))
+        for run in runs:
+            if by_rows:
+                n0 = rb.n_imu
+                snaps = [(j, ("snap", ts[r])) for j, r in enumerate(run) if (n0 + j + 1) % 5 == 0]
+                rb.record_imu_run([ts[r] for r in run], run[0], snaps)
+            else:
+                for r in run:
+                    rb.record(samples[r], ts[r], lambda t=ts[r]: ("snap", t))
+            rb.record(_cam(ts[run[-1]]), ts[run[-1]], lambda: pytest.fail("no snapshot after a camera frame"))
+        return rb
+
+    a, b = fed(True), fed(False)
+    assert list(a._snaps) == list(b._snaps) and a.n_imu == b.n_imu == 300
+    for late_t in (ts[-1] - 0.0005, ts[-3] + 0.001, ts[-12] - 0.0017, ts[-20] + 0.0002):
+        a, b = fed(True), fed(False)
+        late = _cam(late_t, 1)
+        ra, rb_ = a.rewind(late, 1e-7), b.rewind(late, 1e-7)
+        assert ra is not None and ra[0] == rb_[0]
+        assert [(type(x), x.t_s) for x in ra[1]] == [(type(x), x.t_s) for x in rb_[1]]
+        assert all(x is samples[round(x.t_s / dt) - 1] for x in ra[1] if isinstance(x, ImuSample))
+        # what stays logged is the same: a second late frame, older still, rewinds alike
+        late2 = _cam(late_t - 0.006, 0)
+        r2a, r2b = a.rewind(late2, 1e-7), b.rewind(late2, 1e-7)
+        assert (r2a is None) == (r2b is None)
+        if r2a is not None:
+            assert r2a[0] == r2b[0] and [x.t_s for x in r2a[1]] == [x.t_s for x in r2b[1]]

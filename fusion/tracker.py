@@ -475,7 +475,7 @@ class Tracker:
 
     def _row_builder(self):
         tr = self._primary
-        name, n_cam, tip = self.filter_name, self._n_cam, self._unit_tip
+        name, tip = self.filter_name, self._unit_tip
         estimate_of = tr.estimate_of
         return lambda out, t, ctx: estimate_of(out, t, ctx, name, tip)
 

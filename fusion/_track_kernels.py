@@ -67,6 +67,27 @@ def post_fit_ss(spec, buf, cams, cam, mB, idx, uv, Hs, uvh, depth, mm_per_px_per
     return _nk.residual_ss(uv, uvh[:k], np.arange(k), depth[:k], mm_per_px_per_m)
 
 
+@njit(**_JIT)
+def correct_post_fit(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, r_px, Rm, ws, mm_per_px_per_m):
+    """One camera's correction with its associated blobs ``uv (k, 2)`` of markers ``idx (k,)`` and the
+    post-fit residual, in one call: :func:`fusion._kernels.stack_pixels`, :func:`fusion._kernels.update`
+    (noise ``r_px`` per coordinate) and :func:`post_fit_ss` -- what
+    :meth:`fusion.filter_base.InertialFilter.correct` then ``post_fit_ss`` compute, the same numbers.
+    Returns ``(n_used, nis, ss_px2, ss_mm2, n_ss)``; ``n_used`` 0 when no blob was usable, -1 when the
+    update was refused (NaN NIS: the state unchanged), -2 when ``idx`` is not each marker at most once
+    (nothing done: the caller's checks say what is wrong)."""
+    if len(idx) != uv.shape[0] or _fk.check_idx(idx, mB.shape[0]):
+        return -2, np.nan, 0.0, 0.0, 0
+    n = _fk.stack_pixels(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, 0)
+    if n == 0:
+        return 0, np.nan, 0.0, 0.0, 0
+    nis = _fk.update(spec, buf, cfg, Hs, y, 2 * n, r_px, Rm, False, ws)
+    if nis != nis:
+        return -1, np.nan, 0.0, 0.0, 0
+    a, b, m = post_fit_ss(spec, buf, cams, cam, mB, idx, uv, Hs, uvh, depth, mm_per_px_per_m)
+    return n, nis, a, b, m
+
+
 def warm_up() -> None:
     """Load (or compile, once per machine) the kernels of this module."""
     from fusion._layout import B_Q, C_GAP, C_N, C_STEP, C_TOL, N_CFG, N_ERR, N_SPEC, S_A, S_NA, n_buf
@@ -88,3 +109,10 @@ def warm_up() -> None:
     Hs, uvh, depth = np.zeros((8, 6)), np.zeros((8, 2)), np.zeros(8)
     gate_blobs(spec, buf, cfg, cams, 0, mB, idx, Hs, uvh, depth, np.empty((2, 2, 2)), np.zeros((3, 2)), 0.05, 13.8)
     post_fit_ss(spec, buf, cams, 0, mB, idx, np.zeros((2, 2)), Hs, uvh, depth, 2.0)
+    from fusion._layout import B_PM
+    from fusion._layout import update_ws_size
+
+    buf[B_PM:B_PM + N_ERR * N_ERR:N_ERR + 1] = 1e-4
+    buf[2] = 1.0  # in front of the camera
+    correct_post_fit(spec, buf, cfg, cams, 0, mB, idx, np.full((2, 2), 250.0), Hs, np.zeros(8), uvh, depth, 0.25,
+                     np.zeros((0, 0)), np.zeros(update_ws_size(8)), 2.0)

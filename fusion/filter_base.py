@@ -923,6 +923,33 @@ class InertialFilter:
                                             self._Hs_ws, self._uvh_ws, self._depth_ws,
                                             1e3 / self.cameras[cam].fx)
 
+    def correct_post_fit(self, t_s: float, camera: int, uv_px: np.ndarray, marker_idx: np.ndarray):
+        """:meth:`correct` then, when a marker was used, :meth:`post_fit_ss` of the same blobs, in one
+        compiled call (:func:`fusion._track_kernels.correct_post_fit`; the tracker's per-frame path):
+        ``(report, (ss_px2, ss_mm2, n) or None)``, the same numbers. For blobs an association labelled
+        (``uv_px (k, 2)`` float64 C-contiguous, ``marker_idx (k,)`` int64, each marker once, in range),
+        ``camera`` in range, at the filter's time (within ``time_tol_s``), without time-offset states;
+        anything else goes through :meth:`correct`."""
+        k = len(uv_px)
+        n = -2
+        if (not self._ntd and self.initialized and k and 0 <= camera < len(self.cameras)
+                and abs(t_s - self._t) <= self.params.time_tol_s):
+            if 2 * k > self._rows_cap:
+                self._ensure_rows(2 * k)
+            n, nis, a, b, m = _track_kernels().correct_post_fit(
+                self._spec, self._buf, self._cfg, self._cams, camera, self.markers_B_m, marker_idx, uv_px,
+                self._Hs_ws, self._y_ws, self._uvh_ws, self._depth_ws, self._r_px, _EMPTY_RM, self._ws_upd,
+                1e3 / self.cameras[camera].fx)
+        if n == -2:
+            rep = self.correct(t_s, camera, uv_px, marker_idx)
+            return rep, (self.post_fit_ss(camera, uv_px, marker_idx) if rep.n_used > 0 else None)
+        if n <= 0:
+            if n < 0:
+                self.n_bad_update += 1
+            return CorrectionReport(float(t_s), camera, 0, k, float("nan"), 0), None
+        self.n_correct += 1
+        return CorrectionReport(float(t_s), camera, n, k - n, nis, 2 * n), (a, b, m)
+
     def _pixel_model(self, cam: int, idx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(uv_hat (k, 2), Hs (k, 2, 6), depth (k,))`` of markers ``idx`` in camera ``cam`` at the
         current state (the kernel's pixel rows; for tests)."""

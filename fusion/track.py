@@ -189,11 +189,12 @@ class Track:
     def correct(self, t_s: float, camera: int, uv_px: np.ndarray, marker_idx: np.ndarray) -> CorrectionReport:
         """Correct with one camera's labelled blobs and keep the post-fit residual (quality)."""
         f = self.filter
-        rep = f.correct(t_s, camera, uv_px, marker_idx)
-        if rep.n_used > 0:
-            # the post-fit pixels of the markers used only (not predict_markers: every marker and its
-            # 2 x 15 Jacobian); the same projection kernel, the same sum in the same order
-            self.health.set_quality(camera, *f.post_fit_ss(camera, uv_px, marker_idx))
+        # the correction and the post-fit pixels of the markers used only (not predict_markers: every
+        # marker and its 2 x 15 Jacobian) in one compiled call; the same kernels, the same sums
+        rep, quality = f.correct_post_fit(t_s, camera, np.ascontiguousarray(uv_px, dtype=np.float64).reshape(-1, 2),
+                                          np.ascontiguousarray(marker_idx, dtype=np.int64).reshape(-1))
+        if quality is not None:
+            self.health.set_quality(camera, *quality)
         return rep
 
     def redo_imu(self, imu: ImuSample) -> None:

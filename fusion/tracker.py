@@ -423,9 +423,11 @@ class Tracker:
         .record_imu_run`). Everything else -- camera frames, initialisation, several bodies, the
         time offset -- is :meth:`step`'s, on objects built from the arrays (the values of
         :meth:`pipeline.arrays.InputArrays.to_inputs`)."""
-        from fusion import _batch_kernels as _bk  # lazy: numba (start time)
-
-        _jit.load("filter")
+        tr = self._primary
+        if tr.filter is None:  # the optical tracker: nothing compiled here, one step() per input
+            _bk = None
+        else:  # (the filter's construction loaded the "filter" group, this module's kernels among them)
+            from fusion import _batch_kernels as _bk  # lazy: numba (start time)
         kind = np.ascontiguousarray(arrays.kind, dtype=np.int8)
         t = np.ascontiguousarray(arrays.t_s, dtype=np.float64)
         index = np.ascontiguousarray(arrays.index, dtype=np.int64)
@@ -437,10 +439,9 @@ class Tracker:
         kinds, ts, idx = kind.tolist(), t.tolist(), index.tolist()
         self._batch = (ts, idx, W, Acc)
         self._rollback.source = self._batch_imu
-        tr = self._primary
         rows = EstimateRows(len(W) + 1, self._row_builder())
-        self._st = np.zeros(_bk.N_ST)
         if tr.filter is not None:
+            self._st = np.zeros(_bk.N_ST)
             self._ring = np.empty((self._RING, len(tr.filter._buf)))
             self._ring_pos = 0
         args = (kind, t, index, W, Acc)

@@ -190,13 +190,65 @@ def test_imu_run_interpreted_equals_compiled(thesis_rig, tmp_path):
     subprocess.run([sys.executable, __file__, str(out)], check=True, cwd=str(REPO), env=env, timeout=600)
     ref = dict(np.load(out))
     got = _runs(thesis_rig)
-    assert set(got) == set(ref) and len(got) == 6
+    assert set(got) == set(ref) and len(got) == 8
     for k in got:
         np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
 
 
+def _corrections(rig, F, seconds=0.3):
+    """Two filters fed alike, corrected at each frame, one by correct() + post_fit_ss(), the other by
+    correct_post_fit(): their states, NIS and residuals."""
+    rng = np.random.default_rng(8)
+    data = simulate(rig, Trajectory.random(rng), seconds, rng=rng, imu_noise=True, bias_walk=True, sigma_px=0.4)
+    x0 = offset_state(data.truth[0], dp=(0.004, -0.003, 0.002), dth_deg=(1.0, -0.5, 0.8))
+    a, b = F(rig), F(rig)
+    t0 = data.events[0].t_s
+    a.initialize(t0, x0.copy())
+    b.initialize(t0, x0.copy())
+    got, ref = [], []
+    for k, e in enumerate(data.events):
+        if isinstance(e, ImuSample):
+            a.propagate(e)
+            b.propagate(e)
+            continue
+        _, t, cam, uv, idx = e
+        a.propagate_to(t)
+        b.propagate_to(t)
+        uv = np.ascontiguousarray(uv, dtype=float)
+        idx = np.ascontiguousarray(idx[::-1] if k % 3 else idx, dtype=np.int64)  # any order of markers
+        uv = np.ascontiguousarray(uv[::-1]) if k % 3 else uv
+        if k % 7 == 0:
+            uv = uv.copy()
+            uv[0] = math.nan  # a blob not used
+        ra = a.correct(t, cam, uv, idx)
+        qa = a.post_fit_ss(cam, uv, idx) if ra.n_used > 0 else None
+        rb, qb = b.correct_post_fit(t, cam, uv, idx)
+        assert (ra.n_used, ra.n_rejected, ra.dof, qa) == (rb.n_used, rb.n_rejected, rb.dof, qb)
+        assert ra.nis == rb.nis or (math.isnan(ra.nis) and math.isnan(rb.nis))
+        np.testing.assert_array_equal(a._buf, b._buf)
+        got.append(b._buf.copy())
+        ref.append([ra.nis, *(qb or (0.0, 0.0, 0))])
+    assert a.n_correct == b.n_correct > 5
+    return np.array(got), np.array(ref)
+
+
+@pytest.mark.parametrize("F", [RIEKF, LIEKF, MEKF])
+def test_correct_post_fit_is_correct_then_post_fit(thesis_rig, F):
+    _corrections(thesis_rig, F)
+    f = F(thesis_rig)
+    f.initialize(0.0, offset_state(_fusion_state(thesis_rig), dp=(0.0, 0.0, 0.0), dth_deg=(0.0, 0.0, 0.0)))
+    with pytest.raises(ValueError, match="marker"):  # a marker twice: the checks of correct()
+        f.correct_post_fit(0.0, 0, np.zeros((2, 2)), np.array([1, 1], dtype=np.int64))
+
+
+def _fusion_state(rig):
+    rng = np.random.default_rng(1)
+    return simulate(rig, Trajectory.random(rng), 0.05, rng=rng).truth[0]
+
+
 def _runs(rig) -> dict:
     res = {}
+    res["riekf.corrections"], res["riekf.corrections.nis"] = _corrections(rig, RIEKF)
     for F in (RIEKF, MEKF):
         seq, kind, t, index, W, A, x0, t0 = _arrays(rig)
         f = F(rig)

@@ -51,7 +51,7 @@ def load_kernels(filter_name: str, rig=None, sidecar: dict | None = None) -> Non
 
 def run(args: argparse.Namespace) -> int:
     from pipeline.jobs import ReplayOptions, replay_recording
-    from pipeline.replay import estimates_to_csv
+    from pipeline.replay import columns_to_csv
     from rig.io import load_rig
     from sensor.recording import read_recording
 
@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
             return body_rows_to_csv(res.estimates, fh, body, args.relative_to, tip)
     else:
         def write(fh):
-            return estimates_to_csv(res.estimates, fh)
+            return columns_to_csv(res.columns, fh)  # the rows' columns: no Estimate objects built
     if args.out == "-":
         n = write(sys.stdout)
     else:
@@ -117,7 +117,8 @@ def run(args: argparse.Namespace) -> int:
 
         os.replace(tmp, args.out)
     if not args.quiet:
-        span = (res.estimates[-1].t_s - res.estimates[0].t_s) if res.estimates else 0.0
+        t = res.columns.t_s
+        span = float(t[-1] - t[0]) if len(t) else 0.0
         h = res.health
         speed = f", {span / elapsed:.0f}x real time" if elapsed > 0 and span > 0 else ""
         sys.stderr.write(
@@ -129,6 +130,6 @@ def run(args: argparse.Namespace) -> int:
             + (", time offset " + ", ".join(f"{1e3 * o:.3f} +- {1e3 * s:.3f} ms" for o, s in
                                             zip(h["time_offset"]["offset_s"], h["time_offset"]["std_s"]))
                if "time_offset" in h else "") + "\n")
-    if not res.estimates:
+    if not len(res.rows):
         raise CliError(f"no estimate: the tracker never initialised ({res.health.get('last_init_failure') or 'no camera frames'})")
     return 0

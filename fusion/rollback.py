@@ -19,6 +19,11 @@ next frame's exposure whenever the latency exceeds a frame interval by less than
 ms at 50 Hz / 250 Hz), every late frame then removed the only snapshot after the previous one and
 the re-application grew to the whole history (a 30-s replay did not end). With the snapshots along
 the way a re-application spans the latency plus at most ``snapshot_every`` IMU samples.
+
+A replay's compiled IMU run (:meth:`fusion.tracker.Tracker.run_arrays`) logs its samples by their
+row in the replay's input arrays (:meth:`record_imu_run`, one call per run); :attr:`Rollback.source`
+turns such a row into its :class:`ImuSample` when a roll-back re-applies it (the same object the
+per-input path logs: equal values).
 """
 from __future__ import annotations
 
@@ -26,6 +31,16 @@ from collections import deque
 from typing import Any, Callable
 
 from fusion.types import ImuSample
+
+
+class _Run:
+    """IMU samples logged by their input rows (:meth:`Rollback.record_imu_run`): sequence numbers
+    ``seq, seq + 1, ...``, rows ``row, row + 1, ...``, times ``t_s``."""
+
+    __slots__ = ("seq", "row", "t_s")
+
+    def __init__(self, seq: int, row: int, t_s: list[float]):
+        self.seq, self.row, self.t_s = seq, row, t_s
 
 
 class Rollback:
@@ -37,6 +52,9 @@ class Rollback:
         self.history_s = float(history_s)
         self.snapshot_every = int(snapshot_every)
         self.clear()
+
+    #: input row -> :class:`ImuSample`, for the rows :meth:`record_imu_run` logged
+    source: Callable[[int], ImuSample] | None = None
 
     def clear(self) -> None:
         self._snaps: deque = deque()
@@ -65,6 +83,38 @@ class Rollback:
                 while self._log and self._log[0][0] <= oldest:
                     self._log.popleft()
 
+    def record_imu_run(self, t_s: list[float], row0: int, snaps: list[tuple[int, Any]]) -> None:
+        """:meth:`record` of consecutive IMU samples at once (each moved the filter to its time
+        ``t_s[k]``), logged by their input rows ``row0, row0 + 1, ...`` (one log entry, split when a
+        roll-back reaches into it); ``snaps`` the ``(k, snapshot)`` taken after sample ``k`` (every
+        ``snapshot_every``-th IMU record, counted as :meth:`record` counts; there must be a snapshot
+        already). The same log and snapshots as one :meth:`record` per sample: the pruning by the
+        history, done once at the last snapshot, is the pruning at each (times increase), and an entry
+        kept because its last samples are recent holds older samples no roll-back asks for."""
+        seq0 = self._seq
+        n = len(t_s)
+        self._seq = seq0 + n
+        self._n_imu += n
+        self._log.append((seq0 + n, t_s[-1], _Run(seq0 + 1, row0, t_s)))
+        if snaps:
+            for k, snap in snaps:
+                self._snaps.append((seq0 + k + 1, t_s[k], snap))
+            horizon = t_s[snaps[-1][0]] - self.history_s
+            while len(self._snaps) > 1 and self._snaps[1][1] < horizon:
+                self._snaps.popleft()
+            oldest = self._snaps[0][0]
+            while self._log and self._log[0][0] <= oldest:
+                self._log.popleft()
+
+    @property
+    def n_snapshots(self) -> int:
+        return len(self._snaps)
+
+    @property
+    def n_imu(self) -> int:
+        """IMU samples recorded since the last :meth:`clear` (the snapshot count's phase)."""
+        return self._n_imu
+
     def rewind(self, late, tol_s: float) -> tuple[Any, list] | None:
         """For a late frame: ``(snapshot, inputs)`` -- the snapshot to restore and every input to
         re-apply after it, in order, the late frame among them -- or ``None`` when the frame is
@@ -82,7 +132,17 @@ class Rollback:
             snaps.pop()
         redo = []
         while self._log and self._log[-1][0] > seq0:
-            redo.append(self._log.pop())
+            e = self._log.pop()
+            if type(e[2]) is _Run:  # samples logged by their rows (record_imu_run): the part after seq0
+                run = e[2]
+                k0 = max(0, seq0 + 1 - run.seq)
+                for k in range(len(run.t_s) - 1, k0 - 1, -1):
+                    redo.append((run.seq + k, run.t_s[k], self.source(run.row + k)))
+                if k0:  # the older samples stay logged
+                    self._log.append((run.seq + k0 - 1, run.t_s[k0 - 1], _Run(run.seq, run.row, run.t_s[:k0])))
+                    break
+            else:
+                redo.append(e)
         redo.reverse()  # application order: the sort below is stable for inputs of one instant
         redo.append((self._seq + 1, late.t_s, late))
         redo.sort(key=lambda e: (e[1], not isinstance(e[2], ImuSample)))

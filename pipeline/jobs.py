@@ -3,8 +3,9 @@
 :func:`replay_recording` is the single code path from a recording's bytes (and sidecar) to
 estimates: the rig (given, else the sidecar's, else the built-in thesis rig), the filter
 parameters and tracker configuration from the options, then
-:func:`pipeline.replay.replay_bytes`. The CSV is always :func:`pipeline.replay.estimates_to_csv`
-of its estimates, so a batch's CSV is byte for byte the CSV of ``oitrack replay`` for the same
+:func:`pipeline.replay.replay_bytes`. The CSV is always the replay CSV of its estimates
+(:func:`pipeline.replay.columns_to_csv` of the columns or :func:`pipeline.replay.estimates_to_csv`
+of the objects: the same bytes), so a batch's CSV is byte for byte the CSV of ``oitrack replay`` for the same
 recording, filter and options (a test checks it).
 """
 from __future__ import annotations

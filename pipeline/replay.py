@@ -1,10 +1,13 @@
 """Replay a recording through a tracker: bytes -> frames -> inputs -> estimates (no threads).
 
 Used by ``oitrack replay``, the benchmarks and the console's replay. The
-recording is decoded with the same decoder as a live port
-(:func:`sensor.decoder.decode_bytes`), converted through the rig in one
-place (:func:`pipeline.inputs.to_inputs`) and fed in wire order to
-:class:`fusion.tracker.Tracker`.
+recording is decoded in bulk and converted through the rig in one place
+(:func:`pipeline.inputs.input_arrays`: the same frames, stats and inputs as the
+live port's streaming decoder and :func:`pipeline.inputs.to_inputs`, tested bit
+for bit) and fed in wire order to :meth:`fusion.tracker.Tracker.run_arrays` (the
+same estimates as one :meth:`fusion.tracker.Tracker.step` per input, tested field
+for field). The CSV is written from the rows' columns (:func:`columns_to_csv`) or
+from estimates (:func:`estimates_to_csv`): the same bytes.
 """
 from __future__ import annotations
 
@@ -12,17 +15,18 @@ import gc
 import io
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
+from fusion.estimate_rows import EstimateRows
 from fusion.params import FilterParams
 from fusion.relative import relative_state
 from fusion.tracker import Tracker, TrackerConfig
 from fusion.types import Estimate
 from pipeline.arrays import STATUS_BY_CODE, STATUS_CODE, EstimateColumns
-from pipeline.inputs import replay_inputs
+from pipeline.inputs import input_arrays
 
 CSV_COLUMNS = (
     "t_s", "px_m", "py_m", "pz_m", "qw", "qx", "qy", "qz",
@@ -44,10 +48,29 @@ BODY_CSV_COLUMNS = (
 
 @dataclass
 class ReplayResult:
-    estimates: list[Estimate]
+    """A replay's output: ``rows`` (:class:`fusion.estimate_rows.EstimateRows`, what
+    :meth:`fusion.tracker.Tracker.run_arrays` wrote), its :attr:`columns` and its :attr:`estimates`
+    (objects, built on first use: equal to one :meth:`fusion.tracker.Tracker.step` per input)."""
+
+    rows: EstimateRows
     decoder_stats: dict
     health: dict
     n_inputs: int
+    _estimates: list[Estimate] | None = field(default=None, repr=False, compare=False)
+    _columns: EstimateColumns | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def estimates(self) -> list[Estimate]:
+        if self._estimates is None:
+            self._estimates = self.rows.estimates()
+        return self._estimates
+
+    @property
+    def columns(self) -> EstimateColumns:
+        """The estimates' columns (:class:`pipeline.arrays.EstimateColumns`), from the rows."""
+        if self._columns is None:
+            self._columns = EstimateColumns(**self.rows.columns())
+        return self._columns
 
 
 def run_tracker(inputs: Iterable, tracker: Tracker,
@@ -75,18 +98,18 @@ def replay_bytes(data: bytes, rig, filter_name: str = "riekf", params: FilterPar
     gc_was_on = gc.isenabled()
     gc.disable()
     try:
-        inputs, stats = replay_inputs(data, rig)
+        arrays, stats = input_arrays(data, rig)
         tracker = Tracker(rig, filter_name, params, config,
                           report_sink=reports.append if reports is not None else None)
-        n = len(inputs)
+        n = len(arrays)
         prog = (lambda k: progress(k, n)) if progress is not None else None
-        ests = list(run_tracker(inputs, tracker, prog))
+        rows = tracker.run_arrays(arrays, prog)
     finally:
         if gc_was_on:
             gc.enable()
     if progress is not None:
         progress(n, n)
-    return ReplayResult(ests, stats.to_dict(), tracker.health(), n)
+    return ReplayResult(rows, stats.to_dict(), tracker.health(), n)
 
 
 def body_rows(estimates: Iterable[Estimate], body: str, relative_to: str | None = None, tip_X_m=None):

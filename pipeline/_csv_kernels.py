@@ -49,6 +49,7 @@ _ONES = np.uint64(0xFFFFFFFFFFFFFFFF)
 _FRAC = np.uint64((1 << 52) - 1)
 _HID = np.uint64(1 << 52)
 _EXPM = np.uint64(0x7FF)
+_NOCARRY = np.uint64((1 << 64) - (1 << 53))  # b0 below this: b0 + a high limb < 2^53 cannot carry
 
 #: "00" .. "99" as ASCII codes, two per number
 _PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype=np.uint8).copy()
@@ -104,8 +105,20 @@ def _digits(m, e, s):
     ``doubt`` when the table's rounding leaves the decision open (see the module docstring); ``D < 0``
     when the shift is out of the supported range (the caller falls back)."""
     i = s - S_MIN
-    a1, a0 = _mul64(m, _T_LO[i])
     b1, b0 = _mul64(m, _T_HI[i])
+    r = -(e + _T_EXP[i]) - 128  # bits of the fraction in p2 (all of p1, p0 are fraction)
+    if r < 2 or r > 62:
+        return np.int64(-1), False, True
+    ru = np.uint64(r)
+    # m T = (m T_hi) 2^64 + m T_lo with m T_lo < 2^117: when b0 + (m T_lo >> 64) cannot carry, p2 is
+    # b1, and unless p2's fraction is within one unit of one half it alone decides (the lower limbs,
+    # and the table's rounding, move the fraction by less than one unit of p2): one product, not two
+    if b0 < _NOCARRY:
+        frac = b1 & ((_U1 << ru) - _U1)
+        half = _U1 << np.uint64(r - 1)
+        if frac > half or frac + _U1 < half:
+            return np.int64(b1 >> ru), frac > half, False
+    a1, a0 = _mul64(m, _T_LO[i])
     # p1 = a1 + b0 with its carry into p2, in 32-bit halves (no wrapping add: the interpreted
     # reference runs on numpy scalars, which warn on overflow)
     s0 = (a1 & _M32) + (b0 & _M32)
@@ -113,10 +126,6 @@ def _digits(m, e, s):
     p1 = ((s1 & _M32) << _U32) | (s0 & _M32)
     p2 = b1 + (s1 >> _U32)
     p0 = a0
-    r = -(e + _T_EXP[i]) - 128  # bits of the fraction in p2 (all of p1, p0 are fraction)
-    if r < 2 or r > 62:
-        return np.int64(-1), False, True
-    ru = np.uint64(r)
     d = p2 >> ru
     frac = p2 & ((_U1 << ru) - _U1)
     half = _U1 << np.uint64(r - 1)

@@ -15,7 +15,8 @@ falls on all alike):
   ``replay_bytes`` feeds the object tracker today) and :func:`sensor.decoder.decode_bytes` (frames
   rebuilt from the arrays).
 
-The first call (numba's load of the cached kernel) is reported apart. Not a test: say "under load".
+The first call (numba's load of the cached kernel, after the kernels a ``riekf`` replay loads anyway:
+what decoding adds to a replay's start) is reported apart. Not a test: say "under load".
 
 Lazy imports (deliberate): a benchmark imports what it measures inside the function that measures it.
 """
@@ -54,6 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     data, sidecar = read_recording(path)
     rig = parse_rig(sidecar["rig"]) if sidecar and sidecar.get("rig") else default_rig()
 
+    from fusion import _jit
+
+    _jit.load(*_jit.groups_for("riekf"))  # what a replay loads anyway (numba's code generator set up)
     t0 = time.perf_counter()
     decode_arrays(data[:64])
     first_call_s = time.perf_counter() - t0
@@ -95,8 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         for k, v in best.items():
             print(f"  {k:38s} {v:8.4f}")
         print(f"  before (streaming decode + to_inputs) {before:.3f} s -> input_arrays "
-              f"{best['arrays: input_arrays']:.4f} s: {res['speedup']:.0f}x; first call (kernel load) "
-              f"{first_call_s * 1e3:.0f} ms wall")
+              f"{best['arrays: input_arrays']:.4f} s: {res['speedup']:.0f}x; first call (kernel load, "
+              f"after the replay's groups) {first_call_s * 1e3:.0f} ms wall")
     return 0
 
 

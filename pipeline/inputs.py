@@ -122,8 +122,8 @@ def input_arrays(data: bytes, rig: Rig) -> tuple[InputArrays, DecoderStats]:
     n_cam = np.cumsum(is_cam)
     index = np.where(is_cam, n_cam - 1, np.arange(len(r)) - n_cam).astype(np.int64)
     t_s = dec.t_s(rows)
-    imu = r[~is_cam]
-    w_B, a_B = counts_to_physical(rig.imu, imu[:, 4:7].astype(float), imu[:, 7:10].astype(float))
+    counts = r[~is_cam, 4:10].astype(float)  # gyro x y z, accel x y z
+    w_B, a_B = counts_to_physical(rig.imu, counts[:, :3], counts[:, 3:])
     cam = r[is_cam]
     camera = np.ascontiguousarray(cam[:, 4])
     t_s[is_cam] = exposure_times_s(camera, t_s[is_cam], rig)
@@ -137,8 +137,39 @@ def input_arrays(data: bytes, rig: Rig) -> tuple[InputArrays, DecoderStats]:
                        np.ascontiguousarray(uv_px).reshape(-1, 2)), stats
 
 
+_new = object.__new__
+
+
+def inputs_of(arrays: InputArrays) -> list[ImuSample | CameraObservation]:
+    """:meth:`InputArrays.to_inputs`, twice as fast (the same objects, value for value): each array of
+    the objects is a row view of one fresh copy of the columns (none shares memory with ``arrays``;
+    nothing writes into an input), and the frozen dataclasses are built without their ``__init__``
+    (as :func:`fusion.types.make_estimate` does)."""
+    w = list(np.array(arrays.omega_B_rad_s, dtype=float).reshape(-1, 3))
+    a = list(np.array(arrays.a_B_m_s2, dtype=float).reshape(-1, 3))
+    uv = np.array(arrays.uv_px, dtype=float).reshape(-1, 2)
+    bs = arrays.blob_start.tolist()
+    cam = arrays.camera.tolist()
+    out: list[ImuSample | CameraObservation] = []
+    append = out.append
+    for k, t, j in zip(arrays.kind.tolist(), arrays.t_s.tolist(), arrays.index.tolist()):
+        if k == KIND_IMU:
+            o = _new(ImuSample)
+            o.__dict__.update(t_s=t, omega_B_rad_s=w[j], a_B_m_s2=a[j])
+        else:
+            o = _new(CameraObservation)
+            o.__dict__.update(t_s=t, camera=cam[j], uv_px=uv[bs[j]:bs[j + 1]])
+        append(o)
+    return out
+
+
+assert tuple(ImuSample.__dataclass_fields__) == ("t_s", "omega_B_rad_s", "a_B_m_s2") and \
+    tuple(CameraObservation.__dataclass_fields__) == ("t_s", "camera", "uv_px"), \
+    "pipeline.inputs.inputs_of: the input types' fields changed (update inputs_of)"
+
+
 def replay_inputs(data: bytes, rig: Rig) -> tuple[list[ImuSample | CameraObservation], DecoderStats]:
     """A recording's tracker inputs as objects, and the decoder's counters: :func:`input_arrays` then
-    :meth:`InputArrays.to_inputs` (the same objects as ``to_inputs(decode_bytes(data)[0], rig)``)."""
+    :func:`inputs_of` (the same objects as ``to_inputs(decode_bytes(data)[0], rig)``)."""
     arrays, stats = input_arrays(data, rig)
-    return arrays.to_inputs(), stats
+    return inputs_of(arrays), stats

@@ -58,7 +58,7 @@ def _i16(d, k):
     return v - 65536 if v >= 32768 else v
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)  # inlined in the loop: ~15 % of the kernel's time
 def _candidate(data, start, end, table, dec, rec, nf, blobs, nb, stats, last_seq, clock):
     """One run ``data[start:end]`` (no ``0x00``): its frame into ``rec[nf]`` (and its blobs from
     ``blobs[nb]``) or its drop counted. Returns ``(nf, nb)`` after it."""

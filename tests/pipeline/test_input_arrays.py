@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from pipeline.arrays import InputArrays
-from pipeline.inputs import exposure_time_s, input_arrays, round_us, to_inputs
+from pipeline.inputs import exposure_time_s, input_arrays, inputs_of, replay_inputs, round_us, to_inputs
 from sensor.decoder import decode_bytes, decode_bytes_streaming
 from sensor.frames import CameraFrame
 from sensor.recording import read_recording
@@ -32,11 +32,22 @@ def _check(data: bytes, rig) -> InputArrays:
     got, gst = input_arrays(data, rig)
     _assert_same_arrays(got, InputArrays.from_inputs(inputs))
     assert gst.to_dict() == st.to_dict()
-    # and the object forms: the array path's objects equal the old path's
-    for a, b in zip(got.to_inputs(), to_inputs(decode_bytes(data)[0], rig), strict=True):
-        assert type(a) is type(b) and a.t_s == b.t_s
-        for x, y in zip(vars(a).values(), vars(b).values()):
+    # and the object forms: the array path's objects (both builders) equal the old path's
+    old = to_inputs(decode_bytes(data)[0], rig)
+    replayed, rst = replay_inputs(data, rig)
+    assert rst.to_dict() == st.to_dict()
+    for a, b, c in zip(got.to_inputs(), old, replayed, strict=True):
+        assert type(a) is type(b) is type(c) and a.t_s == b.t_s == c.t_s
+        assert list(vars(a)) == list(vars(b)) == list(vars(c))
+        for x, y, z in zip(vars(a).values(), vars(b).values(), vars(c).values()):
             np.testing.assert_array_equal(x, y)
+            np.testing.assert_array_equal(z, y)
+            assert type(z) is type(y) and np.asarray(z).dtype == np.asarray(y).dtype
+    fast = inputs_of(got)
+    for f in fast:
+        for v in vars(f).values():
+            if isinstance(v, np.ndarray):
+                assert not any(np.shares_memory(v, getattr(got, c.name)) for c in dataclasses.fields(got))
     return got
 
 

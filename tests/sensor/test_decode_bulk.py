@@ -132,7 +132,8 @@ def test_clock_state_carries_over():
     """A clock that has seen stamps (near the wrap) continues as the streaming decoder's does."""
     rng = np.random.default_rng(3)
     data = _clean_stream(rng, 200)
-    for state in ((1, (1 << 32) - 5, (1 << 32) - 5), (1, 17, 5_000_000_017), (1, 0, -3)):
+    # the last: beyond 2^53 us the seconds are Python's int / int (numpy's float division would round twice)
+    for state in ((1, (1 << 32) - 5, (1 << 32) - 5), (1, 17, 5_000_000_017), (1, 0, -3), (1, 0, (1 << 53) + 7)):
         _same(data, state)
     clock = DeviceClock()
     arrays, _ = decode_arrays(data, clock)

@@ -160,9 +160,35 @@ def _block_mask(M, mask):
 
 
 @njit(**_JIT)
+def _sparse_left_mul15(L, mL, B, out):
+    """:func:`_sparse_left_mul` for ``n = 15`` (no static states): the same sums in the same order
+    (block by block, ascending ``k``, from 0), with the trip counts known to the compiler (the
+    column loop unrolled and vectorised) and the exact zeros inside a non-zero block skipped (an
+    identity or skew block is two-thirds zeros; adding ``0 * B`` to a sum changes no value)."""
+    for bi in range(5):
+        r0 = 3 * bi
+        for r in range(r0, r0 + 3):
+            for c in range(15):
+                out[r, c] = 0.0
+        for bk in range(5):
+            if not mL[bi, bk]:
+                continue
+            k0 = 3 * bk
+            for r in range(r0, r0 + 3):
+                for k in range(k0, k0 + 3):
+                    a = L[r, k]
+                    if a != 0.0:
+                        for c in range(15):
+                            out[r, c] += a * B[k, c]
+
+
+@njit(**_JIT)
 def _sparse_left_mul(L, mL, B, out, n):
     """``out = diag(L, I) @ B`` (``n x n``), ``L`` (15 x 15) block-sparse with mask ``mL``, ``B``
     dense; row-wise. Rows beyond 15 (static states) are copied."""
+    if n == N_ERR:
+        _sparse_left_mul15(L, mL, B, out)
+        return
     for bi in range(5):
         for r in range(3 * bi, 3 * bi + 3):
             for c in range(n):
@@ -1084,6 +1110,21 @@ def update(spec, buf, cfg, Hs, y, m, r_px, Rm, use_Rm, ws):
     return nis
 
 
+@njit(**_JIT)
+def correct_pixels(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, r_px, ws):
+    """One camera's correction in one call (the filters' :meth:`correct`, the tracker's call per
+    camera frame): :func:`check_idx`, :func:`stack_pixels` from row 0, then :func:`update` with the
+    noise ``r_px I`` (the same kernels: the same numbers as the three calls). Returns ``(n, nis)``:
+    ``n`` the markers used (-1: an index out of range or used twice, nothing done), ``nis`` the
+    update's NIS (NaN: nothing used, or the update refused and the state left unchanged)."""
+    if check_idx(idx, mB.shape[0]):
+        return -1, np.nan
+    n = stack_pixels(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, 0)
+    if n == 0:
+        return 0, np.nan
+    return n, update(spec, buf, cfg, Hs, y, 2 * n, r_px, np.empty((0, 0)), False, ws)
+
+
 # --------------------------------------------------------------------------- covariance views
 
 
@@ -1212,6 +1253,7 @@ def warm_filter() -> None:
     wsu = np.zeros(update_ws_size(cap))
     update(spec, buf, cfg, Hs, y, 2 * n, 0.25, np.zeros((0, 0)), False, wsu)
     update(spec, buf, cfg, Hs, y, 3, 0.0, np.eye(3) * 1e-6, True, wsu)
+    correct_pixels(spec, buf, cfg, cams, 0, mB, idx, uv, Hs, y, uvh, depth, 0.25, wsu)
     pose_cov(spec, buf, cfg, np.empty((6, 6)))
     common_cov(spec, buf, cfg, np.eye(15), False, np.empty((15, 15)))
     common_cov(spec, buf, cfg, np.eye(15), True, np.empty((15, 15)))

@@ -183,6 +183,16 @@ _EMPTY_RM = np.zeros((0, 0))
 
 
 _IK = []
+_NAN = float("nan")
+_new = object.__new__
+
+
+def _report(t_s: float, camera: int, n_used: int, n_rejected: int, nis: float, dof: int) -> CorrectionReport:
+    """``CorrectionReport(...)`` without the frozen dataclass's ``__init__`` (one ``object.__setattr__``
+    per field: half the cost of a correction's Python); the same object (fields, equality, repr)."""
+    r = _new(CorrectionReport)
+    r.__dict__.update(t_s=t_s, camera=camera, n_used=n_used, n_rejected=n_rejected, nis=nis, dof=dof)
+    return r
 
 
 def _track_kernels():
@@ -768,22 +778,41 @@ class InertialFilter:
         before the filter time is refused (``n_late``). Markers behind the camera (depth below
         ``min_depth_m``) or non-finite blobs are not used and reported as rejected."""
         # correct_frame with one camera, without its per-observation bookkeeping (the tracker's
-        # call per camera frame: a few microseconds of Python matter here)
-        self._require_init()
+        # call per camera frame: a few microseconds of Python matter here). At the filter time (the
+        # tracker's case: it propagated to the exposure first) the index check, the pixel rows and
+        # the update are one compiled call (_kernels.correct_pixels, the same kernels).
+        if not self.initialized:
+            self._require_init()
         cam = self._check_camera(camera)
         uv = np.ascontiguousarray(uv_px, dtype=np.float64).reshape(-1, 2)
         k = len(uv)
-        idx = self._idx_array(marker_idx, k)
-        if not self._sync(t_s) or k == 0:
-            return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
+        t = float(t_s)
+        dt = t - self._t
+        tol = self._params.time_tol_s
+        if not (-tol <= dt <= tol) or k == 0:  # elsewhere in time (or t_s not finite), or nothing
+            idx = self._idx_array(marker_idx, k)
+            if not self._sync(t_s) or k == 0:
+                return _report(t, cam, 0, k, _NAN, 0)
+        else:
+            idx = np.ascontiguousarray(marker_idx, dtype=np.int64).reshape(-1)
+            if len(idx) != k:
+                self._idx_array(idx, k)  # raises
         if 2 * k > self._rows_cap:
             self._ensure_rows(2 * k)
-        n = self._k.stack_pixels(self._spec, self._buf, self._cfg, self._cams, cam, self.markers_B_m, idx, uv,
-                                 self._Hs_ws, self._y_ws, self._uvh_ws, self._depth_ws, 0)
-        nis = self._apply(2 * n, self._r_px, _EMPTY_RM, False) if n else None
-        if nis is None:
-            return CorrectionReport(float(t_s), cam, 0, k, float("nan"), 0)
-        return CorrectionReport(float(t_s), cam, n, k - n, nis, 2 * n)
+        n, nis = self._k.correct_pixels(self._spec, self._buf, self._cfg, self._cams, cam, self.markers_B_m, idx,
+                                        uv, self._Hs_ws, self._y_ws, self._uvh_ws, self._depth_ws, self._r_px,
+                                        self._ws_upd)
+        if n <= 0:
+            if n < 0:
+                self._idx_array(idx, k)  # raises the one-line error (nothing was done)
+            return _report(t, cam, 0, k, _NAN, 0)
+        if nis != nis:
+            self.n_bad_update += 1
+            return _report(t, cam, 0, k, _NAN, 0)
+        self.n_correct += 1
+        if self._ntd:
+            self._bound_time_offset()
+        return _report(t, cam, n, k - n, nis, 2 * n)
 
     def correct_frame(self, t_s: float, observations) -> CorrectionReport:
         """One joint update with the associated blobs of several cameras taken at ``t_s``:

@@ -40,9 +40,9 @@ from numba import njit
 from fusion._layout import (A_I, A_NEG_I, A_NEG_R, A_NEG_R_SKEW_A_B, A_NEG_SKEW_A_B, A_NEG_SKEW_F_C,
                             A_NEG_SKEW_W_B, A_SKEW_W_C, B_BA, B_BW, B_HA, B_HELD, B_HT, B_HW, B_P, B_PM, B_Q, B_V,
                             BLK_P, BLK_TH, BLK_V, C_G, C_GAP, C_LINEAR, C_MIN_DEPTH, C_N, C_QC, C_QTD, C_R,
-                            C_RESET, C_RESET_MIN2, C_STEP, C_TOL, N_CAM, N_CFG, N_ERR, N_MASK, N_SPEC, N_WS_PRED,
+                            C_RESET, C_RESET_MIN2, C_STEP, C_TOL, N_CAM, N_CFG, N_CTX, N_ERR, N_MASK, N_SPEC, N_WS_PRED,
                             S_A, S_BIAS_CAM, S_NA, S_P_BODY, S_TH_RIGHT, W_A2, W_A3, W_AD, W_PHI, W_QD,
-                            W_T, W_U, W_W, n_buf, update_ws_size)
+                            W_T, W_U, W_W, X_A, X_CFG, X_WS, n_buf, update_ws_size)
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
@@ -491,6 +491,15 @@ def propagate(spec, buf, A, cfg, ws, wm, w, a, t0, t1):
 
 
 @njit(**_JIT)
+def propagate_ctx(spec, ctx, wm, buf, w, a, t0, t1):
+    """:func:`propagate` with ``cfg``, ``A`` and the workspace packed in ``ctx``
+    (:data:`fusion._layout.N_CTX`: the filter's own arrays are views of it): the filters' call per IMU
+    sample, seven arguments fewer to dispatch from Python; the same kernel, the same numbers."""
+    return propagate(spec, buf, ctx[X_A:X_WS].reshape((N_ERR, N_ERR)), ctx[X_CFG:X_A], ctx[X_WS:X_WS + N_WS_PRED],
+                     wm, w, a, t0, t1)
+
+
+@njit(**_JIT)
 def integrate(spec, buf, A, cfg, ws, wm, w0, a0, w1, a1, dt):
     """Integrate ``dt`` with the end inputs given (no time checks); the number of steps."""
     u = ws[W_U:W_U + 12]
@@ -786,11 +795,53 @@ def predict_points(spec, buf, mB, idx, Hs, mh, H):
 @njit(**_JIT)
 def innovation_cov(spec, buf, cfg, cams, cam, mB, idx, Hs, uvh, depth, S):
     """``S (n, 2, 2) = H_i P H_i^T + sigma_px^2 I`` of every marker into the caller's ``S``; the
-    pixel rows are left in ``Hs``, ``uvh``, ``depth``; ``idx = arange(n)``."""
+    pixel rows are left in ``Hs``, ``uvh``, ``depth``; ``idx = arange(n)``. Per marker and column
+    ``s`` of ``H_i^T``, ``t = P_hh H_s^T`` is formed once and used for both rows ``r`` (the same sums
+    as ``sum_a H_r[a] (sum_b P_ab H_s[b])``, each in the same order); ``P_hh`` is read in place."""
     n = mB.shape[0]
     _pixel_rows(spec, buf, cams, cam, mB, idx, n, Hs, uvh, depth, 0)
     P = _mat(buf, B_PM, _n_err(cfg))
     nh = Hs.shape[1]
+    if nh == 6:
+        for i in range(n):
+            for s in range(2):
+                hs = 2 * i + s
+                h0, h1, h2, h3, h4, h5 = Hs[hs, 0], Hs[hs, 1], Hs[hs, 2], Hs[hs, 3], Hs[hs, 4], Hs[hs, 5]
+                t0 = t1 = t2 = t3 = t4 = t5 = 0.0
+                for a in range(6):
+                    pa = _hcol(a)
+                    t = 0.0
+                    t += P[pa, _HC0] * h0
+                    t += P[pa, _HC1] * h1
+                    t += P[pa, _HC2] * h2
+                    t += P[pa, _HC3] * h3
+                    t += P[pa, _HC4] * h4
+                    t += P[pa, _HC5] * h5
+                    if a == 0:
+                        t0 = t
+                    elif a == 1:
+                        t1 = t
+                    elif a == 2:
+                        t2 = t
+                    elif a == 3:
+                        t3 = t
+                    elif a == 4:
+                        t4 = t
+                    else:
+                        t5 = t
+                for r in range(2):
+                    hr = 2 * i + r
+                    acc = 0.0
+                    acc += Hs[hr, 0] * t0
+                    acc += Hs[hr, 1] * t1
+                    acc += Hs[hr, 2] * t2
+                    acc += Hs[hr, 3] * t3
+                    acc += Hs[hr, 4] * t4
+                    acc += Hs[hr, 5] * t5
+                    S[i, r, s] = acc
+            S[i, 0, 0] += cfg[C_R]
+            S[i, 1, 1] += cfg[C_R]
+        return
     Pp = np.empty((nh, nh))
     for a in range(nh):
         for b in range(nh):
@@ -1188,18 +1239,17 @@ def common_cov(spec, buf, cfg, Pin, inverse, out):
 def pose_cov(spec, buf, cfg, out):
     """(6, 6) covariance of ``[dp_C, dtheta_C]`` (left C-frame attitude error) into ``out``."""
     P = _mat(buf, B_PM, _n_err(cfg))
-    cols = (_HC0, _HC1, _HC2, _HC3, _HC4, _HC5)
+    rp = _block_rotation(spec, BLK_P)
+    rt = _block_rotation(spec, BLK_TH)
+    if rp == 0 and rt == 0:  # no rotation (RIEKF): the [dp, dtheta] rows and columns as they are
+        for a in range(6):
+            for b in range(6):
+                out[a, b] = P[_hcol(a), _hcol(b)]
+        return
     Pp = np.empty((6, 6))
     for a in range(6):
         for b in range(6):
-            Pp[a, b] = P[cols[a], cols[b]]
-    rp = _block_rotation(spec, BLK_P)
-    rt = _block_rotation(spec, BLK_TH)
-    if rp == 0 and rt == 0:
-        for a in range(6):
-            for b in range(6):
-                out[a, b] = Pp[a, b]
-        return
+            Pp[a, b] = P[_hcol(a), _hcol(b)]
     R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])
     rots = np.empty(2, np.int64)
     rots[0] = rp
@@ -1241,6 +1291,9 @@ def warm_filter() -> None:
     w, a = np.zeros(3), np.array([0.0, -9.81, 0.0])
     propagate(spec, buf, A, cfg, ws, wm, w, a, 0.0, 0.0)  # holds
     propagate(spec, buf, A, cfg, ws, wm, w, a, 0.0, 0.004)
+    ctx = np.zeros(N_CTX)
+    ctx[X_CFG:X_A] = cfg
+    propagate_ctx(spec, ctx, wm, buf, w, a, 0.004, 0.008)
     integrate(spec, buf, A, cfg, ws, wm, w, a, w, a, 0.004)
     integrate_held(spec, buf, A, cfg, ws, wm, 0.004)
     cap = 8

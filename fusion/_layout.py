@@ -81,6 +81,14 @@ def update_ws_size(m: int, n: int = N_ERR) -> int:
     """Floats of update workspace for ``m`` measurement rows and an ``n``-dimensional error."""
     return n * m + m * m + (n + 1) * m + n * m + n * n + n * n + n + 3 * n
 
+# a filter's prediction context (fusion._kernels.propagate_ctx: one array for four of propagate's
+# arguments, numba's dispatch costs ~0.15-0.3 us per array): cfg (N_CFG), A (15 x 15), the predict
+# workspace (N_WS_PRED); the filter's cfg, A and workspace are views of it
+X_CFG = 0
+X_A = N_CFG
+X_WS = X_A + _NN
+N_CTX = X_WS + N_WS_PRED
+
 # the tracker's per-sample output (fusion._track_kernels): the state buf[0:16], then the (6, 6) pose covariance
 O_POSE_X, O_POSE_P = 0, B_X_END
 N_POSE_OUT = O_POSE_P + 36

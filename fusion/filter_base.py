@@ -166,9 +166,9 @@ import numpy as np
 from fusion import so3
 from fusion._jit import kernels
 from fusion._jit import warm_up as _warm_up
-from fusion._layout import B_BA, B_BW, B_HA, B_HELD, B_HT, B_HW, B_P, B_PM, B_Q, B_V, B_X_END, C_N, N_CFG, N_MASK
+from fusion._layout import B_BA, B_BW, B_HA, B_HELD, B_HT, B_HW, B_P, B_PM, B_Q, B_V, B_X_END, C_N, N_MASK
 from fusion._layout import N_ERR_MAX, N_SPEC, N_WS_PRED, S_A, S_BIAS_CAM, S_NA, S_P_BODY, S_TH_RIGHT, S_V_BODY
-from fusion._layout import C_QTD, b_static, n_buf, update_ws_size
+from fusion._layout import C_QTD, N_CTX, X_A, X_CFG, X_WS, b_static, n_buf, update_ws_size
 from fusion.camera import camera_row, project
 from fusion.params import FilterParams
 from fusion.types import N_ERR, CorrectionReport, ImuSample, NavState
@@ -326,7 +326,10 @@ class InertialFilter:
         self.max_time_offset_s = 1.0 / rate if rate > 0 else 0.02
         self._td_learnt = False  # a re-initialisation keeps td once a filter ran
         self._td_observable = True  # motion to see it by (set_time_offset_observable)
-        self._A = np.zeros((N_ERR, N_ERR))
+        # prediction context (fusion._layout X_*): cfg, A and the predict workspace are views of one
+        # array, handed to the kernel per IMU sample as one argument (_kernels.propagate_ctx)
+        self._ctx = np.zeros(N_CTX)
+        self._A = self._ctx[X_A:X_WS].reshape(N_ERR, N_ERR)
         # the estimate (fusion._layout): preallocated, written in place by the kernels
         self._buf = np.zeros(n_buf(self._n))
         self._Pv = self._buf[B_PM:self._b_td].reshape(self._n, self._n)
@@ -334,7 +337,7 @@ class InertialFilter:
         self._buf[B_Q] = 1.0
         self._t = float("nan")
         # workspaces: prediction, and update rows (grown on demand)
-        self._ws_pred = np.zeros(N_WS_PRED)
+        self._ws_pred = self._ctx[X_WS:N_CTX]
         self._wm_pred = np.zeros(N_MASK, dtype=bool)
         self._rows_cap = 0
         self._ensure_rows(max(2 * len(m) * len(self.cameras), 3 * len(m)))
@@ -405,7 +408,8 @@ class InertialFilter:
         if bool(params.estimate_time_offset) != bool(self._ntd):
             raise ValueError("estimate_time_offset cannot change at run time: construct a new filter")
         self._params = pr = params
-        cfg = np.zeros(N_CFG)
+        cfg = self._ctx[X_CFG:X_A]  # in place: the prediction context holds it (a caller's view stays current)
+        cfg[:] = 0.0
         cfg[:C_N] = [pr.time_tol_s, pr.max_gap_s, pr.max_step_s, 1.0 if pr.input_hold == "linear" else 0.0,
                      pr.min_depth_m, pr.sigma_px ** 2, 1.0 if pr.covariance_reset else 0.0,
                      pr.reset_min_angle_rad ** 2, *self.gravity_C_m_s2.tolist(), *pr.qc_diag.tolist()]
@@ -607,7 +611,7 @@ class InertialFilter:
             a = _arr3(a, "a_B_m_s2")
         k = self._k
         t0, t1 = self._t, float(imu.t_s)
-        r = k.propagate(self._spec, self._buf, self._A, self._cfg, self._ws_pred, self._wm_pred, w, a, t0, t1)
+        r = k.propagate_ctx(self._spec, self._ctx, self._wm_pred, self._buf, w, a, t0, t1)
         if r > 0:
             self.n_predict += r
             self._t = t1

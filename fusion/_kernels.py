@@ -162,24 +162,50 @@ def _block_mask(M, mask):
 @njit(**_JIT)
 def _sparse_left_mul15(L, mL, B, out):
     """:func:`_sparse_left_mul` for ``n = 15`` (no static states): the same sums in the same order
-    (block by block, ascending ``k``, from 0), with the trip counts known to the compiler (the
-    column loop unrolled and vectorised) and the exact zeros inside a non-zero block skipped (an
-    identity or skew block is two-thirds zeros; adding ``0 * B`` to a sum changes no value)."""
+    (per entry: block by block, ascending ``k``, from 0), a row of ``out`` accumulated in fifteen
+    registers (written once: a store per term and ``out``/``B`` possibly aliasing kept the compiler
+    from holding them), and the exact zeros inside a non-zero block skipped (an identity or skew
+    block is two-thirds zeros; adding ``0 * B`` to a sum changes no value)."""
     for bi in range(5):
-        r0 = 3 * bi
-        for r in range(r0, r0 + 3):
-            for c in range(15):
-                out[r, c] = 0.0
-        for bk in range(5):
-            if not mL[bi, bk]:
-                continue
-            k0 = 3 * bk
-            for r in range(r0, r0 + 3):
-                for k in range(k0, k0 + 3):
+        for r in range(3 * bi, 3 * bi + 3):
+            s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = s14 = 0.0
+            for bk in range(5):
+                if not mL[bi, bk]:
+                    continue
+                for k in range(3 * bk, 3 * bk + 3):
                     a = L[r, k]
-                    if a != 0.0:
-                        for c in range(15):
-                            out[r, c] += a * B[k, c]
+                    if a == 0.0:
+                        continue
+                    s0 += a * B[k, 0]
+                    s1 += a * B[k, 1]
+                    s2 += a * B[k, 2]
+                    s3 += a * B[k, 3]
+                    s4 += a * B[k, 4]
+                    s5 += a * B[k, 5]
+                    s6 += a * B[k, 6]
+                    s7 += a * B[k, 7]
+                    s8 += a * B[k, 8]
+                    s9 += a * B[k, 9]
+                    s10 += a * B[k, 10]
+                    s11 += a * B[k, 11]
+                    s12 += a * B[k, 12]
+                    s13 += a * B[k, 13]
+                    s14 += a * B[k, 14]
+            out[r, 0] = s0
+            out[r, 1] = s1
+            out[r, 2] = s2
+            out[r, 3] = s3
+            out[r, 4] = s4
+            out[r, 5] = s5
+            out[r, 6] = s6
+            out[r, 7] = s7
+            out[r, 8] = s8
+            out[r, 9] = s9
+            out[r, 10] = s10
+            out[r, 11] = s11
+            out[r, 12] = s12
+            out[r, 13] = s13
+            out[r, 14] = s14
 
 
 @njit(**_JIT)
@@ -1176,6 +1202,26 @@ def correct_pixels(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, r_
     return n, update(spec, buf, cfg, Hs, y, 2 * n, r_px, np.empty((0, 0)), False, ws)
 
 
+@njit(**_JIT)
+def correct_rows(spec, buf, cfg, cams, cam, mB, idx, uv, rows, r_px):
+    """:func:`correct_pixels` with the update's workspaces packed in ``rows``: ``[cap, nh]``, then
+    ``Hs (cap, nh)``, ``y (cap)``, ``uvh (cap, 2)``, ``depth (cap)`` and the update workspace (the
+    rest; the filter's arrays are views of it, :meth:`fusion.filter_base.InertialFilter._ensure_rows`):
+    four arguments fewer to dispatch per camera frame; the same kernel, the same numbers."""
+    cap = int(rows[0])
+    nh = int(rows[1])
+    o = 2
+    Hs = rows[o:o + cap * nh].reshape((cap, nh))
+    o += cap * nh
+    y = rows[o:o + cap]
+    o += cap
+    uvh = rows[o:o + 2 * cap].reshape((cap, 2))
+    o += 2 * cap
+    depth = rows[o:o + cap]
+    o += cap
+    return correct_pixels(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, r_px, rows[o:])
+
+
 # --------------------------------------------------------------------------- covariance views
 
 
@@ -1307,6 +1353,9 @@ def warm_filter() -> None:
     update(spec, buf, cfg, Hs, y, 2 * n, 0.25, np.zeros((0, 0)), False, wsu)
     update(spec, buf, cfg, Hs, y, 3, 0.0, np.eye(3) * 1e-6, True, wsu)
     correct_pixels(spec, buf, cfg, cams, 0, mB, idx, uv, Hs, y, uvh, depth, 0.25, wsu)
+    rows = np.zeros(2 + cap * 6 + cap + 2 * cap + cap + update_ws_size(cap))
+    rows[0], rows[1] = cap, 6
+    correct_rows(spec, buf, cfg, cams, 0, mB, idx, uv, rows, 0.25)
     pose_cov(spec, buf, cfg, np.empty((6, 6)))
     common_cov(spec, buf, cfg, np.eye(15), False, np.empty((15, 15)))
     common_cov(spec, buf, cfg, np.eye(15), True, np.empty((15, 15)))

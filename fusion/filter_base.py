@@ -125,9 +125,13 @@ Implementation (one)
     ``tests/fusion/test_kernels_nojit.py`` checks that both agree). numba is imported and the
     kernels loaded from its cache (compiled the first time on a machine) by the first filter
     constructed, or earlier by :func:`warm_up`; importing this module does neither.
-    Speed on the 2-core development machine (``bench/filter_speed.py``, RIEKF, median): predict
-    4.7 us, one camera's correction with 4 markers 8 us, a joint stereo correction 15 us, gating
-    predictions of one camera 4 us.
+    Speed (``bench/filter_speed.py``, RIEKF, median per call through these methods, 2 cores at a load
+    of 10-17, in one run against the tree before): propagate 7.4 us (8.4 before), one camera's
+    correction with 4 markers 11.2 us (16.4), gating of one camera 7.2 us (8.4). Of a propagation
+    ~4.2 us is the kernel's work (``Phi``/``Qd`` ~1.9, ``Phi P Phi^T`` ~1.1), the rest numba's
+    dispatch and this wrapper; of a correction ~6 us is the kernel (the update ~5.5). The hot calls
+    hand their arrays packed (``_kernels.propagate_ctx``, ``_kernels.correct_rows``: numba's
+    dispatch costs ~0.15-0.3 us per array argument).
 
 Camera time offset (``FilterParams.estimate_time_offset``; Li and Mourikis 2014, as OpenVINS; not in the thesis)
     The error state gains static states after the navigation 15: the residual camera time offsets
@@ -178,6 +182,7 @@ H_COLS = np.array([0, 1, 2, 6, 7, 8])
 
 _ND = np.ndarray
 _F64 = np.dtype(np.float64)
+_I64 = np.dtype(np.int64)
 _S3 = (3,)
 _EMPTY_RM = np.zeros((0, 0))
 
@@ -303,6 +308,7 @@ class InertialFilter:
             raise TypeError(f"{type(self).__name__} defines no A_BLOCKS: not a filter")
         self.rig = rig
         self.cameras = tuple(rig.cameras)
+        self._n_cams = len(self.cameras)
         m = rig.unit.markers_B_m if markers_B_m is None else markers_B_m
         m = np.array(m, dtype=float)
         if m.ndim != 2 or m.shape[1] != 3 or len(m) == 0 or not np.all(np.isfinite(m)):
@@ -352,13 +358,23 @@ class InertialFilter:
             return
         cap = max(m, 2 * self._rows_cap)
         self._rows_cap = cap
-        self._Hs_ws = np.zeros((cap, 6 + self._ntd))  # [dp, dtheta] columns, then the time offsets
-        self._y_ws = np.zeros(cap)
-        self._uvh_ws = np.zeros((cap, 2))
+        nh = 6 + self._ntd  # [dp, dtheta] columns, then the time offsets
+        # the pixel rows' workspaces are views of one array (_kernels.correct_rows: [cap, nh], Hs, y, uvh,
+        # depth, the update's workspace), handed to the kernel per camera frame as one argument
+        rows = np.zeros(2 + cap * nh + 4 * cap + update_ws_size(cap, self._n))
+        rows[0], rows[1] = cap, nh
+        o = 2
+        self._Hs_ws = rows[o:o + cap * nh].reshape(cap, nh)
+        o += cap * nh
+        self._y_ws = rows[o:o + cap]
+        o += cap
+        self._uvh_ws = rows[o:o + 2 * cap].reshape(cap, 2)
+        o += 2 * cap
+        self._depth_ws = rows[o:o + cap]
+        self._ws_upd = rows[o + cap:]
+        self._rows = rows
         self._mh_ws = np.zeros((cap, 3))
-        self._depth_ws = np.zeros(cap)
         self._rm_ws = np.zeros((cap, cap))
-        self._ws_upd = np.zeros(update_ws_size(cap, self._n))
 
     def _reset_counters(self) -> None:
         self.n_predict = 0  # (sub-)steps integrated
@@ -787,8 +803,12 @@ class InertialFilter:
         # the update are one compiled call (_kernels.correct_pixels, the same kernels).
         if not self.initialized:
             self._require_init()
-        cam = self._check_camera(camera)
-        uv = np.ascontiguousarray(uv_px, dtype=np.float64).reshape(-1, 2)
+        cam = camera if type(camera) is int and 0 <= camera < self._n_cams else self._check_camera(camera)
+        uv = uv_px
+        if type(uv) is not _ND or uv.dtype is not _F64 or uv.ndim != 2 or not uv.flags.c_contiguous:
+            uv = np.ascontiguousarray(uv_px, dtype=np.float64).reshape(-1, 2)
+        elif uv.shape[1] != 2:
+            uv = uv.reshape(-1, 2)
         k = len(uv)
         t = float(t_s)
         dt = t - self._t
@@ -798,14 +818,15 @@ class InertialFilter:
             if not self._sync(t_s) or k == 0:
                 return _report(t, cam, 0, k, _NAN, 0)
         else:
-            idx = np.ascontiguousarray(marker_idx, dtype=np.int64).reshape(-1)
+            idx = marker_idx
+            if type(idx) is not _ND or idx.dtype is not _I64 or idx.ndim != 1 or not idx.flags.c_contiguous:
+                idx = np.ascontiguousarray(marker_idx, dtype=np.int64).reshape(-1)
             if len(idx) != k:
                 self._idx_array(idx, k)  # raises
         if 2 * k > self._rows_cap:
             self._ensure_rows(2 * k)
-        n, nis = self._k.correct_pixels(self._spec, self._buf, self._cfg, self._cams, cam, self.markers_B_m, idx,
-                                        uv, self._Hs_ws, self._y_ws, self._uvh_ws, self._depth_ws, self._r_px,
-                                        self._ws_upd)
+        n, nis = self._k.correct_rows(self._spec, self._buf, self._cfg, self._cams, cam, self.markers_B_m, idx, uv,
+                                      self._rows, self._r_px)
         if n <= 0:
             if n < 0:
                 self._idx_array(idx, k)  # raises the one-line error (nothing was done)
@@ -893,8 +914,9 @@ class InertialFilter:
     def predict_markers(self, camera: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(uv (n, 2), H (n, 2, 15), depth (n,))`` of every marker in ``camera`` at the current
         state (``H`` in this filter's error coordinates)."""
-        self._require_init()
-        cam = self._check_camera(camera)
+        if not self.initialized:
+            self._require_init()
+        cam = camera if type(camera) is int and 0 <= camera < self._n_cams else self._check_camera(camera)
         n = len(self.markers_B_m)
         uv, H, depth = np.empty((n, 2)), np.zeros((n, 2, self._n)), np.empty(n)
         self._k.predict_markers(self._spec, self._buf, self._cams, cam, self.markers_B_m, self._idx_all,
@@ -903,8 +925,9 @@ class InertialFilter:
 
     def innovation_cov(self, camera: int) -> np.ndarray:
         """``S (n, 2, 2) = H_i P H_i^T + sigma_px^2 I`` of every marker in ``camera``."""
-        self._require_init()
-        cam = self._check_camera(camera)
+        if not self.initialized:
+            self._require_init()
+        cam = camera if type(camera) is int and 0 <= camera < self._n_cams else self._check_camera(camera)
         S = np.empty((len(self.markers_B_m), 2, 2))
         self._k.innovation_cov(self._spec, self._buf, self._cfg, self._cams, cam, self.markers_B_m, self._idx_all,
                                self._Hs_ws, self._uvh_ws, self._depth_ws, S)
@@ -915,8 +938,9 @@ class InertialFilter:
         model: ``(uv (n, 2), Hp (n, 2, 6), depth (n,), S (n, 2, 2))`` of every marker, where ``Hp``
         are the non-zero columns ``[dp | dtheta]`` of :meth:`predict_markers`'s ``H`` and ``S`` is
         :meth:`innovation_cov`."""
-        self._require_init()
-        cam = self._check_camera(camera)
+        if not self.initialized:
+            self._require_init()
+        cam = camera if type(camera) is int and 0 <= camera < self._n_cams else self._check_camera(camera)
         n = len(self.markers_B_m)
         S = np.empty((n, 2, 2))
         self._k.innovation_cov(self._spec, self._buf, self._cfg, self._cams, cam, self.markers_B_m, self._idx_all,

@@ -1,7 +1,8 @@
 """The filters' packed and fused kernels against the kernels they wrap, bit for bit.
 
 :func:`fusion._kernels.propagate_ctx` is :func:`~fusion._kernels.propagate` with ``cfg``, ``A`` and
-the workspace packed into one array; :func:`~fusion._kernels.correct_pixels` is
+the workspace packed into one array; :func:`~fusion._kernels.correct_rows` (what ``correct`` calls) is
+:func:`~fusion._kernels.correct_pixels` on the packed row workspaces, which is
 :func:`~fusion._kernels.check_idx` + :func:`~fusion._kernels.stack_pixels` + :func:`~fusion._kernels.update`.
 A filter driven through its methods (which call the packed and fused kernels) and a second one whose
 arrays are driven by the separate kernels must hold the same bits after every IMU sample and camera

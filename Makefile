@@ -19,7 +19,15 @@ $(STAMP): $(VPY) pyproject.toml
 	$(VPY) -c "from fusion.tracker import warm_up; warm_up()"  # compile the numba kernels into the cache now
 	touch $(STAMP)
 
-install: $(STAMP)
+# the compiled kernels' cache, refilled when a kernel module changes (a pull that adds kernels would
+# otherwise compile them at the first replay, on the fusion thread's first frames, not here)
+KERNELS := $(VENV)/.kernels
+KERNEL_SRC := $(wildcard fusion/*.py sensor/_decode_kernels.py pipeline/_csv_kernels.py)
+$(KERNELS): $(STAMP) $(KERNEL_SRC)
+	$(VPY) -c "from fusion.tracker import warm_up; warm_up()"
+	touch $(KERNELS)
+
+install: $(STAMP) $(KERNELS)
 
 run: install
 	$(VENV)/bin/oitrack serve

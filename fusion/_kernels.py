@@ -41,7 +41,7 @@ from fusion._layout import (A_I, A_NEG_I, A_NEG_R, A_NEG_R_SKEW_A_B, A_NEG_SKEW_
                             A_NEG_SKEW_W_B, A_SKEW_W_C, B_BA, B_BW, B_HA, B_HELD, B_HT, B_HW, B_P, B_PM, B_Q, B_V,
                             BLK_P, BLK_TH, BLK_V, C_G, C_GAP, C_LINEAR, C_MIN_DEPTH, C_N, C_QC, C_QTD, C_R,
                             C_RESET, C_RESET_MIN2, C_STEP, C_TOL, N_CAM, N_CFG, N_CTX, N_ERR, N_MASK, N_SPEC, N_WS_PRED,
-                            S_A, S_BIAS_CAM, S_NA, S_P_BODY, S_TH_RIGHT, W_A2, W_A3, W_AD, W_PHI, W_QD,
+                            S_A, S_BIAS_CAM, S_NA, S_P_BODY, S_TH_RIGHT, W_AD,
                             W_T, W_U, W_W, X_A, X_CFG, X_WS, n_buf, update_ws_size)
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
@@ -148,7 +148,16 @@ def _hcol(c):
 
 
 @njit(**_JIT)
-def _block_mask(M, mask):
+def _bit(m, bi, bj):
+    """Whether block ``(bi, bj)`` is set in the 5 x 5 block pattern ``m`` (an int, bit ``5 bi + bj``:
+    the patterns live in registers; read from a boolean array they cost ~30 ns a test)."""
+    return (m >> (5 * bi + bj)) & 1 != 0
+
+
+@njit(**_JIT)
+def _block_mask(M):
+    """The block pattern (:func:`_bit`) of the non-zero 3x3 blocks of ``M`` (15 x 15), from its numbers."""
+    m = 0
     for bi in range(5):
         for bj in range(5):
             nz = False
@@ -156,71 +165,70 @@ def _block_mask(M, mask):
                 for j in range(3):
                     if M[3 * bi + i, 3 * bj + j] != 0.0:
                         nz = True
-            mask[bi, bj] = nz
+            if nz:
+                m |= 1 << (5 * bi + bj)
+    return m
 
 
 @njit(**_JIT)
-def _sparse_left_mul15(L, mL, B, out):
-    """:func:`_sparse_left_mul` for ``n = 15`` (no static states): the same sums in the same order
-    (per entry: block by block, ascending ``k``, from 0), a row of ``out`` accumulated in fifteen
-    registers (written once: a store per term and ``out``/``B`` possibly aliasing kept the compiler
-    from holding them), and the exact zeros inside a non-zero block skipped (an identity or skew
-    block is two-thirds zeros; adding ``0 * B`` to a sum changes no value)."""
-    for bi in range(5):
-        for r in range(3 * bi, 3 * bi + 3):
-            s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = s14 = 0.0
-            for bk in range(5):
-                if not mL[bi, bk]:
-                    continue
-                for k in range(3 * bk, 3 * bk + 3):
-                    a = L[r, k]
-                    if a == 0.0:
-                        continue
-                    s0 += a * B[k, 0]
-                    s1 += a * B[k, 1]
-                    s2 += a * B[k, 2]
-                    s3 += a * B[k, 3]
-                    s4 += a * B[k, 4]
-                    s5 += a * B[k, 5]
-                    s6 += a * B[k, 6]
-                    s7 += a * B[k, 7]
-                    s8 += a * B[k, 8]
-                    s9 += a * B[k, 9]
-                    s10 += a * B[k, 10]
-                    s11 += a * B[k, 11]
-                    s12 += a * B[k, 12]
-                    s13 += a * B[k, 13]
-                    s14 += a * B[k, 14]
-            out[r, 0] = s0
-            out[r, 1] = s1
-            out[r, 2] = s2
-            out[r, 3] = s3
-            out[r, 4] = s4
-            out[r, 5] = s5
-            out[r, 6] = s6
-            out[r, 7] = s7
-            out[r, 8] = s8
-            out[r, 9] = s9
-            out[r, 10] = s10
-            out[r, 11] = s11
-            out[r, 12] = s12
-            out[r, 13] = s13
-            out[r, 14] = s14
+def _sparse_left_mul15(L, B, out):
+    """``out = L @ B`` for ``n = 15`` (no static states; every entry of ``L`` written): per entry
+    the sum over ascending ``k`` from 0, a row of ``out`` accumulated in fifteen registers (written
+    once: a store per term and ``out``/``B`` possibly aliasing kept the compiler from holding them),
+    and the exact zeros of ``L`` skipped (``Phi`` is about 60 % zeros; adding ``0 * B`` to a sum
+    changes no value). One plain loop over ``k``: the block pattern's tests cost more than the zeros
+    they skip (0.52 -> 0.39 us, under load)."""
+    for r in range(N_ERR):
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = s14 = 0.0
+        for k in range(N_ERR):
+            a = L[r, k]
+            if a == 0.0:
+                continue
+            s0 += a * B[k, 0]
+            s1 += a * B[k, 1]
+            s2 += a * B[k, 2]
+            s3 += a * B[k, 3]
+            s4 += a * B[k, 4]
+            s5 += a * B[k, 5]
+            s6 += a * B[k, 6]
+            s7 += a * B[k, 7]
+            s8 += a * B[k, 8]
+            s9 += a * B[k, 9]
+            s10 += a * B[k, 10]
+            s11 += a * B[k, 11]
+            s12 += a * B[k, 12]
+            s13 += a * B[k, 13]
+            s14 += a * B[k, 14]
+        out[r, 0] = s0
+        out[r, 1] = s1
+        out[r, 2] = s2
+        out[r, 3] = s3
+        out[r, 4] = s4
+        out[r, 5] = s5
+        out[r, 6] = s6
+        out[r, 7] = s7
+        out[r, 8] = s8
+        out[r, 9] = s9
+        out[r, 10] = s10
+        out[r, 11] = s11
+        out[r, 12] = s12
+        out[r, 13] = s13
+        out[r, 14] = s14
 
 
 @njit(**_JIT)
 def _sparse_left_mul(L, mL, B, out, n):
-    """``out = diag(L, I) @ B`` (``n x n``), ``L`` (15 x 15) block-sparse with mask ``mL``, ``B``
-    dense; row-wise. Rows beyond 15 (static states) are copied."""
+    """``out = diag(L, I) @ B`` (``n x n``), ``L`` (15 x 15) block-sparse with block pattern ``mL``
+    (:func:`_bit`), ``B`` dense; row-wise. Rows beyond 15 (static states) are copied."""
     if n == N_ERR:
-        _sparse_left_mul15(L, mL, B, out)
+        _sparse_left_mul15(L, B, out)
         return
     for bi in range(5):
         for r in range(3 * bi, 3 * bi + 3):
             for c in range(n):
                 out[r, c] = 0.0
         for bk in range(5):
-            if not mL[bi, bk]:
+            if not _bit(mL, bi, bk):
                 continue
             for r in range(3 * bi, 3 * bi + 3):
                 for k in range(3 * bk, 3 * bk + 3):
@@ -230,26 +238,6 @@ def _sparse_left_mul(L, mL, B, out, n):
     for r in range(N_ERR, n):
         for c in range(n):
             out[r, c] = B[r, c]
-
-
-@njit(**_JIT)
-def _sparse_mul(L, mL, Rt, mR, out, mOut):
-    """``out = L @ Rt`` (15x15) with both factors block-sparse; sets ``mOut``."""
-    for bi in range(5):
-        for bj in range(5):
-            any_ = False
-            for i in range(3):
-                for j in range(3):
-                    out[3 * bi + i, 3 * bj + j] = 0.0
-            for bk in range(5):
-                if mL[bi, bk] and mR[bk, bj]:
-                    any_ = True
-                    for i in range(3 * bi, 3 * bi + 3):
-                        for k in range(3 * bk, 3 * bk + 3):
-                            a = L[i, k]
-                            for j in range(3 * bj, 3 * bj + 3):
-                                out[i, j] += a * Rt[k, j]
-            mOut[bi, bj] = any_
 
 
 # --------------------------------------------------------------------------- prediction
@@ -297,83 +285,215 @@ def _fill_A(spec, A, R0, R1, o0x, o0y, o0z, o1x, o1y, o1z, ah0, ah1, f0, f1):
 
 
 @njit(**_JIT)
-def _discretise(A, cfg, dt, ws, wm):
-    """``Phi = I + A dt + (A dt)^2/2 + (A dt)^3/6`` (ws W_PHI) and ``Qd = Qc dt + (A Qc + Qc A^T)
-    dt^2/2 + (A^2 Qc + 2 A Qc A^T + Qc A^T^2) dt^3/6`` (ws W_QD) of ``A`` over ``dt``."""
-    Ad = _mat(ws, W_AD, N_ERR)
-    A2 = _mat(ws, W_A2, N_ERR)
-    A3 = _mat(ws, W_A3, N_ERR)
-    Phi = _mat(ws, W_PHI, N_ERR)
-    Qd = _mat(ws, W_QD, N_ERR)
-    mA = wm[0:25].reshape((5, 5))
-    m2 = wm[25:50].reshape((5, 5))
-    m3 = wm[50:75].reshape((5, 5))
-    mP = wm[75:100].reshape((5, 5))
-    for i in range(15):
-        for j in range(15):
-            Ad[i, j] = A[i, j] * dt
-    _block_mask(Ad, mA)
-    _sparse_mul(Ad, mA, Ad, mA, A2, m2)
-    _sparse_mul(A2, m2, Ad, mA, A3, m3)
-    for i in range(15):
-        for j in range(15):
-            Phi[i, j] = A3[i, j] * (1.0 / 6.0) + 0.5 * A2[i, j] + Ad[i, j]
-        Phi[i, i] += 1.0
-    for bi in range(5):
-        for bj in range(5):
-            mP[bi, bj] = mA[bi, bj] or m2[bi, bj] or m3[bi, bj] or bi == bj
-    # X = A Qc A^T dt^2 (Qc diagonal), into W as scratch; then Y = (X + A2 Qc) / 6 + A Qc / 2
-    X = _mat(ws, W_W, N_ERR)
-    for bi in range(5):
-        for bj in range(5):
-            for i in range(3 * bi, 3 * bi + 3):
-                for j in range(3 * bj, 3 * bj + 3):
-                    X[i, j] = 0.0
-            for bk in range(5):
-                if mA[bi, bk] and mA[bj, bk]:
-                    for i in range(3 * bi, 3 * bi + 3):
-                        for j in range(3 * bj, 3 * bj + 3):
-                            s = X[i, j]
-                            for k in range(3 * bk, 3 * bk + 3):
-                                s += (Ad[i, k] * cfg[C_QC + k]) * Ad[j, k]
-                            X[i, j] = s
-    for i in range(15):
-        for j in range(15):
-            q = cfg[C_QC + j]
-            X[i, j] = (X[i, j] + A2[i, j] * q) * (1.0 / 6.0) + 0.5 * (Ad[i, j] * q)
-    for i in range(15):
-        for j in range(15):
-            Qd[i, j] = X[i, j] + X[j, i]
-        Qd[i, i] += cfg[C_QC + i]
-    for i in range(15):
-        for j in range(15):
-            Qd[i, j] *= dt
+def _spec_mask(spec):
+    """The block pattern (:func:`_bit`) of the blocks of ``A`` that ``spec`` lists (:func:`_fill_A`
+    writes no other): the structure the products of :func:`_discretise` follow. A listed block whose
+    numbers happen to be zero (a rate of exactly 0) only adds exact zeros to sums that start at +0.0,
+    so the results are those of the pattern found from the numbers (:func:`_block_mask`, 225
+    comparisons a step)."""
+    m = 0
+    for e in range(spec[S_NA]):
+        m |= 1 << (5 * spec[S_A + 3 * e] + spec[S_A + 3 * e + 1])
+    return m
 
 
 @njit(**_JIT)
-def _propagate_cov(A, cfg, dt, P, ws, wm):
-    """``P <- Phi P Phi^T + Qd``, symmetrised (static states beyond 15: identity rows of ``Phi``,
-    no process noise)."""
-    n = P.shape[0]
-    _discretise(A, cfg, dt, ws, wm)
-    Phi = _mat(ws, W_PHI, N_ERR)
-    Qd = _mat(ws, W_QD, N_ERR)
-    W = _mat(ws, W_W, n)
-    T = _mat(ws, W_T, n)
-    mP = wm[75:100].reshape((5, 5))
-    _sparse_left_mul(Phi, mP, P, W, n)  # W = Phi P
-    for i in range(n):
-        for j in range(n):
-            T[i, j] = W[j, i]  # T = (Phi P)^T = P Phi^T (P symmetric)
-    _sparse_left_mul(Phi, mP, T, W, n)  # W = Phi P Phi^T
+def _row_bits(m, bi):
+    """Row ``bi`` of the pattern ``m``: bit ``bk`` set when block ``(bi, bk)`` is."""
+    return (m >> (5 * bi)) & 31
+
+
+@njit(**_JIT)
+def _pattern_prod(mL, mR):
+    """The block pattern of ``L @ R`` from those of ``L`` and ``R`` (structural: a block is set when
+    some ``bk`` has ``(bi, bk)`` in ``mL`` and ``(bk, bj)`` in ``mR``)."""
+    m = 0
+    for bi in range(5):
+        row = _row_bits(mL, bi)
+        for bk in range(5):
+            if (row >> bk) & 1:
+                m |= _row_bits(mR, bk) << (5 * bi)
+    return m
+
+
+@njit(**_JIT)
+def _q_pattern(mA, m2):
+    """The blocks of ``Qd`` that can be non-zero: the diagonal, ``A`` and ``A^2`` either way round,
+    and the pairs of block rows of ``A`` that reach a common column block (``A Qc A^T``)."""
+    m = mA | m2 | 0x1041041  # the diagonal: bits 0, 6, 12, 18, 24
+    for bi in range(5):
+        for bj in range(5):
+            if _bit(mA, bj, bi) or _bit(m2, bj, bi) or (_row_bits(mA, bi) & _row_bits(mA, bj)) != 0:
+                m |= 1 << (5 * bi + bj)
+    return m
+
+
+@njit(**_JIT)
+def _block_prod(L, mL, R, mR, out):
+    """``out = L @ R`` (15 x 15) on the block patterns ``mL``, ``mR``: only the blocks that some pair
+    of set blocks reaches are written (:func:`_pattern_prod`: the others are not touched). Per entry
+    the sum of the dense product over the blocks (``bk`` then ``k`` ascending, from 0), three entries
+    of a row at a time."""
+    for bi in range(5):
+        row = _row_bits(mL, bi)
+        for bj in range(5):
+            both = 0
+            for bk in range(5):
+                if (row >> bk) & 1 and _bit(mR, bk, bj):
+                    both |= 1 << bk
+            if both == 0:
+                continue
+            c0 = 3 * bj
+            for i in range(3 * bi, 3 * bi + 3):
+                s0 = s1 = s2 = 0.0
+                for bk in range(5):
+                    if (both >> bk) & 1:
+                        for k in range(3 * bk, 3 * bk + 3):
+                            a = L[i, k]
+                            s0 += a * R[k, c0]
+                            s1 += a * R[k, c0 + 1]
+                            s2 += a * R[k, c0 + 2]
+                out[i, c0] = s0
+                out[i, c0 + 1] = s1
+                out[i, c0 + 2] = s2
+
+
+@njit(**_JIT)
+def _discretise(A, mA, cfg, dt, M5):
+    """``Phi = I + A dt + (A dt)^2/2 + (A dt)^3/6`` (ws W_PHI) and ``Qd = Qc dt + (A Qc + Qc A^T)
+    dt^2/2 + (A^2 Qc + 2 A Qc A^T + Qc A^T^2) dt^3/6`` (ws W_QD) of ``A`` over ``dt`` (every entry
+    written), given the block pattern ``mA`` of ``A`` (:func:`_spec_mask` or :func:`_block_mask`) and
+    ``M5``, the workspace's five 15 x 15 matrices ``Ad, A2, A3, Phi, Qd`` (:func:`_pred_views`).
+    Returns the block pattern of ``Phi``.
+
+    The products ``A2``, ``A3`` run on the blocks (:func:`_block_prod`, their blocks outside the
+    patterns are left as they were and read as zero), the entry-wise passes as plain loops over
+    the entries (cheaper here than loops over the blocks), ``Qd`` on its upper triangle (``X[i, j]``
+    and ``X[j, i]`` of an entry in registers) with ``A Qc A^T`` only where two block rows of ``A``
+    share a column block. Each entry is the sum the dense form had, in the same order (a skipped
+    term is an exact zero), so the numbers are those of the ten dense 15 x 15 passes with masks
+    found from the numbers this replaces, bit for bit (~1.9 -> ~1.0 us a step, under load)."""
+    Ad, A2, A3, Phi, Qd = M5[0], M5[1], M5[2], M5[3], M5[4]
+    for i in range(N_ERR):  # plain loops over every entry: block loops with varying bounds cost 2.5x
+        for j in range(N_ERR):
+            Ad[i, j] = A[i, j] * dt
+    m2 = _pattern_prod(mA, mA)
+    m3 = _pattern_prod(m2, mA)
+    _block_prod(Ad, mA, Ad, mA, A2)  # A2 = Ad Ad (its blocks in m2)
+    _block_prod(A2, m2, Ad, mA, A3)  # A3 = A2 Ad (its blocks in m3)
     for i in range(N_ERR):
+        b = 5 * (i // 3)
+        r2 = (m2 >> b) & 31
+        r3 = (m3 >> b) & 31
+        for j in range(N_ERR):
+            bj = j // 3
+            t3 = A3[i, j] if (r3 >> bj) & 1 else 0.0
+            t2 = A2[i, j] if (r2 >> bj) & 1 else 0.0
+            v = t3 * (1.0 / 6.0) + 0.5 * t2 + Ad[i, j]
+            Phi[i, j] = v + 1.0 if i == j else v
+    # Qd = (X + X^T + Qc) dt, X = (A Qc A^T dt^2 + A2 Qc) / 6 + A Qc / 2 (Qc diagonal): X[i, j] and
+    # X[j, i] of each entry of the upper triangle in registers, both triangles written
+    for i in range(N_ERR):
+        bi = i // 3
+        qi = cfg[C_QC + i]
+        row_i = _row_bits(mA, bi)
+        r2i = _row_bits(m2, bi)
         for j in range(i, N_ERR):
-            v = 0.5 * ((W[i, j] + Qd[i, j]) + (W[j, i] + Qd[j, i]))
+            bj = j // 3
+            qj = cfg[C_QC + j]
+            common = row_i & _row_bits(mA, bj)
+            s = 0.0
+            t = 0.0
+            if common != 0:
+                for bk in range(5):
+                    if (common >> bk) & 1:
+                        for k in range(3 * bk, 3 * bk + 3):
+                            qk = cfg[C_QC + k]
+                            s += (Ad[i, k] * qk) * Ad[j, k]
+                            t += (Ad[j, k] * qk) * Ad[i, k]
+            a2ij = A2[i, j] if (r2i >> bj) & 1 else 0.0
+            a2ji = A2[j, i] if _bit(m2, bj, bi) else 0.0
+            xij = (s + a2ij * qj) * (1.0 / 6.0) + 0.5 * (Ad[i, j] * qj)
+            xji = (t + a2ji * qi) * (1.0 / 6.0) + 0.5 * (Ad[j, i] * qi)
+            v = xij + xji
+            if i == j:
+                v += qi
+            v *= dt
+            Qd[i, j] = v
+            Qd[j, i] = v
+    mP = mA | m2 | m3 | 0x1041041  # and the diagonal
+    return mP
+
+
+@njit(**_JIT)
+def _sparse_left_mul15_t(L, B, out):
+    """``out = L @ B^T`` (15 x 15): :func:`_sparse_left_mul15` of the transpose of ``B``, read in
+    place (the same sums in the same order; no transposed copy)."""
+    for r in range(N_ERR):
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = s14 = 0.0
+        for k in range(N_ERR):
+            a = L[r, k]
+            if a == 0.0:
+                continue
+            s0 += a * B[0, k]
+            s1 += a * B[1, k]
+            s2 += a * B[2, k]
+            s3 += a * B[3, k]
+            s4 += a * B[4, k]
+            s5 += a * B[5, k]
+            s6 += a * B[6, k]
+            s7 += a * B[7, k]
+            s8 += a * B[8, k]
+            s9 += a * B[9, k]
+            s10 += a * B[10, k]
+            s11 += a * B[11, k]
+            s12 += a * B[12, k]
+            s13 += a * B[13, k]
+            s14 += a * B[14, k]
+        out[r, 0] = s0
+        out[r, 1] = s1
+        out[r, 2] = s2
+        out[r, 3] = s3
+        out[r, 4] = s4
+        out[r, 5] = s5
+        out[r, 6] = s6
+        out[r, 7] = s7
+        out[r, 8] = s8
+        out[r, 9] = s9
+        out[r, 10] = s10
+        out[r, 11] = s11
+        out[r, 12] = s12
+        out[r, 13] = s13
+        out[r, 14] = s14
+
+
+@njit(**_JIT)
+def _propagate_cov(A, mA, cfg, dt, P, M5, W, T):
+    """``P <- Phi P Phi^T + Qd``, symmetrised (static states beyond 15: identity rows of ``Phi``,
+    no process noise); ``mA`` the block pattern of ``A`` (:func:`_discretise`), ``M5``, ``W``, ``T``
+    the workspace's views (:func:`_pred_views`)."""
+    n = P.shape[0]
+    mP = _discretise(A, mA, cfg, dt, M5)
+    Phi, Qd = M5[3], M5[4]
+    _sparse_left_mul(Phi, mP, P, W, n)  # W = Phi P
+    if n == N_ERR:
+        _sparse_left_mul15_t(Phi, W, T)  # T = Phi (Phi P)^T = Phi P Phi^T (P symmetric)
+        S = T
+    else:
+        for i in range(n):
+            for j in range(n):
+                T[i, j] = W[j, i]  # T = (Phi P)^T = P Phi^T (P symmetric)
+        _sparse_left_mul(Phi, mP, T, W, n)  # W = Phi P Phi^T
+        S = W
+    for i in range(N_ERR):  # a plain triangle (block loops with varying bounds cost 2.5x)
+        for j in range(i, N_ERR):
+            qij = Qd[i, j]  # Qd is exactly symmetric (X + X^T)
+            v = 0.5 * ((S[i, j] + qij) + (S[j, i] + qij))
             P[i, j] = v
             P[j, i] = v
     for i in range(n):
         for j in range(max(i, N_ERR), n):
-            v = 0.5 * (W[i, j] + W[j, i])
+            v = 0.5 * (S[i, j] + S[j, i])
             P[i, j] = v
             P[j, i] = v
     for i in range(N_ERR, n):  # the time offsets' random walk
@@ -381,7 +501,20 @@ def _propagate_cov(A, cfg, dt, P, ws, wm):
 
 
 @njit(**_JIT)
-def _step(spec, buf, A, cfg, u, dt, ws, wm):
+def _pred_views(ws, buf, n):
+    """The prediction workspace's matrices as views, made once per sample (a reshape of a slice
+    costs ~40 ns in numba; a step used eleven): ``M5`` (5, 15, 15) = ``Ad, A2, A3, Phi, Qd``
+    (``M5[k]`` is a view without a reshape), the scratch ``W``, ``T`` (n x n) and ``P`` in ``buf``;
+    for ``n = 15`` two reshapes in all."""
+    P = _mat(buf, B_PM, n)
+    if n == N_ERR:  # one reshape: W, T as the 6th and 7th 15 x 15 matrix (inside the scratch W, T)
+        M7 = ws[W_AD:W_W + 2 * N_ERR * N_ERR].reshape((7, N_ERR, N_ERR))
+        return M7[:5], M7[5], M7[6], P
+    return ws[W_AD:W_W].reshape((5, N_ERR, N_ERR)), _mat(ws, W_W, n), _mat(ws, W_T, n), P
+
+
+@njit(**_JIT)
+def _step(spec, buf, A, cfg, u, dt, M5, W, T, P):
     """One step: nominal state, ``A``, covariance. ``u = [w0, a0, w1, a1]`` (the inputs at the
     step's ends, biases not yet removed)."""
     bw0, bw1, bw2 = buf[B_BW], buf[B_BW + 1], buf[B_BW + 2]
@@ -431,17 +564,18 @@ def _step(spec, buf, A, cfg, u, dt, ws, wm):
     buf[B_Q + 2] = q1y
     buf[B_Q + 3] = q1z
     _fill_A(spec, A, R0, R1, o0x, o0y, o0z, o1x, o1y, o1z, ah0, ah1, f0, f1)
-    _propagate_cov(A, cfg, dt, _mat(buf, B_PM, _n_err(cfg)), ws, wm)
+    _propagate_cov(A, _spec_mask(spec), cfg, dt, P, M5, W, T)
 
 
 @njit(**_JIT)
-def _integrate(spec, buf, A, cfg, ws, wm, dt):
+def _integrate(spec, buf, A, cfg, ws, dt):
     """``dt`` split into sub-steps of at most ``max_step``, the inputs interpolated linearly between
     the end inputs in ``ws[W_U:W_U + 12]``. Returns the number of steps."""
     n = max(1, int(math.ceil(dt / cfg[C_STEP] - 1e-9)))
     u = ws[W_U:W_U + 12]
+    M5, W, T, P = _pred_views(ws, buf, _n_err(cfg))
     if n == 1:
-        _step(spec, buf, A, cfg, u, dt, ws, wm)
+        _step(spec, buf, A, cfg, u, dt, M5, W, T, P)
         return 1
     w0x, w0y, w0z, a0x, a0y, a0z = u[0], u[1], u[2], u[3], u[4], u[5]
     w1x, w1y, w1z, a1x, a1y, a1z = u[6], u[7], u[8], u[9], u[10], u[11]
@@ -461,7 +595,7 @@ def _integrate(spec, buf, A, cfg, ws, wm, dt):
         u[9] = a0x + s1 * (a1x - a0x)
         u[10] = a0y + s1 * (a1y - a0y)
         u[11] = a0z + s1 * (a1z - a0z)
-        _step(spec, buf, A, cfg, u, h, ws, wm)
+        _step(spec, buf, A, cfg, u, h, M5, W, T, P)
     return n
 
 
@@ -511,7 +645,7 @@ def propagate(spec, buf, A, cfg, ws, wm, w, a, t0, t1):
         for i in range(3):
             u[i] = u[6 + i] = buf[B_HW + i]
             u[3 + i] = u[9 + i] = buf[B_HA + i]
-    n = _integrate(spec, buf, A, cfg, ws, wm, dt)
+    n = _integrate(spec, buf, A, cfg, ws, dt)
     _hold(buf, t1, w, a)
     return n
 
@@ -534,7 +668,7 @@ def integrate(spec, buf, A, cfg, ws, wm, w0, a0, w1, a1, dt):
         u[3 + i] = a0[i]
         u[6 + i] = w1[i]
         u[9 + i] = a1[i]
-    return _integrate(spec, buf, A, cfg, ws, wm, dt)
+    return _integrate(spec, buf, A, cfg, ws, dt)
 
 
 @njit(**_JIT)
@@ -544,15 +678,17 @@ def integrate_held(spec, buf, A, cfg, ws, wm, dt):
     for i in range(3):
         u[i] = u[6 + i] = buf[B_HW + i]
         u[3 + i] = u[9 + i] = buf[B_HA + i]
-    return _integrate(spec, buf, A, cfg, ws, wm, dt)
+    return _integrate(spec, buf, A, cfg, ws, dt)
 
 
 @njit(**_JIT)
 def discretise(A, cfg, dt, ws, wm, Phi, Qd):
-    """``(Phi, Qd)`` of ``A`` over ``dt`` into the caller's ``Phi``, ``Qd`` (for tests)."""
-    _discretise(A, cfg, dt, ws, wm)
-    Phi[:, :] = _mat(ws, W_PHI, N_ERR)
-    Qd[:, :] = _mat(ws, W_QD, N_ERR)
+    """``(Phi, Qd)`` of ``A`` over ``dt`` into the caller's ``Phi``, ``Qd`` (for tests; the block
+    pattern found from ``A``'s numbers)."""
+    M5 = ws[W_AD:W_W].reshape((5, N_ERR, N_ERR))
+    _discretise(A, _block_mask(A), cfg, dt, M5)
+    Phi[:, :] = M5[3]
+    Qd[:, :] = M5[4]
 
 
 # --------------------------------------------------------------------------- camera projection
@@ -1282,26 +1418,62 @@ def common_cov(spec, buf, cfg, Pin, inverse, out):
 
 
 @njit(**_JIT)
-def pose_cov(spec, buf, cfg, out):
-    """(6, 6) covariance of ``[dp_C, dtheta_C]`` (left C-frame attitude error) into ``out``."""
-    P = _mat(buf, B_PM, _n_err(cfg))
+def _rot_row3(R, e, x0, x1, x2):
+    """Row ``e`` of ``R`` times ``(x0, x1, x2)``, summed as :func:`_rotate_blocks` sums (from 0)."""
+    return ((0.0 + R[3 * e] * x0) + R[3 * e + 1] * x1) + R[3 * e + 2] * x2
+
+
+@njit(**_JIT)
+def _pose_cov_into(spec, buf, n, out, o):
+    """:func:`pose_cov` into ``out[o:o + 36]`` (row-major; no allocation, no reshape): the numbers of
+    :func:`_rotate_blocks` on ``[dp, dtheta]`` (the same sums in the same order), a row of ``W = T
+    Pp`` at a time in registers."""
     rp = _block_rotation(spec, BLK_P)
     rt = _block_rotation(spec, BLK_TH)
     if rp == 0 and rt == 0:  # no rotation (RIEKF): the [dp, dtheta] rows and columns as they are
         for a in range(6):
+            r = B_PM + n * _hcol(a)
             for b in range(6):
-                out[a, b] = P[_hcol(a), _hcol(b)]
+                out[o + 6 * a + b] = buf[r + _hcol(b)]
         return
-    Pp = np.empty((6, 6))
-    for a in range(6):
-        for b in range(6):
-            Pp[a, b] = P[_hcol(a), _hcol(b)]
     R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])
-    rots = np.empty(2, np.int64)
-    rots[0] = rp
-    rots[1] = rt
-    W = np.empty((6, 6))
-    _rotate_blocks(Pp, 2, rots, R, False, out, W)
+    for i in range(6):
+        bi = i // 3
+        e = i - 3 * bi
+        r0 = B_PM + n * _hcol(3 * bi)  # the rows of Pp's block bi in buf
+        if (rp if bi == 0 else rt) == 0:
+            r = r0 + n * e
+            w0, w1, w2, w3, w4, w5 = buf[r], buf[r + 1], buf[r + 2], buf[r + 6], buf[r + 7], buf[r + 8]
+        else:  # W = R Pp on this row block: row e of R times the block's three rows
+            r1, r2 = r0 + n, r0 + 2 * n
+            w0 = _rot_row3(R, e, buf[r0], buf[r1], buf[r2])
+            w1 = _rot_row3(R, e, buf[r0 + 1], buf[r1 + 1], buf[r2 + 1])
+            w2 = _rot_row3(R, e, buf[r0 + 2], buf[r1 + 2], buf[r2 + 2])
+            w3 = _rot_row3(R, e, buf[r0 + 6], buf[r1 + 6], buf[r2 + 6])
+            w4 = _rot_row3(R, e, buf[r0 + 7], buf[r1 + 7], buf[r2 + 7])
+            w5 = _rot_row3(R, e, buf[r0 + 8], buf[r1 + 8], buf[r2 + 8])
+        q = o + 6 * i
+        if rp == 0:
+            out[q], out[q + 1], out[q + 2] = w0, w1, w2
+        else:  # W R^T on the column block: entry c is W's row block times row c of R
+            out[q] = _rot_row3(R, 0, w0, w1, w2)
+            out[q + 1] = _rot_row3(R, 1, w0, w1, w2)
+            out[q + 2] = _rot_row3(R, 2, w0, w1, w2)
+        if rt == 0:
+            out[q + 3], out[q + 4], out[q + 5] = w3, w4, w5
+        else:
+            out[q + 3] = _rot_row3(R, 0, w3, w4, w5)
+            out[q + 4] = _rot_row3(R, 1, w3, w4, w5)
+            out[q + 5] = _rot_row3(R, 2, w3, w4, w5)
+
+
+@njit(**_JIT)
+def pose_cov(spec, buf, cfg, out):
+    """(6, 6) covariance of ``[dp_C, dtheta_C]`` (left C-frame attitude error) into ``out``: ``T Pp
+    T^T`` of the ``[dp, dtheta]`` rows and columns ``Pp`` of ``P``, ``T`` the filter's map of these two
+    blocks to the common convention (:func:`_block_rotation`: I or R each), as
+    :func:`_rotate_blocks` computes it (:func:`_pose_cov_into`)."""
+    _pose_cov_into(spec, buf, _n_err(cfg), out.reshape(36), 0)
 
 
 # --------------------------------------------------------------------------- warm-up

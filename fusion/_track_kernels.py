@@ -27,7 +27,7 @@ from numba import njit
 from fusion import _kernels as _fk
 from fusion import _nav_kernels as _nk
 from fusion.association import _d2_matching
-from fusion._layout import B_X_END, N_POSE_OUT, O_POSE_P, O_POSE_X
+from fusion._layout import B_X_END, C_N, N_POSE_OUT, O_POSE_P, O_POSE_X
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
@@ -39,7 +39,7 @@ def fill_pose(spec, buf, cfg, out):
     """``out`` (:data:`N_OUT`) = the state and the pose covariance of ``buf`` (no propagation)."""
     for i in range(B_X_END):
         out[O_X + i] = buf[i]
-    _fk.pose_cov(spec, buf, cfg, out[O_P:O_P + 36].reshape((6, 6)))
+    _fk._pose_cov_into(spec, buf, int(cfg[C_N]), out, O_P)  # pose_cov's numbers, without a reshape
 
 
 @njit(**_JIT)

@@ -1064,46 +1064,100 @@ def _reset(spec, Pn, d, R, tmp):
 
 
 @njit(**_JIT)
+def _gram_sub(P, W, m, n):
+    """``P[i, j] -= sum_r W[r, i] W[r, j]`` on the upper triangle ``j >= i`` (the sum in the order of
+    ``r``), four columns at a time in registers (about 3x faster than the plain loops at ``n = 15``,
+    ``m = 8``: the compiler keeps neither ``P`` nor ``W`` in registers across the aliasing stores)."""
+    for i in range(n):
+        j = i
+        while j + 3 < n:
+            s0, s1, s2, s3 = P[i, j], P[i, j + 1], P[i, j + 2], P[i, j + 3]
+            for r in range(m):
+                wi = W[r, i]
+                s0 -= wi * W[r, j]
+                s1 -= wi * W[r, j + 1]
+                s2 -= wi * W[r, j + 2]
+                s3 -= wi * W[r, j + 3]
+            P[i, j] = s0
+            P[i, j + 1] = s1
+            P[i, j + 2] = s2
+            P[i, j + 3] = s3
+            j += 4
+        while j < n:
+            s0 = P[i, j]
+            for r in range(m):
+                s0 -= W[r, i] * W[r, j]
+            P[i, j] = s0
+            j += 1
+
+
+@njit(**_JIT)
 def update(spec, buf, cfg, Hs, y, m, r_px, Rm, use_Rm, ws):
     """Kalman update with ``H`` given by its ``(m, 6)`` columns ``[dp, dtheta]`` (``Hs[:m]``; wider:
-    then the static states' columns too, :func:`_hcol`),
-    innovation ``y[:m]`` and noise ``r_px I`` or ``Rm (m, m)`` when ``use_Rm``: ``S = H P H^T + R``
-    by Cholesky, ``K = P H^T S^-1``, ``dx = K y`` retracted, Joseph form ``P = (I - K H) P (I - K
-    H)^T + K R K^T``, then the reset Jacobian when ``covariance_reset`` and the attitude correction
-    exceeds ``reset_min_angle_rad``. Returns the NIS, or NaN when refused (``S`` not positive
-    definite or a non-finite result; the state is left unchanged)."""
+    then the static states' columns too, :func:`_hcol`), innovation ``y[:m]`` and noise ``r_px I`` or
+    ``Rm (m, m)`` when ``use_Rm`` (thesis 4.11-4.12)::
+
+        S = H P H^T + R = L L^T  (Cholesky),   W = L^-1 H P  (m, n),   z = L^-1 y
+        dx = K y = W^T z,   NIS = y^T S^-1 y = |z|^2,   P+ = P - K S K^T = P - W^T W
+
+    ``dx`` is retracted, then the reset Jacobian applies when ``covariance_reset`` and the attitude
+    correction exceeds ``reset_min_angle_rad``. Returns the NIS, or NaN when refused (``S`` not
+    positive definite or a non-finite result; the state is left unchanged).
+
+    The covariance: ``P - W^T W`` is the thesis's ``(I - K C) P`` (4.12) with the optimal gain, written
+    as the difference of ``P`` and a Gram matrix, computed on the upper triangle and mirrored, so it is
+    exactly symmetric (the thesis's product is not: that asymmetry, not the form, is what loses
+    positiveness). OpenVINS (``StateHelper::EKFUpdate``) updates the same way (``P -= K (H P)`` on one
+    triangle). The Joseph form ``(I - K H) P (I - K H)^T + K R K^T`` (used here before) is a sum of
+    positive terms for *any* gain, which matters when the gain is not the optimal one (a gain computed
+    in lower precision, or frozen); here it is the optimal one to rounding, and the two agree to
+    rounding relative to ``sqrt(P_ii P_jj)`` (tests: a dense numpy Joseph update, positive definite
+    over long runs, ``bench.run`` unchanged). It costs ``m n (n + 1) / 2`` products instead of about
+    ``3 n^2 m``, and ``S^-1`` needs only the forward substitution. Workspace: ``ws`` (at least
+    :func:`update_ws_need` floats of it; :func:`fusion._layout.update_ws_size` more than covers it)."""
     n = _n_err(cfg)
     P = _mat(buf, B_PM, n)
     nh = Hs.shape[1]  # [dp, dtheta] and the static states' columns (_hcol)
     o = 0
-    PHt = ws[o:o + n * m].reshape((n, m))
-    o += n * m
+    W = ws[o:o + m * n].reshape((m, n))  # H P, then L^-1 H P in place
+    o += m * n
     L = ws[o:o + m * m].reshape((m, m))
     o += m * m
-    X = ws[o:o + (n + 1) * m].reshape((m, n + 1))
-    o += (n + 1) * m
-    MHt = ws[o:o + n * m].reshape((n, m))
-    o += n * m
-    M = ws[o:o + n * n].reshape((n, n))
-    o += n * n
-    Pn = ws[o:o + n * n].reshape((n, n))
-    o += n * n
+    z = ws[o:o + m]
+    o += m
     dx = ws[o:o + n]
     o += n
     tmp = ws[o:o + 3 * n].reshape((3, n))
-    # P H^T (n, m)
-    for i in range(n):
-        for r in range(m):
-            s = 0.0
-            for c in range(nh):
-                s += P[i, _hcol(c)] * Hs[r, c]
-            PHt[i, r] = s
+    # H P (m, n) = Hs P[hcols, :] (P exactly symmetric)
+    for r in range(m):
+        i = 0
+        while i < n:  # four columns at a time in registers (the sums over c in the same order)
+            if i + 3 < n:
+                s0 = s1 = s2 = s3 = 0.0
+                for c in range(nh):
+                    h = Hs[r, c]
+                    pc = _hcol(c)
+                    s0 += h * P[pc, i]
+                    s1 += h * P[pc, i + 1]
+                    s2 += h * P[pc, i + 2]
+                    s3 += h * P[pc, i + 3]
+                W[r, i] = s0
+                W[r, i + 1] = s1
+                W[r, i + 2] = s2
+                W[r, i + 3] = s3
+                i += 4
+            else:
+                s0 = 0.0
+                for c in range(nh):
+                    s0 += Hs[r, c] * P[_hcol(c), i]
+                W[r, i] = s0
+                i += 1
     # S = H P H^T + R (lower triangle), Cholesky in place (LAPACK dpotrf's test: pivot > 0)
     for r in range(m):
         for s_ in range(r + 1):
             acc = 0.0
             for c in range(nh):
-                acc += Hs[r, c] * PHt[_hcol(c), s_]
+                acc += Hs[r, c] * W[s_, _hcol(c)]
             L[r, s_] = acc + (Rm[r, s_] if use_Rm else (r_px if r == s_ else 0.0))
     for j in range(m):
         d = L[j, j]
@@ -1113,78 +1167,75 @@ def update(spec, buf, cfg, Hs, y, m, r_px, Rm, use_Rm, ws):
             return np.nan
         d = math.sqrt(d)
         L[j, j] = d
+        inv = 1.0 / d
         for i in range(j + 1, m):
             s = L[i, j]
             for k in range(j):
                 s -= L[i, k] * L[j, k]
-            L[i, j] = s / d
-    # X = S^-1 [H P | y] (m, n + 1): forward then backward substitution
+            L[i, j] = s * inv
+    # [W | z] = L^-1 [H P | y]: forward substitution, row by row
     for r in range(m):
-        for c in range(n):
-            X[r, c] = PHt[c, r]
-        X[r, n] = y[r]
-    for r in range(m):
-        lrr = L[r, r]
+        inv = 1.0 / L[r, r]
+        zr = y[r]
         for k in range(r):
-            lrk = L[r, k]
-            for c in range(n + 1):
-                X[r, c] -= lrk * X[k, c]
-        for c in range(n + 1):
-            X[r, c] /= lrr
-    for r in range(m - 1, -1, -1):
-        lrr = L[r, r]
-        for k in range(r + 1, m):
-            lkr = L[k, r]
-            for c in range(n + 1):
-                X[r, c] -= lkr * X[k, c]
-        for c in range(n + 1):
-            X[r, c] /= lrr
+            zr -= L[r, k] * z[k]
+        z[r] = zr * inv
+        i = 0
+        while i < n:
+            if i + 3 < n:
+                s0, s1, s2, s3 = W[r, i], W[r, i + 1], W[r, i + 2], W[r, i + 3]
+                for k in range(r):
+                    lrk = L[r, k]
+                    s0 -= lrk * W[k, i]
+                    s1 -= lrk * W[k, i + 1]
+                    s2 -= lrk * W[k, i + 2]
+                    s3 -= lrk * W[k, i + 3]
+                W[r, i] = s0 * inv
+                W[r, i + 1] = s1 * inv
+                W[r, i + 2] = s2 * inv
+                W[r, i + 3] = s3 * inv
+                i += 4
+            else:
+                s0 = W[r, i]
+                for k in range(r):
+                    s0 -= L[r, k] * W[k, i]
+                W[r, i] = s0 * inv
+                i += 1
     nis = 0.0
     for r in range(m):
-        nis += y[r] * X[r, n]
+        nis += z[r] * z[r]
+    for i in range(n):
+        acc = 0.0
+        for r in range(m):
+            acc += W[r, i] * z[r]
+        dx[i] = acc
     dd = 0.0
     for i in range(n):
-        s = 0.0
-        for r in range(m):
-            s += PHt[i, r] * X[r, n]
-        dx[i] = s
-        dd += s * s
+        dd += dx[i] * dx[i]
     if not (math.isfinite(nis) and math.isfinite(dd)):
         return np.nan
-    # Joseph form: M = P - K (H P);  P+ = M - (M H^T - K R) K^T, K^T = X[:, :n]
+    # P+ = P - W^T W on the upper triangle, then mirrored
+    _gram_sub(P, W, m, n)
     for i in range(n):
-        for j in range(n):
-            s = P[i, j]
-            for r in range(m):
-                s -= X[r, i] * PHt[j, r]
-            M[i, j] = s
-    for i in range(n):
-        for r in range(m):
-            s = 0.0
-            for c in range(nh):
-                s += M[i, _hcol(c)] * Hs[r, c]
-            if use_Rm:
-                for q in range(m):
-                    s -= X[q, i] * Rm[q, r]
-            else:
-                s -= r_px * X[r, i]
-            MHt[i, r] = s
-    for i in range(n):
-        for j in range(n):
-            s = M[i, j]
-            for r in range(m):
-                s -= MHt[i, r] * X[r, j]
-            Pn[i, j] = s
+        for j in range(i + 1, n):
+            P[j, i] = P[i, j]
     R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])  # prior attitude (for the reset)
     _retract(spec, buf, dx)
     if cfg[C_RESET] != 0.0 and dx[6] * dx[6] + dx[7] * dx[7] + dx[8] * dx[8] > cfg[C_RESET_MIN2]:
-        _reset(spec, Pn, dx, R, tmp)
-    for i in range(n):
-        for j in range(i, n):
-            v = 0.5 * (Pn[i, j] + Pn[j, i])
-            P[i, j] = v
-            P[j, i] = v
+        _reset(spec, P, dx, R, tmp)
+        for i in range(n):
+            for j in range(i + 1, n):
+                v = 0.5 * (P[i, j] + P[j, i])
+                P[i, j] = v
+                P[j, i] = v
     return nis
+
+
+@njit(**_JIT)
+def update_ws_need(m, n):
+    """Floats of ``ws`` that :func:`update` uses for ``m`` rows and an ``n``-dimensional error (its
+    callers may keep their own scratch after them)."""
+    return m * n + m * m + m + 4 * n
 
 
 @njit(**_JIT)

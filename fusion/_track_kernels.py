@@ -21,13 +21,15 @@ install as part of the ``filter`` group of :mod:`fusion._jit` (the console never
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
 from fusion import _kernels as _fk
 from fusion import _nav_kernels as _nk
 from fusion.association import _d2_matching
-from fusion._layout import B_X_END, N_POSE_OUT, O_POSE_P, O_POSE_X
+from fusion._layout import B_X_END, C_MIN_DEPTH, N_POSE_OUT, O_POSE_P, O_POSE_X
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
@@ -88,6 +90,44 @@ def correct_post_fit(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, 
     return n, nis, a, b, m
 
 
+@njit(**_JIT)
+def correct_post_fit_gated(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, r_px, Rm, ws,
+                           mm_per_px_per_m):
+    """:func:`correct_post_fit` on the pixel rows the frame's :func:`gate_blobs` left in ``Hs``,
+    ``uvh``, ``depth`` (every marker, rows ``2 j, 2 j + 1`` and ``j`` for marker ``j``) instead of
+    computing them again: the same arguments, the same results to the bit (the rows are a function of
+    the state, the camera and the marker alone; tested). The caller's contract: ``gate_blobs`` ran on
+    this camera at this state, and nothing moved the state since (the association, the pixel-noise fit
+    and a new ``r_px`` do not: ``S`` is formed here with the ``r_px`` given). The usable markers' rows
+    are gathered into ``ws`` after the update's own scratch (:func:`fusion._kernels.update_ws_need`;
+    :func:`fusion._layout.update_ws_size` of ``2 k`` rows holds both). Returns what
+    :func:`correct_post_fit` returns."""
+    k = len(idx)
+    if k != uv.shape[0] or _fk.check_idx(idx, mB.shape[0]):
+        return -2, np.nan, 0.0, 0.0, 0
+    nh = Hs.shape[1]
+    o = _fk.update_ws_need(2 * k, _fk._n_err(cfg))
+    Hg = ws[o:o + 2 * k * nh].reshape((2 * k, nh))
+    min_depth = cfg[C_MIN_DEPTH]
+    n = 0
+    for a in range(k):  # stack_pixels' selection, on the gating's rows
+        i = idx[a]
+        if depth[i] > min_depth and math.isfinite(uv[a, 0]) and math.isfinite(uv[a, 1]):
+            for c in range(nh):
+                Hg[2 * n, c] = Hs[2 * i, c]
+                Hg[2 * n + 1, c] = Hs[2 * i + 1, c]
+            y[2 * n] = uv[a, 0] - uvh[i, 0]
+            y[2 * n + 1] = uv[a, 1] - uvh[i, 1]
+            n += 1
+    if n == 0:
+        return 0, np.nan, 0.0, 0.0, 0
+    nis = _fk.update(spec, buf, cfg, Hg, y, 2 * n, r_px, Rm, False, ws)
+    if nis != nis:
+        return -1, np.nan, 0.0, 0.0, 0
+    a_, b_, m = post_fit_ss(spec, buf, cams, cam, mB, idx, uv, Hs, uvh, depth, mm_per_px_per_m)
+    return n, nis, a_, b_, m
+
+
 def warm_up() -> None:
     """Load (or compile, once per machine) the kernels of this module."""
     from fusion._layout import B_Q, C_GAP, C_N, C_STEP, C_TOL, N_CFG, N_ERR, N_SPEC, S_A, S_NA, n_buf
@@ -114,5 +154,6 @@ def warm_up() -> None:
 
     buf[B_PM:B_PM + N_ERR * N_ERR:N_ERR + 1] = 1e-4
     buf[2] = 1.0  # in front of the camera
-    correct_post_fit(spec, buf, cfg, cams, 0, mB, idx, np.full((2, 2), 250.0), Hs, np.zeros(8), uvh, depth, 0.25,
-                     np.zeros((0, 0)), np.zeros(update_ws_size(8)), 2.0)
+    for fn in (correct_post_fit, correct_post_fit_gated):
+        fn(spec, buf, cfg, cams, 0, mB, idx, np.full((2, 2), 250.0), Hs, np.zeros(8), uvh, depth, 0.25,
+           np.zeros((0, 0)), np.zeros(update_ws_size(8)), 2.0)

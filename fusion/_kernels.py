@@ -737,6 +737,27 @@ def _pixel_rows(spec, buf, cams, cam, mB, idx, k, Hs, uvh, depth, row0):
 
 
 @njit(**_JIT)
+def _pixel_points(spec, buf, cams, cam, mB, idx, k, uvh, depth):
+    """The projections ``uvh[i]`` and depths ``depth[i]`` of markers ``idx[:k]`` alone: the same
+    expressions as :func:`_pixel_rows` (the same numbers to the bit), without the Jacobian (a post-fit
+    residual needs no ``H``)."""
+    C = cams[cam]
+    px, py, pz = buf[B_P], buf[B_P + 1], buf[B_P + 2]
+    R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])
+    for n in range(k):
+        i = idx[n]
+        a, b, d = mB[i, 0], mB[i, 1], mB[i, 2]
+        rx = R[0] * a + R[1] * b + R[2] * d
+        ry = R[3] * a + R[4] * b + R[5] * d
+        rz = R[6] * a + R[7] * b + R[8] * d
+        X0, X1, X2 = _to_camera(C, px + rx, py + ry, pz + rz)
+        u, v, _, _, _, _, _, _ = _project(C, X0, X1, X2)
+        uvh[n, 0] = u
+        uvh[n, 1] = v
+        depth[n] = X2
+
+
+@njit(**_JIT)
 def _point_rows(spec, buf, mB, idx, k, Hs, mh, row0):
     """Marker positions ``m_C = p + R m_B`` (``mh[row0 + i]``) and their Jacobian
     ``[H_p, H_th]`` (``Hs[3 (row0 + i) : 3 (row0 + i) + 3]``): ``H_p = I`` (C) or ``R`` (B),
@@ -1083,12 +1104,20 @@ def _gram_sub(P, W, m, n):
             P[i, j + 2] = s2
             P[i, j + 3] = s3
             j += 4
-        while j < n:
+        if j + 1 < n:
+            s0, s1 = P[i, j], P[i, j + 1]
+            for r in range(m):
+                wi = W[r, i]
+                s0 -= wi * W[r, j]
+                s1 -= wi * W[r, j + 1]
+            P[i, j] = s0
+            P[i, j + 1] = s1
+            j += 2
+        if j < n:
             s0 = P[i, j]
             for r in range(m):
                 s0 -= W[r, i] * W[r, j]
             P[i, j] = s0
-            j += 1
 
 
 @njit(**_JIT)

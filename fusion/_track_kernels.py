@@ -27,7 +27,6 @@ import numpy as np
 from numba import njit
 
 from fusion import _kernels as _fk
-from fusion import _nav_kernels as _nk
 from fusion.association import _d2_matching
 from fusion._layout import B_X_END, C_MIN_DEPTH, N_POSE_OUT, O_POSE_P, O_POSE_X
 
@@ -61,12 +60,25 @@ def gate_blobs(spec, buf, cfg, cams, cam, mB, idx, Hs, uvh, depth, S, y, min_dep
 
 @njit(**_JIT)
 def post_fit_ss(spec, buf, cams, cam, mB, idx, uv, Hs, uvh, depth, mm_per_px_per_m):
-    """The post-fit residual of the blobs ``uv (k, 2)`` of markers ``idx (k,)``: their pixel rows at the
-    current state (:func:`fusion._kernels.pixel_rows`, into the scratch ``Hs``, ``uvh``, ``depth``) and
-    :func:`fusion._nav_kernels.residual_ss` over them, ``(ss_px2, ss_mm2, n)``."""
+    """The post-fit residual of the blobs ``uv (k, 2)`` of markers ``idx (k,)``: their projections at the
+    current state (:func:`fusion._kernels._pixel_points`, the pixel rows' numbers without ``H``, into the
+    scratch ``uvh``, ``depth``; ``Hs`` is not used) and :func:`fusion._nav_kernels.residual_ss` over
+    them, ``(ss_px2, ss_mm2, n)``."""
     k = len(idx)
-    _fk.pixel_rows(spec, buf, cams, cam, mB, idx, Hs, uvh, depth)
-    return _nk.residual_ss(uv, uvh[:k], np.arange(k), depth[:k], mm_per_px_per_m)
+    _fk._pixel_points(spec, buf, cams, cam, mB, idx, k, uvh, depth)
+    ss = 0.0
+    ss_mm = 0.0
+    n = 0
+    for i in range(k):  # fusion._nav_kernels.residual_ss with idx = arange(k), inline (no allocation)
+        dx = uv[i, 0] - uvh[i, 0]
+        dy = uv[i, 1] - uvh[i, 1]
+        r2 = dx * dx + dy * dy
+        if math.isfinite(r2):
+            s = depth[i] * mm_per_px_per_m
+            ss += r2
+            ss_mm += r2 * s * s
+            n += 1
+    return ss, ss_mm, n
 
 
 @njit(**_JIT)

@@ -14,7 +14,7 @@ covariance recursion run with every Jacobian at the truth: ``P = J^-1`` propagat
 on the innovation.
 
 The model is the RIEKF's own (:class:`fusion.riekf.RIEKF`: its ``A``/``Phi``/``Qd`` and its
-pixel ``H``, Joseph-form update), so the bound and the filter share one model; the filter
+pixel ``H``, its update), so the bound and the filter share one model; the filter
 instance is only used as the covariance machine:
 
 - before every step its nominal state is reset to the truth (``_set_state``), and it is

@@ -12,7 +12,7 @@ tests (finite differences, Van Loan, invariance, NEES) run on the kernels themse
 
 The math (see :mod:`fusion.filter_base`): nominal integration with the coning term, trapezoidal
 specific force and a renormalised quaternion; ``A`` at the mean of the step's ends; third-order
-``Phi`` and ``Qd``; a Joseph-form update factored by Cholesky on the non-zero columns of ``H``
+``Phi`` and ``Qd``; an update ``P - W^T W`` (``W = L^-1 H P``, Cholesky of ``S``) on the non-zero columns of ``H``
 (``[dp, dtheta]``, ``(m, 6)``); the retraction and the reset Jacobian of the error definition.
 
 Block sparsity: ``A`` has 6 or 7 non-zero 3x3 blocks out of 25 and ``Phi`` is block upper

@@ -76,9 +76,11 @@ Covariance (thesis 4.10, discretised)
 Correction (thesis 4.11-4.12)
     ``S = H P H^T + R_d`` with ``R_d = sigma_px^2 I`` (or a given block
     covariance), factored by Cholesky (no inverse); ``K = P H^T S^-1``;
-    ``dx = K (y - y_hat)`` applied by the filter's retraction; Joseph form
-    ``P = (I - K H) P (I - K H)^T + K R K^T`` (the thesis's ``(I - K C) P``
-    loses symmetry and positiveness); then, with ``covariance_reset``, the
+    ``dx = K (y - y_hat)`` applied by the filter's retraction;
+    ``P = P - K S K^T = P - W^T W`` with ``W = L^-1 H P`` (the thesis's
+    ``(I - K C) P`` with the optimal gain, on one triangle and mirrored: exactly
+    symmetric; the Joseph form, used before, agrees to rounding and costs
+    three times more, :func:`fusion._kernels.update`); then, with ``covariance_reset``, the
     reset Jacobian of the retraction (the update moves the point the error
     is defined at; second order in the correction; skipped when the attitude
     correction is below ``reset_min_angle_rad``, where it is the identity to
@@ -104,7 +106,7 @@ Equivalence of the direct filters (found while testing; not in the thesis)
     ``T(R_hat)`` (``Exp(R_hat xi) R_hat = R_hat Exp(xi)``; additive errors in
     rotated axes), and the retractions map into each other by the same ``T``.
     So from the same covariance in common coordinates their gains, corrections
-    and Joseph updates are identical, their predictions agree to the
+    and updates are identical, their predictions agree to the
     discretisation error, and with the reset Jacobians (which are ``T``-related
     too) RIEKF, LIEKF and MEKF are one filter in three coordinate systems:
     their estimates agree to ~1e-6 standard deviations even from a 20 deg

@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 
-from fusion import camera, so3
+from fusion import _track_kernels, camera, so3
 from fusion.indirect import IndirectRIEKF
 from fusion.liekf import LIEKF
 from fusion.mekf import MEKF
@@ -181,7 +181,9 @@ def run_track_kernels(rig, d: dict, F, out: dict) -> None:
     f = F(rig, FilterParams.from_rig(rig, sigma_px=0.5))
     key = f"{F.name}.track"
     f.initialize(d["t_imu"][0], _nav(d["x0"]))
-    poses, gates, fits = [], [], []
+    g = F(rig, FilterParams.from_rig(rig, sigma_px=0.5))  # gate_blobs then correct_post_fit_gated
+    g.initialize(d["t_imu"][0], _nav(d["x0"]))
+    poses, gates, fits, gated = [], [], [], []
     o = np.empty(52)
     fi, nf = 0, len(d["f_t"])
     for k in range(len(d["t_imu"])):
@@ -193,9 +195,18 @@ def run_track_kernels(rig, d: dict, F, out: dict) -> None:
             gates.append(np.r_[d2.ravel(), matching, spd, len(bi)])
             f.correct(d["f_t"][fi], cam, uv, idx)
             fits.append(f.post_fit_ss(cam, uv, idx))
+            g.propagate_to(d["f_t"][fi])
+            g.gate_blobs(cam, blobs, 13.8)
+            gated.append(_track_kernels.correct_post_fit_gated(
+                g._spec, g._buf, g._cfg, g._cams, cam, g.markers_B_m, np.ascontiguousarray(idx, dtype=np.int64),
+                np.ascontiguousarray(uv, dtype=np.float64), g._Hs_ws, g._y_ws, g._uvh_ws, g._depth_ws, g._r_px,
+                np.zeros((0, 0)), g._ws_upd, 1e3 / rig.cameras[cam].fx))
             fi += 1
         f.propagate_pose(ImuSample(d["t_imu"][k], d["w"][k], d["a"][k]), o)
+        g.propagate(ImuSample(d["t_imu"][k], d["w"][k], d["a"][k]))
         poses.append(o.copy())
+    out[key + ".gated"] = np.array(gated, dtype=float)
+    out[key + ".gated.x"] = g._buf.copy()
     out[key + ".pose"] = np.array(poses)
     out[key + ".gate"] = np.concatenate(gates)
     out[key + ".fit"] = np.array(fits, dtype=float)

@@ -119,3 +119,49 @@ def test_make_estimate_is_the_dataclass():
     with pytest.raises(dataclasses.FrozenInstanceError):
         e.t_s = 2.0
     assert dataclasses.replace(e, nis=1.0).nis == 1.0 and e.extra == {} and e.extra is not make_estimate(*args).extra
+
+
+@pytest.mark.parametrize("F", [RIEKF, LIEKF, MEKF])
+def test_gated_correction_gives_the_bits_of_the_correction_that_recomputes_the_rows(thesis_rig, F):
+    """``correct_post_fit_gated`` (the pixel rows of the frame's ``gate_blobs``) against
+    ``correct_post_fit`` (the rows computed again) after the same gating: the same results and the same
+    state to the bit, also when the pixel noise changed between the gating and the correction, for a
+    blob behind nothing (non-finite), a marker subset out of order, and an index used twice."""
+    from fusion import _track_kernels as tk
+
+    data, x0 = _run(thesis_rig, seed=5)
+    b, c = F(thesis_rig), F(thesis_rig)
+    t0 = data.events[0].t_s
+    b.initialize(t0, x0.copy())
+    c.initialize(t0, x0.copy())
+    n_used = n_frames = n_refused = 0
+    for e in _events(data):
+        if isinstance(e, ImuSample):
+            b.propagate(e)
+            c.propagate(e)
+            continue
+        _, t, cam, uv, idx = e
+        b.propagate_to(t)
+        c.propagate_to(t)
+        blobs = np.ascontiguousarray(uv, dtype=float)
+        rb = b.gate_blobs(cam, blobs, 13.8)
+        rc = c.gate_blobs(cam, blobs, 13.8)
+        assert all(np.array_equal(x, y) for x, y in zip(rb, rc))
+        k = n_frames % 5
+        mj = np.ascontiguousarray(idx[::-1] if k == 1 else idx, dtype=np.int64)  # out of order
+        uvk = np.ascontiguousarray(blobs[::-1] if k == 1 else blobs)
+        if k == 2:
+            uvk[0] = np.nan  # not usable: left out
+        if k == 3:
+            mj = np.r_[mj[:-1], mj[0]].astype(np.int64)  # a marker twice: refused (-2)
+        r_px = b._r_px * (1.44 if k == 4 else 1.0)  # a new pixel noise since the gating
+        got = []
+        for f, fn in ((b, tk.correct_post_fit), (c, tk.correct_post_fit_gated)):
+            got.append(fn(f._spec, f._buf, f._cfg, f._cams, cam, f.markers_B_m, mj, uvk, f._Hs_ws, f._y_ws,
+                          f._uvh_ws, f._depth_ws, r_px, np.zeros((0, 0)), f._ws_upd, 1e3 / thesis_rig.cameras[cam].fx))
+        np.testing.assert_array_equal(np.array(got[0], dtype=float), np.array(got[1], dtype=float))
+        np.testing.assert_array_equal(b._buf, c._buf)
+        n_used += got[0][0] > 0
+        n_refused += got[0][0] == -2
+        n_frames += 1
+    assert n_frames > 20 and n_used >= 0.7 * n_frames and n_refused >= n_frames // 5

@@ -119,6 +119,8 @@ def correct_post_fit_gated(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, d
         return -2, np.nan, 0.0, 0.0, 0
     nh = Hs.shape[1]
     o = _fk.update_ws_need(2 * k, _fk._n_err(cfg))
+    if o + 2 * k * nh > ws.shape[0] or Hs.shape[0] < 2 * mB.shape[0] or y.shape[0] < 2 * k:
+        return -2, np.nan, 0.0, 0.0, 0  # workspaces too small (compiled code does not check bounds)
     Hg = ws[o:o + 2 * k * nh].reshape((2 * k, nh))
     min_depth = cfg[C_MIN_DEPTH]
     n = 0

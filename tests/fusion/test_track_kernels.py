@@ -165,3 +165,23 @@ def test_gated_correction_gives_the_bits_of_the_correction_that_recomputes_the_r
         n_refused += got[0][0] == -2
         n_frames += 1
     assert n_frames > 20 and n_used >= 0.7 * n_frames and n_refused >= n_frames // 5
+
+
+def test_gated_correction_refuses_workspaces_too_small(thesis_rig):
+    from fusion import _track_kernels as tk
+
+    f = RIEKF(thesis_rig)
+    data, x0 = _run(thesis_rig)
+    f.initialize(data.events[0].t_s, x0.copy())
+    uv = np.ascontiguousarray(f.measure(f.state, 0))
+    f.gate_blobs(0, uv, 13.8)
+    idx = np.arange(4, dtype=np.int64)
+    before = f._buf.copy()
+    for ws, Hs in ((np.zeros(20), f._Hs_ws), (f._ws_upd, np.zeros((4, 6)))):
+        r = tk.correct_post_fit_gated(f._spec, f._buf, f._cfg, f._cams, 0, f.markers_B_m, idx, uv, Hs, f._y_ws,
+                                      f._uvh_ws, f._depth_ws, f._r_px, np.zeros((0, 0)), ws, 2.0)
+        assert r[0] == -2
+    np.testing.assert_array_equal(f._buf, before)
+    r = tk.correct_post_fit_gated(f._spec, f._buf, f._cfg, f._cams, 0, f.markers_B_m, idx, uv, f._Hs_ws, f._y_ws,
+                                  f._uvh_ws, f._depth_ws, f._r_px, np.zeros((0, 0)), f._ws_upd, 2.0)
+    assert r[0] == 4 and r[1] == pytest.approx(0.0, abs=1e-9)  # the blobs are the prediction: no innovation

@@ -21,13 +21,14 @@ install as part of the ``filter`` group of :mod:`fusion._jit` (the console never
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
 from fusion import _kernels as _fk
-from fusion import _nav_kernels as _nk
 from fusion.association import _d2_matching
-from fusion._layout import B_X_END, C_N, N_POSE_OUT, O_POSE_P, O_POSE_X
+from fusion._layout import B_X_END, C_MIN_DEPTH, C_N, N_POSE_OUT, O_POSE_P, O_POSE_X
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
@@ -59,12 +60,25 @@ def gate_blobs(spec, buf, cfg, cams, cam, mB, idx, Hs, uvh, depth, S, y, min_dep
 
 @njit(**_JIT)
 def post_fit_ss(spec, buf, cams, cam, mB, idx, uv, Hs, uvh, depth, mm_per_px_per_m):
-    """The post-fit residual of the blobs ``uv (k, 2)`` of markers ``idx (k,)``: their pixel rows at the
-    current state (:func:`fusion._kernels.pixel_rows`, into the scratch ``Hs``, ``uvh``, ``depth``) and
-    :func:`fusion._nav_kernels.residual_ss` over them, ``(ss_px2, ss_mm2, n)``."""
+    """The post-fit residual of the blobs ``uv (k, 2)`` of markers ``idx (k,)``: their projections at the
+    current state (:func:`fusion._kernels._pixel_points`, the pixel rows' numbers without ``H``, into the
+    scratch ``uvh``, ``depth``; ``Hs`` is not used) and :func:`fusion._nav_kernels.residual_ss` over
+    them, ``(ss_px2, ss_mm2, n)``."""
     k = len(idx)
-    _fk.pixel_rows(spec, buf, cams, cam, mB, idx, Hs, uvh, depth)
-    return _nk.residual_ss(uv, uvh[:k], np.arange(k), depth[:k], mm_per_px_per_m)
+    _fk._pixel_points(spec, buf, cams, cam, mB, idx, k, uvh, depth)
+    ss = 0.0
+    ss_mm = 0.0
+    n = 0
+    for i in range(k):  # fusion._nav_kernels.residual_ss with idx = arange(k), inline (no allocation)
+        dx = uv[i, 0] - uvh[i, 0]
+        dy = uv[i, 1] - uvh[i, 1]
+        r2 = dx * dx + dy * dy
+        if math.isfinite(r2):
+            s = depth[i] * mm_per_px_per_m
+            ss += r2
+            ss_mm += r2 * s * s
+            n += 1
+    return ss, ss_mm, n
 
 
 @njit(**_JIT)
@@ -86,6 +100,46 @@ def correct_post_fit(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, 
         return -1, np.nan, 0.0, 0.0, 0
     a, b, m = post_fit_ss(spec, buf, cams, cam, mB, idx, uv, Hs, uvh, depth, mm_per_px_per_m)
     return n, nis, a, b, m
+
+
+@njit(**_JIT)
+def correct_post_fit_gated(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, depth, r_px, Rm, ws,
+                           mm_per_px_per_m):
+    """:func:`correct_post_fit` on the pixel rows the frame's :func:`gate_blobs` left in ``Hs``,
+    ``uvh``, ``depth`` (every marker, rows ``2 j, 2 j + 1`` and ``j`` for marker ``j``) instead of
+    computing them again: the same arguments, the same results to the bit (the rows are a function of
+    the state, the camera and the marker alone; tested). The caller's contract: ``gate_blobs`` ran on
+    this camera at this state, and nothing moved the state since (the association, the pixel-noise fit
+    and a new ``r_px`` do not: ``S`` is formed here with the ``r_px`` given). The usable markers' rows
+    are gathered into ``ws`` after the update's own scratch (:func:`fusion._kernels.update_ws_need`;
+    :func:`fusion._layout.update_ws_size` of ``2 k`` rows holds both). Returns what
+    :func:`correct_post_fit` returns."""
+    k = len(idx)
+    if k != uv.shape[0] or _fk.check_idx(idx, mB.shape[0]):
+        return -2, np.nan, 0.0, 0.0, 0
+    nh = Hs.shape[1]
+    o = _fk.update_ws_need(2 * k, _fk._n_err(cfg))
+    if o + 2 * k * nh > ws.shape[0] or Hs.shape[0] < 2 * mB.shape[0] or y.shape[0] < 2 * k:
+        return -2, np.nan, 0.0, 0.0, 0  # workspaces too small (compiled code does not check bounds)
+    Hg = ws[o:o + 2 * k * nh].reshape((2 * k, nh))
+    min_depth = cfg[C_MIN_DEPTH]
+    n = 0
+    for a in range(k):  # stack_pixels' selection, on the gating's rows
+        i = idx[a]
+        if depth[i] > min_depth and math.isfinite(uv[a, 0]) and math.isfinite(uv[a, 1]):
+            for c in range(nh):
+                Hg[2 * n, c] = Hs[2 * i, c]
+                Hg[2 * n + 1, c] = Hs[2 * i + 1, c]
+            y[2 * n] = uv[a, 0] - uvh[i, 0]
+            y[2 * n + 1] = uv[a, 1] - uvh[i, 1]
+            n += 1
+    if n == 0:
+        return 0, np.nan, 0.0, 0.0, 0
+    nis = _fk.update(spec, buf, cfg, Hg, y, 2 * n, r_px, Rm, False, ws)
+    if nis != nis:
+        return -1, np.nan, 0.0, 0.0, 0
+    a_, b_, m = post_fit_ss(spec, buf, cams, cam, mB, idx, uv, Hs, uvh, depth, mm_per_px_per_m)
+    return n, nis, a_, b_, m
 
 
 def warm_up() -> None:
@@ -114,5 +168,6 @@ def warm_up() -> None:
 
     buf[B_PM:B_PM + N_ERR * N_ERR:N_ERR + 1] = 1e-4
     buf[2] = 1.0  # in front of the camera
-    correct_post_fit(spec, buf, cfg, cams, 0, mB, idx, np.full((2, 2), 250.0), Hs, np.zeros(8), uvh, depth, 0.25,
-                     np.zeros((0, 0)), np.zeros(update_ws_size(8)), 2.0)
+    for fn in (correct_post_fit, correct_post_fit_gated):
+        fn(spec, buf, cfg, cams, 0, mB, idx, np.full((2, 2), 250.0), Hs, np.zeros(8), uvh, depth, 0.25,
+           np.zeros((0, 0)), np.zeros(update_ws_size(8)), 2.0)

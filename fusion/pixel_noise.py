@@ -90,28 +90,119 @@ def fit_rss(Hp, y):  # pragma: no cover - compiled
     return max(r, 0.0) if np.isfinite(r) else np.nan
 
 
+# The estimator's state is a small float64 array, so that the tracker's compiled frame path
+# (fusion._batch_kernels.frame_run) and the Python methods below run the same njit functions on it
+# (one implementation): ``ns`` (N_NS) the running sums and counters, ``q`` (N_Q) the quantisation
+# counters, ``sch`` (N_SCH) the schedule as numbers (NoiseSchedule.as_array).
+NS_SUM, NS_DOF, NS_FITS, NS_OFFERED, NS_SIGMA = 0, 1, 2, 3, 4  # NS_SIGMA: NaN while there is no value
+N_NS = 5
+Q_SEEN, Q_INTEGER = 0, 1
+N_Q = 2
+(SC_MIN_DOF, SC_WINDOW_DOF, SC_EVERY_EARLY, SC_EVERY, SC_SUBSAMPLE, SC_FLOOR2_WHOLE, SC_FLOOR2_FINE, SC_CEILING2,
+ SC_N_MAX) = range(9)
+N_SCH = 9
+
+
+@njit(cache=True, nogil=True)
+def quant_observe(q, n_max, uv):  # pragma: no cover - compiled
+    """:meth:`QuantisationDetector.observe` of the coordinates ``uv`` (1-D float64) on ``q``."""
+    if q[Q_SEEN] < n_max:
+        c = 0
+        for v in uv:
+            if v == math.floor(v):  # (== np.round(v) for every float: integers, infinities; NaN neither)
+                c += 1
+        q[Q_SEEN] += len(uv)
+        q[Q_INTEGER] += c
+
+
+@njit(cache=True, nogil=True)
+def quant_quantum(q):  # pragma: no cover - compiled
+    """:attr:`QuantisationDetector.quantum_px` of ``q``."""
+    return 1.0 if q[Q_INTEGER] >= 0.99 * q[Q_SEEN] else 1.0 / 16.0
+
+
+@njit(cache=True, nogil=True)
+def noise_bounded(q, sch, var_px2):  # pragma: no cover - compiled
+    """:meth:`PixelNoiseEstimator.bounded` (the floors ``q^2/12 + floor^2`` of both quanta in ``sch``)."""
+    f2 = sch[SC_FLOOR2_WHOLE] if quant_quantum(q) == 1.0 else sch[SC_FLOOR2_FINE]
+    v = f2 if f2 > var_px2 else var_px2  # Python's max(var, floor2), min(., ceiling2): the same operands
+    c2 = sch[SC_CEILING2]
+    v = c2 if c2 < v else v
+    return math.sqrt(v)
+
+
+@njit(cache=True, nogil=True)
+def noise_wants(ns, sch):  # pragma: no cover - compiled
+    """:meth:`PixelNoiseEstimator.wants_frame` on ``ns``."""
+    ns[NS_OFFERED] += 1.0
+    return ns[NS_DOF] < sch[SC_MIN_DOF] or ns[NS_OFFERED] % sch[SC_SUBSAMPLE] == 0.0
+
+
+@njit(cache=True, nogil=True)
+def noise_add(ns, q, sch, rss_px2, dof):  # pragma: no cover - compiled
+    """:meth:`PixelNoiseEstimator.add` on ``ns`` (``dof`` an integer): whether the value was recomputed.
+    The counts are integers held exactly in float64 (below 2^53)."""
+    if dof <= 0 or not rss_px2 >= 0.0:
+        return False
+    min_dof, window = sch[SC_MIN_DOF], sch[SC_WINDOW_DOF]
+    thin = ns[NS_DOF] >= min_dof
+    ns[NS_SUM] += rss_px2
+    ns[NS_DOF] += dof
+    ns[NS_FITS] += 1.0
+    steady = ns[NS_DOF] >= window
+    sub = int(sch[SC_SUBSAMPLE])
+    every = max(1, int(sch[SC_EVERY]) // sub) if steady else int(sch[SC_EVERY_EARLY])
+    if thin and not steady:
+        every = max(1, every // sub)
+    if int(ns[NS_FITS]) % every != 0 or ns[NS_DOF] < min_dof:
+        return False
+    ns[NS_SIGMA] = noise_bounded(q, sch, ns[NS_SUM] / ns[NS_DOF])
+    if ns[NS_DOF] > window:  # forget slowly: a running window
+        scale = window / ns[NS_DOF]
+        ns[NS_SUM] *= scale
+        ns[NS_DOF] = math.floor(ns[NS_DOF] * scale)  # (Python's int() of a positive float)
+    return True
+
+
+@njit(cache=True, nogil=True)
+def noise_fit(ns, q, sch, H, y):  # pragma: no cover - compiled
+    """:meth:`PixelNoiseEstimator.fit` of the rows ``H (2k, 6)``, ``y (2k,)`` (k >= 4): :func:`fit_rss`,
+    then :func:`noise_add` with ``2k - 6`` dof."""
+    rss = fit_rss(H, y)
+    if not rss >= 0.0:
+        return False
+    return noise_add(ns, q, sch, rss, H.shape[0] - 6)
+
+
 class QuantisationDetector:
     """Whether blob coordinates come in whole pixels or finer, from the first ``n_max`` of them:
-    whole pixels when at least 99 % are integers (a finer quantum makes ~1/16 of them integer)."""
+    whole pixels when at least 99 % are integers (a finer quantum makes ~1/16 of them integer).
+    The counters are the array :attr:`q` (:func:`quant_observe`)."""
 
     def __init__(self, n_max: int = 4000):
         self.n_max = int(n_max)
+        self.q = np.zeros(N_Q)
         self.reset()
 
     def reset(self) -> None:
-        self.n_seen = 0
-        self.n_integer = 0
+        self.q[:] = 0.0
+
+    @property
+    def n_seen(self) -> int:
+        return int(self.q[Q_SEEN])
+
+    @property
+    def n_integer(self) -> int:
+        return int(self.q[Q_INTEGER])
 
     def observe(self, uv_px: np.ndarray) -> None:
-        if self.n_seen < self.n_max:
-            uv = np.asarray(uv_px, dtype=float)
-            self.n_seen += uv.size
-            self.n_integer += int(np.count_nonzero(uv == np.round(uv)))
+        if self.q[Q_SEEN] < self.n_max:
+            quant_observe(self.q, float(self.n_max), np.ascontiguousarray(uv_px, dtype=np.float64).reshape(-1))
 
     @property
     def quantum_px(self) -> float:
         """The detected quantum (whole pixels until something finer was seen)."""
-        return QUANTA_PX[0] if self.n_integer >= 0.99 * self.n_seen else QUANTA_PX[1]
+        return quant_quantum(self.q)
 
 
 @dataclass(frozen=True)
@@ -131,13 +222,26 @@ class NoiseSchedule:
     # 5 px is an order of magnitude above any honest blob noise and still a usable gate.
     ceiling_px: float = 5.0
 
+    def as_array(self, n_max: int = 4000) -> np.ndarray:
+        """The schedule as the numbers the njit functions read (``sch``, :data:`N_SCH`); the floors
+        ``q^2/12 + floor_px^2`` of both quanta and the squared ceiling computed here, by Python."""
+        a = np.zeros(N_SCH)
+        a[SC_MIN_DOF], a[SC_WINDOW_DOF], a[SC_EVERY_EARLY] = self.min_dof, self.window_dof, self.update_every_early
+        a[SC_EVERY], a[SC_SUBSAMPLE] = self.update_every, self.subsample
+        for k, q in ((SC_FLOOR2_WHOLE, QUANTA_PX[0]), (SC_FLOOR2_FINE, QUANTA_PX[1])):
+            a[k] = q * q / 12.0 + self.floor_px ** 2
+        a[SC_CEILING2] = self.ceiling_px ** 2
+        a[SC_N_MAX] = n_max
+        return a
+
 
 class PixelNoiseEstimator:
     """Running redundancy estimate of the pixel standard deviation (see the module docstring).
 
     ``prior_px`` is the rig's tuning: the value before any data (:meth:`preview` without fits),
     never a bound; the estimate lies between the quantisation floor and ``schedule.ceiling_px``.
-    ``sigma_px`` is ``None`` until ``min_dof`` degrees of freedom were seen."""
+    ``sigma_px`` is ``None`` until ``min_dof`` degrees of freedom were seen. The state is the
+    arrays :attr:`ns` and ``quantisation.q`` (the njit functions above run on them)."""
 
     def __init__(self, prior_px: float, schedule: NoiseSchedule | None = None):
         if not prior_px > 0.0:
@@ -147,25 +251,28 @@ class PixelNoiseEstimator:
             raise ValueError(f"NoiseSchedule.ceiling_px must be positive, got {self.schedule.ceiling_px}")
         self.prior_px = float(prior_px)
         self.quantisation = QuantisationDetector()
+        self.sch = self.schedule.as_array(self.quantisation.n_max)
+        self.ns = np.zeros(N_NS)
         self.reset()
 
     def reset(self) -> None:
-        self._sum = 0.0
-        self._dof = 0
-        self._fits = 0
-        self._offered = 0
-        self.sigma_px: float | None = None
+        self.ns[:] = 0.0
+        self.ns[NS_SIGMA] = math.nan
         self.quantisation.reset()
 
     @property
+    def sigma_px(self) -> float | None:
+        s = float(self.ns[NS_SIGMA])
+        return None if s != s else s
+
+    @property
     def dof(self) -> int:
-        return self._dof
+        return int(self.ns[NS_DOF])
 
     def wants_frame(self) -> bool:
         """Whether the next eligible frame should be fitted (thinned once a first value exists:
         the window then fills in ~30 s and the fit is not free)."""
-        self._offered += 1
-        return self._dof < self.schedule.min_dof or self._offered % self.schedule.subsample == 0
+        return noise_wants(self.ns, self.sch)
 
     def fit(self, uv_px: np.ndarray, uv_pred_px: np.ndarray, Hp: np.ndarray, blob_idx, marker_idx) -> bool:
         """Fit one camera's labelled blobs ``uv_px[blob_idx]`` against the predictions
@@ -174,12 +281,9 @@ class PixelNoiseEstimator:
         k = len(blob_idx)
         if k < 4:
             return False
-        H = np.ascontiguousarray(Hp[marker_idx]).reshape(2 * k, 6)
+        H = np.ascontiguousarray(Hp[marker_idx], dtype=np.float64).reshape(2 * k, 6)
         y = (np.asarray(uv_px)[blob_idx] - np.asarray(uv_pred_px)[marker_idx]).reshape(-1)
-        rss = fit_rss(H, np.ascontiguousarray(y))
-        if not rss >= 0.0:
-            return False
-        return self.add(rss, 2 * k - 6)
+        return noise_fit(self.ns, self.quantisation.q, self.sch, H, np.ascontiguousarray(y, dtype=np.float64))
 
     @property
     def ceiling_px(self) -> float:
@@ -195,15 +299,14 @@ class PixelNoiseEstimator:
         """``sigma_px`` for an estimated pixel variance: at least the quantisation noise of the
         coordinates (``q^2/12``, ``q`` detected from the data) plus the floor, at most the sanity
         bound."""
-        q = self.quantisation.quantum_px
-        floor2 = q * q / 12.0 + self.schedule.floor_px ** 2
-        return math.sqrt(min(max(var_px2, floor2), self.schedule.ceiling_px ** 2))
+        return noise_bounded(self.quantisation.q, self.sch, float(var_px2))
 
     def preview(self, rss_px2: float, dof: int) -> float:
         """The value :meth:`seed` would give with these fits (nothing is changed)."""
         if dof <= 0 or not math.isfinite(rss_px2):
             return self.sigma_px if self.sigma_px is not None else self.prior_px
-        return self.bounded((self._sum + rss_px2) / (self._dof + dof))
+        ns = self.ns
+        return self.bounded((ns[NS_SUM] + rss_px2) / (ns[NS_DOF] + dof))
 
     def seed(self, rss_px2: float, dof: int) -> float | None:
         """Take the fits of an initialisation now, whatever the schedule, so that a filter runs on the
@@ -216,30 +319,13 @@ class PixelNoiseEstimator:
         the noise known; found with the plain EKF of bench/plain_ekf.py, which is told the noise)."""
         if dof <= 0 or not math.isfinite(rss_px2):
             return None
-        self._sum += float(rss_px2)
-        self._dof += int(dof)
-        self.sigma_px = self.bounded(self._sum / self._dof)
+        ns = self.ns
+        ns[NS_SUM] += float(rss_px2)
+        ns[NS_DOF] += int(dof)
+        ns[NS_SIGMA] = self.bounded(ns[NS_SUM] / ns[NS_DOF])
         return self.sigma_px
 
     def add(self, rss_px2: float, dof: int) -> bool:
         """Add a residual sum of squares (px^2) with its degrees of freedom; whether
         :attr:`sigma_px` was recomputed."""
-        if dof <= 0 or not rss_px2 >= 0.0:
-            return False
-        sch = self.schedule
-        thin = self._dof >= sch.min_dof
-        self._sum += float(rss_px2)
-        self._dof += int(dof)
-        self._fits += 1
-        steady = self._dof >= sch.window_dof
-        every = max(1, sch.update_every // sch.subsample) if steady else sch.update_every_early
-        if thin and not steady:
-            every = max(1, every // sch.subsample)
-        if self._fits % every != 0 or self._dof < sch.min_dof:
-            return False
-        self.sigma_px = self.bounded(self._sum / self._dof)
-        if self._dof > sch.window_dof:  # forget slowly: a running window
-            scale = sch.window_dof / self._dof
-            self._sum *= scale
-            self._dof = int(self._dof * scale)
-        return True
+        return noise_add(self.ns, self.quantisation.q, self.sch, float(rss_px2), int(dof))

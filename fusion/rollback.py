@@ -20,10 +20,10 @@ ms at 50 Hz / 250 Hz), every late frame then removed the only snapshot after the
 the re-application grew to the whole history (a 30-s replay did not end). With the snapshots along
 the way a re-application spans the latency plus at most ``snapshot_every`` IMU samples.
 
-A replay's compiled IMU run (:meth:`fusion.tracker.Tracker.run_arrays`) logs its samples by their
-row in the replay's input arrays (:meth:`record_imu_run`, one call per run); :attr:`Rollback.source`
-turns such a row into its :class:`ImuSample` when a roll-back re-applies it (the same object the
-per-input path logs: equal values).
+A replay's compiled run (:meth:`fusion.tracker.Tracker.run_arrays`) logs its inputs -- IMU samples
+and the camera frames it took -- by their rows in the replay's input arrays (:meth:`record_run`, one
+call per run); :attr:`Rollback.source` turns such a row into its input (:class:`ImuSample` or
+camera observation) when a roll-back re-applies it (the object the per-input path logs: equal values).
 """
 from __future__ import annotations
 
@@ -34,8 +34,8 @@ from fusion.types import ImuSample
 
 
 class _Run:
-    """IMU samples logged by their input rows (:meth:`Rollback.record_imu_run`): sequence numbers
-    ``seq, seq + 1, ...``, rows ``row, row + 1, ...``, times ``t_s``."""
+    """Inputs logged by their rows (:meth:`Rollback.record_run`): sequence numbers ``seq, seq + 1, ...``,
+    rows ``row, row + 1, ...``, times ``t_s``."""
 
     __slots__ = ("seq", "row", "t_s")
 
@@ -53,8 +53,8 @@ class Rollback:
         self.snapshot_every = int(snapshot_every)
         self.clear()
 
-    #: input row -> :class:`ImuSample`, for the rows :meth:`record_imu_run` logged
-    source: Callable[[int], ImuSample] | None = None
+    #: input row -> the input (:class:`ImuSample`, camera observation), for the rows :meth:`record_run` logged
+    source: Callable[[int], Any] | None = None
 
     def clear(self) -> None:
         self._snaps: deque = deque()
@@ -84,17 +84,22 @@ class Rollback:
                     self._log.popleft()
 
     def record_imu_run(self, t_s: list[float], row0: int, snaps: list[tuple[int, Any]]) -> None:
-        """:meth:`record` of consecutive IMU samples at once (each moved the filter to its time
-        ``t_s[k]``), logged by their input rows ``row0, row0 + 1, ...`` (one log entry, split when a
-        roll-back reaches into it); ``snaps`` the ``(k, snapshot)`` taken after sample ``k`` (every
-        ``snapshot_every``-th IMU record, counted as :meth:`record` counts; there must be a snapshot
-        already). The same log and snapshots as one :meth:`record` per sample: the pruning by the
-        history, done once at the last snapshot, is the pruning at each (times increase), and an entry
-        kept because its last samples are recent holds older samples no roll-back asks for."""
+        """:meth:`record_run` of IMU samples only."""
+        self.record_run(t_s, row0, snaps, len(t_s))
+
+    def record_run(self, t_s: list[float], row0: int, snaps: list[tuple[int, Any]], n_imu: int) -> None:
+        """:meth:`record` of consecutive inputs at once (``n_imu`` IMU samples, each of which moved the
+        filter to its time, and camera frames at their times ``t_s[k]``), logged by their input rows
+        ``row0, row0 + 1, ...`` (one log entry, split when a roll-back reaches into it); ``snaps`` the
+        ``(k, snapshot)`` taken after input ``k``, an IMU sample (every ``snapshot_every``-th IMU record,
+        counted as :meth:`record` counts; there must be a snapshot already). The same log and snapshots
+        as one :meth:`record` per input: the pruning by the history, done once at the last snapshot, is
+        the pruning at each (times increase), and an entry kept because its last inputs are recent holds
+        older inputs no roll-back asks for."""
         seq0 = self._seq
         n = len(t_s)
         self._seq = seq0 + n
-        self._n_imu += n
+        self._n_imu += n_imu
         self._log.append((seq0 + n, t_s[-1], _Run(seq0 + 1, row0, t_s)))
         if snaps:
             for k, snap in snaps:
@@ -133,7 +138,7 @@ class Rollback:
         redo = []
         while self._log and self._log[-1][0] > seq0:
             e = self._log.pop()
-            if type(e[2]) is _Run:  # samples logged by their rows (record_imu_run): the part after seq0
+            if type(e[2]) is _Run:  # inputs logged by their rows (record_run): the part after seq0
                 run = e[2]
                 k0 = max(0, seq0 + 1 - run.seq)
                 for k in range(len(run.t_s) - 1, k0 - 1, -1):

@@ -142,6 +142,11 @@ FILTER_CLASSES: dict[str, type[InertialFilter]] = {
 assert (*FILTER_CLASSES, "optical") == FILTERS, "fusion.filters.FILTERS and the classes disagree"
 _EMPTY = np.zeros(0, dtype=np.intp)
 _EMPTY_F = np.zeros(0)
+_EMPTY_I64 = np.zeros(0, dtype=np.int64)
+_EMPTY_UV = np.zeros((0, 2))
+_EMPTY_CS = np.zeros((0, 7))
+_EMPTY_RM = np.zeros((0, 0))
+_EMPTY_FS = np.zeros(23)
 
 
 @dataclass(frozen=True)
@@ -218,6 +223,13 @@ def warm_track() -> None:
     """The tracker's own kernels (group ``track`` of :mod:`fusion._jit`): association, assignment,
     pixel-noise fits."""
     fit_rss(np.eye(8, 6), np.ones(8))
+    est = PixelNoiseEstimator(1.0)  # the estimator's njit functions on its arrays (fusion.pixel_noise)
+    est.quantisation.observe(np.ones(4))
+    est.wants_frame()
+    est.fit(np.ones((4, 2)), np.zeros((4, 2)), np.tile(np.eye(2, 6), (4, 1, 1)) + np.arange(24.0).reshape(4, 2, 3)
+            .repeat(2, axis=2) * 0.01, np.arange(4), np.arange(4))
+    est.add(1.0, 2)
+    est.bounded(1.0)
     associate(np.zeros((1, 2)), np.zeros((1, 2)), np.eye(2)[None], gate_d2=1.0)
     linear_sum_assignment(np.eye(2))
 
@@ -437,28 +449,44 @@ class Tracker:
         cams = [int(c) for c in np.asarray(arrays.camera).tolist()]
         starts = np.asarray(arrays.blob_start).tolist()
         kinds, ts, idx = kind.tolist(), t.tolist(), index.tolist()
-        self._batch = (ts, idx, W, Acc)
-        self._rollback.source = self._batch_imu
+        is_imu = kind == 0
+        imu_rows = np.flatnonzero(is_imu)
+        # the IMU samples by their ordinal (the clock and the recent samples count IMU samples only)
+        self._imu_rows = imu_rows.tolist()
+        self._imu_ts = t[imu_rows].tolist()
+        self._imu_ord = np.cumsum(is_imu) - is_imu
+        self._batch = (ts, idx, W, Acc, cams, starts, uv)
+        self._rollback.source = self._batch_input
         rows = EstimateRows(len(W) + 1, self._row_builder())
+        frames = False
         if tr.filter is not None:
             self._st = np.zeros(_bk.N_ST)
             self._ring = np.empty((self._RING, len(tr.filter._buf)))
             self._ring_pos = 0
+            self._snap_at = np.zeros(self._RING, dtype=np.int64)
+            frames = self._frames_allowed()
+            if frames:
+                self._frame_setup(_bk, arrays, uv)
+        self.frame_stats = np.zeros(_bk.N_HB if _bk is not None else 1, dtype=np.int64)
+        self._frames = frames
         args = (kind, t, index, W, Acc)
         n = len(kinds)
         step = self.step
         next_progress = 0
         i = 0
+        refused = -1  # the frame the last compiled run stopped at (step() takes it; no second try)
         while i < n:
             if progress is not None and i >= next_progress:
                 progress(i)
                 next_progress = i + 1024
+            if ((kinds[i] == 0 or frames and tr.active and i != refused) and tr.filter is not None
+                    and tr.initialized and self._batch_ok()):
+                i1 = self._imu_run(_bk, args, i, rows)
+                if i1 > i:
+                    refused = i1 if self._refused else -1
+                    i = i1
+                    continue
             if kinds[i] == 0:
-                if tr.filter is not None and tr.initialized and self._batch_ok():
-                    i1 = self._imu_run(_bk, args, i, rows)
-                    if i1 > i:
-                        i = i1
-                        continue
                 est = step(self._batch_imu(i))
             else:
                 j = idx[i]
@@ -470,9 +498,17 @@ class Tracker:
 
     def _batch_imu(self, i: int) -> ImuSample:
         """Input ``i`` of the arrays :meth:`run_arrays` runs, an IMU sample, as an object."""
-        ts, idx, W, Acc = self._batch
+        ts, idx, W, Acc = self._batch[:4]
         j = idx[i]
         return ImuSample(ts[i], W[j].copy(), Acc[j].copy())
+
+    def _batch_input(self, i: int):
+        """Input ``i`` of the arrays :meth:`run_arrays` runs as an object (the roll-back's source)."""
+        ts, idx, W, Acc, cams, starts, uv = self._batch
+        j = idx[i]
+        if self._imu_ord[i] < len(self._imu_rows) and self._imu_rows[self._imu_ord[i]] == i:
+            return ImuSample(ts[i], W[j].copy(), Acc[j].copy())
+        return CameraObservation(ts[i], cams[j], uv[starts[j]:starts[j + 1]].copy())
 
     def _row_builder(self):
         tr = self._primary
@@ -493,11 +529,134 @@ class Tracker:
                 return False
         return True
 
+    def _frames_allowed(self) -> bool:
+        """Whether the compiled runs may take the Sensor Unit's camera frames (:func:`fusion._batch_kernels
+        .camera_frame`): the unit alone with a direct filter, no time offset estimated or negative, no
+        hook that wants each frame's association or report (the console's)."""
+        tr = self._primary
+        f = tr.filter
+        return (f is not None and f.measurement == "pixels" and not self._tools and not self._ntd and not self._leads
+                and self.on_association is None and self._report_sink is None and tr.report_sink is None
+                and self.config.max_rejected_frames > 0)
+
+    _CTX_CAP = 1024  # row contexts of one compiled run (the run stops when they are used up)
+
+    def _frame_setup(self, _bk, arrays, uv) -> None:
+        """The arrays of the compiled frames (:meth:`run_arrays`)."""
+        tr = self._primary
+        f = tr.filter
+        n_cam = self._n_cam
+        window = self.config.nis_window
+        self._fr_cam = np.ascontiguousarray(arrays.camera, dtype=np.int64)
+        self._fr_start = np.ascontiguousarray(arrays.blob_start, dtype=np.int64)
+        self._fr_uv = uv
+        self._fr_uvflat = uv.reshape(-1)
+        self._fs = np.zeros(_bk.N_FS)
+        self._cam_st = np.zeros((n_cam, _bk.N_CS))
+        self._q_ord = np.zeros(n_cam, dtype=np.int64)
+        self._nisw = np.zeros((max(1, window), 2))
+        self._dts = np.zeros(self.camera_clock.window)
+        # the divergence test's limits by dof (Track._nis_limit: the same numbers) of a full window of pixel
+        # corrections (even dof from 2 per correction on; NaN elsewhere: the kernel hands such a frame back)
+        max_dof = max(1, window) * 2 * len(f.markers_B_m)
+        self._nis_lim = np.full(max_dof + 1, math.nan)
+        for d in range(2 * max(1, window), max_dof + 1, 2):
+            self._nis_lim[d] = tr._nis_limit(d)
+        self._mm_px = np.array([1e3 / c.fx for c in f.cameras])
+        self._ctx_out = np.zeros((self._CTX_CAP, _bk.N_CX + n_cam))
+
+    def _load_frame_state(self, _bk) -> None:
+        """The Python objects' state into the arrays of :func:`fusion._batch_kernels.camera_frame`."""
+        tr = self._primary
+        f = tr.filter
+        h = tr.health
+        fs = self._fs
+        cfg = self.config
+        clock = self.camera_clock
+        fs[_bk.F_TRACKING_SINCE] = tr.tracking_since
+        fs[_bk.F_SETTLE] = cfg.noise_settle_s
+        fs[_bk.F_ADAPTIVE] = 1.0 if cfg.adaptive_pixel_noise else 0.0
+        fs[_bk.F_REJ_TOTAL] = h.rejected_total
+        fs[_bk.F_N_CORR] = h.n_corrections
+        fs[_bk.F_LAST_NIS] = h.last_nis
+        fs[_bk.F_LAST_DOF] = h.last_dof
+        fs[_bk.F_NIS_SUM], fs[_bk.F_NIS_DOF] = tr._nis_sums
+        w = tr._nis_window
+        fs[_bk.F_NIS_N] = len(w)
+        if w:
+            self._nisw[:len(w)] = list(w)
+        fs[_bk.F_RMS_PX], fs[_bk.F_RMS_MM] = h.rms_px, h.rms_mm
+        cs = self._cam_st
+        cs[:] = 0.0
+        for c, v in h.markers_used.items():
+            if 0 <= c < self._n_cam:
+                cs[c, _bk.CS_MU], cs[c, _bk.CS_MU_SET] = v, 1.0
+        for c, v in h.rejected.items():
+            if 0 <= c < self._n_cam:
+                cs[c, _bk.CS_REJ], cs[c, _bk.CS_REJ_SET] = v, 1.0
+        q = list(h.quality.items())
+        fs[_bk.F_Q_LEN] = len(q)
+        for u, (c, (a, b, m)) in enumerate(q):
+            self._q_ord[u] = c
+            cs[c, _bk.CS_QA], cs[c, _bk.CS_QB], cs[c, _bk.CS_QN] = a, b, m
+        fs[_bk.F_SIGMA_FILTER] = f.params.sigma_px
+        fs[_bk.F_MIN_DEPTH] = f.params.min_depth_m
+        fs[_bk.F_GATE2] = self._gate2
+        fs[_bk.F_R_PX] = f._r_px
+        fs[_bk.F_CLK_LAST] = math.nan if clock._last_t is None else clock._last_t
+        dts = clock._dts
+        fs[_bk.F_CLK_N] = len(dts)
+        if dts:
+            self._dts[:len(dts)] = list(dts)
+        fs[_bk.F_CLK_TOL] = clock.tol_s
+        fs[_bk.F_INTERVAL] = math.nan if clock.interval_s is None else clock.interval_s
+        fs[_bk.F_N_FRAMES] = 0.0
+        fs[_bk.F_N_CORRECT] = 0.0
+
+    def _store_frame_state(self, _bk, n_frames: int) -> None:
+        """The arrays back into the Python objects after ``n_frames`` compiled frames (the inverse of
+        :meth:`_load_frame_state`; the filter's state, the estimator's and the roll-back's are the
+        caller's)."""
+        tr = self._primary
+        f = tr.filter
+        h = tr.health
+        fs = self._fs.tolist()
+        cs = self._cam_st.tolist()
+        for c in range(self._n_cam):
+            row = cs[c]
+            if row[_bk.CS_MU_SET]:
+                h.markers_used[c] = int(row[_bk.CS_MU])
+            if row[_bk.CS_REJ_SET]:
+                h.rejected[c] = int(row[_bk.CS_REJ])
+        h.quality = {c: (cs[c][_bk.CS_QA], cs[c][_bk.CS_QB], int(cs[c][_bk.CS_QN]))
+                     for c in self._q_ord[:int(fs[_bk.F_Q_LEN])].tolist()}
+        h.rms_px, h.rms_mm = fs[_bk.F_RMS_PX], fs[_bk.F_RMS_MM]
+        h.rejected_total = int(fs[_bk.F_REJ_TOTAL])
+        h.n_corrections = int(fs[_bk.F_N_CORR])
+        h.last_nis, h.last_dof = fs[_bk.F_LAST_NIS], int(fs[_bk.F_LAST_DOF])
+        w = tr._nis_window
+        w.clear()
+        w.extend((a, int(b)) for a, b in self._nisw[:int(fs[_bk.F_NIS_N])].tolist())
+        tr._nis_sums = (fs[_bk.F_NIS_SUM], int(fs[_bk.F_NIS_DOF]))
+        tr._last_used_t = float(self._st[_bk.ST_LAST_USED])
+        tr._rejected_run = 0
+        clock = self.camera_clock
+        n = int(fs[_bk.F_CLK_N])
+        dts = self._dts[:n].tolist()
+        clock._dts.clear()
+        clock._dts.extend(dts)
+        clock._sorted[:] = sorted(dts)
+        last = fs[_bk.F_CLK_LAST]
+        clock._last_t = None if last != last else last
+        self.n_frames += n_frames
+        f.n_correct += n_frames
+
     _RING = 256  # the snapshots of the compiled runs are rows of blocks of this many
 
     def _imu_run(self, _bk, args, i: int, rows: EstimateRows) -> int:
-        """The compiled run of IMU samples from input ``i`` (:func:`fusion._batch_kernels.imu_run`) and
-        its bookkeeping; the next input."""
+        """The compiled run from input ``i`` (:func:`fusion._batch_kernels.frame_run`: IMU samples, and
+        the Sensor Unit's ordinary camera frames when :meth:`_frames_allowed`) and its bookkeeping; the
+        next input."""
         tr = self._primary
         f = tr.filter
         st = self._st
@@ -508,6 +667,9 @@ class Tracker:
                      tr._last_used_t, to.lost_after_s, to.confirm_s, to.coast_after_s, self.config.max_sigma_p_m)
         else:
             st[_bk.ST_ACTIVE] = 0.0
+        frames = self._frames and active
+        if frames:
+            self._load_frame_state(_bk)
         r0 = rows.n
         every = self.config.snapshot_every
         if r0 + self._RING * every > len(rows.t_s):
@@ -517,35 +679,53 @@ class Tracker:
         rb = self._rollback
         n0 = rb.n_imu
         c = len(rows.contexts)
-        i1, r1, pending, n_steps, n_snaps, t_f = _bk.imu_run(
-            f._spec, f._buf, f._A, f._cfg, f._ws_pred, f._wm_pred, *args, i, f._t, rows.out, rows.t_s, rows.ctx, c, r0,
-            st, ring, pos, n0, every)
+        ctx0 = tr.row_context(self._n_cam)
+        noise = self.noise
+        i1, r1, pending, n_steps, n_snaps, t_f, _, n_fr, self._refused = _bk.frame_run(
+            f._spec, f._buf, f._A, f._cfg, f._ws_pred, f._wm_pred, *args, self._fr_cam if frames else _EMPTY_I64,
+            self._fr_start if frames else _EMPTY_I64, self._fr_uv if frames else _EMPTY_UV,
+            self._fr_uvflat if frames else _EMPTY_F, i, f._t, rows.out, rows.t_s, rows.ctx, c, r0, st, ring, pos,
+            self._snap_at, n0, every, frames, self._fs if frames else _EMPTY_FS, noise.ns, noise.quantisation.q,
+            noise.sch, f._cams, f.markers_B_m, f._idx_all, f._Hs_ws, f._y_ws, f._uvh_ws, f._depth_ws, f._ws_upd,
+            _EMPTY_RM, self._cam_st if frames else _EMPTY_CS, self._q_ord if frames else _EMPTY_I64,
+            self._nisw if frames else _EMPTY_CS, self._dts if frames else _EMPTY_F,
+            self._nis_lim if frames else _EMPTY_F, self._mm_px if frames else _EMPTY_F,
+            self._ctx_out if frames else _EMPTY_CS, self.frame_stats)
         if i1 == i:
             return i
         f._t = t_f
         f.n_predict += n_steps
-        self.n_imu += i1 - i
-        self._clock_pending.append((i, i1))
-        self._recent_pending.append((i, i1, tr.timeouts.init_span_s + 0.1))
-        k1 = i1 - pending  # the samples done here (the pending one is Python's below)
+        n_imu = r1 - r0  # IMU samples done (the pending one among them)
+        self.n_imu += n_imu
+        o0 = int(self._imu_ord[i])
+        self._clock_pending.append((o0, o0 + n_imu))
+        self._recent_pending.append((o0, o0 + n_imu, tr.timeouts.init_span_s + 0.1))
+        k1 = i1 - pending  # the inputs done here (the pending one is Python's below)
+        rows.contexts.append(ctx0)
+        if n_fr:
+            self._store_frame_state(_bk, n_fr)
+            status, loss = ctx0[0], ctx0[7]
+            nx = _bk.N_CX
+            for co in self._ctx_out[:n_fr].tolist():
+                rows.contexts.append((status, tuple([int(v) for v in co[nx:]]), co[_bk.CX_RMS_PX], co[_bk.CX_RMS_MM],
+                                      co[_bk.CX_NIS], int(co[_bk.CX_DOF]), co[_bk.CX_LAST_USED], loss))
         if k1 > i:
-            rows.contexts.append(tr.row_context(self._n_cam))
             t_run = self._batch[0][i:k1]
             snap_list = []
             if n_snaps:
                 # the block's rows are the snapshots' states (never written again: a full block is
                 # replaced by a new one, the old one lives while a snapshot refers to it)
-                m = (-(n0 + 1)) % every
                 name = tr.name
+                at = self._snap_at[:n_snaps].tolist()
                 for k in range(n_snaps):
-                    kk = m + k * every
+                    kk = at[k]
                     snap_list.append((kk, ((name, (t_run[kk], ring[pos + k])),) if active else ()))
                 pos += n_snaps
                 if pos == len(ring):
                     self._ring = np.empty_like(ring)
                     pos = 0
                 self._ring_pos = pos
-            rb.record_imu_run(t_run, i, snap_list)
+            rb.record_run(t_run, i, snap_list, n_imu - pending)
         rows.n = r1
         if pending:
             r = r1 - 1
@@ -556,7 +736,7 @@ class Tracker:
     def _flush_clock(self) -> None:
         """Tick the IMU clock with the samples :meth:`run_arrays` ran compiled (the last
         ``window + 2`` are enough: :meth:`fusion.frame_clock.FrameClock.tick_increasing`)."""
-        ts = self._batch[0]
+        ts = self._imu_ts  # (the pending runs are IMU ordinals)
         need = self.imu_clock.window + 2
         times: list[float] = []
         for i0, i1 in reversed(self._clock_pending):
@@ -577,7 +757,8 @@ class Tracker:
         that survives is built as objects. (Exact while fewer than the deque's 4096 samples fall in the
         kept span, ~0.3 s.)"""
         if self._recent_pending:
-            ts = self._batch[0]
+            ts = self._imu_ts  # (the pending runs are IMU ordinals)
+            rows = self._imu_rows
             dq = self._recent
             runs = self._recent_pending
             self._recent_pending = []
@@ -597,7 +778,7 @@ class Tracker:
                     pr += 1
             for a0, a1, _ in runs[pr:]:
                 for i in range(max(pp, a0), a1):
-                    dq.append(self._batch_imu(i))
+                    dq.append(self._batch_imu(rows[i]))
         return self._recent
 
     def _on_imu(self, imu: ImuSample) -> Estimate | None:

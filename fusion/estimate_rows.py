@@ -39,6 +39,9 @@ class EstimateRows:
         self.objects: dict[int, object] = {}
         self.n = 0
         self.builder = builder
+        #: camera frames by the path they took in :meth:`fusion.tracker.Tracker.run_arrays`: ``compiled``,
+        #: or why a compiled run handed one back to the per-input path (fusion._batch_kernels.HB_NAMES)
+        self.frame_paths: dict[str, int] = {}
 
     def __len__(self) -> int:
         return self.n

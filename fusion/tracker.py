@@ -494,6 +494,8 @@ class Tracker:
             if est is not None:
                 rows.add_object(est)
             i += 1
+        if _bk is not None:
+            rows.frame_paths = {_bk.HB_NAMES[k]: v for k, v in enumerate(self.frame_stats.tolist()) if v}
         return rows
 
     def _batch_imu(self, i: int) -> ImuSample:

@@ -264,3 +264,24 @@ if __name__ == "__main__":  # the interpreted run (NUMBA_DISABLE_JIT=1), for the
     from rig.io import default_rig
 
     np.savez(sys.argv[1], **_runs(default_rig()))
+
+
+def test_frame_run_interpreted_equals_compiled(thesis_rig, tmp_path):
+    """The replay with the camera frames compiled (:func:`fusion._batch_kernels.frame_run`,
+    :func:`~fusion._batch_kernels.camera_frame` and the pixel-noise estimator's njit functions) gives,
+    run as plain Python (``NUMBA_DISABLE_JIT=1``, the readable reference), the same rows, contexts,
+    estimator state, health and frame paths, bit for bit -- with most frames compiled and some handed back."""
+    import _frame_runs
+
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=os.pathsep.join([str(REPO), str(HERE)]))
+    out = tmp_path / "nojit.npz"
+    subprocess.run([sys.executable, str(HERE / "_frame_runs.py"), str(out)], check=True, cwd=str(REPO), env=env,
+                   timeout=900)
+    ref = dict(np.load(out))
+    got = _frame_runs.runs(thesis_rig)
+    assert set(got) == set(ref)
+    for k in got:
+        np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
+    for name in ("riekf", "mekf"):
+        paths = got[f"{name}.paths"]
+        assert paths[bk.HB_DONE] > 60 and paths[bk.HB_DONE + 1:].sum() > 5, paths

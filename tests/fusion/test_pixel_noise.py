@@ -1,5 +1,7 @@
 """Pixel noise from the redundancy of each frame: the fit against least squares, the estimate
 against the noise that was drawn, the bounds, the quantisation detector."""
+import math
+
 import numpy as np
 import pytest
 
@@ -89,3 +91,77 @@ def test_an_initialisation_seeds_the_estimate_at_once_and_preview_agrees():
     assert est.sigma_px is None and est.dof == 0  # preview changes nothing
     assert est.seed(rss, dof) == pytest.approx(0.45) == p and est.sigma_px == pytest.approx(0.45)
     assert est.dof == 20  # and the running window goes on from there
+
+
+class _SpecEstimator:
+    """The estimator as plain Python (its state in Python numbers), the specification the njit
+    functions on arrays must meet exactly."""
+
+    def __init__(self, sch: NoiseSchedule):
+        self.sch, self.sum, self.dof, self.fits, self.offered, self.sigma = sch, 0.0, 0, 0, 0, None
+        self.n_seen = self.n_integer = 0
+
+    def observe(self, uv):
+        if self.n_seen < 4000:
+            uv = np.asarray(uv, dtype=float)
+            self.n_seen += uv.size
+            self.n_integer += int(np.count_nonzero(uv == np.round(uv)))
+
+    def bounded(self, var):
+        q = 1.0 if self.n_integer >= 0.99 * self.n_seen else 1.0 / 16.0
+        return math.sqrt(min(max(var, q * q / 12.0 + self.sch.floor_px ** 2), self.sch.ceiling_px ** 2))
+
+    def wants(self):
+        self.offered += 1
+        return self.dof < self.sch.min_dof or self.offered % self.sch.subsample == 0
+
+    def add(self, rss, dof):
+        if dof <= 0 or not rss >= 0.0:
+            return False
+        sch = self.sch
+        thin = self.dof >= sch.min_dof
+        self.sum += float(rss)
+        self.dof += int(dof)
+        self.fits += 1
+        steady = self.dof >= sch.window_dof
+        every = max(1, sch.update_every // sch.subsample) if steady else sch.update_every_early
+        if thin and not steady:
+            every = max(1, every // sch.subsample)
+        if self.fits % every != 0 or self.dof < sch.min_dof:
+            return False
+        self.sigma = self.bounded(self.sum / self.dof)
+        if self.dof > sch.window_dof:
+            scale = sch.window_dof / self.dof
+            self.sum *= scale
+            self.dof = int(self.dof * scale)
+        return True
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_the_array_estimator_is_the_python_specification(seed):
+    """PixelNoiseEstimator / QuantisationDetector (state in float64 arrays, njit functions the compiled
+    frame path calls too) against the plain-Python specification: the same decisions and the same
+    numbers, bit for bit, over thousands of random fits (whole-pixel and 1/16-px blobs, the running
+    window's forgetting, a seed, non-finite and zero-dof fits)."""
+    rng = np.random.default_rng(seed)
+    sch = NoiseSchedule(min_dof=40, window_dof=300, update_every_early=3, update_every=10, subsample=3)
+    est, spec = PixelNoiseEstimator(2.0, sch), _SpecEstimator(sch)
+    for k in range(3000):
+        uv = rng.uniform(0, 1000, (4, 2))
+        uv = np.round(uv * 16) / 16 if seed == 2 and k > 50 else np.round(uv)
+        est.quantisation.observe(uv)
+        spec.observe(uv)
+        assert est.wants_frame() == spec.wants()
+        rss, dof = float(rng.chisquare(10) * 0.3), int(rng.integers(-1, 12))
+        if k % 97 == 0:
+            rss = math.nan
+        assert est.add(rss, dof) == spec.add(rss, dof), k
+        if k == 1000:  # an initialisation's seed
+            spec.sum += 4.0
+            spec.dof += 10
+            spec.sigma = spec.bounded(spec.sum / spec.dof)
+            assert est.seed(4.0, 10) == spec.sigma
+        assert (est.sigma_px, est.dof, est.quantisation.n_seen, est.quantisation.n_integer) == (
+            spec.sigma, spec.dof, spec.n_seen, spec.n_integer), k
+        assert est.preview(1.5, 6) == spec.bounded((spec.sum + 1.5) / (spec.dof + 6))
+    assert spec.sigma is not None and est.quantisation.quantum_px == (1.0 if seed == 1 else 1.0 / 16.0)

@@ -206,6 +206,17 @@ def test_replay_arrays_give_the_step_estimates(thesis_rig, case):
             assert h["losses"] >= 1 and h["initialisations"] >= 2 and len(rows.objects) >= 2
     if case == "riekf-latency":
         assert h["out_of_sequence_applied"] > 100
+    # the camera frames the compiled runs took (fusion._batch_kernels.camera_frame): most of the Sensor
+    # Unit's frames where its direct filter tracks alone, none where something else must see each frame
+    compiled = rows.frame_paths.get("compiled", 0)
+    if case in ("riekf-occluded", "mekf-occluded", "liekf-occluded", "liekf-distorted"):
+        assert compiled > 0.4 * h["camera_frames"], rows.frame_paths
+        if case.endswith("occluded"):  # and frames handed back (no blob while hidden) left the same estimates
+            assert rows.frame_paths.get("no blob", 0) > 20, rows.frame_paths
+    elif case == "riekf-latency":  # every frame late: the roll-back's (re-applying compiled runs' frames)
+        assert compiled == 0 and rows.frame_paths.get("late", 0) > 100, rows.frame_paths
+    else:  # indirect, held frames, estimated time offset, several bodies: not compiled
+        assert compiled == 0, rows.frame_paths
     # a second replay of the same arrays gives the same rows (nothing kept from the first)
     again = Tracker(rig, filter_name, params).run_arrays(InputArrays.from_inputs(to_inputs(decode_bytes(data)[0], rig)))
     k = rows.ctx[:rows.n] >= 0

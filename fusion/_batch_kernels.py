@@ -16,6 +16,12 @@ nothing held yet), the rows or snapshot space full -- and after the sample at wh
 would change (``pending``: propagated and its row written, the rest is Python's). The numbers are
 those of the per-sample calls bit for bit (the same kernels; ``tests/fusion/test_batch_kernels.py``).
 
+:func:`frame_run` is that run with the Sensor Unit's ordinary camera frames in it
+(:func:`camera_frame`: what :meth:`fusion.tracker.Tracker.step` does with such a frame, on the
+tracker's state as arrays -- the pixel-noise estimator's own, :mod:`fusion.pixel_noise`); a frame
+it cannot take exactly as the per-input path would is left untouched and the run returns there
+(``tests/pipeline/test_replay_rows.py``: the estimates and health of one ``step()`` per input).
+
 Compiled at install in the ``filter`` group of :mod:`fusion._jit`.
 """
 from __future__ import annotations
@@ -26,7 +32,7 @@ import numpy as np
 from numba import njit
 
 from fusion import _kernels as _fk
-from fusion._layout import B_HELD, C_GAP, C_TOL, N_POSE_OUT, O_POSE_P
+from fusion._layout import B_HELD, C_GAP, C_R, C_TOL, N_POSE_OUT, O_POSE_P
 from fusion._track_kernels import correct_post_fit, fill_pose, gate_blobs
 from fusion.pixel_noise import NS_SIGMA, SC_N_MAX, noise_fit, noise_wants, quant_observe
 
@@ -115,23 +121,24 @@ def imu_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, i0, t0, rows, row
 # the Python objects by the tracker around each run (Tracker._load_frame_state / _store_frame_state)
 (F_TRACKING_SINCE, F_SETTLE, F_ADAPTIVE, F_REJ_TOTAL, F_N_CORR, F_LAST_NIS, F_LAST_DOF, F_NIS_SUM, F_NIS_DOF,
  F_NIS_N, F_RMS_PX, F_RMS_MM, F_Q_LEN, F_SIGMA_FILTER, F_MIN_DEPTH, F_GATE2, F_R_PX, F_CLK_LAST, F_CLK_N,
- F_CLK_TOL, F_INTERVAL, F_N_FRAMES, F_N_CORRECT) = range(23)
-N_FS = 23
+ F_CLK_TOL, F_INTERVAL, F_N_FRAMES, F_N_CORRECT, F_REJ_RUN, F_MAX_REJECTED, F_LATENCY, F_CFG_COAST,
+ F_CFG_COAST_FRAMES, F_CFG_LOST, F_CFG_LOST_FRAMES, F_CFG_CONFIRM, F_CFG_CONFIRM_FRAMES) = range(32)
+N_FS = 32
 # ``cam_st`` (float64, (n_cam, N_CS)): per camera, the health's markers used, rejected blobs (each with
 # whether the dict has the camera) and the last correction's quality (TrackHealth.set_quality)
 CS_MU, CS_MU_SET, CS_REJ, CS_REJ_SET, CS_QA, CS_QB, CS_QN = range(7)
 N_CS = 7
 # ``ctx_out`` (float64, (cap, N_CX + n_cam)): the row context after each compiled frame
-# (Track.row_context; the status and loss reason do not change in a run), then the markers used per camera
-CX_RMS_PX, CX_RMS_MM, CX_NIS, CX_DOF, CX_LAST_USED = range(5)
-N_CX = 5
+# (Track.row_context; the loss reason does not change in a run), then the markers used per camera
+CX_RMS_PX, CX_RMS_MM, CX_NIS, CX_DOF, CX_LAST_USED, CX_STATUS = range(6)
+N_CX = 6
 # why a frame went back to Python (counts in ``hb``; 0: frames compiled)
-(HB_DONE, HB_OFF, HB_CLOCK, HB_LATE, HB_CAMERA, HB_PROPAGATION, HB_EMPTY, HB_ASSOCIATION, HB_NONE, HB_SIGMA,
- HB_UPDATE, HB_DIVERGENCE, HB_STATUS, HB_SPACE) = range(14)
-N_HB = 14
-HB_NAMES = ("compiled", "not allowed", "frame interval moves", "late", "camera", "propagation", "no blob",
-            "association", "nothing associated", "pixel noise moves", "update refused", "divergence", "status",
-            "space")
+(HB_DONE, HB_OFF, HB_CLOCK, HB_LATE, HB_CAMERA, HB_PROPAGATION, HB_ASSOCIATION, HB_SIGMA, HB_UPDATE,
+ HB_DIVERGENCE, HB_STATUS, HB_SPACE) = range(12)
+HB_UNUSED = 12  # (not a reason: frames compiled that used no marker -- no blob, none associated)
+N_HB = 13
+HB_NAMES = ("compiled", "not allowed", "frame clock", "late", "camera", "propagation", "association",
+            "pixel noise moves", "update refused", "divergence test", "status", "space", "compiled, no marker used")
 
 
 @njit(**_JIT)
@@ -152,119 +159,183 @@ def clock_interval(dts, n, window, dt):
 
 
 @njit(**_JIT)
+def square_as_pow(s):
+    """``(s * s, ok)``: ``ok`` when ``s * s`` (correctly rounded) is certainly what Python's ``s ** 2``
+    gives. CPython's ``**`` calls the C library's ``pow``, which is not correctly rounded (glibc: an
+    error below 0.52 ulp; it differs from ``s * s`` for ~0.08 % of pixel noises in [0.05, 5]); the
+    filter's ``sigma_px ** 2`` (FilterParams -> InertialFilter.params) must be bit for bit the same, so
+    the square is trusted only when the exact square (Dekker's product: ``s * s - p`` exactly) lies
+    more than 0.02 ulp from a rounding midpoint -- then every result within 0.52 ulp is ``p``. Else
+    (~4 %) the caller leaves the frame to Python."""
+    p = s * s
+    c = 134217729.0 * s  # Veltkamp's split: s = hi + lo, 26 bits each
+    hi = c - (c - s)
+    lo = s - hi
+    e = ((hi * hi - p) + 2.0 * hi * lo) + lo * lo
+    if not (math.isfinite(p) and p > 2.2250738585072014e-308):
+        return p, False
+    _, ex = math.frexp(p)
+    return p, abs(e) < 0.48 * math.ldexp(1.0, ex - 53)
+
+
+@njit(**_JIT)
 def camera_frame(spec, buf, A, cfg, ws, wm, t_f, cam, y, yflat, t0, fs, st, ns, q, sch, cams, mB, idx_all, Hs,
                  y_ws, uvh, depth, ws_upd, rm, S, buf_save, ns_new, q_new, Hf, yf, uvk, row, cam_st, q_ord, nisw,
                  dts, nis_lim, mm_px):
     """One ordinary camera frame of the Sensor Unit alone at device time ``t_f`` (camera ``cam``,
     blobs ``y (m, 2)``, ``yflat`` the same flat; filter time ``t0``), or nothing: what
-    :meth:`fusion.tracker.Tracker.step` does with it -- the camera clock's tick, the propagation to
-    the frame (zero-order hold: :func:`fusion._kernels.integrate_held`), :func:`fusion._track_kernels
-    .gate_blobs`, the quantisation detector and the pixel-noise fit (:mod:`fusion.pixel_noise`'s njit
-    functions), :func:`fusion._track_kernels.correct_post_fit`, the health and the status machine --
-    when the frame is ordinary; otherwise nothing changes (``buf`` restored) and the frame is
-    Python's. Returns ``(code, t, steps)``: :data:`HB_DONE` or why not, the filter time, steps."""
+    :meth:`fusion.tracker.Tracker.step` does with it -- the camera clock's tick (a moved interval
+    moves the status limits, :class:`fusion.track.TrackTimeouts`), the propagation to the frame
+    (zero-order hold: :func:`fusion._kernels.integrate_held`), :func:`fusion._track_kernels.gate_blobs`,
+    the quantisation detector and the pixel-noise fit (:mod:`fusion.pixel_noise`'s njit functions),
+    :func:`fusion._track_kernels.correct_post_fit`, the health and the status machine (tracking and
+    coasting; a frame without blobs or with none associated is booked as one) -- when the frame is
+    ordinary; otherwise nothing changes (``buf`` restored) and the frame is Python's. Returns
+    ``(code, t, steps, moved)``: :data:`HB_DONE` or why not, the filter time, integration steps, and
+    whether the frame interval or the filter's pixel noise moved (the run then ends: the caller sets
+    the new limits, the filter's parameters; ``cfg`` holds the new ``sigma_px^2`` already)."""
     tol = cfg[C_TOL]
     if not math.isfinite(t_f):
-        return HB_PROPAGATION, t0, 0
-    # the camera clock (Tracker._on_camera): its interval must not move (the timeouts follow it)
+        return HB_PROPAGATION, t0, 0, False
+    # the camera clock (Tracker._on_camera)
     clk_last = fs[F_CLK_LAST]
     clk_tick = False
+    iv = fs[F_INTERVAL]
     if clk_last == clk_last:
         dtc = t_f - clk_last
         if dtc < -fs[F_CLK_TOL]:
-            return HB_CLOCK, t0, 0
+            return HB_CLOCK, t0, 0, False
         if dtc > fs[F_CLK_TOL]:
             iv = clock_interval(dts, int(fs[F_CLK_N]), dts.shape[0], dtc)
-            if not iv == fs[F_INTERVAL]:
-                return HB_CLOCK, t0, 0
             clk_tick = True
+    moved_iv = not iv == fs[F_INTERVAL]
+    if moved_iv and not iv == iv:
+        return HB_CLOCK, t0, 0, False
     # Tracker._correct_direct: a late frame is the roll-back's
     if t_f < t0 - tol:
-        return HB_LATE, t0, 0
+        return HB_LATE, t0, 0, False
     if cam < 0 or cam >= cams.shape[0]:
-        return HB_CAMERA, t0, 0
+        return HB_CAMERA, t0, 0, False
     m = y.shape[0]
-    if m == 0:
-        return HB_EMPTY, t0, 0
     # InertialFilter.propagate_to(t_f) without the next sample (the zero-order hold)
     dt = t_f - t0
     moved = dt > tol
     if moved and (dt > cfg[C_GAP] or buf[B_HELD] == 0.0):
-        return HB_PROPAGATION, t0, 0
+        return HB_PROPAGATION, t0, 0, False
     buf_save[:] = buf
     steps = 0
     t1 = t0
     if moved:
         steps = _fk.integrate_held(spec, buf, A, cfg, ws, wm, dt)
         t1 = t_f
-    d2, matching, spd, bi, mj, rej, dv = gate_blobs(spec, buf, cfg, cams, cam, mB, idx_all, Hs, uvh, depth, S, y,
-                                                    fs[F_MIN_DEPTH], fs[F_GATE2])
-    k = len(bi)
-    code = HB_DONE
-    if not (spd and matching):
-        code = HB_ASSOCIATION
-    elif k == 0:
-        code = HB_NONE
-    if code != HB_DONE:
-        buf[:] = buf_save
-        return code, t0, 0
-    # the quantisation detector and the pixel-noise estimate (Tracker._observe_noise), before the correction
     ns_new[:] = ns
     q_new[:] = q
-    if fs[F_ADAPTIVE] != 0.0:
-        quant_observe(q_new, sch[SC_N_MAX], yflat)
-        wanted = noise_wants(ns_new, sch)
-        if wanted and k >= 4 and st[ST_CODE] == CODE_TRACKING and not t_f - fs[F_TRACKING_SINCE] < fs[F_SETTLE]:
+    adaptive = fs[F_ADAPTIVE] != 0.0
+    sigma_moved = False
+    keep_r = cfg[C_R]
+    keep_sigma = fs[F_SIGMA_FILTER]
+    keep_r_px = fs[F_R_PX]
+    k = 0
+    n = 0
+    n_rej = 0
+    n_blobs = 0  # what counts towards "blobs seen but none associated" (Track.after_correction)
+    nis = np.nan
+    qa = qb = 0.0
+    qn = 0
+    if m > 0:
+        d2, matching, spd, bi, mj, rej, dv = gate_blobs(spec, buf, cfg, cams, cam, mB, idx_all, Hs, uvh, depth, S, y,
+                                                        fs[F_MIN_DEPTH], fs[F_GATE2])
+        if not (spd and matching):
+            buf[:] = buf_save
+            return HB_ASSOCIATION, t0, 0, False
+        k = len(bi)
+        if adaptive:  # the quantisation detector: every frame with blobs, after the association
+            quant_observe(q_new, sch[SC_N_MAX], yflat)
+        if k == 0:
+            n_rej = m
+            n_blobs = m
+        else:
+            # the pixel-noise estimate (Tracker._observe_noise), before the correction
+            if adaptive:
+                wanted = noise_wants(ns_new, sch)
+                if (wanted and k >= 4 and st[ST_CODE] == CODE_TRACKING
+                        and not t_f - fs[F_TRACKING_SINCE] < fs[F_SETTLE]):
+                    for p in range(k):
+                        b = bi[p]
+                        j = mj[p]
+                        for c in range(2):
+                            for u in range(6):
+                                Hf[2 * p + c, u] = Hs[2 * j + c, u]
+                            yf[2 * p + c] = y[b, c] - uvh[j, c]
+                    if noise_fit(ns_new, q_new, sch, Hf[:2 * k], yf[:2 * k]):
+                        s = ns_new[NS_SIGMA]
+                        if abs(s - fs[F_SIGMA_FILTER]) > 0.002 * s:  # Tracker._apply_sigma: the filter's R
+                            r, ok = square_as_pow(s)
+                            if not ok:
+                                buf[:] = buf_save
+                                return HB_SIGMA, t0, 0, False
+                            sigma_moved = True  # from this frame's correction on (the gating's was the old)
+                            cfg[C_R] = r
+                            fs[F_SIGMA_FILTER] = s
+                            fs[F_R_PX] = r
+            # Track.correct: the correction and its post-fit residual
             for p in range(k):
-                b = bi[p]
-                j = mj[p]
-                for c in range(2):
-                    for u in range(6):
-                        Hf[2 * p + c, u] = Hs[2 * j + c, u]
-                    yf[2 * p + c] = y[b, c] - uvh[j, c]
-            if noise_fit(ns_new, q_new, sch, Hf[:2 * k], yf[:2 * k]):
-                s = ns_new[NS_SIGMA]
-                if abs(s - fs[F_SIGMA_FILTER]) > 0.002 * s:  # Tracker._apply_sigma replaces the filter's
-                    buf[:] = buf_save
-                    return HB_SIGMA, t0, 0
-    # Track.correct: the correction and its post-fit residual
-    for p in range(k):
-        uvk[p, 0] = y[bi[p], 0]
-        uvk[p, 1] = y[bi[p], 1]
-    n, nis, qa, qb, qn = correct_post_fit(spec, buf, cfg, cams, cam, mB, mj, uvk[:k], Hs, y_ws, uvh, depth,
-                                          fs[F_R_PX], rm, ws_upd, mm_px[cam])
-    if n <= 0:
-        buf[:] = buf_save
-        return HB_UPDATE, t0, 0
-    n_rej = k - n + len(rej)
+                uvk[p, 0] = y[bi[p], 0]
+                uvk[p, 1] = y[bi[p], 1]
+            n, nis, qa, qb, qn = correct_post_fit(spec, buf, cfg, cams, cam, mB, mj, uvk[:k], Hs, y_ws, uvh, depth,
+                                                  fs[F_R_PX], rm, ws_upd, mm_px[cam])
+            if n <= 0:
+                buf[:] = buf_save
+                cfg[C_R], fs[F_SIGMA_FILTER], fs[F_R_PX] = keep_r, keep_sigma, keep_r_px
+                return HB_UPDATE, t0, 0, False
+            n_rej = k - n + len(rej)
+            n_blobs = m
     dof = 2 * n
     # Track.after_correction: the NIS window's divergence test
     W = nisw.shape[0]
     cnt = int(fs[F_NIS_N])
     s_nis, s_dof = fs[F_NIS_SUM], fs[F_NIS_DOF]
-    if cnt == W:
-        s_nis -= nisw[0, 0]
-        s_dof -= nisw[0, 1]
-    s_nis += nis
-    s_dof += dof
-    if cnt + 1 >= W:
-        kd = int(s_dof)
-        lim = nis_lim[kd] if kd < nis_lim.shape[0] else np.nan
-        if not lim == lim or s_nis > lim:  # (NaN: a limit not tabled)
-            buf[:] = buf_save
-            return HB_DIVERGENCE, t0, 0
     last_used = st[ST_LAST_USED]
-    if t_f > last_used:
-        last_used = t_f
-    # the status machine at the filter time (Track.update_status): unchanged, else Python's
-    fill_pose(spec, buf, cfg, row)
-    keep = st[ST_LAST_USED]
+    rej_run = fs[F_REJ_RUN]
+    if n > 0:
+        if cnt == W:
+            s_nis -= nisw[0, 0]
+            s_dof -= nisw[0, 1]
+        s_nis += nis
+        s_dof += dof
+        if cnt + 1 >= W:
+            kd = int(s_dof)
+            lim = nis_lim[kd] if kd < nis_lim.shape[0] else np.nan
+            if not lim == lim or s_nis > lim:  # (NaN: a limit not tabled)
+                buf[:] = buf_save
+                cfg[C_R], fs[F_SIGMA_FILTER], fs[F_R_PX] = keep_r, keep_sigma, keep_r_px
+                return HB_DIVERGENCE, t0, 0, False
+        if t_f > last_used:
+            last_used = t_f
+        rej_run = 0.0
+    elif n_blobs >= 3:
+        rej_run += 1.0
+    # the status machine at the filter time (Track.update_status), with the limits of a moved interval
+    # (TrackTimeouts.from_interval); tracking <-> coasting here, anything else Python's
+    keep = st.copy()
     st[ST_LAST_USED] = last_used
-    if status_after(t1, row, st) != st[ST_CODE]:
-        st[ST_LAST_USED] = keep
+    if moved_iv:
+        lat = fs[F_LATENCY]
+        st[ST_COAST] = max(fs[F_CFG_COAST], fs[F_CFG_COAST_FRAMES] * iv) + lat
+        st[ST_LOST] = max(fs[F_CFG_LOST], fs[F_CFG_LOST_FRAMES] * iv) + lat
+        st[ST_CONFIRM] = max(fs[F_CFG_CONFIRM], fs[F_CFG_CONFIRM_FRAMES] * iv) + lat
+    fill_pose(spec, buf, cfg, row)
+    code = status_after(t1, row, st)
+    if code < 0.0 or rej_run >= fs[F_MAX_REJECTED]:
+        st[:] = keep
         buf[:] = buf_save
-        return HB_STATUS, t0, 0
-    # commit: the clock, the estimator, the health
+        cfg[C_R], fs[F_SIGMA_FILTER], fs[F_R_PX] = keep_r, keep_sigma, keep_r_px
+        return HB_STATUS, t0, 0, False
+    # commit: the status, the clock, the estimator, the health
+    if code != st[ST_CODE]:
+        if code == CODE_TRACKING:
+            fs[F_TRACKING_SINCE] = t1
+        st[ST_CODE] = code
     if clk_tick:
         nc = int(fs[F_CLK_N])
         if nc == dts.shape[0]:
@@ -276,56 +347,61 @@ def camera_frame(spec, buf, A, cfg, ws, wm, t_f, cam, y, yflat, t0, fs, st, ns, 
             fs[F_CLK_N] = nc + 1
     if clk_tick or clk_last != clk_last:
         fs[F_CLK_LAST] = t_f
+    fs[F_INTERVAL] = iv
     ns[:] = ns_new
     q[:] = q_new
-    # TrackHealth.set_quality (the sums over the cameras in the dict's order)
+    # TrackHealth.set_quality (the sums over the cameras in the dict's order); with nothing used, a
+    # camera's last quality is cleared
     ql = int(fs[F_Q_LEN])
     have = False
     for u in range(ql):
         if q_ord[u] == cam:
             have = True
-    if not have:
-        q_ord[ql] = cam
-        ql += 1
-        fs[F_Q_LEN] = ql
-    cam_st[cam, CS_QA] = qa
-    cam_st[cam, CS_QB] = qb
-    cam_st[cam, CS_QN] = qn
-    sa = 0.0
-    sb = 0.0
-    n_all = 0.0
-    for u in range(ql):
-        c = q_ord[u]
-        sa += cam_st[c, CS_QA]
-        sb += cam_st[c, CS_QB]
-        n_all += cam_st[c, CS_QN]
-    if n_all != 0.0:
-        fs[F_RMS_PX] = math.sqrt(sa / n_all)
-        fs[F_RMS_MM] = math.sqrt(sb / n_all)
-    else:
-        fs[F_RMS_PX] = np.nan
-        fs[F_RMS_MM] = np.nan
+    if n > 0 or (have and cam_st[cam, CS_QN] != 0.0):
+        if not have:
+            q_ord[ql] = cam
+            ql += 1
+            fs[F_Q_LEN] = ql
+        cam_st[cam, CS_QA] = qa
+        cam_st[cam, CS_QB] = qb
+        cam_st[cam, CS_QN] = qn
+        sa = 0.0
+        sb = 0.0
+        n_all = 0.0
+        for u in range(ql):
+            c = q_ord[u]
+            sa += cam_st[c, CS_QA]
+            sb += cam_st[c, CS_QB]
+            n_all += cam_st[c, CS_QN]
+        if n_all != 0.0:
+            fs[F_RMS_PX] = math.sqrt(sa / n_all)
+            fs[F_RMS_MM] = math.sqrt(sb / n_all)
+        else:
+            fs[F_RMS_PX] = np.nan
+            fs[F_RMS_MM] = np.nan
     cam_st[cam, CS_MU] = n
     cam_st[cam, CS_MU_SET] = 1.0
     cam_st[cam, CS_REJ] = n_rej
     cam_st[cam, CS_REJ_SET] = 1.0
     fs[F_REJ_TOTAL] += n_rej
-    fs[F_N_CORR] += 1.0
-    fs[F_LAST_NIS] = nis
-    fs[F_LAST_DOF] = dof
-    if cnt == W:
-        for u in range(W - 1):
-            nisw[u, 0] = nisw[u + 1, 0]
-            nisw[u, 1] = nisw[u + 1, 1]
-        cnt -= 1
-    nisw[cnt, 0] = nis
-    nisw[cnt, 1] = dof
-    fs[F_NIS_N] = cnt + 1
-    fs[F_NIS_SUM] = s_nis
-    fs[F_NIS_DOF] = s_dof
+    fs[F_REJ_RUN] = rej_run
+    if n > 0:
+        fs[F_N_CORR] += 1.0
+        fs[F_LAST_NIS] = nis
+        fs[F_LAST_DOF] = dof
+        if cnt == W:
+            for u in range(W - 1):
+                nisw[u, 0] = nisw[u + 1, 0]
+                nisw[u, 1] = nisw[u + 1, 1]
+            cnt -= 1
+        nisw[cnt, 0] = nis
+        nisw[cnt, 1] = dof
+        fs[F_NIS_N] = cnt + 1
+        fs[F_NIS_SUM] = s_nis
+        fs[F_NIS_DOF] = s_dof
+        fs[F_N_CORRECT] += 1.0
     fs[F_N_FRAMES] += 1.0
-    fs[F_N_CORRECT] += 1.0
-    return HB_DONE, t1, steps
+    return HB_DONE, t1, steps, moved_iv or sigma_moved
 
 
 @njit(**_JIT)
@@ -374,7 +450,7 @@ def frame_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, frame_cam, blob
                 break
             j = index[i]
             b0, b1 = blob_start[j], blob_start[j + 1]
-            c, t1, s_ = camera_frame(spec, buf, A, cfg, ws, wm, t[i], frame_cam[j], uv[b0:b1], uvflat[2 * b0:2 * b1],
+            c, t1, s_, moved_iv = camera_frame(spec, buf, A, cfg, ws, wm, t[i], frame_cam[j], uv[b0:b1], uvflat[2 * b0:2 * b1],
                                      t0, fs, st, ns, q, sch, cams, mB, idx_all, Hs, y_ws, uvh, depth, ws_upd, rm, S,
                                      buf_save, ns_new, q_new, Hf, yf, uvk, row, cam_st, q_ord, nisw, dts, nis_lim,
                                      mm_px)
@@ -384,7 +460,11 @@ def frame_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, frame_cam, blob
                 break
             t0 = t1
             n_steps += s_
+            if cam_st[frame_cam[j], CS_MU] == 0.0:
+                hb[HB_UNUSED] += 1
+            code = st[ST_CODE]
             co = ctx_out[n_fr]
+            co[CX_STATUS] = code
             co[CX_RMS_PX] = fs[F_RMS_PX]
             co[CX_RMS_MM] = fs[F_RMS_MM]
             co[CX_NIS] = fs[F_LAST_NIS]
@@ -395,6 +475,8 @@ def frame_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, frame_cam, blob
             n_fr += 1
             ctx += 1
             i += 1
+            if moved_iv:  # the caller sets the new limits (and the initialisation's span), the filter's sigma_px
+                break
             continue
         t1 = t[i]
         j = index[i]

@@ -95,6 +95,7 @@ import math
 from bisect import bisect_left
 from collections import deque
 from collections.abc import Callable
+from itertools import repeat
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -146,7 +147,8 @@ _EMPTY_I64 = np.zeros(0, dtype=np.int64)
 _EMPTY_UV = np.zeros((0, 2))
 _EMPTY_CS = np.zeros((0, 7))
 _EMPTY_RM = np.zeros((0, 0))
-_EMPTY_FS = np.zeros(23)
+#: fusion._batch_kernels' status codes (pipeline.arrays.STATUS_CODE) of the statuses its runs keep
+_STATUS_OF = {1.0: TrackStatus.TRACKING, 2.0: TrackStatus.COASTING}
 
 
 @dataclass(frozen=True)
@@ -425,16 +427,23 @@ class Tracker:
         columns, and every estimate equal to :meth:`step`'s, built on demand). ``progress(i)`` now and
         then with the inputs done.
 
-        The IMU samples between two camera frames of the Sensor Unit alone (no tools, no estimated
-        time offset; tracking, coasting or lost) run in one compiled call
-        (:func:`fusion._batch_kernels.imu_run`: the same propagation and pose kernels, the status
-        machine's checks, the roll-back's snapshots); it returns at the first sample where anything
-        else would happen, which :meth:`step` takes. The samples' clock tick and the recent samples
+        The Sensor Unit alone (no tools, no estimated time offset; tracking, coasting or lost) runs in
+        compiled calls (:func:`fusion._batch_kernels.frame_run`): its IMU samples (the same propagation
+        and pose kernels, the status machine's checks, the roll-back's snapshots) and, with a direct
+        filter while it tracks or coasts (no frame held for the IMU, no ``on_association`` /
+        ``report_sink`` hook: :meth:`_frames_allowed`), its ordinary camera frames too
+        (:func:`fusion._batch_kernels.camera_frame`: the camera clock, the propagation to the frame, the
+        gating and matching, the pixel-noise estimate, the correction, the health and the status between
+        tracking and coasting, on the arrays of :meth:`_load_frame_state`). A run returns at the first
+        input where anything else would happen -- a late frame, an ambiguity, a refused update, a loss,
+        a pixel noise whose square the kernel cannot give bit for bit, ... -- which :meth:`step` takes
+        as it always did (nothing of that frame was done). The samples' clock tick and the recent samples
         kept for an initialisation follow when something reads them (:meth:`_flush_clock`,
-        :attr:`_imu_recent`), the roll-back logs them by row (:meth:`fusion.rollback.Rollback
-        .record_imu_run`). Everything else -- camera frames, initialisation, several bodies, the
-        time offset -- is :meth:`step`'s, on objects built from the arrays (the values of
-        :meth:`pipeline.arrays.InputArrays.to_inputs`)."""
+        :attr:`_imu_recent`), the roll-back logs a run's inputs by row (:meth:`fusion.rollback.Rollback
+        .record_run`), the rows after each compiled frame carry its row context. Everything else --
+        initialisation, several bodies, the time offset -- is :meth:`step`'s, on objects built from the
+        arrays (the values of :meth:`pipeline.arrays.InputArrays.to_inputs`); ``rows.frame_paths`` says
+        which path the frames took."""
         tr = self._primary
         if tr.filter is None:  # the optical tracker: nothing compiled here, one step() per input
             _bk = None
@@ -464,6 +473,7 @@ class Tracker:
             self._ring = np.empty((self._RING, len(tr.filter._buf)))
             self._ring_pos = 0
             self._snap_at = np.zeros(self._RING, dtype=np.int64)
+            self._fs = np.zeros(_bk.N_FS)
             frames = self._frames_allowed()
             if frames:
                 self._frame_setup(_bk, arrays, uv)
@@ -553,17 +563,16 @@ class Tracker:
         self._fr_start = np.ascontiguousarray(arrays.blob_start, dtype=np.int64)
         self._fr_uv = uv
         self._fr_uvflat = uv.reshape(-1)
-        self._fs = np.zeros(_bk.N_FS)
         self._cam_st = np.zeros((n_cam, _bk.N_CS))
         self._q_ord = np.zeros(n_cam, dtype=np.int64)
         self._nisw = np.zeros((max(1, window), 2))
         self._dts = np.zeros(self.camera_clock.window)
-        # the divergence test's limits by dof (Track._nis_limit: the same numbers) of a full window of pixel
-        # corrections (even dof from 2 per correction on; NaN elsewhere: the kernel hands such a frame back)
+        # the divergence test's limits by dof (Track._nis_limit's, the same numbers: those it computed so
+        # far, :meth:`_load_frame_state`); NaN elsewhere: the kernel hands such a frame back, step() then
+        # computes that limit (a chi-square quantile costs ~1 ms: only the few a run meets)
         max_dof = max(1, window) * 2 * len(f.markers_B_m)
         self._nis_lim = np.full(max_dof + 1, math.nan)
-        for d in range(2 * max(1, window), max_dof + 1, 2):
-            self._nis_lim[d] = tr._nis_limit(d)
+        self._nis_lim_n = -1
         self._mm_px = np.array([1e3 / c.fx for c in f.cameras])
         self._ctx_out = np.zeros((self._CTX_CAP, _bk.N_CX + n_cam))
 
@@ -601,6 +610,13 @@ class Tracker:
         for u, (c, (a, b, m)) in enumerate(q):
             self._q_ord[u] = c
             cs[c, _bk.CS_QA], cs[c, _bk.CS_QB], cs[c, _bk.CS_QN] = a, b, m
+        lims = tr._nis_limits
+        if len(lims) != self._nis_lim_n:
+            tab = self._nis_lim
+            for d, v in lims.items():
+                if 0 <= d < len(tab):
+                    tab[d] = v
+            self._nis_lim_n = len(lims)
         fs[_bk.F_SIGMA_FILTER] = f.params.sigma_px
         fs[_bk.F_MIN_DEPTH] = f.params.min_depth_m
         fs[_bk.F_GATE2] = self._gate2
@@ -614,6 +630,13 @@ class Tracker:
         fs[_bk.F_INTERVAL] = math.nan if clock.interval_s is None else clock.interval_s
         fs[_bk.F_N_FRAMES] = 0.0
         fs[_bk.F_N_CORRECT] = 0.0
+        fs[_bk.F_REJ_RUN] = tr._rejected_run
+        fs[_bk.F_MAX_REJECTED] = cfg.max_rejected_frames
+        # TrackTimeouts.from_interval's operands (a moved frame interval moves the status limits)
+        fs[_bk.F_LATENCY] = max(0.0, float(tr.latency_s))
+        fs[_bk.F_CFG_COAST], fs[_bk.F_CFG_COAST_FRAMES] = cfg.coast_after_s, cfg.coast_after_frames
+        fs[_bk.F_CFG_LOST], fs[_bk.F_CFG_LOST_FRAMES] = cfg.lost_after_s, cfg.lost_after_frames
+        fs[_bk.F_CFG_CONFIRM], fs[_bk.F_CFG_CONFIRM_FRAMES] = cfg.confirm_s, cfg.confirm_frames
 
     def _store_frame_state(self, _bk, n_frames: int) -> None:
         """The arrays back into the Python objects after ``n_frames`` compiled frames (the inverse of
@@ -641,7 +664,9 @@ class Tracker:
         w.extend((a, int(b)) for a, b in self._nisw[:int(fs[_bk.F_NIS_N])].tolist())
         tr._nis_sums = (fs[_bk.F_NIS_SUM], int(fs[_bk.F_NIS_DOF]))
         tr._last_used_t = float(self._st[_bk.ST_LAST_USED])
-        tr._rejected_run = 0
+        tr._rejected_run = int(fs[_bk.F_REJ_RUN])
+        tr.status = _STATUS_OF[float(self._st[_bk.ST_CODE])]
+        tr.tracking_since = fs[_bk.F_TRACKING_SINCE]
         clock = self.camera_clock
         n = int(fs[_bk.F_CLK_N])
         dts = self._dts[:n].tolist()
@@ -650,8 +675,16 @@ class Tracker:
         clock._sorted[:] = sorted(dts)
         last = fs[_bk.F_CLK_LAST]
         clock._last_t = None if last != last else last
+        if fs[_bk.F_INTERVAL] != clock.interval_s:  # (the run ended at the frame that moved it)
+            clock.interval_s = fs[_bk.F_INTERVAL]
+            tr.set_frame_interval(clock.interval_s)
         self.n_frames += n_frames
-        f.n_correct += n_frames
+        f.n_correct += int(fs[_bk.F_N_CORRECT])
+        sigma = fs[_bk.F_SIGMA_FILTER]
+        if sigma != f.params.sigma_px:  # the run ended at the frame whose pixel-noise estimate moved it
+            self._apply_sigma(sigma)
+            if not f._r_px == fs[_bk.F_R_PX]:  # (fusion._batch_kernels.square_as_pow: cannot happen)
+                raise RuntimeError(f"compiled frame path: sigma_px^2 {fs[_bk.F_R_PX]!r} is not {f._r_px!r}")
 
     _RING = 256  # the snapshots of the compiled runs are rows of blocks of this many
 
@@ -674,7 +707,7 @@ class Tracker:
             self._load_frame_state(_bk)
         r0 = rows.n
         every = self.config.snapshot_every
-        if r0 + self._RING * every > len(rows.t_s):
+        if r0 >= len(rows.t_s):  # (the rows hold every IMU sample: full only after objects of other inputs)
             rows.grow(r0 + self._RING * every)
         ring = self._ring
         pos = self._ring_pos
@@ -687,7 +720,7 @@ class Tracker:
             f._spec, f._buf, f._A, f._cfg, f._ws_pred, f._wm_pred, *args, self._fr_cam if frames else _EMPTY_I64,
             self._fr_start if frames else _EMPTY_I64, self._fr_uv if frames else _EMPTY_UV,
             self._fr_uvflat if frames else _EMPTY_F, i, f._t, rows.out, rows.t_s, rows.ctx, c, r0, st, ring, pos,
-            self._snap_at, n0, every, frames, self._fs if frames else _EMPTY_FS, noise.ns, noise.quantisation.q,
+            self._snap_at, n0, every, frames, self._fs, noise.ns, noise.quantisation.q,
             noise.sch, f._cams, f.markers_B_m, f._idx_all, f._Hs_ws, f._y_ws, f._uvh_ws, f._depth_ws, f._ws_upd,
             _EMPTY_RM, self._cam_st if frames else _EMPTY_CS, self._q_ord if frames else _EMPTY_I64,
             self._nisw if frames else _EMPTY_CS, self._dts if frames else _EMPTY_F,
@@ -706,11 +739,12 @@ class Tracker:
         rows.contexts.append(ctx0)
         if n_fr:
             self._store_frame_state(_bk, n_fr)
-            status, loss = ctx0[0], ctx0[7]
-            nx = _bk.N_CX
-            for co in self._ctx_out[:n_fr].tolist():
-                rows.contexts.append((status, tuple([int(v) for v in co[nx:]]), co[_bk.CX_RMS_PX], co[_bk.CX_RMS_MM],
-                                      co[_bk.CX_NIS], int(co[_bk.CX_DOF]), co[_bk.CX_LAST_USED], loss))
+            co = self._ctx_out[:n_fr]
+            cx = co[:, :_bk.N_CX].T.tolist()
+            mu = map(tuple, co[:, _bk.N_CX:].astype(np.int64).tolist())
+            rows.contexts.extend(zip(map(_STATUS_OF.__getitem__, cx[_bk.CX_STATUS]), mu, cx[_bk.CX_RMS_PX],
+                                     cx[_bk.CX_RMS_MM], cx[_bk.CX_NIS], map(int, cx[_bk.CX_DOF]), cx[_bk.CX_LAST_USED],
+                                     repeat(ctx0[7])))
         if k1 > i:
             t_run = self._batch[0][i:k1]
             snap_list = []

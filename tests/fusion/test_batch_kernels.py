@@ -284,4 +284,6 @@ def test_frame_run_interpreted_equals_compiled(thesis_rig, tmp_path):
         np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
     for name in ("riekf", "mekf"):
         paths = got[f"{name}.paths"]
-        assert paths[bk.HB_DONE] > 60 and paths[bk.HB_DONE + 1:].sum() > 5, paths
+        # compiled (some without a marker used: the occlusion), and handed back (e.g. a new NIS limit)
+        assert paths[bk.HB_DONE] > 60 and paths[bk.HB_UNUSED] > 5, paths
+        assert paths[bk.HB_DONE + 1:bk.HB_UNUSED].sum() >= 1, paths

@@ -211,8 +211,8 @@ def test_replay_arrays_give_the_step_estimates(thesis_rig, case):
     compiled = rows.frame_paths.get("compiled", 0)
     if case in ("riekf-occluded", "mekf-occluded", "liekf-occluded", "liekf-distorted"):
         assert compiled > 0.4 * h["camera_frames"], rows.frame_paths
-        if case.endswith("occluded"):  # and frames handed back (no blob while hidden) left the same estimates
-            assert rows.frame_paths.get("no blob", 0) > 20, rows.frame_paths
+        if case.endswith("occluded"):  # frames without a marker used (hidden) compiled too, status changes
+            assert rows.frame_paths.get("compiled, no marker used", 0) > 20, rows.frame_paths
     elif case == "riekf-latency":  # every frame late: the roll-back's (re-applying compiled runs' frames)
         assert compiled == 0 and rows.frame_paths.get("late", 0) > 100, rows.frame_paths
     else:  # indirect, held frames, estimated time offset, several bodies: not compiled

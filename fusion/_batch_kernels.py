@@ -33,7 +33,7 @@ from numba import njit
 
 from fusion import _kernels as _fk
 from fusion._layout import B_HELD, C_GAP, C_R, C_TOL, N_POSE_OUT, O_POSE_P
-from fusion._track_kernels import correct_post_fit, fill_pose, gate_blobs
+from fusion._track_kernels import correct_post_fit_gated, fill_pose, gate_blobs
 from fusion.pixel_noise import NS_SIGMA, SC_N_MAX, noise_fit, noise_wants, quant_observe
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
@@ -188,7 +188,7 @@ def camera_frame(spec, buf, A, cfg, ws, wm, t_f, cam, y, yflat, t0, fs, st, ns, 
     moves the status limits, :class:`fusion.track.TrackTimeouts`), the propagation to the frame
     (zero-order hold: :func:`fusion._kernels.integrate_held`), :func:`fusion._track_kernels.gate_blobs`,
     the quantisation detector and the pixel-noise fit (:mod:`fusion.pixel_noise`'s njit functions),
-    :func:`fusion._track_kernels.correct_post_fit`, the health and the status machine (tracking and
+    :func:`fusion._track_kernels.correct_post_fit_gated`, the health and the status machine (tracking and
     coasting; a frame without blobs or with none associated is booked as one) -- when the frame is
     ordinary; otherwise nothing changes (``buf`` restored) and the frame is Python's. Returns
     ``(code, t, steps, moved)``: :data:`HB_DONE` or why not, the filter time, integration steps, and
@@ -282,8 +282,9 @@ def camera_frame(spec, buf, A, cfg, ws, wm, t_f, cam, y, yflat, t0, fs, st, ns, 
             for p in range(k):
                 uvk[p, 0] = y[bi[p], 0]
                 uvk[p, 1] = y[bi[p], 1]
-            n, nis, qa, qb, qn = correct_post_fit(spec, buf, cfg, cams, cam, mB, mj, uvk[:k], Hs, y_ws, uvh, depth,
-                                                  fs[F_R_PX], rm, ws_upd, mm_px[cam])
+            # (on the gating's pixel rows: the state has not moved since gate_blobs; the same numbers)
+            n, nis, qa, qb, qn = correct_post_fit_gated(spec, buf, cfg, cams, cam, mB, mj, uvk[:k], Hs, y_ws, uvh,
+                                                        depth, fs[F_R_PX], rm, ws_upd, mm_px[cam])
             if n <= 0:
                 buf[:] = buf_save
                 cfg[C_R], fs[F_SIGMA_FILTER], fs[F_R_PX] = keep_r, keep_sigma, keep_r_px

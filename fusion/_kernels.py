@@ -170,76 +170,6 @@ def _block_mask(M):
     return m
 
 
-@njit(**_JIT)
-def _sparse_left_mul15(L, B, out):
-    """``out = L @ B`` for ``n = 15`` (no static states; every entry of ``L`` written): per entry
-    the sum over ascending ``k`` from 0, a row of ``out`` accumulated in fifteen registers (written
-    once: a store per term and ``out``/``B`` possibly aliasing kept the compiler from holding them),
-    and the exact zeros of ``L`` skipped (``Phi`` is about 60 % zeros; adding ``0 * B`` to a sum
-    changes no value). One plain loop over ``k``: the block pattern's tests cost more than the zeros
-    they skip (0.52 -> 0.39 us, under load)."""
-    for r in range(N_ERR):
-        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = s14 = 0.0
-        for k in range(N_ERR):
-            a = L[r, k]
-            if a == 0.0:
-                continue
-            s0 += a * B[k, 0]
-            s1 += a * B[k, 1]
-            s2 += a * B[k, 2]
-            s3 += a * B[k, 3]
-            s4 += a * B[k, 4]
-            s5 += a * B[k, 5]
-            s6 += a * B[k, 6]
-            s7 += a * B[k, 7]
-            s8 += a * B[k, 8]
-            s9 += a * B[k, 9]
-            s10 += a * B[k, 10]
-            s11 += a * B[k, 11]
-            s12 += a * B[k, 12]
-            s13 += a * B[k, 13]
-            s14 += a * B[k, 14]
-        out[r, 0] = s0
-        out[r, 1] = s1
-        out[r, 2] = s2
-        out[r, 3] = s3
-        out[r, 4] = s4
-        out[r, 5] = s5
-        out[r, 6] = s6
-        out[r, 7] = s7
-        out[r, 8] = s8
-        out[r, 9] = s9
-        out[r, 10] = s10
-        out[r, 11] = s11
-        out[r, 12] = s12
-        out[r, 13] = s13
-        out[r, 14] = s14
-
-
-@njit(**_JIT)
-def _sparse_left_mul(L, mL, B, out, n):
-    """``out = diag(L, I) @ B`` (``n x n``), ``L`` (15 x 15) block-sparse with block pattern ``mL``
-    (:func:`_bit`), ``B`` dense; row-wise. Rows beyond 15 (static states) are copied."""
-    if n == N_ERR:
-        _sparse_left_mul15(L, B, out)
-        return
-    for bi in range(5):
-        for r in range(3 * bi, 3 * bi + 3):
-            for c in range(n):
-                out[r, c] = 0.0
-        for bk in range(5):
-            if not _bit(mL, bi, bk):
-                continue
-            for r in range(3 * bi, 3 * bi + 3):
-                for k in range(3 * bk, 3 * bk + 3):
-                    a = L[r, k]
-                    for c in range(n):
-                        out[r, c] += a * B[k, c]
-    for r in range(N_ERR, n):
-        for c in range(n):
-            out[r, c] = B[r, c]
-
-
 # --------------------------------------------------------------------------- prediction
 
 
@@ -317,25 +247,15 @@ def _pattern_prod(mL, mR):
 
 
 @njit(**_JIT)
-def _q_pattern(mA, m2):
-    """The blocks of ``Qd`` that can be non-zero: the diagonal, ``A`` and ``A^2`` either way round,
-    and the pairs of block rows of ``A`` that reach a common column block (``A Qc A^T``)."""
-    m = mA | m2 | 0x1041041  # the diagonal: bits 0, 6, 12, 18, 24
-    for bi in range(5):
-        for bj in range(5):
-            if _bit(mA, bj, bi) or _bit(m2, bj, bi) or (_row_bits(mA, bi) & _row_bits(mA, bj)) != 0:
-                m |= 1 << (5 * bi + bj)
-    return m
-
-
-@njit(**_JIT)
 def _block_prod(L, mL, R, mR, out):
     """``out = L @ R`` (15 x 15) on the block patterns ``mL``, ``mR``: only the blocks that some pair
-    of set blocks reaches are written (:func:`_pattern_prod`: the others are not touched). Per entry
-    the sum of the dense product over the blocks (``bk`` then ``k`` ascending, from 0), three entries
-    of a row at a time."""
+    of set blocks reaches are written (:func:`_pattern_prod`: the others are not touched), each a
+    3 x 3 product accumulated in nine registers."""
     for bi in range(5):
         row = _row_bits(mL, bi)
+        if row == 0:
+            continue
+        i0 = 3 * bi
         for bj in range(5):
             both = 0
             for bk in range(5):
@@ -344,156 +264,152 @@ def _block_prod(L, mL, R, mR, out):
             if both == 0:
                 continue
             c0 = 3 * bj
-            for i in range(3 * bi, 3 * bi + 3):
-                s0 = s1 = s2 = 0.0
-                for bk in range(5):
-                    if (both >> bk) & 1:
-                        for k in range(3 * bk, 3 * bk + 3):
-                            a = L[i, k]
-                            s0 += a * R[k, c0]
-                            s1 += a * R[k, c0 + 1]
-                            s2 += a * R[k, c0 + 2]
-                out[i, c0] = s0
-                out[i, c0 + 1] = s1
-                out[i, c0 + 2] = s2
+            s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
+            for bk in range(5):
+                if (both >> bk) & 1:
+                    for k in range(3 * bk, 3 * bk + 3):
+                        r0, r1, r2 = R[k, c0], R[k, c0 + 1], R[k, c0 + 2]
+                        a0, a1, a2 = L[i0, k], L[i0 + 1, k], L[i0 + 2, k]
+                        s00 += a0 * r0
+                        s01 += a0 * r1
+                        s02 += a0 * r2
+                        s10 += a1 * r0
+                        s11 += a1 * r1
+                        s12 += a1 * r2
+                        s20 += a2 * r0
+                        s21 += a2 * r1
+                        s22 += a2 * r2
+            out[i0, c0], out[i0, c0 + 1], out[i0, c0 + 2] = s00, s01, s02
+            out[i0 + 1, c0], out[i0 + 1, c0 + 1], out[i0 + 1, c0 + 2] = s10, s11, s12
+            out[i0 + 2, c0], out[i0 + 2, c0 + 1], out[i0 + 2, c0 + 2] = s20, s21, s22
 
 
 @njit(**_JIT)
 def _discretise(A, mA, cfg, dt, M5):
-    """``Phi = I + A dt + (A dt)^2/2 + (A dt)^3/6`` (ws W_PHI) and ``Qd = Qc dt + (A Qc + Qc A^T)
-    dt^2/2 + (A^2 Qc + 2 A Qc A^T + Qc A^T^2) dt^3/6`` (ws W_QD) of ``A`` over ``dt`` (every entry
-    written), given the block pattern ``mA`` of ``A`` (:func:`_spec_mask` or :func:`_block_mask`) and
-    ``M5``, the workspace's five 15 x 15 matrices ``Ad, A2, A3, Phi, Qd`` (:func:`_pred_views`).
-    Returns the block pattern of ``Phi``.
+    """``N = Phi - I = A dt + (A dt)^2/2 + (A dt)^3/6`` (ws W_PHI) and ``Qd = Qc dt + (A Qc + Qc A^T)
+    dt^2/2 + (A^2 Qc + 2 A Qc A^T + Qc A^T^2) dt^3/6`` (ws W_QD) of ``A`` over ``dt`` (thesis 4.3.6,
+    third order), on the block pattern ``mA`` of ``A`` (:func:`_spec_mask` or :func:`_block_mask`);
+    ``M5`` the workspace's five 15 x 15 matrices ``Ad, A2, A3, N, Qd`` (:func:`_pred_views`).
+    Returns the block pattern of ``N``.
 
-    The products ``A2``, ``A3`` run on the blocks (:func:`_block_prod`, their blocks outside the
-    patterns are left as they were and read as zero), the entry-wise passes as plain loops over
-    the entries (cheaper here than loops over the blocks), ``Qd`` on its upper triangle (``X[i, j]``
-    and ``X[j, i]`` of an entry in registers) with ``A Qc A^T`` only where two block rows of ``A``
-    share a column block. Each entry is the sum the dense form had, in the same order (a skipped
-    term is an exact zero), so the numbers are those of the ten dense 15 x 15 passes with masks
-    found from the numbers this replaces, bit for bit (~1.9 -> ~1.0 us a step, under load)."""
-    Ad, A2, A3, Phi, Qd = M5[0], M5[1], M5[2], M5[3], M5[4]
-    for i in range(N_ERR):  # plain loops over every entry: block loops with varying bounds cost 2.5x
-        for j in range(N_ERR):
-            Ad[i, j] = A[i, j] * dt
+    Everything runs on the 3 x 3 blocks: ``Ad``, ``A2``, ``A3`` and ``N`` are written only on their
+    patterns (the others are not touched: the readers go by the pattern), ``Qd`` on every block
+    (zeros where it has none), both triangles, each entry from one formula symmetric in ``i, j``
+    (``(Ad_ik Ad_jk) q_k``: the two triangles are the same bits). ``Phi`` itself is not formed: its
+    identity is added exactly by :func:`_propagate_cov` (``P + N P + (N P)^T + N P N^T``)."""
+    Ad, A2, A3, N, Qd = M5[0], M5[1], M5[2], M5[3], M5[4]
+    for bi in range(5):
+        for bj in range(5):
+            if _bit(mA, bi, bj):
+                for i in range(3 * bi, 3 * bi + 3):
+                    for j in range(3 * bj, 3 * bj + 3):
+                        Ad[i, j] = A[i, j] * dt
     m2 = _pattern_prod(mA, mA)
     m3 = _pattern_prod(m2, mA)
     _block_prod(Ad, mA, Ad, mA, A2)  # A2 = Ad Ad (its blocks in m2)
     _block_prod(A2, m2, Ad, mA, A3)  # A3 = A2 Ad (its blocks in m3)
-    for i in range(N_ERR):
-        b = 5 * (i // 3)
-        r2 = (m2 >> b) & 31
-        r3 = (m3 >> b) & 31
-        for j in range(N_ERR):
-            bj = j // 3
-            t3 = A3[i, j] if (r3 >> bj) & 1 else 0.0
-            t2 = A2[i, j] if (r2 >> bj) & 1 else 0.0
-            v = t3 * (1.0 / 6.0) + 0.5 * t2 + Ad[i, j]
-            Phi[i, j] = v + 1.0 if i == j else v
-    # Qd = (X + X^T + Qc) dt, X = (A Qc A^T dt^2 + A2 Qc) / 6 + A Qc / 2 (Qc diagonal): X[i, j] and
-    # X[j, i] of each entry of the upper triangle in registers, both triangles written
-    for i in range(N_ERR):
-        bi = i // 3
-        qi = cfg[C_QC + i]
-        row_i = _row_bits(mA, bi)
-        r2i = _row_bits(m2, bi)
-        for j in range(i, N_ERR):
-            bj = j // 3
-            qj = cfg[C_QC + j]
-            common = row_i & _row_bits(mA, bj)
-            s = 0.0
-            t = 0.0
-            if common != 0:
-                for bk in range(5):
-                    if (common >> bk) & 1:
-                        for k in range(3 * bk, 3 * bk + 3):
-                            qk = cfg[C_QC + k]
-                            s += (Ad[i, k] * qk) * Ad[j, k]
-                            t += (Ad[j, k] * qk) * Ad[i, k]
-            a2ij = A2[i, j] if (r2i >> bj) & 1 else 0.0
-            a2ji = A2[j, i] if _bit(m2, bj, bi) else 0.0
-            xij = (s + a2ij * qj) * (1.0 / 6.0) + 0.5 * (Ad[i, j] * qj)
-            xji = (t + a2ji * qi) * (1.0 / 6.0) + 0.5 * (Ad[j, i] * qi)
-            v = xij + xji
-            if i == j:
-                v += qi
-            v *= dt
-            Qd[i, j] = v
-            Qd[j, i] = v
-    mP = mA | m2 | m3 | 0x1041041  # and the diagonal
-    return mP
-
-
-@njit(**_JIT)
-def _sparse_left_mul15_t(L, B, out):
-    """``out = L @ B^T`` (15 x 15): :func:`_sparse_left_mul15` of the transpose of ``B``, read in
-    place (the same sums in the same order; no transposed copy)."""
-    for r in range(N_ERR):
-        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = s14 = 0.0
-        for k in range(N_ERR):
-            a = L[r, k]
-            if a == 0.0:
+    mN = mA | m2 | m3
+    for bi in range(5):
+        for bj in range(5):
+            if not _bit(mN, bi, bj):
                 continue
-            s0 += a * B[0, k]
-            s1 += a * B[1, k]
-            s2 += a * B[2, k]
-            s3 += a * B[3, k]
-            s4 += a * B[4, k]
-            s5 += a * B[5, k]
-            s6 += a * B[6, k]
-            s7 += a * B[7, k]
-            s8 += a * B[8, k]
-            s9 += a * B[9, k]
-            s10 += a * B[10, k]
-            s11 += a * B[11, k]
-            s12 += a * B[12, k]
-            s13 += a * B[13, k]
-            s14 += a * B[14, k]
-        out[r, 0] = s0
-        out[r, 1] = s1
-        out[r, 2] = s2
-        out[r, 3] = s3
-        out[r, 4] = s4
-        out[r, 5] = s5
-        out[r, 6] = s6
-        out[r, 7] = s7
-        out[r, 8] = s8
-        out[r, 9] = s9
-        out[r, 10] = s10
-        out[r, 11] = s11
-        out[r, 12] = s12
-        out[r, 13] = s13
-        out[r, 14] = s14
+            a1, a2, a3 = _bit(mA, bi, bj), _bit(m2, bi, bj), _bit(m3, bi, bj)
+            for i in range(3 * bi, 3 * bi + 3):
+                for j in range(3 * bj, 3 * bj + 3):
+                    v = Ad[i, j] if a1 else 0.0
+                    if a2:
+                        v += 0.5 * A2[i, j]
+                    if a3:
+                        v += A3[i, j] * (1.0 / 6.0)
+                    N[i, j] = v
+    # Qd / dt = Qc + (Ad Qc + Qc Ad^T) / 2 + (A2 Qc + Qc A2^T) / 6 + Ad Qc Ad^T / 3 (Qc diagonal)
+    for bi in range(5):
+        for bj in range(bi, 5):
+            common = _row_bits(mA, bi) & _row_bits(mA, bj)
+            a1, b1 = _bit(mA, bi, bj), _bit(mA, bj, bi)
+            a2, b2 = _bit(m2, bi, bj), _bit(m2, bj, bi)
+            diag = bi == bj
+            if not (common or a1 or b1 or a2 or b2 or diag):
+                for i in range(3 * bi, 3 * bi + 3):
+                    for j in range(3 * bj, 3 * bj + 3):
+                        Qd[i, j] = 0.0
+                        Qd[j, i] = 0.0
+                continue
+            for i in range(3 * bi, 3 * bi + 3):
+                qi = cfg[C_QC + i]
+                for j in range(3 * bj, 3 * bj + 3):
+                    qj = cfg[C_QC + j]
+                    v = qi if i == j else 0.0
+                    if a1 or b1:
+                        v += 0.5 * ((Ad[i, j] * qj if a1 else 0.0) + (Ad[j, i] * qi if b1 else 0.0))
+                    if a2 or b2:
+                        v += ((A2[i, j] * qj if a2 else 0.0) + (A2[j, i] * qi if b2 else 0.0)) * (1.0 / 6.0)
+                    if common:
+                        s = 0.0
+                        for bk in range(5):
+                            if (common >> bk) & 1:
+                                for k in range(3 * bk, 3 * bk + 3):
+                                    s += (Ad[i, k] * Ad[j, k]) * cfg[C_QC + k]
+                        v += s * (1.0 / 3.0)
+                    v *= dt
+                    Qd[i, j] = v
+                    Qd[j, i] = v
+    return mN
 
 
 @njit(**_JIT)
-def _propagate_cov(A, mA, cfg, dt, P, M5, W, T):
-    """``P <- Phi P Phi^T + Qd``, symmetrised (static states beyond 15: identity rows of ``Phi``,
-    no process noise); ``mA`` the block pattern of ``A`` (:func:`_discretise`), ``M5``, ``W``, ``T``
-    the workspace's views (:func:`_pred_views`)."""
+def _propagate_cov(A, mA, cfg, dt, P, M5, W, V):
+    """``P <- Phi P Phi^T + Qd`` (static states beyond 15: identity rows of ``Phi``, no process noise
+    but their random walk) with ``Phi = I + N``, as ``P + N P + (N P)^T + N P N^T + Qd``: ``W = N P``
+    (15 x n, on the blocks of ``N``), ``V = W N^T`` on the upper triangle of the navigation block, the
+    sum on the upper triangle, mirrored (``P`` stays exactly symmetric; it is read as such). ``mA``
+    the block pattern of ``A`` (:func:`_discretise`), ``M5``, ``W``, ``V`` the workspace's views
+    (:func:`_pred_views`).
+
+    The identity is never multiplied (``1 + x`` rounded away the low bits of ``N``, and a third of
+    ``Phi``'s entries were its zeros and ones), ``N P N^T`` is formed on one triangle only, and every
+    product runs over the non-zero 3 x 3 blocks without a test per entry: about 3x fewer operations
+    than ``Phi (Phi P)^T`` over the whole matrix. A different order of the sums than before (the
+    same math; ``tests/fusion/test_propagation_kernels.py`` checks it against ``Phi P Phi^T + Qd``
+    with numpy, and the first-principles tests, Van Loan and finite differences, stay as they were)."""
     n = P.shape[0]
-    mP = _discretise(A, mA, cfg, dt, M5)
-    Phi, Qd = M5[3], M5[4]
-    _sparse_left_mul(Phi, mP, P, W, n)  # W = Phi P
-    if n == N_ERR:
-        _sparse_left_mul15_t(Phi, W, T)  # T = Phi (Phi P)^T = Phi P Phi^T (P symmetric)
-        S = T
-    else:
-        for i in range(n):
-            for j in range(n):
-                T[i, j] = W[j, i]  # T = (Phi P)^T = P Phi^T (P symmetric)
-        _sparse_left_mul(Phi, mP, T, W, n)  # W = Phi P Phi^T
-        S = W
-    for i in range(N_ERR):  # a plain triangle (block loops with varying bounds cost 2.5x)
+    mN = _discretise(A, mA, cfg, dt, M5)
+    N, Qd = M5[3], M5[4]
+    for bi in range(5):  # W = N P, a block row of N at a time
+        row = _row_bits(mN, bi)
+        for i in range(3 * bi, 3 * bi + 3):
+            for c in range(n):
+                W[i, c] = 0.0
+        for bk in range(5):
+            if not (row >> bk) & 1:
+                continue
+            k0 = 3 * bk
+            for i in range(3 * bi, 3 * bi + 3):
+                n0, n1, n2 = N[i, k0], N[i, k0 + 1], N[i, k0 + 2]
+                for c in range(n):
+                    W[i, c] += n0 * P[k0, c] + n1 * P[k0 + 1, c] + n2 * P[k0 + 2, c]
+    for bj in range(5):  # V = W N^T, the rows i <= 3 bj + 2 of block column bj
+        row = _row_bits(mN, bj)
+        j0 = 3 * bj
+        for i in range(j0 + 3):
+            v0 = v1 = v2 = 0.0
+            for bk in range(5):
+                if (row >> bk) & 1:
+                    for k in range(3 * bk, 3 * bk + 3):
+                        w = W[i, k]
+                        v0 += w * N[j0, k]
+                        v1 += w * N[j0 + 1, k]
+                        v2 += w * N[j0 + 2, k]
+            V[i, j0] = v0
+            V[i, j0 + 1] = v1
+            V[i, j0 + 2] = v2
+    for i in range(N_ERR):
         for j in range(i, N_ERR):
-            qij = Qd[i, j]  # Qd is exactly symmetric (X + X^T)
-            v = 0.5 * ((S[i, j] + qij) + (S[j, i] + qij))
+            v = P[i, j] + ((W[i, j] + W[j, i]) + V[i, j]) + Qd[i, j]
             P[i, j] = v
             P[j, i] = v
-    for i in range(n):
-        for j in range(max(i, N_ERR), n):
-            v = 0.5 * (S[i, j] + S[j, i])
+        for j in range(N_ERR, n):  # static states: (N P)[i, s] only
+            v = P[i, j] + W[i, j]
             P[i, j] = v
             P[j, i] = v
     for i in range(N_ERR, n):  # the time offsets' random walk
@@ -686,8 +602,12 @@ def discretise(A, cfg, dt, ws, wm, Phi, Qd):
     """``(Phi, Qd)`` of ``A`` over ``dt`` into the caller's ``Phi``, ``Qd`` (for tests; the block
     pattern found from ``A``'s numbers)."""
     M5 = ws[W_AD:W_W].reshape((5, N_ERR, N_ERR))
-    _discretise(A, _block_mask(A), cfg, dt, M5)
-    Phi[:, :] = M5[3]
+    mN = _discretise(A, _block_mask(A), cfg, dt, M5)
+    N = M5[3]
+    for i in range(N_ERR):
+        for j in range(N_ERR):
+            v = N[i, j] if _bit(mN, i // 3, j // 3) else 0.0
+            Phi[i, j] = v + 1.0 if i == j else v
     Qd[:, :] = M5[4]
 
 

@@ -24,6 +24,9 @@ $(STAMP): $(VPY) pyproject.toml
 KERNELS := $(VENV)/.kernels
 KERNEL_SRC := $(wildcard fusion/*.py sensor/_decode_kernels.py pipeline/_csv_kernels.py)
 $(KERNELS): $(STAMP) $(KERNEL_SRC)
+	# numba keys a cached kernel on its own file only: one that calls a changed kernel of another
+	# file (imu_run -> propagate) would load its stale machine code. Start the cache afresh.
+	find fusion sensor pipeline -name '*.nb[ic]' -delete
 	$(VPY) -c "from fusion.tracker import warm_up; warm_up()"
 	touch $(KERNELS)
 

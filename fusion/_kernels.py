@@ -15,12 +15,14 @@ specific force and a renormalised quaternion; ``A`` at the mean of the step's en
 ``Phi`` and ``Qd``; a Joseph-form update factored by Cholesky on the non-zero columns of ``H``
 (``[dp, dtheta]``, ``(m, 6)``); the retraction and the reset Jacobian of the error definition.
 
-Block sparsity: ``A`` has 6 or 7 non-zero 3x3 blocks out of 25 and ``Phi`` is block upper
-triangular (13 blocks); the products skip the blocks that are exactly zero (found at run time
-from the numbers, so that skipping changes no result), and ``Phi P Phi^T`` is computed as
-``Phi (Phi P)^T`` (``P`` is exactly symmetric: it is symmetrised after every step and update),
-two products of a block-sparse left factor with a dense right one, row-wise. Error states beyond
-the navigation 15 are static (no dynamics: identity rows of ``Phi``).
+Block sparsity: ``A`` has 5 to 7 non-zero 3x3 blocks out of 25 (those ``spec`` lists: the block
+pattern, an int bitset, :func:`_bit`) and ``N = Phi - I`` 7 to 10. The prediction runs on those
+blocks only: ``A^2``, ``A^3``, ``N`` and ``Qd`` block by block, and the covariance as
+``P + N P + (N P)^T + N P N^T + Qd`` (:func:`_propagate_cov`: the identity of ``Phi`` is never
+multiplied, ``N P N^T`` is formed on one triangle; ``P`` is exactly symmetric, mirrored after every
+step and update). Error states beyond the navigation 15 are static (no dynamics: identity rows of
+``Phi``). Cost on this 2-core machine under load (``bench.filter_speed``, a ktime loop of
+propagate + fill_pose): ~4.3 us a sample with ``Phi (Phi P)^T`` over the dense rows, ~2.9 us now.
 
 Camera projection (OpenCV model with distortion, :mod:`fusion.camera`): :func:`_project` is the
 one implementation, used by the filters' pixel rows and by :func:`project_points` (which

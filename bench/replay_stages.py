@@ -8,7 +8,8 @@ is mostly waiting), best of ``--repeat``, the collector paused as ``replay_bytes
 
 - **decode+inputs**: bytes -> :class:`pipeline.arrays.InputArrays` (:func:`pipeline.inputs.input_arrays`:
   the compiled decoder, the rig's conversion);
-- **tracker**: :meth:`fusion.tracker.Tracker.run_arrays` (the compiled IMU runs, the frames);
+- **tracker**: :meth:`fusion.tracker.Tracker.run_arrays` (the compiled runs of IMU samples and camera
+  frames, the frames handed back; the share of frames compiled is printed below);
 - **csv**: the rows' columns -> the replay CSV (:func:`pipeline.replay.columns_to_csv`);
 - **total**, and ``x real time`` = recording span / total.
 
@@ -70,6 +71,8 @@ def measure(data: bytes, rig, filter_name: str = "riekf", repeat: int = 3, legac
                 t0 = clock()
                 rows = tracker.run_arrays(arrays)
                 t["tracker"] = clock() - t0
+                best["frame_paths"] = dict(getattr(rows, "frame_paths", {}))
+                best["frames"] = tracker.n_frames
                 t0 = clock()
                 cols = EstimateColumns(**rows.columns())
                 rp.columns_to_csv(cols, buf)
@@ -110,6 +113,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{rec.name} ({res['span_s']:.0f} s), {args.filter}, CPU s best of {args.repeat}: "
               + ", ".join(f"{k} {res[k]:.3f}" for k in ("decode+inputs", "tracker", "csv", "total"))
               + f"; {res['x_real_time']:.0f}x real time")
+        if res.get("frames"):  # the camera frames the compiled runs took (fusion._batch_kernels.frame_run)
+            paths = res["frame_paths"]
+            print(f"camera frames: {res['frames']}, compiled {paths.get('compiled', 0) / res['frames']:.1%}; "
+                  + ", ".join(f"{k} {v}" for k, v in paths.items() if k != "compiled"))
     return 0
 
 

@@ -122,8 +122,9 @@ def imu_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, i0, t0, rows, row
 (F_TRACKING_SINCE, F_SETTLE, F_ADAPTIVE, F_REJ_TOTAL, F_N_CORR, F_LAST_NIS, F_LAST_DOF, F_NIS_SUM, F_NIS_DOF,
  F_NIS_N, F_RMS_PX, F_RMS_MM, F_Q_LEN, F_SIGMA_FILTER, F_MIN_DEPTH, F_GATE2, F_R_PX, F_CLK_LAST, F_CLK_N,
  F_CLK_TOL, F_INTERVAL, F_N_FRAMES, F_N_CORRECT, F_REJ_RUN, F_MAX_REJECTED, F_LATENCY, F_CFG_COAST,
- F_CFG_COAST_FRAMES, F_CFG_LOST, F_CFG_LOST_FRAMES, F_CFG_CONFIRM, F_CFG_CONFIRM_FRAMES) = range(32)
-N_FS = 32
+ F_CFG_COAST_FRAMES, F_CFG_LOST, F_CFG_LOST_FRAMES, F_CFG_CONFIRM, F_CFG_CONFIRM_FRAMES, F_CFG_SPAN,
+ F_CFG_SPAN_FRAMES, F_INIT_SPAN) = range(35)
+N_FS = 35
 # ``cam_st`` (float64, (n_cam, N_CS)): per camera, the health's markers used, rejected blobs (each with
 # whether the dict has the camera) and the last correction's quality (TrackHealth.set_quality)
 CS_MU, CS_MU_SET, CS_REJ, CS_REJ_SET, CS_QA, CS_QB, CS_QN = range(7)
@@ -191,9 +192,11 @@ def camera_frame(spec, buf, A, cfg, ws, wm, t_f, cam, y, yflat, t0, fs, st, ns, 
     :func:`fusion._track_kernels.correct_post_fit`, the health and the status machine (tracking and
     coasting; a frame without blobs or with none associated is booked as one) -- when the frame is
     ordinary; otherwise nothing changes (``buf`` restored) and the frame is Python's. Returns
-    ``(code, t, steps, moved)``: :data:`HB_DONE` or why not, the filter time, integration steps, and
-    whether the frame interval or the filter's pixel noise moved (the run then ends: the caller sets
-    the new limits, the filter's parameters; ``cfg`` holds the new ``sigma_px^2`` already)."""
+    ``(code, t, steps, span_moved)``: :data:`HB_DONE` or why not, the filter time, integration steps,
+    and whether the moved frame interval moved the initialisation's span (the run then ends: the
+    recent IMU samples are pruned by it, run by run). A moved pixel noise is in ``cfg`` and ``fs``
+    (``F_SIGMA_FILTER``, ``F_R_PX``), a moved interval in ``fs`` and ``st``: the caller sets the
+    filter's parameters and the track's limits from them after the run."""
     tol = cfg[C_TOL]
     if not math.isfinite(t_f):
         return HB_PROPAGATION, t0, 0, False
@@ -231,7 +234,6 @@ def camera_frame(spec, buf, A, cfg, ws, wm, t_f, cam, y, yflat, t0, fs, st, ns, 
     ns_new[:] = ns
     q_new[:] = q
     adaptive = fs[F_ADAPTIVE] != 0.0
-    sigma_moved = False
     keep_r = cfg[C_R]
     keep_sigma = fs[F_SIGMA_FILTER]
     keep_r_px = fs[F_R_PX]
@@ -274,8 +276,7 @@ def camera_frame(spec, buf, A, cfg, ws, wm, t_f, cam, y, yflat, t0, fs, st, ns, 
                             if not ok:
                                 buf[:] = buf_save
                                 return HB_SIGMA, t0, 0, False
-                            sigma_moved = True  # from this frame's correction on (the gating's was the old)
-                            cfg[C_R] = r
+                            cfg[C_R] = r  # from this frame's correction on (the gating's was the old)
                             fs[F_SIGMA_FILTER] = s
                             fs[F_R_PX] = r
             # Track.correct: the correction and its post-fit residual
@@ -324,8 +325,12 @@ def camera_frame(spec, buf, A, cfg, ws, wm, t_f, cam, y, yflat, t0, fs, st, ns, 
         st[ST_COAST] = max(fs[F_CFG_COAST], fs[F_CFG_COAST_FRAMES] * iv) + lat
         st[ST_LOST] = max(fs[F_CFG_LOST], fs[F_CFG_LOST_FRAMES] * iv) + lat
         st[ST_CONFIRM] = max(fs[F_CFG_CONFIRM], fs[F_CFG_CONFIRM_FRAMES] * iv) + lat
-    fill_pose(spec, buf, cfg, row)
-    code = status_after(t1, row, st)
+    since = t1 - last_used
+    if since > st[ST_CONFIRM]:  # the uncertainty limit applies: the pose covariance is needed
+        fill_pose(spec, buf, cfg, row)
+        code = status_after(t1, row, st)
+    else:  # status_after's other checks (its uncertainty test is false whatever the covariance)
+        code = -1.0 if since > st[ST_LOST] else (CODE_COASTING if since > st[ST_COAST] else CODE_TRACKING)
     if code < 0.0 or rej_run >= fs[F_MAX_REJECTED]:
         st[:] = keep
         buf[:] = buf_save
@@ -401,7 +406,12 @@ def camera_frame(spec, buf, A, cfg, ws, wm, t_f, cam, y, yflat, t0, fs, st, ns, 
         fs[F_NIS_DOF] = s_dof
         fs[F_N_CORRECT] += 1.0
     fs[F_N_FRAMES] += 1.0
-    return HB_DONE, t1, steps, moved_iv or sigma_moved
+    span_moved = False
+    if moved_iv:  # the initialisation's span (TrackTimeouts.init_span_s) prunes the recent samples by run
+        span = max(fs[F_CFG_SPAN], fs[F_CFG_SPAN_FRAMES] * iv)
+        span_moved = span != fs[F_INIT_SPAN]
+        fs[F_INIT_SPAN] = span
+    return HB_DONE, t1, steps, span_moved
 
 
 @njit(**_JIT)
@@ -450,7 +460,7 @@ def frame_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, frame_cam, blob
                 break
             j = index[i]
             b0, b1 = blob_start[j], blob_start[j + 1]
-            c, t1, s_, moved_iv = camera_frame(spec, buf, A, cfg, ws, wm, t[i], frame_cam[j], uv[b0:b1], uvflat[2 * b0:2 * b1],
+            c, t1, s_, span_moved = camera_frame(spec, buf, A, cfg, ws, wm, t[i], frame_cam[j], uv[b0:b1], uvflat[2 * b0:2 * b1],
                                      t0, fs, st, ns, q, sch, cams, mB, idx_all, Hs, y_ws, uvh, depth, ws_upd, rm, S,
                                      buf_save, ns_new, q_new, Hf, yf, uvk, row, cam_st, q_ord, nisw, dts, nis_lim,
                                      mm_px)
@@ -475,7 +485,7 @@ def frame_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, frame_cam, blob
             n_fr += 1
             ctx += 1
             i += 1
-            if moved_iv:  # the caller sets the new limits (and the initialisation's span), the filter's sigma_px
+            if span_moved:
                 break
             continue
         t1 = t[i]

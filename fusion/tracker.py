@@ -551,7 +551,7 @@ class Tracker:
                 and self.on_association is None and self._report_sink is None and tr.report_sink is None
                 and self.config.max_rejected_frames > 0)
 
-    _CTX_CAP = 1024  # row contexts of one compiled run (the run stops when they are used up)
+    _CTX_CAP = 4096  # row contexts of one compiled run (the run stops when they are used up)
 
     def _frame_setup(self, _bk, arrays, uv) -> None:
         """The arrays of the compiled frames (:meth:`run_arrays`)."""
@@ -637,6 +637,8 @@ class Tracker:
         fs[_bk.F_CFG_COAST], fs[_bk.F_CFG_COAST_FRAMES] = cfg.coast_after_s, cfg.coast_after_frames
         fs[_bk.F_CFG_LOST], fs[_bk.F_CFG_LOST_FRAMES] = cfg.lost_after_s, cfg.lost_after_frames
         fs[_bk.F_CFG_CONFIRM], fs[_bk.F_CFG_CONFIRM_FRAMES] = cfg.confirm_s, cfg.confirm_frames
+        fs[_bk.F_CFG_SPAN], fs[_bk.F_CFG_SPAN_FRAMES] = cfg.init_span_s, cfg.init_span_frames
+        fs[_bk.F_INIT_SPAN] = tr.timeouts.init_span_s
 
     def _store_frame_state(self, _bk, n_frames: int) -> None:
         """The arrays back into the Python objects after ``n_frames`` compiled frames (the inverse of
@@ -675,14 +677,14 @@ class Tracker:
         clock._sorted[:] = sorted(dts)
         last = fs[_bk.F_CLK_LAST]
         clock._last_t = None if last != last else last
-        if fs[_bk.F_INTERVAL] != clock.interval_s:  # (the run ended at the frame that moved it)
+        if fs[_bk.F_INTERVAL] != clock.interval_s:  # the limits of the last interval (the kernel's, the same)
             clock.interval_s = fs[_bk.F_INTERVAL]
             tr.set_frame_interval(clock.interval_s)
         self.n_frames += n_frames
         f.n_correct += int(fs[_bk.F_N_CORRECT])
         sigma = fs[_bk.F_SIGMA_FILTER]
-        if sigma != f.params.sigma_px:  # the run ended at the frame whose pixel-noise estimate moved it
-            self._apply_sigma(sigma)
+        if sigma != f.params.sigma_px:  # moved by the pixel-noise estimate (Tracker._apply_sigma's test, in
+            f.params = f.params.with_(sigma_px=sigma)  # the kernel at each move; cfg holds its square already)
             if not f._r_px == fs[_bk.F_R_PX]:  # (fusion._batch_kernels.square_as_pow: cannot happen)
                 raise RuntimeError(f"compiled frame path: sigma_px^2 {fs[_bk.F_R_PX]!r} is not {f._r_px!r}")
 

@@ -287,3 +287,21 @@ def test_frame_run_interpreted_equals_compiled(thesis_rig, tmp_path):
         # compiled (some without a marker used: the occlusion), and handed back (e.g. a new NIS limit)
         assert paths[bk.HB_DONE] > 60 and paths[bk.HB_UNUSED] > 5, paths
         assert paths[bk.HB_DONE + 1:bk.HB_UNUSED].sum() >= 1, paths
+
+
+def test_square_as_pow_is_trusted_only_where_it_is_pythons_square():
+    """The compiled frame path replaces the filter's ``sigma_px ** 2`` by ``s * s`` only where
+    :func:`fusion._batch_kernels.square_as_pow` trusts it: there it equals Python's ``s ** 2`` (the C
+    library's ``pow``, which is not correctly rounded: it differs from ``s * s`` for some values here,
+    and each of those must be distrusted); most values are trusted."""
+    rng = np.random.default_rng(12)
+    s = np.concatenate([rng.uniform(0.05, 5.0, 200_000), 10.0 ** rng.uniform(-3, 1, 50_000)])
+    trusted = differ = 0
+    for v in s.tolist():
+        p, ok = bk.square_as_pow(v)
+        assert p == v * v
+        if v ** 2 != p:
+            differ += 1
+            assert not ok, v
+        trusted += ok
+    assert differ > 20 and trusted > 0.9 * len(s)

@@ -148,6 +148,9 @@ def _scenario(name: str, rig):
     if name == "riekf-latency":  # every frame late: the roll-back re-applies the compiled runs' samples
         data, _ = SensorUnitSim(rig, "fast_oscillation", 11, SimOptions(cam_time_offset_s=0.02)).generate(3.0)
         return offsets(rig, 0.02), data, "riekf", {}
+    if name == "riekf-one-late-camera":  # camera 1's frames late: roll-backs re-apply compiled frames of camera 0
+        data, _ = SensorUnitSim(rig, "freehand", 7, SimOptions(cam_time_offset_s=(0.0, 0.012))).generate(3.0)
+        return replace(rig, cameras=(rig.cameras[0], replace(rig.cameras[1], time_offset_s=0.012))), data, "riekf", {}
     if name == "riekf-negative-offset":  # frames held for the IMU (Tracker._ahead)
         data, _ = SensorUnitSim(rig, "fast_oscillation", 11, SimOptions(cam_time_offset_s=-0.008)).generate(3.0)
         return offsets(rig, -0.008), data, "riekf", {}
@@ -166,7 +169,7 @@ def _scenario(name: str, rig):
 
 
 CASES = ("riekf-occluded", "mekf-occluded", "liekf-occluded", "riekf-indirect-occluded", "liekf-distorted",
-         "riekf-latency", "riekf-negative-offset", "riekf-time-offset", "mekf-navigation")
+         "riekf-latency", "riekf-one-late-camera", "riekf-negative-offset", "riekf-time-offset", "mekf-navigation")
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -213,8 +216,11 @@ def test_replay_arrays_give_the_step_estimates(thesis_rig, case):
         assert compiled > 0.4 * h["camera_frames"], rows.frame_paths
         if case.endswith("occluded"):  # frames without a marker used (hidden) compiled too, status changes
             assert rows.frame_paths.get("compiled, no marker used", 0) > 20, rows.frame_paths
-    elif case == "riekf-latency":  # every frame late: the roll-back's (re-applying compiled runs' frames)
+    elif case == "riekf-latency":  # every frame late: the roll-back's
         assert compiled == 0 and rows.frame_paths.get("late", 0) > 100, rows.frame_paths
+    elif case == "riekf-one-late-camera":  # camera 0's compiled, re-applied by camera 1's roll-backs
+        assert compiled > 0.3 * h["camera_frames"] and rows.frame_paths.get("late", 0) > 100, rows.frame_paths
+        assert h["out_of_sequence_applied"] > 100
     else:  # indirect, held frames, estimated time offset, several bodies: not compiled
         assert compiled == 0, rows.frame_paths
     # a second replay of the same arrays gives the same rows (nothing kept from the first)

@@ -738,9 +738,10 @@ def _pixel_rows(spec, buf, cams, cam, mB, idx, k, Hs, uvh, depth, row0):
 
 @njit(**_JIT)
 def _pixel_points(spec, buf, cams, cam, mB, idx, k, uvh, depth):
-    """The projections ``uvh[i]`` and depths ``depth[i]`` of markers ``idx[:k]`` alone: the same
-    expressions as :func:`_pixel_rows` (the same numbers to the bit), without the Jacobian (a post-fit
-    residual needs no ``H``)."""
+    """The projections and depths of markers ``idx[:k]`` alone, at the markers' own rows (``uvh[i]``,
+    ``depth[i]`` of marker ``i``: ``uvh`` and ``depth`` have a row per marker): the same expressions
+    as :func:`_pixel_rows` (the same numbers to the bit), without the Jacobian (a post-fit residual
+    needs no ``H``)."""
     C = cams[cam]
     px, py, pz = buf[B_P], buf[B_P + 1], buf[B_P + 2]
     R = _rot9(buf[B_Q], buf[B_Q + 1], buf[B_Q + 2], buf[B_Q + 3])
@@ -752,9 +753,9 @@ def _pixel_points(spec, buf, cams, cam, mB, idx, k, uvh, depth):
         rz = R[6] * a + R[7] * b + R[8] * d
         X0, X1, X2 = _to_camera(C, px + rx, py + ry, pz + rz)
         u, v, _, _, _, _, _, _ = _project(C, X0, X1, X2)
-        uvh[n, 0] = u
-        uvh[n, 1] = v
-        depth[n] = X2
+        uvh[i, 0] = u
+        uvh[i, 1] = v
+        depth[i] = X2
 
 
 @njit(**_JIT)

@@ -27,8 +27,9 @@ import numpy as np
 from numba import njit
 
 from fusion import _kernels as _fk
+from fusion import _nav_kernels as _nk
 from fusion.association import _d2_matching
-from fusion._layout import B_X_END, C_MIN_DEPTH, N_POSE_OUT, O_POSE_P, O_POSE_X
+from fusion._layout import B_X_END, N_POSE_OUT, O_POSE_P, O_POSE_X
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
@@ -62,23 +63,15 @@ def gate_blobs(spec, buf, cfg, cams, cam, mB, idx, Hs, uvh, depth, S, y, min_dep
 def post_fit_ss(spec, buf, cams, cam, mB, idx, uv, Hs, uvh, depth, mm_per_px_per_m):
     """The post-fit residual of the blobs ``uv (k, 2)`` of markers ``idx (k,)``: their projections at the
     current state (:func:`fusion._kernels._pixel_points`, the pixel rows' numbers without ``H``, into the
-    scratch ``uvh``, ``depth``; ``Hs`` is not used) and :func:`fusion._nav_kernels.residual_ss` over
-    them, ``(ss_px2, ss_mm2, n)``."""
-    k = len(idx)
-    _fk._pixel_points(spec, buf, cams, cam, mB, idx, k, uvh, depth)
-    ss = 0.0
-    ss_mm = 0.0
-    n = 0
-    for i in range(k):  # fusion._nav_kernels.residual_ss with idx = arange(k), inline (no allocation)
-        dx = uv[i, 0] - uvh[i, 0]
-        dy = uv[i, 1] - uvh[i, 1]
-        r2 = dx * dx + dy * dy
-        if math.isfinite(r2):
-            s = depth[i] * mm_per_px_per_m
-            ss += r2
-            ss_mm += r2 * s * s
-            n += 1
-    return ss, ss_mm, n
+    scratch ``uvh``, ``depth`` at the markers' rows ``idx``; ``Hs`` is not used) and
+    :func:`fusion._nav_kernels.residual_ss` over them, ``(ss_px2, ss_mm2, n)``; ``(nan, nan, 0)`` for an
+    index out of range."""
+    n = min(mB.shape[0], uvh.shape[0], depth.shape[0])
+    for i in idx:
+        if i < 0 or i >= n:  # (compiled code checks no bounds)
+            return np.nan, np.nan, 0
+    _fk._pixel_points(spec, buf, cams, cam, mB, idx, len(idx), uvh, depth)
+    return _nk.residual_ss(uv, uvh, idx, depth, mm_per_px_per_m)
 
 
 @njit(**_JIT)
@@ -122,7 +115,7 @@ def correct_post_fit_gated(spec, buf, cfg, cams, cam, mB, idx, uv, Hs, y, uvh, d
     if o + 2 * k * nh > ws.shape[0] or Hs.shape[0] < 2 * mB.shape[0] or y.shape[0] < 2 * k:
         return -2, np.nan, 0.0, 0.0, 0  # workspaces too small (compiled code does not check bounds)
     Hg = ws[o:o + 2 * k * nh].reshape((2 * k, nh))
-    min_depth = cfg[C_MIN_DEPTH]
+    min_depth = cfg[_fk.C_MIN_DEPTH]
     n = 0
     for a in range(k):  # stack_pixels' selection, on the gating's rows
         i = idx[a]

@@ -185,3 +185,14 @@ def test_gated_correction_refuses_workspaces_too_small(thesis_rig):
     r = tk.correct_post_fit_gated(f._spec, f._buf, f._cfg, f._cams, 0, f.markers_B_m, idx, uv, f._Hs_ws, f._y_ws,
                                   f._uvh_ws, f._depth_ws, f._r_px, np.zeros((0, 0)), f._ws_upd, 2.0)
     assert r[0] == 4 and r[1] == pytest.approx(0.0, abs=1e-9)  # the blobs are the prediction: no innovation
+
+
+def test_post_fit_ss_refuses_an_index_out_of_range(thesis_rig):
+    f = RIEKF(thesis_rig)
+    data, x0 = _run(thesis_rig)
+    f.initialize(data.events[0].t_s, x0.copy())
+    uv = np.ascontiguousarray(f.measure(f.state, 1))
+    a, b, n = f.post_fit_ss(1, np.ascontiguousarray(uv[[3, 1]]), np.array([3, 1]))
+    assert n == 2 and a == pytest.approx(0.0, abs=1e-12) and b == pytest.approx(0.0, abs=1e-12)
+    a, b, n = f.post_fit_ss(1, uv[:2], np.array([3, 4]))
+    assert n == 0 and np.isnan(a) and np.isnan(b)

@@ -532,7 +532,9 @@ def propagate(spec, buf, A, cfg, ws, wm, w, a, t0, t1):
     ``(w, a)`` with the linear hold), then hold the sample. Returns the number of steps (> 0, moved,
     sample held), 0 (interval within the time tolerance: held only), -1 (out of order: nothing
     done), -2 (gap: nothing done), -3 (non-finite input: nothing done), -4 (no held sample:
-    nothing done)."""
+    nothing done). ``wm`` is not read any more (the block patterns are int bitsets from ``spec``,
+    :func:`_spec_mask`); it stays in the signature of this and the other entry points for their
+    callers."""
     for i in range(3):
         if not (math.isfinite(w[i]) and math.isfinite(a[i])):
             return -3

@@ -34,7 +34,7 @@ from numba import njit
 from fusion import _kernels as _fk
 from fusion._layout import B_HELD, C_GAP, C_R, C_TOL, N_POSE_OUT, O_POSE_P
 from fusion._track_kernels import correct_post_fit, fill_pose, gate_blobs
-from fusion.pixel_noise import NS_SIGMA, SC_N_MAX, noise_fit, noise_wants, quant_observe
+from fusion.pixel_noise import N_NS, N_Q, N_SCH, NS_SIGMA, SC_N_MAX, noise_fit, noise_wants, quant_observe
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
@@ -62,7 +62,6 @@ def status_after(t_s, row, st):
     return CODE_TRACKING
 
 
-@njit(**_JIT)
 def imu_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, i0, t0, rows, rows_t, rows_ctx, ctx, r0, st, snaps,
             snap_pos, n_imu_rb, every):
     """The IMU samples from input ``i0`` on (``kind[i] == 0``; sample ``index[i]`` of ``W``, ``Acc``;
@@ -73,44 +72,16 @@ def imu_run(spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, i0, t0, rows, row
     Returns ``(i, r, pending, n_steps, k, t)``: the next input, the next row, whether the last sample
     changes the status (its row written, its roll-back record and status left to the caller),
     integration steps, snapshots and the filter time."""
-    n = len(kind)
-    i = i0
-    r = r0
-    n_steps = 0
-    k = 0
-    pending = 0
-    tol = cfg[C_TOL]
-    gap = cfg[C_GAP]
-    active = st[ST_ACTIVE] != 0.0
-    code = st[ST_CODE]
-    n_free = snaps.shape[0] - snap_pos
-    while i < n and kind[i] == 0 and r < rows.shape[0] and k < n_free:
-        t1 = t[i]
-        j = index[i]
-        w = W[j]
-        a = Acc[j]
-        ok = math.isfinite(t1)
-        for q in range(3):
-            ok = ok and math.isfinite(w[q]) and math.isfinite(a[q])
-        dt = t1 - t0
-        if not ok or not dt > tol or dt > gap or buf[B_HELD] == 0.0:
-            break  # not one ordinary step: Python's propagate handles it
-        n_steps += _fk.propagate(spec, buf, A, cfg, ws, wm, w, a, t0, t1)
-        t0 = t1
-        row = rows[r]
-        fill_pose(spec, buf, cfg, row)
-        rows_t[r] = t1
-        rows_ctx[r] = ctx
-        i += 1
-        r += 1
-        if active and status_after(t1, row, st) != code:
-            pending = 1
-            break
-        n_imu_rb += 1
-        if n_imu_rb % every == 0:
-            snaps[snap_pos + k, :] = buf
-            k += 1
-    return i, r, pending, n_steps, k, t0
+    # :func:`frame_run` without camera frames (one implementation; the arguments of the frames empty,
+    # of the types the tracker passes: the one compiled signature)
+    e_i, e_f, e_2 = np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 2))
+    i, r, pending, n_steps, k, t_f, _, _, _ = frame_run(
+        spec, buf, A, cfg, ws, wm, kind, t, index, W, Acc, e_i, e_i, e_2, e_f, i0, t0, rows, rows_t, rows_ctx, ctx, r0,
+        st, snaps, snap_pos, np.zeros(snaps.shape[0], np.int64), n_imu_rb, every, False, np.zeros(N_FS),
+        np.zeros(N_NS), np.zeros(N_Q), np.zeros(N_SCH), np.zeros((0, 21)), np.zeros((0, 3)), e_i, np.zeros((0, 6)),
+        e_f, e_2, e_f, e_f, np.zeros((0, 0)), np.zeros((0, N_CS)), e_i, e_2, e_f, e_f, e_f, np.zeros((0, N_CX)),
+        np.zeros(N_HB, np.int64))
+    return i, r, pending, n_steps, k, t_f
 
 
 # ---------------------------------------------------------------------------- camera frames too

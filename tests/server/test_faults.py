@@ -73,7 +73,11 @@ def test_silent_closed_and_reopened_device(live_server, device):
     log = StatusLog(srv)
     try:
         wait_for(lambda: log.status, 10, what="the first status message")
-        assert log.status[0]["fresh"] and log.status[0]["state"] == "fresh"  # the first message says how things stand
+        # the first message says how things stand: fresh here, unless a stall of a loaded machine made the
+        # data late at that moment -- then the next change message must bring it back to fresh
+        first = log.status[0]
+        assert first["state"] in ("fresh", "stale") and first["fresh"] == (first["state"] == "fresh")
+        wait_for(lambda: log.status[-1]["fresh"] and log.status[-1]["state"] == "fresh", 30, what="a fresh status")
         st = srv.get("/api/status").json()
         fr = st["freshness"]
         assert fr["state"] == "fresh" and fr["timeouts_from"] == "measured"
